@@ -1,0 +1,10 @@
+"""sb3_cpl: Contrastive Preference Learning for Stable-Baselines3."""
+
+from sb3_cpl.cpl import CPL
+from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
+from sb3_cpl.envs import register_envs
+from sb3_cpl.version import __version__
+
+register_envs()
+
+__all__ = ["CPL", "DatasetError", "PreferenceDataset", "__version__"]

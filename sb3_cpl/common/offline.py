@@ -1,0 +1,237 @@
+"""The offline training loop shared by CPL, SFT and P-IQL: one ``learn()`` timestep = one gradient step."""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import sys
+import time
+from abc import abstractmethod
+from collections.abc import Iterable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import safe_mean
+
+from sb3_cpl.common.sampler import MODES, PreferenceSampler
+from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
+
+SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
+
+
+class OfflinePreferenceAlgorithm(BaseAlgorithm):
+    """Base class of the algorithms that learn from a :class:`PreferenceDataset` without acting.
+
+    The environment is used for its spaces and for evaluation (``EvalCallback``); training reads
+    only the dataset. ``learn(total_timesteps)`` runs ``total_timesteps`` gradient steps and calls
+    ``callback.on_step()`` after each, so SB3's callbacks work unchanged. The dataset is not saved
+    with the model; ``load`` needs none, and :meth:`set_preference_data` attaches one to go on training.
+
+    :param policy: policy class or alias (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
+    :param env: environment (or its gymnasium id) for spaces and evaluation
+    :param pref_data: the dataset, or a path to its ``.npz`` file
+    :param learning_rate: learning rate, or a schedule of the remaining progress (1 to 0)
+    :param batch_size: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
+    :param mode: ``comparison``, ``rank`` or ``score`` (see :class:`PreferenceSampler`); ``auto`` picks
+        ``comparison`` when the data has pairs and ``rank`` otherwise
+    :param segment_length: train on random crops of this many steps (None: whole segments)
+    :param val_fraction: fraction of segments held out to log ``val/*`` metrics (0: none)
+    :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``dropout``, ...)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param verbose: 0 silent, 1 training logs, 2 debug
+    :param device: ``cpu``, ``cuda`` or ``auto``
+    :param seed: seed of the networks and the batch sampler
+    :param _init_setup_model: build the networks at construction
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {}
+    policy: Any
+
+    def __init__(
+        self,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str | None,
+        pref_data: PreferenceDataset | str | os.PathLike | None,
+        learning_rate: float | Schedule,
+        batch_size: int = 96,
+        mode: str = "auto",
+        segment_length: int | None = None,
+        val_fraction: float = 0.0,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        device: th.device | str = "auto",
+        seed: int | None = None,
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            supported_action_spaces=(spaces.Box, spaces.Discrete),
+        )
+        if mode != "auto" and mode not in MODES:
+            raise ValueError(f"mode must be 'auto' or one of {MODES}, got {mode!r}")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+        self.batch_size = batch_size
+        self.mode = mode
+        self.segment_length = segment_length
+        self.val_fraction = val_fraction
+        self.pref_data = None if pref_data is None else PreferenceDataset.from_path_or_dataset(pref_data)
+        self.sampler: PreferenceSampler | None = None
+        self.val_sampler: PreferenceSampler | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        if getattr(self, "observation_space", None) is None:
+            raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        self._setup_networks()
+        if self.pref_data is not None:
+            self.set_preference_data(self.pref_data)
+
+    def _setup_networks(self) -> None:
+        """Hook for algorithms with networks besides ``self.policy`` (reference policy, critics)."""
+
+    def _resolved_mode(self, data: PreferenceDataset) -> str:
+        if self.mode != "auto":
+            return self.mode
+        return "comparison" if data.pairs is not None else "rank"
+
+    def set_preference_data(self, pref_data: PreferenceDataset | str | os.PathLike) -> None:
+        """Attach (or replace) the training data: checked against the env's spaces, split for validation.
+
+        :param pref_data: the dataset or the path of its ``.npz`` file
+        """
+        data = PreferenceDataset.from_path_or_dataset(pref_data)
+        data.check_spaces(self.observation_space, self.action_space)
+        self.pref_data = data
+        mode = self._resolved_mode(data)
+        train, val = (data, None) if self.val_fraction == 0 else data.split(self.val_fraction, seed=self.seed)
+        kw = dict(mode=mode, segment_length=self.segment_length, action_space=self.action_space, device=self.device)
+        self.sampler = PreferenceSampler(train, self.batch_size, seed=self.seed, **kw)  # type: ignore[arg-type]
+        self.val_sampler = None
+        if val is not None:
+            val_batch = min(self.batch_size, val.num_pairs if mode == "comparison" else len(val) // 2)
+            self.val_sampler = PreferenceSampler(val, max(val_batch, 1), seed=self.seed, **kw)  # type: ignore[arg-type]
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "pref_data", "sampler", "val_sampler"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer"], []
+
+    # ------------------------------------------------------------------ training
+    @abstractmethod
+    def train_step(self) -> None:
+        """One gradient step; record metrics with ``self.logger.record_mean``."""
+
+    def validation_metrics(self) -> dict[str, float]:
+        """Metrics on the validation split (empty without one). Called at each log dump, without gradients."""
+        return {}
+
+    def learn(
+        self: SelfOffline,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfOffline:
+        """Run ``total_timesteps`` gradient steps.
+
+        :param total_timesteps: number of gradient steps
+        :param callback: SB3 callback(s), called after every step
+        :param log_interval: dump the logs every this many steps
+        :param tb_log_name: name of the tensorboard run
+        :param reset_num_timesteps: start counting steps (and schedules) from 0
+        :param progress_bar: show a progress bar (tqdm + rich)
+        """
+        if self.sampler is None:
+            raise ValueError(
+                f"{type(self).__name__} has no preference data: pass pref_data=... or call set_preference_data() "
+                "(a loaded model does not carry its dataset)"
+            )
+        total_timesteps, callback = self._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        callback.on_training_start(locals(), globals())
+        while self.num_timesteps < total_timesteps:
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            self.policy.set_training_mode(True)
+            self.train_step()
+            self.num_timesteps += 1
+            self._n_updates += 1
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            if log_interval > 0 and self.num_timesteps % log_interval == 0:
+                self.dump_logs()
+        callback.on_training_end()
+        return self
+
+    def dump_logs(self) -> None:
+        """Write the averaged training metrics, the validation metrics and timing to the logger."""
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        steps = self.num_timesteps - self._num_timesteps_at_start
+        if self.val_sampler is not None:
+            was_training = self.policy.training
+            self.policy.set_training_mode(False)
+            with th.no_grad():
+                for key, value in self.validation_metrics().items():
+                    self.logger.record(key, value)
+            self.policy.set_training_mode(was_training)
+        if self.ep_success_buffer:
+            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
+        self.logger.record("time/steps_per_second", int(steps / time_elapsed))
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    def _mean_over(self, batches: Iterable[dict[str, th.Tensor]]) -> dict[str, float]:
+        """Average per-batch metric dicts, weighting each batch equally (NaNs skipped)."""
+        acc: dict[str, list[float]] = {}
+        for metrics in batches:
+            for key, value in metrics.items():
+                acc.setdefault(key, []).append(float(value))
+        return {key: float(np.nanmean(values)) if not np.all(np.isnan(values)) else float("nan") for key, values in acc.items()}
+
+    # ------------------------------------------------------------------ persistence
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save as SB3 does, but atomically: a temporary zip is renamed into place, so a crash keeps the old file.
+
+        :param path: destination (``.zip`` is appended when it has no suffix), or a file object
+        :param exclude: extra attributes not to save
+        :param include: attributes to save although excluded by default
+        """
+        if isinstance(path, io.BufferedIOBase):
+            super().save(path, exclude=exclude, include=include)
+            return
+        final = pathlib.Path(path)
+        if final.suffix == "":
+            final = final.with_suffix(".zip")
+        atomic_write(final, lambda tmp: BaseAlgorithm.save(self, tmp, exclude=exclude, include=include), suffix=".zip")

@@ -1,0 +1,178 @@
+"""The actor that CPL, SFT and P-IQL train: SB3 feature extractor + MLP + action head."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import CategoricalDistribution, SquashedDiagGaussianDistribution
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+    create_mlp,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+Distribution = Literal["deterministic", "gaussian"]
+
+
+def mlp_with_dropout(input_dim: int, net_arch: list[int], activation_fn: type[nn.Module], dropout: float) -> nn.Sequential:
+    """SB3's ``create_mlp`` hidden layers, with ``nn.Dropout(dropout)`` after each activation when ``dropout > 0``."""
+    layers: list[nn.Module] = []
+    for module in create_mlp(input_dim, -1, net_arch, activation_fn):
+        layers.append(module)
+        if dropout > 0 and isinstance(module, activation_fn):
+            layers.append(nn.Dropout(dropout))
+    return nn.Sequential(*layers)
+
+
+class PreferencePolicy(BasePolicy):
+    """Policy trained from preferences.
+
+    For ``Box`` actions the output is squashed by ``tanh`` into [-1, 1] (rescaled to the env's bounds by
+    ``predict``, as in SB3). Two distributions:
+
+    - ``deterministic`` (the CPL paper's Meta-World choice): ``log pi(a|s) = -||mu(s) - a||^2``;
+    - ``gaussian``: a tanh-squashed diagonal Gaussian with state-dependent, bounded log-std
+      (SB3's ``SquashedDiagGaussianDistribution``).
+
+    ``Discrete`` actions use a categorical distribution (``log_softmax`` of the logits).
+
+    :param observation_space: observation space
+    :param action_space: action space (Box or Discrete)
+    :param lr_schedule: learning-rate schedule (sets the optimizer's initial learning rate)
+    :param net_arch: hidden layer sizes of the MLP after the feature extractor
+    :param activation_fn: activation after each hidden layer
+    :param dropout: dropout probability after each hidden activation (paper: 0.25 for state, 0.5 for images)
+    :param distribution: ``deterministic`` or ``gaussian`` (Box actions only)
+    :param log_std_bounds: clamp of the Gaussian's log-std
+    :param features_extractor_class: SB3 features extractor
+    :param features_extractor_kwargs: its keyword arguments
+    :param normalize_images: divide image observations by 255
+    :param optimizer_class: optimizer
+    :param optimizer_kwargs: its keyword arguments (besides the learning rate)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        dropout: float = 0.0,
+        distribution: Distribution = "deterministic",
+        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if not isinstance(action_space, (spaces.Box, spaces.Discrete)):
+            raise ValueError(f"PreferencePolicy supports Box and Discrete action spaces, got {action_space}")
+        if distribution not in ("deterministic", "gaussian"):
+            raise ValueError(f"distribution must be 'deterministic' or 'gaussian', got {distribution!r}")
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=isinstance(action_space, spaces.Box),
+            normalize_images=normalize_images,
+        )
+        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.dropout = dropout
+        self.distribution = distribution
+        self.log_std_bounds = log_std_bounds
+        self.features_extractor = self.make_features_extractor()
+        self.latent_pi = mlp_with_dropout(self.features_extractor.features_dim, self.net_arch, activation_fn, dropout)
+        last = self.net_arch[-1] if self.net_arch else self.features_extractor.features_dim
+        self.action_dist: CategoricalDistribution | SquashedDiagGaussianDistribution | None = None
+        if isinstance(action_space, spaces.Discrete):
+            self.action_dist = CategoricalDistribution(int(action_space.n))
+            self.mu = nn.Linear(last, int(action_space.n))
+        else:
+            action_dim = get_action_dim(action_space)
+            self.mu = nn.Linear(last, action_dim)
+            if distribution == "gaussian":
+                self.action_dist = SquashedDiagGaussianDistribution(action_dim)
+                self.log_std = nn.Linear(last, action_dim)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            dropout=self.dropout,
+            distribution=self.distribution,
+            log_std_bounds=self.log_std_bounds,
+            features_extractor_class=self.features_extractor_class,
+            features_extractor_kwargs=self.features_extractor_kwargs,
+            normalize_images=self.normalize_images,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+        )
+        return data
+
+    def _latent(self, obs: PyTorchObs) -> th.Tensor:
+        return self.latent_pi(self.extract_features(obs, self.features_extractor))
+
+    def _dist(self, latent: th.Tensor) -> CategoricalDistribution | SquashedDiagGaussianDistribution:
+        assert self.action_dist is not None
+        if isinstance(self.action_dist, CategoricalDistribution):
+            return self.action_dist.proba_distribution(self.mu(latent))
+        log_std = self.log_std(latent).clamp(*self.log_std_bounds)
+        return self.action_dist.proba_distribution(self.mu(latent), log_std)
+
+    def log_prob(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """``log pi(a | s)`` per sample (for Box actions, ``actions`` are in the policy's [-1, 1] scale).
+
+        For the deterministic policy this is ``-||tanh(mu(s)) - a||^2``.
+
+        :param obs: (B, \\*obs_shape) observations
+        :param actions: (B, \\*act_shape) actions
+        :return: (B,) log-probabilities
+        """
+        latent = self._latent(obs)
+        if self.action_dist is None:
+            mean = th.tanh(self.mu(latent))
+            return -th.square(mean - actions.reshape(mean.shape)).sum(dim=-1)
+        if isinstance(self.action_dist, CategoricalDistribution):
+            return self._dist(latent).log_prob(actions.reshape(-1).long())
+        return self._dist(latent).log_prob(actions.reshape(latent.shape[0], -1))
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        latent = self._latent(observation)
+        if self.action_dist is None:
+            return th.tanh(self.mu(latent))
+        return self._dist(latent).get_actions(deterministic=deterministic)
+
+
+class CnnPreferencePolicy(PreferencePolicy):
+    """:class:`PreferencePolicy` with SB3's ``NatureCNN`` features extractor (image observations)."""
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputPreferencePolicy(PreferencePolicy):
+    """:class:`PreferencePolicy` with SB3's ``CombinedExtractor`` (dict observations)."""
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)

@@ -1,0 +1,193 @@
+"""Batches of segments and comparisons served from tensors on the training device."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Literal, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
+
+Mode = Literal["comparison", "rank", "score"]
+MODES = ("comparison", "rank", "score")
+BCData = Literal["all", "preferred"]
+BC_DATA = ("all", "preferred")
+
+
+class SegmentBatch(NamedTuple):
+    """Segments: ``obs`` (S, L, \\*obs_shape), ``action`` (S, L, \\*act_shape), ``mask`` (S, L) float."""
+
+    obs: th.Tensor
+    action: th.Tensor
+    mask: th.Tensor
+
+
+class PreferenceBatch(NamedTuple):
+    """Segments plus comparisons between them: ``pairs`` (P, 2) index the S segments, ``label`` (P,)."""
+
+    obs: th.Tensor
+    action: th.Tensor
+    mask: th.Tensor
+    pairs: th.Tensor
+    label: th.Tensor
+
+
+def label_from_scores(score_first: th.Tensor, score_second: th.Tensor) -> th.Tensor:
+    """1.0 where the second segment scores higher, 0.0 where lower, 0.5 on ties."""
+    return 0.5 * (th.sign(score_second - score_first) + 1.0)
+
+
+class PreferenceSampler:
+    """Serves training batches from a :class:`PreferenceDataset` held as tensors on ``device``.
+
+    Modes (those of the CPL paper's code):
+
+    - ``comparison``: ``batch_size`` labelled pairs drawn from the dataset's pairs;
+    - ``rank``: ``2 * batch_size`` random segments paired up and labelled by their ``score``
+      (the paper's dense state-based setting);
+    - ``score``: ``batch_size`` random segments and every pair among them, labelled by ``score``
+      (the paper's dense image setting).
+
+    Sampling is index arithmetic on the device; no Python loop over the batch.
+
+    :param dataset: the data
+    :param batch_size: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
+    :param mode: one of ``comparison``, ``rank``, ``score``
+    :param segment_length: crop each sampled segment to a random window of this length (None: whole segments)
+    :param action_space: the env's action space; Box actions are rescaled to [-1, 1] as SB3 policies expect
+    :param device: training device
+    :param seed: seed of the sampler's own random generator
+    """
+
+    def __init__(
+        self,
+        dataset: PreferenceDataset,
+        batch_size: int,
+        mode: Mode = "comparison",
+        segment_length: int | None = None,
+        action_space: spaces.Space | None = None,
+        device: th.device | str = "cpu",
+        seed: int | None = None,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == "comparison" and dataset.pairs is None:
+            raise DatasetError(f"{dataset.source or 'dataset'}: mode 'comparison' needs 'pairs'/'label'; it only has scores")
+        if mode in ("rank", "score") and dataset.score is None:
+            raise DatasetError(f"{dataset.source or 'dataset'}: mode {mode!r} needs a per-segment 'score'; it has none")
+        n = len(dataset)
+        limit = dataset.num_pairs if mode == "comparison" else (n // 2 if mode == "rank" else n)
+        if batch_size < 1 or batch_size > limit:
+            what = {"comparison": "pairs", "rank": "half the segments", "score": "segments"}[mode]
+            raise ValueError(f"batch_size={batch_size} must lie in [1, {limit}] ({what} in the dataset, mode {mode!r})")
+        if segment_length is not None and not 1 <= segment_length <= dataset.segment_length:
+            raise ValueError(f"segment_length={segment_length} must lie in [1, {dataset.segment_length}] (the data's length)")
+        self.dataset = dataset
+        self.batch_size = batch_size
+        self.mode = mode
+        self.device = th.device(device)
+        self.segment_length = segment_length or dataset.segment_length
+        self.generator = th.Generator(device=self.device)
+        self.generator.manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
+
+        action = dataset.action
+        if isinstance(action_space, spaces.Box):
+            low, high = action_space.low.astype(np.float32), action_space.high.astype(np.float32)
+            action = 2.0 * (action - low) / (high - low) - 1.0
+        self.obs = th.as_tensor(dataset.obs, device=self.device)
+        self.action = th.as_tensor(action, device=self.device)
+        mask = dataset.mask if dataset.mask is not None else np.ones(dataset.obs.shape[:2], dtype=bool)
+        self.mask = th.as_tensor(mask, device=self.device, dtype=th.float32)
+        self.lengths = self.mask.sum(dim=1).long()  # padding sits at the end of a segment
+        self.pairs = None if dataset.pairs is None else th.as_tensor(dataset.pairs, device=self.device)
+        self.label = None if dataset.label is None else th.as_tensor(dataset.label, device=self.device)
+        self.score = None if dataset.score is None else th.as_tensor(dataset.score, device=self.device)
+        self._offsets = th.arange(self.segment_length, device=self.device)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def _randint(self, high: int, size: int) -> th.Tensor:
+        return th.randint(high, (size,), generator=self.generator, device=self.device)
+
+    def segments(self, idx: th.Tensor, crop: bool = True) -> SegmentBatch:
+        """The segments ``idx``, each cropped to a random window of ``segment_length`` real steps when ``crop``."""
+        if not crop or self.segment_length == self.obs.shape[1]:
+            return SegmentBatch(self.obs[idx], self.action[idx], self.mask[idx])
+        max_start = (self.lengths[idx] - self.segment_length).clamp_min(0)
+        u = th.rand(idx.shape[0], generator=self.generator, device=self.device)
+        start = (u * (max_start + 1).float()).long().clamp_max(max_start)
+        t = start[:, None] + self._offsets[None, :]
+        rows = idx[:, None]
+        return SegmentBatch(self.obs[rows, t], self.action[rows, t], self.mask[rows, t])
+
+    def _random_scored_pairs(self, n_pairs: int) -> tuple[th.Tensor, th.Tensor]:
+        assert self.score is not None
+        idx = self._randint(len(self), 2 * n_pairs).view(2, n_pairs).T
+        return idx, label_from_scores(self.score[idx[:, 0]], self.score[idx[:, 1]])
+
+    def sample(self) -> PreferenceBatch:
+        """One training batch in the sampler's mode."""
+        b = self.batch_size
+        if self.mode == "comparison":
+            assert self.pairs is not None and self.label is not None
+            k = self._randint(self.pairs.shape[0], b)
+            seg_idx, label = self.pairs[k].T.reshape(-1), self.label[k]
+            local = th.arange(b, device=self.device)
+            pairs = th.stack([local, local + b], dim=1)
+        elif self.mode == "rank":
+            idx, label = self._random_scored_pairs(b)
+            seg_idx = idx.T.reshape(-1)
+            local = th.arange(b, device=self.device)
+            pairs = th.stack([local, local + b], dim=1)
+        else:  # "score": all pairs among b segments
+            assert self.score is not None
+            seg_idx = th.randperm(len(self), generator=self.generator, device=self.device)[:b]
+            pairs = th.triu_indices(b, b, offset=1, device=self.device).T
+            s = self.score[seg_idx]
+            label = label_from_scores(s[pairs[:, 0]], s[pairs[:, 1]])
+        seg = self.segments(seg_idx)
+        return PreferenceBatch(seg.obs, seg.action, seg.mask, pairs, label)
+
+    def sample_segments(self, n: int, bc_data: BCData = "all") -> SegmentBatch:
+        """``n`` segments for behaviour cloning: any segment (``all``) or the winner of a comparison (``preferred``).
+
+        In ``preferred`` mode with scores only, random pairs are drawn and the higher-scored segment is kept.
+        """
+        if bc_data not in BC_DATA:
+            raise ValueError(f"bc_data must be one of {BC_DATA}, got {bc_data!r}")
+        if bc_data == "all":
+            return self.segments(self._randint(len(self), n))
+        if self.pairs is not None and self.label is not None and self.mode == "comparison":
+            k = self._randint(self.pairs.shape[0], n)
+            pairs, label = self.pairs[k], self.label[k]
+        else:
+            pairs, label = self._random_scored_pairs(n)
+        return self.segments(winners(pairs, label))
+
+    def evaluation_batches(self, max_pairs: int = 4096, chunk: int = 256, seed: int = 0) -> Iterator[PreferenceBatch]:
+        """Fixed, uncropped comparisons for validation: the dataset's pairs, or a fixed random pairing by score."""
+        if self.mode == "comparison":
+            assert self.pairs is not None and self.label is not None
+            pairs, label = self.pairs[:max_pairs], self.label[:max_pairs]
+        else:
+            assert self.score is not None
+            g = th.Generator(device="cpu").manual_seed(seed)
+            perm = th.randperm(len(self), generator=g).to(self.device)
+            m = min(len(self) // 2, max_pairs)
+            pairs = th.stack([perm[:m], perm[m : 2 * m]], dim=1)
+            label = label_from_scores(self.score[pairs[:, 0]], self.score[pairs[:, 1]])
+        for i in range(0, pairs.shape[0], chunk):
+            p, lab = pairs[i : i + chunk], label[i : i + chunk]
+            m = p.shape[0]
+            seg = self.segments(p.T.reshape(-1), crop=False)
+            local = th.arange(m, device=self.device)
+            yield PreferenceBatch(seg.obs, seg.action, seg.mask, th.stack([local, local + m], dim=1), lab)
+
+
+def winners(pairs: th.Tensor, label: th.Tensor) -> th.Tensor:
+    """Index of the preferred segment of each pair (the second one on ties)."""
+    return th.where(label >= 0.5, pairs[:, 1], pairs[:, 0])

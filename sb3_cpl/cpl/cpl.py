@@ -1,0 +1,204 @@
+"""Contrastive Preference Learning (Hejna et al., ICLR 2024) as an SB3 algorithm."""
+
+from __future__ import annotations
+
+import copy
+import os
+from typing import Any, ClassVar
+
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import update_learning_rate
+
+from sb3_cpl.common.losses import bc_loss, cpl_loss, preference_accuracy, segment_advantage
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm
+from sb3_cpl.common.policies import PreferencePolicy
+from sb3_cpl.common.sampler import BC_DATA, PreferenceBatch, SegmentBatch, winners
+from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_cpl.data.dataset import PreferenceDataset
+
+
+class CPL(OfflinePreferenceAlgorithm):
+    """Contrastive Preference Learning: a policy trained directly on preferences, without RL.
+
+    Per segment ``A = alpha * sum_t log pi(a_t|s_t)``; per pair ``softplus(-(A_win - lambda * A_lose))``
+    (see :mod:`sb3_cpl.common.losses`). Optionally ``bc_steps`` of behaviour cloning first; when
+    they end the optimizer is re-created and the learning rate warms up over ``lr_warmup_steps``
+    (the paper's recipe). ``kl_reference=True`` gives the paper code's CPL-KL variant, with
+    advantage ``alpha * (log pi - log pi_ref)`` and ``pi_ref`` frozen at the end of BC.
+
+    :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
+    :param env: environment (or gymnasium id) for spaces and evaluation
+    :param pref_data: the :class:`PreferenceDataset` or the path of its ``.npz`` file (None only when loading)
+    :param learning_rate: learning rate or schedule (paper: 1e-4)
+    :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) (paper: 96)
+    :param alpha: temperature of the advantage ``alpha * log pi`` (paper: 0.1)
+    :param contrastive_bias: lambda in (0, 1], weight of the losing segment (paper: 0.5)
+    :param bc_steps: behaviour-cloning steps before the CPL loss (paper: 200k of 500k)
+    :param bc_coef: weight of a BC regularizer added to the CPL loss (paper's CPL+BC: 1.0 with lambda 1.0)
+    :param bc_data: segments BC uses, ``all`` or ``preferred`` (the winner of each pair)
+    :param lr_warmup_steps: linear learning-rate warm-up after BC pretraining (paper: 10k; unused without BC)
+    :param kl_reference: CPL-KL: advantage relative to the frozen policy at the end of BC (needs ``bc_steps > 0``)
+    :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
+    :param segment_length: random crops of this length (None: whole segments)
+    :param val_fraction: fraction of segments held out for ``val/*`` metrics
+    :param policy_kwargs: policy keyword arguments, e.g. ``dict(net_arch=[256, 256], dropout=0.25)``
+    :param tensorboard_log: tensorboard folder
+    :param verbose: verbosity
+    :param device: ``cpu``, ``cuda`` or ``auto``
+    :param seed: seed
+    :param _init_setup_model: build the networks at construction
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: PreferencePolicy
+
+    def __init__(
+        self,
+        policy: str | type[PreferencePolicy],
+        env: GymEnv | str | None,
+        pref_data: PreferenceDataset | str | os.PathLike | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        batch_size: int = 96,
+        alpha: float = 0.1,
+        contrastive_bias: float = 0.5,
+        bc_steps: int = 0,
+        bc_coef: float = 0.0,
+        bc_data: str = "all",
+        lr_warmup_steps: int = 1000,
+        kl_reference: bool = False,
+        mode: str = "auto",
+        segment_length: int | None = None,
+        val_fraction: float = 0.0,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        device: th.device | str = "auto",
+        seed: int | None = None,
+        _init_setup_model: bool = True,
+    ) -> None:
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha}")
+        if not 0 < contrastive_bias <= 1:
+            raise ValueError(f"contrastive_bias (lambda) must lie in (0, 1], got {contrastive_bias}")
+        if bc_steps < 0 or lr_warmup_steps < 0:
+            raise ValueError(f"bc_steps and lr_warmup_steps must be >= 0, got {bc_steps} and {lr_warmup_steps}")
+        if bc_coef < 0:
+            raise ValueError(f"bc_coef must be >= 0, got {bc_coef}")
+        if bc_data not in BC_DATA:
+            raise ValueError(f"bc_data must be one of {BC_DATA}, got {bc_data!r}")
+        if kl_reference and bc_steps == 0:
+            raise ValueError("kl_reference=True needs bc_steps > 0: the reference is the policy at the end of BC")
+        self.alpha = alpha
+        self.contrastive_bias = contrastive_bias
+        self.bc_steps = bc_steps
+        self.bc_coef = bc_coef
+        self.bc_data = bc_data
+        self.lr_warmup_steps = lr_warmup_steps
+        self.kl_reference = kl_reference
+        self.ref_policy: PreferencePolicy | None = None
+        self._bc_done = bc_steps == 0
+        super().__init__(
+            policy,
+            env,
+            pref_data,
+            learning_rate,
+            batch_size=batch_size,
+            mode=mode,
+            segment_length=segment_length,
+            val_fraction=val_fraction,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            _init_setup_model=_init_setup_model,
+        )
+
+    def _setup_networks(self) -> None:
+        if self.kl_reference:
+            self.ref_policy = copy.deepcopy(self.policy)
+            self.ref_policy.set_training_mode(False)
+            self.ref_policy.requires_grad_(False)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        if self.kl_reference:
+            state_dicts.append("ref_policy")
+        return state_dicts, variables
+
+    # ------------------------------------------------------------------ the math
+    def _log_prob(self, seg: SegmentBatch | PreferenceBatch, policy: PreferencePolicy | None = None) -> th.Tensor:
+        """(S, L) per-step ``log pi(a|s)`` of a batch of segments."""
+        policy = policy or self.policy
+        s, length = seg.mask.shape
+        obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
+        act = seg.action.reshape(s * length, *seg.action.shape[2:])
+        return policy.log_prob(obs, act).view(s, length)
+
+    def _cpl_terms(self, batch: PreferenceBatch) -> dict[str, th.Tensor]:
+        """CPL loss, accuracy and BC regularizer of a batch (with gradients)."""
+        log_prob = self._log_prob(batch)
+        log_ratio = log_prob
+        if self.ref_policy is not None:  # CPL-KL: advantage relative to the frozen reference
+            with th.no_grad():
+                log_ratio = log_prob - self._log_prob(batch, self.ref_policy)
+        adv = segment_advantage(log_ratio, batch.mask, self.alpha)  # A = alpha * sum_t log pi
+        adv_first, adv_second = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
+        terms = {
+            "cpl_loss": cpl_loss(adv_first, adv_second, batch.label, self.contrastive_bias),
+            "accuracy": preference_accuracy(adv_first, adv_second, batch.label),
+        }
+        if self.bc_data == "all":
+            terms["bc_loss"] = bc_loss(log_prob, batch.mask)
+        else:
+            win = winners(batch.pairs, batch.label)
+            terms["bc_loss"] = bc_loss(log_prob[win], batch.mask[win])
+        return terms
+
+    # ------------------------------------------------------------------ training
+    def _learning_rate(self) -> float:
+        lr = self.lr_schedule(self._current_progress_remaining)
+        if self.bc_steps > 0 and self.num_timesteps >= self.bc_steps and self.lr_warmup_steps > 0:
+            lr *= min(1.0, (self.num_timesteps - self.bc_steps + 1) / self.lr_warmup_steps)
+        return lr
+
+    def _end_bc(self) -> None:
+        """End of BC pretraining: freeze the reference (CPL-KL) and start a fresh optimizer."""
+        if self.ref_policy is not None:
+            self.ref_policy.load_state_dict(self.policy.state_dict())
+        self.policy.optimizer = self.policy.optimizer_class(
+            self.policy.parameters(), lr=self._learning_rate(), **self.policy.optimizer_kwargs
+        )
+        self._bc_done = True
+
+    def train_step(self) -> None:
+        assert self.sampler is not None
+        if not self._bc_done and self.num_timesteps >= self.bc_steps:
+            self._end_bc()
+        lr = self._learning_rate()
+        update_learning_rate(self.policy.optimizer, lr)
+        if not self._bc_done:
+            seg = self.sampler.sample_segments(self.batch_size, self.bc_data)  # type: ignore[arg-type]
+            loss = bc_loss(self._log_prob(seg), seg.mask)
+            self.logger.record_mean("train/bc_loss", loss.item())
+        else:
+            terms = self._cpl_terms(self.sampler.sample())
+            loss = terms["cpl_loss"] + self.bc_coef * terms["bc_loss"] if self.bc_coef > 0 else terms["cpl_loss"]
+            for key, value in terms.items():
+                self.logger.record_mean(f"train/{key}", value.item())
+        self.policy.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.policy.optimizer.step()
+        self.logger.record("train/learning_rate", lr)
+        self.logger.record("train/phase", "bc" if not self._bc_done else "cpl", exclude="tensorboard")
+
+    def validation_metrics(self) -> dict[str, float]:
+        assert self.val_sampler is not None
+        batches = ({k: v.detach() for k, v in self._cpl_terms(b).items()} for b in self.val_sampler.evaluation_batches())
+        return {f"val/{key}": value for key, value in self._mean_over(batches).items()}

@@ -1,0 +1,441 @@
+"""The canonical preference dataset: segments, comparisons, scores, metadata.
+
+On disk a :class:`PreferenceDataset` is one ``.npz`` file (no pickle) with the arrays
+
+=========== ===================== ==============================================================
+key         shape                 meaning
+=========== ===================== ==============================================================
+``obs``     (N, L, \\*obs_shape)  segment observations (float32, or uint8 for images)
+``action``  (N, L, \\*act_shape)  actions taken (float32, or int64 for discrete actions)
+``reward``  (N, L)                optional environment reward (analysis only; CPL never reads it)
+``mask``    (N, L)                optional, True where a step is real (shorter segments are padded)
+``pairs``   (M, 2)                int64 indices into the N segments
+``label``   (M,)                  float32 P(segment ``pairs[:, 1]`` is preferred over ``pairs[:, 0]``)
+``score``   (N,)                  optional teacher score per segment (dense modes ``rank``/``score``)
+``next_obs`` (N, \\*obs_shape)    optional observation after the last step (TD baselines)
+``metadata`` ()                   JSON string: format version, env id, teacher, seed, ...
+=========== ===================== ==============================================================
+
+The label convention is the one of the CPL paper's code: ``label == 1`` means the *second*
+segment of the pair wins, ``0.5`` is a tie.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+FORMAT_VERSION = 1
+SUPPORTED_FORMAT_VERSIONS = (1,)
+
+_SEGMENT_KEYS = ("obs", "action", "reward", "mask")
+_ALL_KEYS = ("obs", "action", "reward", "mask", "pairs", "label", "score", "next_obs", "metadata")
+
+
+class DatasetError(ValueError):
+    """A preference dataset (array, file or field) is malformed. The message names the problem."""
+
+
+def _where(source: str | None) -> str:
+    return f"{source}: " if source else ""
+
+
+def atomic_write(path: str | os.PathLike, write_fn: Any, suffix: str = "") -> Path:
+    """Write a file through a temporary file in the same folder and rename it into place.
+
+    A crash mid-write leaves any previous file at ``path`` intact.
+
+    :param path: final location
+    :param write_fn: called with the temporary path (a ``str``) and must write the whole file there
+    :param suffix: suffix of the temporary file (some writers, like ``np.savez``, insist on one)
+    :return: the final path
+    """
+    final = Path(path)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{suffix}", dir=final.parent)
+    os.close(fd)
+    try:
+        write_fn(tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return final
+
+
+class PreferenceDataset:
+    """Segments of behaviour and preferences between them.
+
+    :param obs: segment observations, shape (N, L, \\*obs_shape)
+    :param action: segment actions, shape (N, L, \\*act_shape) for continuous actions, (N, L) for discrete
+    :param pairs: (M, 2) indices into the N segments, or None when only scores are given
+    :param label: (M,) probability that segment ``pairs[:, 1]`` is preferred (1 = second wins, 0.5 = tie)
+    :param score: optional (N,) teacher score per segment, used by the dense modes
+    :param reward: optional (N, L) environment reward, kept for analysis only
+    :param mask: optional (N, L) boolean, True where a step is real
+    :param next_obs: optional (N, \\*obs_shape) observation after each segment's last step
+    :param metadata: JSON-serialisable dict (env id, teacher, seed, ...)
+    :param source: where the data came from, used in error messages (a file name)
+    """
+
+    def __init__(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        pairs: np.ndarray | None = None,
+        label: np.ndarray | None = None,
+        score: np.ndarray | None = None,
+        reward: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+        next_obs: np.ndarray | None = None,
+        metadata: Mapping[str, Any] | None = None,
+        source: str | None = None,
+    ) -> None:
+        self.source = source
+        self.obs = np.asarray(obs)
+        self.action = np.asarray(action)
+        self.pairs = None if pairs is None else np.asarray(pairs)
+        self.label = None if label is None else np.asarray(label)
+        self.score = None if score is None else np.asarray(score)
+        self.reward = None if reward is None else np.asarray(reward)
+        self.mask = None if mask is None else np.asarray(mask)
+        self.next_obs = None if next_obs is None else np.asarray(next_obs)
+        self.metadata: dict[str, Any] = dict(metadata or {})
+        self._normalize_dtypes()
+        self.validate()
+
+    # ------------------------------------------------------------------ validation
+    def _err(self, key: str, msg: str) -> DatasetError:
+        return DatasetError(f"{_where(self.source)}field '{key}': {msg}")
+
+    def _normalize_dtypes(self) -> None:
+        """Cast to the canonical dtypes where that loses nothing (ints to int64, floats to float32)."""
+        if self.obs.dtype != np.uint8 and np.issubdtype(self.obs.dtype, np.number):
+            self.obs = self.obs.astype(np.float32, copy=False)
+        if np.issubdtype(self.action.dtype, np.floating):
+            self.action = self.action.astype(np.float32, copy=False)
+        elif np.issubdtype(self.action.dtype, np.integer):
+            self.action = self.action.astype(np.int64, copy=False)
+        for key in ("label", "score", "reward"):
+            arr = getattr(self, key)
+            if arr is not None and np.issubdtype(arr.dtype, np.number) and not np.issubdtype(arr.dtype, np.bool_):
+                setattr(self, key, arr.astype(np.float32, copy=False))
+        if self.pairs is not None and np.issubdtype(self.pairs.dtype, np.integer):
+            self.pairs = self.pairs.astype(np.int64, copy=False)
+        if self.next_obs is not None and self.next_obs.dtype != np.uint8 and np.issubdtype(self.next_obs.dtype, np.number):
+            self.next_obs = self.next_obs.astype(np.float32, copy=False)
+
+    def validate(self) -> None:
+        """Check shapes, dtypes, finiteness and ranges; raise :class:`DatasetError` naming the problem."""
+        obs, action = self.obs, self.action
+        if obs.dtype not in (np.float32, np.uint8):
+            raise self._err("obs", f"expected a float or uint8 array, found dtype {obs.dtype}")
+        if obs.ndim < 2:
+            raise self._err("obs", f"expected shape (N, L, *obs_shape) with at least 2 dims, found shape {obs.shape}")
+        n, seg_len = obs.shape[:2]
+        if n == 0:
+            raise self._err("obs", "the dataset is empty (N = 0 segments)")
+        if seg_len == 0:
+            raise self._err("obs", f"segments have length 0 (shape {obs.shape})")
+        if action.dtype not in (np.float32, np.int64):
+            raise self._err("action", f"expected a float or integer array, found dtype {action.dtype}")
+        if action.shape[:2] != (n, seg_len):
+            raise self._err("action", f"expected leading shape (N, L) = ({n}, {seg_len}), found shape {action.shape}")
+        if obs.dtype == np.float32 and not np.isfinite(obs).all():
+            raise self._err("obs", f"contains {int((~np.isfinite(obs)).sum())} NaN or inf values")
+        if action.dtype == np.float32 and not np.isfinite(action).all():
+            raise self._err("action", f"contains {int((~np.isfinite(action)).sum())} NaN or inf values")
+        if action.dtype == np.int64 and (action < 0).any():
+            raise self._err("action", f"discrete actions must be >= 0, found minimum {int(action.min())}")
+        if self.mask is not None:
+            if self.mask.shape != (n, seg_len):
+                raise self._err("mask", f"expected shape ({n}, {seg_len}), found {self.mask.shape}")
+            if self.mask.dtype != np.bool_:
+                if not np.isin(self.mask, (0, 1)).all():
+                    raise self._err("mask", f"expected booleans, found dtype {self.mask.dtype} with values other than 0/1")
+                self.mask = self.mask.astype(bool)
+            empty = np.flatnonzero(~self.mask.any(axis=1))
+            if empty.size:
+                raise self._err("mask", f"{empty.size} segments have no real step (first: segment {int(empty[0])})")
+        if self.reward is not None:
+            if self.reward.shape != (n, seg_len):
+                raise self._err("reward", f"expected shape ({n}, {seg_len}), found {self.reward.shape}")
+            if not np.isfinite(self.reward).all():
+                raise self._err("reward", "contains NaN or inf values")
+        if self.next_obs is not None:
+            if self.next_obs.shape != (n, *obs.shape[2:]):
+                raise self._err("next_obs", f"expected shape {(n, *obs.shape[2:])}, found {self.next_obs.shape}")
+            if self.next_obs.dtype == np.float32 and not np.isfinite(self.next_obs).all():
+                raise self._err("next_obs", "contains NaN or inf values")
+        if self.score is not None:
+            if self.score.shape != (n,):
+                raise self._err("score", f"expected shape ({n},), one score per segment, found {self.score.shape}")
+            if self.score.dtype != np.float32:
+                raise self._err("score", f"expected a float array, found dtype {self.score.dtype}")
+            if not np.isfinite(self.score).all():
+                raise self._err("score", f"contains {int((~np.isfinite(self.score)).sum())} NaN or inf values")
+        if (self.pairs is None) != (self.label is None):
+            missing = "label" if self.label is None else "pairs"
+            raise self._err(missing, "'pairs' and 'label' must be given together; this one is missing")
+        if self.pairs is not None and self.label is not None:
+            pairs, label = self.pairs, self.label
+            if pairs.ndim != 2 or pairs.shape[1] != 2:
+                raise self._err("pairs", f"expected shape (M, 2), found {pairs.shape}")
+            if pairs.dtype != np.int64:
+                raise self._err("pairs", f"expected integer indices, found dtype {pairs.dtype}")
+            if pairs.size and (pairs.min() < 0 or pairs.max() >= n):
+                bad = int(pairs.min()) if pairs.min() < 0 else int(pairs.max())
+                raise self._err("pairs", f"indices must lie in [0, {n - 1}] (N = {n} segments), found {bad}")
+            if label.shape != (pairs.shape[0],):
+                raise self._err("label", f"expected shape ({pairs.shape[0]},), one label per pair, found {label.shape}")
+            if label.dtype != np.float32:
+                raise self._err("label", f"expected a float array, found dtype {label.dtype}")
+            if not np.isfinite(label).all():
+                raise self._err("label", "contains NaN or inf values")
+            if label.size and (label.min() < 0 or label.max() > 1):
+                raise self._err("label", f"labels are probabilities in [0, 1], found range [{label.min()}, {label.max()}]")
+        if self.pairs is None and self.score is None:
+            raise self._err("pairs", "the dataset has neither 'pairs'/'label' nor 'score': there is no preference")
+        try:
+            json.dumps(self.metadata)
+        except TypeError as e:
+            raise self._err("metadata", f"must be JSON-serialisable: {e}") from e
+
+    def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """Check that the segments fit an environment's spaces.
+
+        :param observation_space: the environment's observation space
+        :param action_space: the environment's action space
+        :raises DatasetError: naming the field, the expected shape/type and what was found
+        """
+        if isinstance(observation_space, spaces.Dict):
+            raise self._err("obs", "dict observation spaces are not supported by the .npz dataset format yet")
+        if self.obs.shape[2:] != observation_space.shape:
+            raise self._err(
+                "obs", f"per-step shape {self.obs.shape[2:]} does not match the env's observation space {observation_space}"
+            )
+        if isinstance(action_space, spaces.Box):
+            if self.action.dtype != np.float32:
+                raise self._err("action", f"the env has continuous actions {action_space} but the dataset's are discrete")
+            if self.action.shape[2:] != action_space.shape:
+                raise self._err(
+                    "action", f"per-step shape {self.action.shape[2:]} does not match the env's action space {action_space}"
+                )
+            tol = 1e-4
+            low, high = action_space.low - tol, action_space.high + tol
+            outside = (self.action < low) | (self.action > high)
+            if outside.any():
+                raise self._err("action", f"{int(outside.sum())} values lie outside the env's action bounds {action_space}")
+        elif isinstance(action_space, spaces.Discrete):
+            if self.action.dtype != np.int64:
+                raise self._err("action", f"the env has discrete actions {action_space} but the dataset's are continuous")
+            if self.action.shape[2:] != ():
+                raise self._err("action", f"expected shape (N, L) for discrete actions, found {self.action.shape}")
+            if self.action.max() >= action_space.n + action_space.start or self.action.min() < action_space.start:
+                raise self._err("action", f"values outside the env's {action_space}: range [{self.action.min()}, {self.action.max()}]")
+        else:
+            raise self._err("action", f"unsupported action space {action_space} (Box and Discrete are supported)")
+
+    # ------------------------------------------------------------------ properties
+    def __len__(self) -> int:
+        """Number of segments."""
+        return int(self.obs.shape[0])
+
+    @property
+    def num_segments(self) -> int:
+        return len(self)
+
+    @property
+    def num_pairs(self) -> int:
+        return 0 if self.pairs is None else int(self.pairs.shape[0])
+
+    @property
+    def segment_length(self) -> int:
+        return int(self.obs.shape[1])
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        return tuple(self.obs.shape[2:])
+
+    @property
+    def action_shape(self) -> tuple[int, ...]:
+        return tuple(self.action.shape[2:])
+
+    def __repr__(self) -> str:
+        parts = [f"segments={len(self)}", f"length={self.segment_length}", f"obs={self.obs_shape}", f"action={self.action_shape}"]
+        if self.pairs is not None and self.label is not None:
+            ties = float(np.mean(self.label == 0.5)) if self.num_pairs else 0.0
+            parts += [f"pairs={self.num_pairs}", f"P(second wins)={float(self.label.mean()):.2f}", f"ties={ties:.2f}"]
+        if self.score is not None:
+            parts.append(f"score=[{float(self.score.min()):.3g}, {float(self.score.max()):.3g}]")
+        for key in ("env_id", "teacher"):
+            if key in self.metadata:
+                parts.append(f"{key}={self.metadata[key]}")
+        return f"PreferenceDataset({', '.join(parts)})"
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays that are present, keyed as on disk (without ``metadata``)."""
+        out = {}
+        for key in _ALL_KEYS[:-1]:
+            arr = getattr(self, key)
+            if arr is not None:
+                out[key] = arr
+        return out
+
+    # ------------------------------------------------------------------ subsets
+    def subset(self, segment_indices: np.ndarray) -> PreferenceDataset:
+        """A dataset of the given segments, keeping only the pairs whose both segments are in it.
+
+        :param segment_indices: indices of the segments to keep (their order is kept)
+        """
+        idx = np.asarray(segment_indices, dtype=np.int64)
+        remap = np.full(len(self), -1, dtype=np.int64)
+        remap[idx] = np.arange(idx.size)
+        kw: dict[str, Any] = {}
+        for key in ("obs", "action", "reward", "mask", "score", "next_obs"):
+            arr = getattr(self, key)
+            kw[key] = None if arr is None else arr[idx]
+        if self.pairs is not None and self.label is not None:
+            new_pairs = remap[self.pairs]
+            keep = (new_pairs >= 0).all(axis=1)
+            kw["pairs"], kw["label"] = new_pairs[keep], self.label[keep]
+            if kw["score"] is None and not keep.any():
+                raise DatasetError(f"{_where(self.source)}the subset of {idx.size} segments holds no complete pair")
+        return PreferenceDataset(metadata=self.metadata, source=self.source, **kw)
+
+    def split(self, val_fraction: float, seed: int | None = 0) -> tuple[PreferenceDataset, PreferenceDataset]:
+        """Split into a training and a validation dataset without leaking segments between them.
+
+        Segments connected by pairs stay on the same side (pairs are split as connected groups), so
+        no pair is dropped when each segment appears in one pair only. When one group is larger
+        than the training side can hold, the segments are split at random and pairs that straddle
+        the split are dropped.
+
+        :param val_fraction: fraction of segments in the validation dataset, in (0, 1)
+        :param seed: seed of the random split
+        :return: (train, validation)
+        """
+        if not 0.0 < val_fraction < 1.0:
+            raise ValueError(f"val_fraction must lie in (0, 1), got {val_fraction}")
+        n = len(self)
+        n_val = int(round(n * val_fraction))
+        if n_val < 2 or n - n_val < 2:
+            raise DatasetError(f"{_where(self.source)}{n} segments are too few to split with val_fraction={val_fraction}")
+        rng = np.random.default_rng(seed)
+        comp = _connected_components(n, self.pairs) if self.pairs is not None else np.arange(n)
+        comp_ids, comp_sizes = np.unique(comp, return_counts=True)
+        if comp_sizes.max() <= n - n_val:
+            order = rng.permutation(comp_ids.size)
+            cum = np.cumsum(comp_sizes[order])
+            val_comps = comp_ids[order[: int(np.searchsorted(cum, n_val)) + 1]]
+            is_val = np.isin(comp, val_comps)
+        else:
+            is_val = np.zeros(n, dtype=bool)
+            is_val[rng.permutation(n)[:n_val]] = True
+        return self.subset(np.flatnonzero(~is_val)), self.subset(np.flatnonzero(is_val))
+
+    # ------------------------------------------------------------------ I/O
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the dataset to one ``.npz`` file, atomically (temporary file, then rename).
+
+        :param path: destination; ``.npz`` is appended when missing
+        :return: the path written
+        """
+        final = Path(path)
+        if final.suffix != ".npz":
+            final = final.with_name(final.name + ".npz")
+        metadata = dict(self.metadata)
+        metadata["format_version"] = FORMAT_VERSION
+        arrays = self.arrays()
+        arrays_and_meta = {**arrays, "metadata": np.array(json.dumps(metadata, sort_keys=True))}
+
+        def _write(tmp: str) -> None:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays_and_meta)  # type: ignore[arg-type]
+
+        return atomic_write(final, _write)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> PreferenceDataset:
+        """Load and validate a dataset written by :meth:`save`. Never unpickles anything.
+
+        :param path: the ``.npz`` file
+        :raises DatasetError: when the file is missing, not an npz, needs pickle, or a field is malformed
+        """
+        source = str(path)
+        if not os.path.isfile(source):
+            raise FileNotFoundError(f"{source}: no such preference dataset file")
+        if not zipfile.is_zipfile(source):
+            raise DatasetError(f"{source}: not an .npz file (not a zip archive; truncated or another format?)")
+        arrays: dict[str, np.ndarray] = {}
+        try:
+            with np.load(source, allow_pickle=False) as npz:
+                for key in npz.files:
+                    if key not in _ALL_KEYS:
+                        raise DatasetError(f"{source}: unknown field '{key}' (known fields: {', '.join(_ALL_KEYS)})")
+                    try:
+                        arrays[key] = npz[key]
+                    except ValueError as e:
+                        if "pickle" in str(e).lower():
+                            raise DatasetError(
+                                f"{source}: field '{key}' holds Python objects that need pickle to load; "
+                                "refused (preference datasets must be plain arrays)"
+                            ) from e
+                        raise DatasetError(f"{source}: field '{key}' cannot be read: {e}") from e
+        except (zipfile.BadZipFile, OSError, EOFError) as e:
+            raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
+        metadata: dict[str, Any] = {}
+        if "metadata" in arrays:
+            try:
+                metadata = json.loads(str(arrays.pop("metadata")))
+            except json.JSONDecodeError as e:
+                raise DatasetError(f"{source}: field 'metadata': not valid JSON ({e})") from e
+            if not isinstance(metadata, dict):
+                raise DatasetError(f"{source}: field 'metadata': expected a JSON object, found {type(metadata).__name__}")
+        version = metadata.get("format_version", FORMAT_VERSION)
+        if version not in SUPPORTED_FORMAT_VERSIONS:
+            raise DatasetError(
+                f"{source}: field 'metadata': unknown format_version {version!r} "
+                f"(this sb3_cpl reads {', '.join(map(str, SUPPORTED_FORMAT_VERSIONS))}); upgrade sb3_cpl"
+            )
+        for key in ("obs", "action"):
+            if key not in arrays:
+                raise DatasetError(f"{source}: required field '{key}' is missing (found: {', '.join(sorted(arrays))})")
+        return cls(metadata=metadata, source=source, **arrays)
+
+    @classmethod
+    def from_path_or_dataset(cls, data: PreferenceDataset | str | os.PathLike) -> PreferenceDataset:
+        """Return ``data`` itself, or load it when it is a path."""
+        if isinstance(data, PreferenceDataset):
+            return data
+        if isinstance(data, (str, os.PathLike)):
+            return cls.load(data)
+        raise TypeError(f"expected a PreferenceDataset or a path to an .npz file, got {type(data).__name__}")
+
+
+def _connected_components(n: int, pairs: np.ndarray) -> np.ndarray:
+    """Label each of ``n`` nodes with the smallest node index of its connected component (vectorised)."""
+    comp = np.arange(n)
+    if pairs.size == 0:
+        return comp
+    a, b = pairs[:, 0], pairs[:, 1]
+    while True:
+        m = np.minimum(comp[a], comp[b])
+        new = comp.copy()
+        np.minimum.at(new, a, m)
+        np.minimum.at(new, b, m)
+        new = new[new]  # pointer jumping
+        if np.array_equal(new, comp):
+            return comp
+        comp = new
