@@ -8,13 +8,16 @@ import pathlib
 import sys
 import time
 from abc import abstractmethod
+from collections import deque
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common import utils
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
@@ -141,6 +144,29 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         return ["policy", "policy.optimizer"], []
 
     # ------------------------------------------------------------------ training
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's ``_setup_learn`` without resetting the env: offline training never steps it (and may have none)."""
+        self.start_time = time.time_ns()
+        if self.ep_info_buffer is None or reset_num_timesteps:
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        if not self._custom_logger:
+            self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        return total_timesteps, self._init_callback(callback, progress_bar)
+
     @abstractmethod
     def train_step(self) -> None:
         """One gradient step; record metrics with ``self.logger.record_mean``."""
@@ -172,7 +198,9 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
                 f"{type(self).__name__} has no preference data: pass pref_data=... or call set_preference_data() "
                 "(a loaded model does not carry its dataset)"
             )
-        total_timesteps, callback = self._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
         callback.on_training_start(locals(), globals())
         while self.num_timesteps < total_timesteps:
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
@@ -213,7 +241,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         for metrics in batches:
             for key, value in metrics.items():
                 acc.setdefault(key, []).append(float(value))
-        return {key: float(np.nanmean(values)) if not np.all(np.isnan(values)) else float("nan") for key, values in acc.items()}
+        return {key: float(np.nanmean(v)) if not np.all(np.isnan(v)) else float("nan") for key, v in acc.items()}
 
     # ------------------------------------------------------------------ persistence
     def save(

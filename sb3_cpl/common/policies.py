@@ -109,7 +109,7 @@ class PreferencePolicy(BasePolicy):
             if distribution == "gaussian":
                 self.action_dist = SquashedDiagGaussianDistribution(action_dim)
                 self.log_std = nn.Linear(last, action_dim)
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -168,11 +168,13 @@ class CnnPreferencePolicy(PreferencePolicy):
     """:class:`PreferencePolicy` with SB3's ``NatureCNN`` features extractor (image observations)."""
 
     def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+        kwargs["features_extractor_class"] = features_extractor_class
+        super().__init__(*args, **kwargs)
 
 
 class MultiInputPreferencePolicy(PreferencePolicy):
     """:class:`PreferencePolicy` with SB3's ``CombinedExtractor`` (dict observations)."""
 
     def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+        kwargs["features_extractor_class"] = features_extractor_class
+        super().__init__(*args, **kwargs)

@@ -147,7 +147,8 @@ class CPL(OfflinePreferenceAlgorithm):
         log_ratio = log_prob
         if self.ref_policy is not None:  # CPL-KL: advantage relative to the frozen reference
             with th.no_grad():
-                log_ratio = log_prob - self._log_prob(batch, self.ref_policy)
+                ref_log_prob = self._log_prob(batch, self.ref_policy)
+            log_ratio = log_prob - ref_log_prob
         adv = segment_advantage(log_ratio, batch.mask, self.alpha)  # A = alpha * sum_t log pi
         adv_first, adv_second = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
         terms = {
@@ -172,7 +173,7 @@ class CPL(OfflinePreferenceAlgorithm):
         """End of BC pretraining: freeze the reference (CPL-KL) and start a fresh optimizer."""
         if self.ref_policy is not None:
             self.ref_policy.load_state_dict(self.policy.state_dict())
-        self.policy.optimizer = self.policy.optimizer_class(
+        self.policy.optimizer = self.policy.optimizer_class(  # type: ignore[call-arg]
             self.policy.parameters(), lr=self._learning_rate(), **self.policy.optimizer_kwargs
         )
         self._bc_done = True

@@ -243,7 +243,8 @@ class PreferenceDataset:
             if self.action.shape[2:] != ():
                 raise self._err("action", f"expected shape (N, L) for discrete actions, found {self.action.shape}")
             if self.action.max() >= action_space.n + action_space.start or self.action.min() < action_space.start:
-                raise self._err("action", f"values outside the env's {action_space}: range [{self.action.min()}, {self.action.max()}]")
+                found = f"range [{self.action.min()}, {self.action.max()}]"
+                raise self._err("action", f"values outside the env's {action_space}: {found}")
         else:
             raise self._err("action", f"unsupported action space {action_space} (Box and Discrete are supported)")
 
@@ -273,7 +274,8 @@ class PreferenceDataset:
         return tuple(self.action.shape[2:])
 
     def __repr__(self) -> str:
-        parts = [f"segments={len(self)}", f"length={self.segment_length}", f"obs={self.obs_shape}", f"action={self.action_shape}"]
+        parts = [f"segments={len(self)}", f"length={self.segment_length}"]
+        parts += [f"obs={self.obs_shape}", f"action={self.action_shape}"]
         if self.pairs is not None and self.label is not None:
             ties = float(np.mean(self.label == 0.5)) if self.num_pairs else 0.0
             parts += [f"pairs={self.num_pairs}", f"P(second wins)={float(self.label.mean()):.2f}", f"ties={ties:.2f}"]

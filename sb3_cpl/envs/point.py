@@ -26,11 +26,13 @@ class PointGoalEnv(gym.Env):
 
     :param step_size: distance moved by a unit action
     :param goal_radius: success radius
+    :param render_mode: ``rgb_array`` or None
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, step_size: float = 0.1, goal_radius: float = 0.1) -> None:
+    def __init__(self, step_size: float = 0.1, goal_radius: float = 0.1, render_mode: str | None = None) -> None:
+        self.render_mode = render_mode
         self.step_size = step_size
         self.goal_radius = goal_radius
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
@@ -54,6 +56,14 @@ class PointGoalEnv(gym.Env):
         after = float(np.linalg.norm(self._goal - self._pos))
         success = after < self.goal_radius
         return self._obs(), before - after, success, False, {"is_success": success, "success": float(success)}
+
+    def render(self) -> np.ndarray:
+        """A 64x64 RGB picture: the goal in green, the point in red."""
+        img = np.full((64, 64, 3), 255, dtype=np.uint8)
+        for pos, color in ((self._goal, (0, 160, 0)), (self._pos, (220, 0, 0))):
+            col, row = ((np.asarray(pos) * np.array([1.0, -1.0]) + 1.0) * 31.5).astype(int)
+            img[max(row - 2, 0) : row + 3, max(col - 2, 0) : col + 3] = color
+        return img
 
 
 def make_point_dataset(

@@ -1,0 +1,34 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.evaluation import evaluate_policy
+
+import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
+from sb3_cpl.envs import make_point_dataset
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    th.set_num_threads(1)
+    yield
+
+
+@pytest.fixture(scope="session")
+def point_data():
+    """The toy task's behaviour data: 300 episodes, 30% expert, return-teacher labels."""
+    return make_point_dataset(n_episodes=300, expert_fraction=0.3, seed=0)
+
+
+def success_rate(model, env_id: str | None = "PointGoal-v0", n_episodes: int = 50, seed: int = 123, env=None) -> float:
+    """Fraction of evaluation episodes that end in success (deterministic actions)."""
+    env = gym.make(env_id) if env is None else env
+    env.reset(seed=seed)
+    successes = []
+
+    def _cb(local_vars, _globals):
+        if local_vars["done"]:
+            successes.append(bool(local_vars["info"].get("is_success")))
+
+    evaluate_policy(model, env, n_eval_episodes=n_episodes, callback=_cb, warn=False)
+    return float(np.mean(successes))
