@@ -22,7 +22,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
 
-from sb3_cpl.common.sampler import MODES, PreferenceSampler
+from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler, SegmentBatch
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
@@ -144,6 +144,14 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         return ["policy", "policy.optimizer"], []
 
     # ------------------------------------------------------------------ training
+    def segment_log_prob(self, seg: SegmentBatch | PreferenceBatch, policy: Any = None) -> th.Tensor:
+        """(S, L) per-step ``log pi(a|s)`` of a batch of segments under ``policy`` (default: ``self.policy``)."""
+        policy = self.policy if policy is None else policy
+        s, length = seg.mask.shape
+        obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
+        act = seg.action.reshape(s * length, *seg.action.shape[2:])
+        return policy.log_prob(obs, act).view(s, length)
+
     def _setup_learn(
         self,
         total_timesteps: int,

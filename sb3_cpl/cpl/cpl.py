@@ -14,7 +14,7 @@ from stable_baselines3.common.utils import update_learning_rate
 from sb3_cpl.common.losses import bc_loss, cpl_loss, preference_accuracy, segment_advantage
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BC_DATA, PreferenceBatch, SegmentBatch, winners
+from sb3_cpl.common.sampler import BC_DATA, PreferenceBatch, winners
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.data.dataset import PreferenceDataset
 
@@ -133,21 +133,13 @@ class CPL(OfflinePreferenceAlgorithm):
         return state_dicts, variables
 
     # ------------------------------------------------------------------ the math
-    def _log_prob(self, seg: SegmentBatch | PreferenceBatch, policy: PreferencePolicy | None = None) -> th.Tensor:
-        """(S, L) per-step ``log pi(a|s)`` of a batch of segments."""
-        policy = policy or self.policy
-        s, length = seg.mask.shape
-        obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
-        act = seg.action.reshape(s * length, *seg.action.shape[2:])
-        return policy.log_prob(obs, act).view(s, length)
-
     def _cpl_terms(self, batch: PreferenceBatch) -> dict[str, th.Tensor]:
         """CPL loss, accuracy and BC regularizer of a batch (with gradients)."""
-        log_prob = self._log_prob(batch)
+        log_prob = self.segment_log_prob(batch)
         log_ratio = log_prob
         if self.ref_policy is not None:  # CPL-KL: advantage relative to the frozen reference
             with th.no_grad():
-                ref_log_prob = self._log_prob(batch, self.ref_policy)
+                ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
             log_ratio = log_prob - ref_log_prob
         adv = segment_advantage(log_ratio, batch.mask, self.alpha)  # A = alpha * sum_t log pi
         adv_first, adv_second = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
@@ -186,7 +178,7 @@ class CPL(OfflinePreferenceAlgorithm):
         update_learning_rate(self.policy.optimizer, lr)
         if not self._bc_done:
             seg = self.sampler.sample_segments(self.batch_size, self.bc_data)  # type: ignore[arg-type]
-            loss = bc_loss(self._log_prob(seg), seg.mask)
+            loss = bc_loss(self.segment_log_prob(seg), seg.mask)
             self.logger.record_mean("train/bc_loss", loss.item())
         else:
             terms = self._cpl_terms(self.sampler.sample())

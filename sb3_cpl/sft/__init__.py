@@ -1,0 +1,3 @@
+from sb3_cpl.sft.sft import SFT
+
+__all__ = ["SFT"]

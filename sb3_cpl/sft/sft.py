@@ -1,0 +1,111 @@
+"""SFT: behaviour cloning on the preferred segments (the CPL paper's supervised baseline), or on all of them."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, ClassVar
+
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import update_learning_rate
+
+from sb3_cpl.common.losses import bc_loss
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm
+from sb3_cpl.common.policies import PreferencePolicy
+from sb3_cpl.common.sampler import BC_DATA, winners
+from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_cpl.data.dataset import PreferenceDataset
+
+
+class SFT(OfflinePreferenceAlgorithm):
+    """Supervised fine-tuning baseline: maximise ``log pi(a|s)`` on the preferred segment of each comparison.
+
+    ``bc_data="all"`` gives plain behaviour cloning on every segment. Same policies, loop, logging and
+    save/load as :class:`~sb3_cpl.CPL`; in ``rank``/``score`` data the preferred segment of a random
+    pair is the one with the higher score.
+
+    :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
+    :param env: environment (or gymnasium id) for spaces and evaluation
+    :param pref_data: the :class:`PreferenceDataset` or its path (None only when loading)
+    :param learning_rate: learning rate or schedule (paper: 1e-4)
+    :param batch_size: segments per gradient step
+    :param bc_data: ``preferred`` (SFT) or ``all`` (BC)
+    :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (which comparisons define "preferred")
+    :param segment_length: random crops of this length (None: whole segments)
+    :param val_fraction: fraction of segments held out for ``val/bc_loss``
+    :param policy_kwargs: policy keyword arguments
+    :param tensorboard_log: tensorboard folder
+    :param verbose: verbosity
+    :param device: ``cpu``, ``cuda`` or ``auto``
+    :param seed: seed
+    :param _init_setup_model: build the networks at construction
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: PreferencePolicy
+
+    def __init__(
+        self,
+        policy: str | type[PreferencePolicy],
+        env: GymEnv | str | None,
+        pref_data: PreferenceDataset | str | os.PathLike | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        batch_size: int = 96,
+        bc_data: str = "preferred",
+        mode: str = "auto",
+        segment_length: int | None = None,
+        val_fraction: float = 0.0,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        device: th.device | str = "auto",
+        seed: int | None = None,
+        _init_setup_model: bool = True,
+    ) -> None:
+        if bc_data not in BC_DATA:
+            raise ValueError(f"bc_data must be one of {BC_DATA}, got {bc_data!r}")
+        self.bc_data = bc_data
+        super().__init__(
+            policy,
+            env,
+            pref_data,
+            learning_rate,
+            batch_size=batch_size,
+            mode=mode,
+            segment_length=segment_length,
+            val_fraction=val_fraction,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            _init_setup_model=_init_setup_model,
+        )
+
+    def train_step(self) -> None:
+        assert self.sampler is not None
+        lr = self.lr_schedule(self._current_progress_remaining)
+        update_learning_rate(self.policy.optimizer, lr)
+        seg = self.sampler.sample_segments(self.batch_size, self.bc_data)  # type: ignore[arg-type]
+        loss = bc_loss(self.segment_log_prob(seg), seg.mask)
+        self.policy.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.policy.optimizer.step()
+        self.logger.record_mean("train/bc_loss", loss.item())
+        self.logger.record("train/learning_rate", lr)
+
+    def validation_metrics(self) -> dict[str, float]:
+        assert self.val_sampler is not None
+
+        def _batches():
+            for b in self.val_sampler.evaluation_batches():  # type: ignore[union-attr]
+                lp = self.segment_log_prob(b)
+                idx = winners(b.pairs, b.label) if self.bc_data == "preferred" else th.arange(lp.shape[0])
+                yield {"bc_loss": bc_loss(lp[idx], b.mask[idx])}
+
+        return {f"val/{key}": value for key, value in self._mean_over(_batches()).items()}

@@ -1,0 +1,101 @@
+"""The preference actor: log-probabilities against their formulas, action scaling, image and dict inputs."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from torch.distributions import Normal
+
+from sb3_cpl import CPL, SFT, PreferenceDataset
+from sb3_cpl.common.policies import PreferencePolicy
+from sb3_cpl.cpl.policies import CnnPolicy, MultiInputPolicy
+
+
+def _lr(_):
+    return 1e-3
+
+
+BOX_OBS = spaces.Box(-1, 1, (3,), np.float32)
+BOX_ACT = spaces.Box(-1, 1, (2,), np.float32)
+
+
+def test_deterministic_log_prob_is_negative_squared_error():
+    policy = PreferencePolicy(BOX_OBS, BOX_ACT, _lr, net_arch=[8])
+    obs = th.randn(5, 3)
+    act = th.rand(5, 2) * 2 - 1
+    mu = th.tanh(policy.mu(policy.latent_pi(obs)))
+    expected = -((mu - act) ** 2).sum(dim=1)
+    th.testing.assert_close(policy.log_prob(obs, act), expected)
+    th.testing.assert_close(policy._predict(obs, deterministic=True), mu)
+
+
+def test_gaussian_log_prob_is_tanh_squashed_normal():
+    policy = PreferencePolicy(BOX_OBS, BOX_ACT, _lr, net_arch=[8], distribution="gaussian", log_std_bounds=(-2.0, 0.5))
+    obs = th.randn(5, 3)
+    act = th.rand(5, 2) * 1.8 - 0.9
+    latent = policy.latent_pi(obs)
+    mean, log_std = policy.mu(latent), policy.log_std(latent).clamp(-2.0, 0.5)
+    pre_tanh = th.atanh(act)
+    expected = Normal(mean, log_std.exp()).log_prob(pre_tanh).sum(1) - th.log(1 - act**2 + 1e-6).sum(1)
+    th.testing.assert_close(policy.log_prob(obs, act), expected, rtol=1e-4, atol=1e-4)
+    assert (policy._predict(obs, deterministic=False).abs() < 1).all()
+    th.testing.assert_close(policy._predict(obs, deterministic=True), th.tanh(mean))
+
+
+def test_categorical_log_prob_is_log_softmax():
+    policy = PreferencePolicy(BOX_OBS, spaces.Discrete(4), _lr, net_arch=[8])
+    obs = th.randn(6, 3)
+    act = th.tensor([0, 1, 2, 3, 0, 1])
+    logits = policy.mu(policy.latent_pi(obs))
+    th.testing.assert_close(policy.log_prob(obs, act), th.log_softmax(logits, -1)[th.arange(6), act])
+
+
+def test_dropout_is_on_in_training_only():
+    policy = PreferencePolicy(BOX_OBS, BOX_ACT, _lr, net_arch=[64, 64], dropout=0.5)
+    assert sum(isinstance(m, th.nn.Dropout) for m in policy.latent_pi) == 2
+    obs = th.randn(4, 3)
+    policy.set_training_mode(False)
+    th.testing.assert_close(policy._predict(obs), policy._predict(obs))
+    policy.set_training_mode(True)
+    assert not th.equal(policy._predict(obs), policy._predict(obs))
+
+
+def test_actions_are_scaled_to_the_env_bounds():
+    """Data in the env's units [0, 4] is learned in [-1, 1] and predicted back in the env's units."""
+    act_space = spaces.Box(0.0, 4.0, (1,), np.float32)
+
+    class Const(gym.Env):
+        observation_space, action_space = BOX_OBS, act_space
+
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (50, 4, 3)).astype(np.float32)
+    data = PreferenceDataset(obs, np.full((50, 4, 1), 3.0, np.float32), score=rng.standard_normal(50).astype(np.float32))
+    model = SFT("MlpPolicy", Const(), data, bc_data="all", batch_size=16, learning_rate=3e-3, seed=0).learn(300)
+    pred, _ = model.predict(obs[:5, 0], deterministic=True)
+    np.testing.assert_allclose(pred, 3.0, atol=0.1)
+
+
+def test_cnn_policy_on_images():
+    img = spaces.Box(0, 255, (3, 36, 36), np.uint8)
+    policy = CnnPolicy(img, BOX_ACT, _lr, net_arch=[16], features_extractor_kwargs=dict(features_dim=32))
+    obs = th.randint(0, 256, (4, 3, 36, 36), dtype=th.uint8)
+    assert policy.log_prob(obs, th.zeros(4, 2)).shape == (4,)
+    action, _ = policy.predict(obs.numpy(), deterministic=True)
+    assert action.shape == (4, 2)
+
+
+def test_multi_input_policy_on_dict_observations():
+    obs_space = spaces.Dict({"state": BOX_OBS, "goal": spaces.Box(-1, 1, (2,), np.float32)})
+    policy = MultiInputPolicy(obs_space, BOX_ACT, _lr, net_arch=[16])
+    obs = {"state": th.randn(4, 3), "goal": th.randn(4, 2)}
+    assert policy.log_prob(obs, th.zeros(4, 2)).shape == (4,)
+
+
+def test_unsupported_action_space():
+    with pytest.raises(ValueError, match="Box and Discrete"):
+        PreferencePolicy(BOX_OBS, spaces.MultiBinary(3), _lr)
+
+
+def test_policy_aliases():
+    assert CPL.policy_aliases["MlpPolicy"] is PreferencePolicy and SFT.policy_aliases["CnnPolicy"] is CnnPolicy
