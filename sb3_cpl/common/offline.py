@@ -187,7 +187,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         self: SelfOffline,
         total_timesteps: int,
         callback: MaybeCallback = None,
-        log_interval: int = 1000,
+        log_interval: int | None = 1000,
         tb_log_name: str = "run",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
@@ -219,7 +219,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
             callback.update_locals(locals())
             if not callback.on_step():
                 break
-            if log_interval > 0 and self.num_timesteps % log_interval == 0:
+            if log_interval is not None and log_interval > 0 and self.num_timesteps % log_interval == 0:
                 self.dump_logs()
         callback.on_training_end()
         return self

@@ -418,11 +418,16 @@ class PreferenceDataset:
 
     @classmethod
     def from_path_or_dataset(cls, data: PreferenceDataset | str | os.PathLike) -> PreferenceDataset:
-        """Return ``data`` itself, or load it when it is a path."""
+        """Return ``data`` itself, load it when it is a path, or build it when it is a dataset name (see
+        :func:`sb3_cpl.data.named.load_named`: ``toy``, ``drawer-open-dense``, ``drawer-open-v3:dense``)."""
         if isinstance(data, PreferenceDataset):
             return data
         if isinstance(data, (str, os.PathLike)):
-            return cls.load(data)
+            if os.path.exists(data) or str(data).endswith(".npz"):
+                return cls.load(data)
+            from sb3_cpl.data.named import load_named
+
+            return load_named(str(data))
         raise TypeError(f"expected a PreferenceDataset or a path to an .npz file, got {type(data).__name__}")
 
 

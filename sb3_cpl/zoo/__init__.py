@@ -1,0 +1,124 @@
+"""rl-zoo3 glue: this package's algorithms in rl-zoo3's ``ALGOS``, its hyperparameter files and optuna samplers.
+
+``train.py`` / ``enjoy.py`` at the repository root and ``sb3-cpl train|enjoy`` call :func:`train` and
+:func:`enjoy`, which register the algorithms, point rl-zoo3 at ``sb3_cpl/hyperparams/<algo>.yml`` (unless
+``--conf-file`` is given) and hand over to rl-zoo3's own experiment manager, logs, callbacks and optuna.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from sb3_cpl.zoo.samplers import SAMPLERS
+
+HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
+
+
+def algorithms() -> dict[str, Any]:
+    """The algorithms this package adds to rl-zoo3, by ``--algo`` name."""
+    from sb3_cpl import CPL, SFT
+
+    algos: dict[str, Any] = {"cpl": CPL, "sft": SFT}
+    try:  # the baselines of [baselines], when installed in this version
+        from sb3_cpl.piql import PIQL
+
+        algos["piql"] = PIQL
+    except ImportError:
+        pass
+    try:
+        from sb3_cpl.rlhf import PPORLHF
+
+        algos["ppo_rlhf"] = PPORLHF
+    except ImportError:
+        pass
+    return algos
+
+
+def register() -> None:
+    """Add the algorithms to ``rl_zoo3.utils.ALGOS`` and their samplers to ``HYPERPARAMS_SAMPLER`` (idempotent)."""
+    import rl_zoo3.hyperparams_opt
+    import rl_zoo3.utils
+
+    import sb3_cpl  # noqa: F401  (registers the environments)
+
+    rl_zoo3.utils.ALGOS.update(algorithms())
+    rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
+
+
+def _option(argv: Sequence[str], *names: str) -> str | None:
+    for i, arg in enumerate(argv):
+        for name in names:
+            if arg == name and i + 1 < len(argv):
+                return argv[i + 1]
+            if arg.startswith(name + "="):
+                return arg.split("=", 1)[1]
+    return None
+
+
+def _with_defaults(argv: Sequence[str]) -> list[str]:
+    """Point rl-zoo3 at this package's hyperparameter file for the chosen algorithm unless one is given."""
+    args = list(argv)
+    algo = _option(args, "--algo") or "ppo"
+    conf = HYPERPARAMS_DIR / f"{algo}.yml"
+    if _option(args, "--conf-file", "-conf", "--conf") is None and conf.is_file():
+        args += ["--conf-file", str(conf)]
+    return args
+
+
+def _run(module_main: Any, prog: str, argv: Sequence[str]) -> None:
+    saved = sys.argv
+    sys.argv = [prog, *argv]
+    try:
+        module_main()
+    finally:
+        sys.argv = saved
+
+
+def train(argv: Sequence[str] | None = None) -> None:
+    """rl-zoo3's ``train.py`` with this package's algorithms and hyperparameters; prints a final success line.
+
+    :param argv: command-line arguments (default: ``sys.argv[1:]``)
+    """
+    register()
+    import rl_zoo3.train
+
+    args = _with_defaults(sys.argv[1:] if argv is None else argv)
+    _run(rl_zoo3.train.train, "train.py", args)
+    if _option(args, "-optimize", "--optimize-hyperparameters") is None and "-optimize" not in args:
+        print_final_evaluation(
+            _option(args, "-f", "--log-folder") or "logs", _option(args, "--algo") or "ppo", _option(args, "--env")
+        )
+
+
+def enjoy(argv: Sequence[str] | None = None) -> None:
+    """rl-zoo3's ``enjoy.py`` (evaluate or render a saved policy) with this package's algorithms.
+
+    :param argv: command-line arguments (default: ``sys.argv[1:]``)
+    """
+    register()
+    import rl_zoo3.enjoy
+
+    _run(rl_zoo3.enjoy.enjoy, "enjoy.py", list(sys.argv[1:] if argv is None else argv))
+
+
+def print_final_evaluation(log_folder: str, algo: str, env_id: str | None) -> None:
+    """Print the last evaluation (success rate and return) of the newest run of ``algo`` on ``env_id``."""
+    import numpy as np
+
+    pattern = os.path.join(log_folder, algo, f"{env_id or '*'}_*", "evaluations.npz")
+    runs = sorted(glob.glob(pattern), key=os.path.getmtime)
+    if not runs:
+        return
+    evals = np.load(runs[-1])
+    if evals["timesteps"].size == 0:
+        return
+    line = f"Final evaluation ({runs[-1]}): step {int(evals['timesteps'][-1])}, return {evals['results'][-1].mean():.2f}"
+    if "successes" in evals.files and evals["successes"].size:
+        success = evals["successes"].mean(axis=1)
+        line += f", success rate {100 * success[-1]:.1f}% (best {100 * success.max():.1f}%)"
+    print(line)

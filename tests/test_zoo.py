@@ -1,0 +1,105 @@
+"""The rl-zoo3 front door: train.py / enjoy.py end to end, the hyperparameter files, the samplers."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import optuna
+import pytest
+import yaml
+from stable_baselines3.common.evaluation import evaluate_policy
+
+pytest.importorskip("rl_zoo3")
+
+from sb3_cpl import CPL  # noqa: E402
+from sb3_cpl.envs import make_point_dataset  # noqa: E402
+from sb3_cpl.zoo import HYPERPARAMS_DIR, algorithms, register  # noqa: E402
+from sb3_cpl.zoo.samplers import SAMPLERS  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _run(script: str, *args: str, cwd: Path) -> str:
+    out = subprocess.run([sys.executable, str(ROOT / script), *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    return out.stdout
+
+
+def test_train_then_enjoy_end_to_end(tmp_path):
+    stdout = _run(
+        "train.py", "--algo", "cpl", "--env", "PointGoal-v0", "-n", "300", "--eval-freq", "150",
+        "--eval-episodes", "3", "--num-threads", "1", "-params", "bc_steps:100", "lr_warmup_steps:50", cwd=tmp_path,
+    )  # fmt: skip
+    run = tmp_path / "logs" / "cpl" / "PointGoal-v0_1"
+    assert "Final evaluation" in stdout and "success rate" in stdout
+    config = dict(yaml.unsafe_load((run / "PointGoal-v0" / "config.yml").read_text()))
+    assert config["bc_steps"] == 100 and config["pref_data"] == "toy"
+    evals = np.load(run / "evaluations.npz")
+    assert evals["timesteps"].tolist() == [150, 300] and evals["successes"].shape == (2, 3)
+    model = CPL.load(run / "PointGoal-v0.zip")
+    assert model.bc_steps == 100 and model.num_timesteps == 300
+    mean, _ = evaluate_policy(model, gym.make("PointGoal-v0"), n_eval_episodes=2, warn=False)
+    assert np.isfinite(mean)
+    stdout = _run(
+        "enjoy.py", "--algo", "cpl", "--env", "PointGoal-v0", "-f", "logs/", "--no-render", "-n", "100", cwd=tmp_path
+    )
+    assert "Success rate:" in stdout
+    stdout = _run(
+        "enjoy.py",
+        "--algo",
+        "cpl",
+        "--env",
+        "PointGoal-v0",
+        "-f",
+        "logs/",
+        "--no-render",
+        "-n",
+        "50",
+        "--load-best",
+        cwd=tmp_path,
+    )
+    assert "Episodes" in stdout
+
+
+def test_optimize_with_rdb_storage(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'cpl.db'}"
+    _run(
+        "train.py", "--algo", "cpl", "--env", "PointGoal-v0", "-n", "200", "-optimize", "--n-trials", "2",
+        "--n-evaluations", "1", "--eval-episodes", "2", "--storage", storage, "--study-name", "toy",
+        "--num-threads", "1", "--no-optim-plots", cwd=tmp_path,
+    )  # fmt: skip
+    study = optuna.load_study(study_name="toy", storage=storage)
+    assert len(study.trials) == 2
+    assert {"alpha", "contrastive_bias", "learning_rate", "bc_steps", "batch_size"} <= set(study.trials[0].params)
+
+
+def test_every_hyperparameter_entry_builds_its_algorithm():
+    """Each yml entry parses and constructs its algorithm (small toy data standing in for the entry's dataset)."""
+    register()
+    algos = algorithms()
+    files = sorted(HYPERPARAMS_DIR.glob("*.yml"))
+    assert {f.stem for f in files} >= {"cpl", "sft"}
+    for path in files:
+        entries = yaml.safe_load(path.read_text())
+        assert path.stem in algos, path
+        for env_id, params in entries.items():
+            assert "n_timesteps" in params and "policy" in params, (path.name, env_id)
+            assert "pref_data" in params, (path.name, env_id)
+            kwargs = {k: v for k, v in params.items() if k not in ("n_timesteps", "policy", "pref_data", "env_kwargs")}
+            if isinstance(kwargs.get("policy_kwargs"), str):
+                kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # as rl-zoo3 does
+            model = algos[path.stem](
+                params["policy"], "PointGoal-v0", make_point_dataset(n_episodes=20, n_pairs=200), **kwargs
+            )
+            assert model.policy is not None, (path.name, env_id)
+
+
+def test_samplers_return_constructor_arguments():
+    for name, sampler in SAMPLERS.items():
+        trial = optuna.trial.FixedTrial(
+            {"alpha": 0.1, "contrastive_bias": 0.5, "learning_rate": 1e-3, "bc_steps": 0, "batch_size": 16}
+        )
+        params = sampler(trial, 2, 1, {})
+        assert params and set(params) <= set(algorithms()[name].__init__.__code__.co_varnames)
