@@ -237,3 +237,21 @@ def test_pref_data_as_path(point_data, tmp_path):
     path = point_data.save(tmp_path / "toy.npz")
     model = CPL("MlpPolicy", "PointGoal-v0", str(path), **KW)
     assert len(model.pref_data) == len(point_data)
+
+
+def test_load_refuses_other_algorithms_and_bad_files(point_data, tmp_path):
+    from stable_baselines3 import PPO
+
+    from sb3_cpl import SFT
+
+    PPO("MlpPolicy", "PointGoal-v0", n_steps=16, batch_size=16).save(tmp_path / "ppo")
+    with pytest.raises(ValueError, match=r"ppo\.zip: saved by another algorithm \(not sb3_cpl\), not by CPL"):
+        CPL.load(tmp_path / "ppo")
+    SFT("MlpPolicy", "PointGoal-v0", point_data, **KW).save(tmp_path / "sft")
+    with pytest.raises(ValueError, match="saved by SFT, not by CPL"):
+        CPL.load(tmp_path / "sft.zip")
+    (tmp_path / "junk.zip").write_text("not a zip")
+    with pytest.raises(ValueError, match="junk.zip: not an SB3 model"):
+        CPL.load(tmp_path / "junk.zip")
+    with pytest.raises(FileNotFoundError, match="nothing"):
+        CPL.load(tmp_path / "nothing")

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import io
+import json
 import os
 import pathlib
 import sys
 import time
+import zipfile
 from abc import abstractmethod
 from collections import deque
 from collections.abc import Iterable
@@ -97,6 +99,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         self.pref_data = None if pref_data is None else PreferenceDataset.from_path_or_dataset(pref_data)
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
+        self.algorithm_name = type(self).__name__  # saved with the model; checked by load()
         if _init_setup_model:
             self._setup_model()
 
@@ -252,6 +255,34 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         return {key: float(np.nanmean(v)) if not np.all(np.isnan(v)) else float("nan") for key, v in acc.items()}
 
     # ------------------------------------------------------------------ persistence
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfOffline],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfOffline:
+        """SB3's ``load``, after checking that the file was saved by this algorithm (clear error otherwise).
+
+        :param path: the ``.zip`` file (``.zip`` may be left out) or a file object
+        :param env: environment for evaluation or further training (optional)
+        :param device: device to load the networks on
+        :param custom_objects: objects to use instead of unpickling them (see SB3)
+        :param print_system_info: print the saved and current system info
+        :param force_reset: as in SB3
+        :param kwargs: attributes to change on load
+        """
+        if not isinstance(path, io.BufferedIOBase):
+            path = _existing_zip(path)
+            saved = _saved_algorithm(path)
+            if saved != cls.__name__:
+                raise ValueError(f"{path}: saved by {saved or 'another algorithm (not sb3_cpl)'}, not by {cls.__name__}")
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[return-value]
+
     def save(
         self,
         path: str | pathlib.Path | io.BufferedIOBase,
@@ -271,3 +302,25 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         if final.suffix == "":
             final = final.with_suffix(".zip")
         atomic_write(final, lambda tmp: BaseAlgorithm.save(self, tmp, exclude=exclude, include=include), suffix=".zip")
+
+
+def _existing_zip(path: str | os.PathLike) -> pathlib.Path:
+    p = pathlib.Path(path)
+    if not p.is_file() and p.with_name(p.name + ".zip").is_file():
+        p = p.with_name(p.name + ".zip")
+    if not p.is_file():
+        raise FileNotFoundError(f"{path}: no such model file")
+    if not zipfile.is_zipfile(p):
+        raise ValueError(f"{p}: not an SB3 model (not a zip archive; truncated or another format?)")
+    return p
+
+
+def _saved_algorithm(path: pathlib.Path) -> str | None:
+    """The ``algorithm_name`` recorded in an SB3 zip's ``data`` member (None when absent)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (KeyError, json.JSONDecodeError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: not an SB3 model file ({e})") from e
+    name = data.get("algorithm_name")
+    return name if isinstance(name, str) else None
