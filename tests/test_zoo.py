@@ -14,6 +14,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 pytest.importorskip("rl_zoo3")
 
 from sb3_cpl import CPL  # noqa: E402
+from sb3_cpl.data.named import known_names  # noqa: E402
 from sb3_cpl.envs import make_point_dataset  # noqa: E402
 from sb3_cpl.zoo import HYPERPARAMS_DIR, algorithms, register  # noqa: E402
 from sb3_cpl.zoo.samplers import SAMPLERS  # noqa: E402
@@ -80,19 +81,24 @@ def test_every_hyperparameter_entry_builds_its_algorithm():
     register()
     algos = algorithms()
     files = sorted(HYPERPARAMS_DIR.glob("*.yml"))
+    toy = make_point_dataset(n_episodes=20, n_pairs=200)
     assert {f.stem for f in files} >= {"cpl", "sft"}
     for path in files:
         entries = yaml.safe_load(path.read_text())
-        assert path.stem in algos, path
+        algo = path.stem.removesuffix("_gpu")
+        assert algo in algos, path
+        names = set(known_names()) | {"auto"}
+        for task in ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into"):
+            for version in ("v2", "v3"):
+                assert entries[f"{task}-{version}"]["pref_data"] == f"{task}-dense", (path.name, task)
+        assert "default" in entries and all(e["pref_data"] in names for e in entries.values()), path.name
         for env_id, params in entries.items():
             assert "n_timesteps" in params and "policy" in params, (path.name, env_id)
             assert "pref_data" in params, (path.name, env_id)
             kwargs = {k: v for k, v in params.items() if k not in ("n_timesteps", "policy", "pref_data", "env_kwargs")}
             if isinstance(kwargs.get("policy_kwargs"), str):
                 kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # as rl-zoo3 does
-            model = algos[path.stem](
-                params["policy"], "PointGoal-v0", make_point_dataset(n_episodes=20, n_pairs=200), **kwargs
-            )
+            model = algos[algo](params["policy"], "PointGoal-v0", toy, **kwargs)
             assert model.policy is not None, (path.name, env_id)
 
 

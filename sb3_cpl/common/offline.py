@@ -40,7 +40,8 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
 
     :param policy: policy class or alias (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
     :param env: environment (or its gymnasium id) for spaces and evaluation
-    :param pref_data: the dataset, or a path to its ``.npz`` file
+    :param pref_data: the dataset, a path to its ``.npz`` file, a dataset name (:func:`sb3_cpl.data.named.load_named`),
+        or ``auto`` for the env's dense dataset (``<env id>:dense``, generated and cached on first use)
     :param learning_rate: learning rate, or a schedule of the remaining progress (1 to 0)
     :param batch_size: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
     :param mode: ``comparison``, ``rank`` or ``score`` (see :class:`PreferenceSampler`); ``auto`` picks
@@ -96,6 +97,8 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         self.mode = mode
         self.segment_length = segment_length
         self.val_fraction = val_fraction
+        if isinstance(pref_data, str) and pref_data == "auto":
+            pref_data = f"{self._env_id()}:dense"
         self.pref_data = None if pref_data is None else PreferenceDataset.from_path_or_dataset(pref_data)
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
@@ -104,6 +107,13 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
+    def _env_id(self) -> str:
+        """The gymnasium id of the env (for ``pref_data="auto"``)."""
+        spec = self.env.get_attr("spec", [0])[0] if self.env is not None else None
+        if spec is None:
+            raise ValueError("pref_data='auto' needs an env created from a gymnasium id (it picks '<env id>:dense')")
+        return str(spec.id)
+
     def _setup_model(self) -> None:
         if getattr(self, "observation_space", None) is None:
             raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")

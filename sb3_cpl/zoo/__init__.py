@@ -61,12 +61,23 @@ def _option(argv: Sequence[str], *names: str) -> str | None:
 
 
 def _with_defaults(argv: Sequence[str]) -> list[str]:
-    """Point rl-zoo3 at this package's hyperparameter file for the chosen algorithm unless one is given."""
+    """Point rl-zoo3 at this package's hyperparameter file for the chosen algorithm unless one is given.
+
+    ``--conf-file NAME`` with NAME a packaged preset (e.g. ``cpl_gpu``) is resolved to its file.
+    """
     args = list(argv)
     algo = _option(args, "--algo") or "ppo"
-    conf = HYPERPARAMS_DIR / f"{algo}.yml"
-    if _option(args, "--conf-file", "-conf", "--conf") is None and conf.is_file():
-        args += ["--conf-file", str(conf)]
+    given = _option(args, "--conf-file", "-conf", "--conf")
+    if given is None:
+        conf = HYPERPARAMS_DIR / f"{algo}.yml"
+        if conf.is_file():
+            args += ["--conf-file", str(conf)]
+    elif not os.path.exists(given) and (HYPERPARAMS_DIR / f"{given}.yml").is_file():  # a packaged preset: cpl_gpu
+        i = next(i for i, a in enumerate(args) if a in ("--conf-file", "-conf", "--conf") or a.startswith("--conf-file="))
+        if args[i].startswith("--conf-file="):
+            args[i] = f"--conf-file={HYPERPARAMS_DIR / given}.yml"
+        else:
+            args[i + 1] = str(HYPERPARAMS_DIR / f"{given}.yml")
     return args
 
 
