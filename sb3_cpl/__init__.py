@@ -3,9 +3,21 @@
 from sb3_cpl.cpl import CPL
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
 from sb3_cpl.envs import register_envs
+from sb3_cpl.piql import PIQL
+from sb3_cpl.rlhf import PPORLHF, LearnedRewardVecEnv, PreferenceRewardModel
 from sb3_cpl.sft import SFT
 from sb3_cpl.version import __version__
 
 register_envs()
 
-__all__ = ["CPL", "SFT", "DatasetError", "PreferenceDataset", "__version__"]
+__all__ = [
+    "CPL",
+    "PIQL",
+    "PPORLHF",
+    "SFT",
+    "DatasetError",
+    "LearnedRewardVecEnv",
+    "PreferenceDataset",
+    "PreferenceRewardModel",
+    "__version__",
+]

@@ -256,12 +256,12 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.dump(step=self.num_timesteps)
 
-    def _mean_over(self, batches: Iterable[dict[str, th.Tensor]]) -> dict[str, float]:
+    def _mean_over(self, batches: Iterable[dict[str, Any]]) -> dict[str, float]:
         """Average per-batch metric dicts, weighting each batch equally (NaNs skipped)."""
         acc: dict[str, list[float]] = {}
         for metrics in batches:
             for key, value in metrics.items():
-                acc.setdefault(key, []).append(float(value))
+                acc.setdefault(key, []).append(float(value.detach()) if isinstance(value, th.Tensor) else float(value))
         return {key: float(np.nanmean(v)) if not np.all(np.isnan(v)) else float("nan") for key, v in acc.items()}
 
     # ------------------------------------------------------------------ persistence

@@ -21,21 +21,9 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 
 def algorithms() -> dict[str, Any]:
     """The algorithms this package adds to rl-zoo3, by ``--algo`` name."""
-    from sb3_cpl import CPL, SFT
+    from sb3_cpl import CPL, PIQL, PPORLHF, SFT
 
-    algos: dict[str, Any] = {"cpl": CPL, "sft": SFT}
-    try:  # the baselines of [baselines], when installed in this version
-        from sb3_cpl.piql import PIQL
-
-        algos["piql"] = PIQL
-    except ImportError:
-        pass
-    try:
-        from sb3_cpl.rlhf import PPORLHF
-
-        algos["ppo_rlhf"] = PPORLHF
-    except ImportError:
-        pass
+    algos: dict[str, Any] = {"cpl": CPL, "sft": SFT, "piql": PIQL, "ppo_rlhf": PPORLHF}
     return algos
 
 

@@ -1,0 +1,378 @@
+"""P-IQL: a reward model learned from preferences, then Implicit Q-Learning on the relabelled segments.
+
+The two-phase baseline of the CPL paper (Hejna et al., ICLR 2024), after Kostrikov et al.'s IQL::
+
+    phase 1 (reward_steps):  r_psi(s, a) fit with Bradley-Terry on sum_t r_psi over each segment
+    phase 2 (the rest):      transitions (s_t, a_t, r_psi(s_t, a_t), s_{t+1}) of the segments
+        V:     L_V  = E[ |tau - 1(u < 0)| u^2 ],  u = min_i Q_target_i(s, a) - V(s)   (expectile tau = 0.7)
+        Q:     L_Q  = sum_i E[ (Q_i(s, a) - r - gamma V(s'))^2 ]                      (twin Q, polyak target)
+        actor: L_pi = -E[ min(exp(A / beta), w_max) log pi(a | s) ],  A = min_i Q_target_i - V(s)
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import polyak_update, update_learning_rate
+
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm
+from sb3_cpl.common.policies import PreferencePolicy
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.piql.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TwinQNetwork, ValueNetwork
+from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
+
+REWARD_KWARGS = ("net_arch", "n_ensemble", "activation_fn", "learning_rate", "weight_decay")
+ACTOR_SCHEDULES = ("cosine", "constant")
+REWARD_NORMALIZATIONS = ("none", "standardize")
+
+
+def expectile_loss(diff: th.Tensor, expectile: float) -> th.Tensor:
+    """IQL's asymmetric squared loss ``E[|tau - 1(u < 0)| u^2]`` of ``u = target - prediction``."""
+    weight = th.abs(expectile - (diff < 0).float())
+    return (weight * diff.square()).mean()
+
+
+class PIQL(OfflinePreferenceAlgorithm):
+    """Preference IQL: Bradley-Terry reward model, then IQL on the dataset's transitions relabelled with it.
+
+    One ``learn()`` timestep is one gradient step: the first ``reward_steps`` train the reward model on
+    batches of comparisons (``batch_size`` pairs), the rest are IQL steps on ``iql_batch_size`` random
+    transitions of all the segments. Within a segment ``s_{t+1}`` is the next observation; after the last
+    step it is the dataset's ``next_obs`` (without one, each segment's last step is dropped). The format has
+    no terminal flags, so every transition bootstraps (right for Meta-World's time limits).
+
+    The actor is the same :class:`~sb3_cpl.common.policies.PreferencePolicy` as CPL's (for the default
+    deterministic policy ``log pi(a|s) = -||mu(s) - a||^2``), so CPL and P-IQL differ only in the objective.
+    ``val_fraction`` holds out segments from the *reward model* only (``val/reward_accuracy``); IQL uses
+    every segment, since their rewards come from the model.
+
+    :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
+    :param env: environment (or gymnasium id) for spaces and evaluation
+    :param pref_data: the :class:`PreferenceDataset` or its path (None only when loading)
+    :param learning_rate: learning rate of actor, critics and value net, or a schedule (paper: 3e-4)
+    :param batch_size: pairs (``comparison``/``rank``) or segments (``score``) per reward-model batch (paper: 96)
+    :param iql_batch_size: transitions per IQL batch
+    :param reward_steps: reward-model steps before IQL (paper: 50k of 500k)
+    :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from; its
+        architecture replaces ``reward_kwargs`` and ``reward_steps`` may then be 0
+    :param reward_kwargs: reward-model architecture and optimizer: ``net_arch`` (default [256, 256]),
+        ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0)
+    :param reward_normalization: ``none`` (paper) or ``standardize`` (zero mean, unit std over the transitions)
+    :param gamma: discount (paper: 0.99)
+    :param tau: polyak coefficient of the target critics (paper code: 0.005)
+    :param expectile: expectile of the value regression (paper: 0.7)
+    :param beta: temperature of the advantage weights ``exp(A / beta)`` (paper: 0.3333, i.e. IQL's inverse
+        temperature 3)
+    :param max_weight: clip of the advantage weights (paper: 100)
+    :param actor_schedule: ``cosine`` (paper: the actor's learning rate decays to 0 over the IQL steps) or ``constant``
+    :param critic_net_arch: hidden layers of each Q-function and of V (default [256, 256])
+    :param n_critics: number of Q-functions; the target is their minimum (paper: 2)
+    :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (how reward-model batches are drawn)
+    :param segment_length: random crops of this length for the reward model (None: whole segments)
+    :param val_fraction: fraction of segments held out from the reward model for ``val/reward_*``
+    :param policy_kwargs: actor keyword arguments, e.g. ``dict(net_arch=[256, 256], dropout=0.25)``
+    :param tensorboard_log: tensorboard folder
+    :param verbose: verbosity
+    :param device: ``cpu``, ``cuda`` or ``auto``
+    :param seed: seed
+    :param _init_setup_model: build the networks at construction
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: PreferencePolicy
+    critic: TwinQNetwork
+    critic_target: TwinQNetwork
+    value_net: ValueNetwork
+    reward_model: PreferenceRewardModel
+
+    def __init__(
+        self,
+        policy: str | type[PreferencePolicy],
+        env: GymEnv | str | None,
+        pref_data: PreferenceDataset | str | os.PathLike | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        batch_size: int = 96,
+        iql_batch_size: int = 256,
+        reward_steps: int = 50_000,
+        reward_model: PreferenceRewardModel | str | os.PathLike | None = None,
+        reward_kwargs: dict[str, Any] | None = None,
+        reward_normalization: str = "none",
+        gamma: float = 0.99,
+        tau: float = 0.005,
+        expectile: float = 0.7,
+        beta: float = 0.3333,
+        max_weight: float = 100.0,
+        actor_schedule: str = "cosine",
+        critic_net_arch: list[int] | None = None,
+        n_critics: int = 2,
+        mode: str = "auto",
+        segment_length: int | None = None,
+        val_fraction: float = 0.0,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        device: th.device | str = "auto",
+        seed: int | None = None,
+        _init_setup_model: bool = True,
+    ) -> None:
+        if iql_batch_size < 1:
+            raise ValueError(f"iql_batch_size must be >= 1, got {iql_batch_size}")
+        if reward_steps < 0:
+            raise ValueError(f"reward_steps must be >= 0, got {reward_steps}")
+        if reward_steps == 0 and reward_model is None and _init_setup_model:
+            raise ValueError("reward_steps must be >= 1 unless a fitted reward_model is given: IQL needs a learned reward")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+        if not 0.0 < tau <= 1.0:
+            raise ValueError(f"tau (polyak coefficient) must lie in (0, 1], got {tau}")
+        if not 0.0 < expectile < 1.0:
+            raise ValueError(f"expectile must lie in (0, 1), got {expectile}")
+        if not beta > 0:
+            raise ValueError(f"beta (advantage temperature) must be > 0, got {beta}")
+        if not max_weight > 0:
+            raise ValueError(f"max_weight must be > 0, got {max_weight}")
+        if actor_schedule not in ACTOR_SCHEDULES:
+            raise ValueError(f"actor_schedule must be one of {ACTOR_SCHEDULES}, got {actor_schedule!r}")
+        if reward_normalization not in REWARD_NORMALIZATIONS:
+            raise ValueError(f"reward_normalization must be one of {REWARD_NORMALIZATIONS}, got {reward_normalization!r}")
+        if n_critics < 1:
+            raise ValueError(f"n_critics must be >= 1, got {n_critics}")
+        unknown = set(reward_kwargs or {}) - set(REWARD_KWARGS)
+        if unknown:
+            raise ValueError(f"unknown reward_kwargs {sorted(unknown)}; known: {list(REWARD_KWARGS)}")
+        self._init_reward_model: PreferenceRewardModel | None = None
+        self.reward_kwargs = dict(reward_kwargs or {})
+        if reward_model is not None:
+            rm = reward_model if isinstance(reward_model, PreferenceRewardModel) else PreferenceRewardModel.load(reward_model)
+            self._init_reward_model = rm
+            self.reward_kwargs = {k: v for k, v in rm.config().items() if k in REWARD_KWARGS}
+        self.iql_batch_size = iql_batch_size
+        self.reward_steps = reward_steps
+        self.reward_normalization = reward_normalization
+        self.gamma = gamma
+        self.tau = tau
+        self.expectile = expectile
+        self.beta = beta
+        self.max_weight = max_weight
+        self.actor_schedule = actor_schedule
+        self.critic_net_arch = [256, 256] if critic_net_arch is None else list(critic_net_arch)
+        self.n_critics = n_critics
+        self._reward_updates = 0  # reward-model steps done (phase 1 lasts while < reward_steps)
+        self._iql_start_timestep = 0  # num_timesteps when phase 2 started
+        self.reward_stats = (0.0, 1.0)  # mean, std of the relabelled rewards (for reward_normalization)
+        self._transitions: dict[str, th.Tensor] | None = None
+        self._transition_generator: th.Generator | None = None
+        super().__init__(
+            policy,
+            env,
+            pref_data,
+            learning_rate,
+            batch_size=batch_size,
+            mode=mode,
+            segment_length=segment_length,
+            val_fraction=val_fraction,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            _init_setup_model=_init_setup_model,
+        )
+
+    # ------------------------------------------------------------------ setup
+    def _setup_networks(self) -> None:
+        critic_kwargs: dict[str, Any] = dict(
+            net_arch=self.critic_net_arch,
+            activation_fn=self.policy.activation_fn,
+            features_extractor_class=self.policy.features_extractor_class,
+            features_extractor_kwargs=self.policy.features_extractor_kwargs,
+            normalize_images=self.policy.normalize_images,
+            optimizer_class=self.policy.optimizer_class,
+            optimizer_kwargs=self.policy.optimizer_kwargs,
+        )
+        args = (self.observation_space, self.action_space, self.lr_schedule)
+        self.critic = TwinQNetwork(*args, n_critics=self.n_critics, **critic_kwargs).to(self.device)
+        self.critic_target = copy.deepcopy(self.critic)
+        self.critic_target.set_training_mode(False)
+        self.critic_target.requires_grad_(False)
+        self.value_net = ValueNetwork(*args, **critic_kwargs).to(self.device)
+        self.reward_model = PreferenceRewardModel(
+            self.observation_space, self.action_space, device=self.device, seed=self.seed, **self.reward_kwargs
+        )
+        if self._init_reward_model is not None:
+            self.reward_model.net.load_state_dict(self._init_reward_model.net.state_dict())
+            self.reward_model.optimizer.load_state_dict(self._init_reward_model.optimizer.state_dict())
+            self._init_reward_model = None
+
+    def set_preference_data(self, pref_data: PreferenceDataset | str | os.PathLike) -> None:
+        super().set_preference_data(pref_data)
+        self._transitions = None  # relabelled again from the new data when IQL needs them
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_transitions", "_transition_generator", "_init_reward_model"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        state_dicts += ["critic", "critic.optimizer", "critic_target", "value_net", "value_net.optimizer"]
+        state_dicts += ["reward_model.net", "reward_model.optimizer"]
+        return state_dicts, variables
+
+    @property
+    def reward_done(self) -> bool:
+        """Whether phase 1 (reward learning) is over."""
+        return self._reward_updates >= self.reward_steps
+
+    # ------------------------------------------------------------------ the transitions
+    def _policy_scale(self, action: np.ndarray) -> np.ndarray:
+        if isinstance(self.action_space, spaces.Box):
+            low, high = self.action_space.low.astype(np.float32), self.action_space.high.astype(np.float32)
+            return 2.0 * (action - low) / (high - low) - 1.0
+        return action
+
+    @th.no_grad()
+    def _build_transitions(self) -> dict[str, th.Tensor]:
+        """Index the (s_t, a_t, s_{t+1}) of every segment and relabel them with the (frozen) reward model."""
+        data = self.pref_data
+        assert data is not None
+        n, length = data.obs.shape[:2]
+        mask = data.mask if data.mask is not None else np.ones((n, length), dtype=bool)
+        lengths = mask.sum(axis=1)
+        # obs_ext[i, t + 1] is s_{t+1}; after the last real step it is next_obs (when the data has it)
+        obs_ext = np.concatenate([data.obs, data.obs[:, -1:]], axis=1)
+        t = np.arange(length)[None, :]
+        valid = mask & (t < lengths[:, None] - 1)
+        if data.next_obs is not None:
+            obs_ext[np.arange(n), lengths] = data.next_obs
+            valid = mask.copy()
+        seg_idx, t_idx = np.nonzero(valid)
+        if seg_idx.size == 0:
+            raise ValueError("the dataset holds no transition: segments of one step need 'next_obs'")
+        dev = self.device
+        tr = {
+            "obs": th.as_tensor(obs_ext, device=dev),
+            "action": th.as_tensor(self._policy_scale(data.action), device=dev),
+            "seg": th.as_tensor(seg_idx, device=dev),
+            "t": th.as_tensor(t_idx, device=dev),
+        }
+        rewards = []
+        chunk = 16384
+        for i in range(0, seg_idx.size, chunk):
+            s, k = tr["seg"][i : i + chunk], tr["t"][i : i + chunk]
+            self.reward_model.net.eval()
+            rewards.append(self.reward_model.reward(tr["obs"][s, k], tr["action"][s, k]))
+        reward = th.cat(rewards).float()
+        mean, std = float(reward.mean()), float(reward.std()) if reward.numel() > 1 else 1.0
+        self.reward_stats = (mean, std)
+        if self.reward_normalization == "standardize":
+            reward = (reward - mean) / max(std, 1e-8)
+        tr["reward"] = reward
+        if self._transition_generator is None:
+            self._transition_generator = th.Generator(device=dev)
+            self._transition_generator.manual_seed(int(np.random.SeedSequence([self.seed or 0, 1]).generate_state(1)[0]))
+        if self.verbose >= 1:
+            dropped = "" if data.next_obs is not None else " (no next_obs: each segment's last step dropped)"
+            print(f"P-IQL: {seg_idx.size} transitions relabelled, reward mean {mean:.4g} std {std:.4g}{dropped}")
+        return tr
+
+    def relabelled_transitions(self) -> dict[str, th.Tensor]:
+        """The transition index and the learned rewards (built once the reward model is trained)."""
+        if self._transitions is None:
+            self._transitions = self._build_transitions()
+        return self._transitions
+
+    # ------------------------------------------------------------------ training
+    def _actor_learning_rate(self) -> float:
+        lr = self.lr_schedule(self._current_progress_remaining)
+        if self.actor_schedule == "cosine":
+            start = max(self._iql_start_timestep, self._num_timesteps_at_start)
+            frac = (self.num_timesteps - start) / max(self._total_timesteps - start, 1)
+            lr *= 0.5 * (1.0 + math.cos(math.pi * min(max(frac, 0.0), 1.0)))
+        return lr
+
+    def _reward_step(self) -> None:
+        assert self.sampler is not None
+        metrics = self.reward_model.train_step(self.sampler.sample())
+        self._reward_updates += 1
+        for key, value in metrics.items():
+            self.logger.record_mean(f"train/{key}", value)
+        self.logger.record("train/phase", "reward", exclude="tensorboard")
+
+    def _iql_step(self) -> None:
+        tr = self.relabelled_transitions()
+        idx = th.randint(tr["seg"].shape[0], (self.iql_batch_size,), generator=self._transition_generator, device=self.device)
+        seg, t = tr["seg"][idx], tr["t"][idx]
+        obs, next_obs = tr["obs"][seg, t], tr["obs"][seg, t + 1]
+        action, reward = tr["action"][seg, t], tr["reward"][idx]
+
+        lr = self.lr_schedule(self._current_progress_remaining)
+        actor_lr = self._actor_learning_rate()
+        update_learning_rate(self.critic.optimizer, lr)
+        update_learning_rate(self.value_net.optimizer, lr)
+        update_learning_rate(self.policy.optimizer, actor_lr)
+
+        # V: expectile regression of V(s) towards min_i Q_target_i(s, a)
+        with th.no_grad():
+            q_target = self.critic_target(obs, action).min(dim=0).values
+        v = self.value_net(obs)
+        adv = q_target - v
+        v_loss = expectile_loss(adv, self.expectile)
+        self.value_net.optimizer.zero_grad(set_to_none=True)
+        v_loss.backward()
+        self.value_net.optimizer.step()
+
+        # Q: TD regression towards r + gamma * V(s') (no terminals in the data)
+        with th.no_grad():
+            td_target = reward + self.gamma * self.value_net(next_obs)
+        q = self.critic(obs, action)
+        q_loss = (q - td_target[None]).square().mean(dim=1).sum()
+        self.critic.optimizer.zero_grad(set_to_none=True)
+        q_loss.backward()
+        self.critic.optimizer.step()
+
+        # actor: advantage-weighted regression, weights exp(A / beta) clipped at max_weight
+        weight = th.exp(adv.detach() / self.beta).clamp(max=self.max_weight)
+        actor_loss = -(weight * self.policy.log_prob(obs, action)).mean()
+        self.policy.optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.policy.optimizer.step()
+
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+
+        rec = self.logger.record_mean
+        rec("train/v_loss", v_loss.item())
+        rec("train/q_loss", q_loss.item())
+        rec("train/actor_loss", actor_loss.item())
+        rec("train/q_mean", q_target.mean().item())
+        rec("train/v_mean", v.mean().item())
+        rec("train/adv_mean", adv.mean().item())
+        rec("train/weight_mean", weight.mean().item())
+        rec("train/weight_clipped", (weight >= self.max_weight).float().mean().item())
+        rec("train/reward_mean", reward.mean().item())
+        self.logger.record("train/learning_rate", lr)
+        self.logger.record("train/actor_learning_rate", actor_lr)
+        self.logger.record("train/phase", "iql", exclude="tensorboard")
+
+    def train_step(self) -> None:
+        if not self.reward_done:
+            self._reward_step()
+            if self.reward_done:
+                self._iql_start_timestep = self.num_timesteps + 1
+                self._transitions = None  # relabel with the final reward model
+            return
+        self._iql_step()
+
+    def validation_metrics(self) -> dict[str, float]:
+        assert self.val_sampler is not None
+        return {f"val/{key}": value for key, value in self.reward_model.accuracy(self.val_sampler).items()}

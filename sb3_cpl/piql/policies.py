@@ -1,0 +1,130 @@
+"""Networks of P-IQL: the shared preference actor, twin Q critics and a state-value network."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_cpl.common.policies import CnnPreferencePolicy, MultiInputPreferencePolicy, PreferencePolicy
+
+PIQLPolicy = PreferencePolicy
+MlpPolicy = PreferencePolicy
+CnnPolicy = CnnPreferencePolicy
+MultiInputPolicy = MultiInputPreferencePolicy
+
+
+class _CriticBase(BaseModel):
+    """Own features extractor + MLP heads; the optimizer is built here, as in :class:`PreferencePolicy`."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+        )
+        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.features_extractor = self.make_features_extractor()
+        self.features_dim = self.features_extractor.features_dim
+        self._lr_schedule = lr_schedule
+
+    def _make_optimizer(self) -> None:
+        self.optimizer = self.optimizer_class(self.parameters(), lr=self._lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            net_arch=self.net_arch, activation_fn=self.activation_fn, features_extractor_class=self.features_extractor_class
+        )
+        return data
+
+
+class TwinQNetwork(_CriticBase):
+    """``n_critics`` Q-functions. Box actions: ``Q_i(s, a)`` from features ++ action (actions in [-1, 1]);
+    Discrete actions: one output per action, the taken one gathered.
+
+    :param n_critics: number of Q-functions (paper: 2, the minimum is the target)
+    (other parameters as :class:`ValueNetwork`)
+    """
+
+    def __init__(self, *args: Any, n_critics: int = 2, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if n_critics < 1:
+            raise ValueError(f"n_critics must be >= 1, got {n_critics}")
+        self.n_critics = n_critics
+        self.discrete = isinstance(self.action_space, spaces.Discrete)
+        if self.discrete:
+            in_dim, out_dim = self.features_dim, int(self.action_space.n)  # type: ignore[attr-defined]
+        else:
+            in_dim, out_dim = self.features_dim + get_action_dim(self.action_space), 1
+        self.q_networks = nn.ModuleList(
+            nn.Sequential(*create_mlp(in_dim, out_dim, self.net_arch, self.activation_fn)) for _ in range(n_critics)
+        )
+        self._make_optimizer()
+
+    def forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """(n_critics, B) Q-values of the taken actions."""
+        assert self.features_extractor is not None
+        features = self.extract_features(obs, self.features_extractor)
+        if self.discrete:
+            idx = actions.reshape(-1, 1).long()
+            return th.stack([q(features).gather(1, idx).squeeze(1) for q in self.q_networks])
+        x = th.cat([features, actions.reshape(features.shape[0], -1).float()], dim=1)
+        return th.stack([q(x).squeeze(1) for q in self.q_networks])
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(n_critics=self.n_critics)
+        return data
+
+
+class ValueNetwork(_CriticBase):
+    """State value ``V(s)``: features extractor + MLP.
+
+    :param observation_space: observation space
+    :param action_space: action space
+    :param lr_schedule: learning-rate schedule (sets the optimizer's initial learning rate)
+    :param net_arch: hidden layer sizes
+    :param activation_fn: activation after each hidden layer
+    :param features_extractor_class: SB3 features extractor
+    :param features_extractor_kwargs: its keyword arguments
+    :param normalize_images: divide image observations by 255
+    :param optimizer_class: optimizer
+    :param optimizer_kwargs: its keyword arguments (besides the learning rate)
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.v_network = nn.Sequential(*create_mlp(self.features_dim, 1, self.net_arch, self.activation_fn))
+        self._make_optimizer()
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """(B,) state values."""
+        assert self.features_extractor is not None
+        return self.v_network(self.extract_features(obs, self.features_extractor)).squeeze(1)
+
+
+__all__ = ["PIQLPolicy", "MlpPolicy", "CnnPolicy", "MultiInputPolicy", "TwinQNetwork", "ValueNetwork"]

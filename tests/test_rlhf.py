@@ -1,0 +1,312 @@
+"""The reward model, the learned-reward VecEnv wrapper and PPO-RLHF: accuracy, exact rewards, learning, save/load."""
+
+import csv
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_cpl import PreferenceDataset
+from sb3_cpl.rlhf import PPORLHF, LearnedRewardVecEnv, PreferenceRewardModel
+from sb3_cpl.rlhf.policies import RLHFActorCriticPolicy
+from tests.conftest import success_rate
+
+ENV = gym.make("PointGoal-v0")
+RM_KW = dict(net_arch=[64, 64], learning_rate=1e-3, batch_size=32, seed=0)
+
+# Measured (seed 0, 1000 steps, 20% of the segments held out): held-out accuracy 0.84-0.87 over the last
+# checkpoints (chance: 0.5); correlation of r_hat with the true per-step reward 0.88.
+RM_MIN_HELD_OUT_ACCURACY = 0.75
+
+# PPO-RLHF on the toy task with PPO_KW + 20,480 online transitions, 100 evaluation episodes (~20 s):
+# success 0.62 / 0.73 / 0.74 (seeds 0 / 1 / 2) from a BC start of 0.06 / 0.05 / 0.03.
+# beta_kl=2 (the paper's best on Meta-World) keeps this policy near BC here (0.16; 1.0 gives 0.30): the
+# per-step log-ratio of two Gaussians with std 0.37 is large next to a reward bounded in [-1, 1].
+PPO_KW = dict(
+    beta_kl=0.5,
+    reward_steps=1000,
+    bc_steps=1000,
+    reward_kwargs=dict(net_arch=[64, 64], learning_rate=1e-3, batch_size=32),
+    policy_kwargs=dict(net_arch=[64, 64]),
+    learning_rate=1e-3,
+    gamma=0.95,
+    n_steps=256,
+    batch_size=64,
+    seed=0,
+)
+PPO_STEPS = 20_000
+PPO_MIN_SUCCESS = 0.45
+PPO_MIN_GAIN_OVER_BC = 0.3
+SMALL = dict(
+    reward_steps=10,
+    bc_steps=10,
+    reward_kwargs=dict(net_arch=[16]),
+    policy_kwargs=dict(net_arch=[16]),
+    n_steps=32,
+    batch_size=32,
+    seed=0,
+)
+
+
+# ---------------------------------------------------------------------- reward model
+def test_reward_model_ranks_held_out_pairs(point_data):
+    train, held_out = point_data.split(0.2, seed=1)
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, **RM_KW)
+    metrics = rm.fit(train, 1000, val_fraction=0.0)
+    acc = rm.evaluate(held_out)["reward_accuracy"]
+    print(f"reward model: train accuracy {metrics['train/reward_accuracy']:.2f}, held-out {acc:.2f}")
+    assert acc >= RM_MIN_HELD_OUT_ACCURACY
+    untrained = PreferenceRewardModel(ENV.observation_space, ENV.action_space, **RM_KW).evaluate(held_out)
+    assert acc - untrained["reward_accuracy"] >= 0.15
+
+
+def test_reward_model_fit_reports_validation_and_ensembles(point_data):
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[16], n_ensemble=3, seed=0)
+    metrics = rm.fit(point_data, 20, val_fraction=0.2, log_interval=10)
+    assert set(metrics) == {"train/reward_loss", "train/reward_accuracy", "val/reward_loss", "val/reward_accuracy"}
+    obs, act = point_data.obs[:7, 0], point_data.action[:7, 0]
+    members = rm.predict(obs, act, reduce=False)
+    assert members.shape == (3, 7) and not np.allclose(members[0], members[1])
+    np.testing.assert_allclose(rm.predict(obs, act), members.mean(axis=0), rtol=1e-5, atol=1e-6)
+    assert rm.predict(obs[0], act[0]).shape == ()
+    # the mask: padded steps add nothing to a segment's return
+    batch = next(iter_eval_batch(rm, point_data))
+    ret = rm.segment_returns(batch)
+    masked = batch._replace(mask=th.zeros_like(batch.mask))
+    assert th.all(rm.segment_returns(masked) == 0) and ret.shape[0] == 3
+
+
+def iter_eval_batch(rm, data):
+    from sb3_cpl.common.sampler import PreferenceSampler
+
+    return PreferenceSampler(data, 4, action_space=rm.action_space).evaluation_batches(max_pairs=4)
+
+
+def test_reward_model_save_load_is_pickle_free(point_data, tmp_path):
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[16, 8], n_ensemble=2, seed=3)
+    rm.fit(point_data, 5, val_fraction=0.0)
+    path = rm.save(tmp_path / "rm")
+    assert path.endswith("rm.zip")
+    with zipfile.ZipFile(path) as zf:
+        assert sorted(zf.namelist()) == ["config.json", "optimizer.pth", "state_dict.pth"]
+    loaded = PreferenceRewardModel.load(path)
+    obs, act = point_data.obs[:16, 0], point_data.action[:16, 0]
+    np.testing.assert_array_equal(rm.predict(obs, act), loaded.predict(obs, act))
+    assert loaded.config() == rm.config() and loaded.n_updates == 5
+    (tmp_path / "bad.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a reward-model file"):
+        PreferenceRewardModel.load(tmp_path / "bad.zip")
+    with pytest.raises(FileNotFoundError):
+        PreferenceRewardModel.load(tmp_path / "missing.zip")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(n_ensemble=0), "n_ensemble"),
+        (dict(activation_fn="swish"), "activation_fn"),
+        (dict(learning_rate=0.0), "learning_rate"),
+        (dict(batch_size=0), "batch_size"),
+        (dict(mode="pairs"), "mode"),
+        (dict(net_arch=[0]), "net_arch"),
+    ],
+)
+def test_reward_model_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PreferenceRewardModel(ENV.observation_space, ENV.action_space, **kwargs)
+
+
+def test_reward_model_bad_inputs(point_data):
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8])
+    with pytest.raises(ValueError, match="obs must have shape"):
+        rm.predict(np.zeros((3, 5), np.float32), np.zeros((3, 2), np.float32))
+    with pytest.raises(ValueError, match="different batch sizes"):
+        rm.predict(np.zeros((3, 4), np.float32), np.zeros((2, 2), np.float32))
+    with pytest.raises(ValueError, match="val_fraction"):
+        rm.fit(point_data, 1, val_fraction=1.0)
+    with pytest.raises(ValueError, match="steps"):
+        rm.fit(point_data, -1)
+
+
+# ---------------------------------------------------------------------- the wrapper
+def _policy(seed: int) -> RLHFActorCriticPolicy:
+    th.manual_seed(seed)
+    return RLHFActorCriticPolicy(ENV.observation_space, ENV.action_space, lambda _: 1e-3, net_arch=[8], log_std_init=-0.5)
+
+
+def _gaussian_log_prob(policy, obs, act):
+    """log N(a; mu(s), std) by hand: the mean from the policy's actor head, the std from its clamped log_std."""
+    with th.no_grad():
+        obs_t = th.as_tensor(obs)
+        mu = policy.action_net(policy.mlp_extractor.forward_actor(policy.extract_features(obs_t))).numpy()
+        log_std = policy.log_std.clamp(*policy.log_std_bounds).numpy()
+    z = (act - mu) / np.exp(log_std)
+    return (-0.5 * z**2 - log_std - 0.5 * np.log(2 * np.pi)).sum(axis=1)
+
+
+def _venv(n=3):
+    venv = DummyVecEnv([lambda: Monitor(gym.make("PointGoal-v0")) for _ in range(n)])
+    venv.seed(7)
+    return venv
+
+
+def test_wrapper_reward_is_r_hat_minus_beta_times_log_ratio_and_keeps_the_true_reward():
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8], seed=0)
+    policy, ref = _policy(1), _policy(2)
+    beta, loc, scale, offset = 2.0, 0.1, 0.5, -0.05
+    env = LearnedRewardVecEnv(
+        _venv(), rm, policy, ref, beta_kl=beta, reward_bound="tanh", reward_loc=loc, reward_scale=scale, reward_offset=offset
+    )
+    plain = _venv()
+    obs, plain_obs = env.reset(), plain.reset()
+    np.testing.assert_array_equal(obs, plain_obs)
+    actions = np.random.default_rng(0).uniform(-1, 1, (3, 2)).astype(np.float32)
+    _, reward, _, infos = env.step(actions)
+    _, true_reward, _, plain_infos = plain.step(actions)
+
+    r_hat = rm.predict(obs, actions)
+    lp, lp_ref = _gaussian_log_prob(policy, obs, actions), _gaussian_log_prob(ref, obs, actions)
+    assert np.all(np.abs(lp - lp_ref) > 1e-3)  # the two policies differ: the KL term is exercised
+    expected = np.tanh((r_hat - loc) / scale) + offset - beta * (lp - lp_ref)
+    np.testing.assert_allclose(reward, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose([i["true_reward"] for i in infos], true_reward, rtol=1e-6)
+    np.testing.assert_allclose([i["log_ratio"] for i in infos], lp - lp_ref, rtol=1e-4, atol=1e-5)
+    for info, plain_info in zip(infos, plain_infos):
+        assert info["is_success"] == plain_info["is_success"] and info["success"] == plain_info["success"]
+    stats = env.pop_statistics()
+    assert stats["true_reward"] == pytest.approx(float(np.mean(true_reward)))
+    assert stats["reward"] == pytest.approx(float(np.mean(reward)), abs=1e-6)
+    assert env.pop_statistics() == {}
+
+
+def test_wrapper_clip_bound_episode_stats_and_errors():
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8], seed=0)
+    env = LearnedRewardVecEnv(_venv(1), rm, reward_bound="clip", bound=0.01)
+    obs = env.reset()
+    zero = np.zeros((1, 2), np.float32)
+    expected = np.clip(rm.predict(obs, zero), -0.01, 0.01)
+    _, reward, _, _ = env.step(zero)
+    np.testing.assert_allclose(reward, expected, rtol=1e-6)
+    # Monitor inside: episode statistics carry the TRUE return
+    env.reset()
+    true_return, learned_return, infos = 0.0, 0.0, [{}]
+    for _ in range(40):  # PointGoal-v0's time limit
+        _, r, dones, infos = env.step(np.ones((1, 2), np.float32))
+        true_return += infos[0]["true_reward"]
+        learned_return += float(r[0])
+        if dones[0]:
+            break
+    assert infos[0]["episode"]["r"] == pytest.approx(true_return, abs=1e-5)
+    assert abs(learned_return - true_return) > 1e-3
+    with pytest.raises(ValueError, match="needs both policy and ref_policy"):
+        e = LearnedRewardVecEnv(_venv(1), rm, beta_kl=1.0)
+        e.reset()
+        e.step(zero)
+    for kwargs, match in [
+        (dict(reward_bound="sigmoid"), "reward_bound"),
+        (dict(bound=0.0), "bound"),
+        (dict(reward_scale=0.0), "reward_scale"),
+        (dict(beta_kl=-1.0), "beta_kl"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            LearnedRewardVecEnv(_venv(1), rm, **kwargs)
+
+
+# ---------------------------------------------------------------------- PPO-RLHF
+def test_ppo_rlhf_learns_the_toy_task_online(point_data, tmp_path):
+    env = make_vec_env("PointGoal-v0", n_envs=4, seed=0)
+    model = PPORLHF("MlpPolicy", env, point_data, **PPO_KW)
+    model.pretrain()
+    bc = success_rate(model, n_episodes=100)
+    assert model.pretrain_metrics["val/reward_accuracy"] > 0.7
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(PPO_STEPS)
+    final = success_rate(model, n_episodes=100)
+    print(f"toy task success: PPO-RLHF {final:.2f} after {model.online_transitions} online transitions (BC start {bc:.2f})")
+    assert final >= PPO_MIN_SUCCESS
+    assert final - bc >= PPO_MIN_GAIN_OVER_BC
+    assert model.online_transitions == model.num_timesteps == 20 * 4 * 256
+    assert model.dataset_state_actions == point_data.obs.shape[0] * point_data.obs.shape[1]
+    with open(tmp_path / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    last = rows[-1]
+    assert int(float(last["rlhf/online_transitions"])) == model.online_transitions
+    for key in ("rlhf/learned_reward_mean", "rlhf/log_ratio_mean", "rlhf/true_reward_mean", "rollout/ep_rew_mean"):
+        assert last[key] != "", key
+    # Monitor sits inside the wrapper: ep_rew_mean is the true return (progress towards the goal, at most ~2.5)
+    assert 0.0 < float(last["rollout/ep_rew_mean"]) < 2.6
+
+
+def test_ppo_rlhf_save_load_round_trip(point_data, tmp_path):
+    model = PPORLHF("MlpPolicy", "PointGoal-v0", point_data, **SMALL)
+    model.fit_reward_model()  # the stages can run one by one; the wrapper gets the fitted normalization
+    assert model.env.reward_loc == model.reward_loc != 0.0 and model.env.reward_scale == model.reward_scale != 1.0
+    model.learn(64)
+    assert isinstance(model.env, LearnedRewardVecEnv) and model.online_transitions == 64
+    model.save(tmp_path / "ppo_rlhf")
+    obs = np.random.default_rng(0).uniform(-1, 1, (32, 4)).astype(np.float32)
+    before, _ = model.predict(obs, deterministic=True)
+    loaded = PPORLHF.load(tmp_path / "ppo_rlhf.zip", env=make_vec_env("PointGoal-v0", n_envs=1))
+    after, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(before, after)
+    for name in ("policy", "ref_policy"):
+        a, b = getattr(model, name).state_dict(), getattr(loaded, name).state_dict()
+        assert all(th.equal(a[k], b[k]) for k in a), name
+    act = obs[:, :2]
+    np.testing.assert_array_equal(model.reward_model.predict(obs, act), loaded.reward_model.predict(obs, act))
+    assert (loaded.reward_loc, loaded.reward_scale) == (model.reward_loc, model.reward_scale)
+    assert isinstance(loaded.env, LearnedRewardVecEnv) and loaded.env.policy is loaded.policy
+    assert loaded.env.ref_policy is loaded.ref_policy and loaded.pref_data is None
+    loaded.learn(32, reset_num_timesteps=False)  # no data needed: the offline stages are done
+    assert loaded.online_transitions == 96
+
+
+def test_ppo_rlhf_std_is_bounded_and_starts_from_bc(point_data):
+    model = PPORLHF(
+        "MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "policy_kwargs": dict(net_arch=[16], log_std_bounds=(-2.0, -1.5))}
+    )
+    with th.no_grad():
+        model.policy.log_std.fill_(3.0)
+    obs_t = th.zeros((1, 4))
+    with th.no_grad():
+        std = model.policy.get_distribution(obs_t).distribution.stddev
+    np.testing.assert_allclose(std.numpy(), np.exp(-1.5), rtol=1e-6)
+    model.pretrain()
+    for k, v in model.policy.state_dict().items():
+        assert th.equal(v, model.ref_policy.state_dict()[k]), k  # the PPO policy starts as pi_ref
+
+
+def test_ppo_rlhf_needs_data_and_checks_it(point_data):
+    model = PPORLHF("MlpPolicy", "PointGoal-v0", None, **SMALL)
+    with pytest.raises(ValueError, match="no preference data"):
+        model.learn(32)
+    discrete = PreferenceDataset(point_data.obs, np.zeros(point_data.obs.shape[:2], np.int64), score=point_data.score)
+    with pytest.raises(ValueError, match="continuous actions"):
+        PPORLHF("MlpPolicy", "PointGoal-v0", discrete, **SMALL)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(beta_kl=-1.0), "beta_kl"),
+        (dict(reward_steps=-1), "reward_steps"),
+        (dict(reward_steps=0), "reward_steps must be >= 1 unless"),
+        (dict(reward_bound="sigmoid"), "reward_bound"),
+        (dict(reward_bound_value=0.0), "reward_bound_value"),
+        (dict(reward_val_fraction=1.0), "reward_val_fraction"),
+        (dict(bc_steps=-1), "bc_steps"),
+        (dict(bc_batch_size=0), "bc_batch_size"),
+        (dict(bc_data="best"), "bc_data"),
+        (dict(reward_kwargs=dict(layers=[3])), "unknown reward_kwargs"),
+        (dict(policy_kwargs=dict(log_std_bounds=(0.0, -1.0))), "log_std_bounds"),
+    ],
+)
+def test_ppo_rlhf_bad_arguments(point_data, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PPORLHF("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, **kwargs})
