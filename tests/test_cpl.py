@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
@@ -255,3 +255,29 @@ def test_load_refuses_other_algorithms_and_bad_files(point_data, tmp_path):
         CPL.load(tmp_path / "junk.zip")
     with pytest.raises(FileNotFoundError, match="nothing"):
         CPL.load(tmp_path / "nothing")
+
+
+class _StopAt(BaseCallback):
+    def __init__(self, step: int):
+        super().__init__()
+        self.step = step
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.step
+
+
+@pytest.mark.parametrize("bc_steps", [0, 30])
+def test_resume_from_checkpoint_repeats_the_uninterrupted_run(point_data, tmp_path, bc_steps):
+    """Optimizer state, step counter, BC/CPL phase, lr schedule and random streams all survive save/load."""
+    kw = {**KW, "policy_kwargs": dict(net_arch=[32], dropout=0.1), "bc_steps": bc_steps, "lr_warmup_steps": 20}
+    kw["learning_rate"] = lambda progress: 1e-3 * progress  # a schedule: resuming must keep its progress
+    straight = CPL("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(80)
+    ckpt = CheckpointCallback(save_freq=40, save_path=str(tmp_path), name_prefix="run")
+    # the same 80-step run, interrupted right after its checkpoint at step 40
+    CPL("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(80, callback=[ckpt, _StopAt(40)])
+    resumed = CPL.load(tmp_path / "run_40_steps.zip", env=gym.make("PointGoal-v0"))
+    resumed.set_preference_data(point_data)
+    resumed.learn(40, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 80
+    for (key, a), (_, b) in zip(straight.policy.state_dict().items(), resumed.policy.state_dict().items()):
+        assert th.equal(a, b), key

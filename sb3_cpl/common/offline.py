@@ -149,6 +149,25 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         if val is not None:
             val_batch = min(self.batch_size, val.num_pairs if mode == "comparison" else len(val) // 2)
             self.val_sampler = PreferenceSampler(val, max(val_batch, 1), seed=self.seed, **kw)  # type: ignore[arg-type]
+        self._restore_rng_states()
+
+    # The random streams a resumed run needs to repeat an uninterrupted one exactly: the batch sampler's
+    # generator and torch's global generator (dropout). Saved with the model, restored by set_preference_data.
+    def _capture_rng_states(self) -> None:
+        self._rng_states = {
+            "torch": th.get_rng_state().numpy().copy(),
+            "sampler": None if self.sampler is None else self.sampler.generator.get_state().numpy().copy(),
+            "sampler_device": None if self.sampler is None else self.sampler.device.type,
+        }
+
+    def _restore_rng_states(self) -> None:
+        states = getattr(self, "_rng_states", None)
+        if not states or self.sampler is None or states.get("sampler") is None:
+            return
+        if states["sampler_device"] == self.sampler.device.type:
+            self.sampler.generator.set_state(th.from_numpy(states["sampler"]))
+            th.set_rng_state(th.from_numpy(states["torch"]))
+        self._rng_states = None  # used once: a later set_preference_data starts fresh streams
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "pref_data", "sampler", "val_sampler"]
@@ -301,10 +320,15 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
     ) -> None:
         """Save as SB3 does, but atomically: a temporary zip is renamed into place, so a crash keeps the old file.
 
+        The optimizer state, step counter, training phase and random streams are saved too, so that
+        ``load`` + ``set_preference_data`` + ``learn(rest, reset_num_timesteps=False)`` repeats the
+        uninterrupted run exactly (on the same device).
+
         :param path: destination (``.zip`` is appended when it has no suffix), or a file object
         :param exclude: extra attributes not to save
         :param include: attributes to save although excluded by default
         """
+        self._capture_rng_states()
         if isinstance(path, io.BufferedIOBase):
             super().save(path, exclude=exclude, include=include)
             return
