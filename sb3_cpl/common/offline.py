@@ -154,7 +154,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
     # The random streams a resumed run needs to repeat an uninterrupted one exactly: the batch sampler's
     # generator and torch's global generator (dropout). Saved with the model, restored by set_preference_data.
     def _capture_rng_states(self) -> None:
-        self._rng_states = {
+        self._rng_states: dict[str, Any] | None = {
             "torch": th.get_rng_state().numpy().copy(),
             "sampler": None if self.sampler is None else self.sampler.generator.get_state().numpy().copy(),
             "sampler_device": None if self.sampler is None else self.sampler.device.type,
