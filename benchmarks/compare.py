@@ -54,9 +54,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     eval_env = Monitor(gym.make(env_id, **env_kwargs))
     eval_env.reset(seed=10_000 + args.seed)
     log_dir = Path(args.out).with_suffix("")  # evaluations.npz lands here (EvalCallback keeps curves only with a log_path)
-    cb = EvalCallback(
-        eval_env, n_eval_episodes=args.eval_episodes, eval_freq=args.eval_freq, log_path=str(log_dir), verbose=0
-    )
+    cb = EvalCallback(eval_env, n_eval_episodes=args.eval_episodes, eval_freq=args.eval_freq, log_path=str(log_dir), verbose=0)
     start = time.time()
     model.learn(args.steps, callback=cb, log_interval=args.eval_freq)
     wall = time.time() - start

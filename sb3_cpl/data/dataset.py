@@ -66,6 +66,9 @@ def atomic_write(path: str | os.PathLike, write_fn: Any, suffix: str = "") -> Pa
         write_fn(tmp)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
         os.replace(tmp, final)
     except BaseException:
         if os.path.exists(tmp):

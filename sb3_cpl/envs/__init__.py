@@ -1,4 +1,6 @@
-"""Environments: the built-in toy task (and Meta-World, see :mod:`sb3_cpl.envs.metaworld`)."""
+"""Environments: the built-in toy task and Meta-World (see :mod:`sb3_cpl.envs.metaworld`)."""
+
+import importlib.util
 
 import gymnasium as gym
 
@@ -6,9 +8,18 @@ from sb3_cpl.envs.point import PointGoalEnv, make_point_dataset
 
 
 def register_envs() -> None:
-    """Register the package's gymnasium ids (idempotent)."""
+    """Register the package's gymnasium ids (idempotent).
+
+    ``PointGoal-v0`` always; the Meta-World ids (``<task>-v3`` and the ``<task>-v2`` aliases) only
+    when metaworld is installed (the ``metaworld`` extra). Registration uses string entry points and
+    imports neither metaworld nor MuJoCo.
+    """
     if "PointGoal-v0" not in gym.registry:
         gym.register("PointGoal-v0", entry_point="sb3_cpl.envs.point:PointGoalEnv", max_episode_steps=40)
+    if importlib.util.find_spec("metaworld") is not None:
+        from sb3_cpl.envs.metaworld import register_metaworld_envs
+
+        register_metaworld_envs()
 
 
 __all__ = ["PointGoalEnv", "make_point_dataset", "register_envs"]

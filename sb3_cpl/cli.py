@@ -1,0 +1,146 @@
+"""``sb3-cpl``: the package's command line (``sb3-cpl <command> --help`` documents each command)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+
+def _floats(text: str) -> tuple[float, float]:
+    parts = [float(x) for x in text.split(",")]
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected two comma-separated numbers LOW,HIGH, got {text!r}")
+    return parts[0], parts[1]
+
+
+def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "collect",
+        help="generate a Meta-World preference dataset (.npz)",
+        description="Roll out a behaviour policy in parallel seeded workers, cut segments, score them with a "
+        "teacher (regret: sum of optimal advantages with V* from the scripted expert; return: discounted sum "
+        "of rewards), label pairs, and write a validated PreferenceDataset atomically. Presets: dense = 2,500 "
+        "scored segments from 500 episodes (CPL's rank mode samples pairs from the scores); sparse = 20,000 "
+        "segments in 10,000 labelled pairs from 2,000 episodes. Labels: 1 = the second segment of a pair wins.",
+    )
+    p.add_argument("--env", required=True, help="task id, e.g. drawer-open-v3 (the paper's drawer-open-v2 builds the v3 task)")
+    p.add_argument("--preset", default="dense", help="dense or sparse (default: dense)")
+    p.add_argument("--teacher", default="regret", help="regret or return (default: regret)")
+    p.add_argument("--seed", type=int, default=0, help="seed of everything; the same seed gives the same arrays (default: 0)")
+    p.add_argument("--out", required=True, help="output .npz file, written atomically (required)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: the number of cores)")
+    p.add_argument("--segments", type=int, default=None, help="number of segments (default: the preset's)")
+    p.add_argument("--episodes", type=int, default=None, help="number of behaviour episodes (default: the preset's)")
+    p.add_argument(
+        "--pairs", type=int, default=None, help="number of labelled pairs, 0 for scores only (default: the preset's)"
+    )
+    p.add_argument("--segment-length", type=int, default=64, help="steps per segment (default: 64)")
+    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: 250 for Meta-World)")
+    p.add_argument(
+        "--reward", default=None, help="Meta-World reward: dense (reward / 10) or sparse (success only); default dense"
+    )
+    p.add_argument("--no-hand-randomization", action="store_true", help="start each episode at the default hand position")
+    p.add_argument("--goal-mode", default=None, help="Meta-World goals: mt1 (50 MT1 train goals, default), uniform or fixed")
+    p.add_argument(
+        "--behaviour", default="perturbed-expert", help="perturbed-expert, expert or random (default: perturbed-expert)"
+    )
+    p.add_argument(
+        "--strength",
+        type=_floats,
+        default=None,
+        help="perturbed-expert: LOW,HIGH range of the per-episode offset (metres) of the object/goal positions the "
+        "expert sees (default: calibrated per task)",
+    )
+    p.add_argument("--action-noise", type=float, default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)")
+    p.add_argument("--gamma", type=float, default=0.99, help="discount of the teachers (default: 0.99)")
+    p.add_argument("--horizon", type=int, default=100, help="regret: expert rollout length for V* (default: 100)")
+    p.add_argument(
+        "--no-bootstrap-tail", action="store_true", help="regret: do not extend V* beyond the horizon by the last reward"
+    )
+    p.add_argument(
+        "--temperature", type=float, default=0.0, help="Bradley-Terry label temperature, 0 for hard labels (default: 0)"
+    )
+    p.add_argument("--mistake-rate", type=float, default=0.0, help="probability of flipping a label (default: 0)")
+    p.add_argument(
+        "--tie-tolerance", type=float, default=0.0, help="score differences up to this are ties, label 0.5 (default: 0)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_collect)
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from sb3_cpl.data.collect import collect, format_summary
+
+    env_kwargs: dict = {}
+    if args.reward is not None:
+        env_kwargs["reward"] = args.reward
+    if args.no_hand_randomization:
+        env_kwargs["random_hand_init"] = False
+    if args.goal_mode is not None:
+        env_kwargs["goal_mode"] = args.goal_mode
+    behaviour_params: dict = {}
+    if args.strength is not None:
+        behaviour_params["strength"] = args.strength
+    if args.action_noise is not None:
+        behaviour_params["action_noise"] = args.action_noise
+    try:
+        data = collect(
+            args.env,
+            args.preset,
+            args.teacher,
+            seed=args.seed,
+            n_segments=args.segments,
+            n_pairs=args.pairs,
+            n_episodes=args.episodes,
+            segment_length=args.segment_length,
+            episode_length=args.episode_length,
+            env_kwargs=env_kwargs,
+            behaviour=args.behaviour,
+            behaviour_params=behaviour_params,
+            gamma=args.gamma,
+            horizon=args.horizon,
+            bootstrap_tail=not args.no_bootstrap_tail,
+            temperature=args.temperature,
+            mistake_rate=args.mistake_rate,
+            tie_tolerance=args.tie_tolerance,
+            workers=args.workers,
+            progress=not args.no_progress,
+            out=args.out,
+        )
+    except (ValueError, TypeError) as e:
+        print(f"sb3-cpl collect: error: {e}", file=sys.stderr)
+        return 2
+    print(format_summary(data))
+    print(f"written: {args.out}")
+    return 0
+
+
+ZOO_COMMANDS = {
+    "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
+    "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sb3-cpl", description="Contrastive Preference Learning for Stable-Baselines3")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, text in ZOO_COMMANDS.items():  # parsed by rl-zoo3 itself, see main()
+        sub.add_parser(name, help=text, add_help=False)
+    _add_collect_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ZOO_COMMANDS:
+        from sb3_cpl import zoo
+
+        (zoo.train if argv[0] == "train" else zoo.enjoy)(argv[1:])
+        return 0
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

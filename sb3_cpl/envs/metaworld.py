@@ -1,0 +1,481 @@
+"""Meta-World 3.x tasks as gymnasium environments with the CPL paper's protocol.
+
+Every metaworld 3.x task is registered as ``<task>-v3`` (e.g. ``drawer-open-v3``) and, as a
+documented alias, under the paper's Meta-World v2 name ``<task>-v2``: metaworld 3.x ships only v3
+tasks, so the alias builds the v3 task and warns once per name that the v2 dynamics and reward are
+not available. Registration uses string entry points (``EnvSpec.to_json()`` works) and imports
+neither metaworld nor MuJoCo (see :func:`register_metaworld_envs`).
+
+The environment (:class:`MetaWorldEnv`) follows the CPL paper's wrapper, with its values as defaults:
+
+- episodes of ``episode_length = 250`` steps (truncation, never termination);
+- the initial hand position offset uniformly by up to ``hand_init_offset = (0.25, 0.15, 0.2)``
+  around the task's default (clipped to the task's hand bounds);
+- ``reward="dense"``: metaworld's reward divided by 10 (so in [0, 1]), or ``reward="sparse"``: 1 on
+  steps where the task is solved, else 0;
+- the full 39-dim goal-observable observation (float32);
+- goals: ``goal_mode="mt1"`` samples one of the 50 ``metaworld.MT1`` train tasks at each reset
+  (generated once with ``task_seed``), ``"uniform"`` draws a fresh goal from the task's random reset
+  space, ``"fixed"`` always uses MT1 task 0.
+
+``info["success"]`` is metaworld's success of the current step (a float, 0 or 1) and is always
+present; ``info["is_success"]`` is True when the task has been solved at *any* step of the episode
+so far, the paper's "success = any success in the episode" (SB3's ``EvalCallback`` reads it at the
+end of each episode to compute its success rate).
+
+Seeding: ``reset(seed=s)`` makes the episode (goal, hand position, physics) a pure function of
+``s``. The simulator state can be saved and restored exactly (:meth:`MetaWorldEnv.get_sim_state`,
+:meth:`MetaWorldEnv.set_sim_state`), which the ``regret`` teacher uses to roll out the scripted
+expert from any state of a recorded episode.
+"""
+
+from __future__ import annotations
+
+import difflib
+import pickle
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+#: Every task of metaworld 3.x (``metaworld.env_dict.ALL_V3_ENVIRONMENTS``), without version suffix.
+#: Kept static so that registering the ids imports neither metaworld nor MuJoCo; a test checks it
+#: against metaworld's own list.
+METAWORLD_TASKS: tuple[str, ...] = (
+    "assembly",
+    "basketball",
+    "bin-picking",
+    "box-close",
+    "button-press-topdown",
+    "button-press-topdown-wall",
+    "button-press",
+    "button-press-wall",
+    "coffee-button",
+    "coffee-pull",
+    "coffee-push",
+    "dial-turn",
+    "disassemble",
+    "door-close",
+    "door-lock",
+    "door-open",
+    "door-unlock",
+    "hand-insert",
+    "drawer-close",
+    "drawer-open",
+    "faucet-open",
+    "faucet-close",
+    "hammer",
+    "handle-press-side",
+    "handle-press",
+    "handle-pull-side",
+    "handle-pull",
+    "lever-pull",
+    "pick-place-wall",
+    "pick-out-of-hole",
+    "pick-place",
+    "plate-slide",
+    "plate-slide-side",
+    "plate-slide-back",
+    "plate-slide-back-side",
+    "peg-insert-side",
+    "peg-unplug-side",
+    "soccer",
+    "stick-push",
+    "stick-pull",
+    "push",
+    "push-wall",
+    "push-back",
+    "reach",
+    "reach-wall",
+    "shelf-place",
+    "sweep-into",
+    "sweep",
+    "window-open",
+    "window-close",
+)
+
+#: The six state-based tasks of the CPL paper.
+PAPER_TASKS: tuple[str, ...] = ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into")
+
+#: The paper's initial hand position randomization: uniform offset of up to this around the default.
+PAPER_HAND_INIT_OFFSET: tuple[float, float, float] = (0.25, 0.15, 0.2)
+
+ENTRY_POINT = "sb3_cpl.envs.metaworld:MetaWorldEnv"
+# python attributes that some metaworld rewards set during an episode (bin-picking's v2 reward fixes
+# `_target_to_obj_init` at the first step; the v1 rewards track progress flags): part of the sim state
+_REWARD_STATE_ATTRS = ("_target_to_obj_init", "pickCompleted", "placeCompleted", "reachCompleted")
+_MAX_HAND_DRAWS = 100
+REWARD_MODES = ("dense", "sparse")
+GOAL_MODES = ("mt1", "uniform", "fixed")
+_N_MT1_GOALS = 50
+
+_warned_aliases: set[str] = set()
+_mt1_cache: dict[tuple[str, int], list[Any]] = {}
+
+
+def all_env_ids(include_aliases: bool = True) -> list[str]:
+    """The gymnasium ids this module registers.
+
+    :param include_aliases: also list the paper's ``-v2`` aliases
+    """
+    ids = [f"{t}-v3" for t in METAWORLD_TASKS]
+    if include_aliases:
+        ids += [f"{t}-v2" for t in METAWORLD_TASKS]
+    return ids
+
+
+def resolve_task(env_id: str, warn: bool = True) -> str:
+    """Map a task name or id (``drawer-open``, ``drawer-open-v3``, ``drawer-open-v2``) to the v3 id.
+
+    ``-v2`` names warn once per name that the v3 task is used instead.
+
+    :param env_id: the name to resolve
+    :param warn: warn (once per name) when a ``-v2`` alias is resolved
+    :raises ValueError: for an unknown task, with the closest known ids
+    """
+    name = env_id.split("/")[-1]
+    base, version = name, None
+    for suffix in ("-v2", "-v3"):
+        if name.endswith(suffix):
+            base, version = name[: -len(suffix)], suffix[1:]
+    base = base.removesuffix("-goal-observable")
+    if base not in METAWORLD_TASKS:
+        close = difflib.get_close_matches(name, all_env_ids(), n=3, cutoff=0.5)
+        hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+        raise ValueError(
+            f"unknown Meta-World task {env_id!r}{hint} (known: the {len(METAWORLD_TASKS)} tasks of metaworld 3.x)"
+        )
+    if version == "v2" and warn and name not in _warned_aliases:
+        _warned_aliases.add(name)
+        warnings.warn(
+            f"{name}: Meta-World v2 is not installed (metaworld 3.x ships only v3 tasks); "
+            f"building {base}-v3 instead (its reward and dynamics differ from v2)",
+            UserWarning,
+            stacklevel=3,
+        )
+    return f"{base}-v3"
+
+
+def register_metaworld_envs() -> None:
+    """Register ``<task>-v3`` and the ``<task>-v2`` aliases for all Meta-World tasks (idempotent, imports nothing)."""
+    for task in METAWORLD_TASKS:
+        for version in ("v3", "v2"):
+            env_id = f"{task}-{version}"
+            if env_id not in gym.registry:
+                gym.register(env_id, entry_point=ENTRY_POINT, kwargs={"task": env_id})
+
+
+def _require_metaworld() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("metaworld") is None:
+        raise ModuleNotFoundError("Meta-World environments need metaworld: pip install 'sb3_cpl[metaworld]'")
+
+
+def _mt1_tasks(task_id: str, task_seed: int) -> list[Any]:
+    """The 50 MT1 train tasks (goals) of a task, built once per process and seed."""
+    key = (task_id, task_seed)
+    if key not in _mt1_cache:
+        import metaworld
+
+        _mt1_cache[key] = list(metaworld.MT1(task_id, seed=task_seed).train_tasks)
+    return _mt1_cache[key]
+
+
+def get_expert(env_id: str) -> ScriptedExpert:
+    """Meta-World's scripted expert (``metaworld.policies``) for a task id (``-v2`` aliases allowed).
+
+    :param env_id: task id, e.g. ``drawer-open-v3``
+    """
+    return ScriptedExpert(env_id)
+
+
+class ScriptedExpert:
+    """Meta-World's scripted policy for one task, as a callable ``obs -> action`` and with SB3's ``predict``.
+
+    ``predict`` makes it usable wherever SB3 expects a policy (``evaluate_policy``, behaviour data).
+
+    :param env_id: task id, e.g. ``drawer-open-v3`` (``-v2`` aliases allowed)
+    """
+
+    def __init__(self, env_id: str) -> None:
+        _require_metaworld()
+        from metaworld.policies import ENV_POLICY_MAP
+
+        self.env_id = resolve_task(env_id)
+        if self.env_id not in ENV_POLICY_MAP:
+            raise ValueError(f"metaworld has no scripted policy for {self.env_id!r}")
+        self._policy: Any = ENV_POLICY_MAP[self.env_id]()  # type: ignore[abstract]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The expert's action for one 39-dim observation, clipped to [-1, 1]."""
+        with warnings.catch_warnings():
+            # metaworld's `move` warns when its gain saturates the action; that is expected here
+            warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
+            action = self._policy.get_action(np.asarray(obs, dtype=np.float64))
+        return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3-style prediction for one observation (39,) or a batch (n, 39).
+
+        :param observation: observation(s)
+        :param state: unused (no recurrent state)
+        :param episode_start: unused
+        :param deterministic: unused (the expert is deterministic)
+        """
+        obs = np.asarray(observation)
+        if obs.ndim == 1:
+            return self(obs), state
+        return np.stack([self(o) for o in obs]), state
+
+    def __repr__(self) -> str:
+        return f"ScriptedExpert({self.env_id!r})"
+
+
+class MetaWorldEnv(gym.Env):
+    """One Meta-World 3.x task, goal observable, with the CPL paper's protocol (see the module docstring).
+
+    :param task: task id (``drawer-open-v3``; ``drawer-open-v2`` builds the v3 task and warns once)
+    :param episode_length: steps per episode; the episode is truncated after that many steps
+    :param random_hand_init: offset the initial hand position at each reset
+    :param hand_init_offset: maximal absolute offset per axis (x, y, z) of the initial hand position
+    :param reward: ``dense`` (metaworld's reward / 10) or ``sparse`` (1 where the task is solved, else 0)
+    :param goal_mode: ``mt1`` (one of the 50 MT1 train goals per reset), ``uniform`` or ``fixed``
+    :param task_seed: seed of the 50 MT1 goals
+    :param render_mode: metaworld's render mode (``rgb_array``, ``human``, ``depth_array`` or None)
+    :param camera_name: camera used for rendering (e.g. ``corner2``)
+    :param width: render width
+    :param height: render height
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 80}
+
+    def __init__(
+        self,
+        task: str = "drawer-open-v3",
+        episode_length: int = 250,
+        random_hand_init: bool = True,
+        hand_init_offset: Sequence[float] = PAPER_HAND_INIT_OFFSET,
+        reward: str = "dense",
+        goal_mode: str = "mt1",
+        task_seed: int = 0,
+        render_mode: str | None = None,
+        camera_name: str | None = None,
+        width: int = 480,
+        height: int = 480,
+    ) -> None:
+        _require_metaworld()
+        import mujoco
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+        self.requested_task = task
+        self.task_id = resolve_task(task)
+        if episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+        if reward not in REWARD_MODES:
+            raise ValueError(f"unknown reward {reward!r}; choose one of {', '.join(REWARD_MODES)}")
+        if goal_mode not in GOAL_MODES:
+            raise ValueError(f"unknown goal_mode {goal_mode!r}; choose one of {', '.join(GOAL_MODES)}")
+        offset = np.asarray(hand_init_offset, dtype=np.float64)
+        if offset.shape != (3,) or (offset < 0).any():
+            raise ValueError(f"hand_init_offset must be 3 non-negative numbers (x, y, z), got {hand_init_offset!r}")
+        self.episode_length = int(episode_length)
+        self.random_hand_init = bool(random_hand_init)
+        self.hand_init_offset = offset
+        self.reward_mode = reward
+        self.goal_mode = goal_mode
+        self.task_seed = int(task_seed)
+        self.render_mode = render_mode
+
+        self._mujoco = mujoco
+        self._tasks = _mt1_tasks(self.task_id, self.task_seed)
+        env_cls = ALL_V3_ENVIRONMENTS[self.task_id]
+        self._mw: Any = env_cls(render_mode=render_mode, camera_name=camera_name, width=width, height=height)  # type: ignore[arg-type]
+        self._mw.set_task(self._tasks[0])  # goal observable (MT settings), task set
+        self._mw.max_path_length = 2**31 - 1  # we truncate ourselves; expert rollouts may run past the episode
+        self._default_hand_init = np.array(self._mw.hand_init_pos, dtype=np.float64)
+        self._default_goal = np.array(pickle.loads(self._tasks[0].data)["rand_vec"], dtype=np.float64)
+        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self._state_size = int(mujoco.mj_stateSize(self._mw.model, self._state_spec))
+
+        mw_space = self._mw.sawyer_observation_space  # recomputed for the goal-observable setting
+        self.observation_space: spaces.Box = spaces.Box(
+            mw_space.low.astype(np.float32), mw_space.high.astype(np.float32), dtype=np.float32
+        )
+        self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self._config = np.concatenate([self._default_goal, self._default_hand_init])
+        self._obs_dim = int(self.observation_space.shape[0])
+        self._t = 0
+        self._solved = False
+        self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+
+    # ------------------------------------------------------------------ episode
+    @property
+    def unwrapped_metaworld(self) -> Any:
+        """The underlying metaworld environment."""
+        return self._mw
+
+    def _reset_to_config(self, config: np.ndarray) -> np.ndarray:
+        """Reset the metaworld env to a goal (``rand_vec``) and an initial hand position."""
+        n_goal = self._default_goal.size
+        self._mw._last_rand_vec = np.array(config[:n_goal], dtype=np.float64)
+        self._mw._freeze_rand_vec = True
+        self._mw.hand_init_pos = np.array(config[n_goal:], dtype=np.float64)
+        obs, _ = self._mw.reset()
+        self._config = np.array(config, dtype=np.float64)
+        # metaworld clips the observations of steps to its space, not the first one; do the same here
+        return np.clip(np.asarray(obs, dtype=np.float32), self.observation_space.low, self.observation_space.high)
+
+    def _reward_state(self) -> np.ndarray:
+        values = [getattr(self._mw, name, None) for name in _REWARD_STATE_ATTRS]
+        return np.array([np.nan if v is None else float(v) for v in values], dtype=np.float64)
+
+    def _set_reward_state(self, values: np.ndarray) -> None:
+        for name, value in zip(_REWARD_STATE_ATTRS, values):
+            if hasattr(self._mw, name):
+                restored = None if np.isnan(value) else (bool(value) if name.endswith("Completed") else float(value))
+                setattr(self._mw, name, restored)
+
+    def _reward_defined(self, obs: np.ndarray) -> bool:
+        """Whether metaworld can compute the reward from this start (probed without side effects)."""
+        saved = self._reward_state()
+        try:
+            self._mw.evaluate_state(np.asarray(obs, dtype=np.float64), np.zeros(4, dtype=np.float32))
+        except ValueError:
+            return False
+        finally:
+            self._set_reward_state(saved)
+        return True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode: draw a goal and an initial hand position from the env's seeded generator.
+
+        :param seed: seed of the episode (and of the generator of later episodes)
+        :param options: unused
+        """
+        super().reset(seed=seed)
+        rng = self.np_random
+        if self.goal_mode == "mt1":
+            goal = np.array(pickle.loads(self._tasks[int(rng.integers(len(self._tasks)))].data)["rand_vec"])
+        elif self.goal_mode == "uniform":
+            space = self._mw._random_reset_space
+            goal = rng.uniform(space.low, space.high)
+        else:
+            goal = self._default_goal.copy()
+        obs = None
+        if self.random_hand_init:
+            # some tasks' rewards are undefined when the hand starts right at the object (metaworld raises
+            # "margin must be non-negative"); such starts are drawn again
+            for _ in range(_MAX_HAND_DRAWS):
+                offset = rng.uniform(-self.hand_init_offset, self.hand_init_offset)
+                hand = np.clip(self._default_hand_init + offset, self._mw.hand_low, self._mw.hand_high)
+                obs = self._reset_to_config(np.concatenate([goal, hand]))
+                if self._reward_defined(obs):
+                    break
+                obs = None
+        if obs is None:
+            obs = self._reset_to_config(np.concatenate([goal, self._default_hand_init]))
+        self._obs = obs
+        self._t = 0
+        self._solved = False
+        return self._obs.copy(), {"success": 0.0, "is_success": False}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply an action; the episode is truncated after ``episode_length`` steps (never terminated).
+
+        :param action: 4-dim action in [-1, 1] (clipped)
+        """
+        a = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        obs, mw_reward, _, _, mw_info = self._mw.step(a)
+        success = bool(mw_info.get("success", 0.0))
+        self._solved = self._solved or success
+        self._t += 1
+        reward = float(mw_reward) / 10.0 if self.reward_mode == "dense" else float(success)
+        info = dict(mw_info)
+        info["success"] = float(success)
+        info["is_success"] = self._solved
+        self._obs = np.asarray(obs, dtype=np.float32)
+        return self._obs.copy(), reward, False, self._t >= self.episode_length, info
+
+    def render(self) -> Any:
+        """Render with metaworld's renderer (needs ``render_mode``)."""
+        return self._mw.render()
+
+    def close(self) -> None:
+        self._mw.close()
+
+    # ------------------------------------------------------------------ simulator state
+    @property
+    def sim_state_size(self) -> int:
+        """Length of the vectors returned by :meth:`get_sim_state`."""
+        return self._config.size + self._obs_dim + 2 + len(_REWARD_STATE_ATTRS) + self._state_size
+
+    def get_sim_state(self) -> np.ndarray:
+        """The complete state of the episode as one float64 vector.
+
+        It holds the episode's configuration (goal and initial hand position), the current
+        observation, the step count, whether the task was solved, the reward's own episode state
+        (e.g. bin-picking's initial target distance), and MuJoCo's full integration state
+        (``mjSTATE_INTEGRATION``: positions, velocities, mocap, controls, warm start). Restoring it with
+        :meth:`set_sim_state` continues the episode exactly as the original would have.
+        """
+        phys = np.empty(self._state_size, dtype=np.float64)
+        self._mujoco.mj_getState(self._mw.model, self._mw.data, phys, self._state_spec)
+        extra = np.array([self._t, float(self._solved)], dtype=np.float64)
+        return np.concatenate([self._config, self._obs.astype(np.float64), extra, self._reward_state(), phys])
+
+    def set_sim_state(self, state: np.ndarray) -> np.ndarray:
+        """Restore a state from :meth:`get_sim_state` and return the observation at that state.
+
+        The episode is re-created from its configuration first when it differs from the current
+        one (a reset is deterministic given the configuration).
+
+        :param state: vector from :meth:`get_sim_state` of an env of the same task
+        """
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (self.sim_state_size,):
+            raise ValueError(f"sim state of {self.task_id}: expected shape ({self.sim_state_size},), found {state.shape}")
+        n_cfg, n_obs = self._config.size, self._obs_dim
+        config = state[:n_cfg]
+        if not np.array_equal(config, self._config):
+            self._reset_to_config(config)
+        obs = state[n_cfg : n_cfg + n_obs]
+        self._t = int(state[n_cfg + n_obs])
+        self._solved = bool(state[n_cfg + n_obs + 1])
+        n_rew = len(_REWARD_STATE_ATTRS)
+        self._set_reward_state(state[n_cfg + n_obs + 2 : n_cfg + n_obs + 2 + n_rew])
+        phys = state[n_cfg + n_obs + 2 + n_rew :]
+        self._mujoco.mj_setState(self._mw.model, self._mw.data, phys, self._state_spec)
+        self._mujoco.mj_forward(self._mw.model, self._mw.data)  # derived quantities (positions, sites)
+        # mj_forward overwrites the solver's warm start with its own solution; put the saved one back so
+        # the next step is bit-identical to the original's
+        self._mujoco.mj_setState(self._mw.model, self._mw.data, phys, self._state_spec)
+        # metaworld frame-stacks the previous robot/object state; after a step it holds the current one
+        self._mw._prev_obs = obs[:18].copy()
+        self._mw.curr_path_length = self._t
+        self._obs = obs.astype(np.float32)
+        return self._obs.copy()
+
+    def __repr__(self) -> str:
+        return (
+            f"MetaWorldEnv({self.task_id!r}, episode_length={self.episode_length}, reward={self.reward_mode!r}, "
+            f"random_hand_init={self.random_hand_init}, goal_mode={self.goal_mode!r})"
+        )
+
+
+def make_metaworld_env(task: str, **kwargs: Any) -> MetaWorldEnv:
+    """Build a :class:`MetaWorldEnv` (an entry point for code that prefers a function).
+
+    :param task: task id, e.g. ``drawer-open-v3``
+    :param kwargs: options of :class:`MetaWorldEnv`
+    """
+    return MetaWorldEnv(task, **kwargs)

@@ -1,0 +1,294 @@
+"""Data generation: teachers, labels, segments, collect(), the cache and the ``collect`` command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from sb3_cpl.data.collect import CollectConfig, collect
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.segments import sample_starts, segments_per_episode
+from sb3_cpl.data.teachers import expert_value, label_agreement, label_pairs, random_pairs, regret_scores, return_scores
+
+
+# ---------------------------------------------------------------------- a tiny deterministic environment
+class LineEnv(gym.Env):
+    """x_{t+1} = x_t + a (a in [-1, 1]), reward = x_{t+1}, starts at 0, never terminates."""
+
+    def __init__(self) -> None:
+        self.observation_space = spaces.Box(-100.0, 100.0, shape=(1,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.x = 0.0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        self.x = 0.0
+        return np.array([self.x], dtype=np.float32), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        self.x += float(np.clip(action, -1.0, 1.0)[0])
+        return np.array([self.x], dtype=np.float32), self.x, False, False, {"is_success": self.x >= 3.0}
+
+    def get_sim_state(self) -> np.ndarray:
+        return np.array([self.x])
+
+    def set_sim_state(self, state: np.ndarray) -> np.ndarray:
+        self.x = float(state[0])
+        return np.array([self.x], dtype=np.float32)
+
+
+if "TestLine-v0" not in gym.registry:
+    gym.register("TestLine-v0", entry_point=LineEnv)
+
+
+def half_step(obs: np.ndarray) -> np.ndarray:
+    return np.array([0.5], dtype=np.float32)
+
+
+def full_step(obs: np.ndarray) -> np.ndarray:
+    return np.array([1.0], dtype=np.float32)
+
+
+def test_regret_teacher_equals_hand_computation() -> None:
+    gamma, horizon = 0.9, 3
+    env = gym.make("TestLine-v0")
+    env.reset(seed=0)
+    # V*(x) with the expert stepping +1: rewards x+1, x+2, x+3
+    assert expert_value(env, np.array([2.0]), full_step, horizon, gamma) == pytest.approx(3 + 0.9 * 4 + 0.81 * 5)
+    tail = 0.729 * 5 / (1 - 0.9)  # gamma^H * last reward / (1 - gamma)
+    assert expert_value(env, np.array([2.0]), full_step, horizon, gamma, bootstrap_tail=True) == pytest.approx(
+        3 + 0.9 * 4 + 0.81 * 5 + tail
+    )
+    # one segment of length 2 from x=1 with the behaviour stepping +0.5: rewards 1.5, 2.0; ends at x=2
+    v_start = 2 + 0.9 * 3 + 0.81 * 4  # V*(1)
+    v_end = 3 + 0.9 * 4 + 0.81 * 5  # V*(2)
+    expected = 1.5 + 0.9 * 2.0 + 0.81 * v_end - v_start
+    got = regret_scores(np.array([[1.5, 2.0]]), np.array([v_start]), np.array([v_end]), gamma)
+    assert got[0] == pytest.approx(expected)
+    assert return_scores(np.array([[1.5, 2.0]]), gamma)[0] == pytest.approx(1.5 + 0.9 * 2.0)
+
+
+def test_collect_regret_on_the_tiny_env_matches_hand_computation() -> None:
+    gamma, horizon, seg_len = 0.9, 3, 2
+    data = collect(
+        "TestLine-v0",
+        "sparse",
+        "regret",
+        seed=1,
+        n_segments=6,
+        n_pairs=3,
+        n_episodes=2,
+        segment_length=seg_len,
+        episode_length=6,
+        behaviour=half_step,
+        expert=full_step,
+        gamma=gamma,
+        horizon=horizon,
+        bootstrap_tail=False,
+        workers=1,
+        progress=False,
+    )
+
+    def v_star(x: float) -> float:
+        return sum(gamma**k * (x + k + 1) for k in range(horizon))
+
+    starts = data.metadata["segments"]["start"]
+    assert len(starts) == 6
+    assert data.reward is not None and data.score is not None
+    for i, s in enumerate(starts):
+        x0 = 0.5 * s
+        rewards = [x0 + 0.5, x0 + 1.0]
+        np.testing.assert_allclose(data.reward[i], rewards)
+        expected = rewards[0] + gamma * rewards[1] + gamma**seg_len * v_star(x0 + 1.0) - v_star(x0)
+        assert data.score[i] == pytest.approx(expected, rel=1e-6)
+        np.testing.assert_allclose(data.next_obs[i], [x0 + 1.0])
+    # labels: 1 when the second segment of the pair has the higher score
+    assert data.pairs is not None and data.label is not None
+    diff = data.score[data.pairs[:, 1]] - data.score[data.pairs[:, 0]]
+    np.testing.assert_array_equal(data.label, np.where(diff > 0, 1.0, np.where(diff < 0, 0.0, 0.5)))
+
+
+def test_labels_noise_ties_and_agreement() -> None:
+    rng = np.random.default_rng(0)
+    scores = np.array([0.0, 1.0, 1.0, 3.0])
+    pairs = np.array([[0, 1], [1, 0], [1, 2], [3, 0]])
+    np.testing.assert_array_equal(label_pairs(scores, pairs, rng), [1.0, 0.0, 0.5, 0.0])
+    np.testing.assert_array_equal(label_pairs(scores, pairs, rng, mistake_rate=1.0), [0.0, 1.0, 0.5, 1.0])
+    many = np.tile(np.array([[0, 1]]), (20000, 1))
+    p = label_pairs(scores, many, rng, temperature=1.0).mean()
+    assert p == pytest.approx(1 / (1 + np.exp(-1.0)), abs=0.02)  # Bradley-Terry: sigmoid(1 / T)
+    assert label_pairs(scores, many, rng, mistake_rate=0.25).mean() == pytest.approx(0.75, abs=0.02)
+    assert label_agreement(scores, scores, pairs) == 1.0
+    assert label_agreement(scores, -scores, pairs) == 0.25  # only the tie agrees
+    with pytest.raises(ValueError, match="mistake_rate"):
+        label_pairs(scores, pairs, rng, mistake_rate=1.5)
+    p2 = random_pairs(10, 5, rng)
+    assert sorted(p2.ravel().tolist()) == list(range(10))
+    p3 = random_pairs(4, 50, rng)
+    assert (p3[:, 0] != p3[:, 1]).all()
+
+
+def test_segments_spread_and_starts() -> None:
+    np.testing.assert_array_equal(segments_per_episode(7, 3), [3, 2, 2])
+    starts = sample_starts(250, 64, 5, np.random.default_rng(0))
+    assert len(set(starts.tolist())) == 5 and starts.min() >= 0 and starts.max() <= 186
+    assert sample_starts(10, 64, 3, np.random.default_rng(0)).size == 0
+
+
+def test_bad_arguments_name_the_problem() -> None:
+    with pytest.raises(ValueError, match="unknown teacher 'regrets'; did you mean 'regret'"):
+        collect("TestLine-v0", teacher="regrets", behaviour=half_step, progress=False)
+    with pytest.raises(ValueError, match="unknown preset 'medium'"):
+        collect("TestLine-v0", preset="medium", behaviour=half_step, progress=False)
+    with pytest.raises(ValueError, match="unknown environment id 'TestLin-v0'; did you mean 'TestLine-v0'"):
+        collect("TestLin-v0", behaviour=half_step, progress=False)
+    with pytest.raises(ValueError, match="needs an expert"):
+        collect("TestLine-v0", teacher="regret", behaviour=half_step, episode_length=70, progress=False)
+    with pytest.raises(ValueError, match="shorter than segment_length"):
+        collect("TestLine-v0", teacher="return", behaviour=half_step, episode_length=10, progress=False)
+
+
+# ---------------------------------------------------------------------- Meta-World
+SMALL = dict(
+    n_segments=8,
+    n_episodes=4,
+    segment_length=10,
+    episode_length=40,
+    horizon=15,
+    progress=False,
+)
+
+
+def test_small_metaworld_dataset_is_valid_and_records_every_parameter(tmp_path: Path) -> None:
+    pytest.importorskip("metaworld")
+    out = tmp_path / "drawer.npz"
+    data = collect("drawer-open-v2", "sparse", "regret", seed=3, n_pairs=4, workers=2, out=out, **SMALL)  # type: ignore[arg-type]
+    loaded = PreferenceDataset.load(out)
+    env = gym.make("drawer-open-v3")
+    loaded.check_spaces(env.observation_space, env.action_space)
+    assert loaded.obs.shape == (8, 10, 39) and loaded.action.shape == (8, 10, 4) and loaded.next_obs.shape == (8, 39)
+    assert loaded.num_pairs == 4 and loaded.score is not None
+    md = loaded.metadata
+    config = CollectConfig(**md["config"])
+    assert config.key() == md["config_hash"]
+    for field in (
+        "n_segments",
+        "n_episodes",
+        "segment_length",
+        "episode_length",
+        "horizon",
+        "gamma",
+        "bootstrap_tail",
+        "temperature",
+        "mistake_rate",
+        "behaviour_params",
+        "env_kwargs",
+        "seed",
+    ):
+        assert field in md["config"]
+    assert md["env_id"] == "drawer-open-v3" and md["requested_env_id"] == "drawer-open-v2"
+    assert md["preset"] == "sparse" and md["teacher"] == "regret" and md["seed"] == 3
+    assert md["teacher_params"]["horizon"] == 15 and md["teacher_params"]["gamma"] == 0.99
+    assert md["behaviour"]["type"] == "perturbed-expert" and md["behaviour"]["strength"] == [0.0, 0.12]
+    assert md["behaviour"]["action_noise"] == 0.3
+    assert len(md["episodes"]["behaviour_strength"]) == 4
+    assert 0.0 <= md["behaviour_success_rate"] <= 1.0
+    assert {"metaworld", "mujoco", "gymnasium", "numpy"} <= set(md["versions"])
+    assert md["time_taken_s"] > 0 and md["format_version"] == 1
+    assert md["labels"]["convention"].startswith("label = P(segment pairs[:, 1] preferred)")
+    summary = md["summary"]
+    for key in ("behaviour_success_rate", "mean_return", "label_balance", "return_regret_agreement", "time_taken_s"):
+        assert key in summary
+    np.testing.assert_array_equal(loaded.score, data.score)
+
+
+def test_same_seed_same_arrays_whatever_the_workers() -> None:
+    pytest.importorskip("metaworld")
+    kw: dict[str, Any] = dict(SMALL, n_segments=6, n_episodes=3)
+    a = collect("drawer-open-v3", "dense", "regret", seed=7, workers=1, **kw)
+    b = collect("drawer-open-v3", "dense", "regret", seed=7, workers=2, **kw)
+    c = collect("drawer-open-v3", "dense", "regret", seed=8, workers=2, **kw)
+    assert a.pairs is None and a.score is not None  # dense: scores only (CPL's rank mode)
+    assert a.arrays().keys() == b.arrays().keys()
+    for key, arr in a.arrays().items():
+        np.testing.assert_array_equal(arr, b.arrays()[key], err_msg=key)
+    assert not np.array_equal(a.obs, c.obs)
+
+
+def test_sb3_model_and_callable_behaviours_and_return_teacher() -> None:
+    pytest.importorskip("metaworld")
+    from stable_baselines3 import PPO
+
+    env = gym.make("drawer-open-v3")
+    model = PPO("MlpPolicy", env, n_steps=64, seed=0, device="cpu")
+    kw: dict[str, Any] = dict(SMALL, n_segments=4, n_episodes=2)
+    data = collect(
+        "drawer-open-v3", "dense", "return", behaviour=model, behaviour_params={"action_noise": 0.1}, workers=2, **kw
+    )
+    assert data.metadata["behaviour"]["policy"] == "PPO" and data.metadata["summary"]["return_regret_agreement"] is None
+    np.testing.assert_allclose(data.score, return_scores(data.reward, 0.99), rtol=1e-5)
+    data2 = collect("drawer-open-v3", "dense", "return", behaviour=lambda obs: np.zeros(4, np.float32), workers=1, **kw)
+    np.testing.assert_array_equal(data2.action, 0.0)
+
+
+def test_cache_generates_once_and_keys_on_parameters(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data import cache
+
+    monkeypatch.setenv("SB3_CPL_CACHE", str(tmp_path))
+    params: dict[str, Any] = dict(
+        env_id="drawer-open-v3", preset="dense", n_segments=4, n_episodes=2, segment_length=10, episode_length=20, horizon=5
+    )
+    path = cache.cached_path(**params)
+    assert path.parent == tmp_path / "datasets" and not path.exists()
+    first = cache.get_or_create(workers=1, progress=False, **params)
+    assert path.exists() and first.metadata["config_hash"] in path.name
+    mtime = path.stat().st_mtime_ns
+    second = cache.get_or_create(workers=1, progress=False, **params)
+    assert path.stat().st_mtime_ns == mtime
+    np.testing.assert_array_equal(first.obs, second.obs)
+    assert cache.cached_path(**dict(params, seed=1)) != path
+    assert cache.cached_path("drawer-open-dense") != cache.cached_path("drawer-open-sparse")
+    with pytest.raises(KeyError, match="did you mean 'drawer-open-dense'"):
+        cache.cached_path("drawer-open-dens")
+
+
+def test_cli_collect_writes_a_dataset_and_prints_a_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("metaworld")
+    from sb3_cpl.cli import main
+
+    out = tmp_path / "d.npz"
+    argv = ["collect", "--env", "drawer-open-v2", "--preset", "dense", "--teacher", "regret", "--seed", "0"]
+    argv += ["--out", str(out), "--segments", "4", "--episodes", "2", "--segment-length", "10"]
+    argv += ["--episode-length", "20", "--horizon", "5", "--workers", "1", "--no-progress"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    for word in ("success rate", "mean return", "P(second wins)", "return/regret label agreement", "time taken"):
+        assert word in text
+    assert PreferenceDataset.load(out).metadata["preset"] == "dense"
+    assert main(["collect", "--env", "drawer-open-v3", "--teacher", "regrets", "--out", str(out)]) == 2
+
+
+def test_regret_from_an_sb3_critic() -> None:
+    from stable_baselines3 import SAC
+
+    from sb3_cpl.data.teachers import critic_value
+
+    model = SAC("MlpPolicy", gym.make("TestLine-v0"), learning_starts=0, seed=0, device="cpu")
+    gamma = 0.9
+    data = collect(
+        "TestLine-v0", "dense", "regret", seed=0, n_segments=4, n_episodes=2, segment_length=2, episode_length=6,
+        behaviour=half_step, critic=model, gamma=gamma, workers=1, progress=False,
+    )  # fmt: skip
+    assert data.metadata["config"]["value_source"] == "critic:SAC"
+    assert data.reward is not None and data.next_obs is not None
+    v0, v_end = critic_value(model, data.obs[:, 0]), critic_value(model, data.next_obs)
+    expected = data.reward[:, 0] + gamma * data.reward[:, 1] + gamma**2 * v_end - v0
+    np.testing.assert_allclose(data.score, expected, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="critic"):
+        collect("TestLine-v0", teacher="return", behaviour=half_step, critic=model, episode_length=70, progress=False)
