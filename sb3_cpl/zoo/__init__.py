@@ -17,6 +17,8 @@ from typing import Any
 from sb3_cpl.zoo.samplers import SAMPLERS
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
+#: default ``--eval-freq`` per algorithm (in its timesteps: gradient steps, or online transitions for ppo_rlhf)
+EVAL_FREQ = {"ppo_rlhf": 10_000}
 
 
 def algorithms() -> dict[str, Any]:
@@ -49,12 +51,22 @@ def _option(argv: Sequence[str], *names: str) -> str | None:
 
 
 def _with_defaults(argv: Sequence[str]) -> list[str]:
-    """Point rl-zoo3 at this package's hyperparameter file for the chosen algorithm unless one is given.
+    """Point rl-zoo3 at this package's hyperparameter file for the chosen algorithm unless one is given,
+    and set the evaluation defaults of offline training (``--eval-freq 1000 --eval-episodes 25 --num-threads 1``).
 
     ``--conf-file NAME`` with NAME a packaged preset (e.g. ``cpl_gpu``) is resolved to its file.
     """
     args = list(argv)
     algo = _option(args, "--algo") or "ppo"
+    # rl-zoo3's own defaults (evaluate every 25,000 steps, 5 episodes, all CPU threads) suit long online RL runs;
+    # offline runs are 10k steps, so evaluate more often, over 25 episodes (the paper's protocol), on one thread
+    # (small networks on a shared 2-core CPU run faster on one thread than on two).
+    if _option(args, "--eval-freq") is None:
+        args += ["--eval-freq", str(EVAL_FREQ.get(algo, 1000))]
+    if _option(args, "--eval-episodes") is None:
+        args += ["--eval-episodes", "25"]
+    if _option(args, "--num-threads") is None:
+        args += ["--num-threads", "1"]
     given = _option(args, "--conf-file", "-conf", "--conf")
     if given is None:
         conf = HYPERPARAMS_DIR / f"{algo}.yml"
