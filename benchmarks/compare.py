@@ -22,7 +22,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_cpl
-from sb3_cpl import CPL, SFT, PreferenceDataset
+from sb3_cpl import CPL, PIQL, SFT, PreferenceDataset
 from sb3_cpl.data.dataset import atomic_write
 
 METHODS: dict[str, tuple[type, dict[str, Any]]] = {
@@ -30,6 +30,7 @@ METHODS: dict[str, tuple[type, dict[str, Any]]] = {
     "cpl_lambda1": (CPL, {"contrastive_bias": 1.0}),
     "sft": (SFT, {"bc_data": "preferred"}),
     "bc": (SFT, {"bc_data": "all"}),
+    "piql": (PIQL, {}),
 }
 
 
@@ -49,6 +50,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if algo_cls is CPL:
         kwargs.update(bc_steps=args.bc_steps, lr_warmup_steps=args.warmup, alpha=args.alpha)
         kwargs.setdefault("contrastive_bias", args.contrastive_bias)
+    if algo_cls is PIQL:
+        kwargs.update(reward_steps=args.reward_steps)
     env = gym.make(env_id, **env_kwargs)
     model = algo_cls("MlpPolicy", env, data, **kwargs)
     eval_env = Monitor(gym.make(env_id, **env_kwargs))
@@ -85,6 +88,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--bc-steps", type=int, default=0)
     p.add_argument("--warmup", type=int, default=500)
+    p.add_argument("--reward-steps", type=int, default=2000, help="P-IQL: reward-model steps (counted in --steps)")
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--contrastive-bias", type=float, default=0.5)
     p.add_argument("--lr", type=float, default=3e-4)
