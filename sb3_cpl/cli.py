@@ -116,9 +116,58 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "relabel",
+        help="label many segment pairs of an unlabeled dataset from a few labels (.npz)",
+        description="Fit a segment-level Bradley-Terry classifier (logistic regression, or a small MLP, over the "
+        "sum of each segment's obs/action features) on the labelled pairs, print its held-out accuracy, sample "
+        "segment pairs from the unlabeled data (a segment .npz, or flat trajectories .npz/.hdf5 with observations, "
+        "actions and optional terminals/timeouts), label them and write a PreferenceDataset atomically.",
+    )
+    p.add_argument("--labels", required=True, help="the labelled PreferenceDataset .npz (few pairs) (required)")
+    p.add_argument("--unlabeled", required=True, help="segments .npz, or flat trajectories .npz/.hdf5 (required)")
+    p.add_argument("--pairs", type=int, required=True, help="number of pairs to label (required)")
+    p.add_argument("--out", required=True, help="output .npz, written atomically (required)")
+    p.add_argument("--kind", default="logistic", choices=["logistic", "mlp"], help="classifier (default: logistic)")
+    p.add_argument("--soft", action="store_true", help="soft labels P(second wins) instead of hard 0/1")
+    p.add_argument(
+        "--segment-length", type=int, default=None, help="window length for flat trajectories (default: the labels')"
+    )
+    p.add_argument("--val-fraction", type=float, default=0.2, help="fraction of labelled pairs held out (default: 0.2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fit and of the sampling (default: 0)")
+    p.set_defaults(func=_relabel)
+
+
+def _relabel(args: argparse.Namespace) -> int:
+    from sb3_cpl.data.dataset import PreferenceDataset
+    from sb3_cpl.data.relabel import fit_segment_classifier, load_unlabeled, relabel
+
+    try:
+        labels = PreferenceDataset.load(args.labels)
+        clf = fit_segment_classifier(labels, kind=args.kind, val_fraction=args.val_fraction, seed=args.seed)
+        acc = clf.held_out_accuracy
+        shown = "n/a (no hold-out)" if acc is None else f"{acc:.3f}"
+        print(f"classifier: {args.kind}, {labels.num_pairs} labelled pairs, held-out accuracy {shown}")
+        unlabeled = load_unlabeled(args.unlabeled)
+        seg_len = args.segment_length
+        if seg_len is None and not isinstance(unlabeled, PreferenceDataset):
+            seg_len = labels.segment_length
+        meta = {k: labels.metadata[k] for k in ("env_id",) if k in labels.metadata}
+        data = relabel(clf, unlabeled, args.pairs, seg_len, hard=not args.soft, seed=args.seed, metadata=meta)
+        data.save(args.out)
+    except (ValueError, TypeError, ImportError, FileNotFoundError) as e:
+        print(f"sb3-cpl relabel: error: {e}", file=sys.stderr)
+        return 2
+    print(data)
+    print(f"written: {args.out}")
+    return 0
+
+
 ZOO_COMMANDS = {
     "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
     "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
+    "record": "record an mp4 of a saved policy: rl-zoo3's record_video (sb3-cpl record --help)",
 }
 
 
@@ -128,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, text in ZOO_COMMANDS.items():  # parsed by rl-zoo3 itself, see main()
         sub.add_parser(name, help=text, add_help=False)
     _add_collect_parser(sub)
+    _add_relabel_parser(sub)
     return parser
 
 
@@ -136,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] in ZOO_COMMANDS:
         from sb3_cpl import zoo
 
-        (zoo.train if argv[0] == "train" else zoo.enjoy)(argv[1:])
+        {"train": zoo.train, "enjoy": zoo.enjoy, "record": zoo.record_video}[argv[0]](argv[1:])
         return 0
     args = build_parser().parse_args(argv)
     return int(args.func(args))

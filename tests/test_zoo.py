@@ -30,7 +30,7 @@ def _run(script: str, *args: str, cwd: Path) -> str:
 
 def test_train_then_enjoy_end_to_end(tmp_path):
     stdout = _run(
-        "train.py", "--algo", "cpl", "--env", "PointGoal-v0", "-n", "300", "--eval-freq", "150",
+        "train.py", "--algo", "cpl", "--env", "PointGoal-v0", "-n", "300", "--eval-freq", "150", "--save-freq", "150",
         "--eval-episodes", "3", "--num-threads", "1", "-params", "bc_steps:100", "lr_warmup_steps:50", cwd=tmp_path,
     )  # fmt: skip
     run = tmp_path / "logs" / "cpl" / "PointGoal-v0_1"
@@ -43,25 +43,38 @@ def test_train_then_enjoy_end_to_end(tmp_path):
     assert model.bc_steps == 100 and model.num_timesteps == 300
     mean, _ = evaluate_policy(model, gym.make("PointGoal-v0"), n_eval_episodes=2, warn=False)
     assert np.isfinite(mean)
-    stdout = _run(
-        "enjoy.py", "--algo", "cpl", "--env", "PointGoal-v0", "-f", "logs/", "--no-render", "-n", "100", cwd=tmp_path
+    enjoy = ["enjoy.py", "--algo", "cpl", "--env", "PointGoal-v0", "-f", "logs/", "--no-render"]
+    assert "Success rate:" in _run(*enjoy, "-n", "100", cwd=tmp_path)
+    assert "Episodes" in _run(*enjoy, "-n", "50", "--load-best", cwd=tmp_path)
+    assert "rl_model_150_steps" in _run(*enjoy, "-n", "50", "--load-checkpoint", "150", cwd=tmp_path)
+    from sb3_cpl.cli import main
+
+    main(
+        [
+            "record",
+            "--algo",
+            "cpl",
+            "--env",
+            "PointGoal-v0",
+            "-f",
+            str(tmp_path / "logs"),
+            "-n",
+            "20",
+            "-o",
+            str(tmp_path / "vid"),
+        ]
     )
-    assert "Success rate:" in stdout
+    assert list((tmp_path / "vid").rglob("*.mp4"))
+
+
+@pytest.mark.parametrize(("algo", "extra"), [("sft", []), ("piql", ["-params", "reward_steps:100"])])
+def test_baselines_train_from_the_zoo(tmp_path, algo, extra):
     stdout = _run(
-        "enjoy.py",
-        "--algo",
-        "cpl",
-        "--env",
-        "PointGoal-v0",
-        "-f",
-        "logs/",
-        "--no-render",
-        "-n",
-        "50",
-        "--load-best",
-        cwd=tmp_path,
-    )
-    assert "Episodes" in stdout
+        "train.py", "--algo", algo, "--env", "PointGoal-v0", "-n", "200", "--eval-freq", "200", "--eval-episodes", "2",
+        *extra, cwd=tmp_path,
+    )  # fmt: skip
+    assert "Final evaluation" in stdout
+    assert (tmp_path / "logs" / algo / "PointGoal-v0_1" / "PointGoal-v0.zip").is_file()
 
 
 def test_optimize_with_rdb_storage(tmp_path):

@@ -117,6 +117,26 @@ def enjoy(argv: Sequence[str] | None = None) -> None:
     _run(rl_zoo3.enjoy.enjoy, "enjoy.py", list(sys.argv[1:] if argv is None else argv))
 
 
+def record_video(argv: Sequence[str] | None = None) -> None:
+    """rl-zoo3's ``record_video`` (an mp4 of a saved policy) with this package's algorithms.
+
+    Meta-World renders offscreen through MuJoCo: set ``MUJOCO_GL=egl`` on a GPU machine, ``MUJOCO_GL=osmesa``
+    on a CPU-only one (needs the OSMesa library, e.g. Debian's ``libosmesa6``).
+
+    :param argv: command-line arguments (default: ``sys.argv[1:]``), e.g.
+        ``--algo cpl --env drawer-open-v2 -f logs/ -n 1000 -o videos/``
+    """
+    import runpy
+
+    register()
+    saved = sys.argv
+    sys.argv = ["record_video.py", *(sys.argv[1:] if argv is None else argv)]
+    try:
+        runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+    finally:
+        sys.argv = saved
+
+
 def print_final_evaluation(log_folder: str, algo: str, env_id: str | None) -> None:
     """Print the last evaluation (success rate and return) of the newest run of ``algo`` on ``env_id``."""
     import numpy as np
