@@ -1,0 +1,301 @@
+"""Importers/exporters of other preference formats: fixtures written here in each format, round trips, errors."""
+
+import pickle
+import sys
+import types
+import zipfile
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from sb3_cpl import DatasetError, PreferenceDataset
+from sb3_cpl.data.formats import (
+    from_cpl_npz,
+    from_imitation_pairs,
+    from_preference_transformer,
+    to_cpl_npz,
+    to_imitation_arrays,
+)
+
+M, L, OBS, ACT = 7, 5, 3, 2
+
+
+@pytest.fixture
+def small():
+    """A dataset of 10 segments, 7 pairs (with a tie and a soft label), rewards and next_obs."""
+    rng = np.random.default_rng(0)
+    n = 10
+    pairs = np.array([[0, 1], [2, 3], [4, 5], [6, 7], [8, 9], [1, 2], [3, 0]])
+    label = np.array([1.0, 0.0, 0.5, 1.0, 0.25, 0.0, 1.0], np.float32)
+    return PreferenceDataset(
+        rng.normal(size=(n, L, OBS)),
+        rng.uniform(-1, 1, size=(n, L, ACT)),
+        pairs=pairs,
+        label=label,
+        reward=rng.normal(size=(n, L)),
+        next_obs=rng.normal(size=(n, OBS)),
+    )
+
+
+def _savez(path, **arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+def _pairs_view(data):
+    """Segments of each pair side by side, with labels: what a round trip must preserve exactly."""
+    a, b = data.pairs[:, 0], data.pairs[:, 1]
+    return data.obs[a], data.obs[b], data.action[a], data.action[b], data.label
+
+
+# ------------------------------------------------------------------------------------------- CPL npz
+def test_cpl_npz_round_trip(small, tmp_path):
+    path = to_cpl_npz(small, tmp_path / "cpl.npz")
+    with np.load(path, allow_pickle=False) as npz:  # written without pickle, in the official layout
+        assert {"obs_1", "obs_2", "action_1", "action_2", "label"} <= set(npz.files)
+        np.testing.assert_array_equal(npz["label"], small.label)  # same convention: 1 = second wins
+        np.testing.assert_array_equal(npz["obs_2"], small.obs[small.pairs[:, 1]])
+    back = from_cpl_npz(path)
+    for got, want in zip(_pairs_view(back), _pairs_view(small)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(back.reward[back.pairs[:, 1]], small.reward[small.pairs[:, 1]])
+    assert back.metadata["layout"] == "paired"
+
+
+def test_cpl_npz_hand_written_paired_file(tmp_path):
+    rng = np.random.default_rng(1)
+    obs1, obs2 = rng.normal(size=(2, M, L, OBS))
+    act1, act2 = rng.normal(size=(2, M, L, ACT))
+    label = (rng.random(M) > 0.5).astype(np.float32)[:, None]  # (M, 1) as some CPL files store it
+    data = from_cpl_npz(_savez(tmp_path / "p.npz", obs_1=obs1, obs_2=obs2, action_1=act1, action_2=act2, label=label))
+    assert data.num_pairs == M and len(data) == 2 * M
+    np.testing.assert_array_equal(data.obs[data.pairs[:, 1]], obs2.astype(np.float32))
+    np.testing.assert_array_equal(data.label, label[:, 0])
+
+
+def test_cpl_npz_segment_stacked_with_score_key(tmp_path):
+    rng = np.random.default_rng(2)
+    obs, act, rew = rng.normal(size=(6, L, OBS)), rng.normal(size=(6, L, ACT)), rng.normal(size=(6, L))
+    path = _savez(tmp_path / "s.npz", obs=obs, action=act, reward=rew, rl_sum=rew)
+    data = from_cpl_npz(path)  # rl_sum auto-detected, (N, L) summed to a per-segment score
+    np.testing.assert_allclose(data.score, rew.sum(axis=1), rtol=1e-6)
+    np.testing.assert_array_equal(data.reward, rew.astype(np.float32))
+    per_seg = from_cpl_npz(_savez(tmp_path / "t.npz", obs=obs, action=act, my_score=rew[:, 0]), score_key="my_score")
+    np.testing.assert_array_equal(per_seg.score, rew[:, 0].astype(np.float32))
+    with pytest.raises(DatasetError, match="'nope'"):
+        from_cpl_npz(path, score_key="nope")
+    with pytest.raises(DatasetError, match="score_key"):
+        from_cpl_npz(_savez(tmp_path / "u.npz", obs=obs, action=act))
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(label=np.zeros(M + 1)), "label"),
+        (dict(obs_2=np.zeros((M, L, OBS + 1))), "obs_2"),
+        (dict(action_1=np.zeros((M - 1, L, ACT))), "action_1"),
+        (dict(label=None), "label"),
+        (dict(label=np.full(M, 2.0)), "label"),
+    ],
+)
+def test_cpl_npz_malformed_names_the_field(small, tmp_path, change, field):
+    path = to_cpl_npz(small, tmp_path / "cpl.npz")
+    with np.load(path) as npz:
+        arrays = dict(npz)
+    for key, value in change.items():
+        if value is None:
+            del arrays[key]
+        else:
+            arrays[key] = value
+    bad = _savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(DatasetError, match=f"'{field}'") as e:
+        from_cpl_npz(bad)
+    assert "bad.npz" in str(e.value)
+
+
+def test_cpl_npz_not_an_npz(tmp_path):
+    (tmp_path / "x.npz").write_text("hello")
+    with pytest.raises(DatasetError, match="not a zip"):
+        from_cpl_npz(tmp_path / "x.npz")
+
+
+# ------------------------------------------------------------------------------ Preference Transformer
+def _flat_trajectories(rng, n_episodes=4, ep_len=30):
+    t = n_episodes * ep_len
+    timeouts = np.zeros(t, bool)
+    timeouts[ep_len - 1 :: ep_len] = True
+    return {
+        "observations": rng.normal(size=(t, OBS)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, size=(t, ACT)).astype(np.float32),
+        "rewards": rng.normal(size=t).astype(np.float32),
+        "terminals": np.zeros(t, bool),
+        "timeouts": timeouts,
+    }
+
+
+def _pt_labels(rng, m=8, ep_len=30, n_episodes=4, query_len=L):
+    ep = rng.integers(n_episodes, size=(2, m))
+    off = rng.integers(ep_len - query_len + 1, size=(2, m))
+    starts = ep * ep_len + off
+    starts[1, 0] = starts[0, 0]  # a shared segment
+    human = np.array([0, 1, 0.5, 1, 0, -1, 1, 0], dtype=np.float64)[:m]
+    return starts[0], starts[1], human
+
+
+def _check_pt(data, traj, s1, s2, expected_label, query_len=L):
+    idx = np.arange(query_len)
+    np.testing.assert_array_equal(data.obs[data.pairs[:, 0]], traj["observations"][s1[:, None] + idx])
+    np.testing.assert_array_equal(data.obs[data.pairs[:, 1]], traj["observations"][s2[:, None] + idx])
+    np.testing.assert_array_equal(data.action[data.pairs[:, 1]], traj["actions"][s2[:, None] + idx])
+    np.testing.assert_array_equal(data.reward[data.pairs[:, 0]], traj["rewards"][s1[:, None] + idx])
+    np.testing.assert_array_equal(data.label, expected_label)
+
+
+def test_preference_transformer_npz_labels_and_npz_trajectories(tmp_path):
+    rng = np.random.default_rng(3)
+    traj = _flat_trajectories(rng)
+    s1, s2, human = _pt_labels(rng)
+    tpath = _savez(tmp_path / "traj.npz", **traj)
+    lpath = _savez(tmp_path / "labels.npz", start_indices=s1, start_indices_2=s2, human_label=human, query_len=L)
+    data = from_preference_transformer(lpath, tpath)
+    # PT: 0 = first wins, 1 = second wins, -1 (and 0.5) = tie; ours is P(second wins): identical except ties
+    _check_pt(data, traj, s1, s2, np.array([0, 1, 0.5, 1, 0, 0.5, 1, 0], np.float32))
+    assert len(data) == np.unique(np.concatenate([s1, s2])).size  # shared starts share a segment
+    assert data.metadata["segment_length"] == L
+
+
+def test_preference_transformer_one_hot_labels_dict_and_query_len_argument():
+    rng = np.random.default_rng(4)
+    traj = _flat_trajectories(rng)
+    s1, s2, _ = _pt_labels(rng, query_len=6)
+    one_hot = np.array([[1, 0], [0, 1], [0.5, 0.5], [0, 1], [1, 0], [0, 1], [1, 0], [0.5, 0.5]])
+    data = from_preference_transformer({"start_indices": s1, "start_indices_2": s2, "labels": one_hot}, traj, query_len=6)
+    _check_pt(data, traj, s1, s2, one_hot[:, 1].astype(np.float32), query_len=6)
+
+
+def test_preference_transformer_hdf5_trajectories(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    rng = np.random.default_rng(5)
+    traj = _flat_trajectories(rng)
+    with h5py.File(tmp_path / "d4rl.hdf5", "w") as f:
+        for key, value in traj.items():
+            f.create_dataset(key, data=value)
+    s1, s2, human = _pt_labels(rng)
+    labels = {"start_indices": s1, "start_indices_2": s2, "human_label": human}
+    data = from_preference_transformer(labels, tmp_path / "d4rl.hdf5", query_len=L)
+    _check_pt(data, traj, s1, s2, np.where(human == -1, 0.5, human).astype(np.float32))
+
+
+def test_preference_transformer_errors(tmp_path):
+    rng = np.random.default_rng(6)
+    traj = _flat_trajectories(rng)
+    s1, s2, human = _pt_labels(rng)
+    ok = {"start_indices": s1, "start_indices_2": s2, "human_label": human}
+    with pytest.raises(DatasetError, match="'query_len'"):
+        from_preference_transformer(ok, traj)
+    with pytest.raises(DatasetError, match="'start_indices_2'"):
+        from_preference_transformer({**ok, "start_indices_2": s2[:-1]}, traj, query_len=L)
+    with pytest.raises(DatasetError, match="'start_indices'.*must start in"):
+        from_preference_transformer({**ok, "start_indices": s1 + 1000}, traj, query_len=L)
+    with pytest.raises(DatasetError, match="'human_label'"):
+        from_preference_transformer({**ok, "human_label": human + 3}, traj, query_len=L)
+    with pytest.raises(DatasetError, match="cross an episode boundary"):
+        from_preference_transformer({**ok, "start_indices": np.full_like(s1, 28)}, traj, query_len=L)
+    with pytest.raises(DatasetError, match="'actions'"):
+        from_preference_transformer(ok, {"observations": traj["observations"]}, query_len=L)
+    with pytest.raises(DatasetError, match="'rewards'"):
+        from_preference_transformer(ok, {**traj, "rewards": traj["rewards"][:-1]}, query_len=L)
+
+
+# --------------------------------------------------------------------------------------------- imitation
+def test_imitation_arrays_round_trip_flips_the_convention(small, tmp_path):
+    arrays = to_imitation_arrays(small)
+    np.testing.assert_array_equal(arrays["preferences"], 1.0 - small.label)  # imitation: P(first preferred)
+    assert arrays["obs_1"].shape == (M, L + 1, OBS)  # imitation's fragments carry the final observation
+    path = tmp_path / "imit.npz"
+    np.savez(path, **arrays)
+    for back in (from_imitation_pairs(path), from_imitation_pairs(arrays)):
+        for got, want in zip(_pairs_view(back), _pairs_view(small)):
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(back.next_obs[back.pairs[:, 1]], small.next_obs[small.pairs[:, 1]])
+
+
+def test_imitation_arrays_preference_one_means_first_wins():
+    rng = np.random.default_rng(7)
+    arrays = {f"obs_{i}": rng.normal(size=(3, L, OBS)) for i in (1, 2)}
+    arrays.update({f"act_{i}": rng.normal(size=(3, L, ACT)) for i in (1, 2)})
+    data = from_imitation_pairs({**arrays, "preferences": np.array([1.0, 0.0, 0.5])})
+    np.testing.assert_array_equal(data.label, [0.0, 1.0, 0.5])
+    with pytest.raises(DatasetError, match="'preferences'"):
+        from_imitation_pairs({**arrays, "preferences": np.array([1.0, 0.0])})
+    with pytest.raises(DatasetError, match="'obs_2'"):
+        from_imitation_pairs({**arrays, "obs_2": rng.normal(size=(3, L + 3, OBS)), "preferences": np.ones(3)})
+
+
+@dataclass(frozen=True)
+class _FakeTrajectoryWithRew:
+    obs: np.ndarray
+    acts: np.ndarray
+    infos: object
+    terminal: bool
+    rews: np.ndarray
+
+
+class _FakePreferenceDataset:
+    def __init__(self, f1, f2, preferences):
+        self.fragments1, self.fragments2, self.preferences, self.max_size = f1, f2, preferences, None
+
+
+def _write_imitation_pickle(path, small):
+    """A pickle whose classes live in 'imitation.*' modules, as imitation's PreferenceDataset.save writes it."""
+    mods = {
+        "imitation": types.ModuleType("imitation"),
+        "imitation.data.types": types.ModuleType("imitation.data.types"),
+        "imitation.algorithms.preference_comparisons": types.ModuleType("imitation.algorithms.preference_comparisons"),
+    }
+    for cls, mod, name in (
+        (_FakeTrajectoryWithRew, "imitation.data.types", "TrajectoryWithRew"),
+        (_FakePreferenceDataset, "imitation.algorithms.preference_comparisons", "PreferenceDataset"),
+    ):
+        cls.__module__, cls.__qualname__, cls.__name__ = mod, name, name
+        setattr(mods[mod], name, cls)
+    arrays = to_imitation_arrays(small)
+    frags = {
+        i: [
+            _FakeTrajectoryWithRew(arrays[f"obs_{i}"][k], arrays[f"act_{i}"][k], None, False, arrays[f"rews_{i}"][k])
+            for k in range(M)
+        ]
+        for i in (1, 2)
+    }
+    saved = {k: sys.modules.get(k) for k in mods}
+    sys.modules.update(mods)
+    try:
+        with open(path, "wb") as f:
+            pickle.dump(_FakePreferenceDataset(frags[1], frags[2], arrays["preferences"]), f)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+
+
+def test_imitation_pickle_needs_trust_and_loads_without_imitation(small, tmp_path):
+    path = tmp_path / "prefs.pkl"
+    _write_imitation_pickle(path, small)
+    with pytest.raises(DatasetError, match="trust_pickle=True"):
+        from_imitation_pairs(path)
+    with pytest.warns(UserWarning, match="unpickling"):
+        back = from_imitation_pairs(path, trust_pickle=True)
+    for got, want in zip(_pairs_view(back), _pairs_view(small)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(back.reward[back.pairs[:, 0]], small.reward[small.pairs[:, 0]])
+
+
+def test_everything_written_is_pickle_free(small, tmp_path):
+    path = to_cpl_npz(small, tmp_path / "cpl.npz")
+    with zipfile.ZipFile(path) as z:
+        assert all(name.endswith(".npy") for name in z.namelist())
+    with np.load(path, allow_pickle=False) as npz:
+        assert all(npz[k].dtype != object for k in npz.files)
