@@ -34,6 +34,24 @@ METHODS: dict[str, tuple[type, dict[str, Any]]] = {
 }
 
 
+def _parameter_count(model: Any) -> int:
+    """Trained parameters of every network the model saves (actor, critics, reward model; not target copies)."""
+    seen: set[int] = set()
+    total = 0
+    for name in model._get_torch_save_params()[0]:
+        if "target" in name:
+            continue
+        obj = model
+        for part in name.split("."):
+            obj = getattr(obj, part)
+        if isinstance(obj, th.nn.Module):
+            for p in obj.parameters():
+                if id(p) not in seen:
+                    seen.add(id(p))
+                    total += p.numel()
+    return total
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     th.set_num_threads(args.threads)
     data = PreferenceDataset.load(args.data)
@@ -62,7 +80,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     model.learn(args.steps, callback=cb, log_interval=args.eval_freq)
     wall = time.time() - start
     succ = np.array(cb.evaluations_successes, dtype=float).mean(axis=1) if cb.evaluations_successes else np.array([])
-    params = sum(p.numel() for p in model.policy.parameters())
+    params = _parameter_count(model)
     return {
         "algo": args.algo,
         "data": str(args.data),
