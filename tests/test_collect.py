@@ -292,3 +292,15 @@ def test_regret_from_an_sb3_critic() -> None:
     np.testing.assert_allclose(data.score, expected, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="critic"):
         collect("TestLine-v0", teacher="return", behaviour=half_step, critic=model, episode_length=70, progress=False)
+
+
+def test_cache_key_follows_the_calibration(monkeypatch):
+    """Recalibrating a task's perturbation must not serve a dataset generated with the old one."""
+    import sb3_cpl.data.behaviour as behaviour
+    from sb3_cpl.data.collect import CollectConfig
+
+    cfg = CollectConfig.from_preset("drawer-open-v3", "dense")
+    before = cfg.key()
+    assert CollectConfig.from_preset("drawer-open-v2", "dense").key() == before  # the alias is the same data
+    monkeypatch.setitem(behaviour.CALIBRATED_STRENGTH, "drawer-open-v3", (0.0, 0.5))
+    assert cfg.key() != before

@@ -190,7 +190,15 @@ class CollectConfig:
 
     def key(self) -> str:
         """A hash of all generation parameters and the generator version (the cache key)."""
-        blob = json.dumps({"config": self.to_dict(), "generator_version": GENERATOR_VERSION}, sort_keys=True)
+        content: dict[str, Any] = {"config": self.to_dict(), "generator_version": GENERATOR_VERSION}
+        if self.behaviour == "perturbed-expert":  # the defaults the behaviour resolves at run time are part of the data
+            from sb3_cpl.data.behaviour import CALIBRATED_STRENGTH, DEFAULT_ACTION_NOISE, DEFAULT_STRENGTH
+
+            content["behaviour_defaults"] = {
+                "strength": list(CALIBRATED_STRENGTH.get(self.env_id, DEFAULT_STRENGTH)),
+                "action_noise": DEFAULT_ACTION_NOISE,
+            }
+        blob = json.dumps(content, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
