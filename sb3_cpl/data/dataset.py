@@ -379,27 +379,7 @@ class PreferenceDataset:
         :raises DatasetError: when the file is missing, not an npz, needs pickle, or a field is malformed
         """
         source = str(path)
-        if not os.path.isfile(source):
-            raise FileNotFoundError(f"{source}: no such preference dataset file")
-        if not zipfile.is_zipfile(source):
-            raise DatasetError(f"{source}: not an .npz file (not a zip archive; truncated or another format?)")
-        arrays: dict[str, np.ndarray] = {}
-        try:
-            with np.load(source, allow_pickle=False) as npz:
-                for key in npz.files:
-                    if key not in _ALL_KEYS:
-                        raise DatasetError(f"{source}: unknown field '{key}' (known fields: {', '.join(_ALL_KEYS)})")
-                    try:
-                        arrays[key] = npz[key]
-                    except ValueError as e:
-                        if "pickle" in str(e).lower():
-                            raise DatasetError(
-                                f"{source}: field '{key}' holds Python objects that need pickle to load; "
-                                "refused (preference datasets must be plain arrays)"
-                            ) from e
-                        raise DatasetError(f"{source}: field '{key}' cannot be read: {e}") from e
-        except (zipfile.BadZipFile, OSError, EOFError) as e:
-            raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
+        arrays = read_npz(source, "preference dataset", known_keys=_ALL_KEYS)
         metadata: dict[str, Any] = {}
         if "metadata" in arrays:
             try:
@@ -432,6 +412,40 @@ class PreferenceDataset:
 
             return load_named(str(data))
         raise TypeError(f"expected a PreferenceDataset or a path to an .npz file, got {type(data).__name__}")
+
+
+def read_npz(path: str | os.PathLike, what: str, known_keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """All arrays of an ``.npz`` file, loaded without pickle; every failure a clear error naming the file.
+
+    :param path: the file
+    :param what: what the file should be, for the messages ("preference dataset", "trajectory", ...)
+    :param known_keys: when given, any other key is an error
+    :raises FileNotFoundError: when there is no such file
+    :raises DatasetError: not a zip/npz, truncated, an unknown key, or an array that needs pickle
+    """
+    source = str(path)
+    if not os.path.isfile(source):
+        raise FileNotFoundError(f"{source}: no such {what} file")
+    if not zipfile.is_zipfile(source):
+        raise DatasetError(f"{source}: not an .npz file ({what}; not a zip archive: truncated or another format?)")
+    arrays: dict[str, np.ndarray] = {}
+    try:
+        with np.load(source, allow_pickle=False) as npz:
+            for key in npz.files:
+                if known_keys is not None and key not in known_keys:
+                    raise DatasetError(f"{source}: unknown field '{key}' (known fields: {', '.join(known_keys)})")
+                try:
+                    arrays[key] = npz[key]
+                except ValueError as e:
+                    if "pickle" in str(e).lower():
+                        raise DatasetError(
+                            f"{source}: field '{key}' holds Python objects that need pickle to load; refused "
+                            f"(a {what} must be plain arrays)"
+                        ) from e
+                    raise DatasetError(f"{source}: field '{key}' cannot be read: {e}") from e
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
+    return arrays
 
 
 def _connected_components(n: int, pairs: np.ndarray) -> np.ndarray:

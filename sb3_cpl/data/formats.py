@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cpl.data.dataset import DatasetError, PreferenceDataset, atomic_write
+from sb3_cpl.data.dataset import DatasetError, PreferenceDataset, atomic_write, read_npz
 
 Arrays = Mapping[str, Any]
 TrajectorySource = str | os.PathLike | Mapping[str, Any]
@@ -39,26 +39,6 @@ def _err(source: str | None, field: str | None, msg: str) -> DatasetError:
     where = f"{source}: " if source else ""
     what = f"field '{field}': " if field else ""
     return DatasetError(f"{where}{what}{msg}")
-
-
-def _read_npz(path: str | os.PathLike, what: str) -> dict[str, np.ndarray]:
-    """All arrays of an ``.npz`` file, refusing object arrays (which would need pickle)."""
-    source = str(path)
-    if not os.path.isfile(source):
-        raise FileNotFoundError(f"{source}: no such {what} file")
-    if not zipfile.is_zipfile(source):
-        raise DatasetError(f"{source}: expected an .npz file ({what}), found something else (not a zip archive)")
-    out: dict[str, np.ndarray] = {}
-    try:
-        with np.load(source, allow_pickle=False) as npz:
-            for key in npz.files:
-                try:
-                    out[key] = npz[key]
-                except ValueError as e:
-                    raise _err(source, key, "holds Python objects that need pickle to load; refused") from e
-    except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
-    return out
 
 
 def _read_hdf5(path: str | os.PathLike, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -101,7 +81,7 @@ def load_trajectories(source: TrajectorySource) -> tuple[dict[str, np.ndarray], 
         if Path(name).suffix.lower() in (".hdf5", ".h5"):
             arrays = _read_hdf5(name, _TRAJ_KEYS)
         else:
-            arrays = {k: v for k, v in _read_npz(name, "trajectory").items() if k in _TRAJ_KEYS}
+            arrays = {k: v for k, v in read_npz(name, "trajectory").items() if k in _TRAJ_KEYS}
     for key in ("observations", "actions"):
         if key not in arrays:
             found = ", ".join(sorted(arrays)) or "none of the known keys"
@@ -185,7 +165,7 @@ def from_cpl_npz(path: str | os.PathLike, score_key: str | None = None) -> Prefe
     :raises DatasetError: a key is missing or malformed (the message names it)
     """
     source = str(path)
-    arrays = _read_npz(path, "CPL")
+    arrays = read_npz(path, "CPL")
     paired = ("obs_1", "obs_2", "action_1", "action_2", "label")
     if any(k in arrays for k in paired):
         for key in paired:
@@ -360,7 +340,7 @@ def from_preference_transformer(
         lab_arrays = {k: np.asarray(v) for k, v in labels.items()}
         lsource = "labels"
     else:
-        lab_arrays, lsource = _read_npz(labels, "Preference Transformer label"), str(labels)
+        lab_arrays, lsource = read_npz(labels, "Preference Transformer label"), str(labels)
     for key in ("start_indices", "start_indices_2"):
         if key not in lab_arrays:
             raise _err(lsource, key, f"required key is missing (found: {', '.join(sorted(lab_arrays))})")
@@ -494,7 +474,7 @@ def from_imitation_pairs(source: str | os.PathLike | Mapping[str, Any], trust_pi
     if not os.path.isfile(name):
         raise FileNotFoundError(f"{name}: no such imitation preference file")
     if zipfile.is_zipfile(name):
-        return _from_imitation_arrays(_read_npz(name, "imitation arrays"), name)
+        return _from_imitation_arrays(read_npz(name, "imitation arrays"), name)
     if not trust_pickle:
         raise DatasetError(
             f"{name}: this is not an .npz file; taken as imitation's pickled PreferenceDataset, it is refused: "
