@@ -31,33 +31,12 @@ RESULTS = Path(__file__).parent / "results" / "data_presets.json"
 PAPER_TASKS = ("drawer-open", "bin-picking", "button-press", "door-open", "plate-slide", "sweep-into")
 
 
-def evaluate_success(model: Any, env_id: str, n_episodes: int, seed: int) -> float:
-    """Success rate (any success in the episode) of a model's deterministic policy.
-
-    :param model: an object with SB3's ``predict``
-    :param env_id: gymnasium id
-    :param n_episodes: evaluation episodes
-    :param seed: seed of the first episode (episode i uses seed + i)
-    """
-    env = gym.make(env_id, disable_env_checker=True)
-    successes = 0
-    for i in range(n_episodes):
-        obs, _ = env.reset(seed=seed + i)
-        done, info = False, {}
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-        successes += bool(info.get("is_success", False))
-    env.close()
-    return successes / n_episodes
-
-
 def bc_success(data: Any, env_id: str, steps: int, eval_episodes: int, seed: int) -> dict[str, Any]:
     """Pure BC (CPL with bc_steps = total steps) on ``data``, then its success rate."""
     import torch
 
     from sb3_cpl import CPL
+    from sb3_cpl.common.evaluation import evaluate_success
 
     torch.set_num_threads(1)
     start = time.time()

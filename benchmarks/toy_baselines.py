@@ -37,6 +37,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
 from sb3_cpl import CPL, SFT
+from sb3_cpl.common.evaluation import evaluate_success
 from sb3_cpl.envs import make_point_dataset
 from sb3_cpl.piql import PIQL
 from sb3_cpl.rlhf import PPORLHF
@@ -48,19 +49,7 @@ NET = dict(net_arch=[64, 64])
 
 def success_rate(model: Any, n_episodes: int = 100, seed: int = 123) -> float:
     """Fraction of deterministic episodes that end in success (episode i uses seed + i)."""
-    import gymnasium as gym
-
-    env = gym.make(ENV_ID)
-    wins = 0
-    for i in range(n_episodes):
-        obs, _ = env.reset(seed=seed + i)
-        done, info = False, {}
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-        wins += bool(info.get("is_success", False))
-    return wins / n_episodes
+    return evaluate_success(model, ENV_ID, n_episodes, seed)
 
 
 def _timed(fn: Any) -> float:

@@ -1,0 +1,22 @@
+"""The benchmarks' success-rate evaluation, on scripted policies with known outcomes."""
+
+import numpy as np
+import pytest
+
+import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
+from sb3_cpl.common.evaluation import evaluate_success
+
+
+class _Scripted:
+    def __init__(self, to_goal: bool):
+        self.to_goal = to_goal
+
+    def predict(self, obs, deterministic=True):
+        direction = obs[2:] - obs[:2] if self.to_goal else np.zeros(2, np.float32)
+        return np.clip(direction / max(np.linalg.norm(direction), 1e-6), -1, 1), None
+
+
+@pytest.mark.parametrize(("to_goal", "expected"), [(True, 1.0), (False, 0.0)])
+def test_success_rate_of_scripted_policies(to_goal, expected):
+    # heading straight for the goal at 0.1 per step reaches it within the 40 steps from anywhere in the box
+    assert evaluate_success(_Scripted(to_goal), "PointGoal-v0", n_episodes=10, seed=0) == expected
