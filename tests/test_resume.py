@@ -1,0 +1,62 @@
+"""A training run killed with SIGKILL resumes from its last checkpoint and ends where the uninterrupted run ends."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import torch as th
+
+from sb3_cpl import CPL
+from sb3_cpl.envs import make_point_dataset
+
+TOTAL, EVERY = 600, 100
+KW = dict(batch_size=16, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), bc_steps=150, lr_warmup_steps=50, seed=0)
+
+SCRIPT = textwrap.dedent(
+    f"""
+    import time, torch
+    torch.set_num_threads(1)
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+    from sb3_cpl import CPL
+    from sb3_cpl.envs import make_point_dataset
+
+    class Slow(BaseCallback):  # leave the parent time to kill the run mid-way
+        def _on_step(self):
+            time.sleep(0.01)
+            return True
+
+    data = make_point_dataset(n_episodes=60, n_pairs=400, seed=0)
+    model = CPL("MlpPolicy", "PointGoal-v0", data, **{KW!r})
+    model.learn({TOTAL}, callback=[CheckpointCallback({EVERY}, "ckpt", name_prefix="run"), Slow()])
+    """
+)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
+def test_sigkilled_run_resumes_to_the_same_weights(tmp_path: Path):
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT], cwd=tmp_path, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not (tmp_path / "ckpt" / f"run_{3 * EVERY}_steps.zip").exists():
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:] if proc.stderr else "the run died"
+        assert time.time() < deadline, "no checkpoint in time"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    steps = sorted(int(p.name.split("_")[1]) for p in (tmp_path / "ckpt").glob("run_*_steps.zip"))
+    assert steps[-1] < TOTAL  # it really was interrupted
+    latest = CPL.load(tmp_path / "ckpt" / f"run_{steps[-1]}_steps.zip", env=gym.make("PointGoal-v0"))
+    data = make_point_dataset(n_episodes=60, n_pairs=400, seed=0)
+    latest.set_preference_data(data)
+    latest.learn(TOTAL - latest.num_timesteps, reset_num_timesteps=False)
+    assert latest.num_timesteps == TOTAL
+    th.set_num_threads(1)
+    straight = CPL("MlpPolicy", "PointGoal-v0", data, **KW).learn(TOTAL)
+    for (key, a), (_, b) in zip(straight.policy.state_dict().items(), latest.policy.state_dict().items()):
+        assert th.equal(a, b), key
