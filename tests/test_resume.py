@@ -60,3 +60,37 @@ def test_sigkilled_run_resumes_to_the_same_weights(tmp_path: Path):
     straight = CPL("MlpPolicy", "PointGoal-v0", data, **KW).learn(TOTAL)
     for (key, a), (_, b) in zip(straight.policy.state_dict().items(), latest.policy.state_dict().items()):
         assert th.equal(a, b), key
+
+
+WRITER = textwrap.dedent(
+    """
+    import numpy as np
+    from sb3_cpl import PreferenceDataset
+
+    rng = np.random.default_rng(0)
+    n = 2000
+    data = PreferenceDataset(rng.standard_normal((n, 64, 39), dtype=np.float32),
+                             rng.uniform(-1, 1, (n, 64, 4)).astype(np.float32), score=np.arange(n, dtype=np.float32))
+    i = 0
+    while True:  # overwrite the same file until killed
+        data.metadata["generation"] = i
+        data.save("data.npz")
+        i += 1
+    """
+)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
+def test_killed_writer_leaves_a_valid_dataset(tmp_path: Path):
+    from sb3_cpl import PreferenceDataset
+
+    proc = subprocess.Popen([sys.executable, "-c", WRITER], cwd=tmp_path, stderr=subprocess.PIPE)
+    deadline = time.time() + 60
+    while not (tmp_path / "data.npz").exists():
+        assert proc.poll() is None and time.time() < deadline
+        time.sleep(0.02)
+    time.sleep(0.5)  # now it is (most likely) in the middle of another save
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    data = PreferenceDataset.load(tmp_path / "data.npz")  # the last complete save, never a partial file
+    assert len(data) == 2000 and data.metadata["generation"] >= 0
