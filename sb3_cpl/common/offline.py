@@ -22,7 +22,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import safe_mean
 
 from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler, SegmentBatch
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
@@ -267,8 +266,6 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
                 for key, value in self.validation_metrics().items():
                     self.logger.record(key, value)
             self.policy.set_training_mode(was_training)
-        if self.ep_success_buffer:
-            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
         self.logger.record("time/steps_per_second", int(steps / time_elapsed))
         self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
