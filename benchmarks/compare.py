@@ -24,6 +24,7 @@ from stable_baselines3.common.monitor import Monitor
 
 import sb3_cpl
 from sb3_cpl import CPL, PIQL, SFT, PreferenceDataset
+from sb3_cpl.common.evaluation import parameter_count
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.rlhf import PPORLHF
 
@@ -55,24 +56,6 @@ class TimedEvalCallback(EvalCallback):
         return result
 
 
-def _parameter_count(model: Any) -> int:
-    """Trained parameters of every network the model saves (actor, critics, reward model; not target copies)."""
-    seen: set[int] = set()
-    total = 0
-    for name in model._get_torch_save_params()[0]:
-        if "target" in name:
-            continue
-        obj = model
-        for part in name.split("."):
-            obj = getattr(obj, part)
-        if isinstance(obj, th.nn.Module):
-            for p in obj.parameters():
-                if id(p) not in seen:
-                    seen.add(id(p))
-                    total += p.numel()
-    return total
-
-
 def run(args: argparse.Namespace) -> dict[str, Any]:
     th.set_num_threads(args.threads)
     data = PreferenceDataset.load(args.data)
@@ -96,6 +79,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         total, eval_freq = args.ppo_transitions, max(args.ppo_eval_freq // args.ppo_envs, 1)
     else:
         kwargs.update(batch_size=args.batch_size, policy_kwargs=net | dict(dropout=args.dropout))
+        if algo_cls is not PIQL:
+            kwargs.update(precision=args.precision)
         if algo_cls is CPL:
             bc_steps = int(BC_PRETRAIN_FRACTION * args.steps) if args.algo == "cpl_bcpre" else args.bc_steps
             kwargs.update(bc_steps=bc_steps, lr_warmup_steps=args.warmup, alpha=args.alpha)
@@ -116,7 +101,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         model.learn(total, callback=cb, log_interval=args.eval_freq)
     wall = time.time() - start
     succ = np.array(cb.evaluations_successes, dtype=float).mean(axis=1) if cb.evaluations_successes else np.array([])
-    params = _parameter_count(model)
+    params = parameter_count(model)
     train_s = wall - cb.eval_seconds
     result: dict[str, Any] = {
         "algo": args.algo,
@@ -135,6 +120,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "eval_s": round(cb.eval_seconds, 1),
         "train_s": round(train_s, 1),
         "parameters": int(params),
+        "precision": getattr(model, "resolved_precision", "fp32"),
+        "threads": args.threads,
         "versions": {"sb3_cpl": sb3_cpl.__version__, "torch": th.__version__},
     }
     if isinstance(model, PPORLHF):
@@ -174,6 +161,7 @@ def main() -> None:
     p.add_argument("--ppo-eval-freq", type=int, default=20_000, help="PPO-RLHF: evaluate every this many transitions")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"], help="CPL/SFT training precision")
     p.add_argument("--out", required=True, help="result JSON (skipped when it exists)")
     args = p.parse_args()
     if Path(args.out).exists():

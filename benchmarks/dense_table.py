@@ -107,6 +107,29 @@ def _fmt(values: list[float]) -> str:
     return f"{a.mean():.0f} ± {a.std():.0f} ({len(a)})"
 
 
+ABLATIONS = ("cpl_lambda1", "cpl_bcpre")
+
+
+def _success_table(
+    table: dict[str, dict[str, list[dict[str, Any]]]],
+    tasks: list[str],
+    methods: list[str],
+    key: str,
+    presets: dict[str, Any],
+) -> list[str]:
+    lines = ["| task | behaviour | " + " | ".join(LABELS[m] for m in methods) + " |"]
+    lines += ["|---|---|" + "---|" * len(methods)]
+    for t in tasks:
+        beh = presets.get(f"{t}-v3", {}).get("behaviour_success_rate")
+        cells = [_fmt([r[key] for r in table[t].get(m, []) if r[key] is not None]) for m in methods]
+        lines += [f"| {t} | {'' if beh is None else f'{100 * beh:.0f}'} | " + " | ".join(cells) + " |"]
+    avg = []
+    for m in methods:
+        per_task = [np.mean([r[key] for r in table[t][m]]) for t in tasks if m in table[t]]
+        avg.append(f"{100 * np.mean(per_task):.0f} ({len(per_task)} tasks)" if per_task else "–")
+    return [*lines, "| **mean over tasks** | | " + " | ".join(avg) + " |", ""]
+
+
 def cmd_report(args: argparse.Namespace) -> None:
     results = Path(args.results)
     table = load_results(results)
@@ -117,19 +140,27 @@ def cmd_report(args: argparse.Namespace) -> None:
     if preset_file.exists():
         presets = json.loads(preset_file.read_text())
     lines = ["<!-- written by: python benchmarks/dense_table.py report -->", ""]
+    main_methods = [m for m in methods if m not in ABLATIONS]
     for key, title in (("final_success", "Final success"), ("best_success", "Best success")):
         lines += [f"**{title}** (%, mean ± std over seeds, number of seeds in brackets)", ""]
-        lines += ["| task | behaviour | " + " | ".join(LABELS[m] for m in methods) + " |"]
-        lines += ["|---|---|" + "---|" * len(methods)]
-        for t in tasks:
-            beh = presets.get(f"{t}-v3", {}).get("behaviour_success_rate")
-            cells = [_fmt([r[key] for r in table[t].get(m, []) if r[key] is not None]) for m in methods]
-            lines += [f"| {t} | {'' if beh is None else f'{100 * beh:.0f}'} | " + " | ".join(cells) + " |"]
-        avg = []
-        for m in methods:
-            per_task = [np.mean([r[key] for r in table[t][m]]) for t in tasks if m in table[t]]
-            avg.append(f"{100 * np.mean(per_task):.0f} ({len(per_task)} tasks)" if per_task else "–")
-        lines += ["| **mean over tasks** | | " + " | ".join(avg) + " |", ""]
+        lines += _success_table(table, tasks, main_methods, key, presets)
+    ablation_tasks = [t for t in tasks if any(m in table[t] for m in ABLATIONS)]
+    if ablation_tasks:
+        lines += ["**Ablations of CPL**: final success (%), mean ± std over seeds", ""]
+        lines += _success_table(table, ablation_tasks, ["cpl", *[m for m in ABLATIONS if m in methods]], "final_success", {})
+    lines += ["**The hypothesis** (final success, mean over seeds; 'matches' = within one std of the two)", ""]
+    for other in ("sft", "piql", "ppo_rlhf_kl2", "ppo_rlhf_kl5"):
+        both = [t for t in tasks if "cpl" in table[t] and other in table[t]]
+        if not both:
+            continue
+        wins = matches = 0
+        for t in both:
+            a = np.array([r["final_success"] for r in table[t]["cpl"]])
+            b = np.array([r["final_success"] for r in table[t][other]])
+            wins += a.mean() > b.mean()
+            matches += a.mean() <= b.mean() and b.mean() - a.mean() <= max(a.std(), b.std())
+        lines += [f"- CPL vs {LABELS[other]}: CPL higher on {wins} of {len(both)} tasks, within noise below on {matches} more"]
+    lines += [""]
     lines += ["**Cost** (per run, mean over all tasks and seeds)", ""]
     lines += ["| method | runs | parameters | gradient steps | train s | grad steps/s | eval s | online transitions |"]
     lines += ["|---|---|---|---|---|---|---|---|"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import pathlib
 import sys
@@ -11,7 +12,7 @@ import time
 import zipfile
 from abc import abstractmethod
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -23,10 +24,34 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
+from sb3_cpl.common.checks import check_env_id, check_finite_loss
+from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler, SegmentBatch
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def resolve_precision(precision: str, device: th.device) -> str:
+    """``auto`` -> ``bf16`` where ``device`` computes bf16 matmuls natively, else ``fp32``.
+
+    CUDA: ``torch.cuda.is_bf16_supported()``. CPU: AMX tiles or AVX-512 bf16 (measured on a 2-core AMD EPYC
+    with AVX-512 bf16 and no AMX: a 256x256 CPL step 2.2x faster than fp32, see benchmark.md). Elsewhere fp32.
+
+    :param precision: ``auto``, ``fp32`` or ``bf16``
+    :param device: the training device
+    """
+    if precision != "auto":
+        return precision
+    if device.type == "cuda":
+        return "bf16" if th.cuda.is_bf16_supported() else "fp32"
+    if device.type == "cpu":
+        cpu = getattr(th, "cpu", None)
+        for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+            if cpu is not None and getattr(cpu, probe, lambda: False)():
+                return "bf16"
+    return "fp32"
 
 
 class OfflinePreferenceAlgorithm(BaseAlgorithm):
@@ -52,6 +77,12 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
     :param verbose: 0 silent, 1 training logs, 2 debug
     :param device: ``cpu``, ``cuda`` or ``auto``
     :param seed: seed of the networks and the batch sampler
+    :param precision: ``fp32``, ``bf16`` (autocast of the policy's forward pass in training, on CPU or GPU) or
+        ``auto``: bf16 where the hardware computes it natively (CUDA GPUs with bf16, CPUs with AMX or
+        AVX-512 bf16), fp32 elsewhere. See :func:`resolve_precision`; ``fp32`` for exact work
+    :param chunk_size: pairs (segments in BC steps) per forward/backward piece of a batch; the gradients
+        of the pieces add up to the whole batch's (pairs stay together), so it changes speed and memory,
+        not the math. None: the whole batch at once
     :param _init_setup_model: build the networks at construction
     """
 
@@ -73,8 +104,14 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         verbose: int = 0,
         device: th.device | str = "auto",
         seed: int | None = None,
+        precision: str = "auto",
+        chunk_size: int | None = 32,
         _init_setup_model: bool = True,
     ) -> None:
+        if isinstance(env, str):
+            check_env_id(env)  # an unknown id: a clear error with the closest registered ids
+        if not callable(learning_rate) and not (learning_rate > 0 and math.isfinite(learning_rate)):
+            raise ValueError(f"learning_rate must be a finite number > 0 (or a schedule), got {learning_rate}")
         super().__init__(
             policy,
             env,
@@ -90,6 +127,12 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
             raise ValueError(f"mode must be 'auto' or one of {MODES}, got {mode!r}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if chunk_size is not None and chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
+        self.precision = precision
+        self.chunk_size = chunk_size
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
         self.batch_size = batch_size
@@ -118,6 +161,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
             raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
+        self.resolved_precision = resolve_precision(self.precision, self.device)
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs)
         self.policy = self.policy.to(self.device)
         self._setup_networks()
@@ -176,12 +220,30 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
 
     # ------------------------------------------------------------------ training
     def segment_log_prob(self, seg: SegmentBatch | PreferenceBatch, policy: Any = None) -> th.Tensor:
-        """(S, L) per-step ``log pi(a|s)`` of a batch of segments under ``policy`` (default: ``self.policy``)."""
+        """(S, L) per-step ``log pi(a|s)`` of a batch of segments under ``policy`` (default: ``self.policy``).
+
+        The forward pass runs under bf16 autocast when the resolved precision is ``bf16``; the result is fp32.
+        """
         policy = self.policy if policy is None else policy
         s, length = seg.mask.shape
         obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
         act = seg.action.reshape(s * length, *seg.action.shape[2:])
-        return policy.log_prob(obs, act).view(s, length)
+        bf16 = getattr(self, "resolved_precision", "fp32") == "bf16"
+        with th.autocast(self.device.type, dtype=th.bfloat16, enabled=bf16):
+            log_prob = policy.log_prob(obs, act)
+        return log_prob.float().view(s, length)
+
+    def bc_backward(self, seg: SegmentBatch) -> th.Tensor:
+        """Backpropagate the BC loss of ``seg`` piece by piece (``chunk_size`` segments); return its detached value."""
+        c = self.chunk_size or seg.mask.shape[0]
+        total_steps = seg.mask.sum().clamp_min(1.0)
+        value = th.zeros((), device=seg.mask.device)
+        for start in range(0, seg.mask.shape[0], c):
+            piece = SegmentBatch(*(x[start : start + c] for x in seg))
+            loss = bc_loss(self.segment_log_prob(piece), piece.mask) * (piece.mask.sum() / total_steps)
+            loss.backward()
+            value = value + loss.detach()
+        return value
 
     def _setup_learn(
         self,
@@ -205,6 +267,15 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         if not self._custom_logger:
             self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         return total_timesteps, self._init_callback(callback, progress_bar)
+
+    def _check_finite(self, terms: Mapping[str, th.Tensor | float], applied: bool = False) -> dict[str, float]:
+        """The loss terms of the current step as floats; :class:`~sb3_cpl.common.checks.NonFiniteLossError`
+        (naming the step and the term) when one is NaN or inf. Call before ``optimizer.step()``.
+
+        :param terms: the loss terms by logger name
+        :param applied: the update was already made (said in the message)
+        """
+        return check_finite_loss(type(self).__name__, self.num_timesteps + 1, terms, applied)
 
     @abstractmethod
     def train_step(self) -> None:
@@ -308,6 +379,31 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
             if saved != cls.__name__:
                 raise ValueError(f"{path}: saved by {saved or 'another algorithm (not sb3_cpl)'}, not by {cls.__name__}")
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[return-value]
+
+    @classmethod
+    def load_safe(
+        cls: type[SelfOffline],
+        path: str | os.PathLike,
+        env: GymEnv | str,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        policy: str | type[BasePolicy] | None = None,
+    ) -> SelfOffline:
+        """Load a saved model without unpickling anything (for files you do not trust).
+
+        SB3's :meth:`load` unpickles (cloudpickle) the ``:serialized:`` entries of the zip's ``data``; this
+        reads only its plain JSON, takes the spaces from ``env`` and loads the weights with ``weights_only=True``.
+        See :func:`sb3_cpl.common.safe_load.load_safe`.
+
+        :param path: the ``.zip`` file (``.zip`` may be left out)
+        :param env: the environment (or its id) the model was trained for: it gives the spaces
+        :param device: device to load the networks on
+        :param custom_objects: values for entries that only exist pickled (e.g. a learning-rate schedule)
+        :param policy: the policy class or alias, when it cannot be recognised from the file
+        """
+        from sb3_cpl.common.safe_load import load_safe
+
+        return load_safe(cls, path, env, device=device, custom_objects=custom_objects, policy=policy)
 
     def save(
         self,

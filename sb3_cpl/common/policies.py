@@ -56,7 +56,7 @@ class PreferencePolicy(BasePolicy):
     :param features_extractor_kwargs: its keyword arguments
     :param normalize_images: divide image observations by 255
     :param optimizer_class: optimizer
-    :param optimizer_kwargs: its keyword arguments (besides the learning rate)
+    :param optimizer_kwargs: its keyword arguments (besides the learning rate); None: ``fused=True`` for Adam/AdamW
     """
 
     def __init__(
@@ -81,6 +81,8 @@ class PreferencePolicy(BasePolicy):
             raise ValueError(f"distribution must be 'deterministic' or 'gaussian', got {distribution!r}")
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            optimizer_kwargs = {"fused": True}  # one kernel for all parameters (CPU and CUDA); same math as for-loop Adam
         super().__init__(
             observation_space,
             action_space,

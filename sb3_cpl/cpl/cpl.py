@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import os
 from typing import Any, ClassVar
 
@@ -48,6 +49,9 @@ class CPL(OfflinePreferenceAlgorithm):
     :param verbose: verbosity
     :param device: ``cpu``, ``cuda`` or ``auto``
     :param seed: seed
+    :param precision: ``auto`` (bf16 autocast where the hardware has native bf16, else fp32), ``fp32`` or ``bf16``
+    :param chunk_size: pairs (segments in BC steps) per forward/backward piece of a batch; same gradients,
+        better cache use on CPU (None: whole batches)
     :param _init_setup_model: build the networks at construction
     """
 
@@ -80,10 +84,12 @@ class CPL(OfflinePreferenceAlgorithm):
         verbose: int = 0,
         device: th.device | str = "auto",
         seed: int | None = None,
+        precision: str = "auto",
+        chunk_size: int | None = 32,
         _init_setup_model: bool = True,
     ) -> None:
-        if not alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {alpha}")
+        if not (alpha > 0 and math.isfinite(alpha)):
+            raise ValueError(f"alpha must be a finite number > 0, got {alpha}")
         if not 0 < contrastive_bias <= 1:
             raise ValueError(f"contrastive_bias (lambda) must lie in (0, 1], got {contrastive_bias}")
         if bc_steps < 0 or lr_warmup_steps < 0:
@@ -117,6 +123,8 @@ class CPL(OfflinePreferenceAlgorithm):
             verbose=verbose,
             device=device,
             seed=seed,
+            precision=precision,
+            chunk_size=chunk_size,
             _init_setup_model=_init_setup_model,
         )
 
@@ -170,23 +178,79 @@ class CPL(OfflinePreferenceAlgorithm):
         )
         self._bc_done = True
 
+    def _pieces(self, batch: PreferenceBatch) -> list[PreferenceBatch]:
+        """The batch cut into pieces of ``chunk_size`` pairs, each with its own segments.
+
+        Only when every segment belongs to exactly one pair (``comparison`` and ``rank`` batches: pair ``i`` is
+        segments ``(i, i + P)``); ``score`` batches compare all segments with each other and stay whole.
+        """
+        n_pairs = batch.pairs.shape[0]
+        c = self.chunk_size
+        one_pair_each = n_pairs * 2 == batch.mask.shape[0] and (self.sampler is None or self.sampler.mode != "score")
+        if c is None or c >= n_pairs or not one_pair_each:
+            return [batch]
+        pieces = []
+        for start in range(0, n_pairs, c):
+            rows = batch.pairs[start : start + c]
+            seg = th.cat([rows[:, 0], rows[:, 1]])
+            local = th.arange(rows.shape[0], device=seg.device)
+            pairs = th.stack([local, local + rows.shape[0]], dim=1)
+            pieces.append(
+                PreferenceBatch(batch.obs[seg], batch.action[seg], batch.mask[seg], pairs, batch.label[start : start + c])
+            )
+        return pieces
+
+    def _bc_mask(self, batch: PreferenceBatch) -> th.Tensor:
+        return batch.mask if self.bc_data == "all" else batch.mask[winners(batch.pairs, batch.label)]
+
+    def cpl_backward(self, batch: PreferenceBatch) -> dict[str, th.Tensor]:
+        """Backpropagate ``cpl_loss + bc_coef * bc_loss`` of ``batch`` into the policy's ``.grad``, piece by piece.
+
+        Each piece's terms (means over its own pairs / steps) are weighted by its share of the batch's pairs,
+        BC steps and decided pairs, so the summed gradients and the returned (detached) terms equal those of
+        the whole batch at once (:meth:`_cpl_terms`), up to float rounding.
+        """
+        pieces = self._pieces(batch)
+        n_pairs = batch.pairs.shape[0]
+        bc_steps = self._bc_mask(batch).sum().clamp_min(1.0)
+        decided = (batch.label != 0.5).sum()
+        totals: dict[str, th.Tensor] = {}
+        for piece in pieces:
+            terms = self._cpl_terms(piece)
+            weights: dict[str, float | th.Tensor] = {
+                "cpl_loss": piece.pairs.shape[0] / n_pairs,
+                "bc_loss": self._bc_mask(piece).sum() / bc_steps,
+                "accuracy": (piece.label != 0.5).sum() / decided.clamp_min(1),
+            }
+            loss = terms["cpl_loss"] * weights["cpl_loss"]
+            if self.bc_coef > 0:
+                loss = loss + self.bc_coef * terms["bc_loss"] * weights["bc_loss"]
+            loss.backward()
+            for key, value in terms.items():
+                contribution = value.detach() * weights[key]
+                if key == "accuracy":  # a piece with only ties has accuracy NaN and weight 0
+                    contribution = th.nan_to_num(contribution) if len(pieces) > 1 else contribution
+                totals[key] = totals[key] + contribution if key in totals else contribution
+        if len(pieces) > 1 and decided == 0:
+            totals["accuracy"] = th.full_like(totals["accuracy"], float("nan"))
+        return totals
+
     def train_step(self) -> None:
         assert self.sampler is not None
         if not self._bc_done and self.num_timesteps >= self.bc_steps:
             self._end_bc()
         lr = self._learning_rate()
         update_learning_rate(self.policy.optimizer, lr)
+        self.policy.optimizer.zero_grad(set_to_none=True)
         if not self._bc_done:
             seg = self.sampler.sample_segments(self.batch_size, self.bc_data)  # type: ignore[arg-type]
-            loss = bc_loss(self.segment_log_prob(seg), seg.mask)
-            self.logger.record_mean("train/bc_loss", loss.item())
+            terms, in_loss = {"bc_loss": self.bc_backward(seg)}, ["bc_loss"]
         else:
-            terms = self._cpl_terms(self.sampler.sample())
-            loss = terms["cpl_loss"] + self.bc_coef * terms["bc_loss"] if self.bc_coef > 0 else terms["cpl_loss"]
-            for key, value in terms.items():
-                self.logger.record_mean(f"train/{key}", value.item())
-        self.policy.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+            terms = self.cpl_backward(self.sampler.sample())
+            in_loss = ["cpl_loss", "bc_loss"] if self.bc_coef > 0 else ["cpl_loss"]
+        self._check_finite({key: terms[key] for key in in_loss})  # no update with a NaN/inf loss
+        for key, value in terms.items():
+            self.logger.record_mean(f"train/{key}", value.item())
         self.policy.optimizer.step()
         self.logger.record("train/learning_rate", lr)
         self.logger.record("train/phase", "bc" if not self._bc_done else "cpl", exclude="tensorboard")

@@ -188,6 +188,8 @@ class PIQL(OfflinePreferenceAlgorithm):
             verbose=verbose,
             device=device,
             seed=seed,
+            precision="fp32",  # P-IQL's networks train in fp32 (the precision option covers CPL/SFT's policy pass)
+            chunk_size=None,
             _init_setup_model=_init_setup_model,
         )
 
@@ -304,6 +306,7 @@ class PIQL(OfflinePreferenceAlgorithm):
     def _reward_step(self) -> None:
         assert self.sampler is not None
         metrics = self.reward_model.train_step(self.sampler.sample())
+        self._check_finite({"reward_loss": metrics["reward_loss"]}, applied=True)
         self._reward_updates += 1
         for key, value in metrics.items():
             self.logger.record_mean(f"train/{key}", value)
@@ -330,6 +333,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         v_loss = expectile_loss(adv, self.expectile)
         self.value_net.optimizer.zero_grad(set_to_none=True)
         v_loss.backward()
+        self._check_finite({"v_loss": v_loss})
         self.value_net.optimizer.step()
 
         # Q: TD regression towards r + gamma * V(s') (no terminals in the data)
@@ -339,6 +343,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         q_loss = (q - td_target[None]).square().mean(dim=1).sum()
         self.critic.optimizer.zero_grad(set_to_none=True)
         q_loss.backward()
+        self._check_finite({"q_loss": q_loss})
         self.critic.optimizer.step()
 
         # actor: advantage-weighted regression, weights exp(A / beta) clipped at max_weight
@@ -346,6 +351,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         actor_loss = -(weight * self.policy.log_prob(obs, action)).mean()
         self.policy.optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
+        self._check_finite({"actor_loss": actor_loss})
         self.policy.optimizer.step()
 
         polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)

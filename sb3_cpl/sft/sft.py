@@ -39,6 +39,9 @@ class SFT(OfflinePreferenceAlgorithm):
     :param verbose: verbosity
     :param device: ``cpu``, ``cuda`` or ``auto``
     :param seed: seed
+    :param precision: ``auto`` (bf16 autocast where the hardware has native bf16, else fp32), ``fp32`` or ``bf16``
+    :param chunk_size: pairs (segments in BC steps) per forward/backward piece of a batch; same gradients,
+        better cache use on CPU (None: whole batches)
     :param _init_setup_model: build the networks at construction
     """
 
@@ -65,6 +68,8 @@ class SFT(OfflinePreferenceAlgorithm):
         verbose: int = 0,
         device: th.device | str = "auto",
         seed: int | None = None,
+        precision: str = "auto",
+        chunk_size: int | None = 32,
         _init_setup_model: bool = True,
     ) -> None:
         if bc_data not in BC_DATA:
@@ -84,6 +89,8 @@ class SFT(OfflinePreferenceAlgorithm):
             verbose=verbose,
             device=device,
             seed=seed,
+            precision=precision,
+            chunk_size=chunk_size,
             _init_setup_model=_init_setup_model,
         )
 
@@ -92,9 +99,9 @@ class SFT(OfflinePreferenceAlgorithm):
         lr = self.lr_schedule(self._current_progress_remaining)
         update_learning_rate(self.policy.optimizer, lr)
         seg = self.sampler.sample_segments(self.batch_size, self.bc_data)  # type: ignore[arg-type]
-        loss = bc_loss(self.segment_log_prob(seg), seg.mask)
         self.policy.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        loss = self.bc_backward(seg)
+        self._check_finite({"bc_loss": loss})  # no update with a NaN/inf loss
         self.policy.optimizer.step()
         self.logger.record_mean("train/bc_loss", loss.item())
         self.logger.record("train/learning_rate", lr)

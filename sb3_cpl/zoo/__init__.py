@@ -81,7 +81,20 @@ def _with_defaults(argv: Sequence[str]) -> list[str]:
     return args
 
 
+def _check_env_option(argv: Sequence[str]) -> None:
+    """An unknown ``--env`` id fails here with the closest registered ids (rl-zoo3's enjoy would report a missing folder).
+
+    Skipped with ``--gym-packages``: those register their ids when rl-zoo3 imports them.
+    """
+    env_id = _option(argv, "--env")
+    if env_id is not None and not any(a.startswith("--gym") for a in argv):
+        from sb3_cpl.common.checks import check_env_id
+
+        check_env_id(env_id)
+
+
 def _run(module_main: Any, prog: str, argv: Sequence[str]) -> None:
+    _check_env_option(argv)
     saved = sys.argv
     sys.argv = [prog, *argv]
     try:
@@ -129,6 +142,7 @@ def record_video(argv: Sequence[str] | None = None) -> None:
     import runpy
 
     register()
+    _check_env_option(list(sys.argv[1:] if argv is None else argv))
     saved = sys.argv
     sys.argv = ["record_video.py", *(sys.argv[1:] if argv is None else argv)]
     try:

@@ -1,0 +1,343 @@
+"""Speed of the package's hot paths, each beside its reference measured in the same process ([perf]).
+
+    python benchmarks/speed.py                    # all sections, writes benchmarks/results/speed.json
+    python benchmarks/speed.py --sections train   # only the training-step table
+
+Sections:
+- ``train``: CPL gradient steps/s at the paper's configuration (MLP 512x512, 96 pairs x 64 steps) and at
+  256x256 / 32 pairs. Reference: a plain eager fp32 step written out here (one forward and backward over
+  the whole batch, torch's default for-loop Adam). Against it: the package's default (``precision="auto"``,
+  ``chunk_size=32``, fused Adam) and each fast path alone or in pairs (fused Adam, chunking, bf16 autocast,
+  ``torch.compile`` with ``--compile``), all measured round-robin. Batch sampling is timed on its own and
+  reported as a fraction of the default step.
+- ``piql``: P-IQL's reward-model and IQL steps/s and parameter count beside CPL's, same data and width.
+- ``data``: raw Meta-World step rate (one process) x workers vs the rollout rate of ``collect()``
+  (return teacher: behaviour only), and the regret teacher's cost per segment (regret minus return run).
+- ``eval``: evaluation episodes/s, sequential vs ``n_envs`` environments with batched policy calls.
+
+Every figure is the median of ``--repeats`` timed windows of ``--seconds`` each. On a machine shared with
+other jobs the absolute numbers drop; the ratios (same process, interleaved) are what the targets use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+
+OUT = Path(__file__).parent / "results" / "speed.json"
+OBS_DIM, ACT_DIM, L = 39, 4, 64
+REFERENCE, DEFAULT = "plain fp32 (reference)", "default (auto precision, chunk 32, fused Adam)"
+
+
+def rate(fn: Callable[[], Any], seconds: float, repeats: int, warmup: int = 3) -> float:
+    """Calls of ``fn`` per second: the median over ``repeats`` windows of about ``seconds``."""
+    for _ in range(warmup):
+        fn()
+    rates = []
+    for _ in range(repeats):
+        n, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            fn()
+            n += 1
+        rates.append(n / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def synthetic_dataset(n_segments: int, seed: int = 0) -> Any:
+    from sb3_cpl import PreferenceDataset
+
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n_segments, L, OBS_DIM)).astype(np.float32)
+    action = rng.uniform(-1, 1, size=(n_segments, L, ACT_DIM)).astype(np.float32)
+    return PreferenceDataset(obs, action, score=rng.normal(size=n_segments).astype(np.float32))
+
+
+def make_cpl(width: int, pairs: int, data: Any, policy_kwargs_extra: dict[str, Any] | None = None, **kw: Any) -> Any:
+    import gymnasium as gym
+
+    from sb3_cpl import CPL
+
+    env = gym.make("drawer-open-v3")
+    policy_kwargs = dict(net_arch=[width, width], **(policy_kwargs_extra or {}))
+    return CPL("MlpPolicy", env, data, batch_size=pairs, policy_kwargs=policy_kwargs, seed=0, device="cpu", **kw)
+
+
+def plain_step(model: Any) -> Callable[[], None]:
+    """The reference: the same network and math as CPL's step, eager fp32, the whole batch at once."""
+    policy, sampler, opt = model.policy, model.sampler, model.policy.optimizer
+    alpha, lam = model.alpha, model.contrastive_bias
+
+    def step() -> None:
+        batch = sampler.sample()
+        s = batch.mask.shape[0]
+        mu = policy(batch.obs.reshape(s * L, OBS_DIM), deterministic=True)
+        log_prob = -((mu - batch.action.reshape(s * L, ACT_DIM)) ** 2).sum(-1).view(s, L)
+        adv = alpha * (log_prob * batch.mask).sum(1)
+        a1, a2 = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
+        y = batch.label
+        loss = (y * F.softplus(-(a2 - lam * a1)) + (1 - y) * F.softplus(-(a1 - lam * a2))).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step
+
+
+def section_train(args: argparse.Namespace) -> dict[str, Any]:
+    data = synthetic_dataset(2500)
+    out: dict[str, Any] = {}
+    for width, pairs in ((512, 96), (256, 32)):
+        name = f"mlp{width}x{width}_{pairs}pairs"
+        loop_adam = dict(policy_kwargs_extra=dict(optimizer_kwargs={}))  # torch's default for-loop Adam
+        variants: dict[str, dict[str, Any]] = {
+            DEFAULT: {},
+            "default, for-loop Adam": loop_adam,
+            "fp32, whole batch, fused Adam": dict(precision="fp32", chunk_size=None),
+            "fp32, chunk 32, fused Adam": dict(precision="fp32"),
+            "fp32, chunk 16, fused Adam": dict(precision="fp32", chunk_size=16),
+            "bf16, whole batch, fused Adam": dict(precision="bf16", chunk_size=None),
+            "bf16, chunk 16, fused Adam": dict(precision="bf16", chunk_size=16),
+            "bf16, chunk 64, fused Adam": dict(precision="bf16", chunk_size=64),
+        }
+        reference = make_cpl(width, pairs, data, precision="fp32", chunk_size=None, **loop_adam)  # type: ignore[arg-type]
+        steps: dict[str, Callable[[], Any]] = {REFERENCE: plain_step(reference)}
+        resolved = None
+        for k, kw in variants.items():
+            m = make_cpl(width, pairs, data, **kw)
+            resolved = resolved or m.resolved_precision
+            m.learn(1)  # logger and callback setup
+            steps[k] = m.train_step
+        if args.compile:
+            try:
+                m = make_cpl(width, pairs, data)
+                m.policy = th.compile(m.policy)  # type: ignore[assignment]
+                m.learn(3)
+                steps["default + torch.compile"] = m.train_step
+            except Exception as e:  # report, don't fail the benchmark
+                out[f"{name} torch.compile error"] = f"{type(e).__name__}: {str(e)[:200]}"
+        sampler = make_cpl(width, pairs, data).sampler
+        steps["batch sampling alone"] = sampler.sample
+        rates = interleaved_rates(steps, args.seconds, args.repeats)
+        res: dict[str, Any] = {"resolved default precision": resolved, "steps/s (median over rounds)": {}}
+        for k, r in rates.items():
+            res["steps/s (median over rounds)"][k] = statistics.median(r)
+        res["ratio to plain fp32 (median of per-round ratios)"] = {
+            k: round(statistics.median(a / b for a, b in zip(r, rates[REFERENCE])), 2)
+            for k, r in rates.items()
+            if k != "batch sampling alone"
+        }
+        res["sampling share of the default step"] = round(
+            statistics.median(d / s for d, s in zip(rates[DEFAULT], rates["batch sampling alone"])), 4
+        )
+        out[name] = res
+        print(name, json.dumps(res, indent=1), flush=True)
+    return out
+
+
+def interleaved_rates(fns: dict[str, Callable[[], Any]], seconds: float, rounds: int) -> dict[str, list[float]]:
+    """Calls/s of each function, measured round-robin (each round times every function once), so that a change
+    of load on a shared machine hits all of them alike; per-round ratios are then comparable."""
+    for fn in fns.values():
+        for _ in range(3):
+            fn()
+    rates: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            n, start = 0, time.perf_counter()
+            while time.perf_counter() - start < seconds:
+                fn()
+                n += 1
+            rates[k].append(n / (time.perf_counter() - start))
+    return rates
+
+
+def section_piql(args: argparse.Namespace) -> dict[str, Any]:
+    import gymnasium as gym
+
+    from sb3_cpl import PIQL
+    from sb3_cpl.common.evaluation import parameter_count
+    from sb3_cpl.data.dataset import PreferenceDataset
+
+    path = Path(args.data_dir) / "drawer-open-dense-regret-s0.npz"
+    data = PreferenceDataset.load(path) if path.exists() else synthetic_dataset(2500)
+    env = gym.make("drawer-open-v3")
+    cpl = make_cpl(256, 32, data)
+    cpl.learn(1)
+    piql = PIQL("MlpPolicy", env, data, batch_size=32, reward_steps=10, policy_kwargs=dict(net_arch=[256, 256]), seed=0)
+    piql.learn(12)  # past the reward phase: IQL steps from here on
+
+    piql_reward = PIQL("MlpPolicy", env, data, batch_size=32, reward_steps=10**9, policy_kwargs=dict(net_arch=[256, 256]))
+    piql_reward.learn(1)
+    res = {
+        "data": str(path) if path.exists() else "synthetic 2500 segments",
+        "cpl steps/s (default)": rate(cpl.train_step, args.seconds, args.repeats),
+        "piql iql steps/s": rate(piql.train_step, args.seconds, args.repeats),
+        "piql reward-model steps/s": rate(piql_reward.train_step, args.seconds, args.repeats),
+        "cpl parameters": parameter_count(cpl),
+        "piql parameters": parameter_count(piql),
+    }
+    print("piql", json.dumps(res, indent=1), flush=True)
+    return res
+
+
+def section_data(args: argparse.Namespace) -> dict[str, Any]:
+    import gymnasium as gym
+
+    from sb3_cpl.data.collect import collect
+
+    env = gym.make("drawer-open-v3")
+    env.reset(seed=0)
+    space = env.action_space
+
+    def env_step() -> None:
+        _, _, term, trunc, _ = env.step(space.sample())
+        if term or trunc:
+            env.reset()
+
+    raw = rate(env_step, args.seconds, args.repeats, warmup=10)
+    res: dict[str, Any] = {"raw env steps/s (1 process, random actions)": raw, "workers": args.workers}
+    timings = {}
+    for teacher, workers in (("return", 1), ("return", args.workers), ("regret", args.workers)):
+        n_ep = args.episodes_per_worker * workers
+        start = time.perf_counter()
+        d = collect("drawer-open-v3", "dense", teacher, seed=0, n_episodes=n_ep, n_segments=5 * n_ep, workers=workers)
+        timings[f"{teacher}, {workers} workers"] = elapsed = time.perf_counter() - start
+        res[f"{teacher} teacher, {workers} workers: env steps/s"] = n_ep * 250 / elapsed
+        res[f"{teacher} teacher, {workers} workers: segments"] = len(d)
+    ret_w = res[f"return teacher, {args.workers} workers: env steps/s"]
+    res["collect efficiency vs raw x workers (return teacher)"] = ret_w / (raw * args.workers)
+    res["collect efficiency vs raw (1 worker, return teacher)"] = res["return teacher, 1 workers: env steps/s"] / raw
+    n_seg = res[f"regret teacher, {args.workers} workers: segments"]
+    extra = timings[f"regret, {args.workers} workers"] - timings[f"return, {args.workers} workers"]
+    res["regret labelling s per segment (wall, all workers)"] = extra / n_seg
+    res["regret labelling core-s per segment"] = extra * args.workers / n_seg
+    res["timings_s"] = timings
+    print("data", json.dumps(res, indent=1), flush=True)
+    return res
+
+
+def section_eval(args: argparse.Namespace) -> dict[str, Any]:
+    from sb3_cpl.common.evaluation import evaluate_success
+
+    model = make_cpl(256, 32, synthetic_dataset(64))
+    res: dict[str, Any] = {}
+    for n_envs in (1, 5, 25):
+        start = time.perf_counter()
+        evaluate_success(model, "drawer-open-v3", n_episodes=25, seed=0, n_envs=n_envs)
+        res[f"episodes/s, n_envs={n_envs}"] = 25 / (time.perf_counter() - start)
+    print("eval", json.dumps(res, indent=1), flush=True)
+    return res
+
+
+def machine() -> dict[str, Any]:
+    flags = ""
+    if Path("/proc/cpuinfo").exists():
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                flags = line
+                break
+    import stable_baselines3
+
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "torch_threads": th.get_num_threads(),
+        "cpu_capability": th.backends.cpu.get_cpu_capability(),
+        "flags": sorted(f for f in flags.split() if f.startswith(("avx512_bf16", "amx", "avx512f", "avx2", "fma"))),
+        "python": platform.python_version(),
+        "torch": th.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "load_average": os.getloadavg(),
+    }
+
+
+def markdown(results: dict[str, Any]) -> str:
+    """The speed tables of benchmark.md from the JSON results."""
+    lines: list[str] = []
+    train = results.get("train", {})
+    configs = [k for k in train if k.startswith("mlp")]
+    if configs:
+        names = list(train[configs[0]]["steps/s (median over rounds)"])
+        lines += ["| variant | " + " | ".join(f"{c}: steps/s | ratio" for c in configs) + " |"]
+        lines += ["|---|" + "---|---|" * len(configs)]
+        for n in names:
+            cells = []
+            for c in configs:
+                rate_ = train[c]["steps/s (median over rounds)"].get(n)
+                ratio = train[c]["ratio to plain fp32 (median of per-round ratios)"].get(n)
+                cells += [f"{rate_:.1f}" if rate_ is not None else "–", f"{ratio:.2f}x" if ratio is not None else ""]
+            lines += [f"| {n} | " + " | ".join(cells) + " |"]
+        shares = ", ".join(f"{c} {100 * train[c]['sampling share of the default step']:.1f}%" for c in configs)
+        lines += ["", f"Batch sampling as a share of the default step: {shares}."]
+    if "piql" in results:
+        r = results["piql"]
+        lines += [
+            "",
+            f"CPL vs P-IQL (256x256, batch 32, {r['data']}): CPL {r['cpl steps/s (default)']:.1f} steps/s with "
+            f"{r['cpl parameters']:,} parameters; P-IQL reward-model phase {r['piql reward-model steps/s']:.1f} steps/s, "
+            f"IQL phase {r['piql iql steps/s']:.1f} steps/s, {r['piql parameters']:,} parameters.",
+        ]
+    if "data" in results:
+        r = results["data"]
+        w = r["workers"]
+        lines += [
+            "",
+            f"Data generation (drawer-open-v3): raw env.step {r['raw env steps/s (1 process, random actions)']:.0f} steps/s "
+            f"in one process; collect() with the return teacher {r['return teacher, 1 workers: env steps/s']:.0f} steps/s "
+            f"on 1 worker ({100 * r['collect efficiency vs raw (1 worker, return teacher)']:.0f}% of raw) and "
+            f"{r[f'return teacher, {w} workers: env steps/s']:.0f} on {w} workers "
+            f"({100 * r['collect efficiency vs raw x workers (return teacher)']:.0f}% of raw x {w}); the regret teacher "
+            f"adds {r['regret labelling core-s per segment']:.3f} core-seconds per segment.",
+        ]
+    if "eval" in results:
+        lines += [
+            "",
+            "Evaluation (drawer-open-v3, 25 episodes): "
+            + ", ".join(f"{k} {v:.1f}" for k, v in results["eval"].items() if k.startswith("episodes"))
+            + ".",
+        ]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sections", default="train,piql,data,eval")
+    p.add_argument("--seconds", type=float, default=3.0, help="length of one timed window")
+    p.add_argument("--repeats", type=int, default=5, help="timed windows (rounds) per figure")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2, help="collection workers (data section)")
+    p.add_argument("--episodes-per-worker", type=int, default=10, help="data section: episodes per worker")
+    p.add_argument("--compile", action="store_true", help="also time torch.compile (slow first call)")
+    p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
+    p.add_argument("--out", default=str(OUT))
+    p.add_argument("--report", action="store_true", help="print the markdown tables of --out and exit")
+    args = p.parse_args()
+    if args.report:
+        print(markdown(json.loads(Path(args.out).read_text())))
+        return
+    th.set_num_threads(args.threads)
+    import sb3_cpl  # noqa: F401
+    from sb3_cpl.data.dataset import atomic_write
+
+    results: dict[str, Any] = json.loads(Path(args.out).read_text()) if Path(args.out).exists() else {}
+    sections = {"train": section_train, "piql": section_piql, "data": section_data, "eval": section_eval}
+    for name in args.sections.split(","):
+        results[name] = sections[name](args) | {"machine": machine(), "command": " ".join(["python", *sys.argv])}
+        atomic_write(args.out, lambda tmp: Path(tmp).write_text(json.dumps(results, indent=1)))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,312 @@
+"""Load a saved CPL / SFT / P-IQL model without unpickling anything: for model files you do not trust.
+
+An SB3 ``.zip`` holds
+
+- ``data``: JSON of the algorithm's attributes. Plain values (numbers, strings, lists, dicts of them) are stored
+  as JSON; every other value is ``{":type:": ..., ":serialized:": <base64 cloudpickle>, <its first-level
+  attributes as JSON or str>}``. SB3's ``load`` calls ``cloudpickle.loads`` on each ``:serialized:`` entry, and
+  unpickling can run arbitrary code. For our algorithms those entries are ``policy_class``,
+  ``observation_space``, ``action_space``, ``lr_schedule``, ``learning_rate`` when it is a schedule,
+  ``policy_kwargs`` when it holds a class (e.g. ``activation_fn``), the episode-info deques and the saved random
+  streams (``_rng_states``);
+- ``pytorch_variables.pth`` and one ``<name>.pth`` per state dict (``policy``, ``policy.optimizer``, ...),
+  which SB3 already reads with ``torch.load(weights_only=True)``.
+
+:func:`load_safe` parses ``data`` as JSON and never decodes a ``:serialized:`` entry: the spaces come from the
+env you pass (checked against the types, shapes, dtypes and bounds the file records in plain JSON), the policy
+class is recognised among the algorithm's ``policy_aliases`` from the plain description SB3 stores next to the
+pickle, the learning rate is the saved float (a schedule is replaced by the optimizer's last learning rate,
+with a warning, unless you pass one), classes inside ``policy_kwargs`` are resolved by name only when they are
+``torch`` / ``stable_baselines3`` / ``sb3_cpl`` classes of the expected kind, and the weights are loaded with
+``torch.load(weights_only=True)``. Predictions are identical to those of ``load``. What is lost: the saved
+random streams, so continued training is not bit-identical to an uninterrupted run (use ``load`` on files you
+trust for exact resumption).
+"""
+
+from __future__ import annotations
+
+import importlib
+import io
+import json
+import os
+import pathlib
+import pickle  # only for its exception class: nothing is unpickled here
+import re
+import warnings
+import zipfile
+from typing import Any, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import recursive_setattr
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.utils import get_device
+
+SelfAlgo = TypeVar("SelfAlgo")
+
+#: ``data`` entries that are rebuilt (or not needed) rather than read: never decoded
+_REBUILT = ("policy_class", "observation_space", "action_space", "lr_schedule", "learning_rate", "policy_kwargs")
+_DROPPED = ("ep_info_buffer", "ep_success_buffer", "_rng_states", "env", "_last_obs", "_last_original_obs")
+#: classes ``policy_kwargs`` may name, and the modules they may come from
+_CLASS_KWARGS: dict[str, type] = {
+    "activation_fn": th.nn.Module,
+    "features_extractor_class": BaseFeaturesExtractor,
+    "optimizer_class": th.optim.Optimizer,
+}
+_TRUSTED_MODULES = ("torch.", "stable_baselines3.", "sb3_cpl.")
+_CLASS_STR = re.compile(r"^<class '([A-Za-z_][\w.]*)'>$")
+
+
+class UnsafeModelError(ValueError):
+    """A saved model cannot be loaded without unpickling, or does not fit the given env; the message says why."""
+
+
+def _is_serialized(value: Any) -> bool:
+    return isinstance(value, dict) and ":serialized:" in value
+
+
+def _read_zip(path: pathlib.Path, device: th.device) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any] | None]:
+    """``data`` as plain JSON, the state dicts and the PyTorch variables, each ``.pth`` with ``weights_only=True``."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+            if "data" not in names:
+                raise UnsafeModelError(f"{path}: not an SB3 model file (no 'data' member)")
+            data = json.loads(archive.read("data").decode())
+            params: dict[str, Any] = {}
+            variables = None
+            for name in names:
+                if os.path.splitext(name)[1] != ".pth":
+                    continue
+                with archive.open(name) as f:
+                    obj = th.load(io.BytesIO(f.read()), map_location=device, weights_only=True)
+                if name in ("pytorch_variables.pth", "tensors.pth"):
+                    variables = obj
+                else:
+                    params[os.path.splitext(name)[0]] = obj
+    except (zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UnsafeModelError(f"{path}: not an SB3 model file ({e})") from e
+    except (RuntimeError, pickle.UnpicklingError) as e:  # weights_only refuses anything but tensors and plain containers
+        raise UnsafeModelError(f"{path}: a .pth member holds more than tensors and plain values: refused ({e})") from e
+    if not isinstance(data, dict):
+        raise UnsafeModelError(f"{path}: 'data' is not a JSON object")
+    return data, params, variables
+
+
+def _parse_array(text: Any) -> np.ndarray | None:
+    """The numbers of a numpy ``str(array)`` (None when abbreviated with ``...`` or not numbers)."""
+    if not isinstance(text, str) or "..." in text:
+        return None
+    try:
+        return np.array([float(x) for x in text.replace("[", " ").replace("]", " ").split()])
+    except ValueError:
+        return None
+
+
+def _check_space(path: pathlib.Path, key: str, saved: Any, space: spaces.Space) -> None:
+    """Compare the env's space with the plain description SB3 stores next to the pickled one."""
+    if not _is_serialized(saved):
+        raise UnsafeModelError(f"{path}: field '{key}' is missing from the file")
+    found = f"the env's {key} is {space}"
+    saved_type = saved.get(":type:", "")
+    if f".{type(space).__name__}'" not in saved_type:
+        raise UnsafeModelError(f"{path}: field '{key}': the model was trained on {saved_type}, {found}")
+    if "_shape" in saved and tuple(saved["_shape"] or ()) != tuple(space.shape or ()):
+        raise UnsafeModelError(f"{path}: field '{key}': the model expects shape {tuple(saved['_shape'])}, {found}")
+    if "dtype" in saved and space.dtype is not None and str(saved["dtype"]) != str(space.dtype):
+        raise UnsafeModelError(f"{path}: field '{key}': the model expects dtype {saved['dtype']}, {found}")
+    if isinstance(space, spaces.Box):
+        for bound in ("low", "high"):
+            values = _parse_array(saved.get(bound))
+            expected = getattr(space, bound).reshape(-1).astype(np.float64)
+            same = values is None or values.size != expected.size or np.allclose(values, expected, 1e-5, 1e-6, True)
+            if not same:
+                raise UnsafeModelError(f"{path}: field '{key}': the model's {bound} bound is {saved[bound]}, {found}")
+    if isinstance(space, spaces.Discrete):
+        for attr in ("n", "start"):
+            if attr in saved and str(saved[attr]) != str(getattr(space, attr)):
+                raise UnsafeModelError(f"{path}: field '{key}': the model has {attr}={saved[attr]}, {found}")
+
+
+def _class_description(klass: type) -> dict[str, Any]:
+    """What SB3's ``data_to_json`` writes beside a pickled class: its ``__dict__`` as JSON or ``str``."""
+    out: dict[str, Any] = {}
+    for name, value in vars(klass).items():
+        try:
+            json.dumps(value)
+            out[name] = value
+        except TypeError:
+            out[name] = str(value)
+    return out
+
+
+def _same_description(saved: dict[str, Any], klass: type) -> bool:
+    mine = _class_description(klass)
+    for key in ("__module__", "__doc__", "__init__"):
+        a, b = saved.get(key), mine.get(key)
+        if key == "__init__" and isinstance(a, str) and isinstance(b, str):
+            a, b = a.split(" at 0x")[0], b.split(" at 0x")[0]  # "<function X.__init__ at 0x...>"
+        if a != b:
+            return False
+    return True
+
+
+def _policy_class(path: pathlib.Path, algo: Any, saved: Any, policy: str | type[BasePolicy] | None) -> type[BasePolicy]:
+    aliases: dict[str, type[BasePolicy]] = dict(algo.policy_aliases)
+    if policy is not None:
+        if isinstance(policy, str):
+            if policy not in aliases:
+                raise UnsafeModelError(f"policy {policy!r} is not one of {algo.__name__}'s: {', '.join(aliases)}")
+            return aliases[policy]
+        return policy
+    if _is_serialized(saved):
+        for klass in aliases.values():
+            if _same_description(saved, klass):
+                return klass
+    raise UnsafeModelError(
+        f"{path}: field 'policy_class': not one of {algo.__name__}'s policies ({', '.join(aliases)}) as far as "
+        "the file's plain description shows; pass policy=... (the class it was trained with)"
+    )
+
+
+def _resolve_class(path: pathlib.Path, key: str, text: Any, base: type) -> type:
+    """A class named ``"<class 'module.Name'>"``, when it is a ``base`` from a trusted package (imported, not unpickled)."""
+    match = _CLASS_STR.match(text) if isinstance(text, str) else None
+    if match is None:
+        raise UnsafeModelError(f"{path}: policy_kwargs['{key}'] = {text!r} is not a class name")
+    module_name, _, name = match.group(1).rpartition(".")
+    if not module_name.startswith(_TRUSTED_MODULES) and module_name not in ("torch", "stable_baselines3", "sb3_cpl"):
+        raise UnsafeModelError(
+            f"{path}: policy_kwargs['{key}'] is {match.group(1)}, outside torch / stable_baselines3 / sb3_cpl: "
+            "not imported; pass custom_objects={'policy_kwargs': ...}"
+        )
+    klass = getattr(importlib.import_module(module_name), name, None)
+    if not (isinstance(klass, type) and issubclass(klass, base)):
+        raise UnsafeModelError(f"{path}: policy_kwargs['{key}'] = {match.group(1)} is not a {base.__name__}")
+    return klass
+
+
+def _policy_kwargs(path: pathlib.Path, saved: Any) -> dict[str, Any]:
+    if saved is None:
+        return {}
+    if not _is_serialized(saved):
+        return dict(saved)
+    kwargs: dict[str, Any] = {}
+    for key, value in saved.items():
+        if key in (":type:", ":serialized:"):
+            continue
+        if key in _CLASS_KWARGS:
+            kwargs[key] = _resolve_class(path, key, value, _CLASS_KWARGS[key])
+        elif isinstance(value, str) and value.startswith("<"):
+            raise UnsafeModelError(
+                f"{path}: policy_kwargs['{key}'] = {value!r} exists only pickled; pass custom_objects={{'policy_kwargs': ...}}"
+            )
+        else:
+            kwargs[key] = value
+    return kwargs
+
+
+def _last_learning_rate(params: dict[str, Any]) -> float | None:
+    try:
+        return float(params["policy.optimizer"]["param_groups"][0]["lr"])
+    except (KeyError, IndexError, TypeError):
+        return None
+
+
+def load_safe(
+    algo_cls: type[SelfAlgo],
+    path: str | os.PathLike,
+    env: GymEnv | str,
+    device: th.device | str = "auto",
+    custom_objects: dict[str, Any] | None = None,
+    policy: str | type[BasePolicy] | None = None,
+) -> SelfAlgo:
+    """Load a model saved by ``algo_cls`` (CPL, SFT, P-IQL) without unpickling anything.
+
+    :param algo_cls: the algorithm class the file was saved by
+    :param path: the ``.zip`` file (``.zip`` may be left out)
+    :param env: the environment (or its gymnasium id) the model was trained for; it gives the spaces
+    :param device: device to load the networks on
+    :param custom_objects: values to use for ``data`` entries (never read from the file when given here), e.g.
+        ``{"learning_rate": schedule}`` to continue training on a schedule, or ``{"policy_kwargs": {...}}``
+    :param policy: the policy class or alias, when it cannot be recognised from the file
+    :return: the model, with the weights, optimizer states and hyperparameters of the file
+    :raises UnsafeModelError: without an env, when the env's spaces differ from the model's, when the file was
+        saved by another algorithm, or when something it needs exists only pickled
+    """
+    from sb3_cpl.common.offline import _existing_zip
+
+    if env is None:
+        raise UnsafeModelError(
+            f"{algo_cls.__name__}.load_safe needs the env (or its id): the saved spaces exist only pickled in the file"
+        )
+    zip_path = _existing_zip(path)
+    dev = get_device(device)
+    data, params, variables = _read_zip(zip_path, dev)
+    custom = dict(custom_objects or {})
+    saved_algo = data.get("algorithm_name")
+    if saved_algo != algo_cls.__name__:
+        raise UnsafeModelError(
+            f"{zip_path}: saved by {saved_algo or 'another algorithm (not sb3_cpl)'}, not by {algo_cls.__name__}"
+        )
+
+    policy_class = _policy_class(zip_path, algo_cls, custom.pop("policy_class", data.get("policy_class")), policy)
+    model: Any = algo_cls(policy=policy_class, env=env, device=device, _init_setup_model=False)  # type: ignore[call-arg]
+    for key in ("observation_space", "action_space"):
+        _check_space(zip_path, key, data.get(key), getattr(model, key))
+
+    policy_kwargs = custom.pop("policy_kwargs", None)
+    if policy_kwargs is None:
+        policy_kwargs = _policy_kwargs(zip_path, data.get("policy_kwargs"))
+    policy_kwargs = {k: v for k, v in policy_kwargs.items() if k != "device"}
+
+    learning_rate = custom.pop("learning_rate", data.get("learning_rate"))
+    if _is_serialized(learning_rate):
+        learning_rate = _last_learning_rate(params)
+        warnings.warn(
+            f"{zip_path}: the learning-rate schedule exists only pickled; using the last learning rate "
+            f"{learning_rate} as a constant (pass custom_objects={{'learning_rate': schedule}} to keep the schedule)",
+            UserWarning,
+            stacklevel=2,
+        )
+        if learning_rate is None:
+            raise UnsafeModelError(f"{zip_path}: field 'learning_rate' exists only pickled; pass custom_objects=...")
+
+    skipped = []
+    plain: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in _REBUILT or key in _DROPPED or key in custom:
+            continue
+        if _is_serialized(value):
+            skipped.append(key)
+            continue
+        plain[key] = value
+    if skipped:
+        warnings.warn(
+            f"{zip_path}: not restored (they exist only pickled): {', '.join(sorted(skipped))}", UserWarning, stacklevel=2
+        )
+
+    env_obj = model.env
+    model.__dict__.update(plain)
+    model.__dict__.update(custom)
+    model.policy_kwargs = policy_kwargs
+    model.learning_rate = learning_rate
+    model.env = env_obj
+    if env_obj is not None:
+        model.n_envs = env_obj.num_envs
+    model._last_obs = None
+    model._setup_model()
+    try:
+        model.set_parameters(params, exact_match=True, device=dev)
+    except (RuntimeError, ValueError) as e:
+        raise UnsafeModelError(f"{zip_path}: the saved weights do not fit the rebuilt {algo_cls.__name__}: {e}") from e
+    for name, value in (variables or {}).items():
+        if value is not None:
+            recursive_setattr(model, f"{name}.data", value.data)
+    return model  # type: ignore[no-any-return]
+
+
+__all__ = ["UnsafeModelError", "load_safe"]

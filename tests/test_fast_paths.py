@@ -1,0 +1,148 @@
+"""The fast training paths ([perf]) against a plain step written out here: chunking and bf16 change speed, not math."""
+
+import numpy as np
+import pytest
+import torch as th
+import torch.nn.functional as F
+
+import sb3_cpl.common.offline as offline
+from sb3_cpl import CPL, SFT, PreferenceDataset
+from sb3_cpl.common.offline import resolve_precision
+from sb3_cpl.common.sampler import PreferenceBatch, winners
+
+ALPHA, LAM, BC_COEF = 0.1, 0.5, 0.3
+
+
+def _data(n=48, length=6, seed=0, ties=True):
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, length, 4)).astype(np.float32)
+    action = rng.uniform(-1, 1, size=(n, length, 2)).astype(np.float32)
+    mask = np.ones((n, length), bool)
+    mask[::5, -2:] = False  # some padded steps
+    pairs = rng.permutation(n).reshape(-1, 2)
+    label = rng.integers(0, 2, size=len(pairs)).astype(np.float32)
+    if ties:
+        label[::7] = 0.5
+    return PreferenceDataset(obs, action, pairs=pairs, label=label, mask=mask, score=rng.normal(size=n).astype(np.float32))
+
+
+def _model(precision="fp32", chunk_size=None, bc_data="all", mode="comparison", algo=CPL, **kw):
+    from gymnasium import spaces
+
+    from sb3_cpl.envs.point import PointGoalEnv
+
+    env = PointGoalEnv()
+    env.observation_space = spaces.Box(-np.inf, np.inf, (4,), np.float32)
+    env.action_space = spaces.Box(-1, 1, (2,), np.float32)
+    extra = dict(alpha=ALPHA, contrastive_bias=LAM, bc_coef=BC_COEF, mode=mode) if algo is CPL else {}
+    return algo(
+        "MlpPolicy",
+        env,
+        _data(),
+        batch_size=16,
+        bc_data=bc_data,
+        precision=precision,
+        chunk_size=chunk_size,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=0,
+        device="cpu",
+        **extra,
+        **kw,
+    )
+
+
+def _plain_backward(model, batch: PreferenceBatch) -> th.Tensor:
+    """The CPL loss written out with no package code: -||mu(s) - a||^2, alpha-sum, softplus, BC regularizer."""
+    s, length = batch.mask.shape
+    mu = model.policy(batch.obs.reshape(s * length, -1), deterministic=True)
+    log_prob = -((mu - batch.action.reshape(s * length, -1)) ** 2).sum(-1).view(s, length)
+    adv = ALPHA * (log_prob * batch.mask).sum(1)
+    a1, a2 = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
+    y = batch.label
+    cpl = (y * F.softplus(-(a2 - LAM * a1)) + (1 - y) * F.softplus(-(a1 - LAM * a2))).mean()
+    bc_mask = batch.mask if model.bc_data == "all" else batch.mask[winners(batch.pairs, batch.label)]
+    bc_lp = log_prob if model.bc_data == "all" else log_prob[winners(batch.pairs, batch.label)]
+    bc = -(bc_lp * bc_mask).sum() / bc_mask.sum()
+    loss = cpl + BC_COEF * bc
+    loss.backward()
+    return loss.detach()
+
+
+def _grads(model) -> th.Tensor:
+    return th.cat([p.grad.reshape(-1) for p in model.policy.parameters() if p.grad is not None])
+
+
+@pytest.mark.parametrize("mode", ["comparison", "rank"])
+@pytest.mark.parametrize("bc_data", ["all", "preferred"])
+@pytest.mark.parametrize("chunk_size", [None, 5, 16])
+def test_chunked_fp32_step_matches_the_plain_step(mode, bc_data, chunk_size):
+    model = _model(chunk_size=chunk_size, bc_data=bc_data, mode=mode)
+    model.policy.set_training_mode(True)
+    batch = model.sampler.sample()
+    assert batch.pairs.shape[0] == 16
+    if chunk_size == 5:
+        assert len(model._pieces(batch)) == 4  # 5 + 5 + 5 + 1 pairs
+    model.policy.zero_grad()
+    terms = model.cpl_backward(batch)
+    fast = _grads(model).clone()
+    model.policy.zero_grad()
+    loss = _plain_backward(model, batch)
+    plain = _grads(model)
+    assert th.allclose(fast, plain, rtol=1e-5, atol=1e-7), (fast - plain).abs().max()
+    assert terms["cpl_loss"] + BC_COEF * terms["bc_loss"] == pytest.approx(loss.item(), rel=1e-5)
+    # accuracy: pieces weighted by their decided pairs equal the whole batch's
+    whole = model._cpl_terms(batch)["accuracy"]
+    assert terms["accuracy"].item() == pytest.approx(whole.item(), rel=1e-6)
+
+
+def test_bf16_step_stays_within_bf16_tolerance_of_fp32():
+    fp32, bf16 = _model(precision="fp32", chunk_size=5), _model(precision="bf16", chunk_size=5)
+    assert bf16.resolved_precision == "bf16"
+    batch = fp32.sampler.sample()
+    fp32.policy.zero_grad()
+    bf16.policy.zero_grad()
+    fp32.cpl_backward(batch)
+    bf16.cpl_backward(batch)
+    g32, g16 = _grads(fp32), _grads(bf16)
+    rel = ((g32 - g16).norm() / g32.norm()).item()
+    assert rel < 5e-2  # bf16 has 8 mantissa bits: ~0.4% per op; measured about 1e-2 here
+    assert rel > 0  # and it really ran in bf16
+
+
+def test_chunked_bc_steps_match_the_whole_batch():
+    whole, chunked = _model(chunk_size=None, algo=SFT), _model(chunk_size=3, algo=SFT)
+    seg = whole.sampler.sample_segments(16, "all")
+    for m in (whole, chunked):
+        m.policy.zero_grad()
+        m.bc_backward(seg)
+    assert th.allclose(_grads(whole), _grads(chunked), rtol=1e-5, atol=1e-7)
+
+
+def test_score_batches_are_never_cut():
+    model = _model(chunk_size=2, mode="score")
+    assert len(model._pieces(model.sampler.sample())) == 1
+
+
+def test_resolve_precision(monkeypatch):
+    cpu = th.device("cpu")
+    assert resolve_precision("fp32", cpu) == "fp32" and resolve_precision("bf16", cpu) == "bf16"
+    monkeypatch.setattr(th.cpu, "_is_amx_tile_supported", lambda: False)
+    monkeypatch.setattr(th.cpu, "_is_avx512_bf16_supported", lambda: False)
+    assert resolve_precision("auto", cpu) == "fp32"
+    monkeypatch.setattr(th.cpu, "_is_avx512_bf16_supported", lambda: True)
+    assert resolve_precision("auto", cpu) == "bf16"
+    assert resolve_precision("auto", th.device("meta")) == "fp32"
+    with pytest.raises(ValueError, match="precision must be one of"):
+        _model(precision="fp16")
+    with pytest.raises(ValueError, match="chunk_size must be >= 1"):
+        _model(chunk_size=0)
+    assert offline.PRECISIONS == ("auto", "fp32", "bf16")
+
+
+def test_a_full_chunked_bf16_run_is_deterministic():
+    runs = []
+    for _ in range(2):
+        m = _model(precision="bf16", chunk_size=5)
+        m.learn(20)
+        runs.append(th.cat([p.detach().reshape(-1) for p in m.policy.parameters()]))
+    assert th.equal(runs[0], runs[1])
