@@ -122,14 +122,26 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
         help="label many segment pairs of an unlabeled dataset from a few labels (.npz)",
         description="Fit a segment-level Bradley-Terry classifier (logistic regression, or a small MLP, over the "
         "sum of each segment's obs/action features) on the labelled pairs, print its held-out accuracy, sample "
-        "segment pairs from the unlabeled data (a segment .npz, or flat trajectories .npz/.hdf5 with observations, "
-        "actions and optional terminals/timeouts), label them and write a PreferenceDataset atomically.",
+        "segment pairs from the unlabeled data (a segment .npz, flat trajectories .npz/.hdf5 with observations, "
+        "actions and optional terminals/timeouts, or a local Minari dataset), label them and write a "
+        "PreferenceDataset atomically.",
     )
     p.add_argument("--labels", required=True, help="the labelled PreferenceDataset .npz (few pairs) (required)")
-    p.add_argument("--unlabeled", required=True, help="segments .npz, or flat trajectories .npz/.hdf5 (required)")
+    p.add_argument(
+        "--unlabeled",
+        required=True,
+        help="segments .npz, flat trajectories .npz/.hdf5, or a local Minari dataset: minari:<dataset-id> (looked up "
+        "under $MINARI_DATASETS_PATH, else ~/.minari/datasets) or the dataset's folder (required)",
+    )
     p.add_argument("--pairs", type=int, required=True, help="number of pairs to label (required)")
     p.add_argument("--out", required=True, help="output .npz, written atomically (required)")
     p.add_argument("--kind", default="logistic", choices=["logistic", "mlp"], help="classifier (default: logistic)")
+    p.add_argument(
+        "--interactions",
+        default="obs-action",
+        choices=["none", "obs-action", "quadratic"],
+        help="products added to the per-step features: none, obs x action, or every degree-2 product (default: obs-action)",
+    )
     p.add_argument("--soft", action="store_true", help="soft labels P(second wins) instead of hard 0/1")
     p.add_argument(
         "--segment-length", type=int, default=None, help="window length for flat trajectories (default: the labels')"
@@ -145,7 +157,10 @@ def _relabel(args: argparse.Namespace) -> int:
 
     try:
         labels = PreferenceDataset.load(args.labels)
-        clf = fit_segment_classifier(labels, kind=args.kind, val_fraction=args.val_fraction, seed=args.seed)
+        interactions: bool | str = {"none": False, "obs-action": True}.get(args.interactions, args.interactions)
+        clf = fit_segment_classifier(
+            labels, kind=args.kind, val_fraction=args.val_fraction, seed=args.seed, interactions=interactions
+        )
         acc = clf.held_out_accuracy
         shown = "n/a (no hold-out)" if acc is None else f"{acc:.3f}"
         print(f"classifier: {args.kind}, {labels.num_pairs} labelled pairs, held-out accuracy {shown}")

@@ -11,9 +11,12 @@ import pytest
 
 from sb3_cpl import DatasetError, PreferenceDataset
 from sb3_cpl.data.formats import (
+    find_minari_dataset,
     from_cpl_npz,
     from_imitation_pairs,
     from_preference_transformer,
+    load_minari,
+    load_trajectories,
     to_cpl_npz,
     to_imitation_arrays,
 )
@@ -206,6 +209,132 @@ def test_preference_transformer_errors(tmp_path):
         from_preference_transformer(ok, {"observations": traj["observations"]}, query_len=L)
     with pytest.raises(DatasetError, match="'rewards'"):
         from_preference_transformer(ok, {**traj, "rewards": traj["rewards"][:-1]}, query_len=L)
+
+
+# ----------------------------------------------------------------------------------------------- Minari
+MINARI_LENGTHS = (12, 9, 15)  # steps (actions) per episode
+
+
+def write_minari(
+    root, dataset_id="toy/pref-v0", lengths=MINARI_LENGTHS, dict_obs=False, seed=0, data_format="hdf5", obs_dim=OBS
+):
+    """A local Minari dataset in the layout minari writes: <root>/<id>/data/{metadata.json, main_data.hdf5}."""
+    import json
+
+    h5py = pytest.importorskip("h5py")
+    rng = np.random.default_rng(seed)
+    data_dir = root / dataset_id / "data"
+    data_dir.mkdir(parents=True)
+    episodes = []
+    with h5py.File(data_dir / "main_data.hdf5", "w") as f:
+        for i, t in enumerate(lengths):
+            ep = {
+                "observations": rng.normal(size=(t + 1, obs_dim)).astype(np.float32),
+                "actions": rng.uniform(-1, 1, size=(t, ACT)).astype(np.float32),
+                "rewards": rng.normal(size=t).astype(np.float32),
+                "terminations": np.zeros(t, bool),
+                "truncations": np.zeros(t, bool),
+            }
+            ep["terminations" if i == 0 else "truncations"][-1] = True
+            g = f.create_group(f"episode_{i}")
+            g.attrs["id"], g.attrs["total_steps"] = i, t
+            for key, value in ep.items():
+                if key == "observations" and dict_obs:  # a Dict space: one array per key
+                    obs_group = g.create_group("observations")
+                    obs_group.create_dataset("observation", data=value[:, :2])
+                    obs_group.create_dataset("desired_goal", data=value[:, 2:])
+                else:
+                    g.create_dataset(key, data=value)
+            g.create_group("infos").create_dataset("success", data=np.zeros(t, bool))
+            episodes.append(ep)
+    meta = {"dataset_id": dataset_id, "data_format": data_format, "total_episodes": len(lengths), "total_steps": sum(lengths)}
+    (data_dir / "metadata.json").write_text(json.dumps(meta))
+    return episodes
+
+
+def test_minari_dataset_by_id_path_and_env_var(tmp_path, monkeypatch):
+    eps = write_minari(tmp_path / "datasets")
+    arrays = load_minari("toy/pref-v0", root=tmp_path / "datasets")
+    np.testing.assert_array_equal(arrays["observations"], np.concatenate([e["observations"][:-1] for e in eps]))
+    np.testing.assert_array_equal(arrays["next_observations"], np.concatenate([e["observations"][1:] for e in eps]))
+    np.testing.assert_array_equal(arrays["actions"], np.concatenate([e["actions"] for e in eps]))
+    np.testing.assert_array_equal(arrays["rewards"], np.concatenate([e["rewards"] for e in eps]))
+    np.testing.assert_array_equal(arrays["terminals"], np.concatenate([e["terminations"] for e in eps]))
+    np.testing.assert_array_equal(arrays["timeouts"], np.concatenate([e["truncations"] for e in eps]))
+    assert np.flatnonzero(arrays["episode_starts"]).tolist() == [0, 12, 21]
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    for source in ("minari:toy/pref-v0", "minari:toy/pref", tmp_path / "datasets/toy/pref-v0"):
+        traj, _ = load_trajectories(source)  # by id (version-less: the highest local one) or by folder
+        np.testing.assert_array_equal(traj["actions"], arrays["actions"])
+    main = tmp_path / "datasets/toy/pref-v0/data/main_data.hdf5"
+    np.testing.assert_array_equal(load_trajectories(main)[0]["observations"], arrays["observations"])
+    assert find_minari_dataset("toy/pref-v0") == tmp_path / "datasets/toy/pref-v0/data"
+
+
+def test_minari_dict_observations_are_flattened_in_sorted_key_order(tmp_path):
+    eps = write_minari(tmp_path, "d-v1", dict_obs=True)
+    arrays = load_minari(tmp_path / "d-v1")
+    want = np.concatenate([np.concatenate([e["observations"][:-1, 2:], e["observations"][:-1, :2]], 1) for e in eps])
+    np.testing.assert_array_equal(arrays["observations"], want)  # desired_goal, then observation
+
+
+def test_preference_transformer_labels_over_a_minari_dataset(tmp_path, monkeypatch):
+    eps = write_minari(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    flat = {k: np.concatenate([e[k] for e in eps]) for k in ("actions", "rewards")}
+    flat["observations"] = np.concatenate([e["observations"][:-1] for e in eps])
+    s1, s2 = np.array([0, 13, 22, 5]), np.array([7, 21, 30, 16])  # flat indices: episodes start at 0, 12, 21
+    data = from_preference_transformer(
+        {"start_indices": s1, "start_indices_2": s2, "human_label": np.array([1, 0, -1, 1])}, "minari:toy/pref-v0", 5
+    )
+    _check_pt(data, flat, s1, s2, np.array([1, 0, 0.5, 1], np.float32))
+    assert data.metadata["trajectories_file"] == "minari:toy/pref-v0"
+    with pytest.raises(DatasetError, match="cross an episode boundary"):  # 10..14 runs past episode 0's end (11)
+        from_preference_transformer(
+            {"start_indices": s1, "start_indices_2": np.array([10, 0, 1, 2]), "labels": np.ones(4)},
+            tmp_path / "toy/pref-v0",
+            5,
+        )
+
+
+def test_minari_errors_say_where_they_looked(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "nowhere"))
+    with pytest.raises(FileNotFoundError, match="nope-v0.*looked for .*nowhere/nope-v0/data/main_data.hdf5") as e:
+        load_trajectories("minari:nope-v0")
+    assert "MINARI_DATASETS_PATH" in str(e.value)
+    write_minari(tmp_path / "nowhere", "here-v0")
+    with pytest.raises(FileNotFoundError, match="local datasets there: here-v0"):
+        load_minari("nope-v0")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetError, match="main_data.hdf5.*not a Minari dataset"):
+        load_minari(tmp_path / "empty")
+    write_minari(tmp_path, "arrow-v0", data_format="arrow")
+    with pytest.raises(DatasetError, match="'data_format'.*'arrow'"):
+        load_minari(tmp_path / "arrow-v0")
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda ep: ep.__delitem__("actions"), "'episode_1/actions': required"),
+        (lambda ep: ep.__setitem__("observations", ep.pop("observations")[:-1]), "'episode_1/observations': expected 10 rows"),
+        (lambda ep: ep.__setitem__("rewards", ep.pop("rewards")[:-2]), "'episode_1/rewards': expected shape \\(9,\\)"),
+    ],
+)
+def test_minari_malformed_episode_names_the_field(tmp_path, edit, match):
+    h5py = pytest.importorskip("h5py")
+    write_minari(tmp_path, "bad-v0")
+    path = tmp_path / "bad-v0/data/main_data.hdf5"
+    with h5py.File(path, "a") as f:
+        ep = {k: f["episode_1"][k][()] for k in ("observations", "actions", "rewards")}
+        edit(ep)
+        for k in ("observations", "actions", "rewards"):
+            del f["episode_1"][k]
+        for k, v in ep.items():
+            f["episode_1"].create_dataset(k, data=v)
+    with pytest.raises(DatasetError, match=match) as e:
+        load_minari(tmp_path / "bad-v0")
+    assert "main_data.hdf5" in str(e.value)
 
 
 # --------------------------------------------------------------------------------------------- imitation

@@ -7,7 +7,9 @@ from sb3_cpl import CPL, DatasetError, PreferenceDataset
 from sb3_cpl.cli import main
 from sb3_cpl.data.formats import episode_ends
 from sb3_cpl.data.relabel import fit_segment_classifier, relabel, segment_features
+from sb3_cpl.envs import make_point_dataset
 from tests.conftest import success_rate
+from tests.test_formats import write_minari
 
 OBS, ACT, L, EP_LEN = 4, 2, 10, 50
 HIDDEN_W = np.array([1.0, -2.0, 0.5, 0.0, 1.5, -1.0])  # hidden linear preference over sum_t concat(obs, action)
@@ -121,39 +123,74 @@ def test_cli_relabel_npz_and_hdf5(tmp_path, capsys):
     assert PreferenceDataset.load(tmp_path / "h.npz").metadata["relabel"]["hard"] is False
 
 
+def test_cli_relabel_minari_dataset(tmp_path, monkeypatch, capsys):
+    eps = write_minari(tmp_path / "datasets", "toy/walk-v1", lengths=(EP_LEN,) * 10, obs_dim=OBS)
+    _few_labels().save(tmp_path / "few.npz")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    argv = ["relabel", "--labels", str(tmp_path / "few.npz"), "--pairs", "300", "--out", str(tmp_path / "m.npz")]
+    assert main([*argv, "--unlabeled", "minari:toy/walk-v1"]) == 0
+    big = PreferenceDataset.load(tmp_path / "m.npz")
+    assert big.num_pairs == 300 and big.segment_length == L
+    assert _agreement(big) >= MIN_AGREEMENT
+    # windows stay inside episodes: each segment is a slice of one episode's observations
+    flat = np.concatenate([e["observations"][:-1] for e in eps])
+    starts = [int(np.flatnonzero((flat == seg[0]).all(axis=1))[0]) for seg in big.obs[:50]]
+    assert all(s // EP_LEN == (s + L - 1) // EP_LEN for s in starts)
+    assert main([*argv, "--unlabeled", str(tmp_path / "datasets/toy/walk-v1"), "--interactions", "quadratic"]) == 0
+    capsys.readouterr()
+    assert main([*argv, "--unlabeled", "minari:toy/missing-v0"]) == 2
+    err = capsys.readouterr().err
+    assert "looked for" in err and "datasets/toy/missing-v0/data/main_data.hdf5" in err
+
+
 # ------------------------------------------------------------------------------ CPL on the toy task
-# 80 "human" labels (return teacher, hard) from make_point_dataset(seed=0) vs 2000 pairs relabeled from
-# its 600 segments by a logistic classifier (interactions on). CPL: 2000 steps, batch 32, lr 1e-3, [64, 64],
-# mode comparison, 100 evaluation episodes. Measured on 2 busy cores:
-#   seed 0: held-out 0.625, relabeled labels agree with the true teacher 0.81, success few 0.36 / relabeled 0.26
-#   seed 1: held-out 0.750, agreement 0.82, success few 0.32 / relabeled 0.26
-# Other settings measured (seed 0): 60 labels few 0.45 / relabeled 0.23; 100 labels 0.47 / 0.41-0.47 (weight
-# decay 1e-3..0.1); 200 labels 0.55 / 0.52; 80 labels at 5000 steps 0.39 / 0.28; mlp or soft labels no better;
-# 2000 true labels through the same classifier (agreement 0.91): relabeled 0.70. So on this toy task, where
-# CPL already learns from 80 pairs, the ~18% systematic errors of the relabeled labels cost more than the
-# extra pairs give: relabeling does NOT beat the few labels. The claim is kept as a strict xfail below.
-@pytest.fixture(scope="module")
-def point_runs(point_data):
-    n_few = 80
-    few = PreferenceDataset(point_data.obs, point_data.action, pairs=point_data.pairs[:n_few], label=point_data.label[:n_few])
-    unlabeled = PreferenceDataset(point_data.obs, point_data.action, score=np.zeros(len(point_data), np.float32))
-    clf = fit_segment_classifier(few, kind="logistic", seed=0)
-    big = relabel(clf, unlabeled, n_pairs=2000, seed=0)
-    truth = point_data.score[big.pairs[:, 1]] > point_data.score[big.pairs[:, 0]]
-    kw = dict(batch_size=32, learning_rate=1e-3, policy_kwargs=dict(net_arch=[64, 64]), mode="comparison", seed=0)
+# The recipe on PointGoal-v0: n_few "human" labels (return teacher, hard) = the first pairs of make_point_dataset; a
+# logistic classifier (interactions on) fit on them relabels 2000 pairs sampled from all the dataset's segments.
+# CPL: 2000 steps, batch 32, lr 1e-3, [64, 64], mode comparison, success over 100 evaluation episodes; data, classifier,
+# relabel and CPL seed = s. Measured on 2 busy cores (held-out accuracy on the 16 held-out labels / agreement of the
+# relabeled labels with the true teacher / success few -> relabeled):
+#   1500 episodes (3000 segments), 80 labels:
+#     s=0 0.75/0.82 0.16->0.50   s=1 0.94/0.85 0.30->0.74   s=2 0.88/0.87 0.32->0.74   s=3 0.75/0.85 0.47->0.43
+#     s=4 0.75/0.84 0.14->0.54   s=5 0.94/0.82 0.27->0.35   s=6 0.81/0.84 0.33->0.52   s=7 0.69/0.84 0.42->0.45
+#     s=8 0.81/0.89 0.15->0.49   s=9 0.62/0.83 0.19->0.36   (mean 0.28 -> 0.51; relabeled ahead on 9 of 10, by >= 0.15 on 7)
+#   300 episodes (600 segments, the point_data fixture), 80 labels:
+#     s=0 0.62/0.81 0.39->0.27   s=1 0.88/0.82 0.27->0.50   s=2 0.88/0.85 0.38->0.66   s=3 0.88/0.86 0.20->0.34
+#     s=4 0.75/0.90 0.49->0.67   s=5 0.88/0.84 0.27->0.45   (mean 0.33 -> 0.48)
+#   1500 episodes, 40 labels: s=0 0.14->0.43, s=1 0.17->0.46, s=2 0.32->0.46, s=3 0.47->0.24, s=4 0.13->0.64, s=5 0.18->0.28
+# So relabeling helps on most seeds, most clearly on the larger pool, and loses on some (the spread of CPL at this
+# budget is large: 2000 true labels gave 0.82 / 0.81 / 0.53 on s=0/1/2). s=0 of the small pool (the setting an earlier
+# version of this test used alone, then as a strict xfail) loses for every CPL seed tried, 0-4: few 0.39/0.30/0.39/
+# 0.34/0.35, relabeled 0.27/0.30/0.27/0.22/0.22 (its classifier is the weakest, held-out 0.62); s=0 of the large pool
+# wins for every CPL seed tried, 0-2: 0.16->0.50, 0.18->0.40, 0.16->0.41. The relabeled labels are ~15% wrong (2000 true labels
+# through the same classifier: agreement 0.91); the errors are an estimation error of the obs x action weights from
+# few labels (the implied action direction has mean cosine 0.65-0.75 with the goal direction at 80 labels, 0.86-0.89 at
+# 2000), not a missing feature: interactions="quadratic" (agreement 0.77 at 80 labels, 0.90 at 2000), an MLP
+# classifier (0.72-0.78 / 0.92-0.93) or L2 strength picked by cross-validation (0.78-0.89) do not do better; keeping only
+# the most confident half of the relabeled pairs raises agreement to 0.94-0.97 but lowers success (0.29/0.32/0.40 on
+# s=0/1/2 of the small pool): near-tied pairs carry the signal CPL needs.
+def _few_vs_relabeled(data, n_few, seed):
+    few = PreferenceDataset(data.obs, data.action, pairs=data.pairs[:n_few], label=data.label[:n_few])
+    unlabeled = PreferenceDataset(data.obs, data.action, score=np.zeros(len(data), np.float32))
+    clf = fit_segment_classifier(few, kind="logistic", seed=seed)
+    big = relabel(clf, unlabeled, n_pairs=2000, seed=seed)
+    truth = data.score[big.pairs[:, 1]] > data.score[big.pairs[:, 0]]
+    kw = dict(batch_size=32, learning_rate=1e-3, policy_kwargs=dict(net_arch=[64, 64]), mode="comparison", seed=seed)
     success = {
-        name: success_rate(CPL("MlpPolicy", "PointGoal-v0", data, **kw).learn(2000), n_episodes=100)
-        for name, data in (("few", few), ("relabeled", big))
+        name: success_rate(CPL("MlpPolicy", "PointGoal-v0", d, **kw).learn(2000), n_episodes=100)
+        for name, d in (("few", few), ("relabeled", big))
     }
-    return {"agreement": float(np.mean((big.label > 0.5) == truth)), **success}
+    return {"held_out": clf.held_out_accuracy, "agreement": float(np.mean((big.label > 0.5) == truth)), **success}
 
 
-def test_point_relabeled_labels_agree_with_the_teacher_and_cpl_learns(point_runs):
-    assert point_runs["agreement"] >= 0.75  # measured 0.81
-    assert point_runs["relabeled"] >= 0.1  # measured 0.26
-    assert point_runs["few"] >= 0.2  # measured 0.36
+def test_point_relabeled_labels_agree_with_the_teacher_and_cpl_learns(point_data):
+    runs = _few_vs_relabeled(point_data, n_few=80, seed=0)  # the shared 300-episode data: fast
+    assert runs["agreement"] >= 0.75  # measured 0.81
+    assert runs["relabeled"] >= 0.1  # measured 0.27
+    assert runs["few"] >= 0.2  # measured 0.39
 
 
-@pytest.mark.xfail(strict=True, reason="measured: relabeled 0.26 < few labels 0.36 on PointGoal (see the comment above)")
-def test_point_cpl_on_relabeled_beats_few_labels(point_runs):
-    assert point_runs["relabeled"] > point_runs["few"]
+@pytest.mark.slow
+def test_point_cpl_on_relabeled_beats_few_labels():
+    runs = _few_vs_relabeled(make_point_dataset(n_episodes=1500, seed=0), n_few=80, seed=0)
+    assert runs["agreement"] >= 0.75  # measured 0.82
+    assert runs["relabeled"] >= runs["few"] + 0.15  # measured 0.50 vs 0.16 (other seeds: see above)

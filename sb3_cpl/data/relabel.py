@@ -3,7 +3,7 @@
 The recipe of the CPL paper's D4RL experiment: fit a Bradley-Terry classifier over *whole segments*
 on the labelled pairs, ``P(second wins) = sigmoid(r(f_2) - r(f_1))`` with ``f`` a segment feature
 (the sum, or mean, over the segment's steps of ``concat(obs, action)``, optionally with the
-``obs x action`` products), ``r`` linear (``kind="logistic"``) or a small MLP (``kind="mlp"``); then
+``obs x action`` products or every degree-2 product), ``r`` linear (``kind="logistic"``) or a small MLP (``kind="mlp"``); then
 sample many segment pairs from the unlabeled data and label them with it.
 """
 
@@ -20,31 +20,44 @@ import torch as th
 from torch import nn
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-from sb3_cpl.data.formats import cut_windows, load_trajectories, valid_window_starts
+from sb3_cpl.data.formats import MINARI_PREFIX, cut_windows, load_trajectories, valid_window_starts
 
 KINDS = ("logistic", "mlp")
 REDUCTIONS = ("sum", "mean")
+INTERACTIONS = (False, True, "quadratic")
 
 
 def segment_features(
-    obs: np.ndarray, action: np.ndarray, mask: np.ndarray | None = None, reduce: str = "sum", interactions: bool = False
+    obs: np.ndarray,
+    action: np.ndarray,
+    mask: np.ndarray | None = None,
+    reduce: str = "sum",
+    interactions: bool | str = False,
 ) -> np.ndarray:
-    """Per-segment features: ``reduce`` over real steps of ``concat(obs, action[, obs x action])``.
+    """Per-segment features: ``reduce`` over real steps of ``concat(obs, action[, products])``.
 
     :param obs: (N, L, \\*obs_shape)
     :param action: (N, L, \\*act_shape), or (N, L) integer actions (used as one number)
     :param mask: optional (N, L), True where a step is real
     :param reduce: ``sum`` or ``mean`` over the segment
-    :param interactions: add the products of every observation and action coordinate
+    :param interactions: False: none; True: the products of every observation and action coordinate;
+        ``"quadratic"``: every degree-2 product of ``concat(obs, action)`` (obs x obs, obs x action,
+        action x action, squares included)
     :return: (N, D) float32
     """
     if reduce not in REDUCTIONS:
         raise ValueError(f"reduce must be one of {REDUCTIONS}, got {reduce!r}")
+    if interactions not in INTERACTIONS:
+        raise ValueError(f"interactions must be one of {INTERACTIONS}, got {interactions!r}")
     n, seg_len = obs.shape[:2]
     o = np.asarray(obs, dtype=np.float32).reshape(n, seg_len, -1)
     a = np.asarray(action, dtype=np.float32).reshape(n, seg_len, -1)
     parts = [o, a]
-    if interactions:
+    if interactions == "quadratic":
+        z = np.concatenate([o, a], axis=2)
+        iu, ju = np.triu_indices(z.shape[2])
+        parts.append(z[:, :, iu] * z[:, :, ju])
+    elif interactions:
         parts.append((o[:, :, :, None] * a[:, :, None, :]).reshape(n, seg_len, -1))
     step = np.concatenate(parts, axis=2)
     m = np.ones((n, seg_len), dtype=np.float32) if mask is None else np.asarray(mask, dtype=np.float32)
@@ -60,7 +73,7 @@ class SegmentClassifier:
 
     :param kind: ``logistic`` or ``mlp``
     :param reduce: ``sum`` or ``mean`` (segment feature)
-    :param interactions: whether the features include ``obs x action`` products
+    :param interactions: the products in the features (see :func:`segment_features`)
     :param net: the scorer ``r`` over standardised features
     :param feature_mean: mean of the training features
     :param feature_std: std of the training features
@@ -70,7 +83,7 @@ class SegmentClassifier:
 
     kind: str
     reduce: str
-    interactions: bool
+    interactions: bool | str
     net: nn.Module
     feature_mean: np.ndarray
     feature_std: np.ndarray
@@ -154,7 +167,7 @@ def fit_segment_classifier(
     val_fraction: float = 0.2,
     seed: int = 0,
     reduce: str = "sum",
-    interactions: bool = True,
+    interactions: bool | str = True,
     steps: int = 500,
     lr: float | None = None,
     weight_decay: float = 1e-3,
@@ -172,8 +185,9 @@ def fit_segment_classifier(
     :param val_fraction: fraction of pairs held out, in [0, 1) (0: no held-out accuracy)
     :param seed: seed of the split and of the initialisation
     :param reduce: segment feature: ``sum`` or ``mean`` of the per-step features
-    :param interactions: add ``obs x action`` products to the per-step features (lets a linear score
-        express terms like ``action . (goal - position)``)
+    :param interactions: add ``obs x action`` products to the per-step features (True; lets a linear score
+        express terms like ``action . (goal - position)``), or every degree-2 product (``"quadratic"``),
+        or none (False); see :func:`segment_features`
     :param steps: full-batch Adam steps
     :param lr: learning rate (default 0.05 for logistic, 0.01 for mlp)
     :param weight_decay: L2 penalty (Adam weight decay)
@@ -240,7 +254,8 @@ def load_unlabeled(
     """The unlabeled data as a :class:`PreferenceDataset` of segments or flat trajectory arrays.
 
     An ``.npz`` with ``obs``/``action`` is a segment dataset (read without validation of preferences:
-    it may hold neither pairs nor scores); one with ``observations``/``actions`` (or an ``.hdf5``) is flat.
+    it may hold neither pairs nor scores); one with ``observations``/``actions``, an ``.hdf5`` (D4RL
+    layout or Minari's ``main_data.hdf5``), ``minari:<dataset_id>`` or a Minari dataset folder is flat.
     """
     if isinstance(source, PreferenceDataset):
         return source
@@ -249,10 +264,12 @@ def load_unlabeled(
             return load_trajectories(source)[0]
         return _segments_from_arrays({k: np.asarray(v) for k, v in source.items()}, "unlabeled")
     name = str(source)
-    if Path(name).suffix.lower() in (".hdf5", ".h5"):
+    if Path(name).suffix.lower() in (".hdf5", ".h5") or name.startswith(MINARI_PREFIX) or os.path.isdir(name):
         return load_trajectories(name)[0]
     if not os.path.isfile(name):
-        raise FileNotFoundError(f"{name}: no such unlabeled data file")
+        raise FileNotFoundError(
+            f"{name}: no such unlabeled data file or folder (a local Minari dataset is given as minari:<dataset_id>)"
+        )
     with np.load(name, allow_pickle=False) as npz:
         keys = set(npz.files)
     if "observations" in keys:
