@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     env_kwargs = data.metadata.get("env_kwargs") or {}
     algo_cls, extra = METHODS[args.algo]
     net = dict(net_arch=[args.width, args.width])
-    kwargs: dict[str, Any] = dict(learning_rate=args.lr, seed=args.seed, **extra)
+    kwargs: dict[str, Any] = dict(learning_rate=args.lr, seed=args.seed, device=args.device, **extra)
     if algo_cls is PPORLHF:
         # online: --ppo-transitions environment transitions after the offline reward-model and BC stages
         kwargs.update(
@@ -161,6 +161,7 @@ def main() -> None:
     p.add_argument("--ppo-eval-freq", type=int, default=20_000, help="PPO-RLHF: evaluate every this many transitions")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--device", default="cpu", help="cpu, cuda or auto (training device)")
     p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"], help="CPL/SFT training precision")
     p.add_argument("--out", required=True, help="result JSON (skipped when it exists)")
     args = p.parse_args()
