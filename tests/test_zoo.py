@@ -13,7 +13,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 pytest.importorskip("rl_zoo3")
 
-from sb3_cpl import CPL  # noqa: E402
+from sb3_cpl import CPL, PreferenceDataset  # noqa: E402
 from sb3_cpl.data.named import known_names  # noqa: E402
 from sb3_cpl.envs import make_point_dataset  # noqa: E402
 from sb3_cpl.zoo import HYPERPARAMS_DIR, algorithms, register  # noqa: E402
@@ -111,8 +111,31 @@ def test_every_hyperparameter_entry_builds_its_algorithm():
             kwargs = {k: v for k, v in params.items() if k not in ("n_timesteps", "policy", "pref_data", "env_kwargs")}
             if isinstance(kwargs.get("policy_kwargs"), str):
                 kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # as rl-zoo3 does
-            model = algos[algo](params["policy"], "PointGoal-v0", toy, **kwargs)
+            env, data = ("PointGoal-v0", toy) if params["policy"] != "CnnPolicy" else _image_stand_in(env_id)
+            model = algos[algo](params["policy"], env, data, **kwargs)
             assert model.policy is not None, (path.name, env_id)
+
+
+class _Pixels(gym.Env):
+    """The spaces of the Meta-World image envs, without rendering (no OpenGL needed)."""
+
+    observation_space = gym.spaces.Box(0, 255, (3, 64, 64), np.uint8)
+    action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+
+
+def _image_stand_in(env_id):
+    """An env and a small dataset with the spaces of a CnnPolicy entry (the toy image task, or 64x64 Meta-World)."""
+    from sb3_cpl.envs.point_image import make_point_image_dataset
+
+    if env_id == "PointGoalImage-v0":
+        return env_id, make_point_image_dataset(n_episodes=20, n_pairs=200)
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, (64, 2, 3, 64, 64), dtype=np.uint8)
+    action = rng.uniform(-1, 1, (64, 2, 4)).astype(np.float32)
+    pairs = np.stack([np.arange(32), np.arange(32, 64)], axis=1)
+    label = rng.integers(0, 2, 32).astype(np.float32)
+    score = rng.standard_normal(64).astype(np.float32)
+    return _Pixels(), PreferenceDataset(obs, action, pairs=pairs, label=label, score=score)
 
 
 def test_samplers_return_constructor_arguments():

@@ -13,11 +13,12 @@ from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
     FlattenExtractor,
-    NatureCNN,
     create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+
+from sb3_cpl.common.torch_layers import DrQEncoder
 
 Distribution = Literal["deterministic", "gaussian"]
 
@@ -167,9 +168,14 @@ class PreferencePolicy(BasePolicy):
 
 
 class CnnPreferencePolicy(PreferencePolicy):
-    """:class:`PreferencePolicy` with SB3's ``NatureCNN`` features extractor (image observations)."""
+    """:class:`PreferencePolicy` for image observations, with the DrQ-v2 style :class:`~sb3_cpl.common.torch_layers.DrQEncoder`
+    (random-shift augmentation in training mode only) as features extractor.
 
-    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any):
+    Its options go in ``features_extractor_kwargs``, e.g. ``dict(augment=False)`` or ``dict(pad=4, features_dim=50)``;
+    ``features_extractor_class=NatureCNN`` gives SB3's Atari network instead.
+    """
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = DrQEncoder, **kwargs: Any):
         kwargs["features_extractor_class"] = features_extractor_class
         super().__init__(*args, **kwargs)
 

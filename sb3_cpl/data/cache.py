@@ -25,6 +25,23 @@ NAMED_DATASETS: dict[str, dict[str, Any]] = {
     for task in ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into")
     for preset in ("dense", "sparse")
 }
+#: Image datasets (64x64 RGB, :mod:`sb3_cpl.envs.image`): ``<task>-image-dense`` is the paper's 2.5K dense data
+#: (rendering 2,500 segments needs a GPU, ``MUJOCO_GL=egl``); ``<task>-image-tiny`` (32 segments of 16 steps,
+#: at most 544 frames) fits a CPU with ``MUJOCO_GL=osmesa``: about 2 minutes on 2 shared cores.
+IMAGE_TINY: dict[str, Any] = {"n_segments": 32, "n_episodes": 8, "segment_length": 16}
+NAMED_DATASETS.update(
+    {
+        f"{task}-image-{size}": {
+            "env_id": f"{task}-image-v3",
+            "preset": "dense",
+            "teacher": "regret",
+            "seed": 0,
+            **(IMAGE_TINY if size == "tiny" else {}),
+        }
+        for task in ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into")
+        for size in ("dense", "tiny")
+    }
+)
 
 
 def cache_dir() -> Path:
@@ -81,7 +98,7 @@ def cached_path(name: str | None = None, **params: Any) -> Path:
     :param params: parameters of :func:`~sb3_cpl.data.collect.collect`
     """
     cfg = config_for(name, **params)
-    label = name or f"{cfg.env_id}-{cfg.preset}-{cfg.teacher}-s{cfg.seed}"
+    label = name or f"{cfg.env_id}{'-image' if cfg.image is not None else ''}-{cfg.preset}-{cfg.teacher}-s{cfg.seed}"
     return cache_dir() / "datasets" / f"{label}-{cfg.key()}.npz"
 
 

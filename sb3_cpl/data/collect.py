@@ -113,6 +113,9 @@ class CollectConfig:
     :param mistake_rate: probability of flipping a label
     :param tie_tolerance: score differences up to this are labelled 0.5
     :param value_source: where the regret teacher's ``V*`` comes from: ``expert`` rollouts or ``critic:<model class>``
+    :param image: image observations (:data:`sb3_cpl.envs.image.IMAGE_DEFAULTS` and overrides): the segment frames
+        are rendered from the saved simulator states; None for state observations. Set from an image id
+        (``drawer-open-image-v3``) or ``image=...``
     """
 
     env_id: str
@@ -134,6 +137,7 @@ class CollectConfig:
     mistake_rate: float = 0.0
     tie_tolerance: float = 0.0
     value_source: str = "expert"
+    image: dict[str, Any] | None = None
 
     @classmethod
     def from_preset(cls, env_id: str, preset: str = "dense", **overrides: Any) -> CollectConfig:
@@ -154,6 +158,7 @@ class CollectConfig:
         if unknown:
             raise TypeError(f"unknown collect parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(fields))})")
         kw: dict[str, Any] = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+        env_id, kw["image"], kw["env_kwargs"] = _image_request(env_id, kw.get("image"), kw.get("env_kwargs"))
         is_mw = _is_metaworld(env_id)
         if "episode_length" not in kw:
             kw["episode_length"] = 250 if is_mw else None
@@ -183,10 +188,16 @@ class CollectConfig:
             raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
         if self.n_pairs > 0 and self.n_segments < 2:
             raise ValueError("pairs need at least 2 segments")
+        if self.image is not None and not _is_metaworld(self.env_id):
+            raise ValueError(f"image observations are rendered for Meta-World tasks only, not {self.env_id!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The parameters as a JSON-serialisable dict."""
-        return json.loads(json.dumps(dataclasses.asdict(self), default=_json_default))
+        """The parameters as a JSON-serialisable dict (without ``image`` for state observations, so the cache
+        keys of state datasets are those from before image support)."""
+        d = json.loads(json.dumps(dataclasses.asdict(self), default=_json_default))
+        if d.get("image") is None:
+            d.pop("image", None)
+        return d
 
     def key(self) -> str:
         """A hash of all generation parameters and the generator version (the cache key)."""
@@ -200,6 +211,26 @@ class CollectConfig:
             }
         blob = json.dumps(content, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _image_request(
+    env_id: str, image: Mapping[str, Any] | None, env_kwargs: Mapping[str, Any] | None
+) -> tuple[str, dict[str, Any] | None, dict[str, Any]]:
+    """(state env id, image options or None, env kwargs without image options) of a request.
+
+    An image id (``drawer-open-image-v3``) or ``image=...`` asks for image observations; image options given
+    in ``env_kwargs`` (``frame_stack``, ``width``, ...) move to the image options.
+    """
+    from sb3_cpl.envs.image import IMAGE_DEFAULTS, image_options, split_image_id
+
+    state_id, is_image = split_image_id(env_id)
+    env_kwargs = dict(env_kwargs or {})
+    moved = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in IMAGE_DEFAULTS}
+    if not is_image and image is None:
+        if moved:
+            raise TypeError(f"image option(s) {', '.join(sorted(moved))} need an image env id (e.g. 'drawer-open-image-v3')")
+        return env_id, None, env_kwargs
+    return state_id, image_options(**{**moved, **dict(image or {})}), env_kwargs
 
 
 def _json_default(obj: Any) -> Any:
@@ -231,6 +262,11 @@ class _Worker:
         self.env = gym.make(job.config.env_id, **job.make_kwargs)
         self.behaviour = job.behaviour
         self.expert = job.expert
+        self.camera: Any = None
+        if job.config.image is not None:  # the frames of image datasets, rendered from saved states
+            from sb3_cpl.envs.image import camera_for
+
+            self.camera = camera_for(self.env.unwrapped, job.config.image)  # type: ignore[arg-type]
         if job.config.teacher == "regret" and self.expert is None and not job.use_critic:
             from sb3_cpl.envs.metaworld import ScriptedExpert
 
@@ -241,7 +277,8 @@ class _Worker:
         get_state: Callable[[], np.ndarray] | None = getattr(base, "get_sim_state", None)
         env_ss, beh_ss, seg_ss = np.random.SeedSequence([cfg.seed, 0, index]).spawn(3)
         need_states = cfg.teacher == "regret" and not self.job.use_critic
-        if need_states and get_state is None:
+        keep_states = need_states or self.camera is not None
+        if keep_states and get_state is None:
             raise TypeError(
                 f"{type(base).__name__} cannot save simulator states (no get_sim_state); the regret teacher needs it"
             )
@@ -250,7 +287,7 @@ class _Worker:
         observations, actions, rewards, states = [obs], [], [], []
         success, terminated_at_end = False, False
         while True:
-            if need_states:
+            if keep_states:
                 states.append(get_state())  # type: ignore[misc]
             action = self.behaviour(obs)
             obs, reward, terminated, truncated, info = self.env.step(action)
@@ -261,7 +298,7 @@ class _Worker:
             if terminated or truncated:
                 terminated_at_end = bool(terminated)
                 break
-        if need_states:
+        if keep_states:
             states.append(get_state())  # type: ignore[misc]
         length = len(rewards)
         starts = sample_starts(length, cfg.segment_length, int(self.job.counts[index]), np.random.default_rng(seg_ss))
@@ -280,6 +317,8 @@ class _Worker:
             "next_obs": obs_arr[starts + seg_len] if starts.size else None,
             "end_terminal": (starts + seg_len == length) & terminated_at_end,
         }
+        if self.camera is not None and starts.size:
+            out["pixels"], out["next_pixels"] = self._render_segments(states, starts, seg_len)
         if need_states and starts.size:
             expert = self.expert
             assert expert is not None
@@ -295,6 +334,28 @@ class _Worker:
             out["v_start"] = np.array([value(int(s)) for s in starts])
             out["v_end"] = np.array([value(int(s) + seg_len) for s in starts])
         return out
+
+    def _render_segments(self, states: list[np.ndarray], starts: np.ndarray, seg_len: int) -> tuple[np.ndarray, np.ndarray]:
+        """The image observations of the segments and of the step after each, rendered from the saved states.
+
+        Each step a segment needs is rendered once; with ``frame_stack = k`` the ``k - 1`` steps before a
+        segment are rendered too, and steps before the episode start repeat its first frame (as the image env
+        does after a reset).
+        """
+        assert self.job.config.image is not None
+        k = int(self.job.config.image["frame_stack"])
+        base: Any = self.env.unwrapped
+        needed = sorted({t for s in starts for t in range(max(int(s) - k + 1, 0), int(s) + seg_len + 1)})
+        frames: dict[int, np.ndarray] = {}
+        for t in needed:
+            base.set_sim_state(states[t])
+            frames[t] = self.camera.render()
+
+        def stacked(t: int) -> np.ndarray:
+            return np.concatenate([frames[max(t - j, 0)] for j in range(k - 1, -1, -1)])
+
+        pixels = np.stack([np.stack([stacked(int(s) + i) for i in range(seg_len)]) for s in starts])
+        return pixels, np.stack([stacked(int(s) + seg_len) for s in starts])
 
 
 _WORKER: _Worker | None = None
@@ -330,6 +391,8 @@ def _run_episodes(job: _Job, workers: int, progress: bool) -> list[dict[str, Any
                 for i in range(n):
                     results.append(worker.run(i))
                     bar.update(1)
+                if worker.camera is not None:
+                    worker.camera.close()
                 worker.env.close()
         else:
             # fork shares the behaviour/expert objects (SB3 models included) without pickling them
@@ -390,10 +453,13 @@ def collect(
     workers: int | None = None,
     progress: bool = True,
     out: str | os.PathLike | None = None,
+    image: Mapping[str, Any] | None = None,
 ) -> PreferenceDataset:
     """Generate a preference dataset (and write it atomically to ``out`` when given).
 
-    :param env_id: gymnasium id, e.g. ``drawer-open-v3`` (``drawer-open-v2`` builds the v3 task)
+    :param env_id: gymnasium id, e.g. ``drawer-open-v3`` (``drawer-open-v2`` builds the v3 task); an image id
+        (``drawer-open-image-v3``) gives image observations, rendered from the simulator states of the segment steps
+        only (the behaviour and the teachers run on the state observations, which are kept in ``state``)
     :param preset: ``dense`` (2,500 scored segments) or ``sparse`` (20,000 segments in 10,000 pairs)
     :param teacher: ``regret`` (sum of optimal advantages, needs an expert and simulator states) or ``return``
     :param seed: seed of everything
@@ -417,6 +483,8 @@ def collect(
     :param workers: worker processes (default: the number of cores); the data does not depend on it
     :param progress: show a progress bar
     :param out: write the dataset there (``.npz``) atomically
+    :param image: image options (:data:`sb3_cpl.envs.image.IMAGE_DEFAULTS`: ``frame_stack``, ``width``, ...) on top
+        of the paper's; with a state id, asks for image observations
     :return: the dataset; ``metadata`` records every parameter, versions, time taken and a summary
     """
     start_time = time.time()
@@ -443,6 +511,7 @@ def collect(
         behaviour=behaviour_name or "policy",
         behaviour_params=dict(behaviour_params or {}),
         value_source="expert" if critic is None else f"critic:{type(critic).__name__}",
+        image=None if image is None else dict(image),
         **overrides,
     )
     if critic is not None and (cfg.teacher != "regret" or expert is not None):
@@ -454,6 +523,10 @@ def collect(
         make_kwargs["episode_length" if is_mw else "max_episode_steps"] = cfg.episode_length
     if cfg.teacher == "regret" and expert is None and critic is None and not is_mw:
         raise ValueError(f"the regret teacher needs an expert for {cfg.env_id!r} (pass expert=...; Meta-World has its own)")
+    if cfg.image is not None:  # MuJoCo picks its OpenGL backend at import: before the first env
+        from sb3_cpl.envs.image import ensure_offscreen_gl
+
+        ensure_offscreen_gl()
     base_env = gym.make(cfg.env_id, **make_kwargs)  # fails here, not in a worker, on bad env options
     spaces_desc = {"observation": str(base_env.observation_space), "action": str(base_env.action_space)}
     base_env.close()
@@ -494,6 +567,16 @@ def collect(
             v_end = np.concatenate([e["v_end"] for e in with_segments])
         regret = regret_scores(reward, v_start, v_end, cfg.gamma)
     score = regret if regret is not None else return_score
+    state_obs, data_env_id = None, cfg.env_id
+    if cfg.image is not None:  # the dataset observes the frames; the states stay beside them
+        from sb3_cpl.envs.image import image_env_id
+
+        state_obs, obs = obs, np.concatenate([e["pixels"] for e in with_segments])
+        next_obs = np.concatenate([e["next_pixels"] for e in with_segments])
+        task, version = cfg.env_id.rsplit("-", 1)
+        data_env_id = image_env_id(task, version)
+        spaces_desc["state_observation"] = spaces_desc["observation"]
+        spaces_desc["observation"] = f"Box(0, 255, {tuple(obs.shape[2:])}, uint8)"
 
     # ---- labels
     label_rng = np.random.default_rng([cfg.seed, 1])
@@ -528,7 +611,7 @@ def collect(
         "generator_version": GENERATOR_VERSION,
         "config": cfg.to_dict(),
         "config_hash": cfg.key(),
-        "env_id": cfg.env_id,
+        "env_id": data_env_id,
         "requested_env_id": env_id,
         "env_kwargs": cfg.env_kwargs,
         "episode_length": cfg.episode_length,
@@ -569,6 +652,7 @@ def collect(
             **{f"behaviour_{k}": [e["params"].get(k) for e in episodes] for k in param_names},
         },
         "segments": {"episode": seg_episode.astype(int).tolist(), "start": seg_start.astype(int).tolist()},
+        **({} if cfg.image is None else {"obs_type": "pixels", "state_env_id": cfg.env_id, "image": cfg.image}),
         "versions": _versions(),
         "time_taken_s": summary["time_taken_s"],
         "created_unix": round(start_time, 1),
@@ -583,6 +667,7 @@ def collect(
         next_obs=next_obs,
         metadata=metadata,
         source=str(out) if out is not None else f"collect({cfg.env_id})",
+        state=state_obs,
     )
     if out is not None:
         data.save(out)

@@ -13,6 +13,7 @@ key         shape                 meaning
 ``label``   (M,)                  float32 P(segment ``pairs[:, 1]`` is preferred over ``pairs[:, 0]``)
 ``score``   (N,)                  optional teacher score per segment (dense modes ``rank``/``score``)
 ``next_obs`` (N, \\*obs_shape)    optional observation after the last step (TD baselines)
+``state``   (N, L, \\*state_shape) optional state observations beside image ``obs`` (analysis only)
 ``metadata`` ()                   JSON string: format version, env id, teacher, seed, ...
 =========== ===================== ==============================================================
 
@@ -37,7 +38,7 @@ FORMAT_VERSION = 1
 SUPPORTED_FORMAT_VERSIONS = (1,)
 
 _SEGMENT_KEYS = ("obs", "action", "reward", "mask")
-_ALL_KEYS = ("obs", "action", "reward", "mask", "pairs", "label", "score", "next_obs", "metadata")
+_ALL_KEYS = ("obs", "action", "reward", "mask", "pairs", "label", "score", "next_obs", "state", "metadata")
 
 
 class DatasetError(ValueError):
@@ -90,6 +91,8 @@ class PreferenceDataset:
     :param next_obs: optional (N, \\*obs_shape) observation after each segment's last step
     :param metadata: JSON-serialisable dict (env id, teacher, seed, ...)
     :param source: where the data came from, used in error messages (a file name)
+    :param state: optional (N, L, \\*state_shape) state observations kept beside image ``obs`` (analysis only;
+        no algorithm reads them)
     """
 
     def __init__(
@@ -104,6 +107,7 @@ class PreferenceDataset:
         next_obs: np.ndarray | None = None,
         metadata: Mapping[str, Any] | None = None,
         source: str | None = None,
+        state: np.ndarray | None = None,
     ) -> None:
         self.source = source
         self.obs = np.asarray(obs)
@@ -114,6 +118,7 @@ class PreferenceDataset:
         self.reward = None if reward is None else np.asarray(reward)
         self.mask = None if mask is None else np.asarray(mask)
         self.next_obs = None if next_obs is None else np.asarray(next_obs)
+        self.state = None if state is None else np.asarray(state)
         self.metadata: dict[str, Any] = dict(metadata or {})
         self._normalize_dtypes()
         self.validate()
@@ -138,6 +143,8 @@ class PreferenceDataset:
             self.pairs = self.pairs.astype(np.int64, copy=False)
         if self.next_obs is not None and self.next_obs.dtype != np.uint8 and np.issubdtype(self.next_obs.dtype, np.number):
             self.next_obs = self.next_obs.astype(np.float32, copy=False)
+        if self.state is not None and np.issubdtype(self.state.dtype, np.number):
+            self.state = self.state.astype(np.float32, copy=False)
 
     def validate(self) -> None:
         """Check shapes, dtypes, finiteness and ranges; raise :class:`DatasetError` naming the problem."""
@@ -181,6 +188,11 @@ class PreferenceDataset:
                 raise self._err("next_obs", f"expected shape {(n, *obs.shape[2:])}, found {self.next_obs.shape}")
             if self.next_obs.dtype == np.float32 and not np.isfinite(self.next_obs).all():
                 raise self._err("next_obs", "contains NaN or inf values")
+        if self.state is not None:
+            if self.state.shape[:2] != (n, seg_len):
+                raise self._err("state", f"expected leading shape (N, L) = ({n}, {seg_len}), found shape {self.state.shape}")
+            if self.state.dtype != np.float32 or not np.isfinite(self.state).all():
+                raise self._err("state", f"expected finite float values, found dtype {self.state.dtype}")
         if self.score is not None:
             if self.score.shape != (n,):
                 raise self._err("score", f"expected shape ({n},), one score per segment, found {self.score.shape}")
@@ -308,7 +320,7 @@ class PreferenceDataset:
         remap = np.full(len(self), -1, dtype=np.int64)
         remap[idx] = np.arange(idx.size)
         kw: dict[str, Any] = {}
-        for key in ("obs", "action", "reward", "mask", "score", "next_obs"):
+        for key in ("obs", "action", "reward", "mask", "score", "next_obs", "state"):
             arr = getattr(self, key)
             kw[key] = None if arr is None else arr[idx]
         if self.pairs is not None and self.label is not None:

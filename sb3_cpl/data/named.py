@@ -1,4 +1,4 @@
-"""Datasets by name: ``toy``, a cached Meta-World dataset (``drawer-open-dense``), or ``<env-id>:<preset>``."""
+"""Datasets by name: ``toy``, ``toy-image``, a cached Meta-World dataset (``drawer-open-dense``), or ``<env-id>:<preset>``."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
 
 def known_names() -> list[str]:
     """The dataset names :func:`load_named` knows without parameters."""
-    names = ["toy"]
+    names = ["toy", "toy-image"]
     if importlib.util.find_spec("metaworld") is not None:
         from sb3_cpl.data.cache import NAMED_DATASETS
 
@@ -23,6 +23,8 @@ def load_named(spec: str, progress: bool = True) -> PreferenceDataset:
     """The dataset a name stands for, generated and cached on first use.
 
     - ``toy`` or ``toy:<seed>``: the built-in PointGoal data (:func:`sb3_cpl.envs.make_point_dataset`);
+    - ``toy-image`` or ``toy-image:<seed>``: the same data seen through 16x16 pictures, for ``PointGoalImage-v0``
+      (:func:`sb3_cpl.envs.make_point_image_dataset`);
     - a name of :data:`sb3_cpl.data.cache.NAMED_DATASETS` (e.g. ``drawer-open-dense``);
     - ``<env-id>:<preset>`` or ``<env-id>:<preset>:<teacher>`` (e.g. ``drawer-open-v3:dense:regret``).
 
@@ -30,6 +32,10 @@ def load_named(spec: str, progress: bool = True) -> PreferenceDataset:
     :param progress: show a progress bar while generating
     :raises DatasetError: for an unknown name, with the closest known names
     """
+    if spec == "toy-image" or spec.startswith("toy-image:"):
+        from sb3_cpl.envs.point_image import make_point_image_dataset
+
+        return make_point_image_dataset(seed=int(spec.split(":", 1)[1]) if ":" in spec else 0)
     if spec == "toy" or spec.startswith("toy:"):
         from sb3_cpl.envs.point import make_point_dataset
 

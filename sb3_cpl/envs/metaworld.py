@@ -313,6 +313,8 @@ class MetaWorldEnv(gym.Env):
         )
         self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._config = np.concatenate([self._default_goal, self._default_hand_init])
+        #: the 39-dim state observation space (the image envs of sb3_cpl.envs.image observe pixels instead)
+        self.state_observation_space: spaces.Box = self.observation_space
         self._obs_dim = int(self.observation_space.shape[0])
         self._t = 0
         self._solved = False
@@ -333,7 +335,8 @@ class MetaWorldEnv(gym.Env):
         obs, _ = self._mw.reset()
         self._config = np.array(config, dtype=np.float64)
         # metaworld clips the observations of steps to its space, not the first one; do the same here
-        return np.clip(np.asarray(obs, dtype=np.float32), self.observation_space.low, self.observation_space.high)
+        space = self.state_observation_space
+        return np.clip(np.asarray(obs, dtype=np.float32), space.low, space.high)
 
     def _reward_state(self) -> np.ndarray:
         values = [getattr(self._mw, name, None) for name in _REWARD_STATE_ATTRS]

@@ -71,3 +71,75 @@ PointGoal-v0:
   learning_rate: 0.001
   mode: comparison
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# Image observations (64x64 RGB from the paper's camera, sb3_cpl.envs.image), sized to check the pipeline on a CPU:
+# the "<task>-image-tiny" datasets (32 segments of 16 steps, <= 544 frames rendered once, ~2 minutes with
+# MUJOCO_GL=osmesa), a DrQ-v2 encoder with random shifts, dropout 0.5 on the actor, dense data in score mode.
+# Evaluation renders every step (3-11 frames/s on a CPU with osmesa), so keep it short:
+#   MUJOCO_GL=osmesa python train.py --algo cpl --env drawer-open-image-v2 -n 50 --eval-freq 50 --eval-episodes 1
+# The paper's scale (120k steps, 40k BC, batch 64, the 2.5K dense image data) is in cpl_gpu.yml.
+bin-picking-image-v3: &image
+  <<: *default
+  n_timesteps: 200
+  policy: CnnPolicy
+  batch_size: 8
+  bc_steps: 20
+  lr_warmup_steps: 10
+  mode: score
+  policy_kwargs: "dict(net_arch=[256, 256], dropout=0.5, features_extractor_kwargs=dict(pad=4))"
+  pref_data: bin-picking-image-tiny
+
+bin-picking-image-v2:
+  <<: *image
+  pref_data: bin-picking-image-tiny
+
+button-press-image-v3:
+  <<: *image
+  pref_data: button-press-image-tiny
+
+button-press-image-v2:
+  <<: *image
+  pref_data: button-press-image-tiny
+
+door-open-image-v3:
+  <<: *image
+  pref_data: door-open-image-tiny
+
+door-open-image-v2:
+  <<: *image
+  pref_data: door-open-image-tiny
+
+drawer-open-image-v3:
+  <<: *image
+  pref_data: drawer-open-image-tiny
+
+drawer-open-image-v2:
+  <<: *image
+  pref_data: drawer-open-image-tiny
+
+plate-slide-image-v3:
+  <<: *image
+  pref_data: plate-slide-image-tiny
+
+plate-slide-image-v2:
+  <<: *image
+  pref_data: plate-slide-image-tiny
+
+sweep-into-image-v3:
+  <<: *image
+  pref_data: sweep-into-image-tiny
+
+sweep-into-image-v2:
+  <<: *image
+  pref_data: sweep-into-image-tiny
+
+# The toy task seen through 16x16 pictures (no OpenGL needed): CnnPolicy end to end in about a minute on a CPU.
+PointGoalImage-v0:
+  <<: *default
+  n_timesteps: 600
+  policy: CnnPolicy
+  pref_data: toy-image
+  learning_rate: 0.001
+  batch_size: 16
+  mode: score
+  policy_kwargs: "dict(net_arch=[64, 64], features_extractor_kwargs=dict(features_dim=32, n_filters=16, n_layers=2, pad=1))"

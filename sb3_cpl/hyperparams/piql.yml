@@ -66,3 +66,66 @@ PointGoal-v0:
   pref_data: toy
   reward_steps: 1000
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# Image observations (sb3_cpl.envs.image), CPU-sized like cpl.yml's image entries (the tiny image datasets).
+bin-picking-image-v3: &image
+  <<: *default
+  n_timesteps: 200
+  policy: CnnPolicy
+  batch_size: 8
+  iql_batch_size: 64
+  reward_steps: 50
+  policy_kwargs: "dict(net_arch=[256, 256], dropout=0.5, features_extractor_kwargs=dict(pad=4))"
+  pref_data: bin-picking-image-tiny
+
+bin-picking-image-v2:
+  <<: *image
+  pref_data: bin-picking-image-tiny
+
+button-press-image-v3:
+  <<: *image
+  pref_data: button-press-image-tiny
+
+button-press-image-v2:
+  <<: *image
+  pref_data: button-press-image-tiny
+
+door-open-image-v3:
+  <<: *image
+  pref_data: door-open-image-tiny
+
+door-open-image-v2:
+  <<: *image
+  pref_data: door-open-image-tiny
+
+drawer-open-image-v3:
+  <<: *image
+  pref_data: drawer-open-image-tiny
+
+drawer-open-image-v2:
+  <<: *image
+  pref_data: drawer-open-image-tiny
+
+plate-slide-image-v3:
+  <<: *image
+  pref_data: plate-slide-image-tiny
+
+plate-slide-image-v2:
+  <<: *image
+  pref_data: plate-slide-image-tiny
+
+sweep-into-image-v3:
+  <<: *image
+  pref_data: sweep-into-image-tiny
+
+sweep-into-image-v2:
+  <<: *image
+  pref_data: sweep-into-image-tiny
+
+PointGoalImage-v0:
+  <<: *default
+  n_timesteps: 1000
+  policy: CnnPolicy
+  pref_data: toy-image
+  reward_steps: 300
+  policy_kwargs: "dict(net_arch=[64, 64], features_extractor_kwargs=dict(features_dim=32, n_filters=16, n_layers=2, pad=1))"
