@@ -179,7 +179,8 @@ def cmd_report(args: argparse.Namespace) -> None:
     ablation_tasks = [t for t in tasks if any(m in table[t] for m in ABLATIONS)]
     if ablation_tasks:
         lines += ["**Ablations of CPL**: final success (%), mean ± std over seeds", ""]
-        lines += _success_table(table, ablation_tasks, ["cpl", *[m for m in ABLATIONS if m in methods]], "final_success", {})
+        ablated = ["cpl", *[m for m in ABLATIONS if m in methods]]
+        lines += _success_table(table, ablation_tasks, ablated, "final_success", presets)
     lines += ["**The hypothesis** (final success, mean over seeds; 'matches' = within one std of the two)", ""]
     for other in ("sft", "piql", "ppo_rlhf_kl2", "ppo_rlhf_kl5"):
         both = [t for t in tasks if "cpl" in table[t] and other in table[t]]
