@@ -229,10 +229,9 @@ class CPL(OfflinePreferenceAlgorithm):
             for key, value in terms.items():
                 contribution = value.detach() * weights[key]
                 if key == "accuracy":  # a piece with only ties has accuracy NaN and weight 0
-                    contribution = th.nan_to_num(contribution) if len(pieces) > 1 else contribution
+                    contribution = th.nan_to_num(contribution)
                 totals[key] = totals[key] + contribution if key in totals else contribution
-        if len(pieces) > 1 and decided == 0:
-            totals["accuracy"] = th.full_like(totals["accuracy"], float("nan"))
+        totals["accuracy"] = th.where(decided > 0, totals["accuracy"], float("nan"))  # NaN when every pair ties
         return totals
 
     def train_step(self) -> None:
