@@ -14,6 +14,8 @@ key         shape                 meaning
 ``score``   (N,)                  optional teacher score per segment (dense modes ``rank``/``score``)
 ``next_obs`` (N, \\*obs_shape)    optional observation after the last step (TD baselines)
 ``state``   (N, L, \\*state_shape) optional state observations beside image ``obs`` (analysis only)
+``sim_state`` (N, L+1, S)         optional float64 simulator states before each step and after the last
+                                  (clips for the labeling page, new teachers; ``metadata["env_id"]`` names the env)
 ``metadata`` ()                   JSON string: format version, env id, teacher, seed, ...
 =========== ===================== ==============================================================
 
@@ -38,7 +40,7 @@ FORMAT_VERSION = 1
 SUPPORTED_FORMAT_VERSIONS = (1,)
 
 _SEGMENT_KEYS = ("obs", "action", "reward", "mask")
-_ALL_KEYS = ("obs", "action", "reward", "mask", "pairs", "label", "score", "next_obs", "state", "metadata")
+_ALL_KEYS = ("obs", "action", "reward", "mask", "pairs", "label", "score", "next_obs", "state", "sim_state", "metadata")
 
 
 class DatasetError(ValueError):
@@ -93,6 +95,8 @@ class PreferenceDataset:
     :param source: where the data came from, used in error messages (a file name)
     :param state: optional (N, L, \\*state_shape) state observations kept beside image ``obs`` (analysis only;
         no algorithm reads them)
+    :param sim_state: optional (N, L + 1, S) float64 simulator states: before each of the L steps and after the
+        last one (restorable with the env's ``set_sim_state``; used to render clips and by new teachers)
     """
 
     def __init__(
@@ -108,6 +112,7 @@ class PreferenceDataset:
         metadata: Mapping[str, Any] | None = None,
         source: str | None = None,
         state: np.ndarray | None = None,
+        sim_state: np.ndarray | None = None,
     ) -> None:
         self.source = source
         self.obs = np.asarray(obs)
@@ -119,6 +124,7 @@ class PreferenceDataset:
         self.mask = None if mask is None else np.asarray(mask)
         self.next_obs = None if next_obs is None else np.asarray(next_obs)
         self.state = None if state is None else np.asarray(state)
+        self.sim_state = None if sim_state is None else np.asarray(sim_state)
         self.metadata: dict[str, Any] = dict(metadata or {})
         self._normalize_dtypes()
         self.validate()
@@ -145,6 +151,8 @@ class PreferenceDataset:
             self.next_obs = self.next_obs.astype(np.float32, copy=False)
         if self.state is not None and np.issubdtype(self.state.dtype, np.number):
             self.state = self.state.astype(np.float32, copy=False)
+        if self.sim_state is not None and np.issubdtype(self.sim_state.dtype, np.number):
+            self.sim_state = self.sim_state.astype(np.float64, copy=False)
 
     def validate(self) -> None:
         """Check shapes, dtypes, finiteness and ranges; raise :class:`DatasetError` naming the problem."""
@@ -193,6 +201,13 @@ class PreferenceDataset:
                 raise self._err("state", f"expected leading shape (N, L) = ({n}, {seg_len}), found shape {self.state.shape}")
             if self.state.dtype != np.float32 or not np.isfinite(self.state).all():
                 raise self._err("state", f"expected finite float values, found dtype {self.state.dtype}")
+        if self.sim_state is not None:
+            if self.sim_state.ndim != 3 or self.sim_state.shape[:2] != (n, seg_len + 1):
+                raise self._err(
+                    "sim_state", f"expected shape (N, L + 1, S) = ({n}, {seg_len + 1}, S), found shape {self.sim_state.shape}"
+                )
+            if self.sim_state.dtype != np.float64 or not np.isfinite(self.sim_state).all():
+                raise self._err("sim_state", f"expected finite float values, found dtype {self.sim_state.dtype}")
         if self.score is not None:
             if self.score.shape != (n,):
                 raise self._err("score", f"expected shape ({n},), one score per segment, found {self.score.shape}")
@@ -320,7 +335,7 @@ class PreferenceDataset:
         remap = np.full(len(self), -1, dtype=np.int64)
         remap[idx] = np.arange(idx.size)
         kw: dict[str, Any] = {}
-        for key in ("obs", "action", "reward", "mask", "score", "next_obs", "state"):
+        for key in ("obs", "action", "reward", "mask", "score", "next_obs", "state", "sim_state"):
             arr = getattr(self, key)
             kw[key] = None if arr is None else arr[idx]
         if self.pairs is not None and self.label is not None:
