@@ -23,7 +23,7 @@ def _arrays(n=6, length=4, obs_dim=3, act_dim=2, seed=0):
         reward=rng.standard_normal((n, length)).astype(np.float32),
         mask=np.ones((n, length), dtype=bool),
         next_obs=rng.standard_normal((n, obs_dim)).astype(np.float32),
-        sim_state=rng.standard_normal((n, length + 1, 5)),
+        sim_state=rng.standard_normal((n, 5)),
     )
 
 
@@ -73,8 +73,8 @@ def test_scores_only_and_discrete_actions():
         (dict(mask=np.zeros((6, 4), bool)), "mask", "no real step"),
         (dict(mask=np.full((6, 4), 2)), "mask", "0/1"),
         (dict(next_obs=np.zeros((6, 2), np.float32)), "next_obs", "(6, 3)"),
-        (dict(sim_state=np.zeros((6, 4, 5))), "sim_state", "(6, 5, S)"),
-        (dict(sim_state=np.zeros((6, 5))), "sim_state", "(N, L + 1, S)"),
+        (dict(sim_state=np.zeros((5, 7))), "sim_state", "(6, S)"),
+        (dict(sim_state=np.zeros((6, 4, 5))), "sim_state", "(N, S)"),
         (dict(score=np.zeros(5, np.float32)), "score", "one score per segment"),
         (dict(pairs=np.array([[0, 1], [2, 6], [4, 5]])), "pairs", "[0, 5]"),
         (dict(pairs=np.array([[0, 1], [-1, 3], [4, 5]])), "pairs", "-1"),

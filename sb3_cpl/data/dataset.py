@@ -14,8 +14,9 @@ key         shape                 meaning
 ``score``   (N,)                  optional teacher score per segment (dense modes ``rank``/``score``)
 ``next_obs`` (N, \\*obs_shape)    optional observation after the last step (TD baselines)
 ``state``   (N, L, \\*state_shape) optional state observations beside image ``obs`` (analysis only)
-``sim_state`` (N, L+1, S)         optional float64 simulator states before each step and after the last
-                                  (clips for the labeling page, new teachers; ``metadata["env_id"]`` names the env)
+``sim_state`` (N, S)              optional float64 simulator state before each segment's first step; replaying
+                                  the segment's actions from it reproduces the segment (clips for the labeling page,
+                                  new teachers; ``metadata["env_id"]`` and ``metadata["env_kwargs"]`` rebuild the env)
 ``metadata`` ()                   JSON string: format version, env id, teacher, seed, ...
 =========== ===================== ==============================================================
 
@@ -95,8 +96,10 @@ class PreferenceDataset:
     :param source: where the data came from, used in error messages (a file name)
     :param state: optional (N, L, \\*state_shape) state observations kept beside image ``obs`` (analysis only;
         no algorithm reads them)
-    :param sim_state: optional (N, L + 1, S) float64 simulator states: before each of the L steps and after the
-        last one (restorable with the env's ``set_sim_state``; used to render clips and by new teachers)
+    :param sim_state: optional (N, S) float64 simulator state before each segment's first step (restorable with the
+        env's ``set_sim_state``; replaying the segment's actions from it reproduces the segment: clips, new teachers).
+        One state per segment instead of one per step: a Meta-World state has 324 numbers, so per-step states would make
+        the dense preset 65x larger (420 MB instead of 6.5 MB)
     """
 
     def __init__(
@@ -202,10 +205,8 @@ class PreferenceDataset:
             if self.state.dtype != np.float32 or not np.isfinite(self.state).all():
                 raise self._err("state", f"expected finite float values, found dtype {self.state.dtype}")
         if self.sim_state is not None:
-            if self.sim_state.ndim != 3 or self.sim_state.shape[:2] != (n, seg_len + 1):
-                raise self._err(
-                    "sim_state", f"expected shape (N, L + 1, S) = ({n}, {seg_len + 1}, S), found shape {self.sim_state.shape}"
-                )
+            if self.sim_state.ndim != 2 or self.sim_state.shape[0] != n:
+                raise self._err("sim_state", f"expected shape (N, S) = ({n}, S), found shape {self.sim_state.shape}")
             if self.sim_state.dtype != np.float64 or not np.isfinite(self.sim_state).all():
                 raise self._err("sim_state", f"expected finite float values, found dtype {self.sim_state.dtype}")
         if self.score is not None:
