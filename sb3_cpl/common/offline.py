@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import io
-import json
 import math
 import os
-import pathlib
 import sys
 import time
-import zipfile
 from abc import abstractmethod
 from collections import deque
 from collections.abc import Iterable, Mapping
@@ -26,8 +22,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_cpl.common.checks import check_env_id, check_finite_loss
 from sb3_cpl.common.losses import bc_loss
+from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler, SegmentBatch
-from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
+from sb3_cpl.data.dataset import PreferenceDataset
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -54,7 +51,7 @@ def resolve_precision(precision: str, device: th.device) -> str:
     return "fp32"
 
 
-class OfflinePreferenceAlgorithm(BaseAlgorithm):
+class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     """Base class of the algorithms that learn from a :class:`PreferenceDataset` without acting.
 
     The environment is used for its spaces and for evaluation (``EvalCallback``); training reads
@@ -352,102 +349,8 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         return {key: float(np.nanmean(v)) if not np.all(np.isnan(v)) else float("nan") for key, v in acc.items()}
 
     # ------------------------------------------------------------------ persistence
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfOffline],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfOffline:
-        """SB3's ``load``, after checking that the file was saved by this algorithm (clear error otherwise).
-
-        :param path: the ``.zip`` file (``.zip`` may be left out) or a file object
-        :param env: environment for evaluation or further training (optional)
-        :param device: device to load the networks on
-        :param custom_objects: objects to use instead of unpickling them (see SB3)
-        :param print_system_info: print the saved and current system info
-        :param force_reset: as in SB3
-        :param kwargs: attributes to change on load
-        """
-        if not isinstance(path, io.BufferedIOBase):
-            path = _existing_zip(path)
-            saved = _saved_algorithm(path)
-            if saved != cls.__name__:
-                raise ValueError(f"{path}: saved by {saved or 'another algorithm (not sb3_cpl)'}, not by {cls.__name__}")
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[return-value]
-
-    @classmethod
-    def load_safe(
-        cls: type[SelfOffline],
-        path: str | os.PathLike,
-        env: GymEnv | str,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        policy: str | type[BasePolicy] | None = None,
-    ) -> SelfOffline:
-        """Load a saved model without unpickling anything (for files you do not trust).
-
-        SB3's :meth:`load` unpickles (cloudpickle) the ``:serialized:`` entries of the zip's ``data``; this
-        reads only its plain JSON, takes the spaces from ``env`` and loads the weights with ``weights_only=True``.
-        See :func:`sb3_cpl.common.safe_load.load_safe`.
-
-        :param path: the ``.zip`` file (``.zip`` may be left out)
-        :param env: the environment (or its id) the model was trained for: it gives the spaces
-        :param device: device to load the networks on
-        :param custom_objects: values for entries that only exist pickled (e.g. a learning-rate schedule)
-        :param policy: the policy class or alias, when it cannot be recognised from the file
-        """
-        from sb3_cpl.common.safe_load import load_safe
-
-        return load_safe(cls, path, env, device=device, custom_objects=custom_objects, policy=policy)
-
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """Save as SB3 does, but atomically: a temporary zip is renamed into place, so a crash keeps the old file.
-
-        The optimizer state, step counter, training phase and random streams are saved too, so that
+    def _before_save(self) -> None:
+        """The optimizer state, step counter, training phase and random streams are saved too, so that
         ``load`` + ``set_preference_data`` + ``learn(rest, reset_num_timesteps=False)`` repeats the
-        uninterrupted run exactly (on the same device).
-
-        :param path: destination (``.zip`` is appended when it has no suffix), or a file object
-        :param exclude: extra attributes not to save
-        :param include: attributes to save although excluded by default
-        """
+        uninterrupted run exactly (on the same device)."""
         self._capture_rng_states()
-        if isinstance(path, io.BufferedIOBase):
-            super().save(path, exclude=exclude, include=include)
-            return
-        final = pathlib.Path(path)
-        if final.suffix == "":
-            final = final.with_suffix(".zip")
-        atomic_write(final, lambda tmp: BaseAlgorithm.save(self, tmp, exclude=exclude, include=include), suffix=".zip")
-
-
-def _existing_zip(path: str | os.PathLike) -> pathlib.Path:
-    p = pathlib.Path(path)
-    if not p.is_file() and p.with_name(p.name + ".zip").is_file():
-        p = p.with_name(p.name + ".zip")
-    if not p.is_file():
-        raise FileNotFoundError(f"{path}: no such model file")
-    if not zipfile.is_zipfile(p):
-        raise ValueError(f"{p}: not an SB3 model (not a zip archive; truncated or another format?)")
-    return p
-
-
-def _saved_algorithm(path: pathlib.Path) -> str | None:
-    """The ``algorithm_name`` recorded in an SB3 zip's ``data`` member (None when absent)."""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (KeyError, json.JSONDecodeError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{path}: not an SB3 model file ({e})") from e
-    name = data.get("algorithm_name")
-    return name if isinstance(name, str) else None

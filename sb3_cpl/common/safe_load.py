@@ -34,6 +34,7 @@ import pickle  # only for its exception class: nothing is unpickled here
 import re
 import warnings
 import zipfile
+from collections.abc import Iterable
 from typing import Any, TypeVar
 
 import numpy as np
@@ -45,7 +46,10 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import get_device
 
+from sb3_cpl.common.save_util import atomic_save, check_saved_by, existing_zip
+
 SelfAlgo = TypeVar("SelfAlgo")
+SelfModel = TypeVar("SelfModel", bound="ModelFileMixin")
 
 #: ``data`` entries that are rebuilt (or not needed) rather than read: never decoded
 _REBUILT = ("policy_class", "observation_space", "action_space", "lr_schedule", "learning_rate", "policy_kwargs")
@@ -237,13 +241,11 @@ def load_safe(
     :raises UnsafeModelError: without an env, when the env's spaces differ from the model's, when the file was
         saved by another algorithm, or when something it needs exists only pickled
     """
-    from sb3_cpl.common.offline import _existing_zip
-
     if env is None:
         raise UnsafeModelError(
             f"{algo_cls.__name__}.load_safe needs the env (or its id): the saved spaces exist only pickled in the file"
         )
-    zip_path = _existing_zip(path)
+    zip_path = existing_zip(path)
     dev = get_device(device)
     data, params, variables = _read_zip(zip_path, dev)
     custom = dict(custom_objects or {})
@@ -309,4 +311,77 @@ def load_safe(
     return model  # type: ignore[no-any-return]
 
 
-__all__ = ["UnsafeModelError", "load_safe"]
+class ModelFileMixin:
+    """``load`` (checked), ``load_safe`` and atomic ``save`` for an SB3 algorithm of this package (put it first
+    among the bases, before SB3's class). The algorithm records ``self.algorithm_name = type(self).__name__``.
+    """
+
+    @classmethod
+    def load(
+        cls: type[SelfModel],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfModel:
+        """SB3's ``load``, after checking that the file was saved by this algorithm (clear error otherwise).
+
+        :param path: the ``.zip`` file (``.zip`` may be left out) or a file object
+        :param env: environment for evaluation or further training (optional)
+        :param device: device to load the networks on
+        :param custom_objects: objects to use instead of unpickling them (see SB3)
+        :param print_system_info: print the saved and current system info
+        :param force_reset: as in SB3
+        :param kwargs: attributes to change on load
+        """
+        if not isinstance(path, io.BufferedIOBase):
+            path = check_saved_by(path, cls.__name__)
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc, no-any-return]
+
+    @classmethod
+    def load_safe(
+        cls: type[SelfModel],
+        path: str | os.PathLike,
+        env: GymEnv | str,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        policy: str | type[BasePolicy] | None = None,
+    ) -> SelfModel:
+        """Load a saved model without unpickling anything (for files you do not trust).
+
+        SB3's :meth:`load` unpickles (cloudpickle) the ``:serialized:`` entries of the zip's ``data``; this
+        reads only its plain JSON, takes the spaces from ``env`` and loads the weights with ``weights_only=True``.
+        See :func:`sb3_cpl.common.safe_load.load_safe`.
+
+        :param path: the ``.zip`` file (``.zip`` may be left out)
+        :param env: the environment (or its id) the model was trained for: it gives the spaces
+        :param device: device to load the networks on
+        :param custom_objects: values for entries that only exist pickled (e.g. a learning-rate schedule)
+        :param policy: the policy class or alias, when it cannot be recognised from the file
+        """
+        return load_safe(cls, path, env, device=device, custom_objects=custom_objects, policy=policy)
+
+    def _before_save(self) -> None:
+        """Hook: called by :meth:`save` before anything is written."""
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save as SB3 does, but atomically: a temporary zip is renamed into place, so a crash keeps the old file.
+
+        :param path: destination (``.zip`` is appended when it has no suffix), or a file object
+        :param exclude: extra attributes not to save
+        :param include: attributes to save although excluded by default
+        """
+        self._before_save()
+        base_save = super().save  # type: ignore[misc]
+        atomic_save(path, lambda dest: base_save(dest, exclude=exclude, include=include))
+
+
+__all__ = ["ModelFileMixin", "UnsafeModelError", "load_safe"]
