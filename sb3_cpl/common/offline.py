@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from abc import abstractmethod
 from collections import deque
-from collections.abc import Iterable, Mapping
-from typing import Any, ClassVar, TypeVar
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, ClassVar, Literal, TypeVar
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common import utils
@@ -23,11 +21,61 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from sb3_cpl.common.checks import check_env_id, check_finite_loss
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
-from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler, SegmentBatch
+from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
+from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
 from sb3_cpl.data.dataset import PreferenceDataset
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
+Precision = Literal["auto", "fp32", "bf16"]
 PRECISIONS = ("auto", "fp32", "bf16")
+#: ``(obs, actions) -> log pi(a|s)`` of a batch of steps
+LogProbFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
+
+
+def check_training_options(precision: str, chunk_size: int | None) -> None:
+    """The ``precision`` and ``chunk_size`` arguments of the algorithms that train a policy, checked in one place.
+
+    :raises ValueError: naming the argument, the accepted values and the value found
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if chunk_size is not None and chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
+
+
+def segment_log_prob(log_prob_fn: LogProbFn, seg: SegmentBatch | PreferenceBatch, bf16: bool = False) -> th.Tensor:
+    """(S, L) per-step ``log pi(a|s)`` of a batch of segments, in fp32.
+
+    :param log_prob_fn: the policy's log-probability of a flat batch of steps
+    :param seg: the segments
+    :param bf16: run the forward pass under bf16 autocast
+    """
+    s, length = seg.mask.shape
+    obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
+    act = seg.action.reshape(s * length, *seg.action.shape[2:])
+    with th.autocast(seg.obs.device.type, dtype=th.bfloat16, enabled=bf16):
+        log_prob = log_prob_fn(obs, act)
+    return log_prob.float().view(s, length)
+
+
+def bc_backward(log_prob_fn: LogProbFn, seg: SegmentBatch, chunk_size: int | None = None, bf16: bool = False) -> th.Tensor:
+    """Backpropagate the BC loss (:func:`~sb3_cpl.common.losses.bc_loss`) of ``seg`` piece by piece
+    (``chunk_size`` segments: the pieces' gradients add up to the whole batch's); return its detached value.
+
+    :param log_prob_fn: the policy's log-probability of a flat batch of steps
+    :param seg: the segments
+    :param chunk_size: segments per forward/backward piece (None: all at once)
+    :param bf16: run the forward passes under bf16 autocast
+    """
+    c = chunk_size or seg.mask.shape[0]
+    total_steps = seg.mask.sum().clamp_min(1.0)
+    value = th.zeros((), device=seg.mask.device)
+    for start in range(0, seg.mask.shape[0], c):
+        piece = SegmentBatch(*(x[start : start + c] for x in seg))
+        loss = bc_loss(segment_log_prob(log_prob_fn, piece, bf16), piece.mask) * (piece.mask.sum() / total_steps)
+        loss.backward()
+        value = value + loss.detach()
+    return value
 
 
 def resolve_precision(precision: str, device: th.device) -> str:
@@ -90,10 +138,10 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str | None,
-        pref_data: PreferenceDataset | str | os.PathLike | None,
+        pref_data: PrefData | None,
         learning_rate: float | Schedule,
         batch_size: int = 96,
-        mode: str = "auto",
+        mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
         val_fraction: float = 0.0,
         policy_kwargs: dict[str, Any] | None = None,
@@ -101,7 +149,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         verbose: int = 0,
         device: th.device | str = "auto",
         seed: int | None = None,
-        precision: str = "auto",
+        precision: Precision = "auto",
         chunk_size: int | None = 32,
         _init_setup_model: bool = True,
     ) -> None:
@@ -124,10 +172,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             raise ValueError(f"mode must be 'auto' or one of {MODES}, got {mode!r}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-        if chunk_size is not None and chunk_size < 1:
-            raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
+        check_training_options(precision, chunk_size)
         self.precision = precision
         self.chunk_size = chunk_size
         if not 0.0 <= val_fraction < 1.0:
@@ -136,8 +181,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self.mode = mode
         self.segment_length = segment_length
         self.val_fraction = val_fraction
-        if isinstance(pref_data, str) and pref_data == "auto":
-            pref_data = f"{self._env_id()}:dense"
+        pref_data = check_pref_data(pref_data, self.env)
         self.pref_data = None if pref_data is None else PreferenceDataset.from_path_or_dataset(pref_data)
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
@@ -146,13 +190,6 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
-    def _env_id(self) -> str:
-        """The gymnasium id of the env (for ``pref_data="auto"``)."""
-        spec = self.env.get_attr("spec", [0])[0] if self.env is not None else None
-        if spec is None:
-            raise ValueError("pref_data='auto' needs an env created from a gymnasium id (it picks '<env id>:dense')")
-        return str(spec.id)
-
     def _setup_model(self) -> None:
         if getattr(self, "observation_space", None) is None:
             raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")
@@ -168,12 +205,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     def _setup_networks(self) -> None:
         """Hook for algorithms with networks besides ``self.policy`` (reference policy, critics)."""
 
-    def _resolved_mode(self, data: PreferenceDataset) -> str:
-        if self.mode != "auto":
-            return self.mode
-        return "comparison" if data.pairs is not None else "rank"
-
-    def set_preference_data(self, pref_data: PreferenceDataset | str | os.PathLike) -> None:
+    def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach (or replace) the training data: checked against the env's spaces, split for validation.
 
         :param pref_data: the dataset or the path of its ``.npz`` file
@@ -181,14 +213,9 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         data = PreferenceDataset.from_path_or_dataset(pref_data)
         data.check_spaces(self.observation_space, self.action_space)
         self.pref_data = data
-        mode = self._resolved_mode(data)
-        train, val = (data, None) if self.val_fraction == 0 else data.split(self.val_fraction, seed=self.seed)
-        kw = dict(mode=mode, segment_length=self.segment_length, action_space=self.action_space, device=self.device)
-        self.sampler = PreferenceSampler(train, self.batch_size, seed=self.seed, **kw)  # type: ignore[arg-type]
-        self.val_sampler = None
-        if val is not None:
-            val_batch = min(self.batch_size, val.num_pairs if mode == "comparison" else len(val) // 2)
-            self.val_sampler = PreferenceSampler(val, max(val_batch, 1), seed=self.seed, **kw)  # type: ignore[arg-type]
+        self.sampler, self.val_sampler = make_samplers(
+            data, self.batch_size, self.val_fraction, self.mode, self.segment_length, self.action_space, self.device, self.seed
+        )
         self._restore_rng_states()
 
     # The random streams a resumed run needs to repeat an uninterrupted one exactly: the batch sampler's
@@ -222,25 +249,16 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         The forward pass runs under bf16 autocast when the resolved precision is ``bf16``; the result is fp32.
         """
         policy = self.policy if policy is None else policy
-        s, length = seg.mask.shape
-        obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
-        act = seg.action.reshape(s * length, *seg.action.shape[2:])
-        bf16 = getattr(self, "resolved_precision", "fp32") == "bf16"
-        with th.autocast(self.device.type, dtype=th.bfloat16, enabled=bf16):
-            log_prob = policy.log_prob(obs, act)
-        return log_prob.float().view(s, length)
+        return segment_log_prob(policy.log_prob, seg, self._bf16)
+
+    @property
+    def _bf16(self) -> bool:
+        """Whether the policy's forward passes in training run under bf16 autocast."""
+        return getattr(self, "resolved_precision", "fp32") == "bf16"
 
     def bc_backward(self, seg: SegmentBatch) -> th.Tensor:
         """Backpropagate the BC loss of ``seg`` piece by piece (``chunk_size`` segments); return its detached value."""
-        c = self.chunk_size or seg.mask.shape[0]
-        total_steps = seg.mask.sum().clamp_min(1.0)
-        value = th.zeros((), device=seg.mask.device)
-        for start in range(0, seg.mask.shape[0], c):
-            piece = SegmentBatch(*(x[start : start + c] for x in seg))
-            loss = bc_loss(self.segment_log_prob(piece), piece.mask) * (piece.mask.sum() / total_steps)
-            loss.backward()
-            value = value + loss.detach()
-        return value
+        return bc_backward(self.policy.log_prob, seg, self.chunk_size, self._bf16)
 
     def _setup_learn(
         self,
@@ -346,7 +364,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         for metrics in batches:
             for key, value in metrics.items():
                 acc.setdefault(key, []).append(float(value.detach()) if isinstance(value, th.Tensor) else float(value))
-        return {key: float(np.nanmean(v)) if not np.all(np.isnan(v)) else float("nan") for key, v in acc.items()}
+        return {key: nanmean(v) for key, v in acc.items()}
 
     # ------------------------------------------------------------------ persistence
     def _before_save(self) -> None:

@@ -308,7 +308,7 @@ def load_safe(
     for name, value in (variables or {}).items():
         if value is not None:
             recursive_setattr(model, f"{name}.data", value.data)
-    return model  # type: ignore[no-any-return]
+    return model
 
 
 class ModelFileMixin:
@@ -339,7 +339,7 @@ class ModelFileMixin:
         """
         if not isinstance(path, io.BufferedIOBase):
             path = check_saved_by(path, cls.__name__)
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc, no-any-return]
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
 
     @classmethod
     def load_safe(

@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
 
 Mode = Literal["comparison", "rank", "score"]
 MODES = ("comparison", "rank", "score")
+#: a mode, or ``auto``: ``comparison`` when the data has pairs, ``rank`` otherwise (see :func:`resolve_mode`)
+ModeOrAuto = Literal["auto", "comparison", "rank", "score"]
 BCData = Literal["all", "preferred"]
 BC_DATA = ("all", "preferred")
 
@@ -93,10 +96,7 @@ class PreferenceSampler:
         self.generator = th.Generator(device=self.device)
         self.generator.manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
 
-        action = dataset.action
-        if isinstance(action_space, spaces.Box):
-            low, high = action_space.low.astype(np.float32), action_space.high.astype(np.float32)
-            action = 2.0 * (action - low) / (high - low) - 1.0
+        action = scale_action(action_space, dataset.action)
         self.obs = th.as_tensor(dataset.obs, device=self.device)
         self.action = th.as_tensor(action, device=self.device)
         mask = dataset.mask if dataset.mask is not None else np.ones(dataset.obs.shape[:2], dtype=bool)
@@ -186,6 +186,50 @@ class PreferenceSampler:
             seg = self.segments(p.T.reshape(-1), crop=False)
             local = th.arange(m, device=self.device)
             yield PreferenceBatch(seg.obs, seg.action, seg.mask, th.stack([local, local + m], dim=1), lab)
+
+
+def resolve_mode(mode: ModeOrAuto, data: PreferenceDataset) -> Mode:
+    """``mode`` itself, or for ``auto`` the one the data allows: ``comparison`` with pairs, ``rank`` with scores only.
+
+    :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
+    :param data: the dataset
+    """
+    if mode != "auto":
+        return mode
+    return "comparison" if data.pairs is not None else "rank"
+
+
+def make_samplers(
+    data: PreferenceDataset,
+    batch_size: int,
+    val_fraction: float = 0.0,
+    mode: ModeOrAuto = "auto",
+    segment_length: int | None = None,
+    action_space: spaces.Space | None = None,
+    device: th.device | str = "cpu",
+    seed: int | None = None,
+) -> tuple[PreferenceSampler, PreferenceSampler | None]:
+    """Hold out ``val_fraction`` of the segments (:meth:`PreferenceDataset.split`) and build a training sampler
+    and, when something is held out, a validation sampler (batches of at most ``batch_size``).
+
+    :param data: the dataset
+    :param batch_size: training batch size (see :class:`PreferenceSampler`)
+    :param val_fraction: fraction of segments held out (0: no validation sampler)
+    :param mode: ``auto`` (see :func:`resolve_mode`), ``comparison``, ``rank`` or ``score``
+    :param segment_length: random crops of this length (None: whole segments)
+    :param action_space: the env's action space (Box actions rescaled to [-1, 1]; None: as stored)
+    :param device: device of the batches
+    :param seed: seed of the split and of both samplers
+    :return: (training sampler, validation sampler or None)
+    """
+    mode = resolve_mode(mode, data)
+    train, val = (data, None) if val_fraction == 0 else data.split(val_fraction, seed=seed)
+    kw: dict[str, Any] = dict(mode=mode, segment_length=segment_length, action_space=action_space, device=device, seed=seed)
+    sampler = PreferenceSampler(train, batch_size, **kw)
+    if val is None:
+        return sampler, None
+    n_val = val.num_pairs if mode == "comparison" else len(val) // 2
+    return sampler, PreferenceSampler(val, max(min(batch_size, n_val), 1), **kw)
 
 
 def winners(pairs: th.Tensor, label: th.Tensor) -> th.Tensor:

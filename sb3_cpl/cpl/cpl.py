@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 from typing import Any, ClassVar
 
 import torch as th
@@ -13,11 +12,11 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_cpl.common.losses import bc_loss, cpl_loss, preference_accuracy, segment_advantage
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BC_DATA, PreferenceBatch, winners
+from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, PreferenceBatch, winners
+from sb3_cpl.common.utils import PrefData
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_cpl.data.dataset import PreferenceDataset
 
 
 class CPL(OfflinePreferenceAlgorithm):
@@ -31,7 +30,8 @@ class CPL(OfflinePreferenceAlgorithm):
 
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
-    :param pref_data: the :class:`PreferenceDataset` or the path of its ``.npz`` file (None only when loading)
+    :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
+        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
     :param learning_rate: learning rate or schedule (paper: 1e-4)
     :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) (paper: 96)
     :param alpha: temperature of the advantage ``alpha * log pi`` (paper: 0.1)
@@ -66,17 +66,17 @@ class CPL(OfflinePreferenceAlgorithm):
         self,
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
-        pref_data: PreferenceDataset | str | os.PathLike | None = None,
+        pref_data: PrefData | None = None,
         learning_rate: float | Schedule = 1e-4,
         batch_size: int = 96,
         alpha: float = 0.1,
         contrastive_bias: float = 0.5,
         bc_steps: int = 0,
         bc_coef: float = 0.0,
-        bc_data: str = "all",
+        bc_data: BCData = "all",
         lr_warmup_steps: int = 1000,
         kl_reference: bool = False,
-        mode: str = "auto",
+        mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
         val_fraction: float = 0.0,
         policy_kwargs: dict[str, Any] | None = None,
@@ -84,7 +84,7 @@ class CPL(OfflinePreferenceAlgorithm):
         verbose: int = 0,
         device: th.device | str = "auto",
         seed: int | None = None,
-        precision: str = "auto",
+        precision: Precision = "auto",
         chunk_size: int | None = 32,
         _init_setup_model: bool = True,
     ) -> None:
@@ -242,7 +242,7 @@ class CPL(OfflinePreferenceAlgorithm):
         update_learning_rate(self.policy.optimizer, lr)
         self.policy.optimizer.zero_grad(set_to_none=True)
         if not self._bc_done:
-            seg = self.sampler.sample_segments(self.batch_size, self.bc_data)  # type: ignore[arg-type]
+            seg = self.sampler.sample_segments(self.batch_size, self.bc_data)
             terms, in_loss = {"bc_loss": self.bc_backward(seg)}, ["bc_loss"]
         else:
             terms = self.cpl_backward(self.sampler.sample())

@@ -14,24 +14,26 @@ from __future__ import annotations
 import copy
 import math
 import os
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
+from sb3_cpl.common.sampler import ModeOrAuto
+from sb3_cpl.common.utils import PrefData, scale_action
 from sb3_cpl.piql.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TwinQNetwork, ValueNetwork
-from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
 
-REWARD_KWARGS = ("net_arch", "n_ensemble", "activation_fn", "learning_rate", "weight_decay")
+ActorSchedule = Literal["cosine", "constant"]
 ACTOR_SCHEDULES = ("cosine", "constant")
+RewardNormalization = Literal["none", "standardize"]
 REWARD_NORMALIZATIONS = ("none", "standardize")
+__all__ = ["PIQL", "REWARD_KWARGS", "expectile_loss"]
 
 
 def expectile_loss(diff: th.Tensor, expectile: float) -> th.Tensor:
@@ -56,15 +58,18 @@ class PIQL(OfflinePreferenceAlgorithm):
 
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
-    :param pref_data: the :class:`PreferenceDataset` or its path (None only when loading)
+    :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
+        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
     :param learning_rate: learning rate of actor, critics and value net, or a schedule (paper: 3e-4)
     :param batch_size: pairs (``comparison``/``rank``) or segments (``score``) per reward-model batch (paper: 96)
     :param iql_batch_size: transitions per IQL batch
     :param reward_steps: reward-model steps before IQL (paper: 50k of 500k)
-    :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from; its
-        architecture replaces ``reward_kwargs`` and ``reward_steps`` may then be 0
-    :param reward_kwargs: reward-model architecture and optimizer: ``net_arch`` (default [256, 256]),
-        ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0)
+    :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from (its
+        weights and optimizer state); its architecture replaces ``reward_kwargs`` and ``reward_steps`` may then be 0
+    :param reward_kwargs: reward-model options, the same for P-IQL and PPO-RLHF (see
+        :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch`` (default [256, 256]),
+        ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0);
+        ``batch_size``, ``mode`` and ``segment_length`` are P-IQL's own (given here too, they must agree)
     :param reward_normalization: ``none`` (paper) or ``standardize`` (zero mean, unit std over the transitions)
     :param gamma: discount (paper: 0.99)
     :param tau: polyak coefficient of the target critics (paper code: 0.005)
@@ -83,6 +88,10 @@ class PIQL(OfflinePreferenceAlgorithm):
     :param verbose: verbosity
     :param device: ``cpu``, ``cuda`` or ``auto``
     :param seed: seed
+    :param precision: ``fp32`` (default), ``bf16`` (autocast of the actor's forward pass in training) or ``auto``
+        (bf16 where the hardware computes it natively); the critics, value net and reward model train in fp32
+    :param chunk_size: transitions per forward/backward piece of the actor's batch (the pieces' gradients add up
+        to the whole batch's); None: the whole batch at once
     :param _init_setup_model: build the networks at construction
     """
 
@@ -101,23 +110,23 @@ class PIQL(OfflinePreferenceAlgorithm):
         self,
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
-        pref_data: PreferenceDataset | str | os.PathLike | None = None,
+        pref_data: PrefData | None = None,
         learning_rate: float | Schedule = 3e-4,
         batch_size: int = 96,
         iql_batch_size: int = 256,
         reward_steps: int = 50_000,
         reward_model: PreferenceRewardModel | str | os.PathLike | None = None,
         reward_kwargs: dict[str, Any] | None = None,
-        reward_normalization: str = "none",
+        reward_normalization: RewardNormalization = "none",
         gamma: float = 0.99,
         tau: float = 0.005,
         expectile: float = 0.7,
         beta: float = 0.3333,
         max_weight: float = 100.0,
-        actor_schedule: str = "cosine",
+        actor_schedule: ActorSchedule = "cosine",
         critic_net_arch: list[int] | None = None,
         n_critics: int = 2,
-        mode: str = "auto",
+        mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
         val_fraction: float = 0.0,
         policy_kwargs: dict[str, Any] | None = None,
@@ -125,6 +134,8 @@ class PIQL(OfflinePreferenceAlgorithm):
         verbose: int = 0,
         device: th.device | str = "auto",
         seed: int | None = None,
+        precision: Precision = "fp32",
+        chunk_size: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         if iql_batch_size < 1:
@@ -149,15 +160,8 @@ class PIQL(OfflinePreferenceAlgorithm):
             raise ValueError(f"reward_normalization must be one of {REWARD_NORMALIZATIONS}, got {reward_normalization!r}")
         if n_critics < 1:
             raise ValueError(f"n_critics must be >= 1, got {n_critics}")
-        unknown = set(reward_kwargs or {}) - set(REWARD_KWARGS)
-        if unknown:
-            raise ValueError(f"unknown reward_kwargs {sorted(unknown)}; known: {list(REWARD_KWARGS)}")
-        self._init_reward_model: PreferenceRewardModel | None = None
-        self.reward_kwargs = dict(reward_kwargs or {})
-        if reward_model is not None:
-            rm = reward_model if isinstance(reward_model, PreferenceRewardModel) else PreferenceRewardModel.load(reward_model)
-            self._init_reward_model = rm
-            self.reward_kwargs = {k: v for k, v in rm.config().items() if k in REWARD_KWARGS}
+        batching = dict(batch_size=batch_size, mode=mode, segment_length=segment_length)
+        self.reward_kwargs, self._init_reward_model = reward_model_options(reward_kwargs, reward_model, batching)
         self.iql_batch_size = iql_batch_size
         self.reward_steps = reward_steps
         self.reward_normalization = reward_normalization
@@ -188,8 +192,8 @@ class PIQL(OfflinePreferenceAlgorithm):
             verbose=verbose,
             device=device,
             seed=seed,
-            precision="fp32",  # P-IQL's networks train in fp32 (the precision option covers CPL/SFT's policy pass)
-            chunk_size=None,
+            precision=precision,
+            chunk_size=chunk_size,
             _init_setup_model=_init_setup_model,
         )
 
@@ -214,11 +218,10 @@ class PIQL(OfflinePreferenceAlgorithm):
             self.observation_space, self.action_space, device=self.device, seed=self.seed, **self.reward_kwargs
         )
         if self._init_reward_model is not None:
-            self.reward_model.net.load_state_dict(self._init_reward_model.net.state_dict())
-            self.reward_model.optimizer.load_state_dict(self._init_reward_model.optimizer.state_dict())
+            self.reward_model.restore_from(self._init_reward_model)
             self._init_reward_model = None
 
-    def set_preference_data(self, pref_data: PreferenceDataset | str | os.PathLike) -> None:
+    def set_preference_data(self, pref_data: PrefData) -> None:
         super().set_preference_data(pref_data)
         self._transitions = None  # relabelled again from the new data when IQL needs them
 
@@ -237,12 +240,6 @@ class PIQL(OfflinePreferenceAlgorithm):
         return self._reward_updates >= self.reward_steps
 
     # ------------------------------------------------------------------ the transitions
-    def _policy_scale(self, action: np.ndarray) -> np.ndarray:
-        if isinstance(self.action_space, spaces.Box):
-            low, high = self.action_space.low.astype(np.float32), self.action_space.high.astype(np.float32)
-            return 2.0 * (action - low) / (high - low) - 1.0
-        return action
-
     @th.no_grad()
     def _build_transitions(self) -> dict[str, th.Tensor]:
         """Index the (s_t, a_t, s_{t+1}) of every segment and relabel them with the (frozen) reward model."""
@@ -264,7 +261,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         dev = self.device
         tr = {
             "obs": th.as_tensor(obs_ext, device=dev),
-            "action": th.as_tensor(self._policy_scale(data.action), device=dev),
+            "action": th.as_tensor(scale_action(self.action_space, data.action), device=dev),
             "seg": th.as_tensor(seg_idx, device=dev),
             "t": th.as_tensor(t_idx, device=dev),
         }
@@ -348,9 +345,8 @@ class PIQL(OfflinePreferenceAlgorithm):
 
         # actor: advantage-weighted regression, weights exp(A / beta) clipped at max_weight
         weight = th.exp(adv.detach() / self.beta).clamp(max=self.max_weight)
-        actor_loss = -(weight * self.policy.log_prob(obs, action)).mean()
         self.policy.optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        actor_loss = self._actor_backward(obs, action, weight)
         self._check_finite({"actor_loss": actor_loss})
         self.policy.optimizer.step()
 
@@ -369,6 +365,21 @@ class PIQL(OfflinePreferenceAlgorithm):
         self.logger.record("train/learning_rate", lr)
         self.logger.record("train/actor_learning_rate", actor_lr)
         self.logger.record("train/phase", "iql", exclude="tensorboard")
+
+    def _actor_backward(self, obs: th.Tensor, action: th.Tensor, weight: th.Tensor) -> th.Tensor:
+        """Backpropagate ``L_pi = -E[w log pi(a|s)]`` piece by piece (``chunk_size`` transitions, forward passes
+        under bf16 autocast with ``precision`` bf16); return its detached value."""
+        n = weight.shape[0]
+        c = self.chunk_size or n
+        value = th.zeros((), device=weight.device)
+        for start in range(0, n, c):
+            piece = slice(start, start + c)
+            with th.autocast(self.device.type, dtype=th.bfloat16, enabled=self._bf16):
+                log_prob = self.policy.log_prob(obs[piece], action[piece])
+            loss = -(weight[piece] * log_prob.float()).mean() * (log_prob.shape[0] / n)
+            loss.backward()
+            value = value + loss.detach()
+        return value
 
     def train_step(self) -> None:
         if not self.reward_done:

@@ -19,30 +19,23 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_cpl.common.sampler import BC_DATA, PreferenceSampler
+from sb3_cpl.common.offline import Precision, bc_backward, check_training_options, resolve_precision
+from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
+from sb3_cpl.common.safe_load import ModelFileMixin
+from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceSampler, resolve_mode
+from sb3_cpl.common.utils import PrefData, check_pref_data
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.rlhf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
-from sb3_cpl.rlhf.wrappers import REWARD_BOUNDS, LearnedRewardVecEnv
+from sb3_cpl.rlhf.wrappers import REWARD_BOUNDS, LearnedRewardVecEnv, RewardBound
 
 SelfPPORLHF = TypeVar("SelfPPORLHF", bound="PPORLHF")
-REWARD_MODEL_KWARGS = (
-    "net_arch",
-    "n_ensemble",
-    "activation_fn",
-    "learning_rate",
-    "weight_decay",
-    "batch_size",
-    "mode",
-    "segment_length",
-)
+REWARD_MODEL_KWARGS = REWARD_KWARGS  # the name this module gave the shared set before it was shared
 
 
 class _RLHFCallback(BaseCallback):
@@ -68,7 +61,7 @@ class _RLHFCallback(BaseCallback):
             self.logger.record(f"rlhf/{key.replace('/', '_')}", value)
 
 
-class PPORLHF(PPO):
+class PPORLHF(ModelFileMixin, PPO):
     """PPO on a reward model learned from a :class:`PreferenceDataset`, with a per-step KL penalty to a BC policy.
 
     The environment's reward is replaced by :class:`~sb3_cpl.rlhf.wrappers.LearnedRewardVecEnv`; the true
@@ -79,13 +72,16 @@ class PPORLHF(PPO):
 
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` (bounded-std actor-critics) or a class
     :param env: the environment (id, gym env or VecEnv) PPO interacts with
-    :param pref_data: the :class:`PreferenceDataset` or its path (None only when loading)
+    :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
+        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
     :param beta_kl: KL coefficient (CPL rebuttal: 1, 2 or 5; 2 was best)
     :param reward_steps: reward-model gradient steps (as P-IQL's: 50k)
-    :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from (it is
-        fit ``reward_steps`` more steps: pass 0 to use it as is); its architecture replaces ``reward_kwargs``
-    :param reward_kwargs: :class:`PreferenceRewardModel` arguments (``net_arch``, ``n_ensemble``,
-        ``learning_rate``, ``batch_size``, ``mode``, ...)
+    :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from, with its
+        weights and optimizer state (it is fit ``reward_steps`` more steps: pass 0 to use it as is); its options
+        replace ``reward_kwargs``
+    :param reward_kwargs: reward-model options, the same for P-IQL and PPO-RLHF (see
+        :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch``, ``n_ensemble``, ``activation_fn``,
+        ``learning_rate``, ``weight_decay``, and the batching of its fit: ``batch_size``, ``mode``, ``segment_length``
     :param reward_val_fraction: segments held out to report the reward model's ``val/reward_accuracy``
     :param reward_bound: ``tanh`` (default), ``clip`` or ``none``: how the learned reward is bounded
     :param reward_bound_value: the bound (learned rewards lie in [-value, value])
@@ -96,6 +92,10 @@ class PPORLHF(PPO):
     :param bc_batch_size: segments per BC batch
     :param bc_learning_rate: Adam learning rate of BC
     :param bc_data: ``all`` (BC on every segment) or ``preferred`` (SFT: the winners)
+    :param precision: ``fp32`` (default), ``bf16`` (autocast of the policy's forward pass in BC) or ``auto`` (bf16
+        where the hardware computes it natively); PPO itself runs in fp32
+    :param chunk_size: segments per forward/backward piece of a BC batch (the pieces' gradients add up to the
+        whole batch's); None: the whole batch at once
     :param learning_rate: PPO's learning rate or schedule
     :param policy_kwargs: policy keyword arguments (``net_arch``, ``log_std_init``, ``log_std_bounds``, ...)
     :param verbose: verbosity
@@ -116,20 +116,22 @@ class PPORLHF(PPO):
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str | None,
-        pref_data: PreferenceDataset | str | os.PathLike | None = None,
+        pref_data: PrefData | None = None,
         beta_kl: float = 2.0,
         reward_steps: int = 50_000,
         reward_model: PreferenceRewardModel | str | os.PathLike | None = None,
         reward_kwargs: dict[str, Any] | None = None,
         reward_val_fraction: float = 0.1,
-        reward_bound: str = "tanh",
+        reward_bound: RewardBound = "tanh",
         reward_bound_value: float = 1.0,
         normalize_reward: bool = True,
         reward_offset: float = 0.0,
         bc_steps: int = 10_000,
         bc_batch_size: int = 32,
         bc_learning_rate: float = 1e-3,
-        bc_data: str = "all",
+        bc_data: BCData = "all",
+        precision: Precision = "fp32",
+        chunk_size: int | None = None,
         learning_rate: float | Any = 3e-4,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -158,17 +160,10 @@ class PPORLHF(PPO):
             raise ValueError(f"bc_learning_rate must be > 0, got {bc_learning_rate}")
         if bc_data not in BC_DATA:
             raise ValueError(f"bc_data must be one of {BC_DATA}, got {bc_data!r}")
-        unknown = set(reward_kwargs or {}) - set(REWARD_MODEL_KWARGS)
-        if unknown:
-            raise ValueError(f"unknown reward_kwargs {sorted(unknown)}; known: {list(REWARD_MODEL_KWARGS)}")
+        check_training_options(precision, chunk_size)
         self.beta_kl = beta_kl
         self.reward_steps = reward_steps
-        self.reward_kwargs = dict(reward_kwargs or {})
-        self._init_reward_model: PreferenceRewardModel | None = None
-        if reward_model is not None:
-            rm = reward_model if isinstance(reward_model, PreferenceRewardModel) else PreferenceRewardModel.load(reward_model)
-            self._init_reward_model = rm
-            self.reward_kwargs = {k: v for k, v in rm.config().items() if k in REWARD_MODEL_KWARGS}
+        self.reward_kwargs, self._init_reward_model = reward_model_options(reward_kwargs, reward_model)
         self.reward_val_fraction = reward_val_fraction
         self.reward_bound = reward_bound
         self.reward_bound_value = reward_bound_value
@@ -178,6 +173,9 @@ class PPORLHF(PPO):
         self.bc_batch_size = bc_batch_size
         self.bc_learning_rate = bc_learning_rate
         self.bc_data = bc_data
+        self.precision = precision
+        self.chunk_size = chunk_size
+        self.algorithm_name = type(self).__name__  # saved with the model; checked by load()
         self.reward_loc, self.reward_scale = 0.0, 1.0
         self.pretrain_metrics: dict[str, float] = {}
         self._reward_fitted = False
@@ -185,6 +183,7 @@ class PPORLHF(PPO):
         self.online_transitions = 0
         self.dataset_state_actions = 0
         self.pref_data: PreferenceDataset | None = None
+        pref_data = check_pref_data(pref_data, env)
         if pref_data is not None:
             self.pref_data = PreferenceDataset.from_path_or_dataset(pref_data)
         self.reward_model: PreferenceRewardModel
@@ -211,7 +210,7 @@ class PPORLHF(PPO):
             self.observation_space, self.action_space, device=self.device, seed=self.seed, **self.reward_kwargs
         )
         if self._init_reward_model is not None:
-            self.reward_model.net.load_state_dict(self._init_reward_model.net.state_dict())
+            self.reward_model.restore_from(self._init_reward_model)
             self._init_reward_model = None
         if self.pref_data is not None:
             self.set_preference_data(self.pref_data)
@@ -231,7 +230,7 @@ class PPORLHF(PPO):
         """Set the environment, wrapped in :class:`LearnedRewardVecEnv` (and ``Monitor`` inside, as SB3 does)."""
         super().set_env(self._reward_wrapped(self._wrap_env(env, self.verbose)), force_reset=force_reset)
 
-    def set_preference_data(self, pref_data: PreferenceDataset | str | os.PathLike) -> None:
+    def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach the dataset the reward model and the reference policy are fit on (checked against the env's spaces).
 
         :param pref_data: the dataset or the path of its ``.npz`` file
@@ -249,13 +248,6 @@ class PPORLHF(PPO):
         return [*state_dicts, "ref_policy", "reward_model.net"], variables
 
     # ------------------------------------------------------------------ the offline stages
-    def _unscale(self, action: th.Tensor) -> th.Tensor:
-        if isinstance(self.action_space, spaces.Box):
-            low = th.as_tensor(self.action_space.low, device=action.device, dtype=th.float32)
-            high = th.as_tensor(self.action_space.high, device=action.device, dtype=th.float32)
-            return low + 0.5 * (action + 1.0) * (high - low)
-        return action
-
     def fit_reward_model(self) -> dict[str, float]:
         """Stage 1: fit the reward model (``reward_steps``) and its normalization on the dataset."""
         assert self.pref_data is not None
@@ -276,25 +268,28 @@ class PPORLHF(PPO):
         return metrics
 
     def fit_reference_policy(self) -> dict[str, float]:
-        """Stage 2: behaviour cloning of the policy's mean on the dataset (``bc_steps``); ``pi_ref`` = a frozen copy."""
+        """Stage 2: behaviour cloning of the policy's mean on the dataset (``bc_steps``); ``pi_ref`` = a frozen copy.
+
+        The loss is :func:`~sb3_cpl.common.losses.bc_loss` (through :func:`~sb3_cpl.common.offline.bc_backward`, as
+        CPL's and SFT's BC steps), on actions in the env's scale: SB3's PPO policy works in that scale.
+        """
         assert self.pref_data is not None
         data = self.pref_data
-        mode = "comparison" if data.pairs is not None else "rank"
-        sampler = PreferenceSampler(data, 1, mode=mode, action_space=self.action_space, device=self.device, seed=self.seed)  # type: ignore[arg-type]
+        sampler = PreferenceSampler(data, 1, mode=resolve_mode("auto", data), device=self.device, seed=self.seed)
         params = [p for name, p in self.policy.named_parameters() if name != "log_std"]  # the std stays at its init
         optimizer = th.optim.Adam(params, lr=self.bc_learning_rate)
+        policy: Any = self.policy
+
+        def log_prob_fn(obs: th.Tensor, act: th.Tensor) -> th.Tensor:
+            return policy.get_distribution(obs).log_prob(act)
+
+        bf16 = resolve_precision(self.precision, self.device) == "bf16"
         self.policy.set_training_mode(True)
         losses: list[float] = []
         for _ in range(self.bc_steps):
-            seg = sampler.sample_segments(self.bc_batch_size, self.bc_data)  # type: ignore[arg-type]
-            s, length = seg.mask.shape
-            obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
-            act = self._unscale(seg.action.reshape(s * length, *seg.action.shape[2:]))
-            log_prob = self.policy.get_distribution(obs).log_prob(act)  # type: ignore[attr-defined]
-            mask = seg.mask.reshape(-1)
-            loss = -(log_prob * mask).sum() / mask.sum().clamp_min(1.0)
+            seg = sampler.sample_segments(self.bc_batch_size, self.bc_data)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            loss = bc_backward(log_prob_fn, seg, self.chunk_size, bf16)
             optimizer.step()
             losses.append(loss.item())
         self.policy.set_training_mode(False)
@@ -348,7 +343,7 @@ class PPORLHF(PPO):
             callbacks.append(callback)  # type: ignore[arg-type]
         return super().learn(
             total_timesteps,
-            callback=callbacks,  # type: ignore[arg-type]
+            callback=callbacks,
             log_interval=log_interval,
             tb_log_name=tb_log_name,
             reset_num_timesteps=reset_num_timesteps,

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
+from sb3_cpl.common.reward_model import PreferenceRewardModel
 
+RewardBound = Literal["tanh", "clip", "none"]
 REWARD_BOUNDS = ("tanh", "clip", "none")
 
 
@@ -74,7 +75,7 @@ class LearnedRewardVecEnv(VecEnvWrapper):
         policy: Any = None,
         ref_policy: Any = None,
         beta_kl: float = 0.0,
-        reward_bound: str = "tanh",
+        reward_bound: RewardBound = "tanh",
         bound: float = 1.0,
         reward_loc: float = 0.0,
         reward_scale: float = 1.0,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from typing import Any, ClassVar
 
 import torch as th
@@ -11,11 +10,11 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_cpl.common.losses import bc_loss
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BC_DATA, winners
-from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, winners
+from sb3_cpl.common.utils import PrefData
+from sb3_cpl.sft.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 
 
 class SFT(OfflinePreferenceAlgorithm):
@@ -27,7 +26,8 @@ class SFT(OfflinePreferenceAlgorithm):
 
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
-    :param pref_data: the :class:`PreferenceDataset` or its path (None only when loading)
+    :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
+        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
     :param learning_rate: learning rate or schedule (paper: 1e-4)
     :param batch_size: segments per gradient step
     :param bc_data: ``preferred`` (SFT) or ``all`` (BC)
@@ -56,11 +56,11 @@ class SFT(OfflinePreferenceAlgorithm):
         self,
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
-        pref_data: PreferenceDataset | str | os.PathLike | None = None,
+        pref_data: PrefData | None = None,
         learning_rate: float | Schedule = 1e-4,
         batch_size: int = 96,
-        bc_data: str = "preferred",
-        mode: str = "auto",
+        bc_data: BCData = "preferred",
+        mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
         val_fraction: float = 0.0,
         policy_kwargs: dict[str, Any] | None = None,
@@ -68,7 +68,7 @@ class SFT(OfflinePreferenceAlgorithm):
         verbose: int = 0,
         device: th.device | str = "auto",
         seed: int | None = None,
-        precision: str = "auto",
+        precision: Precision = "auto",
         chunk_size: int | None = 32,
         _init_setup_model: bool = True,
     ) -> None:
@@ -98,7 +98,7 @@ class SFT(OfflinePreferenceAlgorithm):
         assert self.sampler is not None
         lr = self.lr_schedule(self._current_progress_remaining)
         update_learning_rate(self.policy.optimizer, lr)
-        seg = self.sampler.sample_segments(self.batch_size, self.bc_data)  # type: ignore[arg-type]
+        seg = self.sampler.sample_segments(self.batch_size, self.bc_data)
         self.policy.optimizer.zero_grad(set_to_none=True)
         loss = self.bc_backward(seg)
         self._check_finite({"bc_loss": loss})  # no update with a NaN/inf loss
@@ -110,7 +110,7 @@ class SFT(OfflinePreferenceAlgorithm):
         assert self.val_sampler is not None
 
         def _batches():
-            for b in self.val_sampler.evaluation_batches():  # type: ignore[union-attr]
+            for b in self.val_sampler.evaluation_batches():
                 lp = self.segment_log_prob(b)
                 idx = winners(b.pairs, b.label) if self.bc_data == "preferred" else th.arange(lp.shape[0])
                 yield {"bc_loss": bc_loss(lp[idx], b.mask[idx])}

@@ -28,11 +28,26 @@ from stable_baselines3.common.utils import get_device
 from torch import nn
 
 from sb3_cpl.common.losses import cpl_loss, preference_accuracy
-from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler
+from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, make_samplers, resolve_mode
+from sb3_cpl.common.utils import nanmean, scale_action
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 
 FILE_FORMAT_VERSION = 1
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "gelu": nn.GELU}
+#: the ``reward_kwargs`` keys of P-IQL and PPO-RLHF: the :class:`PreferenceRewardModel` options (the architecture
+#: and optimizer; the batching of :meth:`PreferenceRewardModel.fit`)
+REWARD_KWARGS = (
+    "net_arch",
+    "n_ensemble",
+    "activation_fn",
+    "learning_rate",
+    "weight_decay",
+    "batch_size",
+    "mode",
+    "segment_length",
+)
+#: the keys that say how batches are drawn (P-IQL draws its reward-model batches with its own options of these names)
+BATCH_KWARGS = ("batch_size", "mode", "segment_length")
 
 
 # ---------------------------------------------------------------------- spaces <-> JSON
@@ -57,7 +72,7 @@ def space_from_json(desc: dict[str, Any]) -> spaces.Space:
         dtype = np.dtype(desc["dtype"])
         low = np.asarray(desc["low"], dtype=np.float64).reshape(desc["shape"]).astype(dtype)
         high = np.asarray(desc["high"], dtype=np.float64).reshape(desc["shape"]).astype(dtype)
-        return spaces.Box(low, high, shape=tuple(desc["shape"]), dtype=dtype)  # type: ignore[arg-type]
+        return spaces.Box(low, high, shape=tuple(desc["shape"]), dtype=dtype)
     if desc["type"] == "Discrete":
         return spaces.Discrete(desc["n"], start=desc["start"])
     raise ValueError(f"unknown space type {desc['type']!r} in a reward-model file")
@@ -148,7 +163,7 @@ class PreferenceRewardModel:
         learning_rate: float = 3e-4,
         weight_decay: float = 0.0,
         batch_size: int = 64,
-        mode: str = "auto",
+        mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
         device: th.device | str = "auto",
         seed: int | None = None,
@@ -209,6 +224,15 @@ class PreferenceRewardModel:
             "seed": self.seed,
         }
 
+    def restore_from(self, fitted: PreferenceRewardModel) -> None:
+        """Continue from a fitted model: its weights, its optimizer state (Adam's moments) and its update count.
+
+        :param fitted: a model with the same spaces and architecture (e.g. from :func:`reward_model_options`)
+        """
+        self.net.load_state_dict(fitted.net.state_dict())
+        self.optimizer.load_state_dict(fitted.optimizer.state_dict())
+        self.n_updates = fitted.n_updates
+
     def __repr__(self) -> str:
         return f"PreferenceRewardModel(net_arch={self.net_arch}, n_ensemble={self.n_ensemble}, n_updates={self.n_updates})"
 
@@ -259,30 +283,18 @@ class PreferenceRewardModel:
             terms = self.batch_terms(batch)
             losses.append(float(terms["reward_loss"]))
             accs.append(float(terms["reward_accuracy"]))
-        acc = float(np.nanmean(accs)) if not np.all(np.isnan(accs)) else float("nan")
-        return {"reward_loss": float(np.mean(losses)), "reward_accuracy": acc}
+        return {"reward_loss": float(np.mean(losses)), "reward_accuracy": nanmean(accs)}
 
-    def evaluate(self, data: PreferenceDataset | str | os.PathLike, mode: str | None = None) -> dict[str, float]:
+    def evaluate(self, data: PreferenceDataset | str | os.PathLike, mode: ModeOrAuto | None = None) -> dict[str, float]:
         """Bradley-Terry loss and accuracy of the model on a dataset (e.g. a held-out one).
 
         :param data: the dataset or its path
         :param mode: ``comparison`` (the data's pairs) or ``rank`` (a fixed pairing by score); default: the model's mode
         """
         data = PreferenceDataset.from_path_or_dataset(data)
-        mode = self._resolved_mode(data) if mode is None else mode
-        sampler = PreferenceSampler(data, 1, mode=mode, action_space=self.action_space, device=self.device)  # type: ignore[arg-type]
+        mode = resolve_mode(self.mode if mode is None else mode, data)
+        sampler = PreferenceSampler(data, 1, mode=mode, action_space=self.action_space, device=self.device)
         return self.accuracy(sampler)
-
-    def _resolved_mode(self, data: PreferenceDataset) -> str:
-        if self.mode != "auto":
-            return self.mode
-        return "comparison" if data.pairs is not None else "rank"
-
-    def _scale_action(self, action: np.ndarray) -> np.ndarray:
-        if isinstance(self.action_space, spaces.Box):
-            low, high = self.action_space.low.astype(np.float32), self.action_space.high.astype(np.float32)
-            return 2.0 * (action.astype(np.float32) - low) / (high - low) - 1.0
-        return action.astype(np.int64)
 
     @th.no_grad()
     def predict(self, obs: np.ndarray, action: np.ndarray, reduce: bool = True) -> np.ndarray:
@@ -304,7 +316,9 @@ class PreferenceRewardModel:
             raise ValueError(f"obs and action hold different batch sizes: {obs.shape[0]} and {action.shape[0]}")
         self.net.eval()
         obs_t = th.as_tensor(obs, device=self.device)
-        act_t = th.as_tensor(self._scale_action(action), device=self.device)
+        if isinstance(self.action_space, spaces.Discrete):
+            action = action.astype(np.int64)
+        act_t = th.as_tensor(scale_action(self.action_space, action), device=self.device)
         r = self.reward(obs_t, act_t, reduce=reduce).cpu().numpy().astype(np.float32)
         return r[..., 0] if single else r
 
@@ -336,14 +350,9 @@ class PreferenceRewardModel:
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
         data = PreferenceDataset.from_path_or_dataset(data)
         data.check_spaces(self.observation_space, self.action_space)
-        train, val = (data, None) if val_fraction == 0 else data.split(val_fraction, seed=self.seed)
-        mode = self._resolved_mode(data)
-        kw: dict[str, Any] = dict(mode=mode, segment_length=self.segment_length, action_space=self.action_space)
-        sampler = PreferenceSampler(train, self.batch_size, device=self.device, seed=self.seed, **kw)
-        val_sampler = None
-        if val is not None:
-            n_val = val.num_pairs if mode == "comparison" else len(val) // 2
-            val_sampler = PreferenceSampler(val, max(min(self.batch_size, n_val), 1), device=self.device, seed=self.seed, **kw)
+        sampler, val_sampler = make_samplers(
+            data, self.batch_size, val_fraction, self.mode, self.segment_length, self.action_space, self.device, self.seed
+        )
         iterator: Any = range(steps)
         if progress_bar:
             from tqdm.auto import tqdm
@@ -355,9 +364,7 @@ class PreferenceRewardModel:
             for key, value in self.train_step(sampler.sample()).items():
                 window.setdefault(key, []).append(value)
             if (step + 1) % max(log_interval, 1) == 0 or step + 1 == steps:
-                metrics = {
-                    f"train/{k}": float(np.nanmean(v)) if not np.all(np.isnan(v)) else float("nan") for k, v in window.items()
-                }
+                metrics = {f"train/{k}": nanmean(v) for k, v in window.items()}
                 window = {}
                 if val_sampler is not None:
                     metrics.update({f"val/{k}": v for k, v in self.accuracy(val_sampler).items()})
@@ -450,3 +457,40 @@ class PreferenceRewardModel:
             model.optimizer.load_state_dict(optim)
         model.n_updates = n_updates
         return model
+
+
+def reward_model_options(
+    reward_kwargs: dict[str, Any] | None,
+    reward_model: PreferenceRewardModel | str | os.PathLike | None = None,
+    batching: dict[str, Any] | None = None,
+) -> tuple[dict[str, Any], PreferenceRewardModel | None]:
+    """The ``reward_kwargs`` / ``reward_model`` arguments of P-IQL and PPO-RLHF, checked in one place.
+
+    :param reward_kwargs: options of :class:`PreferenceRewardModel`, any of :data:`REWARD_KWARGS`: ``net_arch``
+        ([256, 256]), ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay``
+        (0), and the batching of :meth:`PreferenceRewardModel.fit`: ``batch_size`` (64), ``mode`` (``auto``),
+        ``segment_length`` (None)
+    :param reward_model: a fitted model (or its file) to start from: its options replace ``reward_kwargs``; the
+        algorithm restores it with :meth:`PreferenceRewardModel.restore_from` (weights and optimizer state)
+    :param batching: for an algorithm that draws the reward-model batches with its own ``batch_size`` / ``mode`` /
+        ``segment_length`` (P-IQL): those values, which then fill these keys (given in ``reward_kwargs`` too,
+        they must agree)
+    :return: the options to build the reward model with, and the fitted model (None when not given)
+    :raises ValueError: an unknown key, or a batching key that disagrees with the algorithm's own
+    """
+    kwargs = dict(reward_kwargs or {})
+    unknown = set(kwargs) - set(REWARD_KWARGS)
+    if unknown:
+        raise ValueError(f"unknown reward_kwargs {sorted(unknown)}; known: {list(REWARD_KWARGS)}")
+    for key, value in (batching or {}).items():
+        if key in kwargs and kwargs[key] != value:
+            raise ValueError(
+                f"reward_kwargs[{key!r}]={kwargs[key]!r} disagrees with {key}={value!r}: this algorithm draws the "
+                f"reward-model batches with its own {key}; set that one"
+            )
+    fitted = None
+    if reward_model is not None:
+        fitted = reward_model if isinstance(reward_model, PreferenceRewardModel) else PreferenceRewardModel.load(reward_model)
+        kwargs = {k: v for k, v in fitted.config().items() if k in REWARD_KWARGS}
+    kwargs.update(batching or {})
+    return kwargs, fitted

@@ -1,0 +1,86 @@
+"""Small pieces the four algorithms share: the data argument, action scaling and a NaN-skipping mean."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_cpl.data.dataset import PreferenceDataset
+
+#: what ``pref_data`` of CPL, SFT, P-IQL and PPO-RLHF accepts (besides None, only when loading)
+PrefData = PreferenceDataset | str | os.PathLike
+
+
+def env_id_of(env: Any) -> str | None:
+    """The gymnasium id of ``env``: an id string, a gym env (its ``spec``) or a VecEnv (its first env's ``spec``).
+
+    :param env: the environment argument of an algorithm
+    :return: the id, or None when the env was not made from a registered id (or there is no env)
+    """
+    if isinstance(env, str):
+        return env
+    if env is None:
+        return None
+    if hasattr(env, "get_attr"):  # a VecEnv
+        spec = env.get_attr("spec", [0])[0]
+    else:
+        spec = getattr(env, "spec", None)
+    return None if spec is None else str(spec.id)
+
+
+def check_pref_data(pref_data: PrefData | None, env: Any) -> PrefData | None:
+    """The ``pref_data`` argument of the four algorithms, checked the same way for all of them.
+
+    A :class:`PreferenceDataset`, a path to its ``.npz`` file, a dataset name (``toy``, ``drawer-open-dense``,
+    ``<env id>:<preset>``) or ``auto``: the env's dense dataset, ``<env id>:dense`` (generated and cached on
+    first use). None only when loading a saved model (attach data later with ``set_preference_data``).
+
+    :param pref_data: the argument
+    :param env: the algorithm's env (id, gym env or VecEnv), for ``auto``
+    :return: ``pref_data``, with ``auto`` replaced by the env's dataset name
+    :raises TypeError: for another type
+    :raises ValueError: ``auto`` without an env made from a gymnasium id
+    """
+    if pref_data is None or isinstance(pref_data, (PreferenceDataset, os.PathLike)):
+        return pref_data
+    if not isinstance(pref_data, str):
+        raise TypeError(
+            "pref_data must be a PreferenceDataset, the path of its .npz file, a dataset name or 'auto', "
+            f"got {type(pref_data).__name__}"
+        )
+    if pref_data != "auto":
+        return pref_data
+    env_id = env_id_of(env)
+    if env_id is None:
+        raise ValueError("pref_data='auto' needs an env created from a gymnasium id (it picks '<env id>:dense')")
+    return f"{env_id}:dense"
+
+
+def scale_action(action_space: spaces.Space | None, action: np.ndarray) -> np.ndarray:
+    """Box actions from the env's bounds to the [-1, 1] scale of squashed SB3 policies (float32), as SB3's
+    ``BasePolicy.scale_action`` does for a policy; other spaces (and no space) unchanged.
+
+    :param action_space: the env's action space
+    :param action: actions in the env's scale, any leading shape
+    """
+    if not isinstance(action_space, spaces.Box):
+        return action
+    low, high = action_space.low.astype(np.float32), action_space.high.astype(np.float32)
+    return 2.0 * (np.asarray(action, dtype=np.float32) - low) / (high - low) - 1.0
+
+
+def nanmean(values: Iterable[float]) -> float:
+    """The mean of the values that are not NaN; NaN when there are none (no numpy warning).
+
+    :param values: numbers (e.g. per-batch accuracies, NaN for a batch of ties only)
+    """
+    kept = [float(v) for v in values if not math.isnan(float(v))]
+    return float(np.mean(kept)) if kept else float("nan")
+
+
+__all__ = ["PrefData", "check_pref_data", "env_id_of", "nanmean", "scale_action"]
