@@ -16,7 +16,8 @@ An SB3 ``.zip`` holds
 env you pass (checked against the types, shapes, dtypes and bounds the file records in plain JSON), the policy
 class is recognised among the algorithm's ``policy_aliases`` from the plain description SB3 stores next to the
 pickle, the learning rate is the saved float (a schedule is replaced by the optimizer's last learning rate,
-with a warning, unless you pass one), classes inside ``policy_kwargs`` are resolved by name only when they are
+with a warning, unless you pass one), other constant schedules (PPO-RLHF's ``clip_range``) are read from the
+plain ``ConstantSchedule(val=...)`` SB3 writes beside them, classes inside ``policy_kwargs`` are resolved by name only when they are
 ``torch`` / ``stable_baselines3`` / ``sb3_cpl`` classes of the expected kind, and the weights are loaded with
 ``torch.load(weights_only=True)``. Predictions are identical to those of ``load``. What is lost: the saved
 random streams, so continued training is not bit-identical to an uninterrupted run (use ``load`` on files you
@@ -54,6 +55,8 @@ SelfModel = TypeVar("SelfModel", bound="ModelFileMixin")
 #: ``data`` entries that are rebuilt (or not needed) rather than read: never decoded
 _REBUILT = ("policy_class", "observation_space", "action_space", "lr_schedule", "learning_rate", "policy_kwargs")
 _DROPPED = ("ep_info_buffer", "ep_success_buffer", "_rng_states", "env", "_last_obs", "_last_original_obs")
+#: on-policy rollout state (PPO-RLHF): rebuilt by SB3's ``_setup_model`` (the buffer class from the spaces) and ``learn``
+_DROPPED_ON_POLICY = ("rollout_buffer_class", "_last_episode_starts")
 #: classes ``policy_kwargs`` may name, and the modules they may come from
 _CLASS_KWARGS: dict[str, type] = {
     "activation_fn": th.nn.Module,
@@ -62,6 +65,7 @@ _CLASS_KWARGS: dict[str, type] = {
 }
 _TRUSTED_MODULES = ("torch.", "stable_baselines3.", "sb3_cpl.")
 _CLASS_STR = re.compile(r"^<class '([A-Za-z_][\w.]*)'>$")
+_CONSTANT_SCHEDULE = re.compile(r"^ConstantSchedule\(val=([-+0-9.eE]+|inf|nan)\)$")
 
 
 class UnsafeModelError(ValueError):
@@ -213,6 +217,14 @@ def _policy_kwargs(path: pathlib.Path, saved: Any) -> dict[str, Any]:
     return kwargs
 
 
+def _constant_schedule(saved: dict[str, Any]) -> float | None:
+    """The value of a constant SB3 schedule (``FloatSchedule(ConstantSchedule(val=x))``) from its plain description."""
+    if not str(saved.get(":type:", "")).endswith(".FloatSchedule'>"):
+        return None
+    match = _CONSTANT_SCHEDULE.match(str(saved.get("value_schedule", "")))
+    return float(match.group(1)) if match else None
+
+
 def _last_learning_rate(params: dict[str, Any]) -> float | None:
     try:
         return float(params["policy.optimizer"]["param_groups"][0]["lr"])
@@ -228,7 +240,7 @@ def load_safe(
     custom_objects: dict[str, Any] | None = None,
     policy: str | type[BasePolicy] | None = None,
 ) -> SelfAlgo:
-    """Load a model saved by ``algo_cls`` (CPL, SFT, P-IQL) without unpickling anything.
+    """Load a model saved by ``algo_cls`` (CPL, SFT, P-IQL, PPO-RLHF) without unpickling anything.
 
     :param algo_cls: the algorithm class the file was saved by
     :param path: the ``.zip`` file (``.zip`` may be left out)
@@ -280,11 +292,14 @@ def load_safe(
     skipped = []
     plain: dict[str, Any] = {}
     for key, value in data.items():
-        if key in _REBUILT or key in _DROPPED or key in custom:
+        if key in _REBUILT or key in _DROPPED or key in _DROPPED_ON_POLICY or key in custom:
             continue
         if _is_serialized(value):
-            skipped.append(key)
-            continue
+            constant = _constant_schedule(value)
+            if constant is None:
+                skipped.append(key)
+                continue
+            value = constant  # e.g. PPO's clip_range: the constant it was built from (SB3 rebuilds the schedule)
         plain[key] = value
     if skipped:
         warnings.warn(
