@@ -99,3 +99,22 @@ def test_unsupported_action_space():
 
 def test_policy_aliases():
     assert CPL.policy_aliases["MlpPolicy"] is PreferencePolicy and SFT.policy_aliases["CnnPolicy"] is CnnPolicy
+
+
+def test_each_algorithm_folder_has_its_policies_module():
+    """CPL, SFT and P-IQL train the same actor, each folder naming it in its own ``policies.py``; PPO-RLHF has
+    its bounded-std actor-critics; the reward model lives in ``common/`` (old path kept as an alias)."""
+    import sb3_cpl.common.reward_model
+    import sb3_cpl.rlhf.reward_model
+    from sb3_cpl import PIQL, PPORLHF, PreferenceRewardModel
+    from sb3_cpl.cpl import policies as cpl_policies
+    from sb3_cpl.piql import policies as piql_policies
+    from sb3_cpl.rlhf import policies as rlhf_policies
+    from sb3_cpl.sft import policies as sft_policies
+
+    for algo, module in ((CPL, cpl_policies), (SFT, sft_policies), (PIQL, piql_policies), (PPORLHF, rlhf_policies)):
+        for alias in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
+            assert algo.policy_aliases[alias] is getattr(module, alias), (algo.__name__, alias)
+    assert sft_policies.SFTPolicy is cpl_policies.CPLPolicy is PreferencePolicy
+    assert sb3_cpl.rlhf.reward_model.PreferenceRewardModel is sb3_cpl.common.reward_model.PreferenceRewardModel
+    assert PreferenceRewardModel is sb3_cpl.common.reward_model.PreferenceRewardModel

@@ -89,6 +89,29 @@ def test_optimize_with_rdb_storage(tmp_path):
     assert {"alpha", "contrastive_bias", "learning_rate", "bc_steps", "batch_size"} <= set(study.trials[0].params)
 
 
+def test_top_level_hyperparams_are_the_packaged_files():
+    """``hyperparams/`` at the repository's top level (rl-baselines3-zoo's place) holds the packaged yml files, and
+    both the default lookup and an explicit ``--conf-file hyperparams/<algo>.yml`` find them."""
+    from sb3_cpl.zoo import _with_defaults
+
+    top = ROOT / "hyperparams"
+    if not top.is_dir():
+        pytest.skip("not a source checkout (an installed wheel has only the packaged folder)")
+    assert HYPERPARAMS_DIR == ROOT / "sb3_cpl" / "hyperparams"
+    packaged = sorted(p.name for p in HYPERPARAMS_DIR.glob("*.yml"))
+    assert packaged == sorted(p.name for p in top.glob("*.yml")) and {"cpl.yml", "ppo_rlhf.yml"} <= set(packaged)
+    for name in packaged:
+        assert (top / name).read_bytes() == (HYPERPARAMS_DIR / name).read_bytes(), name
+    for algo in ("cpl", "sft", "piql", "ppo_rlhf"):
+        args = _with_defaults(["--algo", algo, "--env", "PointGoal-v0"])
+        conf = Path(args[args.index("--conf-file") + 1])
+        assert conf == HYPERPARAMS_DIR / f"{algo}.yml" and conf.is_file()
+        given = ["--algo", algo, "--conf-file", str(top / f"{algo}.yml")]
+        assert _with_defaults(given)[:4] == given  # an existing path is passed through to rl-zoo3 as it is
+    args = _with_defaults(["--algo", "cpl", "--conf-file", "cpl_gpu"])  # a packaged preset by name
+    assert args[3] == str(HYPERPARAMS_DIR / "cpl_gpu.yml")
+
+
 def test_every_hyperparameter_entry_builds_its_algorithm():
     """Each yml entry parses and constructs its algorithm (small toy data standing in for the entry's dataset)."""
     register()

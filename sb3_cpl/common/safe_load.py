@@ -17,9 +17,9 @@ env you pass (checked against the types, shapes, dtypes and bounds the file reco
 class is recognised among the algorithm's ``policy_aliases`` from the plain description SB3 stores next to the
 pickle, the learning rate is the saved float (a schedule is replaced by the optimizer's last learning rate,
 with a warning, unless you pass one), other constant schedules (PPO-RLHF's ``clip_range``) are read from the
-plain ``ConstantSchedule(val=...)`` SB3 writes beside them, classes inside ``policy_kwargs`` are resolved by name only when they are
-``torch`` / ``stable_baselines3`` / ``sb3_cpl`` classes of the expected kind, and the weights are loaded with
-``torch.load(weights_only=True)``. Predictions are identical to those of ``load``. What is lost: the saved
+plain ``ConstantSchedule(val=...)`` SB3 writes beside them, classes inside ``policy_kwargs`` are resolved by name
+only when they are ``torch`` / ``stable_baselines3`` / ``sb3_cpl`` classes of the expected kind, and the weights are
+loaded with ``torch.load(weights_only=True)``. Predictions are identical to those of ``load``. What is lost: the saved
 random streams, so continued training is not bit-identical to an uninterrupted run (use ``load`` on files you
 trust for exact resumption).
 """
