@@ -235,3 +235,24 @@ def test_make_samplers_holds_out_segments_and_sizes_the_validation_batches(data)
     assert sampler.mode == val.mode == resolve_mode("auto", data) == "comparison"
     assert val.batch_size == min(8, val_part.num_pairs) and sampler.batch_size == 8
     assert make_samplers(data, 8)[1] is None
+
+
+def test_ppo_rlhf_files_from_before_algorithm_name_still_load(data, tmp_path):
+    import json
+    import zipfile
+
+    model = PPORLHF("MlpPolicy", "PointGoal-v0", pref_data=data, **tiny(PPORLHF))
+    model.save(tmp_path / "new.zip")
+    with zipfile.ZipFile(tmp_path / "new.zip") as src, zipfile.ZipFile(tmp_path / "old.zip", "w") as dst:
+        for name in src.namelist():
+            content = src.read(name)
+            if name == "data":
+                saved = json.loads(content)
+                del saved["algorithm_name"]
+                content = json.dumps(saved).encode()
+            dst.writestr(name, content)
+    expected = model.predict(OBS, deterministic=True)[0]
+    for loader in (PPORLHF.load, lambda p: PPORLHF.load_safe(p, "PointGoal-v0")):
+        np.testing.assert_array_equal(loader(tmp_path / "old.zip").predict(OBS, deterministic=True)[0], expected)
+    with pytest.raises(ValueError, match="not by SFT"):
+        SFT.load(tmp_path / "old.zip")

@@ -36,7 +36,7 @@ import re
 import warnings
 import zipfile
 from collections.abc import Iterable
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -47,7 +47,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import get_device
 
-from sb3_cpl.common.save_util import atomic_save, check_saved_by, existing_zip
+from sb3_cpl.common.save_util import atomic_save, check_saved_by, existing_zip, saved_by_mismatch
 
 SelfAlgo = TypeVar("SelfAlgo")
 SelfModel = TypeVar("SelfModel", bound="ModelFileMixin")
@@ -261,11 +261,9 @@ def load_safe(
     dev = get_device(device)
     data, params, variables = _read_zip(zip_path, dev)
     custom = dict(custom_objects or {})
-    saved_algo = data.get("algorithm_name")
-    if saved_algo != algo_cls.__name__:
-        raise UnsafeModelError(
-            f"{zip_path}: saved by {saved_algo or 'another algorithm (not sb3_cpl)'}, not by {algo_cls.__name__}"
-        )
+    other = saved_by_mismatch(data, algo_cls.__name__, getattr(algo_cls, "_legacy_key", None))
+    if other is not None:
+        raise UnsafeModelError(f"{zip_path}: saved by {other}, not by {algo_cls.__name__}")
 
     policy_class = _policy_class(zip_path, algo_cls, custom.pop("policy_class", data.get("policy_class")), policy)
     model: Any = algo_cls(policy=policy_class, env=env, device=device, _init_setup_model=False)  # type: ignore[call-arg]
@@ -331,6 +329,9 @@ class ModelFileMixin:
     among the bases, before SB3's class). The algorithm records ``self.algorithm_name = type(self).__name__``.
     """
 
+    #: a ``data`` key only this algorithm saves, accepted in place of ``algorithm_name`` (older files)
+    _legacy_key: ClassVar[str | None] = None
+
     @classmethod
     def load(
         cls: type[SelfModel],
@@ -353,7 +354,7 @@ class ModelFileMixin:
         :param kwargs: attributes to change on load
         """
         if not isinstance(path, io.BufferedIOBase):
-            path = check_saved_by(path, cls.__name__)
+            path = check_saved_by(path, cls.__name__, cls._legacy_key)
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
 
     @classmethod

@@ -41,26 +41,45 @@ def saved_algorithm(path: pathlib.Path) -> str | None:
     :param path: an existing zip (see :func:`existing_zip`)
     :raises ValueError: when the zip has no readable ``data`` member
     """
+    name = _read_data(path).get("algorithm_name")
+    return name if isinstance(name, str) else None
+
+
+def _read_data(path: pathlib.Path) -> dict[str, Any]:
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
     except (KeyError, json.JSONDecodeError, zipfile.BadZipFile) as e:
         raise ValueError(f"{path}: not an SB3 model file ({e})") from e
-    name = data.get("algorithm_name") if isinstance(data, dict) else None
-    return name if isinstance(name, str) else None
+    return data if isinstance(data, dict) else {}
 
 
-def check_saved_by(path: str | os.PathLike, algorithm: str) -> pathlib.Path:
+def saved_by_mismatch(data: dict[str, Any], algorithm: str, legacy_key: str | None = None) -> str | None:
+    """None when the ``data`` of a model file was saved by ``algorithm``, else who saved it (for the message).
+
+    :param data: the file's ``data`` member as JSON
+    :param algorithm: the class name expected in ``data["algorithm_name"]``
+    :param legacy_key: a ``data`` key only this algorithm saves, accepted in place of the name (files written
+        before the algorithm recorded its name, e.g. ``beta_kl`` for PPO-RLHF)
+    """
+    saved = data.get("algorithm_name")
+    if saved == algorithm or (saved is None and legacy_key is not None and legacy_key in data):
+        return None
+    return str(saved) if isinstance(saved, str) else "another algorithm (not sb3_cpl)"
+
+
+def check_saved_by(path: str | os.PathLike, algorithm: str, legacy_key: str | None = None) -> pathlib.Path:
     """The existing model file ``path`` (see :func:`existing_zip`), after checking that ``algorithm`` saved it.
 
     :param path: the file, with or without its ``.zip`` suffix
     :param algorithm: the class name expected in the file's ``algorithm_name``
+    :param legacy_key: see :func:`saved_by_mismatch`
     :raises ValueError: naming the algorithm that saved it otherwise
     """
     zip_path = existing_zip(path)
-    saved = saved_algorithm(zip_path)
-    if saved != algorithm:
-        raise ValueError(f"{zip_path}: saved by {saved or 'another algorithm (not sb3_cpl)'}, not by {algorithm}")
+    other = saved_by_mismatch(_read_data(zip_path), algorithm, legacy_key)
+    if other is not None:
+        raise ValueError(f"{zip_path}: saved by {other}, not by {algorithm}")
     return zip_path
 
 
@@ -80,4 +99,4 @@ def atomic_save(path: str | pathlib.Path | io.BufferedIOBase, save_fn: Callable[
     atomic_write(final, save_fn, suffix=suffix)
 
 
-__all__ = ["atomic_save", "check_saved_by", "existing_zip", "saved_algorithm"]
+__all__ = ["atomic_save", "check_saved_by", "existing_zip", "saved_algorithm", "saved_by_mismatch"]

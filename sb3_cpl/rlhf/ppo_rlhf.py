@@ -111,6 +111,7 @@ class PPORLHF(ModelFileMixin, PPO):
         "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
+    _legacy_key = "beta_kl"  # files saved before PPORLHF recorded its algorithm_name
 
     def __init__(
         self,
