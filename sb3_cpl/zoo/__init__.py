@@ -2,7 +2,8 @@
 
 ``train.py`` / ``enjoy.py`` at the repository root and ``sb3-cpl train|enjoy`` call :func:`train` and
 :func:`enjoy`, which register the algorithms, point rl-zoo3 at ``sb3_cpl/hyperparams/<algo>.yml`` (unless
-``--conf-file`` is given) and hand over to rl-zoo3's own experiment manager, logs, callbacks and optuna.
+``--conf-file`` is given; a source checkout also has them at the top level: ``hyperparams/``, a link to that
+folder) and hand over to rl-zoo3's own experiment manager, logs, callbacks and optuna.
 """
 
 from __future__ import annotations
