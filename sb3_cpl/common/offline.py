@@ -22,7 +22,7 @@ from sb3_cpl.common.checks import check_env_id, check_finite_loss
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
-from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
+from sb3_cpl.common.utils import PrefData, check_pref_data, env_id_of, nanmean
 from sb3_cpl.data.dataset import PreferenceDataset
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
@@ -155,6 +155,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     ) -> None:
         if isinstance(env, str):
             check_env_id(env)  # an unknown id: a clear error with the closest registered ids
+        check_pref_data(pref_data, env)
         if not callable(learning_rate) and not (learning_rate > 0 and math.isfinite(learning_rate)):
             raise ValueError(f"learning_rate must be a finite number > 0 (or a schedule), got {learning_rate}")
         super().__init__(
@@ -181,7 +182,8 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self.mode = mode
         self.segment_length = segment_length
         self.val_fraction = val_fraction
-        pref_data = check_pref_data(pref_data, self.env)
+        if isinstance(pref_data, str) and pref_data == "auto":
+            pref_data = f"{self._env_id()}:dense"
         self.pref_data = None if pref_data is None else PreferenceDataset.from_path_or_dataset(pref_data)
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
@@ -190,6 +192,10 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
+    def _env_id(self) -> str:
+        """The gymnasium id of the env (for ``pref_data="auto"``; :func:`check_pref_data` made sure it has one)."""
+        return str(env_id_of(self.env))
+
     def _setup_model(self) -> None:
         if getattr(self, "observation_space", None) is None:
             raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")

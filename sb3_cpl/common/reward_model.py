@@ -28,7 +28,7 @@ from stable_baselines3.common.utils import get_device
 from torch import nn
 
 from sb3_cpl.common.losses import cpl_loss, preference_accuracy
-from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, make_samplers, resolve_mode
+from sb3_cpl.common.sampler import MODES, Mode, ModeOrAuto, PreferenceBatch, PreferenceSampler, make_samplers, resolve_mode
 from sb3_cpl.common.utils import nanmean, scale_action
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 
@@ -292,9 +292,12 @@ class PreferenceRewardModel:
         :param mode: ``comparison`` (the data's pairs) or ``rank`` (a fixed pairing by score); default: the model's mode
         """
         data = PreferenceDataset.from_path_or_dataset(data)
-        mode = resolve_mode(self.mode if mode is None else mode, data)
-        sampler = PreferenceSampler(data, 1, mode=mode, action_space=self.action_space, device=self.device)
+        mode = self._resolved_mode(data) if mode is None else mode
+        sampler = PreferenceSampler(data, 1, mode=resolve_mode(mode, data), action_space=self.action_space, device=self.device)
         return self.accuracy(sampler)
+
+    def _resolved_mode(self, data: PreferenceDataset) -> Mode:
+        return resolve_mode(self.mode, data)
 
     @th.no_grad()
     def predict(self, obs: np.ndarray, action: np.ndarray, reduce: bool = True) -> np.ndarray:

@@ -33,8 +33,9 @@ def env_id_of(env: Any) -> str | None:
     return None if spec is None else str(spec.id)
 
 
-def check_pref_data(pref_data: PrefData | None, env: Any) -> PrefData | None:
-    """The ``pref_data`` argument of the four algorithms, checked the same way for all of them.
+def check_pref_data(pref_data: PrefData | None, env: Any) -> None:
+    """The ``pref_data`` argument of the four algorithms, checked the same way for all of them (before any
+    dataset is loaded or generated).
 
     A :class:`PreferenceDataset`, a path to its ``.npz`` file, a dataset name (``toy``, ``drawer-open-dense``,
     ``<env id>:<preset>``) or ``auto``: the env's dense dataset, ``<env id>:dense`` (generated and cached on
@@ -42,23 +43,18 @@ def check_pref_data(pref_data: PrefData | None, env: Any) -> PrefData | None:
 
     :param pref_data: the argument
     :param env: the algorithm's env (id, gym env or VecEnv), for ``auto``
-    :return: ``pref_data``, with ``auto`` replaced by the env's dataset name
     :raises TypeError: for another type
     :raises ValueError: ``auto`` without an env made from a gymnasium id
     """
     if pref_data is None or isinstance(pref_data, (PreferenceDataset, os.PathLike)):
-        return pref_data
+        return
     if not isinstance(pref_data, str):
         raise TypeError(
             "pref_data must be a PreferenceDataset, the path of its .npz file, a dataset name or 'auto', "
             f"got {type(pref_data).__name__}"
         )
-    if pref_data != "auto":
-        return pref_data
-    env_id = env_id_of(env)
-    if env_id is None:
+    if pref_data == "auto" and env_id_of(env) is None:
         raise ValueError("pref_data='auto' needs an env created from a gymnasium id (it picks '<env id>:dense')")
-    return f"{env_id}:dense"
 
 
 def scale_action(action_space: spaces.Space | None, action: np.ndarray) -> np.ndarray:

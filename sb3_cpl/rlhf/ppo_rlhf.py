@@ -29,7 +29,7 @@ from sb3_cpl.common.offline import Precision, bc_backward, check_training_option
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceSampler, resolve_mode
-from sb3_cpl.common.utils import PrefData, check_pref_data
+from sb3_cpl.common.utils import PrefData, check_pref_data, env_id_of
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.rlhf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.rlhf.wrappers import REWARD_BOUNDS, LearnedRewardVecEnv, RewardBound
@@ -183,8 +183,10 @@ class PPORLHF(ModelFileMixin, PPO):
         self._bc_fitted = False
         self.online_transitions = 0
         self.dataset_state_actions = 0
+        check_pref_data(pref_data, env)
+        if isinstance(pref_data, str) and pref_data == "auto":  # as OfflinePreferenceAlgorithm does
+            pref_data = f"{env_id_of(env)}:dense"
         self.pref_data: PreferenceDataset | None = None
-        pref_data = check_pref_data(pref_data, env)
         if pref_data is not None:
             self.pref_data = PreferenceDataset.from_path_or_dataset(pref_data)
         self.reward_model: PreferenceRewardModel
