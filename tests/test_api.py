@@ -17,6 +17,7 @@ from sb3_cpl.common.reward_model import REWARD_KWARGS, reward_model_options
 from sb3_cpl.common.sampler import make_samplers, resolve_mode
 from sb3_cpl.common.utils import check_pref_data, env_id_of, nanmean, scale_action
 from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.envs.point import PointGoalEnv
 
 ALGOS = [CPL, SFT, PIQL, PPORLHF]
 OBS = np.random.default_rng(0).uniform(-1, 1, (32, 4)).astype(np.float32)
@@ -41,13 +42,15 @@ def data():
 
 
 # ---------------------------------------------------------------------- the data argument
-def test_check_pref_data_maps_auto_to_the_envs_dense_dataset_for_every_kind_of_env():
+def test_check_pref_data_accepts_the_same_things_for_every_kind_of_env():
     assert env_id_of("PointGoal-v0") == "PointGoal-v0"
     assert env_id_of(gym.make("PointGoal-v0")) == "PointGoal-v0"
     assert env_id_of(make_vec_env("PointGoal-v0", n_envs=2)) == "PointGoal-v0"
-    assert check_pref_data("auto", "drawer-open-v3") == "drawer-open-v3:dense"
-    assert check_pref_data("auto", make_vec_env("PointGoal-v0", n_envs=1)) == "PointGoal-v0:dense"
-    assert check_pref_data("toy", None) == "toy" and check_pref_data(None, None) is None
+    assert env_id_of(None) is None
+    for env in ("drawer-open-v3", gym.make("PointGoal-v0"), make_vec_env("PointGoal-v0", n_envs=1)):
+        check_pref_data("auto", env)
+    for value in ("toy", None, make_point_dataset(n_episodes=2, n_pairs=2, seed=0)):
+        check_pref_data(value, None)
     with pytest.raises(ValueError, match="needs an env created from a gymnasium id"):
         check_pref_data("auto", None)
     with pytest.raises(TypeError, match="pref_data must be a PreferenceDataset.*got int"):
@@ -75,6 +78,8 @@ def test_auto_and_names_mean_the_same_for_the_four(algo, data, tmp_path):
     assert len(by_name.pref_data) == len(CPL("MlpPolicy", "PointGoal-v0", pref_data="toy", **tiny(CPL)).pref_data)
     with pytest.raises(TypeError, match="pref_data must be"):
         algo("MlpPolicy", "PointGoal-v0", pref_data=[1, 2], **kw)
+    with pytest.raises(ValueError, match="pref_data='auto' needs an env created from a gymnasium id"):
+        algo("MlpPolicy", make_vec_env(lambda: PointGoalEnv(), n_envs=1), pref_data="auto", **kw)
 
 
 # ---------------------------------------------------------------------- precision / chunk_size
