@@ -16,9 +16,10 @@ An SB3 ``.zip`` holds
 env you pass (checked against the types, shapes, dtypes and bounds the file records in plain JSON), the policy
 class is recognised among the algorithm's ``policy_aliases`` from the plain description SB3 stores next to the
 pickle, the learning rate is the saved float (a schedule is replaced by the optimizer's last learning rate,
-with a warning, unless you pass one), classes inside ``policy_kwargs`` are resolved by name only when they are
-``torch`` / ``stable_baselines3`` / ``sb3_cpl`` classes of the expected kind, and the weights are loaded with
-``torch.load(weights_only=True)``. Predictions are identical to those of ``load``. What is lost: the saved
+with a warning, unless you pass one), other constant schedules (PPO-RLHF's ``clip_range``) are read from the
+plain ``ConstantSchedule(val=...)`` SB3 writes beside them, classes inside ``policy_kwargs`` are resolved by name
+only when they are ``torch`` / ``stable_baselines3`` / ``sb3_cpl`` classes of the expected kind, and the weights are
+loaded with ``torch.load(weights_only=True)``. Predictions are identical to those of ``load``. What is lost: the saved
 random streams, so continued training is not bit-identical to an uninterrupted run (use ``load`` on files you
 trust for exact resumption).
 """
@@ -34,7 +35,8 @@ import pickle  # only for its exception class: nothing is unpickled here
 import re
 import warnings
 import zipfile
-from typing import Any, TypeVar
+from collections.abc import Iterable
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -45,11 +47,16 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import get_device
 
+from sb3_cpl.common.save_util import atomic_save, check_saved_by, existing_zip, saved_by_mismatch
+
 SelfAlgo = TypeVar("SelfAlgo")
+SelfModel = TypeVar("SelfModel", bound="ModelFileMixin")
 
 #: ``data`` entries that are rebuilt (or not needed) rather than read: never decoded
 _REBUILT = ("policy_class", "observation_space", "action_space", "lr_schedule", "learning_rate", "policy_kwargs")
 _DROPPED = ("ep_info_buffer", "ep_success_buffer", "_rng_states", "env", "_last_obs", "_last_original_obs")
+#: on-policy rollout state (PPO-RLHF): rebuilt by SB3's ``_setup_model`` (the buffer class from the spaces) and ``learn``
+_DROPPED_ON_POLICY = ("rollout_buffer_class", "_last_episode_starts")
 #: classes ``policy_kwargs`` may name, and the modules they may come from
 _CLASS_KWARGS: dict[str, type] = {
     "activation_fn": th.nn.Module,
@@ -58,6 +65,7 @@ _CLASS_KWARGS: dict[str, type] = {
 }
 _TRUSTED_MODULES = ("torch.", "stable_baselines3.", "sb3_cpl.")
 _CLASS_STR = re.compile(r"^<class '([A-Za-z_][\w.]*)'>$")
+_CONSTANT_SCHEDULE = re.compile(r"^ConstantSchedule\(val=([-+0-9.eE]+|inf|nan)\)$")
 
 
 class UnsafeModelError(ValueError):
@@ -209,6 +217,14 @@ def _policy_kwargs(path: pathlib.Path, saved: Any) -> dict[str, Any]:
     return kwargs
 
 
+def _constant_schedule(saved: dict[str, Any]) -> float | None:
+    """The value of a constant SB3 schedule (``FloatSchedule(ConstantSchedule(val=x))``) from its plain description."""
+    if not str(saved.get(":type:", "")).endswith(".FloatSchedule'>"):
+        return None
+    match = _CONSTANT_SCHEDULE.match(str(saved.get("value_schedule", "")))
+    return float(match.group(1)) if match else None
+
+
 def _last_learning_rate(params: dict[str, Any]) -> float | None:
     try:
         return float(params["policy.optimizer"]["param_groups"][0]["lr"])
@@ -224,7 +240,7 @@ def load_safe(
     custom_objects: dict[str, Any] | None = None,
     policy: str | type[BasePolicy] | None = None,
 ) -> SelfAlgo:
-    """Load a model saved by ``algo_cls`` (CPL, SFT, P-IQL) without unpickling anything.
+    """Load a model saved by ``algo_cls`` (CPL, SFT, P-IQL, PPO-RLHF) without unpickling anything.
 
     :param algo_cls: the algorithm class the file was saved by
     :param path: the ``.zip`` file (``.zip`` may be left out)
@@ -237,21 +253,17 @@ def load_safe(
     :raises UnsafeModelError: without an env, when the env's spaces differ from the model's, when the file was
         saved by another algorithm, or when something it needs exists only pickled
     """
-    from sb3_cpl.common.offline import _existing_zip
-
     if env is None:
         raise UnsafeModelError(
             f"{algo_cls.__name__}.load_safe needs the env (or its id): the saved spaces exist only pickled in the file"
         )
-    zip_path = _existing_zip(path)
+    zip_path = existing_zip(path)
     dev = get_device(device)
     data, params, variables = _read_zip(zip_path, dev)
     custom = dict(custom_objects or {})
-    saved_algo = data.get("algorithm_name")
-    if saved_algo != algo_cls.__name__:
-        raise UnsafeModelError(
-            f"{zip_path}: saved by {saved_algo or 'another algorithm (not sb3_cpl)'}, not by {algo_cls.__name__}"
-        )
+    other = saved_by_mismatch(data, algo_cls.__name__, getattr(algo_cls, "_legacy_key", None))
+    if other is not None:
+        raise UnsafeModelError(f"{zip_path}: saved by {other}, not by {algo_cls.__name__}")
 
     policy_class = _policy_class(zip_path, algo_cls, custom.pop("policy_class", data.get("policy_class")), policy)
     model: Any = algo_cls(policy=policy_class, env=env, device=device, _init_setup_model=False)  # type: ignore[call-arg]
@@ -278,11 +290,14 @@ def load_safe(
     skipped = []
     plain: dict[str, Any] = {}
     for key, value in data.items():
-        if key in _REBUILT or key in _DROPPED or key in custom:
+        if key in _REBUILT or key in _DROPPED or key in _DROPPED_ON_POLICY or key in custom:
             continue
         if _is_serialized(value):
-            skipped.append(key)
-            continue
+            constant = _constant_schedule(value)
+            if constant is None:
+                skipped.append(key)
+                continue
+            value = constant  # e.g. PPO's clip_range: the constant it was built from (SB3 rebuilds the schedule)
         plain[key] = value
     if skipped:
         warnings.warn(
@@ -306,7 +321,83 @@ def load_safe(
     for name, value in (variables or {}).items():
         if value is not None:
             recursive_setattr(model, f"{name}.data", value.data)
-    return model  # type: ignore[no-any-return]
+    return model
 
 
-__all__ = ["UnsafeModelError", "load_safe"]
+class ModelFileMixin:
+    """``load`` (checked), ``load_safe`` and atomic ``save`` for an SB3 algorithm of this package (put it first
+    among the bases, before SB3's class). The algorithm records ``self.algorithm_name = type(self).__name__``.
+    """
+
+    #: a ``data`` key only this algorithm saves, accepted in place of ``algorithm_name`` (older files)
+    _legacy_key: ClassVar[str | None] = None
+
+    @classmethod
+    def load(
+        cls: type[SelfModel],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfModel:
+        """SB3's ``load``, after checking that the file was saved by this algorithm (clear error otherwise).
+
+        :param path: the ``.zip`` file (``.zip`` may be left out) or a file object
+        :param env: environment for evaluation or further training (optional)
+        :param device: device to load the networks on
+        :param custom_objects: objects to use instead of unpickling them (see SB3)
+        :param print_system_info: print the saved and current system info
+        :param force_reset: as in SB3
+        :param kwargs: attributes to change on load
+        """
+        if not isinstance(path, io.BufferedIOBase):
+            path = check_saved_by(path, cls.__name__, cls._legacy_key)
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
+
+    @classmethod
+    def load_safe(
+        cls: type[SelfModel],
+        path: str | os.PathLike,
+        env: GymEnv | str,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        policy: str | type[BasePolicy] | None = None,
+    ) -> SelfModel:
+        """Load a saved model without unpickling anything (for files you do not trust).
+
+        SB3's :meth:`load` unpickles (cloudpickle) the ``:serialized:`` entries of the zip's ``data``; this
+        reads only its plain JSON, takes the spaces from ``env`` and loads the weights with ``weights_only=True``.
+        See :func:`sb3_cpl.common.safe_load.load_safe`.
+
+        :param path: the ``.zip`` file (``.zip`` may be left out)
+        :param env: the environment (or its id) the model was trained for: it gives the spaces
+        :param device: device to load the networks on
+        :param custom_objects: values for entries that only exist pickled (e.g. a learning-rate schedule)
+        :param policy: the policy class or alias, when it cannot be recognised from the file
+        """
+        return load_safe(cls, path, env, device=device, custom_objects=custom_objects, policy=policy)
+
+    def _before_save(self) -> None:
+        """Hook: called by :meth:`save` before anything is written."""
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save as SB3 does, but atomically: a temporary zip is renamed into place, so a crash keeps the old file.
+
+        :param path: destination (``.zip`` is appended when it has no suffix), or a file object
+        :param exclude: extra attributes not to save
+        :param include: attributes to save although excluded by default
+        """
+        self._before_save()
+        base_save = super().save  # type: ignore[misc]
+        atomic_save(path, lambda dest: base_save(dest, exclude=exclude, include=include))
+
+
+__all__ = ["ModelFileMixin", "UnsafeModelError", "load_safe"]
