@@ -70,7 +70,8 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from sb3_cpl.data.collect import collect, format_summary
+    from sb3_cpl.data.generate.collect import collect, format_summary
+    from sb3_cpl.data.generate.config import CollectConfig
 
     env_kwargs: dict = {}
     if args.reward is not None:
@@ -85,10 +86,10 @@ def _collect(args: argparse.Namespace) -> int:
     if args.action_noise is not None:
         behaviour_params["action_noise"] = args.action_noise
     try:
-        data = collect(
+        config = CollectConfig.from_preset(
             args.env,
             args.preset,
-            args.teacher,
+            teacher=args.teacher,
             seed=args.seed,
             n_segments=args.segments,
             n_pairs=args.pairs,
@@ -104,10 +105,8 @@ def _collect(args: argparse.Namespace) -> int:
             temperature=args.temperature,
             mistake_rate=args.mistake_rate,
             tie_tolerance=args.tie_tolerance,
-            workers=args.workers,
-            progress=not args.no_progress,
-            out=args.out,
         )
+        data = collect(config, workers=args.workers, progress=not args.no_progress, out=args.out)
     except (ValueError, TypeError) as e:
         print(f"sb3-cpl collect: error: {e}", file=sys.stderr)
         return 2

@@ -24,7 +24,7 @@ def test_success_rate_of_scripted_policies(to_goal, expected):
 
 def test_vectorized_evaluation_gives_the_sequential_result():
     from sb3_cpl import CPL
-    from sb3_cpl.envs.point import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     data = make_point_dataset(n_episodes=40, seed=0)
     model = CPL("MlpPolicy", "PointGoal-v0", data, batch_size=8, policy_kwargs=dict(net_arch=[16]), seed=0).learn(30)

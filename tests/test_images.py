@@ -21,7 +21,8 @@ from gymnasium import spaces
 
 from sb3_cpl import CPL, PIQL, SFT, PreferenceDataset
 from sb3_cpl.common.torch_layers import DrQEncoder, RandomShift
-from sb3_cpl.envs.point_image import make_point_image_dataset, render_point_obs
+from sb3_cpl.data.toy import make_point_image_dataset
+from sb3_cpl.envs.point_image import render_point_obs
 from tests.conftest import success_rate
 
 HAS_METAWORLD = importlib.util.find_spec("metaworld") is not None

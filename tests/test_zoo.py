@@ -125,7 +125,7 @@ class _Pixels(gym.Env):
 
 def _image_stand_in(env_id):
     """An env and a small dataset with the spaces of a CnnPolicy entry (the toy image task, or 64x64 Meta-World)."""
-    from sb3_cpl.envs.point_image import make_point_image_dataset
+    from sb3_cpl.data.toy import make_point_image_dataset
 
     if env_id == "PointGoalImage-v0":
         return env_id, make_point_image_dataset(n_episodes=20, n_pairs=200)

@@ -2,58 +2,19 @@
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Mapping
 
-import gymnasium as gym
 import torch as th
 
+# the env-id check lives with the environments; re-exported here for the algorithms and rl-zoo3
+from sb3_cpl.envs.registry import UnknownEnvIdError, check_env_id, close_env_ids
 
-class UnknownEnvIdError(gym.error.UnregisteredEnv, ValueError):
-    """An environment id that gymnasium does not know; the message lists the closest registered ids.
-
-    A ``gymnasium.error.UnregisteredEnv`` (what ``gym.make`` raises) and a ``ValueError`` (what rl-zoo3 raises).
-    """
+__all__ = ["NonFiniteLossError", "UnknownEnvIdError", "check_env_id", "check_finite_loss", "close_env_ids"]
 
 
 class NonFiniteLossError(FloatingPointError):
     """A loss term became NaN or inf during training; the message names the algorithm, the step and the term."""
-
-
-def close_env_ids(env_id: str, n: int = 5) -> list[str]:
-    """The registered gymnasium ids closest to ``env_id`` (case-insensitive), best first.
-
-    :param env_id: the id that was not found
-    :param n: at most this many
-    """
-    ids = list(gym.registry)
-    by_lower: dict[str, str] = {}
-    for i in ids:
-        by_lower.setdefault(i.lower(), i)
-    close = difflib.get_close_matches(env_id.lower(), list(by_lower), n=n, cutoff=0.6)
-    return [by_lower[c] for c in close]
-
-
-def check_env_id(env_id: str) -> str:
-    """Return ``env_id`` when gymnasium knows it, else raise :class:`UnknownEnvIdError` suggesting close ids.
-
-    The package's own ids (``PointGoal-v0``, the Meta-World ``<task>-v3`` / ``-v2``) are registered first.
-
-    :param env_id: a gymnasium id
-    :raises UnknownEnvIdError: naming the id and the closest registered ones
-    """
-    from sb3_cpl.envs import register_envs
-
-    register_envs()
-    if env_id in gym.registry:
-        return env_id
-    close = close_env_ids(env_id)
-    hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else " (no registered id is close)"
-    raise UnknownEnvIdError(
-        f"unknown environment id {env_id!r}{hint} "
-        '(all ids: python -c "import sb3_cpl, gymnasium; gymnasium.pprint_registry()")'
-    )
 
 
 def check_finite_loss(

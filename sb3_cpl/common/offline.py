@@ -28,6 +28,7 @@ from sb3_cpl.common.checks import check_env_id, check_finite_loss
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler, SegmentBatch
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
+from sb3_cpl.data.named import resolve
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -64,7 +65,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
 
     :param policy: policy class or alias (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
     :param env: environment (or its gymnasium id) for spaces and evaluation
-    :param pref_data: the dataset, a path to its ``.npz`` file, a dataset name (:func:`sb3_cpl.data.named.load_named`),
+    :param pref_data: the dataset, a path to its ``.npz`` file, a dataset name (:func:`sb3_cpl.data.named.resolve`),
         or ``auto`` for the env's dense dataset (``<env id>:dense``, generated and cached on first use)
     :param learning_rate: learning rate, or a schedule of the remaining progress (1 to 0)
     :param batch_size: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
@@ -139,9 +140,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
         self.mode = mode
         self.segment_length = segment_length
         self.val_fraction = val_fraction
-        if isinstance(pref_data, str) and pref_data == "auto":
-            pref_data = f"{self._env_id()}:dense"
-        self.pref_data = None if pref_data is None else PreferenceDataset.from_path_or_dataset(pref_data)
+        self.pref_data = None if pref_data is None else resolve(pref_data, self.env)
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
         self.algorithm_name = type(self).__name__  # saved with the model; checked by load()
@@ -149,13 +148,6 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
-    def _env_id(self) -> str:
-        """The gymnasium id of the env (for ``pref_data="auto"``)."""
-        spec = self.env.get_attr("spec", [0])[0] if self.env is not None else None
-        if spec is None:
-            raise ValueError("pref_data='auto' needs an env created from a gymnasium id (it picks '<env id>:dense')")
-        return str(spec.id)
-
     def _setup_model(self) -> None:
         if getattr(self, "observation_space", None) is None:
             raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")
@@ -181,7 +173,7 @@ class OfflinePreferenceAlgorithm(BaseAlgorithm):
 
         :param pref_data: the dataset or the path of its ``.npz`` file
         """
-        data = PreferenceDataset.from_path_or_dataset(pref_data)
+        data = resolve(pref_data, self.env)
         data.check_spaces(self.observation_space, self.action_space)
         self.pref_data = data
         mode = self._resolved_mode(data)

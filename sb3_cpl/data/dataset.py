@@ -14,7 +14,8 @@ key         shape                 meaning
 ``score``   (N,)                  optional teacher score per segment (dense modes ``rank``/``score``)
 ``next_obs`` (N, \\*obs_shape)    optional observation after the last step (TD baselines)
 ``state``   (N, L, \\*state_shape) optional state observations beside image ``obs`` (analysis only)
-``sim_state`` (N, S)              optional float64 simulator state before each segment's first step; replaying
+``sim_state`` (N, S)              optional float64 simulator state before each segment's first step (NaN where the
+                                  simulator has a value unset, e.g. a Meta-World reward's episode state); replaying
                                   the segment's actions from it reproduces the segment (clips for the labeling page,
                                   new teachers; ``metadata["env_id"]`` and ``metadata["env_kwargs"]`` rebuild the env)
 ``metadata`` ()                   JSON string: format version, env id, teacher, seed, ...
@@ -40,7 +41,6 @@ from gymnasium import spaces
 FORMAT_VERSION = 1
 SUPPORTED_FORMAT_VERSIONS = (1,)
 
-_SEGMENT_KEYS = ("obs", "action", "reward", "mask")
 _ALL_KEYS = ("obs", "action", "reward", "mask", "pairs", "label", "score", "next_obs", "state", "sim_state", "metadata")
 
 
@@ -207,8 +207,10 @@ class PreferenceDataset:
         if self.sim_state is not None:
             if self.sim_state.ndim != 2 or self.sim_state.shape[0] != n:
                 raise self._err("sim_state", f"expected shape (N, S) = ({n}, S), found shape {self.sim_state.shape}")
-            if self.sim_state.dtype != np.float64 or not np.isfinite(self.sim_state).all():
-                raise self._err("sim_state", f"expected finite float values, found dtype {self.sim_state.dtype}")
+            if self.sim_state.dtype != np.float64:
+                raise self._err("sim_state", f"expected float values, found dtype {self.sim_state.dtype}")
+            if np.isinf(self.sim_state).any():  # NaN is allowed: simulators mark unset values with it (Meta-World does)
+                raise self._err("sim_state", f"contains {int(np.isinf(self.sim_state).sum())} inf values")
         if self.score is not None:
             if self.score.shape != (n,):
                 raise self._err("score", f"expected shape ({n},), one score per segment, found {self.score.shape}")
@@ -429,16 +431,21 @@ class PreferenceDataset:
 
     @classmethod
     def from_path_or_dataset(cls, data: PreferenceDataset | str | os.PathLike) -> PreferenceDataset:
-        """Return ``data`` itself, load it when it is a path, or build it when it is a dataset name (see
-        :func:`sb3_cpl.data.named.load_named`: ``toy``, ``drawer-open-dense``, ``drawer-open-v3:dense``)."""
+        """Return ``data`` itself, or load it when it is a path. Names are not read here (loading a file never starts a
+        simulation): :func:`sb3_cpl.data.named.resolve` maps ``toy``, ``auto``, ``drawer-open-dense``, ... to datasets.
+
+        :param data: the dataset or the path of its ``.npz`` file
+        :raises DatasetError: for a string that is no existing file (a dataset name)
+        """
         if isinstance(data, PreferenceDataset):
             return data
         if isinstance(data, (str, os.PathLike)):
             if os.path.exists(data) or str(data).endswith(".npz"):
                 return cls.load(data)
-            from sb3_cpl.data.named import load_named
-
-            return load_named(str(data))
+            raise DatasetError(
+                f"{str(data)!r} is not an existing .npz file; dataset names (toy, auto, drawer-open-dense, "
+                "<env-id>:<preset>) are resolved by sb3_cpl.data.named.resolve(pref_data, env)"
+            )
         raise TypeError(f"expected a PreferenceDataset or a path to an .npz file, got {type(data).__name__}")
 
 

@@ -20,7 +20,9 @@ import torch as th
 from torch import nn
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-from sb3_cpl.data.formats import MINARI_PREFIX, cut_windows, load_trajectories, valid_window_starts
+from sb3_cpl.data.formats.hdf5 import MINARI_PREFIX
+from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts
+from sb3_cpl.data.named import resolve
 
 KINDS = ("logistic", "mlp")
 REDUCTIONS = ("sum", "mean")
@@ -198,7 +200,7 @@ def fit_segment_classifier(
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
-    data = PreferenceDataset.from_path_or_dataset(data)
+    data = resolve(data)
     if data.pairs is None or data.label is None or data.num_pairs < 2:
         raise DatasetError(f"{data.source or 'dataset'}: field 'pairs': the classifier needs at least 2 labelled pairs")
     lr = (0.05 if kind == "logistic" else 0.01) if lr is None else lr

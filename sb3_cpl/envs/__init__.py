@@ -1,31 +1,34 @@
-"""Environments: the built-in toy task and Meta-World (see :mod:`sb3_cpl.envs.metaworld`)."""
+"""Environments and their experts: the toy task (:mod:`~sb3_cpl.envs.point`, :mod:`~sb3_cpl.envs.point_image`) and
+Meta-World (:mod:`sb3_cpl.envs.metaworld`: every Meta-World fact of the package, :mod:`sb3_cpl.envs.image`: pixels).
 
-import importlib.util
+No dataset code lives here; the toy datasets are built by :mod:`sb3_cpl.data.toy` (still reachable as
+``sb3_cpl.envs.make_point_dataset`` / ``make_point_image_dataset``, resolved on first access).
+"""
 
-import gymnasium as gym
+from typing import Any
 
-from sb3_cpl.envs.point import PointGoalEnv, make_point_dataset
-from sb3_cpl.envs.point_image import PointGoalImageEnv, make_point_image_dataset
+from sb3_cpl.envs.point import PointGoalEnv
+from sb3_cpl.envs.point_image import PointGoalImageEnv
+from sb3_cpl.envs.registry import UnknownEnvIdError, check_env_id, register_envs
 
-
-def register_envs() -> None:
-    """Register the package's gymnasium ids (idempotent).
-
-    ``PointGoal-v0`` and its pixel version ``PointGoalImage-v0`` always; the Meta-World ids (``<task>-v3``,
-    the ``<task>-v2`` aliases and the image ids ``<task>-image-v3`` / ``<task>-image-v2``) only when
-    metaworld is installed (the ``metaworld`` extra). Registration uses string entry points and
-    imports neither metaworld nor MuJoCo.
-    """
-    if "PointGoal-v0" not in gym.registry:
-        gym.register("PointGoal-v0", entry_point="sb3_cpl.envs.point:PointGoalEnv", max_episode_steps=40)
-    if "PointGoalImage-v0" not in gym.registry:
-        gym.register("PointGoalImage-v0", entry_point="sb3_cpl.envs.point_image:PointGoalImageEnv", max_episode_steps=40)
-    if importlib.util.find_spec("metaworld") is not None:
-        from sb3_cpl.envs.image import register_image_envs
-        from sb3_cpl.envs.metaworld import register_metaworld_envs
-
-        register_metaworld_envs()
-        register_image_envs()
+_TOY_DATASETS = ("make_point_dataset", "make_point_image_dataset")
 
 
-__all__ = ["PointGoalEnv", "PointGoalImageEnv", "make_point_dataset", "make_point_image_dataset", "register_envs"]
+def __getattr__(name: str) -> Any:
+    """``sb3_cpl.envs.make_point_dataset`` and ``make_point_image_dataset``: aliases of :mod:`sb3_cpl.data.toy`."""
+    if name in _TOY_DATASETS:
+        from sb3_cpl.data import toy
+
+        return getattr(toy, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = [
+    "PointGoalEnv",
+    "PointGoalImageEnv",
+    "UnknownEnvIdError",
+    "check_env_id",
+    "make_point_dataset",
+    "make_point_image_dataset",
+    "register_envs",
+]

@@ -41,7 +41,38 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_cpl.envs.metaworld import METAWORLD_TASKS, MetaWorldEnv
+# the image ids are parsed with the other Meta-World ids in sb3_cpl.envs.metaworld (re-exported here)
+from sb3_cpl.envs.metaworld import (
+    IMAGE_MARKER,
+    METAWORLD_TASKS,
+    VERSIONS,
+    MetaWorldEnv,
+    all_image_env_ids,
+    image_env_id,
+    split_image_id,
+)
+
+__all__ = [
+    "GL_BACKENDS",
+    "IMAGE_DEFAULTS",
+    "IMAGE_ENTRY_POINT",
+    "IMAGE_MARKER",
+    "PAPER_CAMERA",
+    "PAPER_CAMERA_FOVY",
+    "PAPER_CAMERA_POS",
+    "PAPER_IMAGE_SIZE",
+    "MetaWorldCamera",
+    "MetaWorldImageEnv",
+    "all_image_env_ids",
+    "camera_for",
+    "ensure_offscreen_gl",
+    "image_env_id",
+    "image_options",
+    "offscreen_gl_backend",
+    "probe_gl_backend",
+    "register_image_envs",
+    "split_image_id",
+]
 
 #: The paper's camera: ``corner2`` with field of view 20 at this position.
 PAPER_CAMERA = "corner2"
@@ -64,7 +95,6 @@ IMAGE_DEFAULTS: dict[str, Any] = {
 }
 
 IMAGE_ENTRY_POINT = "sb3_cpl.envs.image:MetaWorldImageEnv"
-IMAGE_MARKER = "-image"
 GL_BACKENDS = ("egl", "osmesa")
 
 _PROBE = (
@@ -378,34 +408,10 @@ class MetaWorldImageEnv(MetaWorldEnv):
 
 
 # ---------------------------------------------------------------------- ids
-def image_env_id(task: str, version: str = "v3") -> str:
-    """The image id of a task: ``image_env_id("drawer-open") == "drawer-open-image-v3"``."""
-    return f"{task}{IMAGE_MARKER}-{version}"
-
-
-def all_image_env_ids(include_aliases: bool = True) -> list[str]:
-    """The image ids :func:`register_image_envs` registers (``<task>-image-v3`` and the ``-image-v2`` aliases)."""
-    versions = ("v3", "v2") if include_aliases else ("v3",)
-    return [image_env_id(t, v) for v in versions for t in METAWORLD_TASKS]
-
-
-def split_image_id(env_id: str) -> tuple[str, bool]:
-    """``("drawer-open-v2", True)`` for ``drawer-open-image-v2``; ``(env_id, False)`` for an id without ``-image``.
-
-    :param env_id: a gymnasium id
-    """
-    name = env_id.split("/")[-1]
-    for version in ("v3", "v2"):
-        suffix = f"{IMAGE_MARKER}-{version}"
-        if name.endswith(suffix) and name[: -len(suffix)] in METAWORLD_TASKS:
-            return f"{name[: -len(suffix)]}-{version}", True
-    return env_id, False
-
-
 def register_image_envs() -> None:
     """Register ``<task>-image-v3`` and ``<task>-image-v2`` for every Meta-World task (idempotent, imports nothing)."""
     for task in METAWORLD_TASKS:
-        for version in ("v3", "v2"):
+        for version in VERSIONS:
             env_id = image_env_id(task, version)
             if env_id not in gym.registry:
                 gym.register(env_id, entry_point=IMAGE_ENTRY_POINT, kwargs={"task": f"{task}-{version}"})

@@ -1,4 +1,11 @@
-"""Meta-World 3.x tasks as gymnasium environments with the CPL paper's protocol.
+"""Meta-World 3.x: everything the package knows about it, in one module, and the environment with the paper's protocol.
+
+- the task table (:data:`METAWORLD_TASKS`, the paper's :data:`PAPER_TASK_TABLE` with each task's behaviour
+  calibration, the scripted experts :class:`ScriptedExpert`): a new task or calibration is one row here;
+- the observation layout (:data:`OBS_HAND`, :data:`OBS_OBJECT_SLOTS`, :data:`OBS_GOAL`, ...);
+- the env-id parser (:func:`parse_env_id`; :func:`resolve_task`, :func:`split_image_id` and :func:`is_metaworld`
+  read it) and the registration of the ids;
+- :class:`MetaWorldEnv` (the image version, rendered through MuJoCo, is :mod:`sb3_cpl.envs.image`).
 
 Every metaworld 3.x task is registered as ``<task>-v3`` (e.g. ``drawer-open-v3``) and, as a
 documented alias, under the paper's Meta-World v2 name ``<task>-v2``: metaworld 3.x ships only v3
@@ -31,6 +38,7 @@ expert from any state of a recorded episode.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import pickle
 import warnings
@@ -97,23 +105,117 @@ METAWORLD_TASKS: tuple[str, ...] = (
     "window-close",
 )
 
-#: The six state-based tasks of the CPL paper.
-PAPER_TASKS: tuple[str, ...] = ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into")
+
+# ---------------------------------------------------------------------- the paper's tasks
+@dataclasses.dataclass(frozen=True)
+class PaperTask:
+    """What the package knows about one task of the CPL paper's benchmark (a row of :data:`PAPER_TASK_TABLE`).
+
+    :param strength: (low, high) range in metres of the per-episode offset of the object and goal positions that
+        the perturbed scripted expert (:class:`sb3_cpl.data.generate.behaviour.PerturbedExpert`) sees, calibrated so
+        that its behaviour success rate lies in 30-60% (with action noise 0.3, metaworld 3.1.1, paper protocol:
+        probes of 16-24 episodes per strength; ``benchmarks/data_presets.py`` measures the rate on the dense preset)
+    """
+
+    strength: tuple[float, float]
+
+
+#: The six state-based tasks of the CPL paper, the one place they are written. A row here gives a task its
+#: calibrated behaviour (:data:`CALIBRATED_STRENGTH`) and its named datasets (``<task>-dense``, ``<task>-sparse``,
+#: ``<task>-image-dense``, ``<task>-image-tiny``: :data:`sb3_cpl.data.generate.cache.NAMED_DATASETS`); the scripted
+#: expert of every Meta-World task comes from metaworld (:class:`ScriptedExpert`).
+PAPER_TASK_TABLE: dict[str, PaperTask] = {
+    "bin-picking": PaperTask(strength=(0.0, 0.03)),
+    "button-press": PaperTask(strength=(0.0, 0.12)),
+    "door-open": PaperTask(strength=(0.0, 0.08)),
+    "drawer-open": PaperTask(strength=(0.0, 0.12)),
+    "plate-slide": PaperTask(strength=(0.0, 0.1)),
+    "sweep-into": PaperTask(strength=(0.0, 0.07)),
+}
+PAPER_TASKS: tuple[str, ...] = tuple(PAPER_TASK_TABLE)
+
+#: The perturbation strength ranges of the table by v3 id (the one dict the behaviour and the cache key read).
+CALIBRATED_STRENGTH: dict[str, tuple[float, float]] = {f"{t}-v3": row.strength for t, row in PAPER_TASK_TABLE.items()}
+#: Range used for tasks without a calibration (a warning says so).
+DEFAULT_STRENGTH: tuple[float, float] = (0.0, 0.15)
 
 #: The paper's initial hand position randomization: uniform offset of up to this around the default.
 PAPER_HAND_INIT_OFFSET: tuple[float, float, float] = (0.25, 0.15, 0.2)
 
+# ---------------------------------------------------------------------- the observation layout
+#: The 39-number goal-observable observation: hand position (0:3), gripper opening (3), object 1 position (4:7) and
+#: quaternion (7:11), object 2 position (11:14) and quaternion (14:18) (zeros where a task has no second object),
+#: the same 18 numbers of the previous frame (18:36), goal position (36:39).
+OBS_DIM = 39
+OBS_FRAME = 18
+OBS_HAND = slice(0, 3)
+#: (start, end) of each object's position and quaternion, both frames; the position is the first 3 numbers.
+OBS_OBJECT_SLOTS: tuple[tuple[int, int], ...] = ((4, 11), (11, 18), (22, 29), (29, 36))
+OBS_GOAL = slice(36, 39)
+
+# ---------------------------------------------------------------------- env ids
 ENTRY_POINT = "sb3_cpl.envs.metaworld:MetaWorldEnv"
-# python attributes that some metaworld rewards set during an episode (bin-picking's v2 reward fixes
-# `_target_to_obj_init` at the first step; the v1 rewards track progress flags): part of the sim state
-_REWARD_STATE_ATTRS = ("_target_to_obj_init", "pickCompleted", "placeCompleted", "reachCompleted")
-_MAX_HAND_DRAWS = 100
-REWARD_MODES = ("dense", "sparse")
-GOAL_MODES = ("mt1", "uniform", "fixed")
-_N_MT1_GOALS = 50
+IMAGE_MARKER = "-image"
+VERSIONS = ("v3", "v2")
 
 _warned_aliases: set[str] = set()
-_mt1_cache: dict[tuple[str, int], list[Any]] = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class MetaWorldId:
+    """A parsed Meta-World id (:func:`parse_env_id`).
+
+    :param task: the task name without version (``drawer-open``)
+    :param version: ``v3`` or ``v2`` as written (both build the v3 task); None when the name had no version
+    :param image: an image id (``drawer-open-image-v3``)
+    """
+
+    task: str
+    version: str | None
+    image: bool
+
+    @property
+    def v3_id(self) -> str:
+        """The state id of the task that is built: ``drawer-open-v3``."""
+        return f"{self.task}-v3"
+
+    @property
+    def state_id(self) -> str:
+        """The state id in the version asked for: ``drawer-open-v2`` for ``drawer-open-image-v2``."""
+        return f"{self.task}-{self.version or 'v3'}"
+
+    @property
+    def image_id(self) -> str:
+        """The image id in the version asked for: ``drawer-open-image-v3``."""
+        return image_env_id(self.task, self.version or "v3")
+
+
+def parse_env_id(env_id: str) -> MetaWorldId | None:
+    """The one parser of Meta-World ids: task, version and image marker, or None for any other id.
+
+    Accepts ``drawer-open``, ``drawer-open-v3``, ``drawer-open-v2``, ``drawer-open-goal-observable-v3``,
+    ``drawer-open-image-v3`` and ``drawer-open-image-v2`` (with any ``namespace/`` prefix).
+
+    :param env_id: a gymnasium id or a task name
+    """
+    name = env_id.split("/")[-1]
+    base, version = name, None
+    for v in VERSIONS:
+        if name.endswith(f"-{v}"):
+            base, version = name[: -len(v) - 1], v
+    image = version is not None and base.endswith(IMAGE_MARKER) and base[: -len(IMAGE_MARKER)] in METAWORLD_TASKS
+    if image:
+        base = base[: -len(IMAGE_MARKER)]
+    base = base.removesuffix("-goal-observable")
+    return MetaWorldId(base, version, image) if base in METAWORLD_TASKS else None
+
+
+def is_metaworld(env_id: str) -> bool:
+    """Whether ``env_id`` names a Meta-World task (state or image id, any version).
+
+    :param env_id: a gymnasium id
+    """
+    return parse_env_id(env_id) is not None
 
 
 def all_env_ids(include_aliases: bool = True) -> list[str]:
@@ -128,44 +230,72 @@ def all_env_ids(include_aliases: bool = True) -> list[str]:
 
 
 def resolve_task(env_id: str, warn: bool = True) -> str:
-    """Map a task name or id (``drawer-open``, ``drawer-open-v3``, ``drawer-open-v2``) to the v3 id.
+    """Map a task name or state id (``drawer-open``, ``drawer-open-v3``, ``drawer-open-v2``) to the v3 id.
 
     ``-v2`` names warn once per name that the v3 task is used instead.
 
     :param env_id: the name to resolve
     :param warn: warn (once per name) when a ``-v2`` alias is resolved
-    :raises ValueError: for an unknown task, with the closest known ids
+    :raises ValueError: for an unknown task (or an image id), with the closest known ids
     """
+    parsed = parse_env_id(env_id)
     name = env_id.split("/")[-1]
-    base, version = name, None
-    for suffix in ("-v2", "-v3"):
-        if name.endswith(suffix):
-            base, version = name[: -len(suffix)], suffix[1:]
-    base = base.removesuffix("-goal-observable")
-    if base not in METAWORLD_TASKS:
+    if parsed is None or parsed.image:
         close = difflib.get_close_matches(name, all_env_ids(), n=3, cutoff=0.5)
         hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
         raise ValueError(
             f"unknown Meta-World task {env_id!r}{hint} (known: the {len(METAWORLD_TASKS)} tasks of metaworld 3.x)"
         )
-    if version == "v2" and warn and name not in _warned_aliases:
+    if parsed.version == "v2" and warn and name not in _warned_aliases:
         _warned_aliases.add(name)
         warnings.warn(
             f"{name}: Meta-World v2 is not installed (metaworld 3.x ships only v3 tasks); "
-            f"building {base}-v3 instead (its reward and dynamics differ from v2)",
+            f"building {parsed.v3_id} instead (its reward and dynamics differ from v2)",
             UserWarning,
             stacklevel=3,
         )
-    return f"{base}-v3"
+    return parsed.v3_id
+
+
+def image_env_id(task: str, version: str = "v3") -> str:
+    """The image id of a task: ``image_env_id("drawer-open") == "drawer-open-image-v3"``."""
+    return f"{task}{IMAGE_MARKER}-{version}"
+
+
+def all_image_env_ids(include_aliases: bool = True) -> list[str]:
+    """The image ids registered (``<task>-image-v3`` and the ``-image-v2`` aliases)."""
+    versions = VERSIONS if include_aliases else ("v3",)
+    return [image_env_id(t, v) for v in versions for t in METAWORLD_TASKS]
+
+
+def split_image_id(env_id: str) -> tuple[str, bool]:
+    """``("drawer-open-v2", True)`` for ``drawer-open-image-v2``; ``(env_id, False)`` for an id without ``-image``.
+
+    :param env_id: a gymnasium id
+    """
+    parsed = parse_env_id(env_id)
+    if parsed is not None and parsed.image:
+        return parsed.state_id, True
+    return env_id, False
 
 
 def register_metaworld_envs() -> None:
     """Register ``<task>-v3`` and the ``<task>-v2`` aliases for all Meta-World tasks (idempotent, imports nothing)."""
     for task in METAWORLD_TASKS:
-        for version in ("v3", "v2"):
+        for version in VERSIONS:
             env_id = f"{task}-{version}"
             if env_id not in gym.registry:
                 gym.register(env_id, entry_point=ENTRY_POINT, kwargs={"task": env_id})
+
+
+# python attributes that some metaworld rewards set during an episode (bin-picking's v2 reward fixes
+# `_target_to_obj_init` at the first step; the v1 rewards track progress flags): part of the sim state
+_REWARD_STATE_ATTRS = ("_target_to_obj_init", "pickCompleted", "placeCompleted", "reachCompleted")
+_MAX_HAND_DRAWS = 100
+REWARD_MODES = ("dense", "sparse")
+GOAL_MODES = ("mt1", "uniform", "fixed")
+
+_mt1_cache: dict[tuple[str, int], list[Any]] = {}
 
 
 def _require_metaworld() -> None:
@@ -463,7 +593,7 @@ class MetaWorldEnv(gym.Env):
         # the next step is bit-identical to the original's
         self._mujoco.mj_setState(self._mw.model, self._mw.data, phys, self._state_spec)
         # metaworld frame-stacks the previous robot/object state; after a step it holds the current one
-        self._mw._prev_obs = obs[:18].copy()
+        self._mw._prev_obs = obs[:OBS_FRAME].copy()
         self._mw.curr_path_length = self._t
         self._obs = obs.astype(np.float32)
         return self._obs.copy()
@@ -473,12 +603,3 @@ class MetaWorldEnv(gym.Env):
             f"MetaWorldEnv({self.task_id!r}, episode_length={self.episode_length}, reward={self.reward_mode!r}, "
             f"random_hand_init={self.random_hand_init}, goal_mode={self.goal_mode!r})"
         )
-
-
-def make_metaworld_env(task: str, **kwargs: Any) -> MetaWorldEnv:
-    """Build a :class:`MetaWorldEnv` (an entry point for code that prefers a function).
-
-    :param task: task id, e.g. ``drawer-open-v3``
-    :param kwargs: options of :class:`MetaWorldEnv`
-    """
-    return MetaWorldEnv(task, **kwargs)

@@ -2,9 +2,9 @@
 
 ``PointGoalImage-v0`` observes a small channel-first RGB picture instead of the 4 numbers: the point as a
 red blob, the goal as a green one (Gaussian blobs, so positions are readable below the pixel size).
-:func:`make_point_image_dataset` is the toy dataset (:func:`~sb3_cpl.envs.point.make_point_dataset`) with its
-observations rendered the same way and the states kept alongside. It is the image task of the tests:
-CPU-sized, deterministic, and available where no offscreen OpenGL is.
+:func:`sb3_cpl.data.toy.make_point_image_dataset` is the toy dataset with its observations rendered the same
+way (:func:`render_point_obs`) and the states kept alongside. It is the image task of the tests: CPU-sized,
+deterministic, and available where no offscreen OpenGL is.
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.envs.point import PointGoalEnv, make_point_dataset
+from sb3_cpl.envs.point import PointGoalEnv
 
 #: Default side of the toy images in pixels.
 TOY_IMAGE_SIZE = 16
@@ -71,27 +70,3 @@ class PointGoalImageEnv(PointGoalEnv):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         state, reward, terminated, truncated, info = super().step(action)
         return render_point_obs(state, self.size), reward, terminated, truncated, {**info, "state": state}
-
-
-def make_point_image_dataset(size: int = TOY_IMAGE_SIZE, n_episodes: int = 600, **kwargs: Any) -> PreferenceDataset:
-    """The toy preference dataset with pictures as observations and the 4-number states in ``state``.
-
-    :param size: side of the pictures in pixels
-    :param n_episodes: behaviour episodes (twice the state task's default: a CNN needs more frames than an MLP)
-    :param kwargs: more arguments of :func:`~sb3_cpl.envs.point.make_point_dataset` (``n_pairs``, ``seed``, ...)
-    """
-    data = make_point_dataset(n_episodes=n_episodes, **kwargs)
-    assert data.next_obs is not None
-    metadata = {**data.metadata, "env_id": "PointGoalImage-v0", "obs_type": "pixels", "image": {"size": int(size)}}
-    metadata["generator"] = "sb3_cpl.envs.point_image.make_point_image_dataset"
-    return PreferenceDataset(
-        render_point_obs(data.obs, size),
-        data.action,
-        pairs=data.pairs,
-        label=data.label,
-        score=data.score,
-        reward=data.reward,
-        next_obs=render_point_obs(data.next_obs, size),
-        state=data.obs,
-        metadata=metadata,
-    )

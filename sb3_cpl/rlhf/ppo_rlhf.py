@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_cpl.common.sampler import BC_DATA, PreferenceSampler
 from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import resolve
 from sb3_cpl.rlhf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
 from sb3_cpl.rlhf.wrappers import REWARD_BOUNDS, LearnedRewardVecEnv
@@ -186,7 +187,7 @@ class PPORLHF(PPO):
         self.dataset_state_actions = 0
         self.pref_data: PreferenceDataset | None = None
         if pref_data is not None:
-            self.pref_data = PreferenceDataset.from_path_or_dataset(pref_data)
+            self.pref_data = resolve(pref_data, env)
         self.reward_model: PreferenceRewardModel
         self.ref_policy: BasePolicy
         super().__init__(
@@ -236,7 +237,7 @@ class PPORLHF(PPO):
 
         :param pref_data: the dataset or the path of its ``.npz`` file
         """
-        data = PreferenceDataset.from_path_or_dataset(pref_data)
+        data = resolve(pref_data, self.env)
         data.check_spaces(self.observation_space, self.action_space)
         self.pref_data = data
         self.dataset_state_actions = int(data.mask.sum()) if data.mask is not None else len(data) * data.segment_length

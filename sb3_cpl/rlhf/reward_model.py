@@ -30,6 +30,7 @@ from torch import nn
 from sb3_cpl.common.losses import cpl_loss, preference_accuracy
 from sb3_cpl.common.sampler import MODES, PreferenceBatch, PreferenceSampler
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
+from sb3_cpl.data.named import resolve
 
 FILE_FORMAT_VERSION = 1
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "gelu": nn.GELU}
@@ -268,7 +269,7 @@ class PreferenceRewardModel:
         :param data: the dataset or its path
         :param mode: ``comparison`` (the data's pairs) or ``rank`` (a fixed pairing by score); default: the model's mode
         """
-        data = PreferenceDataset.from_path_or_dataset(data)
+        data = resolve(data)
         mode = self._resolved_mode(data) if mode is None else mode
         sampler = PreferenceSampler(data, 1, mode=mode, action_space=self.action_space, device=self.device)  # type: ignore[arg-type]
         return self.accuracy(sampler)
@@ -334,7 +335,7 @@ class PreferenceRewardModel:
             raise ValueError(f"steps must be >= 0, got {steps}")
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
-        data = PreferenceDataset.from_path_or_dataset(data)
+        data = resolve(data)
         data.check_spaces(self.observation_space, self.action_space)
         train, val = (data, None) if val_fraction == 0 else data.split(val_fraction, seed=self.seed)
         mode = self._resolved_mode(data)

@@ -1,0 +1,257 @@
+"""HDF5 trajectories: D4RL-style flat files and local Minari datasets, read with h5py (no minari package needed)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_cpl.data.formats._common import TRAJ_KEYS, format_error
+
+
+def _import_h5py(path: str | os.PathLike) -> Any:
+    try:
+        import h5py  # lazily: h5py is an optional dependency
+    except ImportError as e:
+        raise ImportError(
+            f"{path}: reading HDF5 trajectories needs h5py, which is not installed (pip install h5py); "
+            "or convert the file to an .npz with the same keys"
+        ) from e
+    return h5py
+
+
+def _read_hdf5(path: str | os.PathLike, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The top-level datasets ``keys`` (those present) of a D4RL-style HDF5 file; needs h5py.
+
+    A Minari ``main_data.hdf5`` (``episode_<i>`` groups, no top-level ``observations``) is read as a Minari dataset.
+    """
+    h5py = _import_h5py(path)
+    out: dict[str, np.ndarray] = {}
+    with h5py.File(path, "r") as f:
+        if "observations" not in f and any(_MINARI_EPISODE.fullmatch(k) for k in f):
+            minari = True
+        else:
+            minari = False
+            for key in keys:
+                if key in f:
+                    out[key] = np.asarray(f[key][()])
+    if minari:
+        return _read_minari_file(Path(path))
+    return out
+
+
+MINARI_PREFIX = "minari:"
+_MINARI_EPISODE = re.compile(r"episode_(\d+)")
+_MINARI_MAIN = "main_data.hdf5"
+_MINARI_PER_STEP = (("rewards", "rewards"), ("terminations", "terminals"), ("truncations", "timeouts"))
+
+
+def minari_root() -> Path:
+    """Minari's local dataset root: ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets``."""
+    env = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(env).expanduser() if env else Path("~/.minari/datasets").expanduser()
+
+
+def _minari_versions(parent: Path, stem: str) -> list[tuple[int, Path]]:
+    if not parent.is_dir():
+        return []
+    found = []
+    for child in parent.iterdir():
+        m = re.fullmatch(re.escape(stem) + r"-v(\d+)", child.name)
+        if m and child.is_dir():
+            found.append((int(m.group(1)), child))
+    return sorted(found)
+
+
+def find_minari_dataset(dataset: str | os.PathLike, root: str | os.PathLike | None = None) -> Path:
+    """The ``data`` folder of a local Minari dataset, found by id or by path (no minari package needed).
+
+    :param dataset: a dataset id (``door-human-v2``, ``D4RL/door/human-v2``; optionally prefixed ``minari:``;
+        without ``-v<N>`` the highest local version), or the path of a dataset folder, of its ``data``
+        folder or of its ``main_data.hdf5``
+    :param root: the datasets root (default: :func:`minari_root`)
+    :raises FileNotFoundError: no such dataset (the message says where it looked)
+    """
+    text = str(dataset)
+    by_id = text.startswith(MINARI_PREFIX)
+    if by_id:
+        text = text[len(MINARI_PREFIX) :]
+    path = Path(text).expanduser()
+    if not by_id and path.exists():
+        if path.is_file():
+            return path.parent
+        return path / "data" if (path / "data").is_dir() else path
+    base = Path(root).expanduser() if root is not None else minari_root()
+    looked = base / text / "data" / _MINARI_MAIN
+    candidate = base / text
+    if not candidate.is_dir() and not re.search(r"-v\d+$", text):
+        versions = _minari_versions(candidate.parent, candidate.name)
+        if versions:
+            candidate = versions[-1][1]
+    if candidate.is_dir():
+        return candidate / "data"
+    local = (
+        sorted(str(p.parent.parent.relative_to(base)) for p in base.glob(f"**/data/{_MINARI_MAIN}")) if base.is_dir() else []
+    )
+    hint = f"local datasets there: {', '.join(local[:10])}" if local else "no local Minari dataset there"
+    raise FileNotFoundError(
+        f"minari:{text}: no local Minari dataset with this id: looked for {looked} (root: {base}, from "
+        f"{'root=' if root is not None else '$MINARI_DATASETS_PATH or ~/.minari/datasets'}; {hint}). "
+        "Download it with minari, set MINARI_DATASETS_PATH, or pass the dataset folder's path"
+    )
+
+
+def _space_order(key: str) -> tuple[int, int, str]:
+    """Tuple spaces (``_index_<i>``) in index order, Dict spaces in sorted key order."""
+    m = re.fullmatch(r"_index_(\d+)", key)
+    return (0, int(m.group(1)), "") if m else (1, 0, key)
+
+
+def _minari_leaves(node: Any, name: str, where: str) -> list[tuple[str, np.ndarray]]:
+    """(name, array) of every array under an HDF5 dataset or group (nested Dict/Tuple spaces), in a fixed order."""
+    if hasattr(node, "keys"):  # an h5py group
+        if not len(node.keys()):
+            raise format_error(where, name, "an empty group (expected an array, or groups of arrays for Dict/Tuple spaces)")
+        out: list[tuple[str, np.ndarray]] = []
+        for key in sorted(node.keys(), key=_space_order):
+            out.extend(_minari_leaves(node[key], f"{name}/{key}", where))
+        return out
+    arr = np.asarray(node[()])
+    if arr.ndim == 0 or arr.dtype.kind not in "fiub":
+        raise format_error(
+            where, name, f"expected a numeric array with one row per step, found shape {arr.shape} dtype {arr.dtype}"
+        )
+    return [(name, arr)]
+
+
+def _minari_space(node: Any, name: str, where: str) -> tuple[np.ndarray, list[str]]:
+    """The per-step array of observations/actions (a Dict/Tuple space flattened and concatenated, float32), and
+    the names of its parts below ``name`` (``[""]`` for a plain array)."""
+    leaves = _minari_leaves(node, name, where)
+    if len(leaves) == 1 and not hasattr(node, "keys"):
+        return leaves[0][1], [""]
+    n = leaves[0][1].shape[0]
+    if any(arr.shape[0] != n for _, arr in leaves):
+        shapes = ", ".join(f"{k} {arr.shape}" for k, arr in leaves)
+        raise format_error(where, name, f"the parts of a Dict/Tuple space have different numbers of rows: {shapes}")
+    flat = np.concatenate([arr.reshape(n, -1).astype(np.float32) for _, arr in leaves], axis=1)
+    return flat, [k[len(name) :] for k, _ in leaves]
+
+
+def _read_minari_file(path: Path) -> dict[str, np.ndarray]:
+    """Flat D4RL-layout arrays from a Minari ``main_data.hdf5`` (see :func:`load_minari`)."""
+    h5py = _import_h5py(path)
+    where = str(path)
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in TRAJ_KEYS}
+    obs_parts: list[str] | None = None
+    with h5py.File(path, "r") as f:
+        episodes = sorted(((int(m.group(1)), k) for k in f if (m := _MINARI_EPISODE.fullmatch(k))), key=lambda e: e[0])
+        if not episodes:
+            found = ", ".join(sorted(f.keys())[:10]) or "nothing"
+            raise format_error(where, "episode_0", f"no Minari episode groups episode_<i> in the file (found: {found})")
+        for _, key in episodes:
+            ep = f[key]
+            if not hasattr(ep, "keys"):
+                raise format_error(where, key, "expected an HDF5 group holding the episode's arrays, found a dataset")
+            for req in ("observations", "actions"):
+                if req not in ep:
+                    raise format_error(
+                        where, f"{key}/{req}", f"required array is missing (found: {', '.join(sorted(ep.keys()))})"
+                    )
+            act, _ = _minari_space(ep["actions"], f"{key}/actions", where)
+            obs, names = _minari_space(ep["observations"], f"{key}/observations", where)
+            t = act.shape[0]
+            if obs.shape[0] != t + 1:
+                raise format_error(
+                    where,
+                    f"{key}/observations",
+                    f"expected {t + 1} rows (Minari stores the T + 1 observations of an episode of T = {t} actions), "
+                    f"found {obs.shape[0]}",
+                )
+            if obs_parts is None:
+                obs_parts = names
+            elif names != obs_parts:
+                raise format_error(
+                    where, f"{key}/observations", f"the observation parts {names} differ from episode 0's {obs_parts}"
+                )
+            if t == 0:
+                continue
+            n_before = len(parts["observations"])
+            for src, dst in _MINARI_PER_STEP:
+                if src in ep:
+                    arr = np.asarray(ep[src][()])
+                    if arr.shape[:1] != (t,) or arr.size != t:
+                        raise format_error(where, f"{key}/{src}", f"expected shape ({t},) (one per action), found {arr.shape}")
+                    if len(parts[dst]) != n_before:
+                        raise format_error(where, f"{key}/{src}", "present here but missing in an earlier episode")
+                    parts[dst].append(arr.reshape(t))
+                elif parts[dst]:
+                    raise format_error(where, f"{key}/{src}", "present in earlier episodes but missing here")
+            parts["observations"].append(obs[:-1])
+            parts["next_observations"].append(obs[1:])
+            parts["actions"].append(act)
+            start = np.zeros(t, dtype=bool)
+            start[0] = True
+            parts["episode_starts"].append(start)
+    if not parts["observations"]:
+        raise format_error(where, "episode_0/actions", "every episode is empty (0 steps)")
+    out = {}
+    for k, v in parts.items():
+        if not v:
+            continue
+        try:
+            out[k] = np.concatenate(v)
+        except ValueError as e:
+            raise format_error(where, k, f"episodes have different per-step shapes ({e})") from e
+    return out
+
+
+def load_minari(dataset: str | os.PathLike, root: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
+    """Flat trajectory arrays (D4RL layout) from a local Minari dataset, without the minari package (needs h5py).
+
+    Minari keeps a dataset in ``<root>/<dataset_id>/data/``: ``metadata.json`` (``data_format`` must be
+    ``hdf5``) and ``main_data.hdf5`` with one group ``episode_<i>`` per episode holding ``observations``
+    (T+1, \\*obs_shape), ``actions`` (T, \\*act_shape), ``rewards``, ``terminations``, ``truncations`` (T,)
+    (and ``infos``, ignored). A Dict or Tuple space is a group of arrays (``_index_<i>`` for tuples);
+    it is flattened per step and concatenated (Tuple parts in order, Dict keys sorted, nested alike).
+
+    Episodes are concatenated in id order into ``observations`` (the first T observations),
+    ``next_observations`` (the last T), ``actions``, ``rewards``, ``terminals`` (terminations),
+    ``timeouts`` (truncations) and ``episode_starts``: flat index ``s`` of episode ``k`` is step
+    ``s - (T_0 + ... + T_{k-1})`` of it, the indexing Preference Transformer labels use.
+
+    :param dataset: a dataset id (``door-human-v2``, ``D4RL/door/human-v2``, optionally ``minari:``-prefixed;
+        without ``-v<N>`` the highest local version) looked up under ``root``, or the path of a dataset
+        folder, its ``data`` folder or its ``main_data.hdf5``
+    :param root: the datasets root (default: ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets``)
+    :raises FileNotFoundError: no such dataset (the message says where it looked)
+    :raises DatasetError: the folder is not in Minari's HDF5 layout (the message names the file and field)
+    """
+    data_dir = find_minari_dataset(dataset, root)
+    meta_path = data_dir / "metadata.json"
+    main = data_dir / _MINARI_MAIN
+    if meta_path.is_file():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise format_error(str(meta_path), None, f"not valid JSON ({e})") from e
+        fmt = meta.get("data_format", "hdf5") if isinstance(meta, dict) else None
+        if fmt != "hdf5":
+            raise format_error(
+                str(meta_path),
+                "data_format",
+                f"only Minari's 'hdf5' format is read here, found {fmt!r} (recreate the dataset with "
+                "data_format='hdf5', or export its episodes to an .npz of flat arrays)",
+            )
+    if not main.is_file():
+        found = ", ".join(sorted(p.name for p in data_dir.iterdir())[:10]) if data_dir.is_dir() else "no such folder"
+        raise format_error(
+            str(data_dir),
+            _MINARI_MAIN,
+            f"not a Minari dataset in the HDF5 layout: expected {main} (and metadata.json) (found: {found or 'nothing'})",
+        )
+    return _read_minari_file(main)

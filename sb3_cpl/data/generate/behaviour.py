@@ -1,0 +1,278 @@
+"""Behaviour policies: who acts in the environment while preference data is collected.
+
+A behaviour policy is used one episode at a time: :meth:`BehaviourPolicy.reset` is called at the
+start of each episode with that episode's random generator (so episodes are reproducible whatever
+worker runs them) and returns the episode's parameters (recorded in the dataset); calling the
+policy maps an observation to an action.
+
+- :class:`PerturbedExpert` (the default for Meta-World): the scripted expert acting on a per-episode
+  offset of the object and goal positions it sees, plus Gaussian action noise. The offset's length
+  (the *strength*) is drawn per episode from a range, so the quality of the episodes varies
+  continuously from near-expert to useless; BC on all of it cannot average the mistakes away
+  because each episode is consistently wrong about where things are. :data:`CALIBRATED_STRENGTH`
+  (a column of :data:`sb3_cpl.envs.metaworld.PAPER_TASK_TABLE`) holds ranges measured to give 30–60% behaviour
+  success on the paper's tasks.
+- :class:`PolicyBehaviour`: any SB3 model (anything with ``predict``) or callable ``obs -> action``,
+  with optional Gaussian action noise.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+# the calibration is a column of the Meta-World task table; CALIBRATED_STRENGTH is that one dict (re-exported)
+from sb3_cpl.envs.metaworld import (
+    CALIBRATED_STRENGTH,
+    DEFAULT_STRENGTH,
+    OBS_GOAL,
+    OBS_OBJECT_SLOTS,
+    ScriptedExpert,
+    resolve_task,
+)
+
+DEFAULT_ACTION_NOISE = 0.3
+
+PolicyLike = Callable[[np.ndarray], np.ndarray] | Any
+
+
+class BehaviourPolicy:
+    """Base class: one episode at a time, ``reset(rng)`` then ``policy(obs) -> action``."""
+
+    name = "behaviour"
+
+    def reset(self, rng: np.random.Generator) -> dict[str, float]:
+        """Start an episode.
+
+        :param rng: the episode's random generator (use it for all randomness of the episode)
+        :return: the episode's parameters (JSON-serialisable numbers), recorded in the dataset
+        """
+        self._rng = rng
+        return {}
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def config(self) -> dict[str, Any]:
+        """The parameters that define this behaviour (recorded in the dataset's metadata)."""
+        return {"type": self.name}
+
+
+def _unit_vector(rng: np.random.Generator, dim: int = 3) -> np.ndarray:
+    v = rng.standard_normal(dim)
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+class PerturbedExpert(BehaviourPolicy):
+    """Meta-World's scripted expert misled about where the object and the goal are, plus action noise.
+
+    Each episode draws a strength ``s ~ U(strength)`` and two independent random directions; the
+    expert sees the object position(s) shifted by ``s * u_object`` and the goal shifted by
+    ``s * u_goal`` (in both frames of the observation). Gaussian noise of std ``action_noise`` is
+    added to its actions, which are then clipped to [-1, 1].
+
+    :param env_id: Meta-World task id (``-v2`` aliases allowed)
+    :param strength: (low, high) range of the per-episode offset length in metres; None uses
+        :data:`CALIBRATED_STRENGTH` for the task (or :data:`DEFAULT_STRENGTH`, with a warning)
+    :param action_noise: std of the Gaussian action noise
+    :param perturb_goal: also shift the goal the expert sees
+    """
+
+    name = "perturbed-expert"
+
+    def __init__(
+        self,
+        env_id: str,
+        strength: tuple[float, float] | None = None,
+        action_noise: float = DEFAULT_ACTION_NOISE,
+        perturb_goal: bool = True,
+    ) -> None:
+        self.env_id = resolve_task(env_id)
+        if strength is None:
+            if self.env_id in CALIBRATED_STRENGTH:
+                strength = CALIBRATED_STRENGTH[self.env_id]
+            else:
+                warnings.warn(
+                    f"{self.env_id}: no calibrated perturbation strength; using {DEFAULT_STRENGTH} "
+                    "(check the behaviour success rate in the dataset's metadata)",
+                    UserWarning,
+                    stacklevel=2,
+                )
+                strength = DEFAULT_STRENGTH
+        lo, hi = (float(x) for x in strength)
+        if not 0.0 <= lo <= hi:
+            raise ValueError(f"strength must be a range (low, high) with 0 <= low <= high, got {strength!r}")
+        if action_noise < 0:
+            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        self.strength = (lo, hi)
+        self.action_noise = float(action_noise)
+        self.perturb_goal = bool(perturb_goal)
+        self.expert = ScriptedExpert(self.env_id)
+        self._rng = np.random.default_rng(0)
+        self._obj_offset = np.zeros(3)
+        self._goal_offset = np.zeros(3)
+
+    def reset(self, rng: np.random.Generator) -> dict[str, float]:
+        self._rng = rng
+        s = float(rng.uniform(*self.strength))
+        self._obj_offset = s * _unit_vector(rng)
+        self._goal_offset = s * _unit_vector(rng) if self.perturb_goal else np.zeros(3)
+        return {"strength": s}
+
+    def perceived(self, obs: np.ndarray) -> np.ndarray:
+        """The observation as the misled expert sees it.
+
+        :param obs: the true 39-dim observation
+        """
+        seen = np.array(obs, dtype=np.float64, copy=True)
+        for start, end in OBS_OBJECT_SLOTS:
+            if np.any(seen[start:end]):  # padded (absent) object slots stay zero
+                seen[start : start + 3] += self._obj_offset
+        seen[OBS_GOAL] += self._goal_offset
+        return seen
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        action = self.expert(self.perceived(obs))
+        if self.action_noise > 0:
+            action = action + self.action_noise * self._rng.standard_normal(action.shape)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "type": self.name,
+            "env_id": self.env_id,
+            "strength": list(self.strength),
+            "action_noise": self.action_noise,
+            "perturb_goal": self.perturb_goal,
+            "expert": "metaworld.policies." + type(self.expert._policy).__name__,
+        }
+
+
+class PolicyBehaviour(BehaviourPolicy):
+    """Any SB3 model (``predict``) or callable ``obs -> action``, with optional Gaussian action noise.
+
+    :param policy: an object with SB3's ``predict(obs, deterministic=...)`` or a callable
+    :param action_noise: std of Gaussian noise added to the actions (then clipped to ``low``/``high``)
+    :param deterministic: passed to ``predict``
+    :param low: lower action bound for clipping (None: no clipping)
+    :param high: upper action bound for clipping (None: no clipping)
+    :param name: a description recorded in the metadata (default: the policy's class name)
+    """
+
+    name = "policy"
+
+    def __init__(
+        self,
+        policy: PolicyLike,
+        action_noise: float = 0.0,
+        deterministic: bool = False,
+        low: float | np.ndarray | None = -1.0,
+        high: float | np.ndarray | None = 1.0,
+        name: str | None = None,
+    ) -> None:
+        if not (hasattr(policy, "predict") or callable(policy)):
+            raise TypeError(
+                f"the behaviour policy must have .predict (an SB3 model) or be callable, got {type(policy).__name__}"
+            )
+        if action_noise < 0:
+            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        self.policy = policy
+        self.action_noise = float(action_noise)
+        self.deterministic = bool(deterministic)
+        self.low, self.high = low, high
+        self.description = name or type(policy).__name__
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, rng: np.random.Generator) -> dict[str, float]:
+        self._rng = rng
+        seed_fn = getattr(self.policy, "set_random_seed", None)
+        if callable(seed_fn):  # SB3 models: make the policy's own sampling follow the episode's seed
+            seed_fn(int(rng.integers(2**31)))
+        return {}
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if hasattr(self.policy, "predict"):
+            action, _ = self.policy.predict(obs, deterministic=self.deterministic)
+        else:
+            action = self.policy(obs)
+        action = np.asarray(action)
+        if self.action_noise > 0 and np.issubdtype(action.dtype, np.floating):
+            action = action + self.action_noise * self._rng.standard_normal(action.shape)
+        if np.issubdtype(action.dtype, np.floating):
+            if self.low is not None or self.high is not None:
+                action = np.clip(action, self.low, self.high)
+            action = action.astype(np.float32)
+        return action
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "type": self.name,
+            "policy": self.description,
+            "action_noise": self.action_noise,
+            "deterministic": self.deterministic,
+        }
+
+
+BEHAVIOURS = ("perturbed-expert", "expert", "random")
+
+
+def make_behaviour(
+    behaviour: str | BehaviourPolicy | PolicyLike,
+    env_id: str,
+    params: Mapping[str, Any] | None = None,
+) -> BehaviourPolicy:
+    """Build a behaviour policy from a name, an SB3 model, a callable or a :class:`BehaviourPolicy`.
+
+    Names: ``perturbed-expert`` (:class:`PerturbedExpert`; params ``strength``, ``action_noise``,
+    ``perturb_goal``), ``expert`` (the scripted expert with optional ``action_noise``), ``random``
+    (uniform actions in [-1, 1]).
+
+    :param behaviour: the name or the policy
+    :param env_id: the environment (Meta-World task id for the expert-based behaviours)
+    :param params: keyword arguments of the named behaviour, or of :class:`PolicyBehaviour`
+    """
+    kw = dict(params or {})
+    if isinstance(behaviour, BehaviourPolicy):
+        if kw:
+            raise ValueError(f"behaviour parameters {sorted(kw)} cannot be applied to a ready BehaviourPolicy")
+        return behaviour
+    if isinstance(behaviour, str):
+        if behaviour == "perturbed-expert":
+            if "strength" in kw and kw["strength"] is not None:
+                kw["strength"] = tuple(kw["strength"])
+            return PerturbedExpert(env_id, **kw)
+        if behaviour == "expert":
+            expert = ScriptedExpert(env_id)
+            return PolicyBehaviour(expert, name=f"scripted-expert:{expert.env_id}", **kw)
+        if behaviour == "random":
+            return RandomBehaviour(**kw)
+        import difflib
+
+        close = difflib.get_close_matches(behaviour, BEHAVIOURS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"unknown behaviour {behaviour!r}{hint} (choose one of {', '.join(BEHAVIOURS)}, or pass a policy)")
+    return PolicyBehaviour(behaviour, **kw)
+
+
+class RandomBehaviour(BehaviourPolicy):
+    """Uniform random actions in ``[low, high]^action_dim``.
+
+    :param action_dim: action dimension (Meta-World: 4)
+    :param low: lower bound
+    :param high: upper bound
+    """
+
+    name = "random"
+
+    def __init__(self, action_dim: int = 4, low: float = -1.0, high: float = 1.0) -> None:
+        self.action_dim, self.low, self.high = int(action_dim), float(low), float(high)
+        self._rng = np.random.default_rng(0)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self._rng.uniform(self.low, self.high, size=self.action_dim).astype(np.float32)
+
+    def config(self) -> dict[str, Any]:
+        return {"type": self.name, "action_dim": self.action_dim, "low": self.low, "high": self.high}

@@ -1,0 +1,191 @@
+"""What a generated dataset is made of: :class:`CollectConfig` (every generation parameter, the cache key) and
+the paper's :data:`PRESETS`.
+
+Presets follow the CPL paper: ``dense`` keeps 2,500 scored segments without pairs (CPL's ``rank`` mode samples
+pairs from the scores at every batch), ``sparse`` holds 20,000 segments in 10,000 fixed labelled pairs. The paper
+drew one segment from each of 2,500 (dense) episodes; by default we draw 5 segments from each of 500 (dense) or 10
+from each of 2,000 (sparse) episodes, which costs a fifth of the simulation and keeps the segments spread over many
+episodes (``n_episodes`` overrides it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from sb3_cpl.data.generate.behaviour import CALIBRATED_STRENGTH, DEFAULT_ACTION_NOISE, DEFAULT_STRENGTH
+from sb3_cpl.data.generate.teachers import check_teacher
+from sb3_cpl.envs.image import IMAGE_DEFAULTS, image_options
+from sb3_cpl.envs.metaworld import is_metaworld, resolve_task, split_image_id
+from sb3_cpl.envs.registry import check_env_id
+
+#: Bump when a change makes the same parameters generate different data (invalidates caches).
+#: 2: every dataset of an env with ``get_sim_state`` (Meta-World) holds ``sim_state``.
+GENERATOR_VERSION = 2
+
+#: The paper's dataset sizes (see the module docstring for the number of episodes).
+PRESETS: dict[str, dict[str, int]] = {
+    "dense": {"n_segments": 2500, "n_pairs": 0, "n_episodes": 500},
+    "sparse": {"n_segments": 20000, "n_pairs": 10000, "n_episodes": 2000},
+}
+
+
+def build_env_id(env_id: str) -> str:
+    """The id to build: Meta-World names resolved to ``-v3`` (``-v2`` warns once), others checked with
+    :func:`sb3_cpl.envs.registry.check_env_id` (unknown ids raise naming the closest registered ones).
+
+    :param env_id: a state env id (image ids are split off by :meth:`CollectConfig.from_preset`)
+    """
+    return resolve_task(env_id) if is_metaworld(env_id) else check_env_id(env_id)
+
+
+@dataclasses.dataclass
+class CollectConfig:
+    """Every parameter that determines a generated dataset (hashed by the dataset cache).
+
+    :param env_id: gymnasium id (Meta-World ``-v2`` aliases are resolved to ``-v3``)
+    :param preset: ``dense`` or ``sparse`` (sizes of :data:`PRESETS`; the fields below override them)
+    :param teacher: ``regret`` or ``return``
+    :param seed: seed of everything
+    :param n_segments: number of segments N
+    :param n_pairs: number of labelled pairs M (0: scores only)
+    :param n_episodes: number of behaviour episodes
+    :param segment_length: steps per segment L
+    :param episode_length: steps per episode (Meta-World option; ``max_episode_steps`` otherwise); None: env default
+    :param env_kwargs: more keyword arguments of ``gym.make`` (Meta-World: ``reward``, ``random_hand_init``, ...)
+    :param behaviour: behaviour name (``perturbed-expert``, ``expert``, ``random``) or a description of a policy object
+    :param behaviour_params: keyword arguments of the behaviour (e.g. ``strength``, ``action_noise``)
+    :param gamma: discount of both teachers
+    :param horizon: expert rollout length H for ``V*`` (regret teacher)
+    :param bootstrap_tail: add ``gamma^H r_{H-1} / (1 - gamma)`` to the expert's value (regret teacher)
+    :param temperature: Bradley-Terry temperature of the labels (0: hard labels)
+    :param mistake_rate: probability of flipping a label
+    :param tie_tolerance: score differences up to this are labelled 0.5
+    :param value_source: where the regret teacher's ``V*`` comes from: ``expert`` rollouts or ``critic:<model class>``
+    :param image: image observations (:data:`sb3_cpl.envs.image.IMAGE_DEFAULTS` and overrides): the segment frames
+        are rendered from the saved simulator states; None for state observations. Set from an image id
+        (``drawer-open-image-v3``) or ``image=...``
+    """
+
+    env_id: str
+    preset: str = "dense"
+    teacher: str = "regret"
+    seed: int = 0
+    n_segments: int = 2500
+    n_pairs: int = 0
+    n_episodes: int = 500
+    segment_length: int = 64
+    episode_length: int | None = 250
+    env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    behaviour: str = "perturbed-expert"
+    behaviour_params: dict[str, Any] = dataclasses.field(default_factory=dict)
+    gamma: float = 0.99
+    horizon: int = 100
+    bootstrap_tail: bool = True
+    temperature: float = 0.0
+    mistake_rate: float = 0.0
+    tie_tolerance: float = 0.0
+    value_source: str = "expert"
+    image: dict[str, Any] | None = None
+
+    @classmethod
+    def from_preset(cls, env_id: str, preset: str = "dense", **overrides: Any) -> CollectConfig:
+        """A configuration from a preset, with overrides (None values are ignored).
+
+        :param env_id: gymnasium id
+        :param preset: ``dense`` or ``sparse``
+        :param overrides: any other field
+        """
+        if preset not in PRESETS:
+            close = difflib.get_close_matches(preset, PRESETS, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ValueError(f"unknown preset {preset!r}{hint} (choose one of {', '.join(PRESETS)})")
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - fields)
+        if unknown:
+            raise TypeError(f"unknown collect parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(fields))})")
+        kw: dict[str, Any] = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+        env_id, kw["image"], kw["env_kwargs"] = _image_request(env_id, kw.get("image"), kw.get("env_kwargs"))
+        if "episode_length" not in kw:
+            kw["episode_length"] = 250 if is_metaworld(env_id) else None
+        cfg = cls(env_id=build_env_id(env_id), preset=preset, **kw)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        """Raise a ValueError naming the first bad parameter."""
+        check_teacher(self.teacher)
+        for name in ("n_segments", "n_episodes", "segment_length", "horizon"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_pairs < 0:
+            raise ValueError(f"n_pairs must be >= 0, got {self.n_pairs}")
+        if self.episode_length is not None and self.episode_length < self.segment_length:
+            raise ValueError(
+                f"episode_length={self.episode_length} is shorter than segment_length={self.segment_length}: no segment fits"
+            )
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+        if self.bootstrap_tail and self.gamma >= 1.0 and self.teacher == "regret":
+            raise ValueError("bootstrap_tail needs gamma < 1")
+        if self.temperature < 0:
+            raise ValueError(f"temperature must be >= 0, got {self.temperature}")
+        if not 0.0 <= self.mistake_rate <= 1.0:
+            raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
+        if self.n_pairs > 0 and self.n_segments < 2:
+            raise ValueError("pairs need at least 2 segments")
+        if self.image is not None and not is_metaworld(self.env_id):
+            raise ValueError(f"image observations are rendered for Meta-World tasks only, not {self.env_id!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The parameters as a JSON-serialisable dict (without ``image`` for state observations, so the cache
+        keys of state datasets are those from before image support)."""
+        d = json.loads(json.dumps(dataclasses.asdict(self), default=_json_default))
+        if d.get("image") is None:
+            d.pop("image", None)
+        return d
+
+    def key(self) -> str:
+        """A hash of all generation parameters and the generator version (the cache key)."""
+        content: dict[str, Any] = {"config": self.to_dict(), "generator_version": GENERATOR_VERSION}
+        if self.behaviour == "perturbed-expert":  # the defaults the behaviour resolves at run time are part of the data
+            content["behaviour_defaults"] = {
+                "strength": list(CALIBRATED_STRENGTH.get(self.env_id, DEFAULT_STRENGTH)),
+                "action_noise": DEFAULT_ACTION_NOISE,
+            }
+        blob = json.dumps(content, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _image_request(
+    env_id: str, image: Mapping[str, Any] | None, env_kwargs: Mapping[str, Any] | None
+) -> tuple[str, dict[str, Any] | None, dict[str, Any]]:
+    """(state env id, image options or None, env kwargs without image options) of a request.
+
+    An image id (``drawer-open-image-v3``) or ``image=...`` asks for image observations; image options given
+    in ``env_kwargs`` (``frame_stack``, ``width``, ...) move to the image options.
+    """
+    state_id, is_image = split_image_id(env_id)
+    env_kwargs = dict(env_kwargs or {})
+    moved = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in IMAGE_DEFAULTS}
+    if not is_image and image is None:
+        if moved:
+            raise TypeError(f"image option(s) {', '.join(sorted(moved))} need an image env id (e.g. 'drawer-open-image-v3')")
+        return env_id, None, env_kwargs
+    return state_id, image_options(**{**moved, **dict(image or {})}), env_kwargs
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, tuple):
+        return list(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
