@@ -31,8 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from sb3_cpl.envs.metaworld import PAPER_TASKS  # the task table (imports neither metaworld nor MuJoCo)
+
 HERE = Path(__file__).parent
-PAPER_TASKS = ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into")
 MAIN_METHODS = ("cpl", "sft", "piql", "ppo_rlhf_kl2", "ppo_rlhf_kl5")
 LABELS = {
     "cpl": "CPL",

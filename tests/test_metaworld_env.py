@@ -143,3 +143,41 @@ def test_hand_starts_where_the_reward_is_undefined_are_redrawn(monkeypatch: pyte
     assert verdicts[0] is False and verdicts[-1] is True
     env.step(np.zeros(4, dtype=np.float32))  # would raise without the redraw
     assert env.unwrapped_metaworld._target_to_obj_init is not None
+
+
+def test_one_parser_of_meta_world_ids() -> None:
+    from sb3_cpl.envs.metaworld import MetaWorldId, is_metaworld, parse_env_id, split_image_id
+
+    assert parse_env_id("drawer-open-v2") == MetaWorldId("drawer-open", "v2", False)
+    assert parse_env_id("drawer-open") == MetaWorldId("drawer-open", None, False)
+    assert parse_env_id("Meta-World/drawer-open-goal-observable-v3") == MetaWorldId("drawer-open", "v3", False)
+    image = parse_env_id("drawer-open-image-v2")
+    assert image == MetaWorldId("drawer-open", "v2", True)
+    assert (image.v3_id, image.state_id, image.image_id) == ("drawer-open-v3", "drawer-open-v2", "drawer-open-image-v2")
+    assert parse_env_id("drawer-opn-v3") is None and parse_env_id("PointGoal-v0") is None
+    assert parse_env_id("drawer-open-image") is None  # an image id always has a version
+    assert is_metaworld("sweep-into-image-v3") and not is_metaworld("PointGoalImage-v0")
+    assert split_image_id("drawer-open-image-v2") == ("drawer-open-v2", True)
+    with pytest.raises(ValueError, match="unknown Meta-World task 'drawer-open-image-v3'"):
+        resolve_task("drawer-open-image-v3")  # the state env does not build an image id
+
+
+def test_the_task_table_feeds_the_calibration_and_the_named_datasets() -> None:
+    from sb3_cpl.data.generate.behaviour import CALIBRATED_STRENGTH as behaviour_strength
+    from sb3_cpl.data.generate.cache import NAMED_DATASETS
+    from sb3_cpl.envs.metaworld import CALIBRATED_STRENGTH, PAPER_TASK_TABLE
+
+    assert tuple(PAPER_TASK_TABLE) == PAPER_TASKS and behaviour_strength is CALIBRATED_STRENGTH
+    assert CALIBRATED_STRENGTH == {f"{t}-v3": row.strength for t, row in PAPER_TASK_TABLE.items()}
+    suffixes = ("dense", "sparse", "image-dense", "image-tiny")
+    assert set(NAMED_DATASETS) == {f"{t}-{s}" for t in PAPER_TASKS for s in suffixes}
+
+
+def test_one_check_env_id() -> None:
+    from sb3_cpl.common import checks
+    from sb3_cpl.data.collect import CollectConfig
+    from sb3_cpl.envs.registry import UnknownEnvIdError, check_env_id
+
+    assert checks.check_env_id is check_env_id and checks.UnknownEnvIdError is UnknownEnvIdError
+    with pytest.raises(UnknownEnvIdError, match="unknown environment id 'drawer-opn-v3'; did you mean 'drawer-open-v3'"):
+        CollectConfig.from_preset("drawer-opn-v3")
