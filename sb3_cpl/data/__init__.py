@@ -1,4 +1,14 @@
-"""Preference data: the dataset format and its tools (``collect`` generates Meta-World datasets)."""
+"""Preference data, in layers that import only downwards (each below imports nothing above it):
+
+- :mod:`~sb3_cpl.data.dataset`: the format (schema, validation, ``.npz`` I/O); imports no generation, names or envs;
+- :mod:`~sb3_cpl.data.generate` (``collect``: Meta-World datasets) and :mod:`~sb3_cpl.data.formats` (one module per
+  foreign format), :mod:`~sb3_cpl.data.toy` (the toy datasets);
+- :mod:`~sb3_cpl.data.named`: ``resolve(pref_data, env)``, the one place a name becomes a dataset;
+- :mod:`~sb3_cpl.data.relabel`: a few labels to many.
+
+``sb3_cpl.data.collect``, ``.behaviour``, ``.teachers``, ``.segments`` and ``.cache`` are aliases of the modules
+that moved to :mod:`sb3_cpl.data.generate`.
+"""
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
 

@@ -16,7 +16,7 @@ Every option of :class:`MetaWorldEnv` (episode length, reward, goal mode, ...) w
 :meth:`~MetaWorldEnv.get_sim_state` and :meth:`~MetaWorldEnv.set_sim_state` (which returns the *state*
 observation). Image datasets are rendered from the saved simulator states of the segment steps, with the
 same :class:`MetaWorldCamera`, so a dataset's frames are exactly the frames this environment shows
-(:func:`sb3_cpl.data.collect.collect` with an image id).
+(:func:`sb3_cpl.data.generate.collect.collect` with an image id).
 
 Offscreen OpenGL: MuJoCo picks its backend from ``MUJOCO_GL`` when it is first imported: ``egl`` on a GPU
 machine, ``osmesa`` on a CPU-only one (software rendering: about 12 frames per second at 64x64 with the
