@@ -22,7 +22,7 @@ import numpy as np
 from sb3_cpl.data.generate.behaviour import CALIBRATED_STRENGTH, DEFAULT_ACTION_NOISE, DEFAULT_STRENGTH
 from sb3_cpl.data.generate.teachers import check_teacher
 from sb3_cpl.envs.image import IMAGE_DEFAULTS, image_options
-from sb3_cpl.envs.metaworld import is_metaworld, resolve_task, split_image_id
+from sb3_cpl.envs.metaworld import is_metaworld, parse_env_id, resolve_task, split_image_id
 from sb3_cpl.envs.registry import check_env_id
 
 #: Bump when a change makes the same parameters generate different data (invalidates caches).
@@ -42,7 +42,13 @@ def build_env_id(env_id: str) -> str:
 
     :param env_id: a state env id (image ids are split off by :meth:`CollectConfig.from_preset`)
     """
-    return resolve_task(env_id) if is_metaworld(env_id) else check_env_id(env_id)
+    parsed = parse_env_id(env_id)
+    if parsed is not None and parsed.image:
+        raise ValueError(
+            f"{env_id!r} is an image id: build the config with CollectConfig.from_preset({env_id!r}), which sets "
+            f"env_id={parsed.state_id!r} and image=..."
+        )
+    return resolve_task(env_id) if parsed is not None else check_env_id(env_id)
 
 
 @dataclasses.dataclass
