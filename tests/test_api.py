@@ -46,7 +46,8 @@ def test_check_pref_data_accepts_the_same_things_for_every_kind_of_env():
     assert env_id_of("PointGoal-v0") == "PointGoal-v0"
     assert env_id_of(gym.make("PointGoal-v0")) == "PointGoal-v0"
     assert env_id_of(make_vec_env("PointGoal-v0", n_envs=2)) == "PointGoal-v0"
-    assert env_id_of(None) is None
+    with pytest.raises(ValueError, match="needs an env created from a gymnasium id"):
+        env_id_of(None)
     for env in ("drawer-open-v3", gym.make("PointGoal-v0"), make_vec_env("PointGoal-v0", n_envs=1)):
         check_pref_data("auto", env)
     for value in ("toy", None, make_point_dataset(n_episodes=2, n_pairs=2, seed=0)):

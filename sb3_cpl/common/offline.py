@@ -22,8 +22,8 @@ from sb3_cpl.common.checks import check_env_id, check_finite_loss
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
-from sb3_cpl.common.utils import PrefData, check_pref_data, env_id_of, nanmean
-from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
+from sb3_cpl.data.named import resolve
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 Precision = Literal["auto", "fp32", "bf16"]
@@ -109,7 +109,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
 
     :param policy: policy class or alias (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``)
     :param env: environment (or its gymnasium id) for spaces and evaluation
-    :param pref_data: the dataset, a path to its ``.npz`` file, a dataset name (:func:`sb3_cpl.data.named.load_named`),
+    :param pref_data: the dataset, a path to its ``.npz`` file, a dataset name (:func:`sb3_cpl.data.named.resolve`),
         or ``auto`` for the env's dense dataset (``<env id>:dense``, generated and cached on first use)
     :param learning_rate: learning rate, or a schedule of the remaining progress (1 to 0)
     :param batch_size: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
@@ -182,9 +182,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self.mode = mode
         self.segment_length = segment_length
         self.val_fraction = val_fraction
-        if isinstance(pref_data, str) and pref_data == "auto":
-            pref_data = f"{self._env_id()}:dense"
-        self.pref_data = None if pref_data is None else PreferenceDataset.from_path_or_dataset(pref_data)
+        self.pref_data = None if pref_data is None else resolve(pref_data, self.env)
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
         self.algorithm_name = type(self).__name__  # saved with the model; checked by load()
@@ -192,10 +190,6 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
-    def _env_id(self) -> str:
-        """The gymnasium id of the env (for ``pref_data="auto"``; :func:`check_pref_data` made sure it has one)."""
-        return str(env_id_of(self.env))
-
     def _setup_model(self) -> None:
         if getattr(self, "observation_space", None) is None:
             raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")
@@ -216,7 +210,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
 
         :param pref_data: the dataset or the path of its ``.npz`` file
         """
-        data = PreferenceDataset.from_path_or_dataset(pref_data)
+        data = resolve(pref_data, self.env)
         data.check_spaces(self.observation_space, self.action_space)
         self.pref_data = data
         self.sampler, self.val_sampler = make_samplers(

@@ -11,26 +11,10 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import AUTO, env_id_of
 
 #: what ``pref_data`` of CPL, SFT, P-IQL and PPO-RLHF accepts (besides None, only when loading)
 PrefData = PreferenceDataset | str | os.PathLike
-
-
-def env_id_of(env: Any) -> str | None:
-    """The gymnasium id of ``env``: an id string, a gym env (its ``spec``) or a VecEnv (its first env's ``spec``).
-
-    :param env: the environment argument of an algorithm
-    :return: the id, or None when the env was not made from a registered id (or there is no env)
-    """
-    if isinstance(env, str):
-        return env
-    if env is None:
-        return None
-    if hasattr(env, "get_attr"):  # a VecEnv
-        spec = env.get_attr("spec", [0])[0]
-    else:
-        spec = getattr(env, "spec", None)
-    return None if spec is None else str(spec.id)
 
 
 def check_pref_data(pref_data: PrefData | None, env: Any) -> None:
@@ -53,8 +37,8 @@ def check_pref_data(pref_data: PrefData | None, env: Any) -> None:
             "pref_data must be a PreferenceDataset, the path of its .npz file, a dataset name or 'auto', "
             f"got {type(pref_data).__name__}"
         )
-    if pref_data == "auto" and env_id_of(env) is None:
-        raise ValueError("pref_data='auto' needs an env created from a gymnasium id (it picks '<env id>:dense')")
+    if pref_data == AUTO:
+        env_id_of(env)  # raises without an env made from a gymnasium id
 
 
 def scale_action(action_space: spaces.Space | None, action: np.ndarray) -> np.ndarray:

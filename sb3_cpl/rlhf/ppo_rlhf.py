@@ -29,8 +29,9 @@ from sb3_cpl.common.offline import Precision, bc_backward, check_training_option
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceSampler, resolve_mode
-from sb3_cpl.common.utils import PrefData, check_pref_data, env_id_of
+from sb3_cpl.common.utils import PrefData, check_pref_data
 from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import resolve
 from sb3_cpl.rlhf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.rlhf.wrappers import REWARD_BOUNDS, LearnedRewardVecEnv, RewardBound
 
@@ -184,11 +185,9 @@ class PPORLHF(ModelFileMixin, PPO):
         self.online_transitions = 0
         self.dataset_state_actions = 0
         check_pref_data(pref_data, env)
-        if isinstance(pref_data, str) and pref_data == "auto":  # as OfflinePreferenceAlgorithm does
-            pref_data = f"{env_id_of(env)}:dense"
         self.pref_data: PreferenceDataset | None = None
         if pref_data is not None:
-            self.pref_data = PreferenceDataset.from_path_or_dataset(pref_data)
+            self.pref_data = resolve(pref_data, env)
         self.reward_model: PreferenceRewardModel
         self.ref_policy: BasePolicy
         super().__init__(
@@ -238,7 +237,7 @@ class PPORLHF(ModelFileMixin, PPO):
 
         :param pref_data: the dataset or the path of its ``.npz`` file
         """
-        data = PreferenceDataset.from_path_or_dataset(pref_data)
+        data = resolve(pref_data, self.env)
         data.check_spaces(self.observation_space, self.action_space)
         self.pref_data = data
         self.dataset_state_actions = int(data.mask.sum()) if data.mask is not None else len(data) * data.segment_length
