@@ -1,0 +1,465 @@
+"""The label store: queries (pairs of segments to compare) and the labels people give them.
+
+SQLite by default (one file, WAL journal, every write in a ``BEGIN IMMEDIATE`` transaction that is committed
+before the call returns), or any SQLAlchemy URL for a team (``postgresql://user@host/db``; rows are claimed
+with ``SELECT ... FOR UPDATE SKIP LOCKED``). Several processes may share one store.
+
+::
+
+    store = LabelStore("labels.db")
+    ids = store.add_queries("segments.npz", pairs, batch="round-1")
+    q = store.next_query("alice")                 # leased to alice for ``lease_s`` seconds
+    store.add_label(q["query_id"], "right", "alice", response_ms=850.0)
+    store.progress(batch="round-1")               # {"labelled": 1, "skipped": 0, "total": ..., "remaining": ...}
+    store.labels(batch="round-1")                 # [{"query_id", "data_path", "first", "second", "choice", ...}]
+
+A query is leased to one labeler at a time and gets ``overlap`` labels (default 1) from different labelers;
+a skip fills a slot too (the query is not shown again) but is not exported.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy import event
+
+CHOICES = ("left", "right", "equal", "skip")
+
+_meta = sa.MetaData()
+queries_table = sa.Table(
+    "queries",
+    _meta,
+    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("data_path", sa.String(1024), nullable=False),
+    sa.Column("first", sa.Integer, nullable=False),
+    sa.Column("second", sa.Integer, nullable=False),
+    sa.Column("batch", sa.String(256), nullable=False, default=""),
+    sa.Column("priority", sa.Float, nullable=False, default=0.0),
+    sa.Column("n_labels", sa.Integer, nullable=False, default=0),
+    sa.Column("lease_holder", sa.String(256), nullable=True),
+    sa.Column("lease_expires", sa.Float, nullable=True),
+    sa.Column("created", sa.Float, nullable=False),
+    sa.Index("ix_queries_batch", "batch"),
+    sqlite_autoincrement=True,
+)
+labels_table = sa.Table(
+    "labels",
+    _meta,
+    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("query_id", sa.Integer, sa.ForeignKey("queries.id"), nullable=False),
+    sa.Column("choice", sa.String(8), nullable=False),
+    sa.Column("labeler", sa.String(256), nullable=False),
+    sa.Column("created", sa.Float, nullable=False),
+    sa.Column("response_ms", sa.Float, nullable=True),
+    sa.UniqueConstraint("query_id", "labeler", name="uq_labels_query_labeler"),
+    sa.Index("ix_labels_labeler", "labeler"),
+    sqlite_autoincrement=True,  # ids never reused: the last label is the one with the largest id
+)
+settings_table = sa.Table(
+    "settings",
+    _meta,
+    sa.Column("key", sa.String(64), primary_key=True),
+    sa.Column("value", sa.String(1024), nullable=False),
+)
+
+
+class LabelConflict(RuntimeError):
+    """A label that the store refuses: the query is complete, leased to someone else, or already labelled by
+    this labeler."""
+
+
+def store_url(store: str | os.PathLike) -> str:
+    """The SQLAlchemy URL of a store given as a path (SQLite) or a URL.
+
+    :param store: ``labels.db``, ``sqlite:///labels.db``, ``postgresql://user@host:5432/db``, ...
+    """
+    text = os.fspath(store)
+    if "://" in text:
+        if text.startswith("postgresql://"):  # SQLAlchemy's default PostgreSQL driver is psycopg2; we ship psycopg 3
+            text = "postgresql+psycopg://" + text[len("postgresql://") :]
+        return text
+    return "sqlite:///" + str(Path(text).expanduser().resolve())
+
+
+def _data_key(data_path: str | os.PathLike) -> str:
+    return str(Path(os.fspath(data_path)).expanduser().resolve())
+
+
+class LabelStore:
+    """Queries and labels in a SQL database (see the module docstring).
+
+    :param store: a path (an SQLite file, created when missing) or a SQLAlchemy URL
+    :param overlap: labels wanted per query from different labelers (saved in the store; None: keep the stored
+        value, 1 for a new store)
+    :param lease_s: seconds a served query stays reserved for its labeler
+    """
+
+    def __init__(self, store: str | os.PathLike, overlap: int | None = None, lease_s: float = 300.0) -> None:
+        self.url = store_url(store)
+        self.lease_s = float(lease_s)
+        self.dialect = sa.engine.make_url(self.url).get_backend_name()
+        if self.dialect == "sqlite":
+            self.engine = sa.create_engine(self.url, connect_args={"timeout": 60.0, "check_same_thread": False})
+
+            @event.listens_for(self.engine, "connect")
+            def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+                dbapi_conn.isolation_level = None  # let SQLAlchemy's "begin" event issue BEGIN IMMEDIATE itself
+                cur = dbapi_conn.cursor()
+                cur.execute("PRAGMA journal_mode=WAL")
+                cur.execute("PRAGMA synchronous=FULL")  # a committed label survives a crash of the process or the OS
+                cur.execute("PRAGMA foreign_keys=ON")
+                cur.execute("PRAGMA busy_timeout=60000")
+                cur.close()
+
+            @event.listens_for(self.engine, "begin")
+            def _on_begin(conn: Any) -> None:
+                conn.exec_driver_sql("BEGIN IMMEDIATE")  # take the write lock up front: no upgrade deadlocks
+
+        else:
+            self.engine = sa.create_engine(self.url, pool_pre_ping=True)
+        with self.engine.begin() as conn:
+            _meta.create_all(conn)
+        if overlap is not None:
+            if int(overlap) < 1:
+                raise ValueError(f"overlap must be >= 1, got {overlap}")
+            self.set_setting("overlap", str(int(overlap)))
+        self.overlap = int(self.get_setting("overlap", "1"))
+
+    def __repr__(self) -> str:
+        return f"LabelStore({self.url!r}, overlap={self.overlap})"
+
+    def __enter__(self) -> LabelStore:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the database connections."""
+        self.engine.dispose()
+
+    # ------------------------------------------------------------------ settings
+    def get_setting(self, key: str, default: str | None = None) -> str | None:
+        with self.engine.begin() as conn:
+            row = conn.execute(sa.select(settings_table.c.value).where(settings_table.c.key == key)).first()
+        return default if row is None else str(row[0])
+
+    def set_setting(self, key: str, value: str) -> None:
+        with self.engine.begin() as conn:
+            done = conn.execute(settings_table.update().where(settings_table.c.key == key).values(value=value))
+            if done.rowcount == 0:
+                conn.execute(settings_table.insert().values(key=key, value=value))
+
+    # ------------------------------------------------------------------ queries
+    def add_queries(
+        self,
+        data_path: str | os.PathLike,
+        pairs: np.ndarray | Sequence[Sequence[int]],
+        batch: str | None = None,
+        priority: Iterable[float] | None = None,
+    ) -> list[int]:
+        """Add pairs of segments of a data file to compare.
+
+        :param data_path: the segments ``.npz`` (stored as an absolute path)
+        :param pairs: (M, 2) segment indices; the first is shown on the left, the second on the right
+        :param batch: a name grouping the queries (e.g. a round of the loop); None: the empty name
+        :param priority: optional (M,) numbers, higher served first (default 0; ties in insertion order)
+        :return: the M query ids, in the order of ``pairs``
+        """
+        arr = np.asarray(pairs)
+        if arr.size == 0:
+            return []
+        if arr.ndim != 2 or arr.shape[1] != 2 or not np.issubdtype(arr.dtype, np.integer):
+            raise ValueError(f"pairs must be an (M, 2) integer array, found shape {arr.shape} dtype {arr.dtype}")
+        if (arr < 0).any():
+            raise ValueError(f"pairs must hold segment indices >= 0, found {int(arr.min())}")
+        prio = np.zeros(len(arr)) if priority is None else np.asarray(list(priority), dtype=np.float64)
+        if prio.shape != (len(arr),):
+            raise ValueError(f"priority must have shape ({len(arr)},), found {prio.shape}")
+        now = time.time()
+        key, name = _data_key(data_path), batch or ""
+        rows = [
+            {"data_path": key, "first": int(a), "second": int(b), "batch": name, "priority": float(p), "created": now}
+            for (a, b), p in zip(arr.tolist(), prio.tolist())
+        ]
+        ids: list[int] = []
+        with self.engine.begin() as conn:
+            for chunk in range(0, len(rows), 1000):
+                result = conn.execute(
+                    queries_table.insert().returning(queries_table.c.id, sort_by_parameter_order=True),
+                    rows[chunk : chunk + 1000],
+                )
+                ids.extend(int(r[0]) for r in result)
+        return ids
+
+    def set_priority(self, query_ids: Sequence[int], priority: Sequence[float]) -> None:
+        """Set the serving priority of queries (higher first), e.g. an ensemble's disagreement.
+
+        :param query_ids: the queries
+        :param priority: one number per query
+        """
+        if len(query_ids) != len(priority):
+            raise ValueError(f"{len(query_ids)} query ids but {len(priority)} priorities")
+        if not len(query_ids):
+            return
+        q = queries_table
+        stmt = q.update().where(q.c.id == sa.bindparam("qid")).values(priority=sa.bindparam("prio"))
+        with self.engine.begin() as conn:
+            conn.execute(stmt, [{"qid": int(i), "prio": float(p)} for i, p in zip(query_ids, priority)])
+
+    def _query_dict(self, row: Any) -> dict[str, Any]:
+        return {
+            "query_id": int(row.id),
+            "data_path": row.data_path,
+            "first": int(row.first),
+            "second": int(row.second),
+            "batch": row.batch,
+            "priority": float(row.priority),
+            "n_labels": int(row.n_labels),
+        }
+
+    def _open_queries(self, labeler: str, batch: str | None, now: float) -> Any:
+        q, lab = queries_table, labels_table
+        mine = sa.select(lab.c.query_id).where(lab.c.labeler == labeler)
+        cond = [
+            q.c.n_labels < self.overlap,
+            q.c.id.not_in(mine),
+            sa.or_(q.c.lease_holder.is_(None), q.c.lease_expires < now, q.c.lease_holder == labeler),
+        ]
+        if batch is not None:
+            cond.append(q.c.batch == batch)
+        return sa.select(q).where(*cond)
+
+    def next_query(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
+        """Lease the next query to a labeler (the one it already holds, if any) and return it.
+
+        A query is open to a labeler while it has fewer than ``overlap`` labels, this labeler has not labelled it,
+        and nobody else holds a live lease on it. Order: highest priority, then oldest.
+
+        :param labeler: who asks
+        :param batch: only queries of this batch (None: any)
+        :return: ``{"query_id", "data_path", "first", "second", "batch", "priority", "n_labels"}`` or None when
+            nothing is left for this labeler
+        """
+        q = queries_table
+        now = time.time()
+        with self.engine.begin() as conn:
+            stmt = self._open_queries(labeler, batch, now)
+            held = stmt.where(q.c.lease_holder == labeler, q.c.lease_expires >= now).order_by(q.c.lease_expires.desc())
+            row = conn.execute(held.limit(1)).first()
+            if row is None:
+                pick = stmt.order_by(q.c.priority.desc(), q.c.id).limit(1)
+                if self.dialect == "postgresql":
+                    pick = pick.with_for_update(skip_locked=True, of=q)
+                row = conn.execute(pick).first()
+            if row is None:
+                return None
+            conn.execute(q.update().where(q.c.id == row.id).values(lease_holder=labeler, lease_expires=now + self.lease_s))
+        return self._query_dict(row)
+
+    def peek_queries(self, labeler: str, n: int, batch: str | None = None) -> list[dict[str, Any]]:
+        """The next ``n`` queries a labeler would get (nothing is leased), e.g. to render their clips ahead.
+
+        :param labeler: who asks
+        :param n: how many
+        :param batch: only queries of this batch (None: any)
+        """
+        q = queries_table
+        stmt = self._open_queries(labeler, batch, time.time()).order_by(q.c.priority.desc(), q.c.id).limit(n)
+        with self.engine.connect() as conn:
+            return [self._query_dict(r) for r in conn.execute(stmt)]
+
+    def get_query(self, query_id: int) -> dict[str, Any]:
+        """One query by id.
+
+        :raises KeyError: when there is no such query
+        """
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(queries_table).where(queries_table.c.id == int(query_id))).first()
+        if row is None:
+            raise KeyError(f"no query with id {query_id}")
+        return self._query_dict(row)
+
+    def queries(self, batch: str | None = None) -> list[dict[str, Any]]:
+        """All queries (of one batch), in id order."""
+        q = queries_table
+        stmt = sa.select(q).order_by(q.c.id)
+        if batch is not None:
+            stmt = stmt.where(q.c.batch == batch)
+        with self.engine.connect() as conn:
+            return [self._query_dict(r) for r in conn.execute(stmt)]
+
+    def release(self, labeler: str) -> None:
+        """Drop the leases a labeler holds (e.g. when they leave)."""
+        q = queries_table
+        with self.engine.begin() as conn:
+            conn.execute(q.update().where(q.c.lease_holder == labeler).values(lease_holder=None, lease_expires=None))
+
+    # ------------------------------------------------------------------ labels
+    def add_label(
+        self, query_id: int, choice: str, labeler: str, response_ms: float | None = None, created: float | None = None
+    ) -> int:
+        """Record a label; it is committed when this returns.
+
+        :param query_id: the query
+        :param choice: ``left``, ``right`` (the second segment is preferred), ``equal`` or ``skip``
+        :param labeler: who labels
+        :param response_ms: milliseconds from showing the pair to the answer
+        :param created: unix time (default: now)
+        :return: the label's id
+        :raises ValueError: for an unknown choice
+        :raises KeyError: for an unknown query
+        :raises LabelConflict: the query has all its labels, someone else holds its lease, or this labeler labelled it
+        """
+        if choice not in CHOICES:
+            raise ValueError(f"choice must be one of {', '.join(CHOICES)}, got {choice!r}")
+        if response_ms is not None and not np.isfinite(response_ms):
+            raise ValueError(f"response_ms must be a finite number, got {response_ms!r}")
+        q, lab = queries_table, labels_table
+        now = time.time() if created is None else float(created)
+        with self.engine.begin() as conn:
+            lock = sa.select(q).where(q.c.id == int(query_id))
+            if self.dialect == "postgresql":
+                lock = lock.with_for_update(of=q)
+            row = conn.execute(lock).first()
+            if row is None:
+                raise KeyError(f"no query with id {query_id}")
+            if row.n_labels >= self.overlap:
+                raise LabelConflict(f"query {query_id} already has {row.n_labels} label(s) (overlap {self.overlap})")
+            if row.lease_holder not in (None, labeler) and (row.lease_expires or 0.0) >= time.time():
+                raise LabelConflict(f"query {query_id} is leased to another labeler ({row.lease_holder!r})")
+            dup = conn.execute(sa.select(lab.c.id).where(lab.c.query_id == row.id, lab.c.labeler == labeler)).first()
+            if dup is not None:
+                raise LabelConflict(f"labeler {labeler!r} already labelled query {query_id}")
+            result = conn.execute(
+                lab.insert()
+                .values(query_id=row.id, choice=choice, labeler=labeler, created=now, response_ms=response_ms)
+                .returning(lab.c.id)
+            )
+            label_id = int(result.scalar_one())
+            conn.execute(
+                q.update().where(q.c.id == row.id).values(n_labels=q.c.n_labels + 1, lease_holder=None, lease_expires=None)
+            )
+        return label_id
+
+    def undo_last(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
+        """Delete the labeler's most recent label and lease its query back to them (it is served next).
+
+        :param labeler: whose label
+        :param batch: only a label of this batch (None: any)
+        :return: the deleted label (as in :meth:`labels`) or None when the labeler has none
+        """
+        q, lab = queries_table, labels_table
+        with self.engine.begin() as conn:
+            stmt = (
+                sa.select(lab, q.c.data_path, q.c.first, q.c.second, q.c.batch)
+                .join(q, q.c.id == lab.c.query_id)
+                .where(lab.c.labeler == labeler)
+                .order_by(lab.c.id.desc())
+                .limit(1)
+            )
+            if batch is not None:
+                stmt = stmt.where(q.c.batch == batch)
+            row = conn.execute(stmt).first()
+            if row is None:
+                return None
+            conn.execute(lab.delete().where(lab.c.id == row.id))
+            conn.execute(
+                q.update()
+                .where(q.c.id == row.query_id)
+                .values(n_labels=q.c.n_labels - 1, lease_holder=labeler, lease_expires=time.time() + self.lease_s)
+            )
+        return self._label_dict(row)
+
+    @staticmethod
+    def _label_dict(row: Any) -> dict[str, Any]:
+        return {
+            "label_id": int(row.id),
+            "query_id": int(row.query_id),
+            "data_path": row.data_path,
+            "first": int(row.first),
+            "second": int(row.second),
+            "choice": row.choice,
+            "labeler": row.labeler,
+            "created": float(row.created),
+            "response_ms": None if row.response_ms is None else float(row.response_ms),
+            "batch": row.batch,
+        }
+
+    def labels(self, batch: str | None = None, data_path: str | os.PathLike | None = None) -> list[dict[str, Any]]:
+        """All labels, oldest first.
+
+        :param batch: only labels of this batch (None: any)
+        :param data_path: only labels of queries on this data file (None: any)
+        :return: dicts with ``label_id, query_id, data_path, first, second, choice`` (``left|right|equal|skip``),
+            ``labeler, created`` (unix s), ``response_ms, batch``
+        """
+        q, lab = queries_table, labels_table
+        stmt = sa.select(lab, q.c.data_path, q.c.first, q.c.second, q.c.batch).join(q, q.c.id == lab.c.query_id)
+        if batch is not None:
+            stmt = stmt.where(q.c.batch == batch)
+        if data_path is not None:
+            stmt = stmt.where(q.c.data_path == _data_key(data_path))
+        with self.engine.connect() as conn:
+            return [self._label_dict(r) for r in conn.execute(stmt.order_by(lab.c.id))]
+
+    def progress(self, batch: str | None = None, labeler: str | None = None) -> dict[str, int]:
+        """Counts of queries (of one batch).
+
+        A query is *done* when it has ``overlap`` labels: ``labelled`` counts done queries with at least one label
+        other than a skip, ``skipped`` done queries with skips only, ``remaining = total - done``.
+
+        :param batch: only this batch (None: all)
+        :param labeler: also count ``mine``, this labeler's labels (skips included)
+        :return: ``{"labelled", "skipped", "total", "remaining", "labels"}`` (+ ``"mine"``)
+        """
+        q, lab = queries_table, labels_table
+        real = (
+            sa.select(sa.func.count())
+            .select_from(lab)
+            .where(lab.c.query_id == q.c.id, lab.c.choice != "skip")
+            .scalar_subquery()
+        )
+        done = q.c.n_labels >= self.overlap
+        stmt = sa.select(
+            sa.func.count(),
+            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, real > 0), 1), else_=0)), 0),
+            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, real == 0), 1), else_=0)), 0),
+            sa.func.coalesce(sa.func.sum(q.c.n_labels), 0),
+        ).select_from(q)
+        if batch is not None:
+            stmt = stmt.where(q.c.batch == batch)
+        with self.engine.connect() as conn:
+            total, labelled, skipped, n_labels = (int(x) for x in conn.execute(stmt).one())
+            out = {
+                "labelled": labelled,
+                "skipped": skipped,
+                "total": total,
+                "remaining": total - labelled - skipped,
+                "labels": n_labels,
+            }
+            if labeler is not None:
+                mine = sa.select(sa.func.count()).select_from(lab.join(q, q.c.id == lab.c.query_id))
+                mine = mine.where(lab.c.labeler == labeler)
+                if batch is not None:
+                    mine = mine.where(q.c.batch == batch)
+                out["mine"] = int(conn.execute(mine).scalar_one())
+        return out
+
+    def labelers(self) -> list[str]:
+        """Everyone who labelled something, sorted."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(sa.select(labels_table.c.labeler).distinct().order_by(labels_table.c.labeler))
+            return [str(r[0]) for r in rows]
+
+    def data_paths(self) -> list[str]:
+        """The data files the queries refer to, sorted."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(sa.select(queries_table.c.data_path).distinct().order_by(queries_table.c.data_path))
+            return [str(r[0]) for r in rows]

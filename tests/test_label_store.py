@@ -1,0 +1,206 @@
+"""The label store: leases, overlap, undo, progress, concurrency across processes, SQLite and a real PostgreSQL."""
+
+from __future__ import annotations
+
+import glob
+import multiprocessing as mp
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+import pytest
+
+from sb3_cpl.label.store import LabelConflict, LabelStore, store_url
+
+
+def _pairs(m: int) -> np.ndarray:
+    return np.stack([np.arange(m) * 2, np.arange(m) * 2 + 1], axis=1)
+
+
+def _exercise(store: LabelStore) -> None:
+    """The same behaviour on every backend."""
+    ids = store.add_queries("segs.npz", _pairs(3), batch="r1")
+    other = store.add_queries("segs.npz", [[7, 8]], batch="r2")
+    assert len(ids) == 3 and len(set(ids)) == 3 and ids == sorted(ids) and other[0] > ids[-1]
+    assert store.progress(batch="r1") == {"labelled": 0, "skipped": 0, "total": 3, "remaining": 3, "labels": 0}
+
+    qa = store.next_query("alice", batch="r1")
+    qb = store.next_query("bob", batch="r1")
+    assert qa is not None and qb is not None
+    assert (qa["query_id"], qa["first"], qa["second"]) == (ids[0], 0, 1)
+    assert qb["query_id"] == ids[1]  # alice's lease keeps bob off the first query
+    assert store.next_query("alice", batch="r1")["query_id"] == ids[0]  # the held lease is served again
+    with pytest.raises(LabelConflict, match="leased"):
+        store.add_label(ids[0], "left", "bob")
+    with pytest.raises(ValueError, match="choice"):
+        store.add_label(ids[0], "up", "alice")
+    with pytest.raises(KeyError):
+        store.add_label(10_000, "left", "alice")
+
+    store.add_label(ids[0], "right", "alice", response_ms=812.5)
+    with pytest.raises(LabelConflict):
+        store.add_label(ids[0], "left", "carol")  # overlap 1: never labelled twice
+    store.add_label(ids[1], "skip", "bob")
+    assert store.progress(batch="r1", labeler="alice") == {
+        "labelled": 1,
+        "skipped": 1,
+        "total": 3,
+        "remaining": 1,
+        "labels": 2,
+        "mine": 1,
+    }
+    nxt = store.next_query("alice", batch="r1")
+    assert nxt is not None and nxt["query_id"] == ids[2]
+    store.add_label(ids[2], "equal", "alice")
+    assert store.next_query("alice", batch="r1") is None
+
+    undone = store.undo_last("alice")
+    assert undone is not None and (undone["query_id"], undone["choice"]) == (ids[2], "equal")
+    assert store.next_query("bob", batch="r1") is None  # leased back to alice
+    assert store.next_query("alice", batch="r1")["query_id"] == ids[2]
+    store.add_label(ids[2], "left", "alice", response_ms=100.0)
+
+    rows = store.labels(batch="r1")
+    assert [(r["query_id"], r["choice"], r["labeler"]) for r in rows] == [
+        (ids[0], "right", "alice"),
+        (ids[1], "skip", "bob"),
+        (ids[2], "left", "alice"),
+    ]
+    assert rows[0]["data_path"] == os.path.abspath("segs.npz") and (rows[0]["first"], rows[0]["second"]) == (0, 1)
+    assert rows[0]["response_ms"] == 812.5 and abs(rows[0]["created"] - time.time()) < 60
+    assert store.labelers() == ["alice", "bob"]
+    assert store.progress(batch="r2")["remaining"] == 1
+
+
+def test_sqlite_store(tmp_path):
+    path = tmp_path / "labels.db"
+    store = LabelStore(path)
+    assert store.url == "sqlite:///" + str(path.resolve()) and store.overlap == 1
+    _exercise(store)
+    store.close()
+    with LabelStore(f"sqlite:///{path}") as again:  # the same file through a URL; everything is on disk
+        assert len(again.labels()) == 3
+        with again.engine.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+
+
+def test_overlap_and_priority(tmp_path):
+    store = LabelStore(tmp_path / "l.db", overlap=2)
+    ids = store.add_queries("d.npz", _pairs(2), priority=[0.0, 1.0])
+    assert store.next_query("a")["query_id"] == ids[1]  # higher priority first
+    store.add_label(ids[1], "left", "a")
+    assert store.next_query("b")["query_id"] == ids[1]  # a second label from someone else
+    store.add_label(ids[1], "right", "b")
+    with pytest.raises(LabelConflict, match="already has 2"):
+        store.add_label(ids[1], "right", "c")
+    store.add_label(ids[0], "left", "a")
+    with pytest.raises(LabelConflict, match="already labelled"):
+        store.add_label(ids[0], "left", "a")
+    assert store.progress() == {"labelled": 1, "skipped": 0, "total": 2, "remaining": 1, "labels": 3}
+    store.set_priority([ids[0]], [5.0])
+    assert store.peek_queries("c", 5) == [store.get_query(ids[0])]
+    store.close()
+    assert LabelStore(tmp_path / "l.db").overlap == 2  # kept in the store
+    with pytest.raises(ValueError, match="pairs"):
+        store.add_queries("d.npz", np.zeros((3, 3), dtype=int))
+
+
+def _worker(url: str, name: str, out: mp.Queue[list[int]]) -> None:
+    store = LabelStore(url)
+    got = []
+    while (q := store.next_query(name)) is not None:
+        store.add_label(q["query_id"], "left" if name == "a" else "right", name)
+        got.append(q["query_id"])
+    store.close()
+    out.put(got)
+
+
+def _two_processes_label_everything(url: str, m: int = 60) -> None:
+    store = LabelStore(url)
+    ids = store.add_queries("d.npz", _pairs(m))
+    ctx = mp.get_context("spawn")
+    out: mp.Queue = ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(url, name, out)) for name in ("a", "b")]
+    for p in procs:
+        p.start()
+    got = [out.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=60)
+    assert sorted(got[0] + got[1]) == ids  # every query once, none twice
+    labels = store.labels()
+    assert sorted(r["query_id"] for r in labels) == ids
+    assert store.progress()["remaining"] == 0
+    store.close()
+
+
+def test_sqlite_two_processes(tmp_path):
+    _two_processes_label_everything(store_url(tmp_path / "l.db"))
+
+
+# ---------------------------------------------------------------------- a real PostgreSQL server
+def _pg_bin() -> str | None:
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_ctl"))
+    return os.path.dirname(found[-1]) if found else None
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def postgres_url():
+    """Start a throwaway PostgreSQL server on a loopback port (as the ``postgres`` user when run as root)."""
+    bindir = _pg_bin()
+    if bindir is None:
+        pytest.skip("PostgreSQL binaries not found under /usr/lib/postgresql/*/bin (apt-get install postgresql)")
+    root = tempfile.mkdtemp(prefix="sb3cpl_pg_")
+    prefix: list[str] = []
+    if os.geteuid() == 0:
+        if shutil.which("runuser") is None:
+            pytest.skip("running as root without runuser: cannot start PostgreSQL as a non-root user")
+        import pwd
+
+        try:
+            pw = pwd.getpwnam("postgres")
+        except KeyError:
+            pytest.skip("running as root and there is no 'postgres' user to run PostgreSQL as")
+        os.chown(root, pw.pw_uid, pw.pw_gid)
+        prefix = ["runuser", "-u", "postgres", "--"]
+    data, port = os.path.join(root, "data"), _free_port()
+    run = {"check": True, "capture_output": True, "timeout": 120}
+    subprocess.run([*prefix, f"{bindir}/initdb", "-D", data, "-U", "labeler", "--auth=trust", "-E", "UTF8"], **run)
+    opts = f"-p {port} -c listen_addresses=127.0.0.1 -k {root} -c fsync=on"
+    subprocess.run([*prefix, f"{bindir}/pg_ctl", "-D", data, "-o", opts, "-l", f"{root}/log", "-w", "start"], **run)
+    try:
+        yield f"postgresql://labeler@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run([*prefix, f"{bindir}/pg_ctl", "-D", data, "-m", "immediate", "stop"], capture_output=True)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def _reset(url: str) -> None:
+    import sqlalchemy as sa
+
+    engine = sa.create_engine(store_url(url))
+    with engine.begin() as conn:
+        conn.exec_driver_sql("DROP TABLE IF EXISTS labels, queries, settings")
+    engine.dispose()
+
+
+def test_postgresql_store(postgres_url):
+    _reset(postgres_url)
+    store = LabelStore(postgres_url)
+    assert store.dialect == "postgresql" and store.url.startswith("postgresql+psycopg://")
+    _exercise(store)
+    store.close()
+
+
+def test_postgresql_two_processes(postgres_url):
+    _reset(postgres_url)
+    _two_processes_label_everything(postgres_url)
