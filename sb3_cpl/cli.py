@@ -193,7 +193,104 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(name, help=text, add_help=False)
     _add_collect_parser(sub)
     _add_relabel_parser(sub)
+    _add_label_parser(sub)
     return parser
+
+
+def _add_label_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "label",
+        help="label preferences in a browser: serve the page, export the labels",
+        description="People compare two clips of segments side by side and say which is better; labels are kept in "
+        "a store (an SQLite file, or a SQLAlchemy URL such as postgresql://user@host/db for a team).",
+    )
+    lsub = p.add_subparsers(dest="label_command", required=True)
+    s = lsub.add_parser(
+        "serve",
+        help="serve the labeling page (http://127.0.0.1:8000/)",
+        description="Serve the labeling page and its JSON API (GET /api/next, POST /api/label, GET /api/progress). "
+        "Keys: ArrowLeft = left better, ArrowRight = right better, ArrowDown = equal, s = skip, u = undo. With --data "
+        "and no queries for that file in the store, random pairs of its segments (or --pairs-from) are added.",
+    )
+    s.add_argument("--store", required=True, help="SQLite file (created when missing) or SQLAlchemy URL (required)")
+    s.add_argument("--data", action="append", default=[], help="segments .npz to label (repeatable)")
+    s.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; others need --token)")
+    s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one)")
+    s.add_argument("--token", default=None, help="secret every request must carry (Bearer header or ?token= once)")
+    s.add_argument("--batch", default=None, help="serve and add queries of this batch only (default: all)")
+    s.add_argument("--pairs", type=int, default=None, help="random pairs per data file (default: #segments, <= 1000)")
+    s.add_argument("--pairs-from", default=None, help=".npy/.npz of (M, 2) pairs, or a dataset whose pairs to ask")
+    s.add_argument("--overlap", type=int, default=None, help="labels per query from different labelers (default: 1)")
+    s.add_argument("--query", default="random", choices=["random", "disagreement"], help="query order (default: random)")
+    s.add_argument("--refit-every", type=int, default=20, help="disagreement: refit after this many labels (default: 20)")
+    s.add_argument("--ahead", type=int, default=3, help="pairs rendered ahead of the labeler (default: 3)")
+    s.add_argument("--clip-size", type=int, default=128, help="clip width and height in pixels (default: 128)")
+    s.add_argument("--fps", type=int, default=20, help="clip frames per second (default: 20)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the random pairs (default: 0)")
+    s.set_defaults(func=_label_serve)
+    e = lsub.add_parser(
+        "export",
+        help="write the labels as a PreferenceDataset (.npz)",
+        description="right (second segment) preferred -> label 1.0, left -> 0.0, equal -> 0.5, skips dropped; several "
+        "labels of one query are averaged (the metadata reports agreement). The data file's teacher score is dropped.",
+    )
+    e.add_argument("--store", required=True, help="the label store (required)")
+    e.add_argument("--data", required=True, help="the segments .npz that was labelled (required)")
+    e.add_argument("--out", required=True, help="output .npz, written atomically (required)")
+    e.add_argument("--batch", default=None, help="only labels of this batch (default: all)")
+    e.add_argument("--force", action="store_true", help="overwrite --out when it exists")
+    e.set_defaults(func=_label_export)
+
+
+def _label_serve(args: argparse.Namespace) -> int:
+    try:
+        from sb3_cpl.label.server import serve
+        from sb3_cpl.label.store import LabelStore
+    except ImportError as e:
+        print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
+        return 2
+    try:
+        store = LabelStore(args.store, overlap=args.overlap)
+        serve(
+            store,
+            host=args.host,
+            port=args.port,
+            token=args.token,
+            data=args.data,
+            batch=args.batch,
+            n_pairs=args.pairs,
+            pairs_from=args.pairs_from,
+            seed=args.seed,
+            query=args.query,
+            refit_every=args.refit_every,
+            ahead=args.ahead,
+            clip_size=args.clip_size,
+            fps=args.fps,
+        )
+    except (ValueError, OSError) as e:
+        print(f"sb3-cpl label serve: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def _label_export(args: argparse.Namespace) -> int:
+    try:
+        from sb3_cpl.label.export import export_labels
+    except ImportError as e:
+        print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
+        return 2
+    try:
+        data = export_labels(args.store, args.data, args.out, force=args.force, batch=args.batch)
+    except (ValueError, OSError) as e:
+        print(f"sb3-cpl label export: error: {e}", file=sys.stderr)
+        return 2
+    counts = data.metadata["labels"]["counts"]
+    print(data)
+    print(f"labels: {counts}; labelers: {', '.join(data.metadata['labels']['labelers'])}")
+    print(f"written: {data.source}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -129,7 +129,7 @@ class LabelStore:
             if int(overlap) < 1:
                 raise ValueError(f"overlap must be >= 1, got {overlap}")
             self.set_setting("overlap", str(int(overlap)))
-        self.overlap = int(self.get_setting("overlap", "1"))
+        self.overlap = int(self.get_setting("overlap") or "1")
 
     def __repr__(self) -> str:
         return f"LabelStore({self.url!r}, overlap={self.overlap})"

@@ -1,0 +1,490 @@
+"""The labeling server: a FastAPI app (served by uvicorn) with the page and a JSON API.
+
+``GET /api/next`` leases the next pair to the labeler: ``200 {"query_id", "left": {...}, "right": {...},
+"progress"}`` or ``204`` when nothing is left. ``POST /api/label {"query_id", "choice", "response_ms"?}`` records
+a label (committed before the answer returns); ``POST /api/undo`` deletes the labeler's last label and serves its
+pair again; ``GET /api/progress`` counts. Bad JSON, unknown ids and bad choices get 4xx with a ``detail``.
+
+The labeler's name comes from ``?labeler=NAME`` (then a cookie), the JSON body's ``labeler``, or the
+``X-Labeler`` header; ``anonymous`` otherwise. With a token every request needs ``Authorization: Bearer T``,
+the cookie set by one visit to ``/?token=T``, or ``?token=T`` itself; anything else gets 401.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import hmac
+import ipaddress
+import json
+import logging
+import os
+import socket
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
+
+from sb3_cpl.label.render import ClipRenderer
+from sb3_cpl.label.store import CHOICES, LabelConflict, LabelStore
+
+STATIC_DIR = Path(__file__).parent / "static"
+TOKEN_COOKIE = "sb3cpl_token"
+LABELER_COOKIE = "sb3cpl_labeler"
+QUERY_STRATEGIES = ("random", "disagreement")
+logger = logging.getLogger("sb3_cpl.label")
+
+
+def is_loopback(host: str) -> bool:
+    """Whether a bind address only accepts connections from this machine."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind(host: str, token: str | None) -> None:
+    """Refuse to bind a non-loopback address without a token.
+
+    :raises ValueError: naming the host
+    """
+    if not is_loopback(host) and not token:
+        raise ValueError(f"binding {host} exposes the labels to the network: give a --token (or bind 127.0.0.1)")
+
+
+@dataclass
+class _DataInfo:
+    path: str
+    data_id: str
+    n_segments: int
+    segment_length: int
+    env_id: str
+    starts: list[int] | None
+    has_sim_state: bool
+    lengths: list[int] = field(default_factory=list)
+
+
+def _pairs_from(path: str | os.PathLike) -> np.ndarray:
+    """(M, 2) pairs from an ``.npy`` array, an ``.npz`` holding ``pairs``, or a dataset's pairs."""
+    p = Path(path)
+    if p.suffix == ".npy":
+        pairs = np.load(p, allow_pickle=False)
+    else:
+        with np.load(p, allow_pickle=False) as z:
+            if "pairs" not in z.files:
+                raise ValueError(f"{p}: no 'pairs' array (found: {', '.join(z.files)})")
+            pairs = z["pairs"]
+    pairs = np.asarray(pairs)
+    if pairs.ndim != 2 or pairs.shape[1] != 2 or not np.issubdtype(pairs.dtype, np.integer):
+        raise ValueError(f"{p}: pairs must be an (M, 2) integer array, found shape {pairs.shape} dtype {pairs.dtype}")
+    return pairs.astype(np.int64)
+
+
+def random_pairs(n_segments: int, n_pairs: int, seed: int = 0) -> np.ndarray:
+    """``n_pairs`` distinct pairs of different segments, in random order (all pairs when there are fewer).
+
+    :param n_segments: N
+    :param n_pairs: how many pairs
+    :param seed: seed of the draw
+    """
+    if n_segments < 2:
+        raise ValueError(f"at least 2 segments are needed to make pairs, got {n_segments}")
+    rng = np.random.default_rng(seed)
+    total = n_segments * (n_segments - 1) // 2
+    n_pairs = min(int(n_pairs), total)
+    if total <= 4 * n_pairs:
+        i, j = np.triu_indices(n_segments, k=1)
+        pick = rng.permutation(total)[:n_pairs]
+        pairs = np.stack([i[pick], j[pick]], axis=1)
+    else:
+        seen: set[tuple[int, int]] = set()
+        while len(seen) < n_pairs:
+            a, b = rng.integers(0, n_segments, size=2)
+            if a != b:
+                seen.add((int(min(a, b)), int(max(a, b))))
+        pairs = np.array(sorted(seen), dtype=np.int64)[rng.permutation(n_pairs)]
+    flip = rng.random(len(pairs)) < 0.5  # which segment is shown on the left is random too
+    pairs[flip] = pairs[flip][:, ::-1]
+    return pairs.astype(np.int64)
+
+
+class LabelApp:
+    """The server's state: the store, the data files, the clip renderer, and the FastAPI ``app``.
+
+    :param store: a :class:`LabelStore` or its path / URL
+    :param data: data files to serve; with no queries in the store for a file, random pairs of its segments (or
+        ``pairs_from``) are added
+    :param token: required from every request when given
+    :param batch: serve (and add queries to) this batch only (None: any batch; new queries get the empty name)
+    :param n_pairs: random pairs added per data file (default: as many as segments, at most 1000)
+    :param pairs_from: an ``.npy``/``.npz`` of (M, 2) pairs (or a dataset with pairs) to add instead of random ones
+    :param seed: seed of the random pairs
+    :param query: ``random`` (the stored order, random pairs) or ``disagreement`` (an ensemble's disagreement first)
+    :param refit_every: with ``disagreement``, refit the ensemble after this many new labels
+    :param ahead: pairs rendered ahead of the labeler
+    :param clip_size: pixel size of replayed clips
+    :param fps: frames per second of the clips
+    :param cache_dir: where clips are cached (default: ``<store>.clips`` beside an SQLite store, else a temp dir)
+    """
+
+    def __init__(
+        self,
+        store: LabelStore | str | os.PathLike,
+        data: Sequence[str | os.PathLike] = (),
+        token: str | None = None,
+        batch: str | None = None,
+        n_pairs: int | None = None,
+        pairs_from: str | os.PathLike | None = None,
+        seed: int = 0,
+        query: str = "random",
+        refit_every: int = 20,
+        ahead: int = 3,
+        clip_size: int = 128,
+        fps: int = 20,
+        cache_dir: str | os.PathLike | None = None,
+    ) -> None:
+        if query not in QUERY_STRATEGIES:
+            raise ValueError(f"query must be one of {', '.join(QUERY_STRATEGIES)}, got {query!r}")
+        self.own_store = not isinstance(store, LabelStore)
+        self.store = store if isinstance(store, LabelStore) else LabelStore(store)
+        self.token = token or None
+        self.batch = batch
+        self.ahead = int(ahead)
+        self._data: dict[str, _DataInfo] = {}
+        self._by_id: dict[str, _DataInfo] = {}
+        self._lock = threading.Lock()
+        for path in data:
+            info = self._info(str(Path(path).resolve()))
+            if not any(q["data_path"] == info.path for q in self.store.queries(batch)):
+                if pairs_from is not None:
+                    pairs = _pairs_from(pairs_from)
+                else:
+                    n = n_pairs if n_pairs is not None else min(1000, info.n_segments)
+                    pairs = random_pairs(info.n_segments, n, seed)
+                if pairs.size and (pairs.min() < 0 or pairs.max() >= info.n_segments):
+                    raise ValueError(f"pairs index segments outside [0, {info.n_segments - 1}] of {info.path}")
+                self.store.add_queries(info.path, pairs, batch=batch)
+        if cache_dir is None:
+            url = self.store.url
+            if url.startswith("sqlite:///"):
+                cache_dir = url[len("sqlite:///") :] + ".clips"
+            else:
+                cache_dir = Path(tempfile.gettempdir()) / "sb3_cpl_label_clips"
+        self.renderer = ClipRenderer(cache_dir, size=clip_size, fps=fps)
+        self.refitter = None
+        if query == "disagreement":
+            from sb3_cpl.label.active import DisagreementRefitter
+
+            self.refitter = DisagreementRefitter(self.store, batch=batch, refit_every=refit_every, seed=seed)
+            self.refitter.start()
+        with contextlib.suppress(Exception):  # warm the render worker with the first pairs
+            self._prefetch("anonymous")
+        self.app = self._build_app()
+
+    # ------------------------------------------------------------------ data files
+    def _info(self, path: str) -> _DataInfo:
+        with self._lock:
+            if path in self._data:
+                return self._data[path]
+        from sb3_cpl.data.dataset import PreferenceDataset
+
+        data = PreferenceDataset.load(path)
+        starts = data.metadata.get("segments", {}).get("start") if isinstance(data.metadata.get("segments"), dict) else None
+        lengths = [data.segment_length] * len(data) if data.mask is None else [int(x) for x in data.mask.sum(axis=1).tolist()]
+        info = _DataInfo(
+            path=path,
+            data_id=hashlib.sha1(path.encode()).hexdigest()[:12],
+            n_segments=len(data),
+            segment_length=data.segment_length,
+            env_id=str(data.metadata.get("env_id", "unknown env")),
+            starts=[int(s) for s in starts] if isinstance(starts, list) and len(starts) == len(data) else None,
+            has_sim_state=data.sim_state is not None,
+            lengths=lengths,
+        )
+        with self._lock:
+            self._data[path] = info
+            self._by_id[info.data_id] = info
+        return info
+
+    def _side(self, info: _DataInfo, index: int) -> dict[str, Any]:
+        length = info.lengths[index]
+        start = info.starts[index] if info.starts is not None else None
+        steps = f"steps {start}\u2013{start + length}" if start is not None else f"{length} steps"
+        kind = self.renderer.get(info.path, index).kind  # rendered ahead: normally cached already
+        return {
+            "segment": index,
+            "data": Path(info.path).name,
+            "env_id": info.env_id,
+            "start": start,
+            "length": length,
+            "steps": steps,
+            "clip": f"/clips/{info.data_id}/{index}",
+            "kind": kind,
+        }
+
+    def _prefetch(self, labeler: str) -> None:
+        for q in self.store.peek_queries(labeler, self.ahead, batch=self.batch):
+            with contextlib.suppress(Exception):
+                for index in (q["first"], q["second"]):
+                    self.renderer.prefetch(q["data_path"], index)
+
+    def payload(self, q: dict[str, Any], labeler: str) -> dict[str, Any]:
+        """The JSON of a leased query: both sides (clip URLs, env id, step range) and the progress."""
+        info = self._info(q["data_path"])
+        for index in (q["first"], q["second"]):
+            if not 0 <= index < info.n_segments:
+                raise KeyError(f"query {q['query_id']}: segment {index} outside [0, {info.n_segments - 1}] of {info.path}")
+            self.renderer.prefetch(info.path, index)
+        left, right = self._side(info, q["first"]), self._side(info, q["second"])
+        return {"query_id": q["query_id"], "left": left, "right": right, "progress": self.progress(labeler)}
+
+    def progress(self, labeler: str | None = None) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler))
+        out["target"] = out["total"]
+        out["overlap"] = self.store.overlap
+        return out
+
+    # ------------------------------------------------------------------ the app
+    def _build_app(self) -> Any:
+        app = FastAPI(title="sb3_cpl labeling", docs_url=None, redoc_url=None, openapi_url=None)
+        token = self.token
+
+        def _error(status: int, detail: str) -> JSONResponse:
+            return JSONResponse({"detail": detail}, status_code=status)
+
+        @app.middleware("http")
+        async def _auth(request: Request, call_next: Any) -> Any:
+            set_cookie = False
+            if token is not None:
+                given = None
+                header = request.headers.get("authorization", "")
+                if header.lower().startswith("bearer "):
+                    given = header[7:].strip()
+                elif "token" in request.query_params:
+                    given, set_cookie = request.query_params["token"], True
+                else:
+                    given = request.cookies.get(TOKEN_COOKIE)
+                if given is None or not hmac.compare_digest(given.encode(), token.encode()):
+                    return _error(401, "missing or wrong token: send 'Authorization: Bearer <token>' or open /?token=<token>")
+            response = await call_next(request)
+            if set_cookie and token is not None:
+                response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict")
+            name = request.query_params.get("labeler")
+            if name:
+                response.set_cookie(LABELER_COOKIE, name, samesite="strict", max_age=365 * 24 * 3600)
+            return response
+
+        def _labeler(request: Request, body: dict[str, Any] | None = None) -> str:
+            name = (
+                request.query_params.get("labeler")
+                or (body or {}).get("labeler")
+                or request.headers.get("x-labeler")
+                or request.cookies.get(LABELER_COOKIE)
+                or "anonymous"
+            )
+            return str(name)[:256]
+
+        async def _json_body(request: Request) -> dict[str, Any] | JSONResponse:
+            raw = await request.body()
+            if not raw:
+                return {}
+            try:
+                body = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError) as e:
+                return _error(400, f"the request body is not valid JSON: {e}")
+            if not isinstance(body, dict):
+                return _error(400, f"expected a JSON object, found {type(body).__name__}")
+            return body
+
+        @app.get("/")
+        def index() -> Any:
+            return FileResponse(STATIC_DIR / "index.html", media_type="text/html", headers={"Cache-Control": "no-store"})
+
+        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+        @app.get("/api/next")
+        def next_pair(request: Request) -> Any:
+            labeler = _labeler(request)
+            q = self.store.next_query(labeler, batch=self.batch)
+            if q is None:
+                return Response(status_code=204)
+            try:
+                body = self.payload(q, labeler)
+            except Exception as e:
+                return _error(500, f"cannot serve query {q['query_id']}: {e}")
+            self._prefetch(labeler)
+            return body
+
+        @app.post("/api/label")
+        async def post_label(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            qid, choice, rms = body.get("query_id"), body.get("choice"), body.get("response_ms")
+            if isinstance(qid, bool) or not isinstance(qid, int):
+                return _error(422, f"'query_id' must be an integer, found {qid!r}")
+            if choice not in CHOICES:
+                return _error(422, f"'choice' must be one of {', '.join(CHOICES)}, found {choice!r}")
+            if rms is not None and (isinstance(rms, bool) or not isinstance(rms, (int, float)) or not np.isfinite(rms)):
+                return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}")
+            labeler = _labeler(request, body)
+            try:
+                label_id = await run_in_threadpool(
+                    self.store.add_label, qid, str(choice), labeler, None if rms is None else float(rms)
+                )
+            except KeyError as e:
+                return _error(404, str(e.args[0]) if e.args else f"no query with id {qid}")
+            except LabelConflict as e:
+                return _error(409, str(e))
+            except ValueError as e:
+                return _error(422, str(e))
+            if self.refitter is not None:
+                self.refitter.notify()
+            progress = await run_in_threadpool(self.progress, labeler)
+            return {"label_id": label_id, "query_id": qid, "choice": choice, "labeler": labeler, "progress": progress}
+
+        @app.post("/api/undo")
+        async def undo(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            labeler = _labeler(request, body)
+            undone = await run_in_threadpool(self.store.undo_last, labeler, self.batch)
+            if undone is None:
+                return _error(404, f"labeler {labeler!r} has no label to undo")
+            return {"undone": undone, "progress": await run_in_threadpool(self.progress, labeler)}
+
+        @app.get("/api/progress")
+        def progress(request: Request) -> Any:
+            return self.progress(_labeler(request))
+
+        @app.get("/clips/{data_id}/{index}")
+        def clip(data_id: str, index: int) -> Any:
+            info = self._by_id.get(data_id)
+            if info is None:
+                return _error(404, f"unknown data file id {data_id!r}")
+            if not 0 <= index < info.n_segments:
+                return _error(404, f"segment {index} outside [0, {info.n_segments - 1}] of {Path(info.path).name}")
+            try:
+                c = self.renderer.get(info.path, index)
+            except Exception as e:
+                return _error(500, f"rendering segment {index} of {Path(info.path).name} failed: {e}")
+            return FileResponse(c.path, media_type=c.media_type, headers={"Cache-Control": "private, max-age=86400"})
+
+        return app
+
+    def close(self) -> None:
+        """Stop the background workers (and close the store when this object opened it)."""
+        if self.refitter is not None:
+            self.refitter.stop()
+        self.renderer.close()
+        if self.own_store:
+            self.store.close()
+
+
+class ServerHandle:
+    """A server running in a background thread (see :func:`serve_in_thread`).
+
+    :param server: the uvicorn server
+    :param thread: its thread
+    :param url: ``http://host:port``
+    :param label_app: the app's state
+    """
+
+    def __init__(self, server: Any, thread: threading.Thread, url: str, label_app: LabelApp) -> None:
+        self.server, self.thread, self.url, self.label_app = server, thread, url, label_app
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop serving and join the thread."""
+        self.server.should_exit = True
+        self.thread.join(timeout=timeout)
+        self.label_app.close()
+
+    def __enter__(self) -> ServerHandle:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    sock.listen(128)
+    sock.set_inheritable(True)
+    return sock
+
+
+def serve_in_thread(
+    store: LabelStore | str | os.PathLike,
+    host: str = "127.0.0.1",
+    port: int = 0,
+    token: str | None = None,
+    **kwargs: Any,
+) -> ServerHandle:
+    """Serve the labeling page in a background thread (uvicorn); ``port=0`` picks a free port.
+
+    :param store: a :class:`LabelStore` or its path / URL
+    :param host: bind address (a non-loopback one needs ``token``)
+    :param port: TCP port (0: any free one)
+    :param token: required from every request when given
+    :param kwargs: more :class:`LabelApp` arguments (``data``, ``batch``, ``query``, ...)
+    :return: a handle with ``url`` and ``stop()``
+    """
+    import uvicorn
+
+    check_bind(host, token)
+    label_app = LabelApp(store, token=token, **kwargs)
+    sock = _bind(host, port)
+    actual = sock.getsockname()[1]
+    config = uvicorn.Config(label_app.app, log_level="warning", access_log=False, lifespan="off")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, name="sb3-cpl-label", daemon=True)
+    thread.start()
+    deadline = time.time() + 30
+    while not server.started:
+        if not thread.is_alive() or time.time() > deadline:
+            label_app.close()
+            raise RuntimeError(f"the labeling server did not start on {host}:{actual}")
+        time.sleep(0.01)
+    shown = f"[{host}]" if ":" in host else host
+    return ServerHandle(server, thread, f"http://{shown}:{actual}", label_app)
+
+
+def serve(
+    store: LabelStore | str | os.PathLike, host: str = "127.0.0.1", port: int = 8000, token: str | None = None, **kwargs: Any
+) -> None:
+    """Serve the labeling page in this thread until interrupted (``sb3-cpl label serve``).
+
+    :param store: a :class:`LabelStore` or its path / URL
+    :param host: bind address (a non-loopback one needs ``token``)
+    :param port: TCP port
+    :param token: required from every request when given
+    :param kwargs: more :class:`LabelApp` arguments
+    """
+    import uvicorn
+
+    check_bind(host, token)
+    label_app = LabelApp(store, token=token, **kwargs)
+    sock = _bind(host, port)
+    actual = sock.getsockname()[1]
+    shown = f"[{host}]" if ":" in host else host
+    suffix = f"?token={token}" if token else ""
+    print(f"sb3-cpl label: http://{shown}:{actual}/{suffix}  (store {label_app.store.url}; Ctrl-C stops)", flush=True)
+    try:
+        uvicorn.Server(uvicorn.Config(label_app.app, log_level="warning", lifespan="off")).run(sockets=[sock])
+    finally:
+        label_app.close()

@@ -1,0 +1,146 @@
+// The labeling page: fetch a pair, show both clips in sync, send the labeler's choice, repeat.
+"use strict";
+(function () {
+  const params = new URLSearchParams(window.location.search);
+  const labeler = params.get("labeler") || "";
+  const qs = labeler ? "?labeler=" + encodeURIComponent(labeler) : "";
+  const $ = (id) => document.getElementById(id);
+  // read by tests and the latency benchmark
+  const page = (window.sb3cpl = { state: "loading", queryId: null, timings: [], labelsSent: 0, error: null });
+  let current = null;
+  let shownAt = 0;
+  let busy = false;
+
+  function setStatus(text) { $("status").textContent = text || ""; }
+
+  function setProgress(p) {
+    if (!p) return;
+    const target = p.target || p.total || 0;
+    const done = p.labelled + p.skipped;
+    $("progress-fill").style.width = target ? (100 * done / target).toFixed(1) + "%" : "0";
+    let text = p.labelled + " / " + target + " labelled";
+    if (p.skipped) text += " · " + p.skipped + " skipped";
+    $("progress-text").textContent = text;
+  }
+
+  function media(side) {
+    // an element for one side, resolved once its first frame can be shown
+    return new Promise((resolve, reject) => {
+      let el;
+      if (side.kind === "video") {
+        el = document.createElement("video");
+        el.muted = true; el.playsInline = true; el.preload = "auto";
+        el.addEventListener("loadeddata", () => resolve(el), { once: true });
+      } else {
+        el = document.createElement("img");
+        el.alt = "segment " + side.segment;
+        if (side.kind === "image") el.className = "plot";
+        el.addEventListener("load", () => resolve(el), { once: true });
+      }
+      el.addEventListener("error", () => reject(new Error("cannot load " + side.clip)), { once: true });
+      el.src = side.clip;
+    });
+  }
+
+  function playInSync(left, right) {
+    const videos = [left, right].filter((el) => el.tagName === "VIDEO");
+    if (!videos.length) return;
+    let ended = 0;
+    for (const v of videos) {
+      v.currentTime = 0;
+      v.addEventListener("ended", () => {
+        ended += 1;
+        if (ended >= videos.length) { // both at their last frame: restart together
+          ended = 0;
+          for (const w of videos) { w.currentTime = 0; w.play().catch(() => {}); }
+        }
+      });
+      v.play().catch(() => {});
+    }
+  }
+
+  async function show(data, t0) {
+    const [left, right] = await Promise.all([media(data.left), media(data.right)]);
+    $("clip-left").replaceChildren(left);
+    $("clip-right").replaceChildren(right);
+    for (const side of ["left", "right"]) {
+      const d = data[side];
+      $("env-" + side).textContent = d.env_id;
+      $("steps-" + side).textContent = d.steps + " · #" + d.segment;
+    }
+    playInSync(left, right);
+    current = data;
+    page.queryId = data.query_id;
+    setProgress(data.progress);
+    await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))); // painted
+    shownAt = performance.now();
+    if (t0 !== undefined) page.timings.push(shownAt - t0);
+    page.state = "ready";
+  }
+
+  async function loadNext(t0) {
+    page.state = "loading";
+    const resp = await fetch("/api/next" + qs, { credentials: "same-origin" });
+    if (resp.status === 204) {
+      current = null; page.queryId = null;
+      $("pair").hidden = true; $("choices").hidden = true; $("done").hidden = false;
+      const p = await fetch("/api/progress" + qs).then((r) => r.json());
+      setProgress(p);
+      if (t0 !== undefined) page.timings.push(performance.now() - t0);
+      page.state = "done";
+      return;
+    }
+    if (!resp.ok) throw new Error((await resp.json()).detail || resp.statusText);
+    $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
+    await show(await resp.json(), t0);
+  }
+
+  async function post(path, body) {
+    const resp = await fetch(path + qs, {
+      method: "POST", credentials: "same-origin",
+      headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+    });
+    const out = await resp.json().catch(() => ({}));
+    if (!resp.ok) throw new Error(out.detail || resp.statusText);
+    return out;
+  }
+
+  async function act(choice) {
+    if (busy) return;
+    const t0 = performance.now();
+    busy = true;
+    try {
+      if (choice === "undo") {
+        const out = await post("/api/undo", {});
+        setStatus("undone: query " + out.undone.query_id + " (" + out.undone.choice + ")");
+      } else {
+        if (!current || page.state !== "ready") return;
+        const rms = t0 - shownAt;
+        await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms });
+        page.labelsSent += 1;
+        setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
+      }
+      await loadNext(t0);
+    } catch (e) {
+      page.error = String(e.message || e);
+      setStatus("error: " + page.error);
+      if (page.state !== "done") page.state = "ready";
+    } finally {
+      busy = false;
+    }
+  }
+
+  const keys = { ArrowLeft: "left", ArrowRight: "right", ArrowDown: "equal", s: "skip", S: "skip", u: "undo", U: "undo" };
+  document.addEventListener("keydown", (ev) => {
+    if (ev.altKey || ev.ctrlKey || ev.metaKey) return;
+    const choice = keys[ev.key];
+    if (!choice) return;
+    ev.preventDefault();
+    act(choice);
+  });
+  for (const b of document.querySelectorAll("button[data-choice]")) {
+    b.addEventListener("click", () => act(b.dataset.choice));
+  }
+  $("labeler").textContent = labeler ? "labeling as " + labeler : "";
+  loadNext().catch((e) => { page.error = String(e.message || e); setStatus("error: " + page.error); });
+})();
