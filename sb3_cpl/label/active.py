@@ -60,7 +60,13 @@ def disagreement(
 
     obs_space, act_space = _spaces(data)
     model = PreferenceRewardModel(
-        obs_space, act_space, net_arch=(64, 64), n_ensemble=n_ensemble, batch_size=32, device=device, seed=seed
+        obs_space,
+        act_space,
+        net_arch=(64, 64),
+        n_ensemble=n_ensemble,
+        batch_size=min(32, data.num_pairs),
+        device=device,
+        seed=seed,
     )
     model.fit(data, steps=steps, val_fraction=0.0)
     n, length = data.obs.shape[:2]

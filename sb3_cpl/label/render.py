@@ -26,10 +26,11 @@ from typing import Any
 
 import numpy as np
 
-RENDER_VERSION = 1
+RENDER_VERSION = 2
 MEDIA_TYPES = {".mp4": "video/mp4", ".gif": "image/gif", ".png": "image/png"}
 # Meta-World's corner cameras are mounted upside down; the paper's image experiments use corner2
 METAWORLD_CAMERA = "corner2"
+BACKGROUND = (196, 206, 218)
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,9 @@ def _frame_fn(env: Any, key: str, size: int) -> Any:
 
         def frame() -> np.ndarray:
             renderer.update_scene(mw.data, camera=METAWORLD_CAMERA)
-            return np.ascontiguousarray(renderer.render()[::-1, ::-1])
+            img = np.ascontiguousarray(renderer.render()[::-1, ::-1])
+            img[img.max(axis=2) == 0] = BACKGROUND  # no skybox (it doubles the software rendering time)
+            return img
 
         return frame
     return lambda: np.asarray(env.render())

@@ -136,6 +136,8 @@ class LabelApp:
     :param clip_size: pixel size of replayed clips
     :param fps: frames per second of the clips
     :param cache_dir: where clips are cached (default: ``<store>.clips`` beside an SQLite store, else a temp dir)
+    :param renderer: a running :class:`ClipRenderer` to share (it is not closed with the app; ``clip_size``, ``fps``
+        and ``cache_dir`` are then its own)
     """
 
     def __init__(
@@ -153,6 +155,7 @@ class LabelApp:
         clip_size: int = 128,
         fps: int = 20,
         cache_dir: str | os.PathLike | None = None,
+        renderer: ClipRenderer | None = None,
     ) -> None:
         if query not in QUERY_STRATEGIES:
             raise ValueError(f"query must be one of {', '.join(QUERY_STRATEGIES)}, got {query!r}")
@@ -175,13 +178,16 @@ class LabelApp:
                 if pairs.size and (pairs.min() < 0 or pairs.max() >= info.n_segments):
                     raise ValueError(f"pairs index segments outside [0, {info.n_segments - 1}] of {info.path}")
                 self.store.add_queries(info.path, pairs, batch=batch)
-        if cache_dir is None:
-            url = self.store.url
-            if url.startswith("sqlite:///"):
-                cache_dir = url[len("sqlite:///") :] + ".clips"
-            else:
-                cache_dir = Path(tempfile.gettempdir()) / "sb3_cpl_label_clips"
-        self.renderer = ClipRenderer(cache_dir, size=clip_size, fps=fps)
+        self.own_renderer = renderer is None
+        if renderer is None:
+            if cache_dir is None:
+                url = self.store.url
+                if url.startswith("sqlite:///"):
+                    cache_dir = url[len("sqlite:///") :] + ".clips"
+                else:
+                    cache_dir = Path(tempfile.gettempdir()) / "sb3_cpl_label_clips"
+            renderer = ClipRenderer(cache_dir, size=clip_size, fps=fps)
+        self.renderer = renderer
         self.refitter = None
         if query == "disagreement":
             from sb3_cpl.label.active import DisagreementRefitter
@@ -388,7 +394,8 @@ class LabelApp:
         """Stop the background workers (and close the store when this object opened it)."""
         if self.refitter is not None:
             self.refitter.stop()
-        self.renderer.close()
+        if self.own_renderer:
+            self.renderer.close()
         if self.own_store:
             self.store.close()
 

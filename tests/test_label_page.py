@@ -1,0 +1,112 @@
+"""The labeling page in a real headless Chromium (Debian's chromium + chromium-driver, driven by selenium).
+
+Set ``SB3_CPL_SCREENSHOT=docs/label_page.png`` to refresh the README's screenshot (otherwise it goes to a temp dir).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+
+import pytest
+
+from sb3_cpl.label.server import serve_in_thread
+from sb3_cpl.label.store import LabelStore
+
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+
+
+def make_driver(width: int = 1040, height: int = 760):
+    """A headless Chromium (skips the test when the binaries or selenium are missing)."""
+    webdriver = pytest.importorskip("selenium.webdriver")
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    chromium = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
+    driver = CHROMEDRIVER if os.path.exists(CHROMEDRIVER) else shutil.which("chromedriver")
+    if not chromium or not driver:
+        pytest.skip("Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
+    opts = Options()
+    opts.binary_location = chromium
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--mute-audio"):
+        opts.add_argument(arg)
+    opts.add_argument(f"--window-size={width},{height}")
+    opts.add_argument("--autoplay-policy=no-user-gesture-required")
+    return webdriver.Chrome(service=Service(driver), options=opts)
+
+
+def wait_for(driver, script: str, timeout: float = 60.0):
+    """Poll a JavaScript expression until it is truthy; return its value."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        value = driver.execute_script("return " + script)
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {script!r}; page: {driver.execute_script('return window.sb3cpl')}")
+
+
+def press(driver, key: str) -> None:
+    """Press a key and wait until the page shows the next pair (or says it is done)."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    n = driver.execute_script("return window.sb3cpl.timings.length")
+    ActionChains(driver).send_keys(key).perform()
+    wait_for(driver, f"window.sb3cpl.timings.length > {n} && window.sb3cpl.state !== 'loading'")
+
+
+@pytest.fixture(scope="module")
+def segments(tmp_path_factory) -> str:
+    from sb3_cpl.label.demo import metaworld_segments
+
+    path = tmp_path_factory.mktemp("page") / "segments.npz"
+    metaworld_segments("drawer-open-v3", n_segments=4, segment_length=8, seed=3, out=path)
+    return str(path)
+
+
+def test_page_keys_label_the_pairs(tmp_path, segments):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    driver = make_driver()
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_queries(segments, [[0, 1], [2, 3], [1, 2], [3, 0]], batch="b")
+    try:
+        with serve_in_thread(store, batch="b", clip_size=128, fps=10) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            for side in ("left", "right"):
+                clip = driver.find_element(By.CSS_SELECTOR, f'.clip[data-side="{side}"] video')
+                wait_for(driver, f"document.querySelector('.clip[data-side=\"{side}\"] video').videoWidth === 128")
+                assert clip.get_attribute("src").endswith(f"/{0 if side == 'left' else 1}")
+            wait_for(driver, "document.querySelector('.clip[data-side=\"left\"] video').currentTime > 0")  # playing
+            assert "drawer-open-v3" in driver.find_element(By.ID, "env-left").text
+            assert "steps" in driver.find_element(By.ID, "steps-right").text
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[0]
+
+            press(driver, Keys.ARROW_RIGHT)  # query 0: right
+            press(driver, Keys.ARROW_LEFT)  # query 1: left ...
+            press(driver, "u")  # ... undone: query 1 is shown again
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[1]
+            press(driver, Keys.ARROW_DOWN)  # query 1: equal
+            assert "2 / 4 labelled" in driver.find_element(By.ID, "progress-text").text
+            time.sleep(0.6)  # let the clips play a little for the screenshot
+            shot = os.environ.get("SB3_CPL_SCREENSHOT") or str(tmp_path / "label_page.png")
+            os.makedirs(os.path.dirname(os.path.abspath(shot)), exist_ok=True)
+            assert driver.save_screenshot(shot)
+            press(driver, "s")  # query 2: skip
+            driver.find_element(By.CSS_SELECTOR, 'button[data-choice="left"]').click()  # query 3: the button
+            wait_for(driver, "window.sb3cpl.state === 'done'")
+            assert driver.find_element(By.ID, "done").is_displayed()
+    finally:
+        driver.quit()
+    rows = store.labels(batch="b")
+    assert [(r["query_id"], r["choice"], r["labeler"]) for r in rows] == [
+        (ids[0], "right", "ada"),
+        (ids[1], "equal", "ada"),
+        (ids[2], "skip", "ada"),
+        (ids[3], "left", "ada"),
+    ]
+    assert all(r["response_ms"] is not None and r["response_ms"] >= 0 for r in rows)
+    store.close()

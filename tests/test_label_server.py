@@ -1,0 +1,289 @@
+"""The labeling server: JSON API, errors, token, concurrent labelers, SIGKILL safety, clips, export, disagreement."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.label.export import export_labels
+from sb3_cpl.label.render import ClipRenderer, render_clip
+from sb3_cpl.label.server import random_pairs, serve_in_thread
+from sb3_cpl.label.store import LabelStore
+
+
+@pytest.fixture(scope="module")
+def point_file(tmp_path_factory) -> str:
+    """A tiny PointGoal dataset (no simulator states: its clips are plots)."""
+    path = tmp_path_factory.mktemp("point") / "point.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def metaworld_file(tmp_path_factory) -> str:
+    """A tiny Meta-World segments file with simulator states (clips are replayed videos)."""
+    from sb3_cpl.label.demo import metaworld_segments
+
+    path = tmp_path_factory.mktemp("mw") / "segments.npz"
+    data = metaworld_segments("drawer-open-v3", n_segments=4, segment_length=6, seed=0, out=path)
+    data.sim_state = None
+    data.save(path.with_name("nostate.npz"))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def renderer(tmp_path_factory):
+    """One render worker shared by the servers of this module (starting one costs seconds)."""
+    r = ClipRenderer(tmp_path_factory.mktemp("clips"), size=64, fps=10)
+    yield r
+    r.close()
+
+
+def _label_all(url: str, name: str, choice: str, acked: list, headers=None) -> None:
+    with httpx.Client(base_url=url, timeout=60, headers=headers) as client:
+        while True:
+            r = client.get("/api/next", params={"labeler": name})
+            if r.status_code == 204:
+                return
+            assert r.status_code == 200, r.text
+            qid = r.json()["query_id"]
+            r = client.post("/api/label", params={"labeler": name}, json={"query_id": qid, "choice": choice})
+            assert r.status_code == 200, r.text
+            acked.append((qid, name, choice))
+
+
+def test_api(tmp_path, point_file, renderer):
+    store = LabelStore(tmp_path / "labels.db")
+    with serve_in_thread(store, data=[point_file], n_pairs=3, renderer=renderer) as h:
+        assert h.url.startswith("http://127.0.0.1:")
+        c = httpx.Client(base_url=h.url, timeout=60)
+        assert 'data-side="left"' in c.get("/").text and 'data-side="right"' in c.get("/").text
+        assert c.get("/static/app.js").status_code == 200
+        r = c.get("/api/next", params={"labeler": "ann"})
+        assert r.status_code == 200 and r.cookies.get("sb3cpl_labeler") == "ann"
+        body = r.json()
+        q = store.get_query(body["query_id"])
+        assert (body["left"]["segment"], body["right"]["segment"]) == (q["first"], q["second"])
+        assert body["left"]["env_id"] == "PointGoal-v0" and body["left"]["length"] == 5
+        assert body["progress"] == {
+            "labelled": 0,
+            "skipped": 0,
+            "total": 3,
+            "remaining": 3,
+            "labels": 0,
+            "mine": 0,
+            "target": 3,
+            "overlap": 1,
+        }
+        clip = c.get(body["left"]["clip"])
+        assert clip.status_code == 200 and clip.headers["content-type"] == "image/png"
+        assert clip.content[:8] == b"\x89PNG\r\n\x1a\n"  # no simulator state: a plot of the observations
+
+        def post(payload, **kw):
+            return c.post("/api/label", params={"labeler": "ann"}, **kw, json=payload)
+
+        bad = c.post("/api/label", content=b"{not json", headers={"content-type": "application/json"})
+        assert bad.status_code == 400 and "not valid JSON" in bad.json()["detail"]
+        assert c.post("/api/label", json=[1, 2]).status_code == 400
+        r = post({"query_id": 999, "choice": "left"})
+        assert r.status_code == 404 and "999" in r.json()["detail"]
+        r = post({"query_id": body["query_id"], "choice": "up"})
+        assert r.status_code == 422 and "choice" in r.json()["detail"]
+        assert post({"query_id": "1", "choice": "left"}).status_code == 422
+        assert post({"query_id": body["query_id"], "choice": "left", "response_ms": "fast"}).status_code == 422
+        r = c.post("/api/label", params={"labeler": "bob"}, json={"query_id": body["query_id"], "choice": "left"})
+        assert r.status_code == 409 and "leased" in r.json()["detail"]  # ann holds the lease
+
+        r = post({"query_id": body["query_id"], "choice": "right", "response_ms": 1234.5})
+        assert r.status_code == 200 and r.json()["progress"]["labelled"] == 1
+        assert post({"query_id": body["query_id"], "choice": "left"}).status_code == 409  # never twice
+        undo = c.post("/api/undo", params={"labeler": "ann"})
+        assert undo.status_code == 200 and undo.json()["undone"]["query_id"] == body["query_id"]
+        assert c.get("/api/next", params={"labeler": "ann"}).json()["query_id"] == body["query_id"]  # served again
+        assert post({"query_id": body["query_id"], "choice": "equal"}).status_code == 200
+        assert c.post("/api/undo", params={"labeler": "nobody"}).status_code == 404
+        _label_all(h.url, "ann", "skip", [])
+        assert c.get("/api/next", params={"labeler": "ann"}).status_code == 204
+        assert c.get("/api/progress").json()["remaining"] == 0
+        c.close()
+    rows = store.labels()
+    assert [(r["choice"], r["labeler"]) for r in rows] == [("equal", "ann"), ("skip", "ann"), ("skip", "ann")]
+    assert rows[0]["query_id"] == body["query_id"] and rows[0]["response_ms"] is None
+    store.close()
+
+
+def test_token(tmp_path, point_file, renderer):
+    with pytest.raises(ValueError, match="token"):
+        serve_in_thread(tmp_path / "l.db", host="0.0.0.0", renderer=renderer)
+    with serve_in_thread(tmp_path / "l.db", token="s3cret", data=[point_file], renderer=renderer) as h:
+        for path in ("/", "/api/next", "/api/progress", "/static/app.js"):
+            r = httpx.get(h.url + path)
+            assert r.status_code == 401 and "token" in r.json()["detail"], path
+        assert httpx.get(h.url + "/api/progress", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert httpx.get(h.url + "/api/progress", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        assert httpx.post(h.url + "/api/label", json={"query_id": 1, "choice": "left"}).status_code == 401
+        with httpx.Client(base_url=h.url) as browser:  # ?token= once, then the cookie
+            assert browser.get("/?token=s3cret").status_code == 200
+            assert browser.cookies.get("sb3cpl_token") == "s3cret"
+            assert browser.get("/api/progress").status_code == 200
+        assert LabelStore(tmp_path / "l.db").labels() == []
+
+
+def test_two_labelers_concurrently(tmp_path, point_file, renderer):
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_queries(point_file, random_pairs(12, 30, seed=1))
+    with serve_in_thread(store, renderer=renderer) as h:
+        acked: list = []
+        threads = [threading.Thread(target=_label_all, args=(h.url, n, c, acked)) for n, c in (("a", "left"), ("b", "right"))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+    rows = store.labels()
+    assert sorted(r["query_id"] for r in rows) == ids  # every query exactly once: nothing lost, nothing doubled
+    assert sorted((r["query_id"], r["labeler"], r["choice"]) for r in rows) == sorted(acked)
+    assert {r["labeler"] for r in rows} == {"a", "b"}  # both did some of the work
+    store.close()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start_server(db: Path, data: str, port: int) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "sb3_cpl.cli", "label", "serve", "--store", str(db), "--data", data, "--port", str(port)]
+    proc = subprocess.Popen(
+        cmd, env=os.environ.copy(), start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    deadline = time.time() + 90
+    while time.time() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/progress", timeout=2).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stdout.read().decode() if proc.stdout else ""
+    os.killpg(proc.pid, signal.SIGKILL)
+    raise AssertionError("the server did not start")
+
+
+def test_sigkill_keeps_acknowledged_labels(tmp_path, point_file):
+    db, port = tmp_path / "labels.db", _free_port()
+    proc = _start_server(db, point_file, port)
+    url, acked = f"http://127.0.0.1:{port}", []
+    try:
+        with httpx.Client(base_url=url, timeout=60) as c:
+            for i in range(5):
+                qid = c.get("/api/next", params={"labeler": "k"}).json()["query_id"]
+                r = c.post(
+                    "/api/label", params={"labeler": "k"}, json={"query_id": qid, "choice": "left" if i % 2 else "right"}
+                )
+                assert r.status_code == 200
+                acked.append((qid, r.json()["choice"]))
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the server and its render worker, no chance to flush anything
+        proc.wait(timeout=30)
+    proc = _start_server(db, point_file, port)  # the restart neither loses nor re-adds anything
+    try:
+        p = httpx.get(url + "/api/progress").json()
+        assert p["labelled"] == 5 and p["total"] == len(PreferenceDataset.load(point_file))  # N random pairs, added once
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    store = LabelStore(db)
+    assert [(r["query_id"], r["choice"]) for r in store.labels()] == acked
+    store.close()
+
+
+def test_metaworld_clip_replays_the_segment(tmp_path, metaworld_file, renderer):
+    import imageio.v3 as iio
+
+    clip = renderer.get(metaworld_file, 1)  # in the worker process, which sets MUJOCO_GL before importing MuJoCo
+    assert clip.media_type == "video/mp4" and list(renderer.notes.values()) == ["replay"]
+    path = str(clip.path)
+    frames = iio.imread(path, plugin="pyav") if _has_pyav() else np.stack(list(_ffmpeg_frames(path)))
+    assert frames.shape == (7, 64, 64, 3)  # the state before the first step, then one frame per step
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5  # the arm moved
+    # without a simulator state the clip is a plot of the observations
+    path, how = render_clip(metaworld_file.replace("segments", "nostate"), 0, str(tmp_path / "plot"))
+    assert path.endswith(".png") and how.startswith("plot")
+
+
+def _has_pyav() -> bool:
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _ffmpeg_frames(path: str):
+    import imageio.v2 as iio
+
+    reader = iio.get_reader(path, format="FFMPEG")  # type: ignore[arg-type]
+    yield from reader
+    reader.close()
+
+
+def test_export_round_trip(tmp_path, point_file):
+    data = PreferenceDataset.load(point_file)
+    store = LabelStore(tmp_path / "labels.db", overlap=2)
+    ids = store.add_queries(point_file, [[0, 1], [2, 3], [4, 5], [1, 2]])
+    votes = {ids[0]: [("a", "right"), ("b", "right")], ids[1]: [("a", "left"), ("b", "equal")], ids[2]: [("a", "equal")]}
+    votes[ids[3]] = [("a", "skip"), ("b", "skip")]
+    for qid, given in votes.items():
+        for labeler, choice in given:
+            store.add_label(qid, choice, labeler, response_ms=500.0)
+    out = tmp_path / "prefs.npz"
+    from sb3_cpl.cli import main
+
+    assert main(["label", "export", "--store", str(tmp_path / "labels.db"), "--data", point_file, "--out", str(out)]) == 0
+    back = PreferenceDataset.load(out)
+    np.testing.assert_array_equal(back.pairs, [[0, 1], [2, 3], [4, 5]])  # the skipped query is dropped
+    np.testing.assert_array_equal(back.label, np.array([1.0, 0.25, 0.5], dtype=np.float32))  # means of 1,1 / 0,.5 / .5
+    assert back.score is None  # the teacher's scores are not the people's preferences
+    np.testing.assert_array_equal(back.obs, data.obs)
+    np.testing.assert_array_equal(back.action, data.action)
+    np.testing.assert_array_equal(back.reward, data.reward)
+    meta = back.metadata["labels"]
+    assert back.metadata["teacher"] == "human" and meta["labelers"] == ["a", "b"] and meta["overlap"] == 2
+    assert meta["counts"] == {"queries": 3, "left": 1, "right": 2, "equal": 2, "skip": 2}
+    assert meta["agreement"] == {"queries": 2, "unanimous": 0.5, "pairwise": 0.5}
+    assert main(["label", "export", "--store", str(tmp_path / "labels.db"), "--data", point_file, "--out", str(out)]) == 2
+    export_labels(tmp_path / "labels.db", point_file, out, force=True)  # --force overwrites
+    empty = LabelStore(tmp_path / "empty.db")
+    with pytest.raises(ValueError, match="nothing to export"):
+        export_labels(empty, point_file, tmp_path / "none.npz")
+    assert not (tmp_path / "none.npz").exists()
+    store.close()
+
+
+def test_disagreement_orders_queries(tmp_path, point_file):
+    from sb3_cpl.label.active import DisagreementRefitter
+
+    data = PreferenceDataset.load(point_file)
+    store = LabelStore(tmp_path / "labels.db")
+    pairs = random_pairs(len(data), 14, seed=0)
+    ids = store.add_queries(point_file, pairs)
+    for qid, (a, b) in zip(ids[:8], pairs[:8]):  # labels of the return teacher: the higher score wins
+        store.add_label(qid, "right" if data.score[b] > data.score[a] else "left", "t")
+    refitter = DisagreementRefitter(store, refit_every=1, min_labels=4)
+    assert refitter.refit() == 6  # the open queries got a priority
+    prio = {q["query_id"]: q["priority"] for q in store.queries() if q["n_labels"] == 0}
+    assert all(np.isfinite(p) and 0 <= p <= 0.5 for p in prio.values()) and len(set(prio.values())) > 1
+    assert store.next_query("u")["query_id"] == max(prio, key=prio.get)  # the most disputed pair first
+    store.close()
