@@ -112,7 +112,11 @@ def test_api(tmp_path, point_file, renderer):
         undo = c.post("/api/undo", params={"labeler": "ann"})
         assert undo.status_code == 200 and undo.json()["undone"]["query_id"] == body["query_id"]
         assert c.get("/api/next", params={"labeler": "ann"}).json()["query_id"] == body["query_id"]  # served again
-        assert post({"query_id": body["query_id"], "choice": "equal"}).status_code == 200
+        r = post({"query_id": body["query_id"], "choice": "equal", "next": True})  # the next pair in the same answer
+        assert r.status_code == 200 and r.json()["next"]["query_id"] not in (None, body["query_id"])
+        assert r.json()["progress"]["labelled"] == 1 and r.json()["next"]["upcoming"] == [
+            f"/clips/{body['left']['clip'].split('/')[2]}/{s}" for q in store.queries()[2:] for s in (q["first"], q["second"])
+        ]
         assert c.post("/api/undo", params={"labeler": "nobody"}).status_code == 404
         _label_all(h.url, "ann", "skip", [])
         assert c.get("/api/next", params={"labeler": "ann"}).status_code == 204
@@ -287,3 +291,24 @@ def test_disagreement_orders_queries(tmp_path, point_file):
     assert all(np.isfinite(p) and 0 <= p <= 0.5 for p in prio.values()) and len(set(prio.values())) > 1
     assert store.next_query("u")["query_id"] == max(prio, key=prio.get)  # the most disputed pair first
     store.close()
+
+
+def test_pairs_random_and_from_file(tmp_path, point_file, renderer):
+    from sb3_cpl.label.server import LabelApp
+
+    every = random_pairs(5, 10, seed=0)
+    assert sorted(map(tuple, np.sort(every, axis=1).tolist())) == [(i, j) for i in range(5) for j in range(i + 1, 5)]
+    many = np.sort(random_pairs(1000, 300, seed=1), axis=1)
+    assert len({tuple(p) for p in many.tolist()}) == 300 and (many[:, 0] != many[:, 1]).all()
+    assert 0.3 < np.mean(random_pairs(1000, 300, seed=1)[:, 0] > random_pairs(1000, 300, seed=1)[:, 1]) < 0.7  # sides
+    fixed = np.array([[3, 1], [0, 2]])
+    np.save(tmp_path / "pairs.npy", fixed)
+    app = LabelApp(tmp_path / "l.db", data=[point_file], pairs_from=tmp_path / "pairs.npy", renderer=renderer)
+    assert [(q["first"], q["second"]) for q in app.store.queries()] == [(3, 1), (0, 2)]
+    app.close()
+    again = LabelApp(tmp_path / "l.db", data=[point_file], renderer=renderer)  # the file has queries: none added
+    assert len(again.store.queries()) == 2
+    again.close()
+    np.savez(tmp_path / "bad.npz", pairs=np.array([[0, 99]]))
+    with pytest.raises(ValueError, match="outside"):
+        LabelApp(tmp_path / "m.db", data=[point_file], pairs_from=tmp_path / "bad.npz", renderer=renderer)

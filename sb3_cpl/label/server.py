@@ -1,8 +1,9 @@
 """The labeling server: a FastAPI app (served by uvicorn) with the page and a JSON API.
 
 ``GET /api/next`` leases the next pair to the labeler: ``200 {"query_id", "left": {...}, "right": {...},
-"progress"}`` or ``204`` when nothing is left. ``POST /api/label {"query_id", "choice", "response_ms"?}`` records
-a label (committed before the answer returns); ``POST /api/undo`` deletes the labeler's last label and serves its
+"progress", "upcoming"}`` or ``204`` when nothing is left. ``POST /api/label {"query_id", "choice", "response_ms"?,
+"next"?}`` records a label (committed before the answer returns; with ``"next": true`` the answer carries the next
+pair as ``"next"``, null when nothing is left); ``POST /api/undo`` deletes the labeler's last label and serves its
 pair again; ``GET /api/progress`` counts. Bad JSON, unknown ids and bad choices get 4xx with a ``detail``.
 
 The labeler's name comes from ``?labeler=NAME`` (then a cookie), the JSON body's ``labeler``, or the
@@ -253,7 +254,27 @@ class LabelApp:
                 raise KeyError(f"query {q['query_id']}: segment {index} outside [0, {info.n_segments - 1}] of {info.path}")
             self.renderer.prefetch(info.path, index)
         left, right = self._side(info, q["first"]), self._side(info, q["second"])
-        return {"query_id": q["query_id"], "left": left, "right": right, "progress": self.progress(labeler)}
+        upcoming = []  # clips of the pairs after this one: the page fetches them into the browser's cache
+        for nq in self.store.peek_queries(labeler, self.ahead + 1, batch=self.batch):
+            if nq["query_id"] != q["query_id"] and nq["data_path"] in self._data:
+                data_id = self._data[nq["data_path"]].data_id
+                upcoming += [f"/clips/{data_id}/{nq['first']}", f"/clips/{data_id}/{nq['second']}"]
+        return {
+            "query_id": q["query_id"],
+            "left": left,
+            "right": right,
+            "progress": self.progress(labeler),
+            "upcoming": upcoming[: 2 * self.ahead],
+        }
+
+    def next_payload(self, labeler: str) -> dict[str, Any] | None:
+        """Lease the labeler's next query and return its JSON (None when nothing is left); render further ahead."""
+        q = self.store.next_query(labeler, batch=self.batch)
+        if q is None:
+            return None
+        body = self.payload(q, labeler)
+        self._prefetch(labeler)
+        return body
 
     def progress(self, labeler: str | None = None) -> dict[str, Any]:
         out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler))
@@ -321,16 +342,11 @@ class LabelApp:
 
         @app.get("/api/next")
         def next_pair(request: Request) -> Any:
-            labeler = _labeler(request)
-            q = self.store.next_query(labeler, batch=self.batch)
-            if q is None:
-                return Response(status_code=204)
             try:
-                body = self.payload(q, labeler)
+                body = self.next_payload(_labeler(request))
             except Exception as e:
-                return _error(500, f"cannot serve query {q['query_id']}: {e}")
-            self._prefetch(labeler)
-            return body
+                return _error(500, f"cannot serve the next query: {e}")
+            return Response(status_code=204) if body is None else body
 
         @app.post("/api/label")
         async def post_label(request: Request) -> Any:
@@ -357,8 +373,16 @@ class LabelApp:
                 return _error(422, str(e))
             if self.refitter is not None:
                 self.refitter.notify()
-            progress = await run_in_threadpool(self.progress, labeler)
-            return {"label_id": label_id, "query_id": qid, "choice": choice, "labeler": labeler, "progress": progress}
+            out: dict[str, Any] = {"label_id": label_id, "query_id": qid, "choice": choice, "labeler": labeler}
+            if body.get("next"):  # the page asks for its next pair in the same round trip
+                try:
+                    out["next"] = await run_in_threadpool(self.next_payload, labeler)
+                except Exception as e:
+                    out["next_error"] = f"cannot serve the next query: {e}"
+                out["progress"] = out["next"]["progress"] if out.get("next") else self.progress(labeler)
+            else:
+                out["progress"] = await run_in_threadpool(self.progress, labeler)
+            return out
 
         @app.post("/api/undo")
         async def undo(request: Request) -> Any:

@@ -10,6 +10,7 @@
   let current = null;
   let shownAt = 0;
   let busy = false;
+  const prefetched = new Set();
 
   function setStatus(text) { $("status").textContent = text || ""; }
 
@@ -69,6 +70,9 @@
       $("steps-" + side).textContent = d.steps + " · #" + d.segment;
     }
     playInSync(left, right);
+    for (const url of data.upcoming || []) { // warm the browser's cache with the next pairs' clips
+      if (!prefetched.has(url)) { prefetched.add(url); fetch(url, { credentials: "same-origin" }).catch(() => {}); }
+    }
     current = data;
     page.queryId = data.query_id;
     setProgress(data.progress);
@@ -78,21 +82,26 @@
     page.state = "ready";
   }
 
+  async function showDone(t0) {
+    current = null; page.queryId = null;
+    $("pair").hidden = true; $("choices").hidden = true; $("done").hidden = false;
+    const p = await fetch("/api/progress" + qs).then((r) => r.json());
+    setProgress(p);
+    if (t0 !== undefined) page.timings.push(performance.now() - t0);
+    page.state = "done";
+  }
+
+  async function showPair(data, t0) {
+    $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
+    await show(data, t0);
+  }
+
   async function loadNext(t0) {
     page.state = "loading";
     const resp = await fetch("/api/next" + qs, { credentials: "same-origin" });
-    if (resp.status === 204) {
-      current = null; page.queryId = null;
-      $("pair").hidden = true; $("choices").hidden = true; $("done").hidden = false;
-      const p = await fetch("/api/progress" + qs).then((r) => r.json());
-      setProgress(p);
-      if (t0 !== undefined) page.timings.push(performance.now() - t0);
-      page.state = "done";
-      return;
-    }
+    if (resp.status === 204) { await showDone(t0); return; }
     if (!resp.ok) throw new Error((await resp.json()).detail || resp.statusText);
-    $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
-    await show(await resp.json(), t0);
+    await showPair(await resp.json(), t0);
   }
 
   async function post(path, body) {
@@ -116,9 +125,12 @@
       } else {
         if (!current || page.state !== "ready") return;
         const rms = t0 - shownAt;
-        await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms });
+        page.state = "loading";
+        const out = await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms, next: true });
         page.labelsSent += 1;
         setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
+        if (out.next) { await showPair(out.next, t0); return; }
+        if (out.next === null) { await showDone(t0); return; }
       }
       await loadNext(t0);
     } catch (e) {
