@@ -92,6 +92,7 @@ def main() -> None:
     from sb3_cpl.label.store import LabelStore
     from test_label_page import make_driver
 
+    load_start = os.getloadavg()[0]
     work = Path(tempfile.mkdtemp(prefix="label_latency_"))
     try:
         L = args.segment_length
@@ -100,7 +101,7 @@ def main() -> None:
         paced_data = work / "paced.npz"
         metaworld_segments("drawer-open-v3", n_segments=2 * args.paced_labels + 2, segment_length=L, seed=1, out=paced_data)
 
-        renderer = ClipRenderer(work / "clips", size=128, fps=20)
+        renderer = ClipRenderer(work / "clips", size=128, fps=15, frame_step=2)  # the server's defaults
         t0 = time.perf_counter()
         renderer.get(str(warm_data), 0)  # worker start-up (spawn, imports, OpenGL context)
         startup_s = time.perf_counter() - t0
@@ -146,8 +147,9 @@ def main() -> None:
             "cores": os.cpu_count(),
             "env": "drawer-open-v3",
             "segment_length": L,
-            "clip": "128x128 H.264 yuv420p mp4, 20 fps, replayed from sim_state (osmesa software OpenGL)",
+            "clip": f"128x128 H.264 yuv420p mp4, 15 fps, every 2nd of {L} steps replayed from sim_state",
             "gl_backend": renderer.gl_backend,
+            "load_average_1min": {"start": round(load_start, 2), "end": round(os.getloadavg()[0], 2)},
             "render_worker_startup_s": round(startup_s, 2),
             "render_clip_median_s": round(clip_s, 3),
             "render_clip_p90_s": round(float(np.percentile(render_s, 90)), 3),
@@ -169,8 +171,9 @@ def main() -> None:
 
 Time from a key press to the next pair on screen (both clips' first frame decoded and painted), measured with
 `performance.now()` in the page, headless Chromium driven by selenium, on {out["cpu"]} ({out["cores"]} cores shared
-with other work), Meta-World drawer-open-v3, {L}-step segments replayed from `sim_state`, 128x128 H.264 clips.
-Command: `{out["command"]}`.
+with other work), Meta-World drawer-open-v3, {L}-step segments replayed from `sim_state` (every 2nd step), 128x128 H.264 clips at 15 fps.
+Command: `{out["command"]}` (1-minute load average {out["load_average_1min"]["start"]} at the start,
+{out["load_average_1min"]["end"]} at the end: other jobs shared the cores).
 
 | run | labels | median | p90 | p99 | max |
 |---|---|---|---|---|---|
@@ -183,7 +186,7 @@ starts in {startup_s:.1f} s. All {w["labels_stored"]} labels of the warm run are
 Labels per minute: a person could not be measured here. The machine-side bound is about
 {out["machine_bound_labels_per_min"]["cached_clips"]:.0f} labels/min when the clips are cached (the warm median), and
 {out["machine_bound_labels_per_min"]["two_new_clips_per_pair_one_worker"]} labels/min when every pair brings two segments
-never rendered before (one render worker, {2 * clip_s:.1f} s per pair). A person watching a {L / 20:.1f} s clip pair at least
+never rendered before (one render worker, {2 * clip_s:.1f} s per pair). A person watching a {(L // 2 + 1) / 15:.1f} s clip pair at least
 once and deciding needs several seconds per pair, so the person, not the page, sets the pace as long as rendering keeps
 up (the paced run shows whether it does at {p["think_s"]} s per pair).
 """

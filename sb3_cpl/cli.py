@@ -225,7 +225,8 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--refit-every", type=int, default=20, help="disagreement: refit after this many labels (default: 20)")
     s.add_argument("--ahead", type=int, default=3, help="pairs rendered ahead of the labeler (default: 3)")
     s.add_argument("--clip-size", type=int, default=128, help="clip width and height in pixels (default: 128)")
-    s.add_argument("--fps", type=int, default=20, help="clip frames per second (default: 20)")
+    s.add_argument("--fps", type=int, default=15, help="clip frames per second (default: 15)")
+    s.add_argument("--frame-step", type=int, default=2, help="replayed clips show every N-th step (default: 2)")
     s.add_argument("--seed", type=int, default=0, help="seed of the random pairs (default: 0)")
     s.set_defaults(func=_label_serve)
     e = lsub.add_parser(
@@ -266,6 +267,7 @@ def _label_serve(args: argparse.Namespace) -> int:
             ahead=args.ahead,
             clip_size=args.clip_size,
             fps=args.fps,
+            frame_step=args.frame_step,
         )
     except (ValueError, OSError) as e:
         print(f"sb3-cpl label serve: error: {e}", file=sys.stderr)

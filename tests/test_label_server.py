@@ -220,7 +220,7 @@ def test_metaworld_clip_replays_the_segment(tmp_path, metaworld_file, renderer):
     assert clip.media_type == "video/mp4" and list(renderer.notes.values()) == ["replay"]
     path = str(clip.path)
     frames = iio.imread(path, plugin="pyav") if _has_pyav() else np.stack(list(_ffmpeg_frames(path)))
-    assert frames.shape == (7, 64, 64, 3)  # the state before the first step, then one frame per step
+    assert frames.shape == (4, 64, 64, 3)  # the state before the first step, then after steps 2, 4 and 6 (frame_step 2)
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5  # the arm moved
     # without a simulator state the clip is a plot of the observations
     path, how = render_clip(metaworld_file.replace("segments", "nostate"), 0, str(tmp_path / "plot"))

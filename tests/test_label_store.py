@@ -26,7 +26,7 @@ def _exercise(store: LabelStore) -> None:
     ids = store.add_queries("segs.npz", _pairs(3), batch="r1")
     other = store.add_queries("segs.npz", [[7, 8]], batch="r2")
     assert len(ids) == 3 and len(set(ids)) == 3 and ids == sorted(ids) and other[0] > ids[-1]
-    assert store.progress(batch="r1") == {"labelled": 0, "skipped": 0, "total": 3, "remaining": 3, "labels": 0}
+    assert store.progress(batch="r1") == {"labelled": 0, "skipped": 0, "total": 3, "remaining": 3}
 
     qa = store.next_query("alice", batch="r1")
     qb = store.next_query("bob", batch="r1")
@@ -45,7 +45,7 @@ def _exercise(store: LabelStore) -> None:
     with pytest.raises(LabelConflict):
         store.add_label(ids[0], "left", "carol")  # overlap 1: never labelled twice
     store.add_label(ids[1], "skip", "bob")
-    assert store.progress(batch="r1", labeler="alice") == {
+    assert store.progress(batch="r1", labeler="alice", detail=True) == {
         "labelled": 1,
         "skipped": 1,
         "total": 3,
@@ -100,7 +100,7 @@ def test_overlap_and_priority(tmp_path):
     store.add_label(ids[0], "left", "a")
     with pytest.raises(LabelConflict, match="already labelled"):
         store.add_label(ids[0], "left", "a")
-    assert store.progress() == {"labelled": 1, "skipped": 0, "total": 2, "remaining": 1, "labels": 3}
+    assert store.progress(detail=True) == {"labelled": 1, "skipped": 0, "total": 2, "remaining": 1, "labels": 3}
     store.set_priority([ids[0]], [5.0])
     assert store.peek_queries("c", 5) == [store.get_query(ids[0])]
     store.close()

@@ -149,7 +149,7 @@ class DisagreementRefitter:
             self._wake.clear()
             if self._stop.is_set():
                 break
-            n = self.store.progress(batch=self.batch)["labels"]
+            n = self.store.progress(batch=self.batch, detail=True)["labels"]
             if n - self._fitted_at < self.refit_every and self.fits:
                 continue
             if n < self.min_labels:

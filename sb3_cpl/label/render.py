@@ -50,11 +50,11 @@ class Clip:
         return "video" if self.media_type.startswith("video/") else "image"
 
 
-def clip_key(data_path: str | os.PathLike, index: int, size: int, fps: int) -> str:
+def clip_key(data_path: str | os.PathLike, index: int, size: int, fps: int, frame_step: int = 1) -> str:
     """The cache name of a clip: changes with the data file (path, size, mtime), the segment and the settings."""
     p = Path(data_path).resolve()
     st = p.stat()
-    text = json.dumps([str(p), st.st_size, st.st_mtime_ns, int(index), int(size), int(fps), RENDER_VERSION])
+    text = json.dumps([str(p), st.st_size, st.st_mtime_ns, int(index), int(size), int(fps), int(frame_step), RENDER_VERSION])
     return hashlib.sha1(text.encode()).hexdigest()[:20]
 
 
@@ -143,13 +143,17 @@ def _frame_fn(env: Any, key: str, size: int) -> Any:
     return lambda: np.asarray(env.render())
 
 
-def replay_frames(data: Any, index: int, size: int = 128) -> list[np.ndarray]:
-    """Frames of a segment replayed from its simulator state: the state, then one frame after each real step.
+def replay_frames(data: Any, index: int, size: int = 128, frame_step: int = 1) -> list[np.ndarray]:
+    """Frames of a segment replayed from its simulator state: the state, then one frame every ``frame_step`` real
+    steps (and after the last one).
 
     :param data: a :class:`~sb3_cpl.data.dataset.PreferenceDataset` with ``sim_state`` and ``metadata["env_id"]``
     :param index: the segment
     :param size: frame width and height (Meta-World); other envs render at their own size
+    :param frame_step: render every this many steps (software OpenGL is the cost of a clip)
     """
+    if frame_step < 1:
+        raise ValueError(f"frame_step must be >= 1, got {frame_step}")
     if data.sim_state is None or "env_id" not in data.metadata:
         raise ValueError("the dataset has no sim_state or no metadata['env_id']: nothing to replay")
     env = _env_for(data.metadata)
@@ -165,7 +169,8 @@ def replay_frames(data: Any, index: int, size: int = 128) -> list[np.ndarray]:
     steps = data.segment_length if data.mask is None else int(data.mask[index].sum())
     for t in range(steps):
         env.step(data.action[index, t])
-        frames.append(frame())
+        if (t + 1) % frame_step == 0 or t == steps - 1:
+            frames.append(frame())
     return frames
 
 
@@ -270,7 +275,9 @@ def plot_segment(data: Any, index: int, out_base: Path, width: int = 256, height
     return atomic_write(out_base.with_suffix(".png"), _png, suffix=".png")
 
 
-def render_clip(data_path: str, index: int, out_base: str, size: int = 128, fps: int = 20) -> tuple[str, str]:
+def render_clip(
+    data_path: str, index: int, out_base: str, size: int = 128, fps: int = 15, frame_step: int = 2
+) -> tuple[str, str]:
     """Render one segment to ``out_base`` + a suffix (runs in the worker process; importable for tests).
 
     :return: (path, how): ``replay``, ``frames`` or ``plot: <why the video failed>``
@@ -281,7 +288,7 @@ def render_clip(data_path: str, index: int, out_base: str, size: int = 128, fps:
     try:
         frames = image_frames(data, index)
         if frames is None:
-            frames, how = replay_frames(data, index, size), "replay"
+            frames, how = replay_frames(data, index, size, frame_step), "replay"
         return str(encode(frames, base, fps)), how
     except Exception as e:  # no sim_state, no renderer, no GL: fall back to the plot
         return str(plot_segment(data, index, base)), f"plot: {type(e).__name__}: {e}"
@@ -294,15 +301,18 @@ class ClipRenderer:
     :param cache_dir: where clips are kept (reused across runs: the names depend on the data file and settings)
     :param size: frame size of replayed clips (pixels)
     :param fps: frames per second of the videos
+    :param frame_step: replayed clips show every this many steps
     :param workers: worker processes
     """
 
-    def __init__(self, cache_dir: str | os.PathLike, size: int = 128, fps: int = 20, workers: int = 1) -> None:
+    def __init__(
+        self, cache_dir: str | os.PathLike, size: int = 128, fps: int = 15, frame_step: int = 2, workers: int = 1
+    ) -> None:
         import multiprocessing as mp
 
         self.cache_dir = Path(cache_dir)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
-        self.size, self.fps = int(size), int(fps)
+        self.size, self.fps, self.frame_step = int(size), int(fps), int(frame_step)
         self.gl_backend = default_gl_backend()
         self._pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(self.gl_backend,)
@@ -312,14 +322,14 @@ class ClipRenderer:
         self.notes: dict[str, str] = {}  # key -> how it was rendered (replay / frames / plot: why)
 
     def _submit(self, data_path: str, index: int) -> tuple[str, Future | None]:
-        key = clip_key(data_path, index, self.size, self.fps)
+        key = clip_key(data_path, index, self.size, self.fps, self.frame_step)
         with self._lock:
             if find_cached(self.cache_dir, key) is not None:
                 return key, None
             fut = self._pending.get(key)
             if fut is None:
                 fut = self._pool.submit(
-                    render_clip, str(data_path), int(index), str(self.cache_dir / key), self.size, self.fps
+                    render_clip, str(data_path), int(index), str(self.cache_dir / key), self.size, self.fps, self.frame_step
                 )
                 self._pending[key] = fut
 
@@ -351,7 +361,7 @@ class ClipRenderer:
 
     def is_ready(self, data_path: str, index: int) -> bool:
         """Whether the clip is cached already."""
-        return find_cached(self.cache_dir, clip_key(data_path, index, self.size, self.fps)) is not None
+        return find_cached(self.cache_dir, clip_key(data_path, index, self.size, self.fps, self.frame_step)) is not None
 
     def close(self) -> None:
         """Stop the worker process (clips on their way are dropped)."""

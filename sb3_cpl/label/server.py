@@ -136,6 +136,7 @@ class LabelApp:
     :param ahead: pairs rendered ahead of the labeler
     :param clip_size: pixel size of replayed clips
     :param fps: frames per second of the clips
+    :param frame_step: replayed clips show every this many steps
     :param cache_dir: where clips are cached (default: ``<store>.clips`` beside an SQLite store, else a temp dir)
     :param renderer: a running :class:`ClipRenderer` to share (it is not closed with the app; ``clip_size``, ``fps``
         and ``cache_dir`` are then its own)
@@ -154,7 +155,8 @@ class LabelApp:
         refit_every: int = 20,
         ahead: int = 3,
         clip_size: int = 128,
-        fps: int = 20,
+        fps: int = 15,
+        frame_step: int = 2,
         cache_dir: str | os.PathLike | None = None,
         renderer: ClipRenderer | None = None,
     ) -> None:
@@ -187,7 +189,7 @@ class LabelApp:
                     cache_dir = url[len("sqlite:///") :] + ".clips"
                 else:
                     cache_dir = Path(tempfile.gettempdir()) / "sb3_cpl_label_clips"
-            renderer = ClipRenderer(cache_dir, size=clip_size, fps=fps)
+            renderer = ClipRenderer(cache_dir, size=clip_size, fps=fps, frame_step=frame_step)
         self.renderer = renderer
         self.refitter = None
         if query == "disagreement":
@@ -277,7 +279,7 @@ class LabelApp:
         return body
 
     def progress(self, labeler: str | None = None) -> dict[str, Any]:
-        out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler))
+        out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
         out["target"] = out["total"]
         out["overlap"] = self.store.overlap
         return out

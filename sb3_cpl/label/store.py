@@ -409,7 +409,7 @@ class LabelStore:
         with self.engine.connect() as conn:
             return [self._label_dict(r) for r in conn.execute(stmt.order_by(lab.c.id))]
 
-    def progress(self, batch: str | None = None, labeler: str | None = None) -> dict[str, int]:
+    def progress(self, batch: str | None = None, labeler: str | None = None, detail: bool = False) -> dict[str, int]:
         """Counts of queries (of one batch).
 
         A query is *done* when it has ``overlap`` labels: ``labelled`` counts done queries with at least one label
@@ -417,7 +417,8 @@ class LabelStore:
 
         :param batch: only this batch (None: all)
         :param labeler: also count ``mine``, this labeler's labels (skips included)
-        :return: ``{"labelled", "skipped", "total", "remaining", "labels"}`` (+ ``"mine"``)
+        :param detail: also count ``labels``, all labels (skips included)
+        :return: ``{"labelled", "skipped", "total", "remaining"}`` (+ ``"labels"``, ``"mine"``)
         """
         q, lab = queries_table, labels_table
         real = (
@@ -442,8 +443,9 @@ class LabelStore:
                 "skipped": skipped,
                 "total": total,
                 "remaining": total - labelled - skipped,
-                "labels": n_labels,
             }
+            if detail:
+                out["labels"] = n_labels
             if labeler is not None:
                 mine = sa.select(sa.func.count()).select_from(lab.join(q, q.c.id == lab.c.query_id))
                 mine = mine.where(lab.c.labeler == labeler)
