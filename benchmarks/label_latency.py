@@ -167,6 +167,15 @@ def main() -> None:
         atomic_write(args.out, _write, suffix=".json")
         md = Path(args.out).with_suffix(".md")
         w, p = out["warm"], out["paced"]
+        if p["median_ms"] > 3 * w["median_ms"]:
+            verdict = (
+                f"At {p['think_s']} s per pair with two never-rendered segments per pair it does not keep up here (the "
+                "paced median is the rendering the labeler waits for): software rendering on these shared cores is the "
+                "bottleneck for fresh segments. Segments that recur across pairs (random pairs of a pool, as in the "
+                "dense preset) are rendered once; a GPU (`MUJOCO_GL=egl`) or `--clip-size`/`--frame-step` lower the cost."
+            )
+        else:
+            verdict = f"At {p['think_s']} s per pair with two never-rendered segments per pair rendering ahead keeps up."
         text = f"""## Labeling page latency (`sb3-cpl label`)
 
 Time from a key press to the next pair on screen (both clips' first frame decoded and painted), measured with
@@ -188,7 +197,7 @@ Labels per minute: a person could not be measured here. The machine-side bound i
 {out["machine_bound_labels_per_min"]["two_new_clips_per_pair_one_worker"]} labels/min when every pair brings two segments
 never rendered before (one render worker, {2 * clip_s:.1f} s per pair). A person watching a {(L // 2 + 1) / 15:.1f} s clip pair at least
 once and deciding needs several seconds per pair, so the person, not the page, sets the pace as long as rendering keeps
-up (the paced run shows whether it does at {p["think_s"]} s per pair).
+up. {verdict}
 """
         md.write_text(text)
         print(json.dumps(out, indent=2))

@@ -217,7 +217,7 @@ def test_metaworld_clip_replays_the_segment(tmp_path, metaworld_file, renderer):
     import imageio.v3 as iio
 
     clip = renderer.get(metaworld_file, 1)  # in the worker process, which sets MUJOCO_GL before importing MuJoCo
-    assert clip.media_type == "video/mp4" and list(renderer.notes.values()) == ["replay"]
+    assert clip.media_type == "video/mp4" and renderer.notes[clip.path.stem] == "replay"
     path = str(clip.path)
     frames = iio.imread(path, plugin="pyav") if _has_pyav() else np.stack(list(_ffmpeg_frames(path)))
     assert frames.shape == (4, 64, 64, 3)  # the state before the first step, then after steps 2, 4 and 6 (frame_step 2)

@@ -71,7 +71,8 @@ def labels_to_dataset(
         pair_of[r["query_id"]] = (r["first"], r["second"])
     if not by_query:
         where = store.url if batch is None else f"{store.url} (batch {batch!r})"
-        raise DatasetError(f"{where}: no labels (other than skips) on {path}: nothing to export")
+        known = ", ".join(store.data_paths()) or "none"
+        raise DatasetError(f"{where}: no labels (other than skips) on {path}: nothing to export (data files: {known})")
     qids = sorted(by_query)
     pairs = np.array([pair_of[q] for q in qids], dtype=np.int64)
     if pairs.max() >= len(dataset):
