@@ -45,9 +45,7 @@ def metaworld_segments(
         for _ in range(start):  # a few steps in, so segments start at different steps
             action = np.clip(0.8 * action + 0.4 * rng.normal(size=low.shape), low, high)
             obs, *_ = env.step(action)
-        # MetaWorldEnv marks reward attributes a task does not have with NaN, which PreferenceDataset rejects;
-        # those attributes are skipped on restore, and the physics (all a clip needs) is exact either way
-        sim_l.append(np.nan_to_num(env.unwrapped.get_sim_state(), nan=0.0))  # type: ignore[attr-defined]
+        sim_l.append(env.unwrapped.get_sim_state())  # type: ignore[attr-defined]
         o_seg, a_seg, r_seg = [], [], []
         for _ in range(segment_length):
             action = np.clip(0.8 * action + 0.4 * rng.normal(size=low.shape), low, high).astype(np.float32)
