@@ -1,0 +1,158 @@
+"""Which pairs of segments to ask about: ``random`` or ``disagreement`` (where an ensemble disagrees most).
+
+Candidate pairs always hold one segment of the current round (the newest behaviour) and one drawn from
+all segments collected so far (new and old), so every question is about what the current policy does,
+compared with anything seen before. ``random`` takes ``n_pairs`` candidates at random; ``disagreement``
+draws ``candidate_factor`` times more candidates and keeps those with the largest disagreement of an
+ensemble of :class:`~sb3_cpl.PreferenceRewardModel` members trained on the labels so far (PEBBLE's
+disagreement sampling): the standard deviation over the members of ``P_i(second wins) =
+sigmoid(R_i(second) - R_i(first))``, with ``R_i`` the segment's summed reward under member ``i``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sb3_cpl.data.dataset import PreferenceDataset
+
+QUERY_METHODS = ("random", "disagreement")
+
+
+def check_query_method(method: str) -> str:
+    """Return ``method`` when known, else raise a ValueError naming the known ones.
+
+    :param method: ``random`` or ``disagreement``
+    """
+    if method not in QUERY_METHODS:
+        raise ValueError(f"unknown query method {method!r} (choose one of {', '.join(QUERY_METHODS)})")
+    return method
+
+
+def candidate_pairs(
+    new: np.ndarray, n_total: int, n_pairs: int, rng: np.random.Generator, exclude: np.ndarray | None = None
+) -> np.ndarray:
+    """Up to ``n_pairs`` distinct pairs ``(a, b)``, ``a`` from ``new``, ``b`` from ``range(n_total)``, ``a != b``.
+
+    The order within a pair is random (so that the new segment is not always first); pairs already in
+    ``exclude`` (in either order) and repeats are left out. Each new segment is used once before any is used
+    twice.
+
+    :param new: indices of the current round's segments (into the pool of all ``n_total`` segments)
+    :param n_total: number of segments in the pool
+    :param n_pairs: number of pairs wanted
+    :param rng: random generator
+    :param exclude: (K, 2) pairs asked before
+    :return: (m, 2) int64 pairs, m <= n_pairs (fewer only when the pool has no more distinct pairs)
+    """
+    new = np.asarray(new, dtype=np.int64)
+    if new.size == 0 or n_total < 2:
+        raise ValueError(f"candidate pairs need at least one new segment and 2 segments in all, got {new.size} and {n_total}")
+    seen = {(int(min(a, b)), int(max(a, b))) for a, b in (exclude if exclude is not None else np.zeros((0, 2), int))}
+    out: list[tuple[int, int]] = []
+    max_tries = 20 * n_pairs + 100
+    tries = 0
+    order = rng.permutation(new)
+    while len(out) < n_pairs and tries < max_tries:
+        a = int(order[tries % order.size])
+        if tries % order.size == order.size - 1:
+            order = rng.permutation(new)
+        tries += 1
+        b = int(rng.integers(n_total - 1))
+        b = b + 1 if b >= a else b  # uniform over the pool without a
+        key = (min(a, b), max(a, b))
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append((a, b) if rng.random() < 0.5 else (b, a))
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2)
+
+
+def ensemble_disagreement(
+    reward_model: Any, data: PreferenceDataset, pairs: np.ndarray, batch_segments: int = 1024
+) -> np.ndarray:
+    """Per pair, the std over ensemble members of ``P_i(second wins) = sigmoid(R_i(second) - R_i(first))``.
+
+    :param reward_model: a fitted :class:`~sb3_cpl.PreferenceRewardModel` with ``n_ensemble >= 2``
+    :param data: the segments the pairs index
+    :param pairs: (M, 2) indices into ``data``
+    :param batch_segments: segments per forward pass
+    :return: (M,) float64 disagreement in [0, 0.5]
+    """
+    if reward_model.n_ensemble < 2:
+        raise ValueError(f"disagreement needs an ensemble of >= 2 reward models, got n_ensemble={reward_model.n_ensemble}")
+    used = np.unique(pairs)
+    returns = np.zeros((reward_model.n_ensemble, len(data)), dtype=np.float64)
+    length = data.segment_length
+    mask = np.ones((len(data), length), dtype=np.float64) if data.mask is None else data.mask.astype(np.float64)
+    for start in range(0, used.size, batch_segments):
+        idx = used[start : start + batch_segments]
+        obs = data.obs[idx].reshape(idx.size * length, *data.obs.shape[2:])
+        act = data.action[idx].reshape(idx.size * length, *data.action.shape[2:])
+        r = reward_model.predict(obs, act, reduce=False).astype(np.float64).reshape(-1, idx.size, length)
+        returns[:, idx] = (r * mask[idx][None]).sum(axis=2)
+    diff = returns[:, pairs[:, 1]] - returns[:, pairs[:, 0]]
+    p_second = 0.5 * (1.0 + np.tanh(diff / 2.0))  # sigmoid, overflow-free
+    return p_second.std(axis=0)
+
+
+def select_queries(
+    method: str,
+    pool: PreferenceDataset,
+    observation_space: Any,
+    action_space: Any,
+    new: np.ndarray,
+    n_pairs: int,
+    rng: np.random.Generator,
+    asked: np.ndarray | None = None,
+    labelled: PreferenceDataset | None = None,
+    candidate_factor: int = 10,
+    ensemble_size: int = 5,
+    ensemble_steps: int = 1000,
+    ensemble_kwargs: dict[str, Any] | None = None,
+    seed: int = 0,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Choose ``n_pairs`` queries from the pool of all segments so far.
+
+    ``disagreement`` falls back to ``random`` while there are no labels to train the ensemble on (round 0).
+
+    :param method: ``random`` or ``disagreement``
+    :param pool: all segments collected so far (round 0 first)
+    :param observation_space: the env's observation space (the ensemble's input)
+    :param action_space: the env's action space (the pool's actions are in its scale)
+    :param new: indices into ``pool`` of the current round's segments
+    :param n_pairs: number of queries
+    :param rng: random generator of this round's selection
+    :param asked: (K, 2) pairs asked in earlier rounds (not asked again)
+    :param labelled: the labelled pairs so far (a dataset whose pairs index ``pool``), for the ensemble
+    :param candidate_factor: ``disagreement`` scores this many candidates per query
+    :param ensemble_size: members of the reward-model ensemble
+    :param ensemble_steps: gradient steps of the ensemble
+    :param ensemble_kwargs: more :class:`~sb3_cpl.PreferenceRewardModel` arguments (``net_arch``, ``learning_rate``)
+    :param seed: seed of the ensemble's weights and batches
+    :return: (pairs (n, 2) int64, info: the method used and the chosen pairs' mean disagreement)
+    """
+    check_query_method(method)
+    use_disagreement = method == "disagreement" and labelled is not None and labelled.num_pairs > 0
+    n_candidates = n_pairs * (candidate_factor if use_disagreement else 1)
+    candidates = candidate_pairs(new, len(pool), n_candidates, rng, exclude=asked)
+    if not use_disagreement:
+        return candidates[:n_pairs], {"method": "random" if method == "random" else "random (no labels yet)"}
+    from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
+
+    assert labelled is not None
+    kw: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "batch_size": 32, "device": "cpu"}
+    kw.update(ensemble_kwargs or {})
+    model = PreferenceRewardModel(observation_space, action_space, n_ensemble=ensemble_size, seed=seed, **kw)
+    model.fit(labelled, steps=ensemble_steps, val_fraction=0.0, log_interval=0)
+    score = ensemble_disagreement(model, pool, candidates)
+    order = np.argsort(-score, kind="stable")[:n_pairs]
+    info = {
+        "method": "disagreement",
+        "candidates": int(len(candidates)),
+        "disagreement_chosen": float(score[order].mean()),
+        "disagreement_candidates": float(score.mean()),
+    }
+    return candidates[order], info
+

@@ -1,0 +1,209 @@
+"""Who answers the loop's queries: a synthetic teacher (``return``, ``regret``) or people (``human``).
+
+A teacher's :meth:`label` gets the pool of all segments so far and the round's pairs (indices into the
+pool) and returns the pairs it answered with their labels (``P(second wins)``: 1 = second, 0 = first,
+0.5 = equal). The synthetic teachers answer every pair from the segments' teacher scores (computed by
+:func:`sb3_cpl.data.collect` when the round's segments were collected); the human teacher puts the
+queries into a label store (:mod:`sb3_cpl.label.store`) and waits until people have answered them.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
+from sb3_cpl.data.teachers import label_pairs
+
+LOOP_TEACHERS = ("return", "regret", "human")
+#: label of each answer of the label store (``skip`` answers are dropped)
+CHOICE_LABEL = {"right": 1.0, "left": 0.0, "equal": 0.5}
+
+
+def check_loop_teacher(teacher: str) -> str:
+    """Return ``teacher`` when known, else raise a ValueError naming the known teachers.
+
+    :param teacher: ``return``, ``regret`` or ``human``
+    """
+    if teacher not in LOOP_TEACHERS:
+        import difflib
+
+        close = difflib.get_close_matches(teacher, LOOP_TEACHERS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"unknown teacher {teacher!r}{hint} (choose one of {', '.join(LOOP_TEACHERS)})")
+    return teacher
+
+
+class SyntheticTeacher:
+    """Labels from the segments' scores (``return`` or ``regret``, as scored by ``collect``), with optional noise.
+
+    :param temperature: Bradley-Terry temperature (0: hard labels)
+    :param mistake_rate: probability of flipping a label
+    :param tie_tolerance: score differences up to this are labelled 0.5
+    """
+
+    def __init__(self, temperature: float = 0.0, mistake_rate: float = 0.0, tie_tolerance: float = 0.0) -> None:
+        self.temperature = float(temperature)
+        self.mistake_rate = float(mistake_rate)
+        self.tie_tolerance = float(tie_tolerance)
+
+    def label(
+        self, pool: PreferenceDataset, pairs: np.ndarray, rng: np.random.Generator, round_index: int, round_dir: Path
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Label every pair from ``pool.score``.
+
+        :param pool: all segments so far (with ``score``)
+        :param pairs: (M, 2) indices into ``pool``
+        :param rng: random generator of the label noise
+        :param round_index: the round (unused)
+        :param round_dir: the round's folder (unused)
+        :return: (pairs, (M,) float32 labels)
+        """
+        if pool.score is None:
+            raise ValueError(f"{pool.source or 'the segments'}: field 'score' is missing; the synthetic teacher needs it")
+        label = label_pairs(pool.score, pairs, rng, self.temperature, self.mistake_rate, self.tie_tolerance)
+        return pairs, label
+
+
+class HumanTeacher:
+    """Queries into a label store (interface of :mod:`sb3_cpl.label.store`), then wait until they are answered.
+
+    Per round it writes the segments of the round's pairs to ``<round dir>/human_segments.npz`` (with their
+    simulator states, when the data has them, for the labeling page's clips), adds the pairs to the store
+    under batch ``round-<k>`` (once: the query ids go to ``<round dir>/human_queries.json``, so a resumed run
+    waits for the same queries), optionally serves the labeling page and prints its address, polls
+    ``progress`` until no query of the batch remains, and reads the answers: ``right`` -> 1.0, ``left`` -> 0.0,
+    ``equal`` -> 0.5, ``skip`` dropped (several answers to one query are averaged).
+
+    :param store: a :class:`sb3_cpl.label.store.LabelStore`, or its path / SQLAlchemy URL
+    :param serve: start the labeling server in a thread (``sb3_cpl.label.server.serve_in_thread``)
+    :param host: the server's host
+    :param port: the server's port (0: any free one)
+    :param token: the server's access token (None: none)
+    :param poll_interval: seconds between progress checks
+    :param timeout: give up waiting after this many seconds (None: wait forever); a rerun waits again
+    :param print_fn: where progress messages go
+    """
+
+    def __init__(
+        self,
+        store: Any,
+        serve: bool = False,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        token: str | None = None,
+        poll_interval: float = 2.0,
+        timeout: float | None = None,
+        print_fn: Any = print,
+    ) -> None:
+        if poll_interval <= 0:
+            raise ValueError(f"poll_interval must be > 0, got {poll_interval}")
+        if timeout is not None and timeout <= 0:
+            raise ValueError(f"timeout must be > 0 or None, got {timeout}")
+        self._store_arg = store
+        self._store: Any = None
+        self.serve = serve
+        self.host, self.port, self.token = host, int(port), token
+        self.poll_interval = float(poll_interval)
+        self.timeout = timeout
+        self.print_fn = print_fn
+        self._server: Any = None
+
+    @property
+    def store(self) -> Any:
+        """The label store (opened on first use)."""
+        if self._store is None:
+            if isinstance(self._store_arg, (str, Path)):
+                from sb3_cpl.label.store import LabelStore
+
+                self._store = LabelStore(str(self._store_arg))
+            else:
+                self._store = self._store_arg
+        return self._store
+
+    def close(self) -> None:
+        """Stop the server (when started here) and close a store opened here."""
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+        if self._store is not None and self._store is not self._store_arg:
+            self._store.close()
+        self._store = None
+
+    def _queries(self, pool: PreferenceDataset, pairs: np.ndarray, round_index: int, round_dir: Path) -> dict[str, Any]:
+        record = round_dir / "human_queries.json"
+        if record.exists():
+            return dict(json.loads(record.read_text()))
+        used, local = np.unique(pairs, return_inverse=True)
+        segments = pool.subset(used)
+        shown = PreferenceDataset(
+            segments.obs,
+            segments.action,
+            score=None,
+            reward=segments.reward,
+            mask=segments.mask,
+            next_obs=segments.next_obs,
+            state=segments.state,
+            sim_state=segments.sim_state,
+            metadata={**pool.metadata, "loop_round": round_index, "pool_index": used.tolist()},
+        )
+        data_path = shown.save(round_dir / "human_segments.npz").resolve()
+        batch = f"round-{round_index}"
+        ids = self.store.add_queries(str(data_path), local.reshape(-1, 2).astype(np.int64), batch=batch)
+        info = {"batch": batch, "data_path": str(data_path), "query_ids": [int(i) for i in ids], "pairs": pairs.tolist()}
+        atomic_write(record, lambda tmp: Path(tmp).write_text(json.dumps(info)))
+        return info
+
+    def label(
+        self, pool: PreferenceDataset, pairs: np.ndarray, rng: np.random.Generator, round_index: int, round_dir: Path
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Ask the store, wait for the answers, return the answered pairs and their labels.
+
+        :param pool: all segments so far
+        :param pairs: (M, 2) indices into ``pool``
+        :param rng: unused (people are their own noise)
+        :param round_index: the round (the store's batch is ``round-<k>``)
+        :param round_dir: the round's folder (the shown segments and the query ids go there)
+        :raises TimeoutError: when ``timeout`` passes first (rerunning resumes the wait)
+        """
+        info = self._queries(pool, pairs, round_index, round_dir)
+        batch = info["batch"]
+        if self.serve and self._server is None:
+            from sb3_cpl.label.server import serve_in_thread
+
+            self._server = serve_in_thread(self.store, host=self.host, port=self.port, token=self.token)
+            self.print_fn(f"labeling page: {self._server.url}")
+        start = time.monotonic()
+        last = None
+        while True:
+            progress = self.store.progress(batch=batch)
+            if progress != last:
+                self.print_fn(
+                    f"{batch}: {progress['labelled']} labelled, {progress['skipped']} skipped, "
+                    f"{progress['remaining']} of {progress['total']} remaining"
+                )
+                last = progress
+            if progress["remaining"] <= 0:
+                break
+            if self.timeout is not None and time.monotonic() - start > self.timeout:
+                raise TimeoutError(
+                    f"{batch}: {progress['remaining']} of {progress['total']} queries unanswered after {self.timeout} s "
+                    "(run the same command again to go on waiting for them)"
+                )
+            time.sleep(self.poll_interval)
+        answers: dict[int, list[float]] = {}
+        for row in self.store.labels(batch=batch):
+            choice = row["choice"]
+            if choice == "skip":
+                continue
+            if choice not in CHOICE_LABEL:
+                raise ValueError(f"label store row {row.get('query_id')}: unknown choice {choice!r} (expected left/right/equal/skip)")
+            answers.setdefault(int(row["query_id"]), []).append(CHOICE_LABEL[choice])
+        all_pairs = np.asarray(info["pairs"], dtype=np.int64).reshape(-1, 2)
+        keep = [i for i, qid in enumerate(info["query_ids"]) if qid in answers]
+        labels = np.array([np.mean(answers[info["query_ids"][i]]) for i in keep], dtype=np.float32)
+        return all_pairs[keep], labels
