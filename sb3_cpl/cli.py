@@ -179,6 +179,98 @@ def _relabel(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "iterate",
+        help="iterative CPL: rounds of collect with the policy, ask, label, train (a resumable run folder)",
+        description="Each round rolls out the current policy (round 0: the env's default behaviour) with "
+        "exploration noise in parallel seeded workers, cuts segments, chooses --queries pairs among the new and "
+        "old segments (random, or where an ensemble of reward models disagrees most), labels them (a synthetic "
+        "teacher, or people through a label store), trains CPL on all labels so far and evaluates it. --out holds "
+        "one folder per round, history.json and policy.zip (the latest policy, CPL.load); rerunning the same "
+        "command resumes after the last finished round.",
+    )
+    p.add_argument("--env", required=True, help="env id: PointGoal-v0 (the toy) or a Meta-World task (required)")
+    p.add_argument(
+        "--teacher", default="return", help="return, regret (Meta-World) or human (needs --store) (default: return)"
+    )
+    p.add_argument("--rounds", type=int, default=4, help="total number of rounds (default: 4)")
+    p.add_argument("--queries", type=int, default=50, help="pairs asked per round (default: 50)")
+    p.add_argument("--seed", type=int, default=0, help="seed of everything (default: 0)")
+    p.add_argument("--out", required=True, help="the run folder; an existing one is resumed (required)")
+    p.add_argument("--query", default="random", choices=["random", "disagreement"], help="query selection (default: random)")
+    p.add_argument(
+        "--candidates",
+        default="new",
+        choices=["new", "pool"],
+        help="query pairs: new = one segment of the current round and one from any round; pool = any two (default: new)",
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--warm-start", dest="warm_start", action="store_true", default=True, help="train on from the last policy (default)"
+    )
+    g.add_argument("--from-scratch", dest="warm_start", action="store_false", help="train a new policy each round")
+    p.add_argument("--store", default=None, help="human teacher: the label store, a path (SQLite) or a SQLAlchemy URL")
+    p.add_argument("--serve", action="store_true", help="human teacher: serve the labeling page and print its address")
+    p.add_argument("--host", default="127.0.0.1", help="human teacher: the page's host (default: 127.0.0.1)")
+    p.add_argument("--port", type=int, default=0, help="human teacher: the page's port (default: any free one)")
+    p.add_argument("--timeout", type=float, default=None, help="human teacher: stop waiting after this many seconds")
+    p.add_argument("--poll-interval", type=float, default=2.0, help="human teacher: seconds between checks (default: 2)")
+    p.add_argument("--steps", type=int, default=2000, help="CPL gradient steps per round (default: 2000)")
+    p.add_argument("--episodes", type=int, default=None, help="rollout episodes per round (default: 100 toy, 50 Meta-World)")
+    p.add_argument("--segments-per-episode", type=int, default=2, help="segments cut from each episode (default: 2)")
+    p.add_argument("--segment-length", type=int, default=None, help="steps per segment (default: 10 toy, 64 Meta-World)")
+    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: collect's)")
+    p.add_argument("--action-noise", type=float, default=0.3, help="std of the exploration noise (default: 0.3)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per round (default: 100 toy, 25)")
+    p.add_argument("--temperature", type=float, default=0.0, help="Bradley-Terry temperature of synthetic labels (default: 0)")
+    p.add_argument("--mistake-rate", type=float, default=0.0, help="probability of a flipped synthetic label (default: 0)")
+    p.add_argument("--tie-tolerance", type=float, default=0.0, help="score differences counted as ties (default: 0)")
+    p.add_argument("--workers", type=int, default=None, help="rollout worker processes (default: the number of cores)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.set_defaults(func=_iterate)
+
+
+def _iterate(args: argparse.Namespace) -> int:
+    from sb3_cpl.loop import IterativeCPL
+
+    try:
+        loop = IterativeCPL(
+            args.env,
+            args.out,
+            teacher=args.teacher,
+            queries=args.queries,
+            seed=args.seed,
+            query=args.query,
+            warm_start=args.warm_start,
+            candidates=args.candidates,
+            workers=args.workers,
+            store=args.store,
+            serve=args.serve,
+            host=args.host,
+            port=args.port,
+            poll_interval=args.poll_interval,
+            timeout=args.timeout,
+            progress=not args.no_progress,
+            steps=args.steps,
+            episodes=args.episodes,
+            segments_per_episode=args.segments_per_episode,
+            segment_length=args.segment_length,
+            episode_length=args.episode_length,
+            action_noise=args.action_noise,
+            eval_episodes=args.eval_episodes,
+            temperature=args.temperature,
+            mistake_rate=args.mistake_rate,
+            tie_tolerance=args.tie_tolerance,
+        )
+        loop.run(args.rounds)
+    except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError) as e:
+        print(f"sb3-cpl iterate: error: {e}", file=sys.stderr)
+        return 2
+    print(f"written: {args.out}/history.json, {args.out}/policy.zip")
+    return 0
+
+
 ZOO_COMMANDS = {
     "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
     "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
@@ -193,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(name, help=text, add_help=False)
     _add_collect_parser(sub)
     _add_relabel_parser(sub)
+    _add_iterate_parser(sub)
     return parser
 
 

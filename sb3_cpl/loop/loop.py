@@ -85,6 +85,8 @@ class LoopConfig:
     :param eval_episodes: evaluation episodes per round (None: 100 on the toy, 25 elsewhere)
     :param eval_seed: seed of the first evaluation episode (the same episodes every round)
     :param cpl_kwargs: CPL arguments on top of the loop's defaults (:data:`TOY_CPL_KWARGS` / :data:`DEFAULT_CPL_KWARGS`)
+    :param candidates: ``new``: each query holds a segment of the current round and one from any round;
+        ``pool``: any two segments collected so far
     :param candidate_factor: ``disagreement`` scores this many candidate pairs per query
     :param ensemble_size: reward models in the ``disagreement`` ensemble
     :param ensemble_steps: gradient steps of the ensemble per round
@@ -112,6 +114,7 @@ class LoopConfig:
     eval_episodes: int | None = None
     eval_seed: int = 10_000
     cpl_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    candidates: str = "new"
     candidate_factor: int = 10
     ensemble_size: int = 5
     ensemble_steps: int = 1000
@@ -184,7 +187,8 @@ def evaluate_policy_success(
     successes, returns = 0, []
     for i in range(n_episodes):
         obs, _ = env.reset(seed=seed + i)
-        total, done, info = 0.0, False, {}
+        total, done = 0.0, False
+        info: dict[str, Any] = {}
         while not done:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, terminated, truncated, info = env.step(action)
@@ -368,7 +372,9 @@ class IterativeCPL:
                 score = discounted_sum(data.reward, cfg.gamma)
             else:
                 if data.score is None or data.metadata.get("teacher") != "regret":
-                    raise ValueError(f"{data.source}: the regret teacher needs regret scores (field 'score', teacher 'regret')")
+                    raise ValueError(
+                        f"{data.source}: the regret teacher needs regret scores (field 'score', teacher 'regret')"
+                    )
                 score = data.score
             if data.segment_length != cfg.segment_length:
                 raise ValueError(
@@ -462,7 +468,9 @@ class IterativeCPL:
             metadata=pool.metadata, source=pool.source,
         )  # fmt: skip
 
-    def _ask(self, k: int, pool: PreferenceDataset, new: np.ndarray, old_pairs: np.ndarray, old_labels: np.ndarray) -> np.ndarray:
+    def _ask(
+        self, k: int, pool: PreferenceDataset, new: np.ndarray, old_pairs: np.ndarray, old_labels: np.ndarray
+    ) -> np.ndarray:
         cfg = self.config
         path = self.round_dir(k) / "queries.json"
         if path.exists():
@@ -484,6 +492,7 @@ class IterativeCPL:
             ensemble_size=cfg.ensemble_size,
             ensemble_steps=cfg.ensemble_steps,
             seed=_seed(cfg.seed, k, 2),
+            candidates=cfg.candidates,
         )
         _write_json(path, {"pairs": pairs.tolist(), "selection": info})
         return pairs
@@ -491,7 +500,9 @@ class IterativeCPL:
     def _label(self, k: int, pool: PreferenceDataset, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         path = self.round_dir(k) / "labels.npz"
         if not path.exists():
-            answered, labels = self.teacher.label(pool, pairs, np.random.default_rng(_seed(self.config.seed, k, 3)), k, self.round_dir(k))
+            answered, labels = self.teacher.label(
+                pool, pairs, np.random.default_rng(_seed(self.config.seed, k, 3)), k, self.round_dir(k)
+            )
 
             def write(tmp: str) -> None:
                 with open(tmp, "wb") as f:
@@ -503,11 +514,13 @@ class IterativeCPL:
 
     def _train(self, k: int, data: PreferenceDataset) -> CPL:
         cfg = self.config
+        kw = cfg.resolved_cpl_kwargs()
+        batch_size = min(int(kw.pop("batch_size", 96)), data.num_pairs)  # few labels in the first rounds
         if cfg.warm_start and k > 0:
-            model = CPL.load(self.round_dir(k - 1) / "policy.zip", env=None, device="cpu")
+            model = CPL.load(self.round_dir(k - 1) / "policy.zip", env=None, device="cpu", batch_size=batch_size)
             model.set_preference_data(data)
         else:
-            model = CPL("MlpPolicy", cfg.env_id, data, seed=_seed(cfg.seed, k, 4), device="cpu", **cfg.resolved_cpl_kwargs())
+            model = CPL("MlpPolicy", cfg.env_id, data, seed=_seed(cfg.seed, k, 4), device="cpu", batch_size=batch_size, **kw)
         model.learn(cfg.steps, log_interval=None, progress_bar=self.progress)
         return model
 

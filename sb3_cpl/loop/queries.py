@@ -18,6 +18,8 @@ import numpy as np
 from sb3_cpl.data.dataset import PreferenceDataset
 
 QUERY_METHODS = ("random", "disagreement")
+#: where the candidate pairs come from: one segment of the current round each (``new``), or anywhere (``pool``)
+CANDIDATES = ("new", "pool")
 
 
 def check_query_method(method: str) -> str:
@@ -112,6 +114,7 @@ def select_queries(
     ensemble_steps: int = 1000,
     ensemble_kwargs: dict[str, Any] | None = None,
     seed: int = 0,
+    candidates: str = "new",
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Choose ``n_pairs`` queries from the pool of all segments so far.
 
@@ -131,28 +134,32 @@ def select_queries(
     :param ensemble_steps: gradient steps of the ensemble
     :param ensemble_kwargs: more :class:`~sb3_cpl.PreferenceRewardModel` arguments (``net_arch``, ``learning_rate``)
     :param seed: seed of the ensemble's weights and batches
+    :param candidates: ``new``: every pair holds a segment of this round; ``pool``: any two segments so far
     :return: (pairs (n, 2) int64, info: the method used and the chosen pairs' mean disagreement)
     """
     check_query_method(method)
     use_disagreement = method == "disagreement" and labelled is not None and labelled.num_pairs > 0
     n_candidates = n_pairs * (candidate_factor if use_disagreement else 1)
-    candidates = candidate_pairs(new, len(pool), n_candidates, rng, exclude=asked)
+    if candidates not in CANDIDATES:
+        raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
+    first = new if candidates == "new" else np.arange(len(pool))
+    cand = candidate_pairs(first, len(pool), n_candidates, rng, exclude=asked)
     if not use_disagreement:
-        return candidates[:n_pairs], {"method": "random" if method == "random" else "random (no labels yet)"}
+        return cand[:n_pairs], {"method": "random" if method == "random" else "random (no labels yet)"}
     from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
 
     assert labelled is not None
     kw: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "batch_size": 32, "device": "cpu"}
     kw.update(ensemble_kwargs or {})
+    kw["batch_size"] = min(int(kw["batch_size"]), labelled.num_pairs)  # few labels in the first rounds
     model = PreferenceRewardModel(observation_space, action_space, n_ensemble=ensemble_size, seed=seed, **kw)
     model.fit(labelled, steps=ensemble_steps, val_fraction=0.0, log_interval=0)
-    score = ensemble_disagreement(model, pool, candidates)
+    score = ensemble_disagreement(model, pool, cand)
     order = np.argsort(-score, kind="stable")[:n_pairs]
     info = {
         "method": "disagreement",
-        "candidates": int(len(candidates)),
+        "candidates": int(len(cand)),
         "disagreement_chosen": float(score[order].mean()),
         "disagreement_candidates": float(score.mean()),
     }
-    return candidates[order], info
-
+    return cand[order], info

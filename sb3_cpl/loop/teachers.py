@@ -143,7 +143,7 @@ class HumanTeacher:
         shown = PreferenceDataset(
             segments.obs,
             segments.action,
-            score=None,
+            score=segments.score,
             reward=segments.reward,
             mask=segments.mask,
             next_obs=segments.next_obs,
@@ -201,7 +201,9 @@ class HumanTeacher:
             if choice == "skip":
                 continue
             if choice not in CHOICE_LABEL:
-                raise ValueError(f"label store row {row.get('query_id')}: unknown choice {choice!r} (expected left/right/equal/skip)")
+                raise ValueError(
+                    f"label store row {row.get('query_id')}: unknown choice {choice!r} (expected left/right/equal/skip)"
+                )
             answers.setdefault(int(row["query_id"]), []).append(CHOICE_LABEL[choice])
         all_pairs = np.asarray(info["pairs"], dtype=np.int64).reshape(-1, 2)
         keep = [i for i, qid in enumerate(info["query_ids"]) if qid in answers]
