@@ -216,6 +216,7 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=0, help="human teacher: the page's port (default: any free one)")
     p.add_argument("--timeout", type=float, default=None, help="human teacher: stop waiting after this many seconds")
     p.add_argument("--poll-interval", type=float, default=2.0, help="human teacher: seconds between checks (default: 2)")
+    p.add_argument("--batch-prefix", default="", help="human teacher: prefix of the store's batch names round-<k>")
     p.add_argument("--steps", type=int, default=2000, help="CPL gradient steps per round (default: 2000)")
     p.add_argument("--episodes", type=int, default=None, help="rollout episodes per round (default: 100 toy, 50 Meta-World)")
     p.add_argument("--segments-per-episode", type=int, default=2, help="segments cut from each episode (default: 2)")
@@ -251,6 +252,7 @@ def _iterate(args: argparse.Namespace) -> int:
             port=args.port,
             poll_interval=args.poll_interval,
             timeout=args.timeout,
+            batch_prefix=args.batch_prefix,
             progress=not args.no_progress,
             steps=args.steps,
             episodes=args.episodes,

@@ -235,6 +235,7 @@ class IterativeCPL:
     :param port: ``human``: the page's port (0: any free port)
     :param poll_interval: ``human``: seconds between progress checks
     :param timeout: ``human``: give up waiting for labels after this many seconds (None: never)
+    :param batch_prefix: ``human``: prepended to the store's batch names ``round-<k>`` (runs sharing a store)
     :param progress: show progress bars
     :param verbose: 1 prints a line per stage
     :param print_fn: where messages go
@@ -259,6 +260,7 @@ class IterativeCPL:
         port: int = 0,
         poll_interval: float = 2.0,
         timeout: float | None = None,
+        batch_prefix: str = "",
         progress: bool = False,
         verbose: int = 1,
         print_fn: Callable[[str], Any] = print,
@@ -292,7 +294,14 @@ class IterativeCPL:
         self.teacher: SyntheticTeacher | HumanTeacher
         if teacher == "human":
             self.teacher = HumanTeacher(
-                store, serve=serve, host=host, port=port, poll_interval=poll_interval, timeout=timeout, print_fn=print_fn
+                store,
+                serve=serve,
+                host=host,
+                port=port,
+                poll_interval=poll_interval,
+                timeout=timeout,
+                print_fn=print_fn,
+                batch_prefix=batch_prefix,
             )
         else:
             self.teacher = SyntheticTeacher(self.config.temperature, self.config.mistake_rate, self.config.tie_tolerance)

@@ -74,7 +74,7 @@ class HumanTeacher:
 
     Per round it writes the segments of the round's pairs to ``<round dir>/human_segments.npz`` (with their
     simulator states, when the data has them, for the labeling page's clips), adds the pairs to the store
-    under batch ``round-<k>`` (once: the query ids go to ``<round dir>/human_queries.json``, so a resumed run
+    under batch ``round-<k>`` (after ``batch_prefix``) (once: the query ids go to ``<round dir>/human_queries.json``, so a resumed run
     waits for the same queries), optionally serves the labeling page and prints its address, polls
     ``progress`` until no query of the batch remains, and reads the answers: ``right`` -> 1.0, ``left`` -> 0.0,
     ``equal`` -> 0.5, ``skip`` dropped (several answers to one query are averaged).
@@ -87,6 +87,7 @@ class HumanTeacher:
     :param poll_interval: seconds between progress checks
     :param timeout: give up waiting after this many seconds (None: wait forever); a rerun waits again
     :param print_fn: where progress messages go
+    :param batch_prefix: prepended to the batch names (``<prefix>round-<k>``), for several runs sharing one store
     """
 
     def __init__(
@@ -99,6 +100,7 @@ class HumanTeacher:
         poll_interval: float = 2.0,
         timeout: float | None = None,
         print_fn: Any = print,
+        batch_prefix: str = "",
     ) -> None:
         if poll_interval <= 0:
             raise ValueError(f"poll_interval must be > 0, got {poll_interval}")
@@ -111,6 +113,7 @@ class HumanTeacher:
         self.poll_interval = float(poll_interval)
         self.timeout = timeout
         self.print_fn = print_fn
+        self.batch_prefix = batch_prefix
         self._server: Any = None
 
     @property
@@ -152,7 +155,7 @@ class HumanTeacher:
             metadata={**pool.metadata, "loop_round": round_index, "pool_index": used.tolist()},
         )
         data_path = shown.save(round_dir / "human_segments.npz").resolve()
-        batch = f"round-{round_index}"
+        batch = f"{self.batch_prefix}round-{round_index}"
         ids = self.store.add_queries(str(data_path), local.reshape(-1, 2).astype(np.int64), batch=batch)
         info = {"batch": batch, "data_path": str(data_path), "query_ids": [int(i) for i in ids], "pairs": pairs.tolist()}
         atomic_write(record, lambda tmp: Path(tmp).write_text(json.dumps(info)))
