@@ -74,8 +74,8 @@ class HumanTeacher:
 
     Per round it writes the segments of the round's pairs to ``<round dir>/human_segments.npz`` (with their
     simulator states, when the data has them, for the labeling page's clips), adds the pairs to the store
-    under batch ``round-<k>`` (after ``batch_prefix``) (once: the query ids go to ``<round dir>/human_queries.json``, so a resumed run
-    waits for the same queries), optionally serves the labeling page and prints its address, polls
+    under batch ``<batch_prefix>round-<k>`` (once: the query ids go to ``<round dir>/human_queries.json``, so a
+    resumed run waits for the same queries), optionally serves the labeling page and prints its address, polls
     ``progress`` until no query of the batch remains, and reads the answers: ``right`` -> 1.0, ``left`` -> 0.0,
     ``equal`` -> 0.5, ``skip`` dropped (several answers to one query are averaged).
 
