@@ -115,7 +115,8 @@ def run_offline_toydata(seed: int) -> dict[str, Any]:
     m = QUERIES * ROUNDS
     train = PreferenceDataset(data.obs, data.action, pairs=data.pairs[:m], label=data.label[:m], reward=data.reward)
     ev = evaluate_policy_success(_cpl(train, seed), ENV_ID, EVAL_EPISODES, EVAL_SEED)
-    return {"labels": [m], "success": [ev["success_rate"]], "return": [ev["mean_return"]], "seconds": time.perf_counter() - start}
+    seconds = time.perf_counter() - start
+    return {"labels": [m], "success": [ev["success_rate"]], "return": [ev["mean_return"]], "seconds": seconds}
 
 
 def run(method: str, seed: int) -> dict[str, Any]:
@@ -156,14 +157,21 @@ def summarize() -> None:
         }
     summary = {
         "task": ENV_ID,
-        "setting": {"rounds": ROUNDS, "queries": QUERIES, "steps_per_training": STEPS, "episodes_per_round": EPISODES,
-                    "evaluation_episodes": EVAL_EPISODES, "cpl": TOY_CPL_KWARGS},  # fmt: skip
+        "setting": {
+            "rounds": ROUNDS,
+            "queries": QUERIES,
+            "steps_per_training": STEPS,
+            "episodes_per_round": EPISODES,
+            "evaluation_episodes": EVAL_EPISODES,
+            "cpl": TOY_CPL_KWARGS,
+        },  # fmt: skip
         "machine": {"python": platform.python_version(), "torch": th.__version__, "threads": 1, "cpu": _cpu()},
         "methods": table,
     }
     (RESULTS / "loop_toy.json").write_text(json.dumps(summary, indent=2))
     lines = [
-        "| method | labels | success at 50 / 100 / 150 / 200 labels (mean ± std) | final success per seed | final return | s per run |",
+        "| method | labels | success at 50 / 100 / 150 / 200 labels (mean ± std) | final success per seed "
+        "| final return | s per run |",
         "|---|---|---|---|---|---|",
     ]
     for method, row in table.items():
@@ -235,7 +243,8 @@ def main() -> None:
                 tmp = path.with_suffix(".tmp")
                 tmp.write_text(json.dumps(rec, indent=1))
                 shutil.move(tmp, path)
-                print(f"{method} seed {seed}: success {rec['success']} at labels {rec['labels']} ({rec['seconds']:.0f} s)", flush=True)
+                took = f"{rec['seconds']:.0f} s"
+                print(f"{method} seed {seed}: success {rec['success']} at labels {rec['labels']} ({took})", flush=True)
     summarize()
 
 
