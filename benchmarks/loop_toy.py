@@ -9,6 +9,8 @@ episodes (seeds 10,000..10,099) for every method.
   current policy with 0.3 exploration noise; 2 segments of 10 steps per episode; ``query`` random or
   disagreement (5 reward models, 10 candidates per query), ``start`` warm (train on from the last policy) or
   scratch (a new policy each round). Its success after each round gives the curve at 50/100/150/200 labels.
+  On request: ``loop-disagreement-pool-scratch`` (candidate pairs from any two segments so far) and
+  ``loop-random-scratch-e400`` (400 episodes per round, 1 segment each: 4x the rollouts, more diverse segments).
 - ``offline``: the same behaviour rolled out for 400 episodes (the loop's total), 200 random pairs labelled
   once; CPL trained from scratch on the first 50, 100, 150 and 200 of them (the curve).
 - ``offline-toydata``: CPL on 200 labels of the toy's own dataset (``make_point_dataset``: 300 episodes that
@@ -55,9 +57,10 @@ LOOP_METHODS = {
     "loop-disagreement-warm": {"query": "disagreement", "warm_start": True},
     "loop-disagreement-scratch": {"query": "disagreement", "warm_start": False},
     "loop-disagreement-pool-scratch": {"query": "disagreement", "warm_start": False, "candidates": "pool"},
+    "loop-random-scratch-e400": {"query": "random", "warm_start": False, "episodes": 400, "segments_per_episode": 1},
 }
 METHODS = ["offline", "offline-toydata", *LOOP_METHODS]
-DEFAULT_METHODS = METHODS[:-1]  # the pool-candidates variant only on request (--methods)
+DEFAULT_METHODS = METHODS[:-2]  # the pool-candidates and 400-episode variants only on request (--methods)
 
 
 def _cpl(data: PreferenceDataset, seed: int) -> CPL:
@@ -68,9 +71,10 @@ def _cpl(data: PreferenceDataset, seed: int) -> CPL:
 
 def run_loop(method: str, seed: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
+        kw = {"episodes": EPISODES, **LOOP_METHODS[method]}
         loop = IterativeCPL(
-            ENV_ID, Path(tmp) / "run", teacher="return", queries=QUERIES, seed=seed, steps=STEPS, episodes=EPISODES,
-            eval_episodes=EVAL_EPISODES, eval_seed=EVAL_SEED, workers=1, verbose=0, **LOOP_METHODS[method],
+            ENV_ID, Path(tmp) / "run", teacher="return", queries=QUERIES, seed=seed, steps=STEPS,
+            eval_episodes=EVAL_EPISODES, eval_seed=EVAL_SEED, workers=1, verbose=0, **kw,
         )  # fmt: skip
         history = loop.run(ROUNDS)
         config = loop.config.to_dict()
