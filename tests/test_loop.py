@@ -150,6 +150,15 @@ def test_behaviour_data_gives_round_zero(tmp_path):
     np.testing.assert_allclose(seg0.score, data.reward.astype(np.float64) @ 0.99 ** np.arange(10), rtol=1e-5)
 
 
+def test_episode_length_applies_to_rollouts_and_evaluation(tmp_path):
+    loop = _tiny_loop(tmp_path / "run", episode_length=12)
+    loop.run_round()
+    seg = PreferenceDataset.load(tmp_path / "run" / "round-000" / "segments.npz")
+    assert seg.metadata["episode_length"] == 12 and max(seg.metadata["segments"]["start"]) <= 12 - 10
+    evaluation = json.loads((tmp_path / "run" / "round-000" / "evaluation.json").read_text())
+    assert 1 <= evaluation["mean_length"] <= 12
+
+
 def test_kill_between_rounds_and_resume(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sb3_cpl.cli", "iterate", "--env", ENV, "--teacher", "return", "--rounds", "3",

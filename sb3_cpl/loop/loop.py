@@ -62,6 +62,16 @@ def _is_toy(env_id: str) -> bool:
     return env_id.startswith("PointGoal")
 
 
+def _is_metaworld(env_id: str) -> bool:
+    from sb3_cpl.envs.metaworld import resolve_task
+
+    try:
+        resolve_task(env_id, warn=False)
+    except ValueError:
+        return False
+    return True
+
+
 @dataclasses.dataclass
 class LoopConfig:
     """Every parameter that determines a loop's results (saved to ``config.json``; a resumed run must match).
@@ -184,23 +194,26 @@ def evaluate_policy_success(
     :param env_kwargs: ``gym.make`` keyword arguments
     """
     env = gym.make(env_id, disable_env_checker=True, **(env_kwargs or {}))
-    successes, returns = 0, []
+    successes, returns, lengths = 0, [], []
     for i in range(n_episodes):
         obs, _ = env.reset(seed=seed + i)
-        total, done = 0.0, False
+        total, done, steps = 0.0, False, 0
         info: dict[str, Any] = {}
         while not done:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, terminated, truncated, info = env.step(action)
             total += float(reward)
+            steps += 1
             done = terminated or truncated
         successes += bool(info.get("is_success", False))
         returns.append(total)
+        lengths.append(steps)
     env.close()
     return {
         "success_rate": successes / n_episodes,
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)),
         "episodes": n_episodes,
     }
 
@@ -565,7 +578,10 @@ class IterativeCPL:
         model = self._train(k, self._labelled(pool, all_pairs, all_labels))
         t = lap("train_s", t)
         model.save(rdir / "policy.zip")
-        evaluation = evaluate_policy_success(model, cfg.env_id, int(cfg.eval_episodes or 1), cfg.eval_seed, cfg.env_kwargs)
+        eval_kwargs = dict(cfg.env_kwargs)
+        if cfg.episode_length is not None:  # the rollouts' episode length (collect's convention)
+            eval_kwargs["episode_length" if _is_metaworld(cfg.env_id) else "max_episode_steps"] = cfg.episode_length
+        evaluation = evaluate_policy_success(model, cfg.env_id, int(cfg.eval_episodes or 1), cfg.eval_seed, eval_kwargs)
         _write_json(rdir / "evaluation.json", evaluation)
         lap("evaluate_s", t)
         summary = new.metadata.get("summary", {})

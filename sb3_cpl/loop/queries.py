@@ -1,8 +1,9 @@
 """Which pairs of segments to ask about: ``random`` or ``disagreement`` (where an ensemble disagrees most).
 
-Candidate pairs always hold one segment of the current round (the newest behaviour) and one drawn from
-all segments collected so far (new and old), so every question is about what the current policy does,
-compared with anything seen before. ``random`` takes ``n_pairs`` candidates at random; ``disagreement``
+Candidate pairs hold one segment of the current round (the newest behaviour) and one drawn from all
+segments collected so far (new and old), so every question is about what the current policy does,
+compared with anything seen before (``candidates="new"``, the default); ``candidates="pool"`` draws both
+from all segments so far. ``random`` takes ``n_pairs`` candidates at random; ``disagreement``
 draws ``candidate_factor`` times more candidates and keeps those with the largest disagreement of an
 ensemble of :class:`~sb3_cpl.PreferenceRewardModel` members trained on the labels so far (PEBBLE's
 disagreement sampling): the standard deviation over the members of ``P_i(second wins) =
