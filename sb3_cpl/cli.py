@@ -205,6 +205,12 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
         choices=["new", "pool"],
         help="query pairs: new = one segment of the current round and one from any round; pool = any two (default: new)",
     )
+    p.add_argument(
+        "--ensemble",
+        default="reward",
+        choices=["reward", "cpl"],
+        help="disagreement of an ensemble of reward models or of CPL policies (their advantages) (default: reward)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--warm-start", dest="warm_start", action="store_true", default=True, help="train on from the last policy (default)"
@@ -245,6 +251,7 @@ def _iterate(args: argparse.Namespace) -> int:
             query=args.query,
             warm_start=args.warm_start,
             candidates=args.candidates,
+            ensemble=args.ensemble,
             workers=args.workers,
             store=args.store,
             serve=args.serve,

@@ -21,6 +21,7 @@ from sb3_cpl.loop import (
     PointToyBehaviour,
     SyntheticTeacher,
     candidate_pairs,
+    cpl_disagreement,
     ensemble_disagreement,
     evaluate_policy_success,
     select_queries,
@@ -260,3 +261,40 @@ def test_evaluation_agrees_with_evaluate_success(point_data):
     ours = evaluate_policy_success(model, ENV, 20, seed=7)
     assert ours["success_rate"] == evaluate_success(model, ENV, 20, seed=7)
     assert ours["episodes"] == 20 and np.isfinite(ours["mean_return"])
+
+
+def test_cpl_disagreement_matches_hand_computed_advantages(point_data):
+    import torch as th
+
+    from sb3_cpl.common.sampler import PreferenceSampler
+
+    models = [
+        CPL("MlpPolicy", ENV, point_data, seed=s, policy_kwargs={"net_arch": [8]}, batch_size=8, device="cpu").learn(5)
+        for s in (0, 1)
+    ]
+    pairs = np.array([[0, 1], [2, 3], [4, 0]])
+    d = cpl_disagreement(models, point_data, pairs)
+    # by hand: A_i = alpha * sum_t log pi_i(a_t | s_t), actions rescaled to [-1, 1] as in training
+    sampler = PreferenceSampler(point_data, 1, mode="rank", action_space=models[0].action_space)
+    seg = sampler.segments(th.arange(5), crop=False)
+    with th.no_grad():
+        adv = np.stack([m.alpha * m.segment_log_prob(seg).sum(dim=1).numpy() for m in models])
+    p = 1 / (1 + np.exp(-(adv[:, pairs[:, 1]] - adv[:, pairs[:, 0]])))
+    np.testing.assert_allclose(d, p.std(axis=0), rtol=1e-5, atol=1e-7)
+
+
+def test_two_rounds_with_a_cpl_ensemble(tmp_path):
+    loop = _tiny_loop(tmp_path / "run", query="disagreement", ensemble="cpl")
+    loop.run(2)
+    sel = json.loads((tmp_path / "run" / "round-001" / "queries.json").read_text())["selection"]
+    assert sel["method"] == "disagreement (cpl)" and sel["candidates"] == 100
+    assert sel["disagreement_chosen"] >= sel["disagreement_candidates"]
+
+
+def test_cli_rejects_bad_arguments(tmp_path, capsys):
+    from sb3_cpl.cli import main
+
+    assert main(["iterate", "--env", ENV, "--teacher", "human", "--out", str(tmp_path / "x")]) == 2
+    assert "needs a label store" in capsys.readouterr().err
+    assert main(["iterate", "--env", ENV, "--teacher", "regret", "--out", str(tmp_path / "y")]) == 2
+    assert "regret teacher" in capsys.readouterr().err

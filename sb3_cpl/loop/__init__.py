@@ -2,7 +2,7 @@
 
 from sb3_cpl.loop.behaviours import PointToyBehaviour, default_behaviour
 from sb3_cpl.loop.loop import IterativeCPL, LoopConfig, evaluate_policy_success
-from sb3_cpl.loop.queries import QUERY_METHODS, candidate_pairs, ensemble_disagreement, select_queries
+from sb3_cpl.loop.queries import QUERY_METHODS, candidate_pairs, cpl_disagreement, ensemble_disagreement, select_queries
 from sb3_cpl.loop.teachers import LOOP_TEACHERS, HumanTeacher, SyntheticTeacher
 
 __all__ = [
@@ -14,6 +14,7 @@ __all__ = [
     "PointToyBehaviour",
     "SyntheticTeacher",
     "candidate_pairs",
+    "cpl_disagreement",
     "default_behaviour",
     "ensemble_disagreement",
     "evaluate_policy_success",

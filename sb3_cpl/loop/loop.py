@@ -97,6 +97,8 @@ class LoopConfig:
     :param cpl_kwargs: CPL arguments on top of the loop's defaults (:data:`TOY_CPL_KWARGS` / :data:`DEFAULT_CPL_KWARGS`)
     :param candidates: ``new``: each query holds a segment of the current round and one from any round;
         ``pool``: any two segments collected so far
+    :param ensemble: ``disagreement`` of ``reward`` models (PreferenceRewardModel) or of ``cpl`` policies (their
+        advantages), trained on the labels so far with ``ensemble_steps`` steps each
     :param candidate_factor: ``disagreement`` scores this many candidate pairs per query
     :param ensemble_size: reward models in the ``disagreement`` ensemble
     :param ensemble_steps: gradient steps of the ensemble per round
@@ -125,6 +127,7 @@ class LoopConfig:
     eval_seed: int = 10_000
     cpl_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     candidates: str = "new"
+    ensemble: str = "reward"
     candidate_factor: int = 10
     ensemble_size: int = 5
     ensemble_steps: int = 1000
@@ -146,6 +149,10 @@ class LoopConfig:
         """Raise a ValueError naming the first bad parameter."""
         check_loop_teacher(self.teacher)
         check_query_method(self.query)
+        if self.ensemble not in ("reward", "cpl"):
+            raise ValueError(f"ensemble must be 'reward' or 'cpl', got {self.ensemble!r}")
+        if self.candidates not in ("new", "pool"):
+            raise ValueError(f"candidates must be 'new' or 'pool', got {self.candidates!r}")
         for name in ("queries", "steps", "episodes", "segments_per_episode", "segment_length", "eval_episodes"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -515,6 +522,8 @@ class IterativeCPL:
             ensemble_steps=cfg.ensemble_steps,
             seed=_seed(cfg.seed, k, 2),
             candidates=cfg.candidates,
+            ensemble=cfg.ensemble,
+            make_cpl=lambda data, seed: self._new_cpl(data, seed).learn(cfg.ensemble_steps, log_interval=None),
         )
         _write_json(path, {"pairs": pairs.tolist(), "selection": info})
         return pairs
@@ -534,15 +543,20 @@ class IterativeCPL:
         with np.load(path, allow_pickle=False) as f:
             return f["pairs"].astype(np.int64), f["label"].astype(np.float32)
 
+    def _new_cpl(self, data: PreferenceDataset, seed: int) -> CPL:
+        """A new CPL model with the loop's settings on ``data`` (batch size at most its number of pairs)."""
+        kw = self.config.resolved_cpl_kwargs()
+        batch_size = min(int(kw.pop("batch_size", 96)), data.num_pairs)  # few labels in the first rounds
+        return CPL("MlpPolicy", self.config.env_id, data, seed=seed, device="cpu", batch_size=batch_size, **kw)
+
     def _train(self, k: int, data: PreferenceDataset) -> CPL:
         cfg = self.config
-        kw = cfg.resolved_cpl_kwargs()
-        batch_size = min(int(kw.pop("batch_size", 96)), data.num_pairs)  # few labels in the first rounds
         if cfg.warm_start and k > 0:
+            batch_size = min(int(cfg.resolved_cpl_kwargs().get("batch_size", 96)), data.num_pairs)
             model = CPL.load(self.round_dir(k - 1) / "policy.zip", env=None, device="cpu", batch_size=batch_size)
             model.set_preference_data(data)
         else:
-            model = CPL("MlpPolicy", cfg.env_id, data, seed=_seed(cfg.seed, k, 4), device="cpu", batch_size=batch_size, **kw)
+            model = self._new_cpl(data, _seed(cfg.seed, k, 4))
         model.learn(cfg.steps, log_interval=None, progress_bar=self.progress)
         return model
 

@@ -7,7 +7,9 @@ from all segments so far. ``random`` takes ``n_pairs`` candidates at random; ``d
 draws ``candidate_factor`` times more candidates and keeps those with the largest disagreement of an
 ensemble of :class:`~sb3_cpl.PreferenceRewardModel` members trained on the labels so far (PEBBLE's
 disagreement sampling): the standard deviation over the members of ``P_i(second wins) =
-sigmoid(R_i(second) - R_i(first))``, with ``R_i`` the segment's summed reward under member ``i``.
+sigmoid(R_i(second) - R_i(first))``, with ``R_i`` the segment's summed reward under member ``i``; or
+(``ensemble="cpl"``) of CPL policies trained from different seeds, with ``R_i`` the CPL advantage
+``alpha * sum_t log pi_i(a_t | s_t)`` of the segment.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import numpy as np
 from sb3_cpl.data.dataset import PreferenceDataset
 
 QUERY_METHODS = ("random", "disagreement")
+#: the models whose disagreement picks the queries
+ENSEMBLES = ("reward", "cpl")
 #: where the candidate pairs come from: one segment of the current round each (``new``), or anywhere (``pool``)
 CANDIDATES = ("new", "pool")
 
@@ -100,6 +104,40 @@ def ensemble_disagreement(
     return p_second.std(axis=0)
 
 
+def cpl_disagreement(models: list[Any], data: PreferenceDataset, pairs: np.ndarray, batch_segments: int = 512) -> np.ndarray:
+    """Per pair, the std over CPL policies of ``sigmoid(A_i(second) - A_i(first))``, ``A_i = alpha * sum_t log pi_i``.
+
+    :param models: two or more trained :class:`~sb3_cpl.CPL` models (same spaces)
+    :param data: the segments the pairs index (with ``score``, or ``pairs``)
+    :param pairs: (M, 2) indices into ``data``
+    :param batch_segments: segments per forward pass
+    :return: (M,) float64 disagreement in [0, 0.5]
+    """
+    import torch as th
+
+    from sb3_cpl.common.sampler import PreferenceSampler
+
+    if len(models) < 2:
+        raise ValueError(f"disagreement needs an ensemble of >= 2 CPL models, got {len(models)}")
+    used = np.unique(pairs)
+    sub = data.subset(used)
+    sampler = PreferenceSampler(sub, 1, mode="rank" if sub.score is not None else "comparison",
+                                action_space=models[0].action_space, device="cpu")  # fmt: skip
+    adv = np.zeros((len(models), len(data)), dtype=np.float64)
+    with th.no_grad():
+        for start in range(0, used.size, batch_segments):
+            local = th.arange(start, min(start + batch_segments, used.size))
+            seg = sampler.segments(local, crop=False)
+            for i, model in enumerate(models):
+                model.policy.set_training_mode(False)
+                log_prob = model.segment_log_prob(seg.__class__(*(x.to(model.device) for x in seg)))
+                a = model.alpha * (log_prob * seg.mask.to(model.device)).sum(dim=1)
+                adv[i, used[start : start + local.numel()]] = a.cpu().numpy()
+    diff = adv[:, pairs[:, 1]] - adv[:, pairs[:, 0]]
+    p_second = 0.5 * (1.0 + np.tanh(diff / 2.0))
+    return p_second.std(axis=0)
+
+
 def select_queries(
     method: str,
     pool: PreferenceDataset,
@@ -116,6 +154,8 @@ def select_queries(
     ensemble_kwargs: dict[str, Any] | None = None,
     seed: int = 0,
     candidates: str = "new",
+    ensemble: str = "reward",
+    make_cpl: Any = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Choose ``n_pairs`` queries from the pool of all segments so far.
 
@@ -136,6 +176,8 @@ def select_queries(
     :param ensemble_kwargs: more :class:`~sb3_cpl.PreferenceRewardModel` arguments (``net_arch``, ``learning_rate``)
     :param seed: seed of the ensemble's weights and batches
     :param candidates: ``new``: every pair holds a segment of this round; ``pool``: any two segments so far
+    :param ensemble: ``reward`` (reward models) or ``cpl`` (CPL policies from ``make_cpl``)
+    :param make_cpl: ``(labelled data, seed) -> trained CPL model``, for ``ensemble="cpl"``
     :return: (pairs (n, 2) int64, info: the method used and the chosen pairs' mean disagreement)
     """
     check_query_method(method)
@@ -147,18 +189,30 @@ def select_queries(
     cand = candidate_pairs(first, len(pool), n_candidates, rng, exclude=asked)
     if not use_disagreement:
         return cand[:n_pairs], {"method": "random" if method == "random" else "random (no labels yet)"}
+    assert labelled is not None
+    if ensemble not in ENSEMBLES:
+        raise ValueError(f"ensemble must be one of {ENSEMBLES}, got {ensemble!r}")
+    if ensemble == "cpl":
+        if make_cpl is None:
+            raise ValueError("ensemble='cpl' needs make_cpl, a function (labelled data, seed) -> trained CPL model")
+        models = [make_cpl(labelled, seed + i) for i in range(ensemble_size)]
+        score = cpl_disagreement(models, pool, cand)
+        return _top(cand, score, n_pairs, "disagreement (cpl)")
     from sb3_cpl.rlhf.reward_model import PreferenceRewardModel
 
-    assert labelled is not None
     kw: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "batch_size": 32, "device": "cpu"}
     kw.update(ensemble_kwargs or {})
     kw["batch_size"] = min(int(kw["batch_size"]), labelled.num_pairs)  # few labels in the first rounds
     model = PreferenceRewardModel(observation_space, action_space, n_ensemble=ensemble_size, seed=seed, **kw)
     model.fit(labelled, steps=ensemble_steps, val_fraction=0.0, log_interval=0)
-    score = ensemble_disagreement(model, pool, cand)
+    return _top(cand, ensemble_disagreement(model, pool, cand), n_pairs, "disagreement")
+
+
+def _top(cand: np.ndarray, score: np.ndarray, n_pairs: int, method: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """The ``n_pairs`` candidates of largest disagreement, and a description of the choice."""
     order = np.argsort(-score, kind="stable")[:n_pairs]
     info = {
-        "method": "disagreement",
+        "method": method,
         "candidates": int(len(cand)),
         "disagreement_chosen": float(score[order].mean()),
         "disagreement_candidates": float(score.mean()),
