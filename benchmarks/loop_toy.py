@@ -10,7 +10,8 @@ episodes (seeds 10,000..10,099) for every method.
   disagreement (5 reward models, 10 candidates per query), ``start`` warm (train on from the last policy) or
   scratch (a new policy each round). Its success after each round gives the curve at 50/100/150/200 labels.
   On request: ``loop-disagreement-pool-scratch`` (candidate pairs from any two segments so far) and
-  ``loop-random-scratch-e400`` (400 episodes per round, 1 segment each: 4x the rollouts, more diverse segments).
+  ``loop-random-scratch-e400`` (400 episodes per round, 1 segment each: 4x the rollouts, more diverse segments),
+  ``loop-disagreement-cpl-scratch`` (disagreement of 5 CPL policies' advantages instead of reward models).
 - ``offline``: the same behaviour rolled out for 400 episodes (the loop's total), 200 random pairs labelled
   once; CPL trained from scratch on the first 50, 100, 150 and 200 of them (the curve).
 - ``offline-toydata``: CPL on 200 labels of the toy's own dataset (``make_point_dataset``: 300 episodes that
@@ -58,9 +59,10 @@ LOOP_METHODS = {
     "loop-disagreement-scratch": {"query": "disagreement", "warm_start": False},
     "loop-disagreement-pool-scratch": {"query": "disagreement", "warm_start": False, "candidates": "pool"},
     "loop-random-scratch-e400": {"query": "random", "warm_start": False, "episodes": 400, "segments_per_episode": 1},
+    "loop-disagreement-cpl-scratch": {"query": "disagreement", "warm_start": False, "ensemble": "cpl"},
 }
 METHODS = ["offline", "offline-toydata", *LOOP_METHODS]
-DEFAULT_METHODS = METHODS[:-2]  # the pool-candidates and 400-episode variants only on request (--methods)
+DEFAULT_METHODS = METHODS[:-3]  # the pool-candidates, 400-episode and CPL-ensemble variants on request (--methods)
 
 
 def _cpl(data: PreferenceDataset, seed: int) -> CPL:
