@@ -212,10 +212,8 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
         help="disagreement of an ensemble of reward models or of CPL policies (their advantages) (default: reward)",
     )
     g = p.add_mutually_exclusive_group()
-    g.add_argument(
-        "--warm-start", dest="warm_start", action="store_true", default=True, help="train on from the last policy (default)"
-    )
-    g.add_argument("--from-scratch", dest="warm_start", action="store_false", help="train a new policy each round")
+    g.add_argument("--warm-start", dest="warm_start", action="store_true", default=False, help="train on from the last policy")
+    g.add_argument("--from-scratch", dest="warm_start", action="store_false", help="train a new policy each round (default)")
     p.add_argument("--store", default=None, help="human teacher: the label store, a path (SQLite) or a SQLAlchemy URL")
     p.add_argument("--serve", action="store_true", help="human teacher: serve the labeling page and print its address")
     p.add_argument("--host", default="127.0.0.1", help="human teacher: the page's host (default: 127.0.0.1)")

@@ -81,7 +81,8 @@ class LoopConfig:
     :param queries: pairs asked per round
     :param seed: seed of everything
     :param query: ``random`` or ``disagreement``
-    :param warm_start: train each round from the last policy (False: from scratch)
+    :param warm_start: train each round from the last policy (default False: a new policy on all labels, which did
+        better on the toy, see ``benchmarks/results/loop/loop_toy.md``)
     :param steps: CPL gradient steps per round
     :param episodes: rollout episodes per round (None: 100 on the toy, 50 elsewhere)
     :param segments_per_episode: segments cut from each episode
@@ -112,7 +113,7 @@ class LoopConfig:
     queries: int = 50
     seed: int = 0
     query: str = "random"
-    warm_start: bool = True
+    warm_start: bool = False
     steps: int = 2000
     episodes: int | None = None
     segments_per_episode: int = 2
@@ -242,7 +243,7 @@ class IterativeCPL:
     :param queries: pairs asked per round
     :param seed: seed of everything
     :param query: ``random`` or ``disagreement``
-    :param warm_start: each round trains the last policy further (False: a new policy from scratch)
+    :param warm_start: each round trains the last policy further (default False: a new policy from scratch)
     :param behaviour: round 0's behaviour: a name for ``collect`` (``perturbed-expert``, ``expert``, ``random``),
         an SB3 model, a callable ``obs -> action`` or a ``BehaviourPolicy`` (None: the env's default, see
         :func:`sb3_cpl.loop.behaviours.default_behaviour`)
@@ -270,7 +271,7 @@ class IterativeCPL:
         queries: int = 50,
         seed: int = 0,
         query: str = "random",
-        warm_start: bool = True,
+        warm_start: bool = False,
         behaviour: Any = None,
         behaviour_data: PreferenceDataset | str | os.PathLike | None = None,
         workers: int | None = None,
