@@ -95,12 +95,13 @@ def test_two_rounds_on_the_toy(tmp_path):
 
 
 def test_resumed_run_repeats_an_uninterrupted_one(tmp_path):
-    whole = _tiny_loop(tmp_path / "a")
+    # warm start: the resumed round 1 trains on from round 0's saved policy, optimizer and random streams
+    whole = _tiny_loop(tmp_path / "a", warm_start=True)
     whole.run(2)
-    part = _tiny_loop(tmp_path / "b")
+    part = _tiny_loop(tmp_path / "b", warm_start=True)
     part.run_round()
     del part
-    resumed = _tiny_loop(tmp_path / "b")
+    resumed = _tiny_loop(tmp_path / "b", warm_start=True)
     assert resumed.rounds_done == 1
     resumed.run(2)
     for k in (0, 1):
