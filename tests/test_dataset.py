@@ -237,3 +237,18 @@ def test_pickle_module_not_needed_for_load(tmp_path, monkeypatch):
     monkeypatch.setattr(pickle, "load", lambda *a, **k: pytest.fail("unpickled"))
     assert len(PreferenceDataset.load(path)) == 6
     assert zipfile.is_zipfile(path)
+
+
+def test_replace_changes_only_the_given_fields():
+    arrays = _arrays()
+    data = PreferenceDataset(**arrays, metadata={"env_id": "PointGoal-v0"})
+    new = data.replace(pairs=np.array([[5, 0]]), label=np.array([1.0], np.float32), score=None, metadata={"x": 1})
+    assert new.score is None and new.metadata == {"x": 1}
+    np.testing.assert_array_equal(new.pairs, [[5, 0]])
+    for key in ("obs", "action", "reward", "mask", "next_obs", "sim_state"):
+        assert getattr(new, key) is getattr(data, key), key
+    assert data.score is not None and data.num_pairs == 3  # the original is untouched
+    with pytest.raises(DatasetError, match="neither"):
+        data.replace(pairs=None, label=None, score=None)  # validated like a new dataset
+    with pytest.raises(TypeError, match="unknown dataset field.*labels"):
+        data.replace(labels=None)

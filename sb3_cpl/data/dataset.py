@@ -319,6 +319,20 @@ class PreferenceDataset:
                 parts.append(f"{key}={self.metadata[key]}")
         return f"PreferenceDataset({', '.join(parts)})"
 
+    def replace(self, **changes: Any) -> PreferenceDataset:
+        """A new, validated dataset with some fields changed and the others kept (``None`` removes an optional one).
+
+        ``data.replace(pairs=p, label=l, score=None)`` keeps the segments and gives them new preferences.
+
+        :param changes: any constructor argument (``obs``, ``pairs``, ``label``, ``score``, ``metadata``, ...)
+        """
+        fields = {key: getattr(self, key) for key in _ALL_KEYS[:-1]}
+        unknown = sorted(set(changes) - set(fields) - {"metadata", "source"})
+        if unknown:
+            raise TypeError(f"unknown dataset field(s) {', '.join(unknown)} (known: {', '.join(_ALL_KEYS)})")
+        kw: dict[str, Any] = {**fields, "metadata": self.metadata, "source": self.source, **changes}
+        return PreferenceDataset(**kw)
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays that are present, keyed as on disk (without ``metadata``)."""
         out = {}

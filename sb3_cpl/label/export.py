@@ -92,18 +92,7 @@ def labels_to_dataset(
         "agreement": agreement([by_query[q] for q in qids]) if store.overlap > 1 else None,
         "median_response_ms": _median([r["response_ms"] for r in rows if r["response_ms"] is not None]),
     }
-    return PreferenceDataset(
-        obs=dataset.obs,
-        action=dataset.action,
-        pairs=pairs,
-        label=label,
-        reward=dataset.reward,
-        mask=dataset.mask,
-        next_obs=dataset.next_obs,
-        state=dataset.state,
-        sim_state=dataset.sim_state,
-        metadata=metadata,
-    )
+    return dataset.replace(pairs=pairs, label=label, score=None, metadata=metadata, source=None)
 
 
 def _median(values: list[float]) -> float | None:

@@ -411,10 +411,7 @@ class IterativeCPL:
                     f"{data.source}: segments of {data.segment_length} steps, the loop cuts {cfg.segment_length} "
                     "(pass segment_length to match)"
                 )
-            segments = PreferenceDataset(
-                data.obs, data.action, score=score, reward=data.reward, mask=data.mask, next_obs=data.next_obs,
-                state=data.state, sim_state=data.sim_state, metadata={**data.metadata, "loop_round": 0},
-            )  # fmt: skip
+            segments = data.replace(pairs=None, label=None, score=score, metadata={**data.metadata, "loop_round": 0})
         else:
             from sb3_cpl.data import collect
             from sb3_cpl.data.behaviour import PolicyBehaviour

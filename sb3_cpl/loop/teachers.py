@@ -143,16 +143,8 @@ class HumanTeacher:
             return dict(json.loads(record.read_text()))
         used, local = np.unique(pairs, return_inverse=True)
         segments = pool.subset(used)
-        shown = PreferenceDataset(
-            segments.obs,
-            segments.action,
-            score=segments.score,
-            reward=segments.reward,
-            mask=segments.mask,
-            next_obs=segments.next_obs,
-            state=segments.state,
-            sim_state=segments.sim_state,
-            metadata={**pool.metadata, "loop_round": round_index, "pool_index": used.tolist()},
+        shown = segments.replace(
+            pairs=None, label=None, metadata={**pool.metadata, "loop_round": round_index, "pool_index": used.tolist()}
         )
         data_path = shown.save(round_dir / "human_segments.npz").resolve()
         batch = f"{self.batch_prefix}round-{round_index}"
