@@ -27,6 +27,7 @@ trust for exact resumption).
 from __future__ import annotations
 
 import importlib
+import inspect
 import io
 import json
 import os
@@ -225,6 +226,116 @@ def _constant_schedule(saved: dict[str, Any]) -> float | None:
     return float(match.group(1)) if match else None
 
 
+#: constructor arguments that are not hyperparameters read back from a file (or cannot be passed again as saved)
+_NOT_REVALIDATED = frozenset(
+    (
+        "self",
+        "policy",
+        "env",
+        "pref_data",
+        "policy_kwargs",
+        "tensorboard_log",
+        "verbose",
+        "device",
+        "seed",
+        "_init_setup_model",
+    )
+)
+
+
+class _SpacesOnly:
+    """Just the spaces of a model, for re-running its constructor's checks without its env."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        import gymnasium as gym
+
+        class _Env(gym.Env):
+            def __init__(self) -> None:
+                self.observation_space = observation_space
+                self.action_space = action_space
+
+        self.env = _Env()
+
+
+def check_hyperparameters(model: Any, source: Any, exclude: Iterable[str] = ()) -> None:
+    """Re-run the constructor's checks on the hyperparameters of a model read back from a file.
+
+    A file may hold values its constructor refuses (``alpha=-5``); this calls the constructor again, without
+    building anything (``_init_setup_model=False``), with each constructor argument the model has as an attribute.
+
+    :param model: the loaded model (before or after its networks are built)
+    :param source: the file (for the message)
+    :param exclude: arguments given by the caller rather than read from the file (not checked)
+    :raises ValueError: the constructor's message, prefixed with the file
+    """
+    cls = type(model)
+    skip = _NOT_REVALIDATED | set(exclude)
+    values = {
+        name: getattr(model, name)
+        for name in inspect.signature(cls.__init__).parameters
+        if name not in skip and name in vars(model)
+    }
+    env = _SpacesOnly(model.observation_space, model.action_space).env
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cls(policy=model.policy_class, env=env, _init_setup_model=False, **values)
+    except (ValueError, TypeError, AssertionError) as e:
+        raise ValueError(f"{source}: a hyperparameter read back from the file is refused: {e}") from e
+
+
+def _tensor_dims(obj: Any, out: set[int]) -> set[int]:
+    if isinstance(obj, th.Tensor):
+        out.update(int(d) for d in obj.shape)
+    elif isinstance(obj, dict):
+        for value in obj.values():
+            _tensor_dims(value, out)
+    elif isinstance(obj, (list, tuple)):
+        for value in obj:
+            _tensor_dims(value, out)
+    return out
+
+
+def _layer_sizes(value: Any, key: str, where: str, found: list[tuple[str, int]]) -> None:
+    """The ints of every ``*net_arch*`` / ``features_dim`` entry inside ``value`` (nested dicts and lists)."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _layer_sizes(v, str(k), f"{where}[{k!r}]", found)
+    elif isinstance(value, (list, tuple)) and ("net_arch" in key or key in ("pi", "vf", "qf")):
+        for v in value:
+            _layer_sizes(v, key, where, found)
+    elif (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and ("net_arch" in key or key in ("pi", "vf", "qf", "features_dim"))
+    ):
+        found.append((where, int(value)))
+
+
+def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None:
+    """Every layer size a file's ``net_arch`` / ``features_dim`` declares must be a dimension of a stored tensor.
+
+    Checked before the networks are built from the file's arguments: ``net_arch=[10**6, 10**6]`` would otherwise
+    allocate terabytes before the weights are found not to fit.
+
+    :param path: the file (for the message)
+    :param params: the stored state dicts
+    :param sources: the arguments that declare layers, by name (``policy_kwargs=...``, ``data=...``)
+    :raises UnsafeModelError: naming the entry, the size and the sizes the stored tensors have
+    """
+    dims = _tensor_dims(params, set())
+    for name, value in sources.items():
+        found: list[tuple[str, int]] = []
+        _layer_sizes(value, name, name, found)
+        for where, size in found:
+            if size not in dims:
+                shown = sorted(dims)[:20]
+                raise UnsafeModelError(
+                    f"{path}: {where} declares a layer of size {size}, which no stored tensor has (their sizes: "
+                    f"{shown}): refused before building the network"
+                )
+
+
 def _last_learning_rate(params: dict[str, Any]) -> float | None:
     try:
         return float(params["policy.optimizer"]["param_groups"][0]["lr"])
@@ -261,6 +372,7 @@ def load_safe(
     dev = get_device(device)
     data, params, variables = _read_zip(zip_path, dev)
     custom = dict(custom_objects or {})
+    given = set(custom)
     other = saved_by_mismatch(data, algo_cls.__name__, getattr(algo_cls, "_legacy_key", None))
     if other is not None:
         raise UnsafeModelError(f"{zip_path}: saved by {other}, not by {algo_cls.__name__}")
@@ -313,6 +425,13 @@ def load_safe(
     if env_obj is not None:
         model.n_envs = env_obj.num_envs
     model._last_obs = None
+    check_layer_sizes(
+        zip_path,
+        params,
+        policy_kwargs=policy_kwargs,
+        **{k: v for k, v in plain.items() if isinstance(v, dict) or "net_arch" in k},
+    )
+    check_hyperparameters(model, zip_path, exclude=given)
     model._setup_model()
     try:
         model.set_parameters(params, exact_match=True, device=dev)
@@ -355,7 +474,9 @@ class ModelFileMixin:
         """
         if not isinstance(path, io.BufferedIOBase):
             path = check_saved_by(path, cls.__name__, cls._legacy_key)
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
+        check_hyperparameters(model, path, exclude={*(custom_objects or {}), *kwargs})
+        return model
 
     @classmethod
     def load_safe(
@@ -400,4 +521,4 @@ class ModelFileMixin:
         atomic_save(path, lambda dest: base_save(dest, exclude=exclude, include=include))
 
 
-__all__ = ["ModelFileMixin", "UnsafeModelError", "load_safe"]
+__all__ = ["ModelFileMixin", "UnsafeModelError", "check_hyperparameters", "check_layer_sizes", "load_safe"]

@@ -4,6 +4,9 @@
 :func:`enjoy`, which register the algorithms, point rl-zoo3 at ``sb3_cpl/hyperparams/<algo>.yml`` (unless
 ``--conf-file`` is given; a source checkout also has them at the top level: ``hyperparams/``, a link to that
 folder) and hand over to rl-zoo3's own experiment manager, logs, callbacks and optuna.
+
+The commands that read a run someone else made (``enjoy``, ``record``, ``train -i``) read it safely unless
+``--trust-files`` is given: yaml's safe loader, ``load_safe`` for the model, no pickle (see :mod:`sb3_cpl.zoo.trust`).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_cpl.zoo.samplers import SAMPLERS
+from sb3_cpl.zoo.trust import pop_trust_flag, safe_files
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 #: default ``--eval-freq`` per algorithm (in its timesteps: gradient steps, or online transitions for ppo_rlhf)
@@ -112,8 +116,10 @@ def train(argv: Sequence[str] | None = None) -> None:
     register()
     import rl_zoo3.train
 
-    args = _with_defaults(sys.argv[1:] if argv is None else argv)
-    _run(rl_zoo3.train.train, "train.py", args)
+    given, trust = pop_trust_flag(sys.argv[1:] if argv is None else argv)
+    args = _with_defaults(given)
+    with safe_files(trust, models=_option(args, "-i", "--trained-agent") not in (None, "")):
+        _run(rl_zoo3.train.train, "train.py", args)
     if _option(args, "-optimize", "--optimize-hyperparameters") is None and "-optimize" not in args:
         print_final_evaluation(
             _option(args, "-f", "--log-folder") or "logs", _option(args, "--algo") or "ppo", _option(args, "--env")
@@ -128,7 +134,9 @@ def enjoy(argv: Sequence[str] | None = None) -> None:
     register()
     import rl_zoo3.enjoy
 
-    _run(rl_zoo3.enjoy.enjoy, "enjoy.py", list(sys.argv[1:] if argv is None else argv))
+    args, trust = pop_trust_flag(sys.argv[1:] if argv is None else argv)
+    with safe_files(trust):
+        _run(rl_zoo3.enjoy.enjoy, "enjoy.py", args)
 
 
 def record_video(argv: Sequence[str] | None = None) -> None:
@@ -143,11 +151,13 @@ def record_video(argv: Sequence[str] | None = None) -> None:
     import runpy
 
     register()
-    _check_env_option(list(sys.argv[1:] if argv is None else argv))
+    args, trust = pop_trust_flag(sys.argv[1:] if argv is None else argv)
+    _check_env_option(args)
     saved = sys.argv
-    sys.argv = ["record_video.py", *(sys.argv[1:] if argv is None else argv)]
+    sys.argv = ["record_video.py", *args]
     try:
-        runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+        with safe_files(trust):
+            runpy.run_module("rl_zoo3.record_video", run_name="__main__")
     finally:
         sys.argv = saved
 
