@@ -110,6 +110,9 @@ def _collect(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as e:
         print(f"sb3-cpl collect: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"sb3-cpl collect: interrupted; nothing was written to {args.out}", file=sys.stderr)
+        return 130
     print(format_summary(data))
     print(f"written: {args.out}")
     return 0

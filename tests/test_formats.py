@@ -141,7 +141,7 @@ def _pt_labels(rng, m=8, ep_len=30, n_episodes=4, query_len=L):
     ep = rng.integers(n_episodes, size=(2, m))
     off = rng.integers(ep_len - query_len + 1, size=(2, m))
     starts = ep * ep_len + off
-    starts[1, 0] = starts[0, 0]  # a shared segment
+    starts[1, 0] = starts[0, 1]  # a segment shared by two pairs (a pair of one segment with itself is refused)
     human = np.array([0, 1, 0.5, 1, 0, -1, 1, 0], dtype=np.float64)[:m]
     return starts[0], starts[1], human
 

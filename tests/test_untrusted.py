@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -165,7 +167,234 @@ def test_hyperparameters_read_back_from_a_file_are_revalidated(data, tmp_path, l
     with pytest.raises(ValueError, match=r"bad\.zip: .*alpha must be a finite number > 0, got -5"):
         CPL.load(bad) if loader == "load" else CPL.load_safe(bad, "PointGoal-v0")
     bad = _edit_zip(tmp_path / "m.zip", tmp_path / "bad2.zip", lambda d: d.update(batch_size=0))
-    with pytest.raises(ValueError, match=r"bad2\.zip: .*batch_size must be >= 1, got 0"):
+    with pytest.raises(ValueError, match=r"bad2\.zip: .*batch_size must be an integer >= 1, got 0"):
         CPL.load(bad) if loader == "load" else CPL.load_safe(bad, "PointGoal-v0")
     model = CPL.load(tmp_path / "m.zip", custom_objects={"learning_rate": 0.0})  # given by the caller: not checked
     assert model.alpha == 0.1
+
+
+# ---------------------------------------------------------------------- memory from a small file
+def _npz_with_header(path: Path, key: str, shape: tuple[int, ...], dtype: str = "<f4") -> Path:
+    """An .npz whose ``key`` declares ``shape`` in its .npy header but holds no data."""
+    import zipfile
+
+    header = {"descr": dtype, "fortran_order": False, "shape": shape}
+    buf = np.lib.format.magic(1, 0)
+    text = repr(header).encode("latin1")
+    pad = 64 - (len(buf) + 2 + len(text) + 1) % 64
+    text += b" " * pad + b"\n"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr(f"{key}.npy", buf + len(text).to_bytes(2, "little") + text)
+    return path
+
+
+def test_a_header_declaring_terabytes_is_refused_before_reading(tmp_path):
+    from sb3_cpl import DatasetError, PreferenceDataset
+    from sb3_cpl.data.formats import from_cpl_npz
+
+    bad = _npz_with_header(tmp_path / "huge.npz", "obs", (10**12, 20, 4))
+    match = r"huge\.npz: field 'obs' declares shape \(1000000000000, 20, 4\) of float32 = 320,000,000,000,000 bytes, above"
+    with pytest.raises(DatasetError, match=match):
+        PreferenceDataset.load(bad)
+    with pytest.raises(DatasetError, match=match):
+        from_cpl_npz(bad)
+
+
+def test_a_small_deflated_file_that_inflates_past_the_limit_is_refused(tmp_path, monkeypatch):
+    import zipfile
+
+    from sb3_cpl import DatasetError, PreferenceDataset
+
+    path = tmp_path / "bomb.npz"
+    obs = np.zeros((200, 64, 39), np.float32)  # 2 MB of zeros: a few KB deflated
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z, z.open("obs.npy", "w") as f:
+        np.lib.format.write_array(f, obs)
+    assert path.stat().st_size < 50_000
+    with pytest.raises(
+        DatasetError,
+        match=r"field 'obs' declares shape \(200, 64, 39\) of float32 = 1,996,800 bytes, above the limit of 1,000,000",
+    ):
+        PreferenceDataset.load(path, max_bytes=1_000_000)
+    monkeypatch.setenv("SB3_CPL_MAX_ARRAY_BYTES", "1e6")
+    with pytest.raises(
+        DatasetError, match=r"above the limit of 1,000,000 bytes; pass max_bytes= or set \$SB3_CPL_MAX_ARRAY_BYTES"
+    ):
+        PreferenceDataset.load(path)
+    monkeypatch.setenv("SB3_CPL_MAX_ARRAY_BYTES", "1e7")
+    with pytest.raises(DatasetError, match="required field 'action' is missing"):  # under the limit: read, then validated
+        PreferenceDataset.load(path)
+
+
+def test_default_array_limit_is_an_eighth_of_memory():
+    from sb3_cpl.data.dataset import max_array_bytes
+
+    physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    assert max_array_bytes() == max(2**30, physical // 8)
+
+
+# ---------------------------------------------------------------------- silent acceptance
+def _episode_data(n_episodes: int = 30, per_episode: int = 4, seed: int = 0):
+    """Overlapping segments, ``per_episode`` from each episode, random pairs across the whole dataset."""
+    from sb3_cpl import PreferenceDataset
+
+    rng = np.random.default_rng(seed)
+    n = n_episodes * per_episode
+    pairs = rng.integers(n, size=(300, 2))
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    meta = {"segments": {"episode": np.repeat(np.arange(n_episodes), per_episode).tolist(), "start": [0] * n}}
+    return PreferenceDataset(
+        rng.uniform(-1, 1, (n, 5, 4)).astype(np.float32),
+        rng.uniform(-1, 1, (n, 5, 2)).astype(np.float32),
+        pairs=pairs,
+        label=rng.integers(0, 2, len(pairs)).astype(np.float32),
+        score=np.arange(n, dtype=np.float32),  # the original index of each segment
+        metadata=meta,
+    )
+
+
+def test_split_keeps_episodes_on_one_side_and_reports_dropped_pairs():
+    data = _episode_data()
+    with pytest.warns(UserWarning, match=r"split\(val_fraction=0.2\) by episode: (\d+) of (\d+) pairs") as record:
+        train, val = data.split(0.2, seed=0)
+    ep_train, ep_val = set(train.metadata["segments"]["episode"]), set(val.metadata["segments"]["episode"])
+    assert not ep_train & ep_val and len(ep_train | ep_val) == 30
+    assert len(val) == 24 and len(train) == 96  # 6 whole episodes of 4 segments
+    orig_val = set(val.score.astype(int).tolist())
+    sides = np.isin(data.pairs, list(orig_val))
+    crossing = int((sides[:, 0] != sides[:, 1]).sum())
+    assert f"{crossing} of {data.num_pairs} pairs" in str(record[0].message)
+    assert train.num_pairs + val.num_pairs == data.num_pairs - crossing
+    for part in (train, val):  # episode lists follow the segments they describe
+        np.testing.assert_array_equal(part.metadata["segments"]["episode"], part.score.astype(int) // 4)
+
+
+def test_toy_split_by_episode():
+    data = make_point_dataset(n_episodes=40, n_pairs=200, seed=0)
+    with pytest.warns(UserWarning, match="by episode"):
+        train, val = data.split(0.25, seed=0)
+    assert not set(train.metadata["segments"]["episode"]) & set(val.metadata["segments"]["episode"])
+
+
+def test_self_pairs_and_masks_with_gaps_are_refused():
+    from sb3_cpl import DatasetError, PreferenceDataset
+
+    obs, act = np.zeros((4, 3, 2), np.float32), np.zeros((4, 3, 1), np.float32)
+    with pytest.raises(
+        DatasetError, match=r"field 'pairs'.*1 pairs compare a segment with itself \(first: pair 1 = \(2, 2\)\)"
+    ):
+        PreferenceDataset(obs, act, pairs=np.array([[0, 1], [2, 2]]), label=np.ones(2, np.float32))
+    mask = np.ones((4, 3), bool)
+    mask[2] = [True, False, True]
+    with pytest.raises(DatasetError, match=r"field 'mask'.*padding must come at the end.*first: segment 2, mask \[1, 0, 1\]"):
+        PreferenceDataset(obs, act, pairs=np.array([[0, 1]]), label=np.ones(1, np.float32), mask=mask)
+    mask[2] = [False, True, True]
+    with pytest.raises(DatasetError, match="padding must come at the end"):
+        PreferenceDataset(obs, act, pairs=np.array([[0, 1]]), label=np.ones(1, np.float32), mask=mask)
+    mask[2] = [True, True, False]
+    assert PreferenceDataset(obs, act, pairs=np.array([[0, 1]]), label=np.ones(1, np.float32), mask=mask).num_pairs == 1
+
+
+def test_float_images_for_a_uint8_env_are_refused():
+    from gymnasium import spaces
+
+    from sb3_cpl import DatasetError, PreferenceDataset
+
+    obs = np.random.default_rng(0).uniform(0, 1, (4, 2, 3, 8, 8)).astype(np.float32)
+    data = PreferenceDataset(obs, np.zeros((4, 2, 2), np.float32), pairs=np.array([[0, 1]]), label=np.ones(1, np.float32))
+    image, box = spaces.Box(0, 255, (3, 8, 8), np.uint8), spaces.Box(-1, 1, (2,), np.float32)
+    with pytest.raises(
+        DatasetError,
+        match=r"field 'obs'.*the env's observations are Box\(0, 255, \(3, 8, 8\), uint8\) but the dataset's are dtype float32",
+    ):
+        data.check_spaces(image, box)
+    narrow = spaces.Box(0, 100, (3, 8, 8), np.uint8)
+    as_uint8 = PreferenceDataset((obs * 255).astype(np.uint8), data.action, pairs=data.pairs, label=data.label)
+    with pytest.raises(DatasetError, match="values lie outside the env's observation bounds"):
+        as_uint8.check_spaces(narrow, box)
+    as_uint8.check_spaces(image, box)
+
+
+def test_fractional_batch_size_and_zero_pairs_are_refused(data):
+    from sb3_cpl import DatasetError, PreferenceDataset
+
+    with pytest.raises(ValueError, match=r"batch_size must be an integer >= 1, got 2.5"):
+        CPL("MlpPolicy", "PointGoal-v0", data, batch_size=2.5)
+    no_pairs = PreferenceDataset(
+        data.obs, data.action, pairs=np.zeros((0, 2), np.int64), label=np.zeros(0, np.float32), score=data.score
+    )
+    with pytest.raises(
+        DatasetError, match=r"mode 'comparison' needs labelled pairs, found 0 pairs \(it has scores: use mode='rank'"
+    ):
+        CPL("MlpPolicy", "PointGoal-v0", no_pairs, mode="comparison", batch_size=8)
+
+
+def test_nan_learning_rate_is_refused_before_the_update(data):
+    import torch as th
+
+    snapshot: list[th.Tensor] = []
+
+    def schedule(progress: float) -> float:
+        if progress > 0.3:
+            return 1e-3
+        snapshot.extend(p.detach().clone() for p in model.policy.parameters())
+        return float("nan")
+
+    model = CPL("MlpPolicy", "PointGoal-v0", data, **{**TINY, "learning_rate": schedule, "lr_warmup_steps": 0})
+    with pytest.raises(
+        ValueError, match=r"the learning-rate schedule returned nan at progress_remaining=0.25.*refused before the update"
+    ):
+        model.learn(4)
+    assert model.num_timesteps == 3 and snapshot
+    for a, b in zip(snapshot, model.policy.parameters()):
+        assert th.equal(a, b.detach())
+
+
+def test_random_behaviour_samples_the_envs_own_action_space():
+    from sb3_cpl.data import collect
+
+    data = collect("Pendulum-v1", preset="dense", teacher="return", n_segments=4, n_episodes=2, n_pairs=2,
+                   segment_length=5, episode_length=20, behaviour="random", workers=1, progress=False)  # fmt: skip
+    assert data.action.shape == (4, 5, 1)
+    assert data.action.min() >= -2.0 and data.action.max() <= 2.0 and np.abs(data.action).max() > 1.0  # Box(-2, 2, (1,))
+
+
+def test_preference_transformer_fractional_query_len_and_infinite_labels_are_refused(tmp_path):
+    from sb3_cpl import DatasetError
+    from sb3_cpl.data.formats import from_preference_transformer
+
+    traj = {"observations": np.zeros((50, 3), np.float32), "actions": np.zeros((50, 2), np.float32)}
+    base = {"start_indices": np.array([0, 10]), "start_indices_2": np.array([20, 30]), "human_label": np.array([0, 1])}
+    with pytest.raises(DatasetError, match=r"field 'query_len': expected a whole number of steps, found 5.5"):
+        from_preference_transformer({**base, "query_len": np.array(5.5)}, traj)
+    with pytest.raises(DatasetError, match=r"field 'query_len': expected a whole number of steps, found 2.5"):
+        from_preference_transformer(base, traj, query_len=2.5)
+    two_col = {**base, "human_label": np.array([[np.inf, 1.0], [1.0, 0.0]])}
+    with pytest.raises(DatasetError, match=r"field 'human_label': row 0 of the two-column labels is not finite: \[inf, 1.0\]"):
+        from_preference_transformer(two_col, traj, query_len=5)
+    assert from_preference_transformer({**base, "query_len": np.array(5.0)}, traj).segment_length == 5
+    self_pair = {**base, "start_indices_2": np.array([0, 30])}
+    with pytest.raises(
+        DatasetError,
+        match=r"field 'start_indices_2': 1 pairs compare a segment with itself \(first: entry 0, both start at 0\)",
+    ):
+        from_preference_transformer(self_pair, traj, query_len=5)
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "match"),
+    [
+        ("--temperature", "nan", "temperature must be a finite number >= 0, got nan"),
+        ("--tie-tolerance", "nan", "tie_tolerance must be a finite number >= 0, got nan"),
+        ("--workers", "-3", "workers must be an integer >= 1 .* got -3"),
+    ],
+)
+def test_collect_refuses_nan_and_negative_options(tmp_path, capsys, option, value, match):
+    import re
+
+    from sb3_cpl.cli import main
+
+    out = tmp_path / "d.npz"
+    argv = ["collect", "--env", "Pendulum-v1", "--teacher", "return", "--behaviour", "random", "--segments", "4"]
+    argv += ["--episodes", "2", "--pairs", "2", "--segment-length", "5", "--episode-length", "20", "--out", str(out)]
+    assert main([*argv, "--no-progress", option, value]) == 2
+    assert re.search(match, capsys.readouterr().err) and not out.exists()

@@ -10,6 +10,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, ClassVar, Literal, TypeVar
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common import utils
@@ -99,6 +100,28 @@ def resolve_precision(precision: str, device: th.device) -> str:
     return "fp32"
 
 
+class CheckedSchedule:
+    """A learning-rate schedule whose every value is checked before it is used (a NaN never reaches an optimizer).
+
+    :param schedule: the schedule of the remaining progress (1 to 0)
+    """
+
+    def __init__(self, schedule: Schedule) -> None:
+        self.schedule = schedule
+
+    def __call__(self, progress_remaining: float) -> float:
+        lr = float(self.schedule(progress_remaining))
+        if not (math.isfinite(lr) and lr >= 0):
+            raise ValueError(
+                f"the learning-rate schedule returned {lr} at progress_remaining={progress_remaining:.4g}: a learning "
+                "rate must be a finite number >= 0; refused before the update (the weights are unchanged)"
+            )
+        return lr
+
+    def __repr__(self) -> str:
+        return f"CheckedSchedule({self.schedule!r})"
+
+
 class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     """Base class of the algorithms that learn from a :class:`PreferenceDataset` without acting.
 
@@ -171,8 +194,8 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         )
         if mode != "auto" and mode not in MODES:
             raise ValueError(f"mode must be 'auto' or one of {MODES}, got {mode!r}")
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+            raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
         check_training_options(precision, chunk_size)
         self.precision = precision
         self.chunk_size = chunk_size
@@ -190,6 +213,10 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
+    def _setup_lr_schedule(self) -> None:
+        super()._setup_lr_schedule()
+        self.lr_schedule = CheckedSchedule(self.lr_schedule)
+
     def _setup_model(self) -> None:
         if getattr(self, "observation_space", None) is None:
             raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")

@@ -81,6 +81,11 @@ class PreferenceSampler:
             raise DatasetError(f"{dataset.source or 'dataset'}: mode 'comparison' needs 'pairs'/'label'; it only has scores")
         if mode in ("rank", "score") and dataset.score is None:
             raise DatasetError(f"{dataset.source or 'dataset'}: mode {mode!r} needs a per-segment 'score'; it has none")
+        if mode == "comparison" and dataset.num_pairs == 0:
+            raise DatasetError(
+                f"{dataset.source or 'dataset'}: field 'pairs': mode 'comparison' needs labelled pairs, found 0 pairs"
+                + (" (it has scores: use mode='rank' or 'score')" if dataset.score is not None else "")
+            )
         n = len(dataset)
         limit = dataset.num_pairs if mode == "comparison" else (n // 2 if mode == "rank" else n)
         if batch_size < 1 or batch_size > limit:

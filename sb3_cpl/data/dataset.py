@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -189,6 +190,14 @@ class PreferenceDataset:
             empty = np.flatnonzero(~self.mask.any(axis=1))
             if empty.size:
                 raise self._err("mask", f"{empty.size} segments have no real step (first: segment {int(empty[0])})")
+            gaps = np.flatnonzero((self.mask[:, 1:] & ~self.mask[:, :-1]).any(axis=1))
+            if gaps.size:
+                row = self.mask[gaps[0]].astype(int).tolist()
+                raise self._err(
+                    "mask",
+                    f"padding must come at the end of a segment (True... then False...); {gaps.size} segments have "
+                    f"a real step after a padded one (first: segment {int(gaps[0])}, mask {row})",
+                )
         if self.reward is not None:
             if self.reward.shape != (n, seg_len):
                 raise self._err("reward", f"expected shape ({n}, {seg_len}), found {self.reward.shape}")
@@ -230,6 +239,14 @@ class PreferenceDataset:
             if pairs.size and (pairs.min() < 0 or pairs.max() >= n):
                 bad = int(pairs.min()) if pairs.min() < 0 else int(pairs.max())
                 raise self._err("pairs", f"indices must lie in [0, {n - 1}] (N = {n} segments), found {bad}")
+            same = np.flatnonzero(pairs[:, 0] == pairs[:, 1]) if pairs.size else np.zeros(0, np.int64)
+            if same.size:
+                i = int(same[0])
+                raise self._err(
+                    "pairs",
+                    f"{same.size} pairs compare a segment with itself (first: pair {i} = ({pairs[i, 0]}, {pairs[i, 1]})); "
+                    "a preference needs two different segments",
+                )
             if label.shape != (pairs.shape[0],):
                 raise self._err("label", f"expected shape ({pairs.shape[0]},), one label per pair, found {label.shape}")
             if label.dtype != np.float32:
@@ -258,6 +275,19 @@ class PreferenceDataset:
             raise self._err(
                 "obs", f"per-step shape {self.obs.shape[2:]} does not match the env's observation space {observation_space}"
             )
+        if isinstance(observation_space, spaces.Box) and (observation_space.dtype == np.uint8) != (self.obs.dtype == np.uint8):
+            found = f"dtype {self.obs.dtype} in [{self.obs.min()}, {self.obs.max()}]"
+            raise self._err(
+                "obs",
+                f"the env's observations are {observation_space} but the dataset's are {found}: images must be stored "
+                "as uint8 in the env's range (CnnPolicy divides by 255), other observations as float",
+            )
+        if isinstance(observation_space, spaces.Box) and self.obs.dtype == np.uint8:
+            outside = (self.obs < observation_space.low) | (self.obs > observation_space.high)
+            if outside.any():
+                raise self._err(
+                    "obs", f"{int(outside.sum())} values lie outside the env's observation bounds {observation_space}"
+                )
         if isinstance(action_space, spaces.Box):
             if self.action.dtype != np.float32:
                 raise self._err("action", f"the env has continuous actions {action_space} but the dataset's are discrete")
@@ -347,15 +377,35 @@ class PreferenceDataset:
             kw["pairs"], kw["label"] = new_pairs[keep], self.label[keep]
             if kw["score"] is None and not keep.any():
                 raise DatasetError(f"{_where(self.source)}the subset of {idx.size} segments holds no complete pair")
-        return PreferenceDataset(metadata=self.metadata, source=self.source, **kw)
+        metadata = dict(self.metadata)
+        seg = metadata.get("segments")
+        if isinstance(seg, dict):  # per-segment lists (episode, start) follow the segments
+            metadata["segments"] = {
+                k: (np.asarray(v)[idx].tolist() if isinstance(v, list) and len(v) == len(self) else v) for k, v in seg.items()
+            }
+        return PreferenceDataset(metadata=metadata, source=self.source, **kw)
+
+    def episodes(self) -> np.ndarray | None:
+        """The episode of each segment, from ``metadata["segments"]["episode"]`` (None when not recorded)."""
+        seg = self.metadata.get("segments")
+        episode = seg.get("episode") if isinstance(seg, dict) else None
+        if episode is None:
+            return None
+        episode = np.asarray(episode)
+        if episode.shape != (len(self),) or not np.issubdtype(episode.dtype, np.integer):
+            raise self._err(
+                "metadata", f"'segments.episode' must hold one integer per segment ({len(self)}), found shape {episode.shape}"
+            )
+        return episode.astype(np.int64)
 
     def split(self, val_fraction: float, seed: int | None = 0) -> tuple[PreferenceDataset, PreferenceDataset]:
-        """Split into a training and a validation dataset without leaking segments between them.
+        """Split into a training and a validation dataset without leaking steps or segments between them.
 
-        Segments connected by pairs stay on the same side (pairs are split as connected groups), so
-        no pair is dropped when each segment appears in one pair only. When one group is larger
-        than the training side can hold, the segments are split at random and pairs that straddle
-        the split are dropped.
+        Whole groups go to one side: the episodes of ``metadata["segments"]["episode"]`` when recorded (segments
+        cut from one episode overlap, so they must not sit on both sides), otherwise the connected components of
+        the pairs (each pair stays whole). Pairs whose segments end up on both sides (pairs between episodes, or
+        a component larger than the training side, which is then split at random) are dropped, with a warning
+        that says how many.
 
         :param val_fraction: fraction of segments in the validation dataset, in (0, 1)
         :param seed: seed of the random split
@@ -368,7 +418,12 @@ class PreferenceDataset:
         if n_val < 2 or n - n_val < 2:
             raise DatasetError(f"{_where(self.source)}{n} segments are too few to split with val_fraction={val_fraction}")
         rng = np.random.default_rng(seed)
-        comp = _connected_components(n, self.pairs) if self.pairs is not None else np.arange(n)
+        episodes = self.episodes()
+        if episodes is not None:
+            comp, by = episodes, "episode"
+        else:
+            comp = _connected_components(n, self.pairs) if self.pairs is not None else np.arange(n)
+            by = "connected groups of pairs"
         comp_ids, comp_sizes = np.unique(comp, return_counts=True)
         if comp_sizes.max() <= n - n_val:
             order = rng.permutation(comp_ids.size)
@@ -376,8 +431,20 @@ class PreferenceDataset:
             val_comps = comp_ids[order[: int(np.searchsorted(cum, n_val)) + 1]]
             is_val = np.isin(comp, val_comps)
         else:
+            by = f"segment (one group holds {int(comp_sizes.max())} of {n} segments)"
             is_val = np.zeros(n, dtype=bool)
             is_val[rng.permutation(n)[:n_val]] = True
+        if self.pairs is not None and self.num_pairs:
+            sides = is_val[self.pairs]
+            dropped = int((sides[:, 0] != sides[:, 1]).sum())
+            if dropped:
+                warnings.warn(
+                    f"{_where(self.source)}split(val_fraction={val_fraction}) by {by}: {dropped} of {self.num_pairs} "
+                    f"pairs ({100 * dropped / self.num_pairs:.1f}%) join a training and a validation segment and are "
+                    f"dropped; {int(is_val.sum())} of {n} segments are held out",
+                    UserWarning,
+                    stacklevel=2,
+                )
         return self.subset(np.flatnonzero(~is_val)), self.subset(np.flatnonzero(is_val))
 
     # ------------------------------------------------------------------ I/O
@@ -402,14 +469,16 @@ class PreferenceDataset:
         return atomic_write(final, _write)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> PreferenceDataset:
+    def load(cls, path: str | os.PathLike, max_bytes: int | None = None) -> PreferenceDataset:
         """Load and validate a dataset written by :meth:`save`. Never unpickles anything.
 
         :param path: the ``.npz`` file
-        :raises DatasetError: when the file is missing, not an npz, needs pickle, or a field is malformed
+        :param max_bytes: the most bytes its arrays may declare (default: ``$SB3_CPL_MAX_ARRAY_BYTES`` or 1/8 of
+            physical memory; see :func:`read_npz`)
+        :raises DatasetError: when the file is missing, not an npz, needs pickle, too large, or a field is malformed
         """
         source = str(path)
-        arrays = read_npz(source, "preference dataset", known_keys=_ALL_KEYS)
+        arrays = read_npz(source, "preference dataset", known_keys=_ALL_KEYS, max_bytes=max_bytes)
         metadata: dict[str, Any] = {}
         if "metadata" in arrays:
             try:
@@ -449,22 +518,118 @@ class PreferenceDataset:
         raise TypeError(f"expected a PreferenceDataset or a path to an .npz file, got {type(data).__name__}")
 
 
-def read_npz(path: str | os.PathLike, what: str, known_keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
-    """All arrays of an ``.npz`` file, loaded without pickle; every failure a clear error naming the file.
+#: environment variable that sets the largest array (in bytes) :func:`read_npz` reads; see :func:`max_array_bytes`
+MAX_ARRAY_BYTES_ENV = "SB3_CPL_MAX_ARRAY_BYTES"
+
+
+def max_array_bytes() -> int:
+    """The default limit of :func:`read_npz` on the bytes one ``.npz`` file declares (each field and all together).
+
+    ``$SB3_CPL_MAX_ARRAY_BYTES`` when set, else 1/8 of the machine's physical memory (at least 1 GiB): a small
+    file can declare (or inflate to) far more than it holds, so sizes are checked in the headers before reading.
+    """
+    text = os.environ.get(MAX_ARRAY_BYTES_ENV)
+    if text is not None:
+        try:
+            value = int(float(text))
+        except ValueError:
+            raise ValueError(f"${MAX_ARRAY_BYTES_ENV} must be a number of bytes, got {text!r}") from None
+        if value <= 0:
+            raise ValueError(f"${MAX_ARRAY_BYTES_ENV} must be > 0, got {text!r}")
+        return value
+    try:
+        physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        physical = 8 * 2**30
+    return max(2**30, physical // 8)
+
+
+def _declared_sizes(source: str, archive: zipfile.ZipFile) -> dict[str, tuple[tuple[int, ...], np.dtype, int]]:
+    """Shape, dtype and bytes each ``.npy`` member of an ``.npz`` declares in its header (nothing else is read)."""
+    out: dict[str, tuple[tuple[int, ...], np.dtype, int]] = {}
+    fmt = np.lib.format
+    for info in archive.infolist():
+        if not info.filename.endswith(".npy"):
+            continue
+        key = info.filename[: -len(".npy")]
+        with archive.open(info) as f:
+            try:
+                version = fmt.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = fmt.read_array_header_1_0(f)
+                elif version == (2, 0):
+                    shape, _, dtype = fmt.read_array_header_2_0(f)
+                else:
+                    shape, _, dtype = fmt._read_array_header(f, version)  # type: ignore[attr-defined]
+            except (ValueError, OSError, EOFError, SyntaxError) as e:
+                raise DatasetError(f"{source}: field '{key}' has no valid .npy header ({e})") from e
+        count = 1
+        for d in shape:
+            count *= int(d)
+        out[key] = (tuple(int(d) for d in shape), dtype, count * max(int(dtype.itemsize), 1))
+    return out
+
+
+def npz_fields(path: str | os.PathLike, what: str) -> list[str]:
+    """The field names of an ``.npz`` file (nothing is read), with :func:`read_npz`'s errors for a bad file.
 
     :param path: the file
-    :param what: what the file should be, for the messages ("preference dataset", "trajectory", ...)
-    :param known_keys: when given, any other key is an error
-    :raises FileNotFoundError: when there is no such file
-    :raises DatasetError: not a zip/npz, truncated, an unknown key, or an array that needs pickle
+    :param what: what the file should be, for the messages
     """
     source = str(path)
+    if os.path.isdir(source):
+        raise DatasetError(f"{source}: is a directory, not a {what} file (.npz)")
     if not os.path.isfile(source):
         raise FileNotFoundError(f"{source}: no such {what} file")
     if not zipfile.is_zipfile(source):
         raise DatasetError(f"{source}: not an .npz file ({what}; not a zip archive: truncated or another format?)")
+    try:
+        with zipfile.ZipFile(source) as archive:
+            return [n[: -len(".npy")] if n.endswith(".npy") else n for n in archive.namelist()]
+    except (zipfile.BadZipFile, OSError) as e:
+        raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
+
+
+def read_npz(
+    path: str | os.PathLike, what: str, known_keys: tuple[str, ...] | None = None, max_bytes: int | None = None
+) -> dict[str, np.ndarray]:
+    """All arrays of an ``.npz`` file, loaded without pickle; every failure a clear error naming the file.
+
+    The sizes the arrays declare in their headers are checked before anything is read: a few MB of deflated
+    zeros can inflate to gigabytes, and a header can declare any shape.
+
+    :param path: the file
+    :param what: what the file should be, for the messages ("preference dataset", "trajectory", ...)
+    :param known_keys: when given, any other key is an error
+    :param max_bytes: the most bytes the file's arrays may declare, each and together (default:
+        :func:`max_array_bytes`, ``$SB3_CPL_MAX_ARRAY_BYTES`` or 1/8 of physical memory)
+    :raises FileNotFoundError: when there is no such file
+    :raises DatasetError: not a zip/npz, truncated, an unknown key, an array that needs pickle, or larger than
+        ``max_bytes``
+    """
+    source = str(path)
+    if os.path.isdir(source):
+        raise DatasetError(f"{source}: is a directory, not a {what} file (.npz)")
+    if not os.path.isfile(source):
+        raise FileNotFoundError(f"{source}: no such {what} file")
+    if not zipfile.is_zipfile(source):
+        raise DatasetError(f"{source}: not an .npz file ({what}; not a zip archive: truncated or another format?)")
+    limit = max_array_bytes() if max_bytes is None else int(max_bytes)
     arrays: dict[str, np.ndarray] = {}
     try:
+        with zipfile.ZipFile(source) as archive:
+            declared = _declared_sizes(source, archive)
+        total = 0
+        for key, (shape, dtype, size) in declared.items():
+            total += size
+            if size > limit or total > limit:
+                which = f"declares shape {shape} of {dtype} = {size:,} bytes"
+                if size <= limit:
+                    which += f", {total:,} bytes with the fields before it"
+                raise DatasetError(
+                    f"{source}: field '{key}' {which}, above the limit of {limit:,} bytes; pass max_bytes= or set "
+                    f"${MAX_ARRAY_BYTES_ENV} to read it anyway"
+                )
         with np.load(source, allow_pickle=False) as npz:
             for key in npz.files:
                 if known_keys is not None and key not in known_keys:
@@ -480,6 +645,8 @@ def read_npz(path: str | os.PathLike, what: str, known_keys: tuple[str, ...] | N
                     raise DatasetError(f"{source}: field '{key}' cannot be read: {e}") from e
     except (zipfile.BadZipFile, OSError, EOFError) as e:
         raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
+    except MemoryError as e:
+        raise DatasetError(f"{source}: not enough memory to read it ({e}); lower ${MAX_ARRAY_BYTES_ENV}") from e
     return arrays
 
 

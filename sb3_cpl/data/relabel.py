@@ -19,7 +19,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
+from sb3_cpl.data.dataset import DatasetError, PreferenceDataset, npz_fields, read_npz
 from sb3_cpl.data.formats.hdf5 import MINARI_PREFIX
 from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts
 from sb3_cpl.data.named import resolve
@@ -272,15 +272,14 @@ def load_unlabeled(
         raise FileNotFoundError(
             f"{name}: no such unlabeled data file or folder (a local Minari dataset is given as minari:<dataset_id>)"
         )
-    with np.load(name, allow_pickle=False) as npz:
-        keys = set(npz.files)
+    keys = set(npz_fields(name, "unlabeled data"))
     if "observations" in keys:
         return load_trajectories(name)[0]
     if "obs" in keys and ({"pairs", "score"} & keys):
         return PreferenceDataset.load(name)
     if "obs" in keys:
-        with np.load(name, allow_pickle=False) as npz:
-            return _segments_from_arrays({k: npz[k] for k in npz.files if k != "metadata"}, name)
+        arrays = read_npz(name, "unlabeled segments")
+        return _segments_from_arrays({k: v for k, v in arrays.items() if k != "metadata"}, name)
     raise DatasetError(
         f"{name}: field 'observations': expected flat trajectories (observations, actions[, terminals, timeouts]) "
         f"or segments (obs, action); found keys {', '.join(sorted(keys))}"

@@ -81,6 +81,10 @@ def make_point_dataset(
         "behaviour_success_rate": successes / n_episodes,
         "seed": seed,
         "generator": "sb3_cpl.data.toy.make_point_dataset",
+        "segments": {
+            "episode": np.repeat(np.arange(n_episodes), k).tolist(),
+            "start": np.tile(np.arange(k) * segment_length, n_episodes).tolist(),
+        },
     }
     return PreferenceDataset(
         seg_obs, seg_act, pairs=pairs, label=label, score=score, reward=seg_rew, next_obs=seg_next, metadata=metadata

@@ -26,6 +26,9 @@ def _pt_labels(raw: np.ndarray, m: int, source: str, key: str) -> np.ndarray:
     if lab.ndim == 2:
         if lab.shape != (m, 2):
             raise format_error(source, key, f"expected shape ({m},) or ({m}, 2) (one-hot [first, second]), found {raw.shape}")
+        if not np.isfinite(lab).all():
+            bad = int(np.flatnonzero(~np.isfinite(lab).all(axis=1))[0])
+            raise format_error(source, key, f"row {bad} of the two-column labels is not finite: {raw[bad].tolist()}")
         if (lab < 0).any():
             raise format_error(source, key, f"two-column labels must be >= 0, found minimum {lab.min()}")
         total = lab.sum(axis=1)
@@ -104,7 +107,17 @@ def from_preference_transformer(
     if query_len is None:
         if "query_len" not in lab_arrays:
             raise format_error(lsource, "query_len", "the segment length is not stored; pass query_len=")
-        query_len = int(np.asarray(lab_arrays["query_len"]).reshape(-1)[0])
+        stored = np.asarray(lab_arrays["query_len"]).reshape(-1)
+        if stored.size == 0 or stored.dtype.kind not in "iuf":
+            raise format_error(lsource, "query_len", f"expected one integer, found {stored.tolist()} ({stored.dtype})")
+        query_len = stored[0].item()
+    if (
+        isinstance(query_len, bool)
+        or not isinstance(query_len, (int, float, np.integer, np.floating))
+        or query_len != int(query_len)
+    ):
+        raise format_error(lsource, "query_len", f"expected a whole number of steps, found {query_len!r}")
+    query_len = int(query_len)
     if query_len <= 0:
         raise format_error(lsource, "query_len", f"expected a positive segment length, found {query_len}")
     traj, tsource = load_trajectories(trajectories)
@@ -119,6 +132,14 @@ def from_preference_transformer(
                 f"entry {int(bad[0])} = {int(arr[bad[0]])}: a segment of length {query_len} must start in "
                 f"[0, {t - query_len}] ({tsource} has {t} steps)",
             )
+    same = np.flatnonzero(s1 == s2)
+    if same.size:
+        raise format_error(
+            lsource,
+            "start_indices_2",
+            f"{same.size} pairs compare a segment with itself (first: entry {int(same[0])}, both start at "
+            f"{int(s1[same[0]])}); a preference needs two different segments",
+        )
     uniq, inverse = np.unique(all_starts, return_inverse=True)
     if check_episodes:
         valid = np.isin(uniq, valid_window_starts(traj, query_len))

@@ -258,21 +258,53 @@ def make_behaviour(
 
 
 class RandomBehaviour(BehaviourPolicy):
-    """Uniform random actions in ``[low, high]^action_dim``.
+    """Uniform random actions from the env's action space (``collect`` binds it), or in ``[low, high]^action_dim``.
 
-    :param action_dim: action dimension (Meta-World: 4)
-    :param low: lower bound
-    :param high: upper bound
+    :param action_dim: action dimension; default: the env's (4 when never bound to an env)
+    :param low: lower bound (default: the env's, -1 when never bound)
+    :param high: upper bound (default: the env's, 1 when never bound)
     """
 
     name = "random"
 
-    def __init__(self, action_dim: int = 4, low: float = -1.0, high: float = 1.0) -> None:
-        self.action_dim, self.low, self.high = int(action_dim), float(low), float(high)
+    def __init__(self, action_dim: int | None = None, low: float | None = None, high: float | None = None) -> None:
+        self._given = {"action_dim": action_dim, "low": low, "high": high}
+        self.action_dim = 4 if action_dim is None else int(action_dim)
+        self.low = -1.0 if low is None else float(low)
+        self.high = 1.0 if high is None else float(high)
+        self.action_space: Any = None
         self._rng = np.random.default_rng(0)
 
+    def bind(self, action_space: Any) -> None:
+        """Sample ``action_space`` (a Box or Discrete space); a given ``low`` / ``high`` still applies.
+
+        :param action_space: the env's action space
+        :raises ValueError: when a given ``action_dim`` does not fit it
+        """
+        from gymnasium import spaces
+
+        if isinstance(action_space, spaces.Box):
+            dim = int(np.prod(action_space.shape))
+            given = self._given["action_dim"]
+            if given is not None and int(given) != dim:
+                raise ValueError(f"random behaviour: action_dim={given} but the env's actions are {action_space}")
+            self.action_dim = dim
+        elif not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"random behaviour: unsupported action space {action_space} (Box or Discrete)")
+        self.action_space = action_space
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self._rng.uniform(self.low, self.high, size=self.action_dim).astype(np.float32)
+        space = self.action_space
+        if space is None:
+            return self._rng.uniform(self.low, self.high, size=self.action_dim).astype(np.float32)
+        if not hasattr(space, "low"):  # Discrete
+            return np.asarray(int(space.start) + int(self._rng.integers(int(space.n))))
+        low = np.where(np.isfinite(space.low), space.low, -1.0) if self._given["low"] is None else self.low
+        high = np.where(np.isfinite(space.high), space.high, 1.0) if self._given["high"] is None else self.high
+        return self._rng.uniform(low, high, size=space.shape).astype(space.dtype)
 
     def config(self) -> dict[str, Any]:
-        return {"type": self.name, "action_dim": self.action_dim, "low": self.low, "high": self.high}
+        out: dict[str, Any] = {"type": self.name, "action_dim": self.action_dim, "low": self.low, "high": self.high}
+        if self.action_space is not None:
+            out["action_space"] = str(self.action_space)
+        return out

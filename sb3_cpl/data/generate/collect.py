@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.data.generate.behaviour import BehaviourPolicy, make_behaviour
+from sb3_cpl.data.generate.behaviour import BehaviourPolicy, RandomBehaviour, make_behaviour
 from sb3_cpl.data.generate.config import GENERATOR_VERSION, CollectConfig, build_env_id
 from sb3_cpl.data.generate.segments import segments_per_episode
 from sb3_cpl.data.generate.teachers import (
@@ -81,6 +81,8 @@ def collect(
     :return: the dataset; ``metadata`` records every parameter, versions, time taken and a summary
     """
     start_time = time.time()
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1 (or None: the number of cores), got {workers!r}")
     requested_env_id = config.env_id if isinstance(config, CollectConfig) else config
     cfg, policy = _resolve_config(config, preset, teacher, seed, behaviour, critic, fields)
     if critic is not None and (cfg.teacher != "regret" or expert is not None):
@@ -88,8 +90,10 @@ def collect(
     make_kwargs = _make_kwargs(cfg)
     if cfg.teacher == "regret" and expert is None and critic is None and not is_metaworld(cfg.env_id):
         raise ValueError(f"the regret teacher needs an expert for {cfg.env_id!r} (pass expert=...; Meta-World has its own)")
-    spaces_desc = _probe_spaces(cfg, make_kwargs)
+    spaces_desc, action_space = _probe_spaces(cfg, make_kwargs)
     beh = make_behaviour(policy if policy is not None else cfg.behaviour, cfg.env_id, cfg.behaviour_params)
+    if isinstance(beh, RandomBehaviour) and beh.action_space is None:
+        beh.bind(action_space)  # the env's own action space (not Meta-World's 4 dimensions)
     if policy is not None:
         cfg.behaviour = str(beh.config().get("policy", beh.name))
     counts = segments_per_episode(cfg.n_segments, cfg.n_episodes)
@@ -170,14 +174,15 @@ def _make_kwargs(cfg: CollectConfig) -> dict[str, Any]:
     return make_kwargs
 
 
-def _probe_spaces(cfg: CollectConfig, make_kwargs: dict[str, Any]) -> dict[str, str]:
-    """Build the env once here (bad env options fail now, not in a worker) and describe its spaces."""
+def _probe_spaces(cfg: CollectConfig, make_kwargs: dict[str, Any]) -> tuple[dict[str, str], Any]:
+    """Build the env once here (bad env options fail now, not in a worker); its spaces described, its action space."""
     if cfg.image is not None:  # MuJoCo picks its OpenGL backend at import: before the first env
         ensure_offscreen_gl()
     env = gym.make(cfg.env_id, **make_kwargs)
     desc = {"observation": str(env.observation_space), "action": str(env.action_space)}
+    action_space = env.action_space
     env.close()
-    return desc
+    return desc, action_space
 
 
 def _segments(episodes: list[dict[str, Any]], cfg: CollectConfig) -> dict[str, Any]:

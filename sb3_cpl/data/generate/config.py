@@ -14,6 +14,7 @@ import dataclasses
 import difflib
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -140,8 +141,10 @@ class CollectConfig:
             raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
         if self.bootstrap_tail and self.gamma >= 1.0 and self.teacher == "regret":
             raise ValueError("bootstrap_tail needs gamma < 1")
-        if self.temperature < 0:
-            raise ValueError(f"temperature must be >= 0, got {self.temperature}")
+        if not self.temperature >= 0 or not math.isfinite(self.temperature):  # NaN fails every comparison
+            raise ValueError(f"temperature must be a finite number >= 0, got {self.temperature}")
+        if not self.tie_tolerance >= 0 or not math.isfinite(self.tie_tolerance):
+            raise ValueError(f"tie_tolerance must be a finite number >= 0, got {self.tie_tolerance}")
         if not 0.0 <= self.mistake_rate <= 1.0:
             raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
         if self.n_pairs > 0 and self.n_segments < 2:

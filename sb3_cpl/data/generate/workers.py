@@ -173,6 +173,9 @@ _WORKER: EpisodeWorker | None = None
 
 def _init_worker(job: EpisodeJob) -> None:
     global _WORKER
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the pool (no traceback per worker)
     if "torch" in sys.modules:
         import torch
 
