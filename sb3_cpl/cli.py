@@ -150,7 +150,37 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--val-fraction", type=float, default=0.2, help="fraction of labelled pairs held out (default: 0.2)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fit and of the sampling (default: 0)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out that holds labels")
     p.set_defaults(func=_relabel)
+
+
+def _check_relabel_out(args: argparse.Namespace) -> None:
+    """Refuse, before any fit, an output that would replace the hand labels or an existing labelled file."""
+    import os
+    from pathlib import Path
+
+    from sb3_cpl.data.dataset import npz_fields
+
+    out = Path(args.out if str(args.out).endswith(".npz") else f"{args.out}.npz")
+    if args.pairs < 1:
+        raise ValueError(f"--pairs must be >= 1, got {args.pairs}")
+    if out.is_dir() or Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out}: is a directory; give a file name (.npz)")
+    labels = Path(args.labels)
+    if labels.exists() and out.exists() and os.path.samefile(out, labels):
+        raise ValueError(f"--out {args.out} is the --labels file: it would replace the hand labels; write elsewhere")
+    if out.exists() and not args.force:
+        try:
+            labelled = "pairs" in npz_fields(out, "output")
+        except ValueError:
+            labelled = False
+        if labelled:
+            raise ValueError(f"--out {args.out} exists and holds labels; pass --force to replace it")
+    if out.parent.is_dir() and not os.access(out.parent, os.W_OK):
+        raise ValueError(f"--out {args.out}: the folder {out.parent} is not writable")
+    unlabeled = str(args.unlabeled)
+    if not unlabeled.startswith("minari:") and not os.path.exists(unlabeled):
+        raise FileNotFoundError(f"--unlabeled {unlabeled}: no such file or folder")
 
 
 def _relabel(args: argparse.Namespace) -> int:
@@ -158,7 +188,9 @@ def _relabel(args: argparse.Namespace) -> int:
     from sb3_cpl.data.relabel import fit_segment_classifier, load_unlabeled, relabel
 
     try:
+        _check_relabel_out(args)
         labels = PreferenceDataset.load(args.labels)
+        unlabeled = load_unlabeled(args.unlabeled)  # a bad file fails now, not after the fit
         interactions: bool | str = {"none": False, "obs-action": True}.get(args.interactions, args.interactions)
         clf = fit_segment_classifier(
             labels, kind=args.kind, val_fraction=args.val_fraction, seed=args.seed, interactions=interactions
@@ -166,7 +198,6 @@ def _relabel(args: argparse.Namespace) -> int:
         acc = clf.held_out_accuracy
         shown = "n/a (no hold-out)" if acc is None else f"{acc:.3f}"
         print(f"classifier: {args.kind}, {labels.num_pairs} labelled pairs, held-out accuracy {shown}")
-        unlabeled = load_unlabeled(args.unlabeled)
         seg_len = args.segment_length
         if seg_len is None and not isinstance(unlabeled, PreferenceDataset):
             seg_len = labels.segment_length

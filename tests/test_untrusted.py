@@ -6,6 +6,8 @@ from __future__ import annotations
 import collections
 import contextlib
 import os
+import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -398,3 +400,109 @@ def test_collect_refuses_nan_and_negative_options(tmp_path, capsys, option, valu
     argv += ["--episodes", "2", "--pairs", "2", "--segment-length", "5", "--episode-length", "20", "--out", str(out)]
     assert main([*argv, "--no-progress", option, value]) == 2
     assert re.search(match, capsys.readouterr().err) and not out.exists()
+
+
+# ---------------------------------------------------------------------- overwrites
+def _labels_file(path: Path, seed: int = 0) -> Path:
+    from sb3_cpl import PreferenceDataset
+
+    rng = np.random.default_rng(seed)
+    obs, act = rng.standard_normal((40, 4, 3)).astype(np.float32), rng.uniform(-1, 1, (40, 4, 2)).astype(np.float32)
+    pairs = np.stack([np.arange(0, 40, 2), np.arange(1, 40, 2)], axis=1)
+    PreferenceDataset(obs, act, pairs=pairs, label=rng.integers(0, 2, 20).astype(np.float32)).save(path)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("case", "match"),
+    [
+        ("same", "is the --labels file: it would replace the hand labels"),
+        ("labelled", "exists and holds labels; pass --force to replace it"),
+        ("pairs0", "--pairs must be >= 1, got 0"),
+        ("missing", "--unlabeled .*missing.npz: no such file or folder"),
+        ("dir", "is a directory; give a file name"),
+    ],
+)
+def test_relabel_refuses_bad_outputs_before_fitting(tmp_path, capsys, monkeypatch, case, match):
+    import sb3_cpl.data.relabel as relabel_module
+    from sb3_cpl.cli import main
+
+    labels = _labels_file(tmp_path / "few.npz")
+    other = _labels_file(tmp_path / "other.npz", seed=1)
+    before = labels.read_bytes(), other.read_bytes()
+    fitted = []
+    monkeypatch.setattr(relabel_module, "fit_segment_classifier", lambda *a, **k: fitted.append(1))
+    out = {"same": labels, "labelled": other, "dir": tmp_path}.get(case, tmp_path / "new.npz")
+    unlabeled = tmp_path / "missing.npz" if case == "missing" else other
+    pairs = "0" if case == "pairs0" else "10"
+    argv = ["relabel", "--labels", str(labels), "--unlabeled", str(unlabeled), "--pairs", pairs, "--out", str(out)]
+    assert main(argv) == 2
+    assert re.search(match, capsys.readouterr().err)
+    assert fitted == [] and (labels.read_bytes(), other.read_bytes()) == before
+
+
+def test_relabel_force_replaces_a_labelled_output(tmp_path, capsys):
+    from sb3_cpl import PreferenceDataset
+    from sb3_cpl.cli import main
+
+    labels, other = _labels_file(tmp_path / "few.npz"), _labels_file(tmp_path / "other.npz", seed=1)
+    argv = ["relabel", "--labels", str(labels), "--unlabeled", str(labels), "--pairs", "7", "--out", str(other)]
+    assert main([*argv, "--val-fraction", "0", "--force"]) == 0
+    assert PreferenceDataset.load(other).num_pairs == 7
+
+
+def test_saving_through_a_symlink_writes_the_target(tmp_path):
+    from sb3_cpl import PreferenceDataset
+
+    target = _labels_file(tmp_path / "real.npz")
+    link = tmp_path / "link.npz"
+    link.symlink_to(target)
+    data = PreferenceDataset.load(target)
+    PreferenceDataset(data.obs[:10], data.action[:10], pairs=data.pairs[:5], label=data.label[:5]).save(link)
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert PreferenceDataset.load(target).num_pairs == 5
+
+
+def test_stale_temp_files_of_a_killed_writer_are_removed_on_the_next_write(tmp_path):
+    import subprocess
+    import time
+
+    from sb3_cpl import PreferenceDataset
+
+    target = _labels_file(tmp_path / "d.npz")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale_pid = tmp_path / f".d.npz.{dead.pid}.abcd1234.tmp"  # its writer is gone
+    old = tmp_path / ".d.npz.k2j3h4.tmp"  # no pid (older format), two hours old
+    live = tmp_path / f".d.npz.{os.getppid()}.zz99.tmp"  # a live writer, recent: kept
+    other = tmp_path / f".e.npz.{dead.pid}.x.tmp"  # another target: kept
+    for f in (stale_pid, old, live, other):
+        f.write_bytes(b"partial")
+    os.utime(old, (time.time() - 7200, time.time() - 7200))
+    PreferenceDataset.load(target).save(target)
+    assert not stale_pid.exists() and not old.exists()
+    assert live.exists() and other.exists()
+
+
+# ---------------------------------------------------------------------- unhelpful errors
+def test_clear_errors_for_a_bad_toy_seed_a_directory_and_zero_imitation_pairs(tmp_path):
+    from sb3_cpl import DatasetError, PreferenceDataset
+    from sb3_cpl.data.formats import from_imitation_pairs
+    from sb3_cpl.data.named import resolve
+
+    with pytest.raises(DatasetError, match=r"pref_data='toy:abc': the seed of toy:<seed> must be an integer, found 'abc'"):
+        resolve("toy:abc")
+    with pytest.raises(DatasetError, match=r"is a directory, not a preference dataset file"):
+        PreferenceDataset.load(tmp_path)
+    with pytest.raises(IsADirectoryError, match=r"is a directory, not a model file"):
+        CPL.load(tmp_path)
+    with pytest.raises(IsADirectoryError, match=r"is a directory, not a model file"):
+        CPL.load_safe(tmp_path, "PointGoal-v0")
+    empty = {
+        "obs_1": np.zeros((0, 4, 2)),
+        "act_1": np.zeros((0, 3, 1)),
+        "obs_2": np.zeros((0, 4, 2)),
+        "act_2": np.zeros((0, 3, 1)),
+    }
+    with pytest.raises(DatasetError, match=r"field 'act_1': no pair to import \(M = 0"):
+        from_imitation_pairs({**empty, "preferences": np.zeros(0)})

@@ -28,6 +28,8 @@ def existing_zip(path: str | os.PathLike) -> pathlib.Path:
     p = pathlib.Path(path)
     if not p.is_file() and p.with_name(p.name + ".zip").is_file():
         p = p.with_name(p.name + ".zip")
+    if p.is_dir():
+        raise IsADirectoryError(f"{path}: is a directory, not a model file (.zip)")
     if not p.is_file():
         raise FileNotFoundError(f"{path}: no such model file")
     if not zipfile.is_zipfile(p):

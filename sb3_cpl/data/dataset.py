@@ -64,8 +64,11 @@ def atomic_write(path: str | os.PathLike, write_fn: Any, suffix: str = "") -> Pa
     :return: the final path
     """
     final = Path(path)
+    if final.is_symlink():  # write the file the link points to, and keep the link
+        final = Path(os.path.realpath(final))
     final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{suffix}", dir=final.parent)
+    remove_stale_temp_files(final)
+    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.{os.getpid()}.", suffix=f".tmp{suffix}", dir=final.parent)
     os.close(fd)
     try:
         write_fn(tmp)
@@ -80,6 +83,52 @@ def atomic_write(path: str | os.PathLike, write_fn: Any, suffix: str = "") -> Pa
             os.unlink(tmp)
         raise
     return final
+
+
+#: a temporary file of :func:`atomic_write` older than this (seconds) is stale whatever its writer
+STALE_TEMP_SECONDS = 3600
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def remove_stale_temp_files(final: Path, max_age: float = STALE_TEMP_SECONDS) -> list[Path]:
+    """Delete the temporary files a killed :func:`atomic_write` left beside ``final`` (``.<name>.<pid>.*.tmp*``).
+
+    A file is stale when its writer's process is gone or it is older than ``max_age`` seconds; a live writer's
+    recent file is kept.
+
+    :param final: the target file
+    :param max_age: age in seconds beyond which any temporary file is stale
+    :return: the files removed
+    """
+    import glob
+    import time
+
+    removed = []
+    now = time.time()
+    for name in glob.glob(os.path.join(glob.escape(str(final.parent)), f".{glob.escape(final.name)}.*.tmp*")):
+        rest = os.path.basename(name)[len(final.name) + 2 :]
+        pid_text = rest.split(".", 1)[0]
+        try:
+            age = now - os.path.getmtime(name)
+        except OSError:
+            continue
+        dead = pid_text.isdigit() and int(pid_text) != os.getpid() and not _pid_alive(int(pid_text))
+        if dead or age > max_age:
+            try:
+                os.unlink(name)
+                removed.append(Path(name))
+            except OSError:
+                pass
+    return removed
 
 
 class PreferenceDataset:

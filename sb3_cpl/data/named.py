@@ -43,6 +43,17 @@ def env_id_of(env: Any) -> str:
     return str(spec.id)
 
 
+def _toy_seed(spec: str) -> int:
+    """The seed of ``toy:<seed>`` / ``toy-image:<seed>`` (0 without one)."""
+    if ":" not in spec:
+        return 0
+    name, text = spec.split(":", 1)
+    try:
+        return int(text)
+    except ValueError:
+        raise DatasetError(f"pref_data={spec!r}: the seed of {name}:<seed> must be an integer, found {text!r}") from None
+
+
 def resolve(pref_data: PreferenceDataset | str | os.PathLike, env: Any = None, progress: bool = True) -> PreferenceDataset:
     """The dataset ``pref_data`` stands for, generated and cached on first use where it is a Meta-World name.
 
@@ -74,11 +85,11 @@ def resolve(pref_data: PreferenceDataset | str | os.PathLike, env: Any = None, p
     if spec == "toy-image" or spec.startswith("toy-image:"):
         from sb3_cpl.data.toy import make_point_image_dataset
 
-        return make_point_image_dataset(seed=int(spec.split(":", 1)[1]) if ":" in spec else 0)
+        return make_point_image_dataset(seed=_toy_seed(spec))
     if spec == "toy" or spec.startswith("toy:"):
         from sb3_cpl.data.toy import make_point_dataset
 
-        return make_point_dataset(seed=int(spec.split(":", 1)[1]) if ":" in spec else 0)
+        return make_point_dataset(seed=_toy_seed(spec))
     names = known_names()
     if spec in names or ":" in spec:
         if importlib.util.find_spec("metaworld") is None:

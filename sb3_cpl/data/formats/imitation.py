@@ -113,6 +113,8 @@ def _from_imitation_arrays(arrays: dict[str, np.ndarray], source: str) -> Prefer
     m = arrays["act_1"].shape[0] if arrays["act_1"].ndim >= 2 else -1
     if m < 0:
         raise format_error(source, "act_1", f"expected shape (M, L, *act_shape), found {arrays['act_1'].shape}")
+    if m == 0:
+        raise format_error(source, "act_1", f"no pair to import (M = 0, shape {arrays['act_1'].shape})")
     seg_len = arrays["act_1"].shape[1]
     obs_parts, next_parts = [], []
     for i in (1, 2):
