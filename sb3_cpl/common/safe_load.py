@@ -201,13 +201,13 @@ def _resolve_class(path: pathlib.Path, key: str, text: Any, base: type) -> type:
 def _policy_kwargs(path: pathlib.Path, saved: Any) -> dict[str, Any]:
     if saved is None:
         return {}
-    if not _is_serialized(saved):
-        return dict(saved)
+    if not isinstance(saved, dict):
+        raise UnsafeModelError(f"{path}: field 'policy_kwargs' is not a JSON object: {saved!r}")
     kwargs: dict[str, Any] = {}
     for key, value in saved.items():
         if key in (":type:", ":serialized:"):
             continue
-        if key in _CLASS_KWARGS:
+        if key in _CLASS_KWARGS and isinstance(value, str):
             kwargs[key] = _resolve_class(path, key, value, _CLASS_KWARGS[key])
         elif isinstance(value, str) and value.startswith("<"):
             raise UnsafeModelError(
@@ -296,20 +296,17 @@ def _tensor_dims(obj: Any, out: set[int]) -> set[int]:
     return out
 
 
-def _layer_sizes(value: Any, key: str, where: str, found: list[tuple[str, int]]) -> None:
-    """The ints of every ``*net_arch*`` / ``features_dim`` entry inside ``value`` (nested dicts and lists)."""
+def _layer_sizes(value: Any, key: str, where: str, found: list[tuple[str, Any]]) -> None:
+    """Every entry of the ``*net_arch*`` / ``features_dim`` arguments inside ``value`` (nested dicts and lists)."""
+    layer_key = "net_arch" in key or key in ("pi", "vf", "qf", "features_dim")
     if isinstance(value, dict):
         for k, v in value.items():
             _layer_sizes(v, str(k), f"{where}[{k!r}]", found)
-    elif isinstance(value, (list, tuple)) and ("net_arch" in key or key in ("pi", "vf", "qf")):
+    elif isinstance(value, (list, tuple)) and layer_key:
         for v in value:
             _layer_sizes(v, key, where, found)
-    elif (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and ("net_arch" in key or key in ("pi", "vf", "qf", "features_dim"))
-    ):
-        found.append((where, int(value)))
+    elif layer_key and value is not None:
+        found.append((where, value))
 
 
 def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None:
@@ -325,9 +322,11 @@ def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None
     """
     dims = _tensor_dims(params, set())
     for name, value in sources.items():
-        found: list[tuple[str, int]] = []
+        found: list[tuple[str, Any]] = []
         _layer_sizes(value, name, name, found)
         for where, size in found:
+            if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+                raise UnsafeModelError(f"{path}: {where} holds {size!r}: layer sizes must be integers >= 1")
             if size not in dims:
                 shown = sorted(dims)[:20]
                 raise UnsafeModelError(

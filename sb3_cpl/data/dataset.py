@@ -187,7 +187,11 @@ class PreferenceDataset:
         return DatasetError(f"{_where(self.source)}field '{key}': {msg}")
 
     def _normalize_dtypes(self) -> None:
-        """Cast to the canonical dtypes where that loses nothing (ints to int64, floats to float32)."""
+        """Cast to the canonical dtypes where that loses nothing (ints to int64, floats to float32; never complex)."""
+        for key in ("obs", "action", "label", "score", "reward", "next_obs", "state", "sim_state", "pairs"):
+            arr = getattr(self, key)
+            if arr is not None and np.issubdtype(arr.dtype, np.complexfloating):
+                raise self._err(key, f"expected real numbers, found dtype {arr.dtype} (the imaginary part would be dropped)")
         if self.obs.dtype != np.uint8 and np.issubdtype(self.obs.dtype, np.number):
             self.obs = self.obs.astype(np.float32, copy=False)
         if np.issubdtype(self.action.dtype, np.floating):
@@ -612,6 +616,8 @@ def _declared_sizes(source: str, archive: zipfile.ZipFile) -> dict[str, tuple[tu
                     shape, _, dtype = fmt._read_array_header(f, version)  # type: ignore[attr-defined]
             except (ValueError, OSError, EOFError, SyntaxError) as e:
                 raise DatasetError(f"{source}: field '{key}' has no valid .npy header ({e})") from e
+        if any(int(d) < 0 for d in shape):
+            raise DatasetError(f"{source}: field '{key}' has no valid .npy header (negative dimension in shape {shape})")
         count = 1
         for d in shape:
             count *= int(d)

@@ -129,6 +129,8 @@ def safe_yaml_load(stream: Any, Loader: Any = None) -> Any:  # noqa: N803  (yaml
         raise UntrustedFileError(
             f"{name}: {where}: {e.problem} -- tags other than plain yaml could run code and are refused; {_HINT}"
         ) from e
+    except yaml.YAMLError as e:
+        raise ValueError(f"{name}: not valid YAML ({e})") from e
     if os.path.basename(str(name)) == "config.yml":
         value = check_config(str(name), value)
     return value
