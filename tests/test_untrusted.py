@@ -506,3 +506,32 @@ def test_clear_errors_for_a_bad_toy_seed_a_directory_and_zero_imitation_pairs(tm
     }
     with pytest.raises(DatasetError, match=r"field 'act_1': no pair to import \(M = 0"):
         from_imitation_pairs({**empty, "preferences": np.zeros(0)})
+
+
+def test_ctrl_c_during_collect_ends_with_one_line(tmp_path, capsys, monkeypatch):
+    import sb3_cpl.data.generate.collect as collect_module
+    from sb3_cpl.cli import main
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(collect_module, "collect", interrupted)
+    out = tmp_path / "d.npz"
+    argv = ["collect", "--env", "Pendulum-v1", "--teacher", "return", "--behaviour", "random", "--out", str(out)]
+    assert main([*argv, "--no-progress"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == f"sb3-cpl collect: interrupted; nothing was written to {out}"
+
+
+def test_collect_workers_ignore_ctrl_c_so_only_the_parent_reports_it():
+    import signal
+
+    from sb3_cpl.data.generate import workers
+
+    saved = signal.getsignal(signal.SIGINT)
+    try:
+        with pytest.raises(Exception):  # noqa: B017  (no real job: building the worker fails after the signal is set)
+            workers._init_worker(None)  # type: ignore[arg-type]
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, saved)
