@@ -136,6 +136,7 @@ def test_cli_relabel_minari_dataset(tmp_path, monkeypatch, capsys):
     flat = np.concatenate([e["observations"][:-1] for e in eps])
     starts = [int(np.flatnonzero((flat == seg[0]).all(axis=1))[0]) for seg in big.obs[:50]]
     assert all(s // EP_LEN == (s + L - 1) // EP_LEN for s in starts)
+    argv.append("--force")  # m.npz exists now and holds labels: replacing it needs --force
     assert main([*argv, "--unlabeled", str(tmp_path / "datasets/toy/walk-v1"), "--interactions", "quadratic"]) == 0
     capsys.readouterr()
     assert main([*argv, "--unlabeled", "minari:toy/missing-v0"]) == 2
