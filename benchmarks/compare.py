@@ -18,13 +18,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_cpl
 from sb3_cpl import CPL, PIQL, SFT, PreferenceDataset
-from sb3_cpl.common.evaluation import parameter_count
+from sb3_cpl.common.evaluation import SeededEvalCallback, parameter_count
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.rlhf import PPORLHF
 
@@ -37,23 +36,25 @@ METHODS: dict[str, tuple[type, dict[str, Any]]] = {
     "ppo_rlhf_kl2": (PPORLHF, {"beta_kl": 2.0}),
     "ppo_rlhf_kl5": (PPORLHF, {"beta_kl": 5.0}),
 }
-# Ablations of CPL: "cpl_bcpre" spends the paper's share (40%) of the steps on BC pretraining first.
+# Runs with a share of BC pretraining: BC_PRETRAIN_FRACTION (the paper's 200k of 500k) of the steps on all segments
+# first. "cpl_bcpre": then CPL with a fresh optimizer; "sft_bcpre": then BC on the preferred segments (the paper
+# code's SFT); "cpl_kl": the paper code's CPL-KL (alpha 0.2, lambda 0.75, advantage relative to the policy at the
+# end of BC).
 BC_PRETRAIN_FRACTION = 0.4
+EVAL_SEED = 10_000
 METHODS["cpl_bcpre"] = (CPL, {})
+METHODS["sft_bcpre"] = (SFT, {"bc_data": "preferred"})
+METHODS["cpl_kl"] = (CPL, {"kl_reference": True, "alpha": 0.2, "contrastive_bias": 0.75})
+BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl")
+# PPO-RLHF with at least PPO_DATA_FACTOR times the dataset's state-action pairs as online transitions (the
+# comparison "CPL matches PPO with a quarter of its data": 640k transitions for the 160k of the dense preset)
+PPO_DATA_FACTOR = 4
+METHODS["ppo_rlhf_kl2_x4"] = (PPORLHF, {"beta_kl": 2.0})
 
 
-class TimedEvalCallback(EvalCallback):
-    """SB3's EvalCallback that also adds up the seconds spent evaluating (so training speed excludes them)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.eval_seconds = 0.0
-
-    def _on_step(self) -> bool:
-        start = time.time()
-        result = super()._on_step()
-        self.eval_seconds += time.time() - start
-        return result
+def dataset_state_actions(data: PreferenceDataset) -> int:
+    """The real steps of every segment of a dataset (its state-action pairs)."""
+    return int(data.mask.sum()) if data.mask is not None else int(np.prod(data.obs.shape[:2]))
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -63,11 +64,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     env_kwargs = data.metadata.get("env_kwargs") or {}
     algo_cls, extra = METHODS[args.algo]
     net = dict(net_arch=[args.width, args.width])
+    extra = dict(extra)
+    if algo_cls is CPL:  # --alpha / --contrastive-bias, unless the variant has its own (cpl_lambda1, cpl_kl)
+        extra.setdefault("alpha", args.alpha)
+        extra.setdefault("contrastive_bias", args.contrastive_bias)
     kwargs: dict[str, Any] = dict(learning_rate=args.lr, seed=args.seed, device=args.device, **extra)
+    ppo_reward_steps = 2000 if args.reward_steps is None else args.reward_steps
     if algo_cls is PPORLHF:
         # online: --ppo-transitions environment transitions after the offline reward-model and BC stages
         kwargs.update(
-            reward_steps=args.reward_steps,
+            reward_steps=ppo_reward_steps,
             bc_steps=args.ppo_bc_steps,
             reward_kwargs=dict(net_arch=[args.width, args.width], batch_size=args.batch_size),
             policy_kwargs=net,
@@ -76,24 +82,40 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             n_epochs=10,
         )
         env: Any = make_vec_env(env_id, n_envs=args.ppo_envs, seed=args.seed, env_kwargs=env_kwargs)
-        total, eval_freq = args.ppo_transitions, max(args.ppo_eval_freq // args.ppo_envs, 1)
+        total = args.ppo_transitions
+        if args.algo.endswith("_x4"):
+            total = max(total, PPO_DATA_FACTOR * dataset_state_actions(data))
+        eval_freq = max(args.ppo_eval_freq // args.ppo_envs, 1)
     else:
         kwargs.update(batch_size=args.batch_size, policy_kwargs=net | dict(dropout=args.dropout))
         if algo_cls is not PIQL:
             kwargs.update(precision=args.precision)
+        bc_steps = int(BC_PRETRAIN_FRACTION * args.steps) if args.algo in BC_PRETRAIN else args.bc_steps
         if algo_cls is CPL:
-            bc_steps = int(BC_PRETRAIN_FRACTION * args.steps) if args.algo == "cpl_bcpre" else args.bc_steps
-            kwargs.update(bc_steps=bc_steps, lr_warmup_steps=args.warmup, alpha=args.alpha)
-            kwargs.setdefault("contrastive_bias", args.contrastive_bias)
+            kwargs.update(bc_steps=bc_steps, lr_warmup_steps=args.warmup)
+        if algo_cls is SFT and args.algo != "bc":
+            kwargs.update(bc_steps=bc_steps)
         if algo_cls is PIQL:
-            kwargs.update(reward_steps=args.reward_steps)
+            # the paper code's P-IQL: reward model and IQL together from step 0, the reward model for
+            # --reward-fraction of the steps; IQL on all the transitions of a pair batch's segments; every network
+            # as wide as the actor
+            kwargs.update(
+                reward_fraction=args.reward_fraction,
+                reward_steps=args.reward_steps,
+                reward_schedule=args.reward_schedule,
+                iql_batch_size=args.iql_batch_size,
+                critic_net_arch=[args.width, args.width],
+                reward_kwargs=dict(net_arch=[args.width, args.width]),
+            )
         env = gym.make(env_id, **env_kwargs)
         total, eval_freq = args.steps, args.eval_freq
     model = algo_cls("MlpPolicy", env, data, **kwargs)
     eval_env = Monitor(gym.make(env_id, **env_kwargs))
-    eval_env.reset(seed=10_000 + args.seed)
     log_dir = Path(args.out).with_suffix("")  # evaluations.npz lands here (EvalCallback keeps curves only with a log_path)
-    cb = TimedEvalCallback(eval_env, n_eval_episodes=args.eval_episodes, eval_freq=eval_freq, log_path=str(log_dir), verbose=0)
+    # episode i of every evaluation is reset with EVAL_SEED + i: the same episodes for every method, seed and checkpoint
+    cb = SeededEvalCallback(
+        eval_env, seed=EVAL_SEED, n_eval_episodes=args.eval_episodes, eval_freq=eval_freq, log_path=str(log_dir), verbose=0
+    )
     start = time.time()
     if algo_cls is PPORLHF:
         model.learn(total, callback=cb)
@@ -105,12 +127,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     train_s = wall - cb.eval_seconds
     result: dict[str, Any] = {
         "algo": args.algo,
+        "method": args.label or args.algo,
+        "eval_seed": EVAL_SEED,
         "data": str(args.data),
         "env_id": env_id,
         "seed": args.seed,
         "steps": total,
         "hyperparameters": {k: v for k, v in kwargs.items() if k not in ("policy_kwargs", "reward_kwargs")}
-        | {"net_arch": [args.width] * 2},
+        | {"net_arch": [args.width] * 2, "dropout": args.dropout},
+        "dataset_state_actions": dataset_state_actions(data),
         "timesteps": [int(t) for t in cb.evaluations_timesteps],
         "success": succ.tolist(),
         "return": [float(np.mean(r)) for r in cb.evaluations_results],
@@ -129,7 +154,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         result |= {
             "online_transitions": int(model.online_transitions),
             "dataset_state_actions": int(model.dataset_state_actions),
-            "gradient_steps": args.reward_steps + args.ppo_bc_steps + n_updates,
+            "gradient_steps": ppo_reward_steps + args.ppo_bc_steps + n_updates,
             "reward_val_accuracy": model.pretrain_metrics.get("val/reward_accuracy"),
         }
     else:
@@ -145,7 +170,26 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--bc-steps", type=int, default=0)
     p.add_argument("--warmup", type=int, default=500)
-    p.add_argument("--reward-steps", type=int, default=2000, help="P-IQL: reward-model steps (counted in --steps)")
+    p.add_argument(
+        "--reward-steps",
+        type=int,
+        default=None,
+        help="P-IQL: a fixed number of reward-model steps (default: --reward-fraction); PPO-RLHF: its "
+        "reward-model steps (default 2000)",
+    )
+    p.add_argument("--reward-fraction", type=float, default=0.1, help="P-IQL: share of the steps that train the reward model")
+    p.add_argument(
+        "--reward-schedule",
+        default="joint",
+        choices=["joint", "sequential"],
+        help="P-IQL: reward model and IQL together (joint) or one after the other",
+    )
+    p.add_argument(
+        "--iql-batch-size",
+        type=int,
+        default=None,
+        help="P-IQL: transitions per IQL step (default: all of a pair batch's segments)",
+    )
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--contrastive-bias", type=float, default=0.5)
     p.add_argument("--lr", type=float, default=3e-4)
@@ -163,6 +207,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto (training device)")
     p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"], help="CPL/SFT training precision")
+    p.add_argument("--label", default=None, help="method name recorded in the result (default: --algo), e.g. cpl_sparse")
     p.add_argument("--out", required=True, help="result JSON (skipped when it exists)")
     args = p.parse_args()
     if Path(args.out).exists():

@@ -32,3 +32,45 @@ def test_vectorized_evaluation_gives_the_sequential_result():
     assert 0 < sequential < 1  # a half-trained policy: some episodes succeed, some do not
     for n_envs in (4, 23, 50):
         assert evaluate_success(model, "PointGoal-v0", n_episodes=23, seed=5, n_envs=n_envs) == sequential
+
+
+def test_every_evaluation_runs_the_same_seeded_episodes():
+    """SeededEvalCallback: episode i of every evaluation starts from the reset with seed + i (benchmark.md §1)."""
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_cpl import SFT
+    from sb3_cpl.common.evaluation import FixedSeedResets, SeededEvalCallback
+    from sb3_cpl.data.toy import make_point_dataset
+
+    starts: list[np.ndarray] = []
+
+    class Recording(gym.Wrapper):
+        def reset(self, **kwargs):
+            obs, info = self.env.reset(**kwargs)
+            starts.append(obs.copy())
+            return obs, info
+
+    n_episodes, seed = 3, 77
+    cb = SeededEvalCallback(
+        Monitor(Recording(gym.make("PointGoal-v0"))), seed=seed, n_eval_episodes=n_episodes, eval_freq=5, verbose=0
+    )
+    data = make_point_dataset(n_episodes=20, seed=0)
+    SFT("MlpPolicy", "PointGoal-v0", data, batch_size=4, policy_kwargs=dict(net_arch=[8]), seed=0).learn(15, callback=cb)
+    assert len(starts) == 3 * (n_episodes + 1) and cb.eval_seconds > 0
+    # each evaluation: n_episodes resets, plus the vector env's automatic reset after the last episode
+    per_eval = [starts[k * (n_episodes + 1) : k * (n_episodes + 1) + n_episodes] for k in range(3)]
+    expected = [gym.make("PointGoal-v0").reset(seed=seed + i)[0] for i in range(n_episodes)]
+    for episodes in per_eval:
+        for got, want in zip(episodes, expected):
+            np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(expected[0], expected[1])  # the episodes differ from each other
+    # the wrapper alone: an explicit seed wins, restart() begins the sequence again
+    env = FixedSeedResets(gym.make("PointGoal-v0"), base_seed=5)
+    a, b = env.reset()[0], env.reset()[0]
+    np.testing.assert_array_equal(env.reset(seed=123)[0], gym.make("PointGoal-v0").reset(seed=123)[0])
+    env.restart()
+    np.testing.assert_array_equal(env.reset()[0], a)
+    np.testing.assert_array_equal(env.reset()[0], b)
+    with pytest.raises(TypeError, match="gymnasium env"):
+        SeededEvalCallback(cb.eval_env)

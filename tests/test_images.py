@@ -291,3 +291,51 @@ def test_collect_renders_an_image_dataset(gl, tmp_path):
     assert CollectConfig.from_preset("drawer-open-image-v3").key() != state_cfg.key()
     with pytest.raises(TypeError, match="need an image env id"):
         CollectConfig.from_preset("drawer-open-v3", env_kwargs={"frame_stack": 2})
+
+
+def _offsets_of(out: th.Tensor, x: th.Tensor, pad: int) -> list[tuple[int, int]]:
+    """The crop offset of each shifted image ``out[i]`` of ``x[i]`` (the first match of the (2 pad + 1)^2 crops)."""
+    h, w = x.shape[-2:]
+    padded = th.nn.functional.pad(x, (pad,) * 4, mode="replicate")
+    found = []
+    for i in range(x.shape[0]):
+        match = [
+            (dy, dx)
+            for dy in range(2 * pad + 1)
+            for dx in range(2 * pad + 1)
+            if th.equal(out[i], padded[i, :, dy : dy + h, dx : dx + w])
+        ]
+        assert match, f"image {i} is not a shift of its input"
+        found.append(match[0])
+    return found
+
+
+def test_training_shifts_each_segment_by_one_offset_for_all_its_frames():
+    """As the paper's code: one random shift per segment, the same for all its frames (not one per frame)."""
+    from sb3_cpl.common.offline import segment_log_prob
+    from sb3_cpl.common.sampler import SegmentBatch
+    from sb3_cpl.common.torch_layers import shift_per_segment
+
+    pad, n_seg, length = 2, 12, 5
+    policy = CPL.policy_aliases["CnnPolicy"](IMG, ACT, _lr, net_arch=[16], features_extractor_kwargs=dict(pad=pad, **SMALL))
+    policy.set_training_mode(True)
+    shift = policy.features_extractor.shift
+    seen: list[tuple[th.Tensor, th.Tensor]] = []
+    handle = shift.register_forward_hook(lambda _m, inp, out: seen.append((inp[0].detach(), out.detach())))
+    g = th.Generator().manual_seed(0)
+    obs = th.randint(0, 256, (n_seg, length, 3, 16, 16), generator=g, dtype=th.uint8)
+    seg = SegmentBatch(obs, th.zeros(n_seg, length, 2), th.ones(n_seg, length))
+    th.manual_seed(0)
+    lp = segment_log_prob(policy.log_prob, seg)
+    handle.remove()
+    assert lp.shape == (n_seg, length) and len(seen) == 1
+    offsets = _offsets_of(seen[0][1], seen[0][0], pad)
+    per_segment = [set(offsets[i * length : (i + 1) * length]) for i in range(n_seg)]
+    assert all(len(s) == 1 for s in per_segment), per_segment  # every frame of a segment: the same shift
+    assert len({next(iter(s)) for s in per_segment}) > 3  # different segments: different shifts
+    assert shift.group_size == 1  # outside the training pass: image by image again
+    flat = shift(seen[0][0])
+    assert len(set(_offsets_of(flat, seen[0][0], pad)[:length])) > 1
+    with shift_per_segment(policy, 7):  # a batch that is no whole number of segments: image by image
+        assert shift.group_size == 7
+        assert len(set(_offsets_of(shift(seen[0][0][:10]), seen[0][0][:10], pad))) > 1

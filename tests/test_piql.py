@@ -8,7 +8,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.logger import configure
 
-from sb3_cpl import PreferenceDataset
+from sb3_cpl import SFT, PreferenceDataset
 from sb3_cpl.piql import PIQL
 from sb3_cpl.piql.piql import expectile_loss
 from sb3_cpl.rlhf import PreferenceRewardModel
@@ -19,6 +19,8 @@ KW = dict(
     batch_size=32,
     learning_rate=1e-3,
     reward_steps=REWARD_STEPS,
+    reward_schedule="sequential",
+    iql_batch_size=256,
     reward_kwargs=dict(net_arch=[64, 64], learning_rate=1e-3),
     policy_kwargs=dict(net_arch=[64, 64]),
     critic_net_arch=[64, 64],
@@ -68,8 +70,10 @@ def _tiny_data(next_obs: bool, mask: bool) -> PreferenceDataset:
 def test_transitions_use_next_obs_and_the_mask(next_obs, mask, expected):
     data = _tiny_data(next_obs, mask)
     model = PIQL("MlpPolicy", "PointGoal-v0", data, **{**SMALL, "batch_size": 2})
+    model.learn(11)  # the 10 reward-model steps, one IQL step: then every transition is relabelled
     tr = model.relabelled_transitions()
-    assert tr["seg"].shape[0] == expected == tr["reward"].shape[0]
+    assert tr["seg"].shape[0] == expected == int(tr["valid"].sum())
+    assert tr["reward"].shape == (4, 3) and th.isfinite(tr["reward"][tr["seg"], tr["t"]]).all()
     seg, t = tr["seg"], tr["t"]
     nxt = tr["obs"][seg, t + 1].numpy()
     lengths = np.where(seg.numpy() == 0, 2 if mask else 3, 3)
@@ -145,13 +149,16 @@ def test_same_seed_same_weights(point_data):
     ("kwargs", "match"),
     [
         (dict(reward_steps=-1), "reward_steps"),
-        (dict(reward_steps=0), "reward_steps must be >= 1 unless"),
+        (dict(reward_steps=0), r"reward_steps must be >= 1 \(or reward_fraction > 0\) unless"),
+        (dict(reward_fraction=0.0), r"reward_steps must be >= 1 \(or reward_fraction > 0\) unless"),
+        (dict(reward_fraction=1.5), "reward_fraction must lie in"),
+        (dict(reward_schedule="alternating"), "reward_schedule must be one of"),
         (dict(expectile=1.0), "expectile"),
         (dict(beta=0.0), "beta"),
         (dict(max_weight=0.0), "max_weight"),
         (dict(tau=0.0), "tau"),
         (dict(gamma=1.5), "gamma"),
-        (dict(iql_batch_size=0), "iql_batch_size"),
+        (dict(iql_batch_size=0), "iql_batch_size must be >= 1 or None"),
         (dict(actor_schedule="linear"), "actor_schedule"),
         (dict(reward_normalization="minmax"), "reward_normalization"),
         (dict(n_critics=0), "n_critics"),
@@ -163,3 +170,91 @@ def test_same_seed_same_weights(point_data):
 def test_bad_hyperparameters(point_data, kwargs, match):
     with pytest.raises(ValueError, match=match):
         PIQL("MlpPolicy", "PointGoal-v0", point_data, **kwargs)
+
+
+# ---------------------------------------------------------------------- trained as the paper's code trains it
+# P-IQL with its own defaults (joint schedule, reward model for the first 10% of the steps, IQL on every transition
+# of 2 x 96 segments, critics and reward model as wide as the actor), a 64x64 actor and lr 1e-3 for both methods,
+# 3,000 steps, 100 evaluation episodes (Intel Xeon, 2 cores shared with 4 other developers):
+#   P-IQL 0.71 / SFT 0.72 (seed 0), untrained policy 0.01; SEE_SEEDS_1_2
+# At 1,000 steps (100 reward-model steps) P-IQL gets only 0.24 / 0.18 / 0.20 (seeds 0-2) against SFT's 0.71 / 0.70 /
+# 0.66: the reward model's 10% share is too short there (with reward_fraction=0.5: 0.70 against 0.71, seed 0).
+DEFAULT_RUN_STEPS = 3000
+DEFAULTS_MIN_SUCCESS = 0.5  # untrained: ~0.01; SFT: ~0.7
+
+
+@pytest.mark.slow
+def test_piql_with_its_defaults_learns_the_toy_task_near_sft(point_data):
+    kw = dict(learning_rate=1e-3, policy_kwargs=dict(net_arch=[64, 64]), seed=0)
+    untrained = success_rate(PIQL("MlpPolicy", "PointGoal-v0", point_data, **kw), n_episodes=100)
+    piql = PIQL("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(DEFAULT_RUN_STEPS)
+    sft = SFT("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(DEFAULT_RUN_STEPS)
+    s_piql, s_sft = success_rate(piql, n_episodes=100), success_rate(sft, n_episodes=100)
+    print(f"toy task success with the defaults: P-IQL {s_piql:.2f}, SFT {s_sft:.2f}, untrained {untrained:.2f}")
+    assert piql._reward_updates == DEFAULT_RUN_STEPS // 10 and piql.iql_batch_size is None
+    assert s_piql >= DEFAULTS_MIN_SUCCESS and s_piql >= untrained + 0.4
+    assert s_piql >= s_sft - 0.15
+
+
+DEFAULTS_TINY = dict(batch_size=8, policy_kwargs=dict(net_arch=[16]), seed=0)  # P-IQL's own defaults otherwise
+
+
+def test_defaults_train_reward_model_and_iql_together_from_the_first_step(point_data, monkeypatch):
+    model = PIQL("MlpPolicy", "PointGoal-v0", point_data, **DEFAULTS_TINY)
+    assert model.reward_schedule == "joint" and model.reward_fraction == 0.1 and model.iql_batch_size is None
+    assert model.reward_steps is None and not model.reward_done
+    order: list[str] = []
+    for name in ("_reward_step", "_iql_step"):
+        original = getattr(model, name)
+        monkeypatch.setattr(model, name, lambda original=original, name=name: (order.append(name), original())[1])
+    model.learn(25)
+    # ceil(0.1 * 25) = 3 reward-model steps, each in the same step as an IQL step; IQL in all 25
+    assert order[:6] == ["_reward_step", "_iql_step"] * 3
+    assert order.count("_reward_step") == 3 and order.count("_iql_step") == 25
+    assert model._reward_updates == 3 and model.reward_done
+    # continuing the run to 50 steps: the reward model's share of the longer run is 5
+    model.learn(25, reset_num_timesteps=False)
+    assert model._reward_updates == 5 and order.count("_iql_step") == 50
+    # sequential (the older two-phase recipe): reward model alone first
+    seq = PIQL("MlpPolicy", "PointGoal-v0", point_data, reward_steps=4, reward_schedule="sequential", **DEFAULTS_TINY)
+    calls: list[str] = []
+    for name in ("_reward_step", "_iql_step"):
+        original = getattr(seq, name)
+        monkeypatch.setattr(seq, name, lambda original=original, name=name: (calls.append(name), original())[1])
+    seq.learn(10)
+    assert calls == ["_reward_step"] * 4 + ["_iql_step"] * 6
+
+
+def test_iql_batch_defaults_to_every_transition_of_a_pair_batch(point_data):
+    model = PIQL("MlpPolicy", "PointGoal-v0", point_data, **DEFAULTS_TINY)
+    model.learn(1)
+    obs, action, reward, next_obs = model._iql_batch()
+    # 2 * batch_size = 16 segments of 20 steps, every step a transition (the toy data has next_obs)
+    assert obs.shape == (16 * 20, 4) and action.shape == (320, 2) and reward.shape == (320,) and next_obs.shape == (320, 4)
+    # s_{t+1} of step t is the next row of the same segment (or the segment's next_obs after its last step)
+    tr = model.relabelled_transitions()
+    row = int(th.nonzero((tr["obs"][:, 0] == obs[0]).all(-1))[0])
+    th.testing.assert_close(next_obs[0], tr["obs"][row, 1])
+    # the rewards of the (now frozen) reward model
+    th.testing.assert_close(reward, model.reward_model.reward(obs, action).float())
+    fixed = PIQL("MlpPolicy", "PointGoal-v0", point_data, iql_batch_size=32, **DEFAULTS_TINY).learn(1)
+    assert fixed._iql_batch()[0].shape == (32, 4)
+
+
+def test_joint_iql_reads_the_reward_model_as_it_is_now(point_data):
+    model = PIQL("MlpPolicy", "PointGoal-v0", point_data, reward_steps=10**6, **DEFAULTS_TINY)
+    with pytest.warns(UserWarning, match="stops short"):
+        model.learn(3)
+    assert not model.reward_done and "reward" not in model.relabelled_transitions()
+    obs, action, reward, _ = model._iql_batch()
+    th.testing.assert_close(reward, model.reward_model.reward(obs, action).float())
+
+
+def test_every_network_is_as_wide_as_the_actor_by_default(point_data):
+    model = PIQL("MlpPolicy", "PointGoal-v0", point_data, policy_kwargs=dict(net_arch=[24, 24]), seed=0)
+    assert model.critic_net_arch == [24, 24] and model.reward_kwargs["net_arch"] == [24, 24]
+    assert model.reward_model.net_arch == [24, 24]
+    widths = {m.out_features for net in (model.critic, model.value_net) for m in net.modules() if isinstance(m, th.nn.Linear)}
+    assert widths == {24, 1}
+    given = PIQL("MlpPolicy", "PointGoal-v0", point_data, critic_net_arch=[8], reward_kwargs=dict(net_arch=[4]), seed=0)
+    assert given.critic_net_arch == [8] and given.reward_model.net_arch == [4]

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.callbacks import EvalCallback
 
 
 def evaluate_success(
@@ -81,3 +83,55 @@ def parameter_count(model: Any) -> int:
                     seen.add(id(p))
                     total += p.numel()
     return total
+
+
+class FixedSeedResets(gym.Wrapper):
+    """Resets with a fixed seed sequence: after :meth:`restart`, the ``k``-th reset (k = 0, 1, ...) without an
+    explicit seed uses ``base_seed + k``. With :class:`SeededEvalCallback` every evaluation restarts the sequence,
+    so episode ``i`` of every evaluation starts from the same state (the same evaluation episodes for every
+    checkpoint, method and seed of a benchmark).
+
+    :param env: the environment
+    :param base_seed: seed of the first episode after each restart
+    """
+
+    def __init__(self, env: gym.Env, base_seed: int = 0) -> None:
+        super().__init__(env)
+        self.base_seed = int(base_seed)
+        self.resets = 0
+
+    def restart(self) -> None:
+        """The next reset uses ``base_seed`` again."""
+        self.resets = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if seed is None:
+            seed = self.base_seed + self.resets
+        self.resets += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+class SeededEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` whose evaluations all run the same episodes: the evaluation env is wrapped in
+    :class:`FixedSeedResets` and the seed sequence restarts before each evaluation, so episode ``i`` of every
+    evaluation is reset with ``seed + i``. It also adds up the seconds spent evaluating (``eval_seconds``).
+
+    :param eval_env: a gymnasium env (wrapped here; already a VecEnv is refused: its resets cannot be seeded per episode)
+    :param seed: seed of each evaluation's first episode
+    :param kwargs: the keyword arguments of ``EvalCallback``
+    """
+
+    def __init__(self, eval_env: gym.Env, seed: int = 0, **kwargs: Any) -> None:
+        if not isinstance(eval_env, gym.Env):
+            raise TypeError(f"SeededEvalCallback needs a gymnasium env (it seeds each episode), got {type(eval_env).__name__}")
+        self.seeded_env = FixedSeedResets(eval_env, seed)
+        super().__init__(self.seeded_env, **kwargs)
+        self.eval_seconds = 0.0
+
+    def _on_step(self) -> bool:
+        start = time.time()
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.seeded_env.restart()
+        result = super()._on_step()
+        self.eval_seconds += time.time() - start
+        return result

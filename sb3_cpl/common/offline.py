@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
@@ -22,6 +23,7 @@ from sb3_cpl.common.checks import check_env_id, check_finite_loss
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
+from sb3_cpl.common.torch_layers import shift_per_segment
 from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
 from sb3_cpl.data.named import resolve
 
@@ -46,6 +48,9 @@ def check_training_options(precision: str, chunk_size: int | None) -> None:
 def segment_log_prob(log_prob_fn: LogProbFn, seg: SegmentBatch | PreferenceBatch, bf16: bool = False) -> th.Tensor:
     """(S, L) per-step ``log pi(a|s)`` of a batch of segments, in fp32.
 
+    When ``log_prob_fn`` is a policy's bound method, its image augmentation (:class:`RandomShift`) shifts each
+    segment by one random offset, the same for all its frames (:func:`~sb3_cpl.common.torch_layers.shift_per_segment`).
+
     :param log_prob_fn: the policy's log-probability of a flat batch of steps
     :param seg: the segments
     :param bf16: run the forward pass under bf16 autocast
@@ -53,7 +58,9 @@ def segment_log_prob(log_prob_fn: LogProbFn, seg: SegmentBatch | PreferenceBatch
     s, length = seg.mask.shape
     obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
     act = seg.action.reshape(s * length, *seg.action.shape[2:])
-    with th.autocast(seg.obs.device.type, dtype=th.bfloat16, enabled=bf16):
+    owner = getattr(log_prob_fn, "__self__", None)  # the policy of a bound log_prob: image shifts per segment
+    shifts = shift_per_segment(owner, length) if isinstance(owner, th.nn.Module) else contextlib.nullcontext()
+    with shifts, th.autocast(seg.obs.device.type, dtype=th.bfloat16, enabled=bf16):
         log_prob = log_prob_fn(obs, act)
     return log_prob.float().view(s, length)
 
@@ -296,6 +303,10 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     def train_step(self) -> None:
         """One gradient step; record metrics with ``self.logger.record_mean``."""
 
+    def _check_phases(self, total_timesteps: int) -> None:
+        """Hook called by :meth:`learn` before the first step with the step the run ends at: set up the phases
+        of the run and warn (``UserWarning``, naming the numbers) when one cannot fit in it."""
+
     def validation_metrics(self) -> dict[str, float]:
         """Metrics on the validation split (empty without one). Called at each log dump, without gradients."""
         return {}
@@ -326,6 +337,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
+        self._check_phases(total_timesteps)
         callback.on_training_start(locals(), globals())
         while self.num_timesteps < total_timesteps:
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)

@@ -8,6 +8,9 @@ encoder sees the images unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
@@ -18,7 +21,8 @@ from torch import nn
 
 class RandomShift(nn.Module):
     """DrQ's augmentation: pad by ``pad`` pixels (replicating the border), then crop back to the original size
-    at a random integer offset, independently for every image of the batch.
+    at a random integer offset, independently for every image of the batch, or for every group of
+    ``group_size`` consecutive images (the frames of one segment: see :func:`shift_per_segment`).
 
     Every output image is its input shifted by ``(dy, dx)`` with ``|dy|, |dx| <= pad``, the border pixels
     repeated where the shift uncovers the edge. ``pad = 0`` is the identity.
@@ -31,6 +35,7 @@ class RandomShift(nn.Module):
         if pad < 0:
             raise ValueError(f"pad must be >= 0, got {pad}")
         self.pad = int(pad)
+        self.group_size = 1  # consecutive images sharing one offset (set by shift_per_segment)
 
     def sample_offsets(self, n: int, device: th.device, generator: th.Generator | None = None) -> th.Tensor:
         """(n, 2) integer offsets (row, column) of the crops in the padded images, each in ``[0, 2 * pad]``."""
@@ -51,10 +56,34 @@ class RandomShift(nn.Module):
             raise ValueError(f"RandomShift expects images of shape (B, C, H, W), got {tuple(x.shape)}")
         if not x.is_floating_point():
             x = x.float()
+        g = self.group_size
+        if g > 1 and x.shape[0] % g == 0:  # one offset per segment, the same for all its frames
+            return self.shift(x, self.sample_offsets(x.shape[0] // g, x.device).repeat_interleave(g, dim=0))
         return self.shift(x, self.sample_offsets(x.shape[0], x.device))
 
     def extra_repr(self) -> str:
         return f"pad={self.pad}"
+
+
+@contextmanager
+def shift_per_segment(module: nn.Module, frames: int) -> Iterator[None]:
+    """Within the block, every :class:`RandomShift` in ``module`` shifts each run of ``frames`` consecutive images
+    of a batch by one offset: a flat batch of segments (S * L images, segment by segment) gets one random shift per
+    segment, consistent over its frames, as the CPL paper's code augments. Batches whose size is not a multiple
+    of ``frames`` are shifted image by image as usual.
+
+    :param module: a policy (or any module holding image encoders)
+    :param frames: images per segment
+    """
+    shifts = [m for m in module.modules() if isinstance(m, RandomShift)]
+    before = [m.group_size for m in shifts]
+    for m in shifts:
+        m.group_size = max(int(frames), 1)
+    try:
+        yield
+    finally:
+        for m, g in zip(shifts, before):
+            m.group_size = g
 
 
 class DrQEncoder(BaseFeaturesExtractor):

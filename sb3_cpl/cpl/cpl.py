@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from typing import Any, ClassVar
 
 import torch as th
@@ -39,7 +40,9 @@ class CPL(OfflinePreferenceAlgorithm):
     :param bc_steps: behaviour-cloning steps before the CPL loss (paper: 200k of 500k)
     :param bc_coef: weight of a BC regularizer added to the CPL loss (paper's CPL+BC: 1.0 with lambda 1.0)
     :param bc_data: segments BC uses, ``all`` or ``preferred`` (the winner of each pair)
-    :param lr_warmup_steps: linear learning-rate warm-up after BC pretraining (paper: 10k; unused without BC)
+    :param lr_warmup_steps: linear learning-rate warm-up after BC pretraining (unused without BC). Default 1,000, a
+        tenth of the paper's 10k: sized for runs of ~10k steps (the package's CPU scale), where 10k would spend the
+        whole CPL phase warming up; ``cpl_gpu.yml`` sets the paper's 10,000 for its 500k-step runs
     :param kl_reference: CPL-KL: advantage relative to the frozen policy at the end of BC (needs ``bc_steps > 0``)
     :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
     :param segment_length: random crops of this length (None: whole segments)
@@ -168,6 +171,14 @@ class CPL(OfflinePreferenceAlgorithm):
         if self.bc_steps > 0 and self.num_timesteps >= self.bc_steps and self.lr_warmup_steps > 0:
             lr *= min(1.0, (self.num_timesteps - self.bc_steps + 1) / self.lr_warmup_steps)
         return lr
+
+    def _check_phases(self, total_timesteps: int) -> None:
+        if not self._bc_done and self.bc_steps >= total_timesteps > self.num_timesteps:
+            warnings.warn(
+                f"CPL: bc_steps={self.bc_steps} >= total_timesteps={total_timesteps}: this run is pure behaviour "
+                "cloning (the CPL loss never starts)",
+                stacklevel=3,
+            )
 
     def _end_bc(self) -> None:
         """End of BC pretraining: freeze the reference (CPL-KL) and start a fresh optimizer."""

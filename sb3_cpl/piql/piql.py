@@ -1,9 +1,11 @@
-"""P-IQL: a reward model learned from preferences, then Implicit Q-Learning on the relabelled segments.
+"""P-IQL: a reward model learned from preferences and Implicit Q-Learning on the segments it relabels.
 
-The two-phase baseline of the CPL paper (Hejna et al., ICLR 2024), after Kostrikov et al.'s IQL::
+The baseline of the CPL paper (Hejna et al., ICLR 2024), after Kostrikov et al.'s IQL, trained as the paper's
+code trains it: the reward model and IQL are updated together from the first step (``reward_schedule="joint"``);
+the reward model stops after its share of the run (``reward_fraction``, paper: 10%, 50k of 500k steps)::
 
-    phase 1 (reward_steps):  r_psi(s, a) fit with Bradley-Terry on sum_t r_psi over each segment
-    phase 2 (the rest):      transitions (s_t, a_t, r_psi(s_t, a_t), s_{t+1}) of the segments
+    reward model (the first reward_fraction of the steps): r_psi fit with Bradley-Terry on sum_t r_psi per segment
+    IQL (every step):  transitions (s_t, a_t, r_psi(s_t, a_t), s_{t+1}) of the segments, r_psi without gradients
         V:     L_V  = E[ |tau - 1(u < 0)| u^2 ],  u = min_i Q_target_i(s, a) - V(s)   (expectile tau = 0.7)
         Q:     L_Q  = sum_i E[ (Q_i(s, a) - r - gamma V(s'))^2 ]                      (twin Q, polyak target)
         actor: L_pi = -E[ min(exp(A / beta), w_max) log pi(a | s) ],  A = min_i Q_target_i - V(s)
@@ -14,6 +16,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import warnings
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -30,6 +33,8 @@ from sb3_cpl.common.utils import PrefData, scale_action
 from sb3_cpl.piql.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TwinQNetwork, ValueNetwork
 
 ActorSchedule = Literal["cosine", "constant"]
+RewardSchedule = Literal["joint", "sequential"]
+REWARD_SCHEDULES = ("joint", "sequential")
 ACTOR_SCHEDULES = ("cosine", "constant")
 RewardNormalization = Literal["none", "standardize"]
 REWARD_NORMALIZATIONS = ("none", "standardize")
@@ -43,11 +48,19 @@ def expectile_loss(diff: th.Tensor, expectile: float) -> th.Tensor:
 
 
 class PIQL(OfflinePreferenceAlgorithm):
-    """Preference IQL: Bradley-Terry reward model, then IQL on the dataset's transitions relabelled with it.
+    """Preference IQL: Bradley-Terry reward model and IQL on the dataset's transitions relabelled with it.
 
-    One ``learn()`` timestep is one gradient step: the first ``reward_steps`` train the reward model on
-    batches of comparisons (``batch_size`` pairs), the rest are IQL steps on ``iql_batch_size`` random
-    transitions of all the segments. Within a segment ``s_{t+1}`` is the next observation; after the last
+    One ``learn()`` timestep is one gradient step. With the default ``reward_schedule="joint"`` (the paper's code)
+    every step is an IQL step, and the first ``reward_fraction`` of the run's steps (or ``reward_steps`` when given)
+    also make one reward-model step on a batch of comparisons (``batch_size`` pairs); IQL reads the rewards of the
+    reward model as it is at that step. ``reward_schedule="sequential"`` trains the reward model alone first and
+    IQL only in the remaining steps, on rewards of the frozen model (the classic two-phase recipe).
+
+    Each IQL step uses, by default (``iql_batch_size=None``), every transition of as many random segments as a
+    reward-model batch holds (``2 * batch_size`` in ``comparison``/``rank`` mode, ``batch_size`` in ``score``
+    mode): as the paper's code, which runs IQL on all the transitions of the pair batch (96 pairs of 64 steps:
+    about 12k transitions). An integer ``iql_batch_size`` samples that many random transitions instead.
+    Within a segment ``s_{t+1}`` is the next observation; after the last
     step it is the dataset's ``next_obs`` (without one, each segment's last step is dropped). The format has
     no terminal flags, so every transition bootstraps (right for Meta-World's time limits).
 
@@ -62,12 +75,17 @@ class PIQL(OfflinePreferenceAlgorithm):
         (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
     :param learning_rate: learning rate of actor, critics and value net, or a schedule (paper: 3e-4)
     :param batch_size: pairs (``comparison``/``rank``) or segments (``score``) per reward-model batch (paper: 96)
-    :param iql_batch_size: transitions per IQL batch
-    :param reward_steps: reward-model steps before IQL (paper: 50k of 500k)
+    :param iql_batch_size: transitions per IQL batch; None (default): all the transitions of ``2 * batch_size``
+        random segments (``batch_size`` in ``score`` mode), the paper code's IQL batch
+    :param reward_fraction: share of the run's steps (of ``learn``'s ``total_timesteps``, counted from the first
+        step of the model) that also train the reward model (paper: 0.1); used when ``reward_steps`` is None
+    :param reward_steps: a fixed number of reward-model steps instead of ``reward_fraction`` (paper: 50k of 500k)
+    :param reward_schedule: ``joint`` (paper code: reward model and IQL updated together from the first step) or
+        ``sequential`` (the reward model alone first, then IQL on the frozen model's rewards)
     :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from (its
         weights and optimizer state); its architecture replaces ``reward_kwargs`` and ``reward_steps`` may then be 0
     :param reward_kwargs: reward-model options, the same for P-IQL and PPO-RLHF (see
-        :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch`` (default [256, 256]),
+        :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch`` (default: the actor's),
         ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0);
         ``batch_size``, ``mode`` and ``segment_length`` are P-IQL's own (given here too, they must agree)
     :param reward_normalization: ``none`` (paper) or ``standardize`` (zero mean, unit std over the transitions)
@@ -78,7 +96,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         temperature 3)
     :param max_weight: clip of the advantage weights (paper: 100)
     :param actor_schedule: ``cosine`` (paper: the actor's learning rate decays to 0 over the IQL steps) or ``constant``
-    :param critic_net_arch: hidden layers of each Q-function and of V (default [256, 256])
+    :param critic_net_arch: hidden layers of each Q-function and of V (default: the actor's ``net_arch``)
     :param n_critics: number of Q-functions; the target is their minimum (paper: 2)
     :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (how reward-model batches are drawn)
     :param segment_length: random crops of this length for the reward model (None: whole segments)
@@ -113,8 +131,10 @@ class PIQL(OfflinePreferenceAlgorithm):
         pref_data: PrefData | None = None,
         learning_rate: float | Schedule = 3e-4,
         batch_size: int = 96,
-        iql_batch_size: int = 256,
-        reward_steps: int = 50_000,
+        iql_batch_size: int | None = None,
+        reward_fraction: float = 0.1,
+        reward_steps: int | None = None,
+        reward_schedule: RewardSchedule = "joint",
         reward_model: PreferenceRewardModel | str | os.PathLike | None = None,
         reward_kwargs: dict[str, Any] | None = None,
         reward_normalization: RewardNormalization = "none",
@@ -138,12 +158,20 @@ class PIQL(OfflinePreferenceAlgorithm):
         chunk_size: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
-        if iql_batch_size < 1:
-            raise ValueError(f"iql_batch_size must be >= 1, got {iql_batch_size}")
-        if reward_steps < 0:
-            raise ValueError(f"reward_steps must be >= 0, got {reward_steps}")
-        if reward_steps == 0 and reward_model is None and _init_setup_model:
-            raise ValueError("reward_steps must be >= 1 unless a fitted reward_model is given: IQL needs a learned reward")
+        if iql_batch_size is not None and iql_batch_size < 1:
+            raise ValueError(f"iql_batch_size must be >= 1 or None (the batch's transitions), got {iql_batch_size}")
+        if reward_steps is not None and reward_steps < 0:
+            raise ValueError(f"reward_steps must be >= 0 or None (use reward_fraction), got {reward_steps}")
+        if not 0.0 <= reward_fraction <= 1.0:
+            raise ValueError(f"reward_fraction must lie in [0, 1], got {reward_fraction}")
+        no_reward = reward_steps == 0 or (reward_steps is None and reward_fraction == 0)
+        if no_reward and reward_model is None and _init_setup_model:
+            raise ValueError(
+                "reward_steps must be >= 1 (or reward_fraction > 0) unless a fitted reward_model is given: "
+                "IQL needs a learned reward"
+            )
+        if reward_schedule not in REWARD_SCHEDULES:
+            raise ValueError(f"reward_schedule must be one of {REWARD_SCHEDULES}, got {reward_schedule!r}")
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
         if not 0.0 < tau <= 1.0:
@@ -163,7 +191,9 @@ class PIQL(OfflinePreferenceAlgorithm):
         batching = dict(batch_size=batch_size, mode=mode, segment_length=segment_length)
         self.reward_kwargs, self._init_reward_model = reward_model_options(reward_kwargs, reward_model, batching)
         self.iql_batch_size = iql_batch_size
+        self.reward_fraction = reward_fraction
         self.reward_steps = reward_steps
+        self.reward_schedule = reward_schedule
         self.reward_normalization = reward_normalization
         self.gamma = gamma
         self.tau = tau
@@ -171,9 +201,10 @@ class PIQL(OfflinePreferenceAlgorithm):
         self.beta = beta
         self.max_weight = max_weight
         self.actor_schedule = actor_schedule
-        self.critic_net_arch = [256, 256] if critic_net_arch is None else list(critic_net_arch)
+        self.critic_net_arch = None if critic_net_arch is None else list(critic_net_arch)  # None: the actor's
         self.n_critics = n_critics
-        self._reward_updates = 0  # reward-model steps done (phase 1 lasts while < reward_steps)
+        self._reward_updates = 0  # reward-model steps done (the reward model trains while < _reward_target)
+        self._reward_target: int | None = reward_steps  # set by learn() from reward_fraction when reward_steps is None
         self._iql_start_timestep = 0  # num_timesteps when phase 2 started
         self.reward_stats = (0.0, 1.0)  # mean, std of the relabelled rewards (for reward_normalization)
         self._transitions: dict[str, th.Tensor] | None = None
@@ -199,6 +230,11 @@ class PIQL(OfflinePreferenceAlgorithm):
 
     # ------------------------------------------------------------------ setup
     def _setup_networks(self) -> None:
+        # one width for every network unless told otherwise (the paper: critics and reward model like the actor)
+        if self.critic_net_arch is None:
+            self.critic_net_arch = list(self.policy.net_arch)
+        if "net_arch" not in self.reward_kwargs:
+            self.reward_kwargs["net_arch"] = list(self.policy.net_arch)
         critic_kwargs: dict[str, Any] = dict(
             net_arch=self.critic_net_arch,
             activation_fn=self.policy.activation_fn,
@@ -236,8 +272,41 @@ class PIQL(OfflinePreferenceAlgorithm):
 
     @property
     def reward_done(self) -> bool:
-        """Whether phase 1 (reward learning) is over."""
-        return self._reward_updates >= self.reward_steps
+        """Whether the reward model has had all its steps (False before ``learn`` sets the share of a run)."""
+        return self._reward_target is not None and self._reward_updates >= self._reward_target
+
+    def reward_target(self, total_timesteps: int) -> int:
+        """Reward-model steps of a run that ends at step ``total_timesteps``: ``reward_steps``, or
+        ``ceil(reward_fraction * total_timesteps)``."""
+        if self.reward_steps is not None:
+            return self.reward_steps
+        return math.ceil(self.reward_fraction * total_timesteps)
+
+    def _check_phases(self, total_timesteps: int) -> None:
+        """Set the reward model's share of the run; warn when the reward phase leaves no room for what it is for."""
+        self._reward_target = self.reward_target(total_timesteps)
+        if not self.reward_done and self._transitions is not None:
+            self._transitions.pop("reward", None)  # a longer run: the reward model trains again, rewards change
+        left = max(self._reward_target - self._reward_updates, 0)
+        steps = total_timesteps - self.num_timesteps
+        if left == 0 or steps <= 0:
+            return
+        what = (
+            f"reward_steps={self.reward_steps}" if self.reward_steps is not None else f"reward_fraction={self.reward_fraction}"
+        )
+        if self.reward_schedule == "sequential" and left >= steps:
+            warnings.warn(
+                f"P-IQL: the reward phase ({what}: {left} reward-model steps to go) fills all {steps} steps of this "
+                f"learn() (total_timesteps={total_timesteps}): IQL never starts and the policy stays untrained. "
+                "Learn for more steps, lower reward_steps, or use reward_schedule='joint'",
+                stacklevel=3,
+            )
+        elif self.reward_schedule == "joint" and left > steps:
+            warnings.warn(
+                f"P-IQL: {what} asks for {left} more reward-model steps but this learn() has only {steps} steps "
+                f"(total_timesteps={total_timesteps}): the reward model trains in every step and stops short of it",
+                stacklevel=3,
+            )
 
     # ------------------------------------------------------------------ the transitions
     @th.no_grad()
@@ -262,34 +331,73 @@ class PIQL(OfflinePreferenceAlgorithm):
         tr = {
             "obs": th.as_tensor(obs_ext, device=dev),
             "action": th.as_tensor(scale_action(self.action_space, data.action), device=dev),
+            "valid": th.as_tensor(valid, device=dev),
             "seg": th.as_tensor(seg_idx, device=dev),
             "t": th.as_tensor(t_idx, device=dev),
         }
-        rewards = []
-        chunk = 16384
-        for i in range(0, seg_idx.size, chunk):
-            s, k = tr["seg"][i : i + chunk], tr["t"][i : i + chunk]
-            self.reward_model.net.eval()
-            rewards.append(self.reward_model.reward(tr["obs"][s, k], tr["action"][s, k]))
-        reward = th.cat(rewards).float()
-        mean, std = float(reward.mean()), float(reward.std()) if reward.numel() > 1 else 1.0
-        self.reward_stats = (mean, std)
-        if self.reward_normalization == "standardize":
-            reward = (reward - mean) / max(std, 1e-8)
-        tr["reward"] = reward
         if self._transition_generator is None:
             self._transition_generator = th.Generator(device=dev)
             self._transition_generator.manual_seed(int(np.random.SeedSequence([self.seed or 0, 1]).generate_state(1)[0]))
         if self.verbose >= 1:
             dropped = "" if data.next_obs is not None else " (no next_obs: each segment's last step dropped)"
-            print(f"P-IQL: {seg_idx.size} transitions relabelled, reward mean {mean:.4g} std {std:.4g}{dropped}")
+            print(f"P-IQL: {seg_idx.size} transitions indexed{dropped}")
         return tr
 
+    @th.no_grad()
+    def _relabel_all(self, tr: dict[str, th.Tensor]) -> None:
+        """Rewards of every transition under the (now frozen) reward model, cached as ``tr["reward"]`` (N, L)."""
+        n, length = tr["valid"].shape
+        reward = th.zeros((n, length), device=self.device)
+        chunk = 16384
+        self.reward_model.net.eval()
+        for i in range(0, tr["seg"].shape[0], chunk):
+            s, k = tr["seg"][i : i + chunk], tr["t"][i : i + chunk]
+            reward[s, k] = self.reward_model.reward(tr["obs"][s, k], tr["action"][s, k]).float()
+        flat = reward[tr["seg"], tr["t"]]
+        mean, std = float(flat.mean()), float(flat.std()) if flat.numel() > 1 else 1.0
+        self.reward_stats = (mean, std)
+        if self.reward_normalization == "standardize":
+            reward = (reward - mean) / max(std, 1e-8)
+        tr["reward"] = reward
+        if self.verbose >= 1:
+            print(f"P-IQL: {flat.numel()} transitions relabelled, reward mean {mean:.4g} std {std:.4g}")
+
     def relabelled_transitions(self) -> dict[str, th.Tensor]:
-        """The transition index and the learned rewards (built once the reward model is trained)."""
+        """The transition index and, once the reward model is done, every transition's reward (``reward``, (N, L))."""
         if self._transitions is None:
             self._transitions = self._build_transitions()
+        if self.reward_done and "reward" not in self._transitions:
+            self._relabel_all(self._transitions)
         return self._transitions
+
+    def _iql_segments(self) -> int:
+        """Segments per IQL batch when ``iql_batch_size`` is None: as many as a reward-model batch holds."""
+        assert self.sampler is not None
+        return self.batch_size if self.sampler.mode == "score" else 2 * self.batch_size
+
+    def _iql_batch(self) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """(obs, action, reward, next_obs) of one IQL batch; the rewards of the reward model as it is now."""
+        tr = self.relabelled_transitions()
+        if self.iql_batch_size is None:
+            n_seg = min(self._iql_segments(), tr["valid"].shape[0])
+            rows = th.randint(tr["valid"].shape[0], (n_seg,), generator=self._transition_generator, device=self.device)
+            local, t = th.nonzero(tr["valid"][rows], as_tuple=True)
+            seg = rows[local]
+        else:
+            idx = th.randint(
+                tr["seg"].shape[0], (self.iql_batch_size,), generator=self._transition_generator, device=self.device
+            )
+            seg, t = tr["seg"][idx], tr["t"][idx]
+        obs, next_obs, action = tr["obs"][seg, t], tr["obs"][seg, t + 1], tr["action"][seg, t]
+        if "reward" in tr:
+            reward = tr["reward"][seg, t]
+        else:  # the reward model is still training: its current rewards, without gradients
+            with th.no_grad():
+                self.reward_model.net.eval()
+                reward = self.reward_model.reward(obs, action).float()
+                if self.reward_normalization == "standardize" and reward.numel() > 1:
+                    reward = (reward - reward.mean()) / reward.std().clamp_min(1e-8)
+        return obs, action, reward, next_obs
 
     # ------------------------------------------------------------------ training
     def _actor_learning_rate(self) -> float:
@@ -307,14 +415,9 @@ class PIQL(OfflinePreferenceAlgorithm):
         self._reward_updates += 1
         for key, value in metrics.items():
             self.logger.record_mean(f"train/{key}", value)
-        self.logger.record("train/phase", "reward", exclude="tensorboard")
 
     def _iql_step(self) -> None:
-        tr = self.relabelled_transitions()
-        idx = th.randint(tr["seg"].shape[0], (self.iql_batch_size,), generator=self._transition_generator, device=self.device)
-        seg, t = tr["seg"][idx], tr["t"][idx]
-        obs, next_obs = tr["obs"][seg, t], tr["obs"][seg, t + 1]
-        action, reward = tr["action"][seg, t], tr["reward"][idx]
+        obs, action, reward, next_obs = self._iql_batch()
 
         lr = self.lr_schedule(self._current_progress_remaining)
         actor_lr = self._actor_learning_rate()
@@ -362,9 +465,9 @@ class PIQL(OfflinePreferenceAlgorithm):
         rec("train/weight_mean", weight.mean().item())
         rec("train/weight_clipped", (weight >= self.max_weight).float().mean().item())
         rec("train/reward_mean", reward.mean().item())
+        rec("train/iql_batch", float(reward.shape[0]))
         self.logger.record("train/learning_rate", lr)
         self.logger.record("train/actor_learning_rate", actor_lr)
-        self.logger.record("train/phase", "iql", exclude="tensorboard")
 
     def _actor_backward(self, obs: th.Tensor, action: th.Tensor, weight: th.Tensor) -> th.Tensor:
         """Backpropagate ``L_pi = -E[w log pi(a|s)]`` piece by piece (``chunk_size`` transitions, forward passes
@@ -382,13 +485,20 @@ class PIQL(OfflinePreferenceAlgorithm):
         return value
 
     def train_step(self) -> None:
+        if self._reward_target is None:  # train_step called outside learn(): the share of a run of this length
+            self._reward_target = self.reward_target(max(self._total_timesteps, self.num_timesteps + 1))
+        phase = "iql"
         if not self.reward_done:
             self._reward_step()
+            phase = "reward+iql" if self.reward_schedule == "joint" else "reward"
             if self.reward_done:
-                self._iql_start_timestep = self.num_timesteps + 1
-                self._transitions = None  # relabel with the final reward model
-            return
-        self._iql_step()
+                if self.reward_schedule == "sequential":
+                    self._iql_start_timestep = self.num_timesteps + 1
+                if self._transitions is not None:
+                    self._transitions.pop("reward", None)  # relabel with the final reward model
+        if phase != "reward":
+            self._iql_step()
+        self.logger.record("train/phase", phase, exclude="tensorboard")
 
     def validation_metrics(self) -> dict[str, float]:
         assert self.val_sampler is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, ClassVar
 
 import torch as th
@@ -24,6 +25,9 @@ class SFT(OfflinePreferenceAlgorithm):
     save/load as :class:`~sb3_cpl.CPL`; in ``rank``/``score`` data the preferred segment of a random
     pair is the one with the higher score.
 
+    ``bc_steps > 0`` first trains that many steps on *all* segments (behaviour cloning), then on ``bc_data``: the
+    pretraining of the paper's code (its SFT starts with BC on all the data). The optimizer carries on (no reset).
+
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
@@ -31,6 +35,7 @@ class SFT(OfflinePreferenceAlgorithm):
     :param learning_rate: learning rate or schedule (paper: 1e-4)
     :param batch_size: segments per gradient step
     :param bc_data: ``preferred`` (SFT) or ``all`` (BC)
+    :param bc_steps: steps of BC on all segments before training on ``bc_data`` (paper code's pretraining; 0: none)
     :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (which comparisons define "preferred")
     :param segment_length: random crops of this length (None: whole segments)
     :param val_fraction: fraction of segments held out for ``val/bc_loss``
@@ -60,6 +65,7 @@ class SFT(OfflinePreferenceAlgorithm):
         learning_rate: float | Schedule = 1e-4,
         batch_size: int = 96,
         bc_data: BCData = "preferred",
+        bc_steps: int = 0,
         mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
         val_fraction: float = 0.0,
@@ -74,7 +80,10 @@ class SFT(OfflinePreferenceAlgorithm):
     ) -> None:
         if bc_data not in BC_DATA:
             raise ValueError(f"bc_data must be one of {BC_DATA}, got {bc_data!r}")
+        if bc_steps < 0:
+            raise ValueError(f"bc_steps must be >= 0, got {bc_steps}")
         self.bc_data = bc_data
+        self.bc_steps = bc_steps
         super().__init__(
             policy,
             env,
@@ -94,17 +103,32 @@ class SFT(OfflinePreferenceAlgorithm):
             _init_setup_model=_init_setup_model,
         )
 
+    def phase_data(self, step: int | None = None) -> BCData:
+        """The segments step ``step`` (default: the next one) trains on: ``all`` during ``bc_steps``, then ``bc_data``."""
+        step = self.num_timesteps if step is None else step
+        return "all" if step < self.bc_steps else self.bc_data
+
+    def _check_phases(self, total_timesteps: int) -> None:
+        if self.bc_data != "all" and self.bc_steps >= total_timesteps > self.num_timesteps:
+            warnings.warn(
+                f"SFT: bc_steps={self.bc_steps} >= total_timesteps={total_timesteps}: this run is pure behaviour "
+                f"cloning on all segments (it never trains on the {self.bc_data} ones)",
+                stacklevel=3,
+            )
+
     def train_step(self) -> None:
         assert self.sampler is not None
         lr = self.lr_schedule(self._current_progress_remaining)
         update_learning_rate(self.policy.optimizer, lr)
-        seg = self.sampler.sample_segments(self.batch_size, self.bc_data)
+        data = self.phase_data()
+        seg = self.sampler.sample_segments(self.batch_size, data)
         self.policy.optimizer.zero_grad(set_to_none=True)
         loss = self.bc_backward(seg)
         self._check_finite({"bc_loss": loss})  # no update with a NaN/inf loss
         self.policy.optimizer.step()
         self.logger.record_mean("train/bc_loss", loss.item())
         self.logger.record("train/learning_rate", lr)
+        self.logger.record("train/phase", "bc_all" if data != self.bc_data else f"bc_{data}", exclude="tensorboard")
 
     def validation_metrics(self) -> dict[str, float]:
         assert self.val_sampler is not None
