@@ -176,7 +176,7 @@ def test_bad_hyperparameters(point_data, kwargs, match):
 # P-IQL with its own defaults (joint schedule, reward model for the first 10% of the steps, IQL on every transition
 # of 2 x 96 segments, critics and reward model as wide as the actor), a 64x64 actor and lr 1e-3 for both methods,
 # 3,000 steps, 100 evaluation episodes (Intel Xeon, 2 cores shared with 4 other developers):
-#   P-IQL 0.71 / SFT 0.72 (seed 0), untrained policy 0.01; SEE_SEEDS_1_2
+#   P-IQL 0.71 / 0.69 / 0.69, SFT 0.72 / 0.67 / 0.66, untrained policy 0.01 / 0.03 / 0.00 (seeds 0 / 1 / 2)
 # At 1,000 steps (100 reward-model steps) P-IQL gets only 0.24 / 0.18 / 0.20 (seeds 0-2) against SFT's 0.71 / 0.70 /
 # 0.66: the reward model's 10% share is too short there (with reward_fraction=0.5: 0.70 against 0.71, seed 0).
 DEFAULT_RUN_STEPS = 3000

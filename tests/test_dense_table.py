@@ -1,0 +1,84 @@
+"""benchmarks/dense_table.py: the table v2's plan (dry run, resumable), the paired per-seed comparison, the report."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+spec = importlib.util.spec_from_file_location("dense_table", ROOT / "benchmarks" / "dense_table.py")
+dense_table = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(dense_table)
+
+
+def test_plan_v2_has_every_column_with_its_seeds(tmp_path):
+    jobs = dense_table.plan_jobs(dense_table.PLANS["v2"], tmp_path / "data", tmp_path / "res")
+    count = {}
+    for j in jobs:
+        count.setdefault(j.method, set()).add((j.task, j.seed))
+    six = set(dense_table.PAPER_TASKS)
+    for m in ("cpl", "sft", "sft_bcpre", "piql"):
+        assert count[m] == {(t, s) for t in six for s in range(5)}, m
+    for m in ("ppo_rlhf_kl2", "ppo_rlhf_kl5"):
+        assert count[m] == {(t, s) for t in six for s in range(3)}, m
+    assert count["ppo_rlhf_kl2_x4"] == {(t, s) for t in ("drawer-open", "button-press") for s in range(3)}
+    for m in ("cpl_lambda1", "cpl_bcpre", "cpl_kl", "cpl_sparse", "sft_sparse"):
+        assert {t for t, _ in count[m]} == {"drawer-open", "sweep-into"} and len(count[m]) == 10, m
+    assert len(jobs) == len({(j.task, j.method, j.seed) for j in jobs}) == 4 * 30 + 2 * 18 + 6 + 5 * 10
+    assert [j.seed for j in jobs] == sorted(j.seed for j in jobs)  # seed-major: a partial sweep is a usable table
+    sparse = [j for j in jobs if j.method == "cpl_sparse"][0]
+    assert sparse.data.name == f"{sparse.task}-sparse-regret-s0.npz"
+    cmd = dense_table.compare_command(sparse, [])
+    assert cmd[cmd.index("--algo") + 1] == "cpl" and cmd[cmd.index("--label") + 1] == "cpl_sparse"
+
+
+def test_dry_run_lists_the_runs_and_skips_existing_ones(tmp_path):
+    res = tmp_path / "res"
+    (res / "drawer-open").mkdir(parents=True)
+    (res / "drawer-open" / "cpl_s0.json").write_text("{}")
+    args = ["run", "--plan", "v2", "--dry-run", "--results", str(res), "--data-dir", str(tmp_path / "data")]
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "dense_table.py"), *args], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0].startswith("212 runs in") and "1 exist, 211 to run" in out.stdout
+    assert "[exists] drawer-open cpl seed 0" in out.stdout and "[to run] sweep-into sft_sparse seed 4" in out.stdout
+    assert not (tmp_path / "data").exists()  # nothing generated, nothing run
+    narrowed = [*args, "--methods", "piql", "--tasks", "door-open", "--seeds", "0,1"]
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "dense_table.py"), *narrowed], capture_output=True, text=True)
+    assert out.stdout.splitlines()[0].startswith("2 runs in"), out.stdout
+
+
+def test_paired_comparison_by_hand():
+    p = dense_table.paired({0: 0.5, 1: 0.6, 2: 0.7, 3: 0.9}, {0: 0.4, 1: 0.6, 2: 0.5, 4: 0.1})
+    # common seeds 0, 1, 2: differences 10, 0, 20 points; mean 10, sample std 10, t = 10 / (10 / sqrt 3) = 1.73
+    assert p["seeds"] == [0, 1, 2] and p["diff"] == pytest.approx([10, 0, 20])
+    assert p["mean"] == pytest.approx(10) and p["std"] == pytest.approx(10) and p["t"] == pytest.approx(3**0.5)
+    assert (p["wins"], p["ties"], p["losses"]) == (2, 1, 0) and not dense_table.significant(p)
+    assert dense_table.paired({0: 0.5}, {1: 0.5}) is None
+    strong = dense_table.paired({s: 0.8 + 0.01 * s for s in range(5)}, {s: 0.5 for s in range(5)})
+    assert dense_table.significant(strong) and dense_table._fmt_paired(strong).startswith("+32 ± 2 (5/5, t +")
+
+
+def test_report_pairs_runs_by_seed(tmp_path):
+    res = tmp_path / "res"
+    finals = {"cpl": [0.8, 0.7, 0.9], "sft": [0.6, 0.7, 0.5], "cpl_sparse": [0.5, 0.5, 0.5], "sft_sparse": [0.4, 0.6, 0.5]}
+    for method, values in finals.items():
+        algo = method.split("_")[0]
+        for seed, v in enumerate(values):
+            r = {"algo": algo, "method": method, "seed": seed, "final_success": v, "best_success": v, "parameters": 10}
+            r |= {"success": [v], "timesteps": [1], "gradient_steps": 1, "train_s": 1, "eval_s": 1}
+            (res / "drawer-open").mkdir(parents=True, exist_ok=True)
+            (res / "drawer-open" / f"{method}_s{seed}.json").write_text(json.dumps(r))
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "dense_table.py"), "report", "--results", str(res)],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    table = (res / "table.md").read_text()
+    assert "| 80 ± 10 (3) | 60 ± 10 (3) |" in table  # sample std over the 3 seeds
+    assert "| drawer-open | +20 ± 20 (2/3, t +1.7) |" in table  # CPL − SFT: 20, 0, 40 points
+    assert "CPL (sparse) − SFT (sparse)" in table and "| drawer-open | +0 ± 10 (1/3, t +0.0) |" in table
+    assert "- CPL vs SFT: CPL higher on 1 of 1 tasks (significantly on 0); significantly lower on 0" in table
