@@ -1,5 +1,7 @@
-# rl-zoo3 hyperparameters of P-IQL (reward model, then IQL): python train.py --algo piql --env <id>.
-# n_timesteps counts gradient steps: reward_steps of the reward model, then IQL. Paper: 50k reward steps, 500k in all.
+# rl-zoo3 hyperparameters of P-IQL (reward model and IQL): python train.py --algo piql --env <id>.
+# n_timesteps counts gradient steps; IQL runs in every step, the reward model in the first reward_steps of them too
+# (P-IQL's default without reward_steps: the first 10%, reward_fraction; paper: 50k of 500k). iql_batch_size 256 keeps
+# these CPU-sized runs short; P-IQL's default (None) is every transition of a pair batch's segments, as the paper's code.
 default: &default
   n_timesteps: 10000
   policy: MlpPolicy
