@@ -46,7 +46,8 @@ def test_dry_run_lists_the_runs_and_skips_existing_ones(tmp_path):
     assert "[exists] drawer-open cpl seed 0" in out.stdout and "[to run] sweep-into sft_sparse seed 4" in out.stdout
     assert not (tmp_path / "data").exists()  # nothing generated, nothing run
     narrowed = [*args, "--methods", "piql", "--tasks", "door-open", "--seeds", "0,1"]
-    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "dense_table.py"), *narrowed], capture_output=True, text=True)
+    script = str(ROOT / "benchmarks" / "dense_table.py")
+    out = subprocess.run([sys.executable, script, *narrowed], capture_output=True, text=True)
     assert out.stdout.splitlines()[0].startswith("2 runs in"), out.stdout
 
 
@@ -57,7 +58,7 @@ def test_paired_comparison_by_hand():
     assert p["mean"] == pytest.approx(10) and p["std"] == pytest.approx(10) and p["t"] == pytest.approx(3**0.5)
     assert (p["wins"], p["ties"], p["losses"]) == (2, 1, 0) and not dense_table.significant(p)
     assert dense_table.paired({0: 0.5}, {1: 0.5}) is None
-    strong = dense_table.paired({s: 0.8 + 0.01 * s for s in range(5)}, {s: 0.5 for s in range(5)})
+    strong = dense_table.paired({s: 0.8 + 0.01 * s for s in range(5)}, dict.fromkeys(range(5), 0.5))
     assert dense_table.significant(strong) and dense_table._fmt_paired(strong).startswith("+32 ± 2 (5/5, t +")
 
 

@@ -339,3 +339,23 @@ def test_training_shifts_each_segment_by_one_offset_for_all_its_frames():
     with shift_per_segment(policy, 7):  # a batch that is no whole number of segments: image by image
         assert shift.group_size == 7
         assert len(set(_offsets_of(shift(seen[0][0][:10]), seen[0][0][:10], pad))) > 1
+
+
+def test_cpl_kl_reference_sees_the_images_shifted_as_the_policy_does():
+    data = make_point_image_dataset(n_episodes=10, n_pairs=50)
+    fe = dict(features_extractor_kwargs=dict(pad=2, **SMALL))
+    model = CPL("CnnPolicy", "PointGoalImage-v0", data, batch_size=4, bc_steps=1, kl_reference=True, seed=0,
+                policy_kwargs=dict(net_arch=[16], dropout=0.5, **fe))  # fmt: skip
+    model.learn(2)  # BC, then one CPL step: the reference is the policy at the end of BC
+    seen: dict[str, th.Tensor] = {}
+    hooks = [
+        p.features_extractor.shift.register_forward_hook(lambda _m, _i, out, name=name: seen.__setitem__(name, out.detach()))
+        for name, p in (("policy", model.policy), ("ref", model.ref_policy))
+    ]
+    model.policy.set_training_mode(True)
+    batch = model.sampler.sample()
+    model._cpl_terms(batch)
+    for h in hooks:
+        h.remove()
+    assert set(seen) == {"policy", "ref"} and th.equal(seen["policy"], seen["ref"])
+    assert not model.ref_policy.features_extractor.training and not model.ref_policy.training  # back to evaluation

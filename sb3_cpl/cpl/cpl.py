@@ -20,6 +20,22 @@ from sb3_cpl.common.utils import PrefData
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 
 
+def _has_random_shift(policy: th.nn.Module) -> bool:
+    extractor = getattr(policy, "features_extractor", None)
+    return extractor is not None and bool(getattr(extractor, "augment", False)) and hasattr(extractor, "shift")
+
+
+def _rng_state(device: th.device) -> th.Tensor:
+    return th.cuda.get_rng_state(device) if device.type == "cuda" else th.get_rng_state()
+
+
+def _set_rng_state(device: th.device, state: th.Tensor) -> None:
+    if device.type == "cuda":
+        th.cuda.set_rng_state(state, device)
+    else:
+        th.set_rng_state(state)
+
+
 class CPL(OfflinePreferenceAlgorithm):
     """Contrastive Preference Learning: a policy trained directly on preferences, without RL.
 
@@ -146,11 +162,24 @@ class CPL(OfflinePreferenceAlgorithm):
     # ------------------------------------------------------------------ the math
     def _cpl_terms(self, batch: PreferenceBatch) -> dict[str, th.Tensor]:
         """CPL loss, accuracy and BC regularizer of a batch (with gradients)."""
+        shared = self.ref_policy is not None and self.policy.training and _has_random_shift(self.ref_policy)
+        before = _rng_state(batch.obs.device) if shared else None
         log_prob = self.segment_log_prob(batch)
         log_ratio = log_prob
         if self.ref_policy is not None:  # CPL-KL: advantage relative to the frozen reference
             with th.no_grad():
-                ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
+                if before is not None:  # the reference sees the images shifted exactly as the policy saw them
+                    after = _rng_state(batch.obs.device)
+                    _set_rng_state(batch.obs.device, before)  # the shift's offsets are the forward pass's first draw
+                    encoder = self.ref_policy.features_extractor
+                    encoder.train()  # the encoder only (the MLP's dropout stays off)
+                    try:
+                        ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
+                    finally:
+                        encoder.eval()
+                        _set_rng_state(batch.obs.device, after)
+                else:
+                    ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
             log_ratio = log_prob - ref_log_prob
         adv = segment_advantage(log_ratio, batch.mask, self.alpha)  # A = alpha * sum_t log pi
         adv_first, adv_second = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
