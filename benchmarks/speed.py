@@ -175,10 +175,14 @@ def section_piql(args: argparse.Namespace) -> dict[str, Any]:
     env = gym.make("drawer-open-v3")
     cpl = make_cpl(256, 32, data)
     cpl.learn(1)
-    piql = PIQL("MlpPolicy", env, data, batch_size=32, reward_steps=10, policy_kwargs=dict(net_arch=[256, 256]), seed=0)
+    # sequential, IQL batch 256: the steps benchmark.md section 3 timed (reward-model steps and IQL steps apart)
+    seq = dict(reward_schedule="sequential", iql_batch_size=256)
+    piql = PIQL("MlpPolicy", env, data, batch_size=32, reward_steps=10, policy_kwargs=dict(net_arch=[256, 256]), seed=0, **seq)
     piql.learn(12)  # past the reward phase: IQL steps from here on
 
-    piql_reward = PIQL("MlpPolicy", env, data, batch_size=32, reward_steps=10**9, policy_kwargs=dict(net_arch=[256, 256]))
+    piql_reward = PIQL(
+        "MlpPolicy", env, data, batch_size=32, reward_steps=10**9, policy_kwargs=dict(net_arch=[256, 256]), **seq
+    )
     piql_reward.learn(1)
     res = {
         "data": str(path) if path.exists() else "synthetic 2500 segments",

@@ -70,6 +70,8 @@ def run_piql(data: Any, seed: int) -> dict[str, Any]:
         batch_size=32,
         learning_rate=1e-3,
         reward_steps=1000,
+        reward_schedule="sequential",  # the recipe benchmark.md section 5 measured: reward model first, then IQL
+        iql_batch_size=256,
         reward_kwargs=dict(net_arch=[64, 64], learning_rate=1e-3),
         policy_kwargs=NET,
         critic_net_arch=[64, 64],
