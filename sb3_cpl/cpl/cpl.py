@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from typing import Any, ClassVar
 
 import torch as th
@@ -17,6 +18,22 @@ from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, PreferenceBatch, winners
 from sb3_cpl.common.utils import PrefData
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+
+
+def _has_random_shift(policy: th.nn.Module) -> bool:
+    extractor = getattr(policy, "features_extractor", None)
+    return extractor is not None and bool(getattr(extractor, "augment", False)) and hasattr(extractor, "shift")
+
+
+def _rng_state(device: th.device) -> th.Tensor:
+    return th.cuda.get_rng_state(device) if device.type == "cuda" else th.get_rng_state()
+
+
+def _set_rng_state(device: th.device, state: th.Tensor) -> None:
+    if device.type == "cuda":
+        th.cuda.set_rng_state(state, device)
+    else:
+        th.set_rng_state(state)
 
 
 class CPL(OfflinePreferenceAlgorithm):
@@ -39,7 +56,9 @@ class CPL(OfflinePreferenceAlgorithm):
     :param bc_steps: behaviour-cloning steps before the CPL loss (paper: 200k of 500k)
     :param bc_coef: weight of a BC regularizer added to the CPL loss (paper's CPL+BC: 1.0 with lambda 1.0)
     :param bc_data: segments BC uses, ``all`` or ``preferred`` (the winner of each pair)
-    :param lr_warmup_steps: linear learning-rate warm-up after BC pretraining (paper: 10k; unused without BC)
+    :param lr_warmup_steps: linear learning-rate warm-up after BC pretraining (unused without BC). Default 1,000, a
+        tenth of the paper's 10k: sized for runs of ~10k steps (the package's CPU scale), where 10k would spend the
+        whole CPL phase warming up; ``cpl_gpu.yml`` sets the paper's 10,000 for its 500k-step runs
     :param kl_reference: CPL-KL: advantage relative to the frozen policy at the end of BC (needs ``bc_steps > 0``)
     :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
     :param segment_length: random crops of this length (None: whole segments)
@@ -143,11 +162,24 @@ class CPL(OfflinePreferenceAlgorithm):
     # ------------------------------------------------------------------ the math
     def _cpl_terms(self, batch: PreferenceBatch) -> dict[str, th.Tensor]:
         """CPL loss, accuracy and BC regularizer of a batch (with gradients)."""
+        shared = self.ref_policy is not None and self.policy.training and _has_random_shift(self.ref_policy)
+        before = _rng_state(batch.obs.device) if shared else None
         log_prob = self.segment_log_prob(batch)
         log_ratio = log_prob
         if self.ref_policy is not None:  # CPL-KL: advantage relative to the frozen reference
             with th.no_grad():
-                ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
+                if before is not None:  # the reference sees the images shifted exactly as the policy saw them
+                    after = _rng_state(batch.obs.device)
+                    _set_rng_state(batch.obs.device, before)  # the shift's offsets are the forward pass's first draw
+                    encoder = self.ref_policy.features_extractor
+                    encoder.train()  # the encoder only (the MLP's dropout stays off)
+                    try:
+                        ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
+                    finally:
+                        encoder.eval()
+                        _set_rng_state(batch.obs.device, after)
+                else:
+                    ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
             log_ratio = log_prob - ref_log_prob
         adv = segment_advantage(log_ratio, batch.mask, self.alpha)  # A = alpha * sum_t log pi
         adv_first, adv_second = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
@@ -168,6 +200,14 @@ class CPL(OfflinePreferenceAlgorithm):
         if self.bc_steps > 0 and self.num_timesteps >= self.bc_steps and self.lr_warmup_steps > 0:
             lr *= min(1.0, (self.num_timesteps - self.bc_steps + 1) / self.lr_warmup_steps)
         return lr
+
+    def _check_phases(self, total_timesteps: int) -> None:
+        if not self._bc_done and self.bc_steps >= total_timesteps > self.num_timesteps:
+            warnings.warn(
+                f"CPL: bc_steps={self.bc_steps} >= total_timesteps={total_timesteps}: this run is pure behaviour "
+                "cloning (the CPL loss never starts)",
+                stacklevel=3,
+            )
 
     def _end_bc(self) -> None:
         """End of BC pretraining: freeze the reference (CPL-KL) and start a fresh optimizer."""
