@@ -1,6 +1,8 @@
 """rl-zoo3's train.py with sb3_cpl's algorithms: ``python train.py --algo cpl --env drawer-open-v2``."""
 
-from sb3_cpl.zoo import train
+import sys
+
+from sb3_cpl.zoo import run_command, train
 
 if __name__ == "__main__":
-    train()
+    sys.exit(run_command(train, "train.py"))

@@ -200,8 +200,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] in ZOO_COMMANDS:
         from sb3_cpl import zoo
 
-        {"train": zoo.train, "enjoy": zoo.enjoy, "record": zoo.record_video}[argv[0]](argv[1:])
-        return 0
+        command = {"train": zoo.train, "enjoy": zoo.enjoy, "record": zoo.record_video}[argv[0]]
+        return zoo.run_command(command, f"sb3-cpl {argv[0]}", argv[1:])
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 

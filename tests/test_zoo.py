@@ -86,7 +86,7 @@ def test_optimize_with_rdb_storage(tmp_path):
     )  # fmt: skip
     study = optuna.load_study(study_name="toy", storage=storage)
     assert len(study.trials) == 2
-    assert {"alpha", "contrastive_bias", "learning_rate", "bc_steps", "batch_size"} <= set(study.trials[0].params)
+    assert {"alpha", "contrastive_bias", "learning_rate", "bc_fraction", "batch_size"} <= set(study.trials[0].params)
 
 
 def test_top_level_hyperparams_are_the_packaged_files():
@@ -164,7 +164,10 @@ def _image_stand_in(env_id):
 def test_samplers_return_constructor_arguments():
     for name, sampler in SAMPLERS.items():
         trial = optuna.trial.FixedTrial(
-            {"alpha": 0.1, "contrastive_bias": 0.5, "learning_rate": 1e-3, "bc_steps": 0, "batch_size": 16}
-        )
-        params = sampler(trial, 2, 1, {})
-        assert params and set(params) <= set(algorithms()[name].__init__.__code__.co_varnames)
+            {"alpha": 0.1, "contrastive_bias": 0.5, "learning_rate": 1e-3, "bc_fraction": 0.0, "batch_size": 16,
+             "bc_data": "all", "reward_fraction": 0.1, "expectile": 0.7, "beta": 1.0, "beta_kl": 1.0,
+             "n_steps": 256, "ent_coef": 1e-4}
+        )  # fmt: skip
+        params = sampler(trial, 2, 1, {"n_timesteps": 1000})
+        ppo_args = {"n_steps", "ent_coef"} if name == "ppo_rlhf" else set()  # PPO's, through **ppo_kwargs
+        assert params and set(params) <= set(algorithms()[name].__init__.__code__.co_varnames) | ppo_args

@@ -8,7 +8,7 @@ folder) and hand over to rl-zoo3's own experiment manager, logs, callbacks and o
 
 from __future__ import annotations
 
-import glob
+import ast
 import os
 import sys
 from collections.abc import Sequence
@@ -107,17 +107,24 @@ def _run(module_main: Any, prog: str, argv: Sequence[str]) -> None:
 def train(argv: Sequence[str] | None = None) -> None:
     """rl-zoo3's ``train.py`` with this package's algorithms and hyperparameters; prints a final success line.
 
+    Besides rl-zoo3's options: ``--pref-data NAME_OR_PATH`` (the dataset, as ``-params pref_data:...``), and
+    ``-params pref_data:mine.npz`` / ``reward_model:fit.pt`` take a plain path or name (rl-zoo3 evaluates the
+    values of ``-params`` as Python; these two are quoted for it).
+
     :param argv: command-line arguments (default: ``sys.argv[1:]``)
     """
     register()
     import rl_zoo3.train
 
-    args = _with_defaults(sys.argv[1:] if argv is None else argv)
-    _run(rl_zoo3.train.train, "train.py", args)
-    if _option(args, "-optimize", "--optimize-hyperparameters") is None and "-optimize" not in args:
-        print_final_evaluation(
-            _option(args, "-f", "--log-folder") or "logs", _option(args, "--algo") or "ppo", _option(args, "--env")
-        )
+    from sb3_cpl.zoo import experiment
+
+    args = _with_defaults(with_pref_data_option(sys.argv[1:] if argv is None else argv))
+    experiment.LAST_RUN = None
+    with experiment.our_experiment_manager():
+        _run(rl_zoo3.train.train, "train.py", args)
+    run = experiment.LAST_RUN
+    if run is not None and not run.optimize_hyperparameters:
+        print(final_evaluation_line(run.save_path, run.eval_freq, run.n_timesteps))
 
 
 def enjoy(argv: Sequence[str] | None = None) -> None:
@@ -152,19 +159,136 @@ def record_video(argv: Sequence[str] | None = None) -> None:
         sys.argv = saved
 
 
-def print_final_evaluation(log_folder: str, algo: str, env_id: str | None) -> None:
-    """Print the last evaluation (success rate and return) of the newest run of ``algo`` on ``env_id``."""
+def final_evaluation_line(run_folder: str, eval_freq: int, n_timesteps: int) -> str:
+    """The last evaluation (success rate and return) of the run in ``run_folder``, or why there is none.
+
+    :param run_folder: the run's log folder (``logs/<algo>/<env>_<id>``)
+    :param eval_freq: the run's evaluation period (steps; 0 or less: no evaluation)
+    :param n_timesteps: the run's training steps
+    """
     import numpy as np
 
-    pattern = os.path.join(log_folder, algo, f"{env_id or '*'}_*", "evaluations.npz")
-    runs = sorted(glob.glob(pattern), key=os.path.getmtime)
-    if not runs:
-        return
-    evals = np.load(runs[-1])
-    if evals["timesteps"].size == 0:
-        return
-    line = f"Final evaluation ({runs[-1]}): step {int(evals['timesteps'][-1])}, return {evals['results'][-1].mean():.2f}"
+    path = os.path.join(run_folder, "evaluations.npz")
+    evals = np.load(path) if os.path.isfile(path) else None
+    if evals is None or evals["timesteps"].size == 0:
+        why = (
+            "evaluation is off (--eval-freq 0)"
+            if eval_freq <= 0
+            else f"it evaluates every {eval_freq} steps (--eval-freq) and trained {n_timesteps} (-n)"
+        )
+        return f"No evaluation in this run ({run_folder}): {why}"
+    line = f"Final evaluation ({path}): step {int(evals['timesteps'][-1])}, return {evals['results'][-1].mean():.2f}"
     if "successes" in evals.files and evals["successes"].size:
         success = evals["successes"].mean(axis=1)
         line += f", success rate {100 * success[-1]:.1f}% (best {100 * success.max():.1f}%)"
-    print(line)
+    return line
+
+
+#: ``-params`` keys whose value is a path or a name: a plain value is quoted for rl-zoo3's ``eval``
+PATH_PARAMS = ("pref_data", "reward_model")
+_PARAMS_FLAGS = ("-params", "--hyperparams")
+
+
+def _quote_path_param(token: str) -> str:
+    key, sep, value = token.partition(":")
+    if not sep or key not in PATH_PARAMS:
+        return token
+    try:
+        literal = ast.literal_eval(value)
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+        literal = ...
+    if isinstance(literal, str) or literal is None:
+        return token  # already quoted ('mine.npz'), or None
+    return f"{key}:{value!r}"
+
+
+def with_pref_data_option(argv: Sequence[str]) -> list[str]:
+    """``--pref-data X`` -> ``pref_data:X`` in ``-params``; plain paths/names of :data:`PATH_PARAMS` quoted.
+
+    rl-zoo3 keeps one ``-params`` dict (a second ``-params`` replaces the first), so the value joins the first one.
+
+    :param argv: the command line of ``train``
+    :raises ValueError: ``--pref-data`` without a value
+    """
+    args: list[str] = []
+    pref_data: str | None = None
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--pref-data":
+            if i + 1 >= len(argv) or argv[i + 1].startswith("-"):
+                raise ValueError("--pref-data needs a value: a dataset .npz path or a name (toy, drawer-open-dense, ...)")
+            pref_data, i = argv[i + 1], i + 2
+            continue
+        if arg.startswith("--pref-data="):
+            pref_data, i = arg.split("=", 1)[1], i + 1
+            continue
+        args.append(arg)
+        i += 1
+    in_params = False
+    for j, arg in enumerate(args):
+        if arg in _PARAMS_FLAGS:
+            in_params = True
+        elif arg.startswith("-") and not arg[1:2].isdigit():
+            in_params = False
+        elif in_params:
+            args[j] = _quote_path_param(arg)
+    if pref_data is not None:
+        if any(a.startswith("pref_data:") for a in args):
+            raise ValueError("the dataset is given twice: --pref-data and -params pref_data:...; keep one")
+        token = _quote_path_param(f"pref_data:{pref_data}")
+        flag = next((j for j, a in enumerate(args) if a in _PARAMS_FLAGS), None)
+        if flag is None:
+            args += ["-params", token]
+        else:
+            args.insert(flag + 1, token)
+    return args
+
+
+#: set to 1 to see the full traceback of an error of the zoo commands
+DEBUG_ENV = "SB3_CPL_DEBUG"
+#: errors that come from what the user asked for (a path, a name, a value): shown without their type
+USER_ERRORS = (ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError, AssertionError)
+
+
+def error_line(prog: str, error: BaseException) -> str:
+    """The one-line message of an error of a zoo command: ``<prog>: error: <message>``.
+
+    :param prog: the command (``train.py``, ``sb3-cpl train``, ...)
+    :param error: the exception
+    """
+    message = " ".join(str(error).split()) or type(error).__name__
+    if "tensorboard" in message.lower() and "not installed" in message.lower():
+        message += " (pip install 'sb3_cpl[tb]')"
+    if isinstance(error, (NameError, SyntaxError)):
+        message = (
+            f"{type(error).__name__}: {message} (rl-zoo3 reads -params values as Python: quote text as "
+            "key:\"'text'\"; pref_data and reward_model take a plain path)"
+        )
+    elif isinstance(error, (ImportError, KeyError)):
+        message = f"{type(error).__name__}: {message}"
+    elif not isinstance(error, USER_ERRORS):
+        message = f"{type(error).__name__}: {message} ({DEBUG_ENV}=1 shows the traceback)"
+    return f"{prog}: error: {message}"
+
+
+def run_command(command: Any, prog: str, argv: Sequence[str] | None = None) -> int:
+    """Run a zoo command; an error prints one line (:func:`error_line`) on stderr and gives exit status 1,
+    unless ``SB3_CPL_DEBUG=1`` (then the traceback is raised as it is).
+
+    :param command: :func:`train`, :func:`enjoy` or :func:`record_video`
+    :param prog: the command's name in the message
+    :param argv: its arguments (default: ``sys.argv[1:]``)
+    :return: the exit status
+    """
+    try:
+        command(argv)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+            raise
+        print(error_line(prog, e), file=sys.stderr)
+        return 1
+    return 0

@@ -1,29 +1,68 @@
-"""Optuna samplers of the package's hyperparameters, in rl-zoo3's ``HYPERPARAMS_SAMPLER`` signature."""
+"""Optuna samplers of the package's hyperparameters, in rl-zoo3's ``HYPERPARAMS_SAMPLER`` signature.
+
+The training phases (``bc_steps`` of CPL and PPO-RLHF, ``reward_steps`` of P-IQL and PPO-RLHF) are sampled as
+fractions of the run's budget (``-n``): ``bc_fraction`` / ``reward_fraction`` are the trial's parameters and the
+step counts follow from them, so ``-n 600`` and ``-n 100000`` explore the same shares of the run. The budget is
+read from ``trial.user_attrs["n_timesteps"]`` (set by :class:`sb3_cpl.zoo.experiment.ExperimentManager` before
+sampling) or ``additional_args["n_timesteps"]``. For PPO-RLHF ``-n`` counts online transitions and both phases
+run before them (gradient steps on the dataset), sized by the same fractions of ``-n``.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 
+def budget(trial: Any, additional_args: dict) -> int:
+    """The trial's training budget (``-n``) that the phase fractions refer to.
+
+    :param trial: the optuna trial
+    :param additional_args: rl-zoo3's extra arguments of the sampler
+    :raises ValueError: when neither the trial nor the arguments carry it
+    """
+    n = additional_args.get("n_timesteps", getattr(trial, "user_attrs", {}).get("n_timesteps"))
+    if n is None or int(n) < 1:
+        raise ValueError(
+            "the sampler needs the run's budget: trial.user_attrs['n_timesteps'] or additional_args['n_timesteps'] "
+            f"(a positive number of steps), found {n!r}"
+        )
+    return int(n)
+
+
+def phase_steps(trial: Any, name: str, n_timesteps: int, low: float, high: float, at_least: int = 0) -> int:
+    """Sample ``<name>_fraction`` in [low, high] and return it as a number of steps of ``n_timesteps``.
+
+    :param trial: the optuna trial
+    :param name: the phase (``bc`` or ``reward``): the parameter is ``<name>_fraction``
+    :param n_timesteps: the budget
+    :param low: smallest fraction
+    :param high: largest fraction
+    :param at_least: smallest number of steps (1 for a phase that must run)
+    """
+    fraction = trial.suggest_float(f"{name}_fraction", low, high)
+    return max(at_least, int(round(fraction * n_timesteps)))
+
+
 def sample_cpl_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """CPL: alpha, lambda (contrastive bias), learning rate, BC pretraining steps, batch size.
+    """CPL: alpha, lambda (contrastive bias), learning rate, BC share of the budget (0-50%), batch size.
 
     :param trial: the optuna trial
     :param n_actions: size of the action space (unused)
     :param n_envs: number of envs (unused: training is offline)
-    :param additional_args: rl-zoo3's extra arguments (unused)
+    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
     """
+    n = budget(trial, additional_args)
     return {
         "alpha": trial.suggest_float("alpha", 0.01, 1.0, log=True),
         "contrastive_bias": trial.suggest_float("contrastive_bias", 0.25, 1.0),
         "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
-        "bc_steps": trial.suggest_categorical("bc_steps", [0, 500, 2000, 5000]),
+        "bc_steps": phase_steps(trial, "bc", n, 0.0, 0.5),
         "batch_size": trial.suggest_categorical("batch_size", [16, 32, 64, 96]),
     }
 
 
 def sample_sft_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """SFT: learning rate and batch size.
+    """SFT: learning rate, batch size, which segments it clones (the preferred ones or all).
 
     :param trial: the optuna trial
     :param n_actions: size of the action space (unused)
@@ -33,7 +72,51 @@ def sample_sft_params(trial: Any, n_actions: int, n_envs: int, additional_args: 
     return {
         "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
         "batch_size": trial.suggest_categorical("batch_size", [16, 32, 64, 96]),
+        "bc_data": trial.suggest_categorical("bc_data", ["preferred", "all"]),
     }
 
 
-SAMPLERS = {"cpl": sample_cpl_params, "sft": sample_sft_params}
+def sample_piql_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """P-IQL: reward-model share of the budget (5-50%), learning rate, expectile, inverse temperature, batch size.
+
+    :param trial: the optuna trial
+    :param n_actions: size of the action space (unused)
+    :param n_envs: number of envs (unused)
+    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
+    """
+    n = budget(trial, additional_args)
+    return {
+        "reward_steps": phase_steps(trial, "reward", n, 0.05, 0.5, at_least=1),
+        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
+        "expectile": trial.suggest_float("expectile", 0.5, 0.95),
+        "beta": trial.suggest_float("beta", 0.1, 10.0, log=True),
+        "batch_size": trial.suggest_categorical("batch_size", [16, 32, 64, 96]),
+    }
+
+
+def sample_ppo_rlhf_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """PPO-RLHF: KL weight, reward-model and BC steps (each 0-20% of ``-n``; at least one reward step),
+    PPO's learning rate, rollout length, entropy bonus.
+
+    :param trial: the optuna trial
+    :param n_actions: size of the action space (unused)
+    :param n_envs: number of envs (``n_steps * n_envs`` is a rollout)
+    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
+    """
+    n = budget(trial, additional_args)
+    return {
+        "beta_kl": trial.suggest_float("beta_kl", 0.01, 5.0, log=True),
+        "reward_steps": phase_steps(trial, "reward", n, 0.01, 0.2, at_least=1),
+        "bc_steps": phase_steps(trial, "bc", n, 0.0, 0.2),
+        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
+        "n_steps": trial.suggest_categorical("n_steps", [256, 512, 1024, 2048]),
+        "ent_coef": trial.suggest_float("ent_coef", 1e-8, 0.01, log=True),
+    }
+
+
+SAMPLERS = {
+    "cpl": sample_cpl_params,
+    "sft": sample_sft_params,
+    "piql": sample_piql_params,
+    "ppo_rlhf": sample_ppo_rlhf_params,
+}
