@@ -24,6 +24,7 @@ from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
 from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
 from sb3_cpl.data.named import resolve
+from sb3_cpl.data.spaces import spaces_from_metadata
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 Precision = Literal["auto", "fp32", "bf16"]
@@ -183,6 +184,9 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self.segment_length = segment_length
         self.val_fraction = val_fraction
         self.pref_data = None if pref_data is None else resolve(pref_data, self.env)
+        if env is None and self.pref_data is not None:  # the spaces the data was recorded in (its metadata)
+            source = str(self.pref_data.source or "the dataset")
+            self.observation_space, self.action_space = spaces_from_metadata(self.pref_data.metadata, source)
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
         self.algorithm_name = type(self).__name__  # saved with the model; checked by load()
@@ -192,7 +196,10 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
         if getattr(self, "observation_space", None) is None:
-            raise ValueError(f"{type(self).__name__} needs an env (or env id) for its observation and action spaces")
+            raise ValueError(
+                f"{type(self).__name__} needs an env (or env id) for its observation and action spaces, "
+                "or pref_data whose metadata holds them"
+            )
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.resolved_precision = resolve_precision(self.precision, self.device)

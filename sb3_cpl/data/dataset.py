@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_cpl.data.spaces import specs_from_strings
+
 FORMAT_VERSION = 1
 SUPPORTED_FORMAT_VERSIONS = (1,)
 
@@ -392,6 +394,8 @@ class PreferenceDataset:
             final = final.with_name(final.name + ".npz")
         metadata = dict(self.metadata)
         metadata["format_version"] = FORMAT_VERSION
+        if "space_specs" not in metadata and (specs := specs_from_strings(metadata)) is not None:
+            metadata["space_specs"] = specs  # machine-readable spaces: a model can be built from the data alone
         arrays = self.arrays()
         arrays_and_meta = {**arrays, "metadata": np.array(json.dumps(metadata, sort_keys=True))}
 

@@ -11,8 +11,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.spaces import space_from_spec, spaces_to_metadata
 from sb3_cpl.envs.point import PointGoalEnv
 from sb3_cpl.envs.point_image import TOY_IMAGE_SIZE, render_point_obs
 
@@ -81,6 +83,7 @@ def make_point_dataset(
         "behaviour_success_rate": successes / n_episodes,
         "seed": seed,
         "generator": "sb3_cpl.data.toy.make_point_dataset",
+        **spaces_to_metadata(env.observation_space, env.action_space),
     }
     return PreferenceDataset(
         seg_obs, seg_act, pairs=pairs, label=label, score=score, reward=seg_rew, next_obs=seg_next, metadata=metadata
@@ -98,6 +101,9 @@ def make_point_image_dataset(size: int = TOY_IMAGE_SIZE, n_episodes: int = 600, 
     assert data.next_obs is not None
     metadata = {**data.metadata, "env_id": "PointGoalImage-v0", "obs_type": "pixels", "image": {"size": int(size)}}
     metadata["generator"] = "sb3_cpl.data.toy.make_point_image_dataset"
+    pixels = spaces.Box(0, 255, (3, size, size), np.uint8)
+    metadata.update(spaces_to_metadata(pixels, space_from_spec(data.metadata["space_specs"]["action"])))
+    metadata["spaces"]["state_observation"] = data.metadata["spaces"]["observation"]
     return PreferenceDataset(
         render_point_obs(data.obs, size),
         data.action,

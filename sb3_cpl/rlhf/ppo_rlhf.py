@@ -142,6 +142,11 @@ class PPORLHF(ModelFileMixin, PPO):
         _init_setup_model: bool = True,
         **ppo_kwargs: Any,
     ) -> None:
+        if env is None and _init_setup_model:
+            raise ValueError(
+                "PPORLHF needs an env (or env id): PPO collects its transitions online; the spaces in a dataset's "
+                "metadata build CPL, SFT and PIQL without one, not PPO-RLHF"
+            )
         if beta_kl < 0:
             raise ValueError(f"beta_kl must be >= 0, got {beta_kl}")
         if reward_steps < 0:
