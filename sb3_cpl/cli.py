@@ -178,6 +178,38 @@ def _relabel(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_plot_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plot",
+        help="plot the evaluation curves of zoo runs as a PNG (needs sb3_cpl[plots])",
+        description="Read logs/<algo>/<env>_<id>/evaluations.npz of every run and draw the mean over runs "
+        "(shaded: standard error) of the per-evaluation success rate, return or episode length; writes a PNG. "
+        "rl-zoo3's python -m rl_zoo3.plots.all_plots shows the same data in a window.",
+    )
+    p.add_argument("-f", "--log-folder", default="logs", help="rl-zoo3's log folder (default: logs)")
+    p.add_argument("-a", "--algo", nargs="+", required=True, help="algorithms, e.g. cpl sft (required)")
+    p.add_argument("-e", "--env", nargs="+", required=True, help="env ids, e.g. PointGoal-v0 (required)")
+    p.add_argument("-k", "--key", default="successes", help="successes, results (returns) or ep_lengths (default: successes)")
+    p.add_argument("-o", "--out", required=True, help="the PNG file to write (required)")
+    p.add_argument("--title", default=None, help="figure title (default: the env ids)")
+    p.set_defaults(func=_plot)
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from sb3_cpl.zoo.plot import evaluation_curves, plot_evaluations
+
+    try:
+        path = plot_evaluations(args.log_folder, args.algo, args.env, args.out, args.key, args.title)
+        curves = evaluation_curves(args.log_folder, args.algo, args.env, args.key)
+    except (ValueError, ImportError) as e:
+        print(f"sb3-cpl plot: error: {e}", file=sys.stderr)
+        return 2
+    for label, (steps, mean, _, runs) in curves.items():
+        print(f"{label}: {runs} run(s), {len(steps)} evaluations, last {mean[-1]:.2f} at step {int(steps[-1])}")
+    print(f"written: {path}")
+    return 0
+
+
 ZOO_COMMANDS = {
     "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
     "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
@@ -192,6 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(name, help=text, add_help=False)
     _add_collect_parser(sub)
     _add_relabel_parser(sub)
+    _add_plot_parser(sub)
     return parser
 
 

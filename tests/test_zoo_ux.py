@@ -281,3 +281,33 @@ def test_error_line_names_the_kind_of_error(monkeypatch):
     monkeypatch.setenv("SB3_CPL_DEBUG", "1")
     with pytest.raises(ValueError, match="no x"):
         run_command(fail, "p", ["x"])
+
+
+# -------------------------------------------------------------------------------------------------- plots
+def _fake_run(root, algo, env_id, run, timesteps, successes, results):
+    folder = root / algo / f"{env_id}_{run}"
+    folder.mkdir(parents=True)
+    np.savez(folder / "evaluations.npz", timesteps=timesteps, results=results, ep_lengths=results, successes=successes)
+
+
+def test_plot_writes_the_mean_success_curve_over_runs(tmp_path):
+    pytest.importorskip("matplotlib")
+    from sb3_cpl.cli import main
+    from sb3_cpl.zoo.plot import evaluation_curves
+
+    _fake_run(tmp_path, "cpl", "PointGoal-v0", 1, [10, 20], [[0, 0], [1, 0]], [[1.0, 3.0], [2.0, 2.0]])
+    _fake_run(tmp_path, "cpl", "PointGoal-v0", 2, [10, 20, 30], [[1, 1], [1, 1], [1, 1]], [[0.0, 0.0]] * 3)
+    (tmp_path / "cpl" / "PointGoal-v0_3").mkdir()  # a run without evaluations is left out
+    curves = evaluation_curves(str(tmp_path), ["cpl"], ["PointGoal-v0"])
+    steps, mean, err, runs = curves["cpl PointGoal-v0"]
+    assert runs == 2 and steps.tolist() == [10, 20]  # cut to the shortest run
+    assert mean.tolist() == [50.0, 75.0]  # runs at 0% and 100%, then 50% and 100%
+    assert err == pytest.approx([50.0 / np.sqrt(2), 25.0 / np.sqrt(2)])
+    ret = evaluation_curves(str(tmp_path), ["cpl"], ["PointGoal-v0"], "results")["cpl PointGoal-v0"][1]
+    assert ret.tolist() == [1.0, 1.0]
+    out = tmp_path / "docs" / "curve.png"
+    assert main(["plot", "-f", str(tmp_path), "-a", "cpl", "-e", "PointGoal-v0", "-o", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", "-f", str(tmp_path), "-a", "sft", "-e", "PointGoal-v0", "-o", str(out)]) == 2
+    with pytest.raises(ValueError, match="key must be one of"):
+        evaluation_curves(str(tmp_path), ["cpl"], ["PointGoal-v0"], "reward")
