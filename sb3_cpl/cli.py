@@ -210,6 +210,42 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_push_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "push",
+        help="share a zoo run on the Hugging Face Hub (model, config, results, model card)",
+        description="Write the repository folder of a run (<algo>-<env>.zip, config.yml, args.yml, env_kwargs.yml, "
+        "evaluations.npz, results.json, README.md with the model card) and upload it to <orga>/<algo>-<env> with "
+        "huggingface_hub (huggingface-cli login first). --no-upload stops after writing the folder.",
+    )
+    p.add_argument("--algo", required=True, help="algorithm, e.g. cpl (required)")
+    p.add_argument("--env", required=True, help="env id (required)")
+    p.add_argument("-f", "--folder", default="logs", help="rl-zoo3's log folder (default: logs)")
+    p.add_argument("--exp-id", type=int, default=0, help="run id (default: 0, the latest)")
+    p.add_argument("-orga", "--organization", required=True, help="Hub user or organisation (required)")
+    p.add_argument("-name", "--repo-name", default=None, help="repository name (default: <algo>-<env>)")
+    p.add_argument("--local-dir", default=None, help="where to write the folder (default: hub/<algo>-<env>)")
+    p.add_argument("--no-upload", action="store_true", help="write the folder only")
+    p.add_argument("--private", action="store_true", help="create a private repository")
+    p.set_defaults(func=_push)
+
+
+def _push(args: argparse.Namespace) -> int:
+    from sb3_cpl.zoo import hub
+
+    local = args.local_dir or f"hub/{args.algo}-{args.env}"
+    try:
+        folder = hub.write_repo_folder(args.folder, args.algo, args.env, local, args.organization, args.exp_id)
+        print(f"written: {folder}/ ({', '.join(sorted(p.name for p in folder.iterdir()))})")
+        if not args.no_upload:
+            url = hub.push(folder, hub.repo_id(args.organization, args.algo, args.env, args.repo_name), private=args.private)
+            print(f"uploaded: {url}")
+    except (ValueError, ImportError, FileNotFoundError, KeyError) as e:
+        print(f"sb3-cpl push: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 ZOO_COMMANDS = {
     "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
     "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
@@ -225,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_collect_parser(sub)
     _add_relabel_parser(sub)
     _add_plot_parser(sub)
+    _add_push_parser(sub)
     return parser
 
 

@@ -311,3 +311,51 @@ def test_plot_writes_the_mean_success_curve_over_runs(tmp_path):
     assert main(["plot", "-f", str(tmp_path), "-a", "sft", "-e", "PointGoal-v0", "-o", str(out)]) == 2
     with pytest.raises(ValueError, match="key must be one of"):
         evaluation_curves(str(tmp_path), ["cpl"], ["PointGoal-v0"], "reward")
+
+
+# ---------------------------------------------------------------------------------------------------- hub
+def test_push_writes_the_repo_folder_and_uploads_it(tmp_path, monkeypatch):
+    from sb3_cpl.cli import main
+
+    run = tmp_path / "logs" / "cpl" / "PointGoal-v0_2"
+    (run / "PointGoal-v0").mkdir(parents=True)
+    (tmp_path / "logs" / "cpl" / "PointGoal-v0_1").mkdir()  # older run: --exp-id 0 takes the latest (2)
+    model = CPL("MlpPolicy", "PointGoal-v0", make_point_dataset(n_episodes=10, n_pairs=50), batch_size=4)
+    model.save(run / "PointGoal-v0.zip")
+    (run / "PointGoal-v0" / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- - - alpha\n    - 0.1\n")
+    np.savez(
+        run / "evaluations.npz", timesteps=[5, 10], results=[[0.0, 0.0], [1.0, 3.0]], ep_lengths=[[1, 1], [1, 1]],
+        successes=[[0.0, 0.0], [1.0, 0.0]],
+    )  # fmt: skip
+    calls = []
+
+    class FakeApi:
+        def create_repo(self, repo_id, exist_ok, private):
+            calls.append(("create", repo_id, private))
+            return f"https://huggingface.co/{repo_id}"
+
+        def upload_folder(self, repo_id, folder_path, commit_message):
+            calls.append(("upload", repo_id, sorted(os.listdir(folder_path))))
+
+    import huggingface_hub
+
+    monkeypatch.setattr(huggingface_hub, "HfApi", FakeApi)
+    monkeypatch.chdir(tmp_path)
+    assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "--no-upload"]) == 0
+    folder = tmp_path / "hub" / "cpl-PointGoal-v0"
+    files = sorted(os.listdir(folder))
+    assert files == ["README.md", "config.yml", "cpl-PointGoal-v0.zip", "evaluations.npz", "results.json"]
+    assert calls == []
+    results = __import__("json").loads((folder / "results.json").read_text())
+    assert results == {"step": 10, "mean_reward": 2.0, "std_reward": 1.0, "n_eval_episodes": 2, "success_rate": 0.5}
+    card = (folder / "README.md").read_text()
+    header = yaml.safe_load(card.split("---")[1])
+    assert header["library_name"] == "stable-baselines3" and "PointGoal-v0" in header["tags"]
+    metrics = header["model-index"][0]["results"][0]["metrics"]
+    assert [m["value"] for m in metrics] == ["2.00 +/- 1.00", 50.0]
+    assert "python -m rl_zoo3.load_from_hub --algo cpl --env PointGoal-v0 -orga me -f logs/" in card
+    loaded = CPL.load(folder / "cpl-PointGoal-v0.zip")
+    assert loaded.observation_space == model.observation_space
+    assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "-name", "x", "--private"]) == 0
+    assert calls == [("create", "me/x", True), ("upload", "me/x", files)]
+    assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "--exp-id", "1"]) == 2

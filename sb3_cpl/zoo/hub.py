@@ -1,0 +1,203 @@
+"""``sb3-cpl push``: a zoo run as a Hugging Face Hub model repository (the files of rl-zoo3's ``push_to_hub``).
+
+:func:`write_repo_folder` writes the folder (no network): ``<algo>-<env>.zip`` (the model), ``config.yml``,
+``args.yml``, ``env_kwargs.yml`` (the run's), ``evaluations.npz``, ``results.json`` (the last evaluation) and
+``README.md`` (the model card, with the Hub's metadata header). :func:`push` uploads that folder with
+``huggingface_hub`` (``huggingface-cli login`` first). The file names follow rl-zoo3's, so
+``python -m rl_zoo3.load_from_hub --algo cpl --env <env> -orga <you> -f logs/`` (with ``huggingface_sb3``
+installed) puts it into a zoo log folder where ``sb3-cpl enjoy`` finds it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: the run files copied into the repository, from ``<run>/<env>/``
+RUN_FILES = ("config.yml", "args.yml", "env_kwargs.yml")
+
+
+def _run_folder(log_folder: str, algo: str, env_id: str, exp_id: int) -> Path:
+    base = Path(log_folder) / algo
+    if exp_id == 0:  # the latest run, as rl-zoo3's enjoy picks it
+        runs = sorted(
+            (p for p in base.glob(f"{env_id}_*") if p.name[len(env_id) + 1 :].isdigit()),
+            key=lambda p: int(p.name[len(env_id) + 1 :]),
+        )
+        if not runs:
+            raise FileNotFoundError(f"no run of {algo} on {env_id} under {base}/ (train one first)")
+        return runs[-1]
+    run = base / f"{env_id}_{exp_id}"
+    if not run.is_dir():
+        raise FileNotFoundError(f"{run}: no such run folder (--exp-id {exp_id})")
+    return run
+
+
+def last_evaluation(run: Path) -> dict[str, Any]:
+    """``results.json`` of a run: the last evaluation's step, mean and std return, success rate, episodes.
+
+    :param run: the run folder
+    :raises ValueError: when the run has no evaluation
+    """
+    path = run / "evaluations.npz"
+    if not path.is_file():
+        raise ValueError(f"{run}: no evaluations.npz; train with --eval-freq <= -n so that the card has results")
+    evals = np.load(path)
+    if evals["timesteps"].size == 0:
+        raise ValueError(f"{path}: no evaluation in it")
+    returns = np.asarray(evals["results"][-1], dtype=np.float64)
+    out: dict[str, Any] = {
+        "step": int(evals["timesteps"][-1]),
+        "mean_reward": round(float(returns.mean()), 4),
+        "std_reward": round(float(returns.std()), 4),
+        "n_eval_episodes": int(returns.size),
+    }
+    if "successes" in evals.files and evals["successes"].size:
+        out["success_rate"] = round(float(np.mean(evals["successes"][-1])), 4)
+    return out
+
+
+def model_card(algo: str, env_id: str, organization: str, results: dict[str, Any], hyperparams: str) -> str:
+    """The repository's ``README.md``: the Hub metadata header (tags, model-index) and how to use the model.
+
+    :param algo: the ``--algo`` name
+    :param env_id: the env id
+    :param organization: the Hub user or organisation
+    :param results: :func:`last_evaluation`
+    :param hyperparams: the run's ``config.yml`` text
+    """
+    from sb3_cpl.zoo import algorithms
+
+    class_name = algorithms()[algo].__name__
+    metrics = [
+        f"      - type: mean_reward\n        value: {results['mean_reward']:.2f} +/- {results['std_reward']:.2f}\n"
+        "        name: mean_reward\n        verified: false"
+    ]
+    if "success_rate" in results:
+        metrics.append(
+            f"      - type: success_rate\n        value: {100 * results['success_rate']:.1f}\n"
+            "        name: success_rate (%)\n        verified: false"
+        )
+    header = "\n".join(
+        [
+            "---",
+            "library_name: stable-baselines3",
+            "tags:",
+            f"- {env_id}",
+            "- deep-reinforcement-learning",
+            "- reinforcement-learning",
+            "- stable-baselines3",
+            "- sb3-cpl",
+            "- preference-learning",
+            "model-index:",
+            f"- name: {class_name}",
+            "  results:",
+            "  - task:",
+            "      type: reinforcement-learning",
+            "      name: reinforcement-learning",
+            "    dataset:",
+            f"      name: {env_id}",
+            f"      type: {env_id}",
+            "    metrics:",
+            *metrics,
+            "---",
+        ]
+    )
+    success = f", success rate {100 * results['success_rate']:.1f}%" if "success_rate" in results else ""
+    return f"""{header}
+
+# **{class_name}** agent on **{env_id}**
+
+A **{class_name}** policy trained with sb3_cpl (Contrastive Preference Learning and baselines for
+Stable-Baselines3) through the [RL Zoo](https://github.com/DLR-RM/rl-baselines3-zoo). Last evaluation: step
+{results["step"]}, return {results["mean_reward"]:.2f} +/- {results["std_reward"]:.2f} over
+{results["n_eval_episodes"]} episodes{success}.
+
+## Usage
+
+```bash
+pip install "sb3_cpl[zoo]" huggingface_sb3
+python -m rl_zoo3.load_from_hub --algo {algo} --env {env_id} -orga {organization} -f logs/
+sb3-cpl enjoy --algo {algo} --env {env_id} -f logs/ --no-render
+```
+
+or in Python (the model file holds no pickle; `load` needs no dataset):
+
+```python
+from sb3_cpl import {class_name}
+model = {class_name}.load("{algo}-{env_id}.zip")
+```
+
+## Training
+
+```bash
+sb3-cpl train --algo {algo} --env {env_id}
+sb3-cpl push --algo {algo} --env {env_id} -f logs/ -orga {organization}
+```
+
+## Hyperparameters (config.yml)
+
+```yaml
+{hyperparams.strip()}
+```
+"""
+
+
+def write_repo_folder(
+    log_folder: str, algo: str, env_id: str, out: str | os.PathLike, organization: str, exp_id: int = 0
+) -> Path:
+    """Write the repository folder of a run (no network).
+
+    :param log_folder: rl-zoo3's ``-f`` folder
+    :param algo: the ``--algo`` name
+    :param env_id: the env id
+    :param out: the folder to write (created; files of an earlier call are replaced)
+    :param organization: the Hub user or organisation (for the card's commands)
+    :param exp_id: the run id (0: the latest)
+    :return: the folder
+    """
+    run = _run_folder(log_folder, algo, env_id, exp_id)
+    model = run / f"{env_id}.zip"
+    if not model.is_file():
+        raise FileNotFoundError(f"{model}: the run has no final model (was it interrupted?)")
+    results = last_evaluation(run)
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(model, folder / f"{algo}-{env_id}.zip")
+    shutil.copyfile(run / "evaluations.npz", folder / "evaluations.npz")
+    for name in RUN_FILES:
+        if (run / env_id / name).is_file():
+            shutil.copyfile(run / env_id / name, folder / name)
+    config = (run / env_id / "config.yml").read_text() if (run / env_id / "config.yml").is_file() else "{}"
+    (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    (folder / "README.md").write_text(model_card(algo, env_id, organization, results, config))
+    return folder
+
+
+def repo_id(organization: str, algo: str, env_id: str, repo_name: str | None = None) -> str:
+    """``<organization>/<repo_name or algo-env>``, rl-zoo3's naming."""
+    return f"{organization}/{repo_name or f'{algo}-{env_id}'}"
+
+
+def push(folder: str | os.PathLike, repo: str, commit_message: str = "Upload sb3_cpl model", private: bool = False) -> str:
+    """Create the Hub repository (if needed) and upload ``folder`` to it.
+
+    :param folder: :func:`write_repo_folder`'s folder
+    :param repo: ``<organization>/<name>``
+    :param commit_message: the commit's message
+    :param private: create a private repository
+    :return: the repository's URL
+    """
+    try:
+        from huggingface_hub import HfApi
+    except ImportError as e:
+        raise ImportError("sb3-cpl push needs huggingface_hub: pip install 'sb3_cpl[hub]'") from e
+    api = HfApi()
+    url = api.create_repo(repo_id=repo, exist_ok=True, private=private)
+    api.upload_folder(repo_id=repo, folder_path=str(folder), commit_message=commit_message)
+    return str(url)
