@@ -151,11 +151,12 @@ class SuccessTrialEvalCallback(SuccessEvalCallback):
 
     :param eval_env: the evaluation env
     :param trial: the optuna trial
+    :param verbose: 0: no per-evaluation lines (rl-zoo3's default for trials)
     :param kwargs: the arguments of :class:`SuccessEvalCallback`
     """
 
-    def __init__(self, eval_env: Any, trial: optuna.Trial, **kwargs: Any) -> None:
-        super().__init__(eval_env, **kwargs)
+    def __init__(self, eval_env: Any, trial: optuna.Trial, verbose: int = 0, **kwargs: Any) -> None:
+        super().__init__(eval_env, verbose=verbose, **kwargs)  # quiet, as rl-zoo3's TrialEvalCallback
         self.trial = trial
         self.eval_idx = 0
         self.is_pruned = False
