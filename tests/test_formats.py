@@ -3,6 +3,7 @@
 import pickle
 import sys
 import types
+import warnings
 import zipfile
 from dataclasses import dataclass
 
@@ -428,3 +429,40 @@ def test_everything_written_is_pickle_free(small, tmp_path):
         assert all(name.endswith(".npy") for name in z.namelist())
     with np.load(path, allow_pickle=False) as npz:
         assert all(npz[k].dtype != object for k in npz.files)
+
+
+def test_minari_package_reads_what_the_h5py_reader_reads(tmp_path, monkeypatch):
+    """A dataset written by the minari package itself reads the same through the package and through h5py."""
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    import gymnasium as gym
+    from minari.data_collector import EpisodeBuffer
+
+    import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    rng = np.random.default_rng(0)
+    episodes = []
+    for t in (5, 7, 3):
+        terminations = [False] * (t - 1) + [True]
+        episodes.append(
+            EpisodeBuffer(
+                observations=rng.uniform(-1, 1, (t + 1, 4)).astype(np.float32),
+                actions=rng.uniform(-1, 1, (t, 2)).astype(np.float32),
+                rewards=list(rng.normal(size=t)),
+                terminations=terminations,
+                truncations=[False] * t,
+            )
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # minari's notes on the missing eval env / reference scores
+        minari.create_dataset_from_buffers("toy/point-v0", episodes, env=gym.make("PointGoal-v0"), algorithm_name="random")
+    by_package = load_minari("toy/point-v0", backend="minari")
+    by_h5py = load_minari("toy/point-v0", backend="h5py")
+    assert by_package.keys() == by_h5py.keys() >= {"observations", "next_observations", "actions", "episode_starts"}
+    for key, value in by_h5py.items():
+        np.testing.assert_array_equal(by_package[key], value, err_msg=key)
+    np.testing.assert_array_equal(by_package["next_observations"][:5], episodes[0].observations[1:])
+    assert by_package["episode_starts"].nonzero()[0].tolist() == [0, 5, 12]
+    with pytest.raises(ValueError, match="backend must be"):
+        load_minari("toy/point-v0", backend="arrow")

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_cpl.data.dataset import DatasetError
 from sb3_cpl.data.formats._common import TRAJ_KEYS, format_error
 
 
@@ -210,8 +211,62 @@ def _read_minari_file(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def load_minari(dataset: str | os.PathLike, root: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
-    """Flat trajectory arrays (D4RL layout) from a local Minari dataset, without the minari package (needs h5py).
+def _flatten_minari_part(value: Any) -> np.ndarray:
+    """A space's per-step array from the minari package (dicts: keys sorted, tuples in order, nested alike)."""
+    if isinstance(value, dict):
+        parts = [_flatten_minari_part(value[k]) for k in sorted(value)]
+    elif isinstance(value, tuple):
+        parts = [_flatten_minari_part(v) for v in value]
+    else:
+        return np.asarray(value)
+    n = parts[0].shape[0]
+    return np.concatenate([p.reshape(n, -1).astype(np.float32) for p in parts], axis=1)
+
+
+def _read_with_minari(data_dir: Path) -> dict[str, np.ndarray]:
+    """Flat D4RL-layout arrays of a local Minari dataset read by the minari package (any storage: hdf5, arrow)."""
+    try:
+        from minari import MinariDataset
+    except ImportError as e:
+        raise ImportError(
+            f"{data_dir}: reading this Minari dataset needs the minari package: pip install 'sb3_cpl[minari]'"
+        ) from e
+    where = str(data_dir)
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in TRAJ_KEYS}
+    for ep in MinariDataset(str(data_dir)).iterate_episodes():
+        obs, act = _flatten_minari_part(ep.observations), _flatten_minari_part(ep.actions)
+        t = act.shape[0]
+        if obs.shape[0] != t + 1:
+            raise format_error(where, f"episode_{ep.id}/observations", f"expected {t + 1} rows, found {obs.shape[0]}")
+        if t == 0:
+            continue
+        parts["observations"].append(obs[:-1])
+        parts["next_observations"].append(obs[1:])
+        parts["actions"].append(act)
+        parts["rewards"].append(np.asarray(ep.rewards).reshape(t))
+        parts["terminals"].append(np.asarray(ep.terminations).reshape(t))
+        parts["timeouts"].append(np.asarray(ep.truncations).reshape(t))
+        start = np.zeros(t, dtype=bool)
+        start[0] = True
+        parts["episode_starts"].append(start)
+    if not parts["observations"]:
+        raise format_error(where, "episode_0/actions", "every episode is empty (0 steps)")
+    return {k: np.concatenate(v) for k, v in parts.items() if v}
+
+
+def _has_h5py() -> bool:
+    try:
+        import h5py  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def load_minari(
+    dataset: str | os.PathLike, root: str | os.PathLike | None = None, backend: str = "auto"
+) -> dict[str, np.ndarray]:
+    """Flat trajectory arrays (D4RL layout) from a local Minari dataset: read with h5py (no minari package
+    needed), or with the minari package (``pip install 'sb3_cpl[minari]'``), which also reads its arrow storage.
 
     Minari keeps a dataset in ``<root>/<dataset_id>/data/``: ``metadata.json`` (``data_format`` must be
     ``hdf5``) and ``main_data.hdf5`` with one group ``episode_<i>`` per episode holding ``observations``
@@ -228,25 +283,47 @@ def load_minari(dataset: str | os.PathLike, root: str | os.PathLike | None = Non
         without ``-v<N>`` the highest local version) looked up under ``root``, or the path of a dataset
         folder, its ``data`` folder or its ``main_data.hdf5``
     :param root: the datasets root (default: ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets``)
+    :param backend: ``h5py`` (this module's reader), ``minari`` (the package) or ``auto``: h5py for the HDF5
+        storage where h5py is installed, else the minari package (arrow storage, or no h5py)
     :raises FileNotFoundError: no such dataset (the message says where it looked)
     :raises DatasetError: the folder is not in Minari's HDF5 layout (the message names the file and field)
+    :raises ImportError: naming the extra to install when neither h5py nor minari can read it
     """
+    if backend not in ("auto", "h5py", "minari"):
+        raise ValueError(f"backend must be 'auto', 'h5py' or 'minari', got {backend!r}")
     data_dir = find_minari_dataset(dataset, root)
     meta_path = data_dir / "metadata.json"
     main = data_dir / _MINARI_MAIN
+    fmt: Any = "hdf5"
     if meta_path.is_file():
         try:
             meta = json.loads(meta_path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise format_error(str(meta_path), None, f"not valid JSON ({e})") from e
         fmt = meta.get("data_format", "hdf5") if isinstance(meta, dict) else None
-        if fmt != "hdf5":
+    if backend == "minari" or (backend == "auto" and (fmt != "hdf5" or not _has_h5py())):
+        try:
+            return _read_with_minari(data_dir)
+        except ImportError as e:
+            if backend == "minari":
+                raise
+            if fmt != "hdf5":
+                raise format_error(
+                    str(meta_path),
+                    "data_format",
+                    f"without the minari package only Minari's 'hdf5' format is read, found {fmt!r} "
+                    "(pip install 'sb3_cpl[minari]', or recreate the dataset with data_format='hdf5')",
+                ) from e
+            raise ImportError(
+                f"{data_dir}: reading a Minari dataset needs h5py (pip install h5py) or the minari package "
+                "(pip install 'sb3_cpl[minari]'); neither is installed"
+            ) from e
+        except Exception as e:  # the package's own errors: one DatasetError naming the folder
+            if isinstance(e, DatasetError):
+                raise
             raise format_error(
-                str(meta_path),
-                "data_format",
-                f"only Minari's 'hdf5' format is read here, found {fmt!r} (recreate the dataset with "
-                "data_format='hdf5', or export its episodes to an .npz of flat arrays)",
-            )
+                str(meta_path), "data_format", f"{fmt!r} storage: the minari package could not read it ({e})"
+            ) from e
     if not main.is_file():
         found = ", ".join(sorted(p.name for p in data_dir.iterdir())[:10]) if data_dir.is_dir() else "no such folder"
         raise format_error(
