@@ -76,6 +76,7 @@ def make_point_dataset(
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     label = 0.5 * (np.sign(score[pairs[:, 1]] - score[pairs[:, 0]]) + 1.0)
     metadata = {
+        **spaces_to_metadata(env.observation_space, env.action_space),
         "env_id": "PointGoal-v0",
         "teacher": "return",
         "segment_length": segment_length,
@@ -83,7 +84,6 @@ def make_point_dataset(
         "behaviour_success_rate": successes / n_episodes,
         "seed": seed,
         "generator": "sb3_cpl.data.toy.make_point_dataset",
-        **spaces_to_metadata(env.observation_space, env.action_space),
     }
     return PreferenceDataset(
         seg_obs, seg_act, pairs=pairs, label=label, score=score, reward=seg_rew, next_obs=seg_next, metadata=metadata
