@@ -320,6 +320,7 @@ def test_push_writes_the_repo_folder_and_uploads_it(tmp_path, monkeypatch):
     run = tmp_path / "logs" / "cpl" / "PointGoal-v0_2"
     (run / "PointGoal-v0").mkdir(parents=True)
     (tmp_path / "logs" / "cpl" / "PointGoal-v0_1").mkdir()  # older run: --exp-id 0 takes the latest (2)
+    (tmp_path / "logs" / "cpl" / "PointGoal-v0_3").mkdir()  # a run that failed early: no model, skipped
     model = CPL("MlpPolicy", "PointGoal-v0", make_point_dataset(n_episodes=10, n_pairs=50), batch_size=4)
     model.save(run / "PointGoal-v0.zip")
     (run / "PointGoal-v0" / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- - - alpha\n    - 0.1\n")

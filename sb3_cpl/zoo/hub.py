@@ -24,13 +24,13 @@ RUN_FILES = ("config.yml", "args.yml", "env_kwargs.yml")
 
 def _run_folder(log_folder: str, algo: str, env_id: str, exp_id: int) -> Path:
     base = Path(log_folder) / algo
-    if exp_id == 0:  # the latest run, as rl-zoo3's enjoy picks it
+    if exp_id == 0:  # the latest run with a final model (a run that failed early leaves an empty folder)
         runs = sorted(
-            (p for p in base.glob(f"{env_id}_*") if p.name[len(env_id) + 1 :].isdigit()),
+            (p for p in base.glob(f"{env_id}_*") if p.name[len(env_id) + 1 :].isdigit() and (p / f"{env_id}.zip").is_file()),
             key=lambda p: int(p.name[len(env_id) + 1 :]),
         )
         if not runs:
-            raise FileNotFoundError(f"no run of {algo} on {env_id} under {base}/ (train one first)")
+            raise FileNotFoundError(f"no finished run of {algo} on {env_id} under {base}/ (train one first)")
         return runs[-1]
     run = base / f"{env_id}_{exp_id}"
     if not run.is_dir():
@@ -158,7 +158,7 @@ def write_repo_folder(
     :param env_id: the env id
     :param out: the folder to write (created; files of an earlier call are replaced)
     :param organization: the Hub user or organisation (for the card's commands)
-    :param exp_id: the run id (0: the latest)
+    :param exp_id: the run id (0: the latest with a final model)
     :return: the folder
     """
     run = _run_folder(log_folder, algo, env_id, exp_id)
