@@ -109,6 +109,9 @@ def test_final_evaluation_line_reads_the_given_run(tmp_path):
     )
     line = final_evaluation_line(str(tmp_path), 10, 20)
     assert line == (f"Final evaluation ({tmp_path / 'evaluations.npz'}): step 20, return 4.00, success rate 0.0% (best 50.0%)")
+    assert final_evaluation_line(str(tmp_path / "x"), 10, 20) == (
+        f"No evaluation in this run ({tmp_path / 'x'}): it stopped before its first evaluation (step 10)"
+    )
     assert final_evaluation_line(str(tmp_path / "x"), 0, 20) == (
         f"No evaluation in this run ({tmp_path / 'x'}): evaluation is off (--eval-freq 0)"
     )

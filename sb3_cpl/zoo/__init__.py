@@ -171,11 +171,12 @@ def final_evaluation_line(run_folder: str, eval_freq: int, n_timesteps: int) -> 
     path = os.path.join(run_folder, "evaluations.npz")
     evals = np.load(path) if os.path.isfile(path) else None
     if evals is None or evals["timesteps"].size == 0:
-        why = (
-            "evaluation is off (--eval-freq 0)"
-            if eval_freq <= 0
-            else f"it evaluates every {eval_freq} steps (--eval-freq) and trained {n_timesteps} (-n)"
-        )
+        if eval_freq <= 0:
+            why = "evaluation is off (--eval-freq 0)"
+        elif eval_freq > n_timesteps:
+            why = f"it evaluates every {eval_freq} steps (--eval-freq) and trained {n_timesteps} (-n)"
+        else:
+            why = f"it stopped before its first evaluation (step {eval_freq})"
         return f"No evaluation in this run ({run_folder}): {why}"
     line = f"Final evaluation ({path}): step {int(evals['timesteps'][-1])}, return {evals['results'][-1].mean():.2f}"
     if "successes" in evals.files and evals["successes"].size:
