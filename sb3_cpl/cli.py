@@ -250,6 +250,7 @@ ZOO_COMMANDS = {
     "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
     "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
     "record": "record an mp4 of a saved policy: rl-zoo3's record_video (sb3-cpl record --help)",
+    "load-from-hub": "download a shared model into a zoo log folder: rl-zoo3's load_from_hub (--help)",
 }
 
 
@@ -270,7 +271,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] in ZOO_COMMANDS:
         from sb3_cpl import zoo
 
-        command = {"train": zoo.train, "enjoy": zoo.enjoy, "record": zoo.record_video}[argv[0]]
+        commands = {"train": zoo.train, "enjoy": zoo.enjoy, "record": zoo.record_video, "load-from-hub": zoo.load_from_hub}
+        command = commands[argv[0]]
         return zoo.run_command(command, f"sb3-cpl {argv[0]}", argv[1:])
     args = build_parser().parse_args(argv)
     return int(args.func(args))

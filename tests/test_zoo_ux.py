@@ -348,7 +348,10 @@ def test_push_writes_the_repo_folder_and_uploads_it(tmp_path, monkeypatch):
     assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "--no-upload"]) == 0
     folder = tmp_path / "hub" / "cpl-PointGoal-v0"
     files = sorted(os.listdir(folder))
-    assert files == ["README.md", "config.yml", "cpl-PointGoal-v0.zip", "evaluations.npz", "results.json"]
+    assert files == [
+        "README.md", "config.yml", "cpl-PointGoal-v0.zip", "env_kwargs.yml", "evaluations.npz", "results.json",
+        "train_eval_metrics.zip",
+    ]  # fmt: skip
     assert calls == []
     results = __import__("json").loads((folder / "results.json").read_text())
     assert results == {"step": 10, "mean_reward": 2.0, "std_reward": 1.0, "n_eval_episodes": 2, "success_rate": 0.5}
@@ -357,9 +360,41 @@ def test_push_writes_the_repo_folder_and_uploads_it(tmp_path, monkeypatch):
     assert header["library_name"] == "stable-baselines3" and "PointGoal-v0" in header["tags"]
     metrics = header["model-index"][0]["results"][0]["metrics"]
     assert [m["value"] for m in metrics] == ["2.00 +/- 1.00", 50.0]
-    assert "python -m rl_zoo3.load_from_hub --algo cpl --env PointGoal-v0 -orga me -f logs/" in card
+    assert "sb3-cpl load-from-hub --algo cpl --env PointGoal-v0 -orga me -f logs/" in card
     loaded = CPL.load(folder / "cpl-PointGoal-v0.zip")
     assert loaded.observation_space == model.observation_space
     assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "-name", "x", "--private"]) == 0
     assert calls == [("create", "me/x", True), ("upload", "me/x", files)]
     assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "--exp-id", "1"]) == 2
+
+
+def test_a_pushed_folder_loads_back_through_rl_zoo3s_load_from_hub(tmp_path, monkeypatch, capsys):
+    """push --no-upload, then load-from-hub with the download served from that folder, then enjoy: the round trip
+    of a shared model, offline up to the network."""
+    huggingface_sb3 = pytest.importorskip("huggingface_sb3")
+    import requests
+
+    from sb3_cpl.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    _run("train.py", "--algo", "cpl", "--env", "PointGoal-v0", "-n", "60", "--eval-freq", "60", "--eval-episodes", "2",
+         cwd=tmp_path)  # fmt: skip
+    assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "--no-upload"]) == 0
+    served = tmp_path / "hub" / "cpl-PointGoal-v0"
+    asked = []
+
+    def fake_download(repo_id, filename):  # the Hub answers 404 (an HTTPError) for a file the repo lacks
+        asked.append((str(repo_id), filename))
+        if not (served / filename).is_file():
+            raise requests.exceptions.HTTPError(f"404: {filename}")
+        return str(served / filename)
+
+    monkeypatch.setattr(huggingface_sb3, "load_from_hub", fake_download)
+    assert main(["load-from-hub", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "-f", "shared/"]) == 0
+    assert ("me/cpl-PointGoal-v0", "cpl-PointGoal-v0.zip") in asked
+    run = tmp_path / "shared" / "cpl" / "PointGoal-v0_1"
+    assert (run / "PointGoal-v0.zip").read_bytes() == (tmp_path / "logs/cpl/PointGoal-v0_1/PointGoal-v0.zip").read_bytes()
+    assert (run / "evaluations.npz").is_file() and (run / "PointGoal-v0" / "config.yml").is_file()
+    capsys.readouterr()
+    assert main(["enjoy", "--algo", "cpl", "--env", "PointGoal-v0", "-f", "shared/", "--no-render", "-n", "40"]) == 0
+    assert "Success rate:" in capsys.readouterr().out

@@ -159,6 +159,23 @@ def record_video(argv: Sequence[str] | None = None) -> None:
         sys.argv = saved
 
 
+def load_from_hub(argv: Sequence[str] | None = None) -> None:
+    """rl-zoo3's ``load_from_hub`` (a model repository of the Hugging Face Hub into a zoo log folder) with this
+    package's algorithms registered, e.g. ``--algo cpl --env PointGoal-v0 -orga <user> -f logs/``.
+
+    :param argv: command-line arguments (default: ``sys.argv[1:]``)
+    """
+    import runpy
+
+    register()
+    saved = sys.argv
+    sys.argv = ["load_from_hub.py", *(sys.argv[1:] if argv is None else argv)]
+    try:
+        runpy.run_module("rl_zoo3.load_from_hub", run_name="__main__")
+    finally:
+        sys.argv = saved
+
+
 def final_evaluation_line(run_folder: str, eval_freq: int, n_timesteps: int) -> str:
     """The last evaluation (success rate and return) of the run in ``run_folder``, or why there is none.
 

@@ -1,11 +1,12 @@
 """``sb3-cpl push``: a zoo run as a Hugging Face Hub model repository (the files of rl-zoo3's ``push_to_hub``).
 
 :func:`write_repo_folder` writes the folder (no network): ``<algo>-<env>.zip`` (the model), ``config.yml``,
-``args.yml``, ``env_kwargs.yml`` (the run's), ``evaluations.npz``, ``results.json`` (the last evaluation) and
-``README.md`` (the model card, with the Hub's metadata header). :func:`push` uploads that folder with
-``huggingface_hub`` (``huggingface-cli login`` first). The file names follow rl-zoo3's, so
-``python -m rl_zoo3.load_from_hub --algo cpl --env <env> -orga <you> -f logs/`` (with ``huggingface_sb3``
-installed) puts it into a zoo log folder where ``sb3-cpl enjoy`` finds it.
+``args.yml``, ``env_kwargs.yml`` (the run's), ``evaluations.npz``, ``train_eval_metrics.zip`` (evaluations and
+monitor files), ``results.json`` (the last evaluation) and ``README.md`` (the model card, with the Hub's header).
+:func:`push` uploads that folder with ``huggingface_hub`` (``huggingface-cli login`` first). The file names
+follow rl-zoo3's, so
+``sb3-cpl load-from-hub --algo cpl --env <env> -orga <you> -f logs/`` (rl-zoo3's ``load_from_hub`` with this
+package's algorithms registered) puts it into a zoo log folder where ``sb3-cpl enjoy`` finds it.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -121,8 +123,8 @@ Stable-Baselines3) through the [RL Zoo](https://github.com/DLR-RM/rl-baselines3-
 ## Usage
 
 ```bash
-pip install "sb3_cpl[zoo]" huggingface_sb3
-python -m rl_zoo3.load_from_hub --algo {algo} --env {env_id} -orga {organization} -f logs/
+pip install "sb3_cpl[zoo]"
+sb3-cpl load-from-hub --algo {algo} --env {env_id} -orga {organization} -f logs/
 sb3-cpl enjoy --algo {algo} --env {env_id} -f logs/ --no-render
 ```
 
@@ -173,6 +175,11 @@ def write_repo_folder(
     for name in RUN_FILES:
         if (run / env_id / name).is_file():
             shutil.copyfile(run / env_id / name, folder / name)
+        elif name == "env_kwargs.yml":  # rl-zoo3's load_from_hub downloads it
+            (folder / name).write_text("{}\n")
+    with zipfile.ZipFile(folder / "train_eval_metrics.zip", "w") as zf:  # what load_from_hub unpacks into the run
+        for path in sorted([run / "evaluations.npz", *run.glob("*monitor.csv")]):
+            zf.write(path, path.name)
     config = (run / env_id / "config.yml").read_text() if (run / env_id / "config.yml").is_file() else "{}"
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     (folder / "README.md").write_text(model_card(algo, env_id, organization, results, config))
