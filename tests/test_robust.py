@@ -69,7 +69,12 @@ def test_cli_unknown_env_id_suggests_close_ids(command, tmp_path, monkeypatch, c
     if command == "collect":  # sb3-cpl collect reports the error and exits with status 2
         assert main(argv) == 2
         assert message in capsys.readouterr().err
-    else:
+    else:  # the zoo commands: one line on stderr, exit status 1; the exception itself with SB3_CPL_DEBUG=1
+        monkeypatch.delenv("SB3_CPL_DEBUG", raising=False)
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        assert err.startswith(f"sb3-cpl {command}: error: ") and message in err and len(err.strip().splitlines()) == 1
+        monkeypatch.setenv("SB3_CPL_DEBUG", "1")
         with pytest.raises(UnknownEnvIdError, match=message):
             main(argv)
 
