@@ -110,6 +110,9 @@ def _collect(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as e:
         print(f"sb3-cpl collect: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"sb3-cpl collect: interrupted; nothing was written to {args.out}", file=sys.stderr)
+        return 130
     print(format_summary(data))
     print(f"written: {args.out}")
     return 0
@@ -147,7 +150,37 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--val-fraction", type=float, default=0.2, help="fraction of labelled pairs held out (default: 0.2)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fit and of the sampling (default: 0)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out that holds labels")
     p.set_defaults(func=_relabel)
+
+
+def _check_relabel_out(args: argparse.Namespace) -> None:
+    """Refuse, before any fit, an output that would replace the hand labels or an existing labelled file."""
+    import os
+    from pathlib import Path
+
+    from sb3_cpl.data.dataset import npz_fields
+
+    out = Path(args.out if str(args.out).endswith(".npz") else f"{args.out}.npz")
+    if args.pairs < 1:
+        raise ValueError(f"--pairs must be >= 1, got {args.pairs}")
+    if out.is_dir() or Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out}: is a directory; give a file name (.npz)")
+    labels = Path(args.labels)
+    if labels.exists() and out.exists() and os.path.samefile(out, labels):
+        raise ValueError(f"--out {args.out} is the --labels file: it would replace the hand labels; write elsewhere")
+    if out.exists() and not args.force:
+        try:
+            labelled = "pairs" in npz_fields(out, "output")
+        except ValueError:
+            labelled = False
+        if labelled:
+            raise ValueError(f"--out {args.out} exists and holds labels; pass --force to replace it")
+    if out.parent.is_dir() and not os.access(out.parent, os.W_OK):
+        raise ValueError(f"--out {args.out}: the folder {out.parent} is not writable")
+    unlabeled = str(args.unlabeled)
+    if not unlabeled.startswith("minari:") and not os.path.exists(unlabeled):
+        raise FileNotFoundError(f"--unlabeled {unlabeled}: no such file or folder")
 
 
 def _relabel(args: argparse.Namespace) -> int:
@@ -155,7 +188,9 @@ def _relabel(args: argparse.Namespace) -> int:
     from sb3_cpl.data.relabel import fit_segment_classifier, load_unlabeled, relabel
 
     try:
+        _check_relabel_out(args)
         labels = PreferenceDataset.load(args.labels)
+        unlabeled = load_unlabeled(args.unlabeled)  # a bad file fails now, not after the fit
         interactions: bool | str = {"none": False, "obs-action": True}.get(args.interactions, args.interactions)
         clf = fit_segment_classifier(
             labels, kind=args.kind, val_fraction=args.val_fraction, seed=args.seed, interactions=interactions
@@ -163,7 +198,6 @@ def _relabel(args: argparse.Namespace) -> int:
         acc = clf.held_out_accuracy
         shown = "n/a (no hold-out)" if acc is None else f"{acc:.3f}"
         print(f"classifier: {args.kind}, {labels.num_pairs} labelled pairs, held-out accuracy {shown}")
-        unlabeled = load_unlabeled(args.unlabeled)
         seg_len = args.segment_length
         if seg_len is None and not isinstance(unlabeled, PreferenceDataset):
             seg_len = labels.segment_length
@@ -246,6 +280,105 @@ def _push(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "iterate",
+        help="iterative CPL: rounds of collect with the policy, ask, label, train (a resumable run folder)",
+        description="Each round rolls out the current policy (round 0: the env's default behaviour) with "
+        "exploration noise in parallel seeded workers, cuts segments, chooses --queries pairs among the new and "
+        "old segments (random, or where an ensemble of reward models disagrees most), labels them (a synthetic "
+        "teacher, or people through a label store), trains CPL on all labels so far and evaluates it. --out holds "
+        "one folder per round, history.json and policy.zip (the latest policy, CPL.load); rerunning the same "
+        "command resumes after the last finished round.",
+    )
+    p.add_argument("--env", required=True, help="env id: PointGoal-v0 (the toy) or a Meta-World task (required)")
+    p.add_argument(
+        "--teacher", default="return", help="return, regret (Meta-World) or human (needs --store) (default: return)"
+    )
+    p.add_argument("--rounds", type=int, default=4, help="total number of rounds (default: 4)")
+    p.add_argument("--queries", type=int, default=50, help="pairs asked per round (default: 50)")
+    p.add_argument("--seed", type=int, default=0, help="seed of everything (default: 0)")
+    p.add_argument("--out", required=True, help="the run folder; an existing one is resumed (required)")
+    p.add_argument("--query", default="random", choices=["random", "disagreement"], help="query selection (default: random)")
+    p.add_argument(
+        "--candidates",
+        default="new",
+        choices=["new", "pool"],
+        help="query pairs: new = one segment of the current round and one from any round; pool = any two (default: new)",
+    )
+    p.add_argument(
+        "--ensemble",
+        default="reward",
+        choices=["reward", "cpl"],
+        help="disagreement of an ensemble of reward models or of CPL policies (their advantages) (default: reward)",
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--warm-start", dest="warm_start", action="store_true", default=False, help="train on from the last policy")
+    g.add_argument("--from-scratch", dest="warm_start", action="store_false", help="train a new policy each round (default)")
+    p.add_argument("--store", default=None, help="human teacher: the label store, a path (SQLite) or a SQLAlchemy URL")
+    p.add_argument("--serve", action="store_true", help="human teacher: serve the labeling page and print its address")
+    p.add_argument("--host", default="127.0.0.1", help="human teacher: the page's host (default: 127.0.0.1)")
+    p.add_argument("--port", type=int, default=0, help="human teacher: the page's port (default: any free one)")
+    p.add_argument("--timeout", type=float, default=None, help="human teacher: stop waiting after this many seconds")
+    p.add_argument("--poll-interval", type=float, default=2.0, help="human teacher: seconds between checks (default: 2)")
+    p.add_argument("--batch-prefix", default="", help="human teacher: prefix of the store's batch names round-<k>")
+    p.add_argument("--steps", type=int, default=2000, help="CPL gradient steps per round (default: 2000)")
+    p.add_argument("--episodes", type=int, default=None, help="rollout episodes per round (default: 100 toy, 50 Meta-World)")
+    p.add_argument("--segments-per-episode", type=int, default=2, help="segments cut from each episode (default: 2)")
+    p.add_argument("--segment-length", type=int, default=None, help="steps per segment (default: 10 toy, 64 Meta-World)")
+    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: collect's)")
+    p.add_argument("--action-noise", type=float, default=0.3, help="std of the exploration noise (default: 0.3)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per round (default: 100 toy, 25)")
+    p.add_argument("--temperature", type=float, default=0.0, help="Bradley-Terry temperature of synthetic labels (default: 0)")
+    p.add_argument("--mistake-rate", type=float, default=0.0, help="probability of a flipped synthetic label (default: 0)")
+    p.add_argument("--tie-tolerance", type=float, default=0.0, help="score differences counted as ties (default: 0)")
+    p.add_argument("--workers", type=int, default=None, help="rollout worker processes (default: the number of cores)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.set_defaults(func=_iterate)
+
+
+def _iterate(args: argparse.Namespace) -> int:
+    from sb3_cpl.loop import IterativeCPL
+
+    try:
+        loop = IterativeCPL(
+            args.env,
+            args.out,
+            teacher=args.teacher,
+            queries=args.queries,
+            seed=args.seed,
+            query=args.query,
+            warm_start=args.warm_start,
+            candidates=args.candidates,
+            ensemble=args.ensemble,
+            workers=args.workers,
+            store=args.store,
+            serve=args.serve,
+            host=args.host,
+            port=args.port,
+            poll_interval=args.poll_interval,
+            timeout=args.timeout,
+            batch_prefix=args.batch_prefix,
+            progress=not args.no_progress,
+            steps=args.steps,
+            episodes=args.episodes,
+            segments_per_episode=args.segments_per_episode,
+            segment_length=args.segment_length,
+            episode_length=args.episode_length,
+            action_noise=args.action_noise,
+            eval_episodes=args.eval_episodes,
+            temperature=args.temperature,
+            mistake_rate=args.mistake_rate,
+            tie_tolerance=args.tie_tolerance,
+        )
+        loop.run(args.rounds)
+    except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError) as e:
+        print(f"sb3-cpl iterate: error: {e}", file=sys.stderr)
+        return 2
+    print(f"written: {args.out}/history.json, {args.out}/policy.zip")
+    return 0
+
+
 ZOO_COMMANDS = {
     "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
     "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
@@ -263,7 +396,107 @@ def build_parser() -> argparse.ArgumentParser:
     _add_relabel_parser(sub)
     _add_plot_parser(sub)
     _add_push_parser(sub)
+    _add_iterate_parser(sub)
+    _add_label_parser(sub)
     return parser
+
+
+def _add_label_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "label",
+        help="label preferences in a browser: serve the page, export the labels",
+        description="People compare two clips of segments side by side and say which is better; labels are kept in "
+        "a store (an SQLite file, or a SQLAlchemy URL such as postgresql://user@host/db for a team).",
+    )
+    lsub = p.add_subparsers(dest="label_command", required=True)
+    s = lsub.add_parser(
+        "serve",
+        help="serve the labeling page (http://127.0.0.1:8000/)",
+        description="Serve the labeling page and its JSON API (GET /api/next, POST /api/label, GET /api/progress). "
+        "Keys: ArrowLeft = left better, ArrowRight = right better, ArrowDown = equal, s = skip, u = undo. With --data "
+        "and no queries for that file in the store, random pairs of its segments (or --pairs-from) are added.",
+    )
+    s.add_argument("--store", required=True, help="SQLite file (created when missing) or SQLAlchemy URL (required)")
+    s.add_argument("--data", action="append", default=[], help="segments .npz to label (repeatable)")
+    s.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; others need --token)")
+    s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one)")
+    s.add_argument("--token", default=None, help="secret every request must carry (Bearer header or ?token= once)")
+    s.add_argument("--batch", default=None, help="serve and add queries of this batch only (default: all)")
+    s.add_argument("--pairs", type=int, default=None, help="random pairs per data file (default: #segments, <= 1000)")
+    s.add_argument("--pairs-from", default=None, help=".npy/.npz of (M, 2) pairs, or a dataset whose pairs to ask")
+    s.add_argument("--overlap", type=int, default=None, help="labels per query from different labelers (default: 1)")
+    s.add_argument("--query", default="random", choices=["random", "disagreement"], help="query order (default: random)")
+    s.add_argument("--refit-every", type=int, default=20, help="disagreement: refit after this many labels (default: 20)")
+    s.add_argument("--ahead", type=int, default=3, help="pairs rendered ahead of the labeler (default: 3)")
+    s.add_argument("--clip-size", type=int, default=128, help="clip width and height in pixels (default: 128)")
+    s.add_argument("--fps", type=int, default=15, help="clip frames per second (default: 15)")
+    s.add_argument("--frame-step", type=int, default=2, help="replayed clips show every N-th step (default: 2)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the random pairs (default: 0)")
+    s.set_defaults(func=_label_serve)
+    e = lsub.add_parser(
+        "export",
+        help="write the labels as a PreferenceDataset (.npz)",
+        description="right (second segment) preferred -> label 1.0, left -> 0.0, equal -> 0.5, skips dropped; several "
+        "labels of one query are averaged (the metadata reports agreement). The data file's teacher score is dropped.",
+    )
+    e.add_argument("--store", required=True, help="the label store (required)")
+    e.add_argument("--data", required=True, help="the segments .npz that was labelled (required)")
+    e.add_argument("--out", required=True, help="output .npz, written atomically (required)")
+    e.add_argument("--batch", default=None, help="only labels of this batch (default: all)")
+    e.add_argument("--force", action="store_true", help="overwrite --out when it exists")
+    e.set_defaults(func=_label_export)
+
+
+def _label_serve(args: argparse.Namespace) -> int:
+    try:
+        from sb3_cpl.label.server import serve
+        from sb3_cpl.label.store import LabelStore
+    except ImportError as e:
+        print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
+        return 2
+    try:
+        store = LabelStore(args.store, overlap=args.overlap)
+        serve(
+            store,
+            host=args.host,
+            port=args.port,
+            token=args.token,
+            data=args.data,
+            batch=args.batch,
+            n_pairs=args.pairs,
+            pairs_from=args.pairs_from,
+            seed=args.seed,
+            query=args.query,
+            refit_every=args.refit_every,
+            ahead=args.ahead,
+            clip_size=args.clip_size,
+            fps=args.fps,
+            frame_step=args.frame_step,
+        )
+    except (ValueError, OSError) as e:
+        print(f"sb3-cpl label serve: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def _label_export(args: argparse.Namespace) -> int:
+    try:
+        from sb3_cpl.label.export import export_labels
+    except ImportError as e:
+        print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
+        return 2
+    try:
+        data = export_labels(args.store, args.data, args.out, force=args.force, batch=args.batch)
+    except (ValueError, OSError) as e:
+        print(f"sb3-cpl label export: error: {e}", file=sys.stderr)
+        return 2
+    counts = data.metadata["labels"]["counts"]
+    print(data)
+    print(f"labels: {counts}; labelers: {', '.join(data.metadata['labels']['labelers'])}")
+    print(f"written: {data.source}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -4,6 +4,9 @@
 :func:`enjoy`, which register the algorithms, point rl-zoo3 at ``sb3_cpl/hyperparams/<algo>.yml`` (unless
 ``--conf-file`` is given; a source checkout also has them at the top level: ``hyperparams/``, a link to that
 folder) and hand over to rl-zoo3's own experiment manager, logs, callbacks and optuna.
+
+The commands that read a run someone else made (``enjoy``, ``record``, ``train -i``) read it safely unless
+``--trust-files`` is given: yaml's safe loader, ``load_safe`` for the model, no pickle (see :mod:`sb3_cpl.zoo.trust`).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_cpl.zoo.samplers import SAMPLERS
+from sb3_cpl.zoo.trust import pop_trust_flag, safe_files
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 #: default ``--eval-freq`` per algorithm (in its timesteps: gradient steps, or online transitions for ppo_rlhf)
@@ -118,9 +122,11 @@ def train(argv: Sequence[str] | None = None) -> None:
 
     from sb3_cpl.zoo import experiment
 
-    args = _with_defaults(with_pref_data_option(sys.argv[1:] if argv is None else argv))
+    given, trust = pop_trust_flag(with_pref_data_option(sys.argv[1:] if argv is None else argv))
+    args = _with_defaults(given)
     experiment.LAST_RUN = None
-    with experiment.our_experiment_manager():
+    trained_agent = _option(args, "-i", "--trained-agent") not in (None, "")
+    with experiment.our_experiment_manager(), safe_files(trust, models=trained_agent):
         _run(rl_zoo3.train.train, "train.py", args)
     run = experiment.LAST_RUN
     if run is not None and not run.optimize_hyperparameters:
@@ -135,7 +141,9 @@ def enjoy(argv: Sequence[str] | None = None) -> None:
     register()
     import rl_zoo3.enjoy
 
-    _run(rl_zoo3.enjoy.enjoy, "enjoy.py", list(sys.argv[1:] if argv is None else argv))
+    args, trust = pop_trust_flag(sys.argv[1:] if argv is None else argv)
+    with safe_files(trust):
+        _run(rl_zoo3.enjoy.enjoy, "enjoy.py", args)
 
 
 def record_video(argv: Sequence[str] | None = None) -> None:
@@ -150,11 +158,13 @@ def record_video(argv: Sequence[str] | None = None) -> None:
     import runpy
 
     register()
-    _check_env_option(list(sys.argv[1:] if argv is None else argv))
+    args, trust = pop_trust_flag(sys.argv[1:] if argv is None else argv)
+    _check_env_option(args)
     saved = sys.argv
-    sys.argv = ["record_video.py", *(sys.argv[1:] if argv is None else argv)]
+    sys.argv = ["record_video.py", *args]
     try:
-        runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+        with safe_files(trust):
+            runpy.run_module("rl_zoo3.record_video", run_name="__main__")
     finally:
         sys.argv = saved
 
