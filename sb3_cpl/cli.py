@@ -212,6 +212,74 @@ def _relabel(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_plot_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plot",
+        help="plot the evaluation curves of zoo runs as a PNG (needs sb3_cpl[plots])",
+        description="Read logs/<algo>/<env>_<id>/evaluations.npz of every run and draw the mean over runs "
+        "(shaded: standard error) of the per-evaluation success rate, return or episode length; writes a PNG. "
+        "rl-zoo3's python -m rl_zoo3.plots.all_plots shows the same data in a window.",
+    )
+    p.add_argument("-f", "--log-folder", default="logs", help="rl-zoo3's log folder (default: logs)")
+    p.add_argument("-a", "--algo", nargs="+", required=True, help="algorithms, e.g. cpl sft (required)")
+    p.add_argument("-e", "--env", nargs="+", required=True, help="env ids, e.g. PointGoal-v0 (required)")
+    p.add_argument("-k", "--key", default="successes", help="successes, results (returns) or ep_lengths (default: successes)")
+    p.add_argument("-o", "--out", required=True, help="the PNG file to write (required)")
+    p.add_argument("--title", default=None, help="figure title (default: the env ids)")
+    p.set_defaults(func=_plot)
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from sb3_cpl.zoo.plot import evaluation_curves, plot_evaluations
+
+    try:
+        path = plot_evaluations(args.log_folder, args.algo, args.env, args.out, args.key, args.title)
+        curves = evaluation_curves(args.log_folder, args.algo, args.env, args.key)
+    except (ValueError, ImportError) as e:
+        print(f"sb3-cpl plot: error: {e}", file=sys.stderr)
+        return 2
+    for label, (steps, mean, _, runs) in curves.items():
+        print(f"{label}: {runs} run(s), {len(steps)} evaluations, last {mean[-1]:.2f} at step {int(steps[-1])}")
+    print(f"written: {path}")
+    return 0
+
+
+def _add_push_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "push",
+        help="share a zoo run on the Hugging Face Hub (model, config, results, model card)",
+        description="Write the repository folder of a run (<algo>-<env>.zip, config.yml, args.yml, env_kwargs.yml, "
+        "evaluations.npz, results.json, README.md with the model card) and upload it to <orga>/<algo>-<env> with "
+        "huggingface_hub (huggingface-cli login first). --no-upload stops after writing the folder.",
+    )
+    p.add_argument("--algo", required=True, help="algorithm, e.g. cpl (required)")
+    p.add_argument("--env", required=True, help="env id (required)")
+    p.add_argument("-f", "--folder", default="logs", help="rl-zoo3's log folder (default: logs)")
+    p.add_argument("--exp-id", type=int, default=0, help="run id (default: 0, the latest)")
+    p.add_argument("-orga", "--organization", required=True, help="Hub user or organisation (required)")
+    p.add_argument("-name", "--repo-name", default=None, help="repository name (default: <algo>-<env>)")
+    p.add_argument("--local-dir", default=None, help="where to write the folder (default: hub/<algo>-<env>)")
+    p.add_argument("--no-upload", action="store_true", help="write the folder only")
+    p.add_argument("--private", action="store_true", help="create a private repository")
+    p.set_defaults(func=_push)
+
+
+def _push(args: argparse.Namespace) -> int:
+    from sb3_cpl.zoo import hub
+
+    local = args.local_dir or f"hub/{args.algo}-{args.env}"
+    try:
+        folder = hub.write_repo_folder(args.folder, args.algo, args.env, local, args.organization, args.exp_id)
+        print(f"written: {folder}/ ({', '.join(sorted(p.name for p in folder.iterdir()))})")
+        if not args.no_upload:
+            url = hub.push(folder, hub.repo_id(args.organization, args.algo, args.env, args.repo_name), private=args.private)
+            print(f"uploaded: {url}")
+    except (ValueError, ImportError, FileNotFoundError, KeyError) as e:
+        print(f"sb3-cpl push: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "iterate",
@@ -315,6 +383,7 @@ ZOO_COMMANDS = {
     "train": "train an algorithm: rl-zoo3's train.py with sb3_cpl's algorithms (sb3-cpl train --help)",
     "enjoy": "evaluate or render a saved policy: rl-zoo3's enjoy.py (sb3-cpl enjoy --help)",
     "record": "record an mp4 of a saved policy: rl-zoo3's record_video (sb3-cpl record --help)",
+    "load-from-hub": "download a shared model into a zoo log folder: rl-zoo3's load_from_hub (--help)",
 }
 
 
@@ -325,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(name, help=text, add_help=False)
     _add_collect_parser(sub)
     _add_relabel_parser(sub)
+    _add_plot_parser(sub)
+    _add_push_parser(sub)
     _add_iterate_parser(sub)
     _add_label_parser(sub)
     return parser
@@ -433,8 +504,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] in ZOO_COMMANDS:
         from sb3_cpl import zoo
 
-        {"train": zoo.train, "enjoy": zoo.enjoy, "record": zoo.record_video}[argv[0]](argv[1:])
-        return 0
+        commands = {"train": zoo.train, "enjoy": zoo.enjoy, "record": zoo.record_video, "load-from-hub": zoo.load_from_hub}
+        command = commands[argv[0]]
+        return zoo.run_command(command, f"sb3-cpl {argv[0]}", argv[1:])
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 
