@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cpl.data.behaviour import BehaviourPolicy
+from sb3_cpl.data.generate.behaviour import BehaviourPolicy
 
 
 class PointToyBehaviour(BehaviourPolicy):

@@ -47,7 +47,7 @@ import numpy as np
 
 from sb3_cpl.cpl import CPL
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
-from sb3_cpl.data.teachers import discounted_sum
+from sb3_cpl.data.generate.teachers import discounted_sum
 from sb3_cpl.loop.behaviours import default_behaviour
 from sb3_cpl.loop.queries import check_query_method, select_queries
 from sb3_cpl.loop.teachers import HumanTeacher, SyntheticTeacher, check_loop_teacher
@@ -413,8 +413,8 @@ class IterativeCPL:
                 )
             segments = data.replace(pairs=None, label=None, score=score, metadata={**data.metadata, "loop_round": 0})
         else:
-            from sb3_cpl.data import collect
-            from sb3_cpl.data.behaviour import PolicyBehaviour
+            from sb3_cpl.data.generate.behaviour import PolicyBehaviour
+            from sb3_cpl.data.generate.collect import collect
 
             if k == 0:
                 behaviour, params = self._behaviour, (cfg.behaviour_params or None)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
-from sb3_cpl.data.teachers import label_pairs
+from sb3_cpl.data.generate.teachers import label_pairs
 
 LOOP_TEACHERS = ("return", "regret", "human")
 #: label of each answer of the label store (``skip`` answers are dropped)
