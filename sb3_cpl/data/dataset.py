@@ -643,12 +643,8 @@ def _declared_sizes(source: str, archive: zipfile.ZipFile) -> dict[str, tuple[tu
     return out
 
 
-def npz_fields(path: str | os.PathLike, what: str) -> list[str]:
-    """The field names of an ``.npz`` file (nothing is read), with :func:`read_npz`'s errors for a bad file.
-
-    :param path: the file
-    :param what: what the file should be, for the messages
-    """
+def _existing_npz(path: str | os.PathLike, what: str) -> str:
+    """``path`` as a string when it is a zip file; else the error :func:`read_npz` and :func:`npz_fields` give."""
     source = str(path)
     if os.path.isdir(source):
         raise DatasetError(f"{source}: is a directory, not a {what} file (.npz)")
@@ -656,6 +652,16 @@ def npz_fields(path: str | os.PathLike, what: str) -> list[str]:
         raise FileNotFoundError(f"{source}: no such {what} file")
     if not zipfile.is_zipfile(source):
         raise DatasetError(f"{source}: not an .npz file ({what}; not a zip archive: truncated or another format?)")
+    return source
+
+
+def npz_fields(path: str | os.PathLike, what: str) -> list[str]:
+    """The field names of an ``.npz`` file (nothing is read), with :func:`read_npz`'s errors for a bad file.
+
+    :param path: the file
+    :param what: what the file should be, for the messages
+    """
+    source = _existing_npz(path, what)
     try:
         with zipfile.ZipFile(source) as archive:
             return [n[: -len(".npy")] if n.endswith(".npy") else n for n in archive.namelist()]
@@ -680,13 +686,7 @@ def read_npz(
     :raises DatasetError: not a zip/npz, truncated, an unknown key, an array that needs pickle, or larger than
         ``max_bytes``
     """
-    source = str(path)
-    if os.path.isdir(source):
-        raise DatasetError(f"{source}: is a directory, not a {what} file (.npz)")
-    if not os.path.isfile(source):
-        raise FileNotFoundError(f"{source}: no such {what} file")
-    if not zipfile.is_zipfile(source):
-        raise DatasetError(f"{source}: not an .npz file ({what}; not a zip archive: truncated or another format?)")
+    source = _existing_npz(path, what)
     limit = max_array_bytes() if max_bytes is None else int(max_bytes)
     arrays: dict[str, np.ndarray] = {}
     try:
