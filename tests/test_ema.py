@@ -5,7 +5,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_cpl import CPL, SFT
+from sb3_cpl import CPL, IPL, PIQL, PPL, PT, SFT
 
 KW = dict(batch_size=8, learning_rate=1e-2, policy_kwargs=dict(net_arch=[16]), seed=0, precision="fp32")
 
@@ -22,10 +22,28 @@ class RecordWeights(BaseCallback):
         return True
 
 
-@pytest.mark.parametrize("algo", [CPL, SFT])
+#: the extra arguments each algorithm needs to train its policy in every one of 5 steps, on tiny networks
+EXTRA: dict[type, dict] = {
+    CPL: {},
+    SFT: {},
+    PPL: {},
+    IPL: dict(critic_net_arch=[16]),
+    PIQL: dict(reward_steps=2, iql_batch_size=16, critic_net_arch=[16], reward_kwargs=dict(net_arch=[16])),
+    PT: dict(
+        reward_steps=2,
+        reward_schedule="joint",
+        iql_batch_size=16,
+        critic_net_arch=[16],
+        segment_length=10,
+        reward_kwargs=dict(embed_dim=8, attn_dim=8, n_heads=2),
+    ),
+}
+
+
+@pytest.mark.parametrize("algo", list(EXTRA), ids=lambda a: a.__name__)
 def test_ema_follows_the_polyak_recursion(point_data, algo):
     decay = 0.75
-    model = algo("MlpPolicy", "PointGoal-v0", point_data, ema_decay=decay, **KW)
+    model = algo("MlpPolicy", "PointGoal-v0", point_data, ema_decay=decay, **{**KW, **EXTRA[algo]})
     start = [p.detach().clone() for p in model.policy.parameters()]
     record = RecordWeights()
     model.learn(5, callback=record)

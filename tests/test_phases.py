@@ -76,7 +76,10 @@ def test_sft_pretraining_trains_on_all_segments_then_on_the_preferred(point_data
 def test_piql_sequential_reward_phase_filling_the_run_warns(point_data):
     kw = dict(TINY, iql_batch_size=16, reward_schedule="sequential")
     model = PIQL("MlpPolicy", "PointGoal-v0", point_data, reward_steps=50, **kw)
-    with pytest.warns(UserWarning, match=r"reward_steps=50: 50 reward-model steps to go\) fills all 10 steps.*IQL never"):
+    with pytest.warns(
+        UserWarning,
+        match=r"^P-IQL: the reward phase \(reward_steps=50: 50 reward-model steps to go\) fills all 10 steps.*IQL never",
+    ):
         model.learn(10)
     assert model._reward_updates == 10 and not model.reward_done
     joint = PIQL("MlpPolicy", "PointGoal-v0", point_data, reward_steps=50, **dict(kw, reward_schedule="joint"))

@@ -110,3 +110,38 @@ def test_a_piql_reward_model_is_refused(point_data, tmp_path):
     piql.reward_model.save(tmp_path / "mlp")
     with pytest.raises(ValueError, match="a PreferenceRewardModel file, not a PreferenceTransformerRewardModel"):
         PT("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "reward_steps": 0, "reward_model": tmp_path / "mlp.zip"})
+
+
+def test_load_safe_refuses_more_blocks_than_the_file_holds(point_data, tmp_path, monkeypatch):
+    """``n_layers`` of a file's reward_kwargs must match the stored blocks: checked before anything is built."""
+    import json
+    import zipfile
+
+    from sb3_cpl.common.safe_load import UnsafeModelError
+
+    PT("MlpPolicy", "PointGoal-v0", point_data, **SMALL).save(tmp_path / "pt.zip")
+
+    def rewrite(n_layers: object, name: str) -> object:
+        with zipfile.ZipFile(tmp_path / "pt.zip") as zin, zipfile.ZipFile(tmp_path / name, "w") as zout:
+            for item in zin.infolist():
+                raw = zin.read(item.filename)
+                if item.filename == "data":
+                    d = json.loads(raw)
+                    assert d["reward_kwargs"].get("n_layers", 1) == 1  # SMALL keeps the default: one block
+                    d["reward_kwargs"]["n_layers"] = n_layers
+                    raw = json.dumps(d).encode()
+                zout.writestr(item, raw)
+        return tmp_path / name
+
+    built: list[int] = []
+    monkeypatch.setattr(PT, "_setup_model", lambda self: built.append(1))
+    with pytest.raises(UnsafeModelError, match=r"many\.zip: reward_kwargs\['n_layers'\] declares 100000 transformer "):
+        PT.load_safe(rewrite(100_000, "many.zip"), env="PointGoal-v0")
+    with pytest.raises(UnsafeModelError, match=r"zero\.zip: reward_kwargs\['n_layers'\] holds 0"):
+        PT.load_safe(rewrite(0, "zero.zip"), env="PointGoal-v0")
+    assert built == []
+
+
+def test_pt_names_itself_in_its_warnings(point_data):
+    with pytest.warns(UserWarning, match=r"^PT: the reward phase \(reward_steps=50: 50 reward-model steps to go\)"):
+        PT("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "reward_steps": 50}).learn(10)

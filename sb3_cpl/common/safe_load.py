@@ -310,6 +310,32 @@ def _layer_sizes(value: Any, key: str, where: str, found: list[tuple[str, Any]])
         found.append((where, value))
 
 
+def _block_indices(obj: Any, out: set[int], prefix: str = "") -> set[int]:
+    """The indices ``i`` of every stored key ``...blocks.<i>....`` (the Preference Transformer's blocks)."""
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            name = f"{prefix}.{key}" if prefix else str(key)
+            if isinstance(value, th.Tensor):
+                match = re.search(r"(?:^|\.)blocks\.(\d+)\.", name)
+                if match:
+                    out.add(int(match.group(1)))
+            else:
+                _block_indices(value, out, name)
+    return out
+
+
+def _block_counts(value: Any, where: str) -> list[tuple[str, Any]]:
+    """Every ``n_layers`` entry inside ``value`` (nested dicts), with where it sits."""
+    found: list[tuple[str, Any]] = []
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if k == "n_layers":
+                found.append((f"{where}[{k!r}]", v))
+            else:
+                found.extend(_block_counts(v, f"{where}[{k!r}]"))
+    return found
+
+
 def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None:
     """Every layer size a file's ``net_arch`` / ``features_dim`` declares must be a dimension of a stored tensor.
 
@@ -322,7 +348,16 @@ def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None
     :raises UnsafeModelError: naming the entry, the size and the sizes the stored tensors have
     """
     dims = _tensor_dims(params, set())
+    blocks = _block_indices(params, set())
     for name, value in sources.items():
+        for where, count in _block_counts(value, name):
+            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+                raise UnsafeModelError(f"{path}: {where} holds {count!r}: a number of blocks must be an integer >= 1")
+            if count != len(blocks):
+                raise UnsafeModelError(
+                    f"{path}: {where} declares {count} transformer blocks, but the stored weights hold {len(blocks)}: "
+                    "refused before building the network"
+                )
         found: list[tuple[str, Any]] = []
         _layer_sizes(value, name, name, found)
         for where, size in found:

@@ -26,7 +26,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
-from sb3_cpl.common.losses import ipl_loss
+from sb3_cpl.common.losses import ipl_loss, preference_accuracy
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
@@ -70,6 +70,9 @@ class IPL(OfflinePreferenceAlgorithm):
     :param seed: seed
     :param precision: ``fp32`` (default) or ``bf16``/``auto`` (autocast of the actor's forward pass only)
     :param chunk_size: unused (accepted for a uniform interface with the other algorithms)
+    :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
+        updated after every gradient step with this decay (0: off); see
+        :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
     :param _init_setup_model: build the networks at construction
     """
 
@@ -108,6 +111,7 @@ class IPL(OfflinePreferenceAlgorithm):
         seed: int | None = None,
         precision: Precision = "fp32",
         chunk_size: int | None = None,
+        ema_decay: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
         if not 0.0 <= gamma <= 1.0:
@@ -150,6 +154,7 @@ class IPL(OfflinePreferenceAlgorithm):
             seed=seed,
             precision=precision,
             chunk_size=chunk_size,
+            ema_decay=ema_decay,
             _init_setup_model=_init_setup_model,
         )
 
@@ -216,8 +221,8 @@ class IPL(OfflinePreferenceAlgorithm):
             if update:
                 net.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                self._check_finite({name: loss})
-                net.optimizer.step()
+                # a NaN/inf loss: no update, decided on the device (no host sync), reported at the next log
+                self.device_metrics.update(net.optimizer, {name: loss})
 
         # V: expectile regression of V(s) towards min_k Q_target_k(s, a)
         with th.no_grad():
@@ -240,9 +245,7 @@ class IPL(OfflinePreferenceAlgorithm):
         step(self.policy, actor_loss, "actor_loss")
         with th.no_grad():  # preference accuracy of the implied rewards (mean over the critics)
             ret = ((q.detach().mean(dim=0) - self.gamma * v_next) * mask).sum(dim=1)
-            first, second = ret[batch.pairs[:, 0]], ret[batch.pairs[:, 1]]
-            decided = batch.label != 0.5
-            accuracy = ((second > first) == (batch.label > 0.5))[decided].float().mean()
+            accuracy = preference_accuracy(ret[batch.pairs[:, 0]], ret[batch.pairs[:, 1]], batch.label)
             n_real = flat_mask.sum().clamp_min(1.0)
             return {
                 "v_loss": v_loss.detach(),
@@ -261,9 +264,7 @@ class IPL(OfflinePreferenceAlgorithm):
             update_learning_rate(net.optimizer, lr)
         terms = self._terms(self.sampler.sample(), update=True)
         polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-        for key, value in terms.items():
-            if not th.isnan(value):
-                self.logger.record_mean(f"train/{key}", value.item())
+        self.device_metrics.record({f"train/{key}": value for key, value in terms.items()})
         self.logger.record("train/learning_rate", lr)
 
     def validation_metrics(self) -> dict[str, float]:

@@ -123,6 +123,8 @@ class PIQL(OfflinePreferenceAlgorithm):
     }
     #: the reward model's class (PT: the Preference Transformer's); ``reward_kwargs`` are its options
     reward_model_class: ClassVar[type[PreferenceRewardModel]] = PreferenceRewardModel
+    #: the algorithm's name in its warnings and messages (PT, which inherits them, says "PT")
+    _display_name: ClassVar[str] = "P-IQL"
     policy: PreferencePolicy
     critic: TwinQNetwork
     critic_target: TwinQNetwork
@@ -309,15 +311,16 @@ class PIQL(OfflinePreferenceAlgorithm):
         )
         if self.reward_schedule == "sequential" and left >= steps:
             warnings.warn(
-                f"P-IQL: the reward phase ({what}: {left} reward-model steps to go) fills all {steps} steps of this "
-                f"learn() (total_timesteps={total_timesteps}): IQL never starts and the policy stays untrained. "
+                f"{self._display_name}: the reward phase ({what}: {left} reward-model steps to go) fills all {steps} "
+                f"steps of this learn() (total_timesteps={total_timesteps}): IQL never starts and the policy stays untrained. "
                 "Learn for more steps, lower reward_steps, or use reward_schedule='joint'",
                 stacklevel=3,
             )
         elif self.reward_schedule == "joint" and left > steps:
             warnings.warn(
-                f"P-IQL: {what} asks for {left} more reward-model steps but this learn() has only {steps} steps "
-                f"(total_timesteps={total_timesteps}): the reward model trains in every step and stops short of it",
+                f"{self._display_name}: {what} asks for {left} more reward-model steps but this learn() has only "
+                f"{steps} steps (total_timesteps={total_timesteps}): the reward model trains in every step and stops "
+                "short of it",
                 stacklevel=3,
             )
 
@@ -354,7 +357,7 @@ class PIQL(OfflinePreferenceAlgorithm):
             self._transition_generator.manual_seed(int(np.random.SeedSequence([self.seed or 0, 1]).generate_state(1)[0]))
         if self.verbose >= 1:
             dropped = "" if data.next_obs is not None else " (no next_obs: each segment's last step dropped)"
-            print(f"P-IQL: {seg_idx.size} transitions indexed{dropped}")
+            print(f"{self._display_name}: {seg_idx.size} transitions indexed{dropped}")
         return tr
 
     @th.no_grad()
@@ -374,7 +377,7 @@ class PIQL(OfflinePreferenceAlgorithm):
             reward = (reward - mean) / max(std, 1e-8)
         tr["reward"] = reward
         if self.verbose >= 1:
-            print(f"P-IQL: {flat.numel()} transitions relabelled, reward mean {mean:.4g} std {std:.4g}")
+            print(f"{self._display_name}: {flat.numel()} transitions relabelled, reward mean {mean:.4g} std {std:.4g}")
 
     def relabelled_transitions(self) -> dict[str, th.Tensor]:
         """The transition index and, once the reward model is done, every transition's reward (``reward``, (N, L))."""

@@ -76,6 +76,9 @@ class PPL(CPL):
     :param seed: seed
     :param precision: ``auto``, ``fp32`` or ``bf16``
     :param chunk_size: pairs per forward/backward piece of a batch (None: whole batches)
+    :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
+        updated after every gradient step with this decay (0: off); see
+        :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
     :param _init_setup_model: build the networks at construction
     """
 
@@ -107,6 +110,7 @@ class PPL(CPL):
         seed: int | None = None,
         precision: Precision = "auto",
         chunk_size: int | None = 32,
+        ema_decay: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
         if not 0.0 <= gamma <= 1.0:
@@ -149,6 +153,7 @@ class PPL(CPL):
             seed=seed,
             precision=precision,
             chunk_size=chunk_size,
+            ema_decay=ema_decay,
             _init_setup_model=_init_setup_model,
         )
 

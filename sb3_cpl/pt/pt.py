@@ -55,6 +55,7 @@ class PT(PIQL):
         "MultiInputPolicy": MultiInputPolicy,
     }
     reward_model_class: ClassVar[type[PreferenceRewardModel]] = PreferenceTransformerRewardModel
+    _display_name: ClassVar[str] = "PT"
     reward_model: PreferenceTransformerRewardModel
 
     def __init__(
@@ -89,6 +90,7 @@ class PT(PIQL):
         seed: int | None = None,
         precision: Precision = "fp32",
         chunk_size: int | None = None,
+        ema_decay: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
         super().__init__(
@@ -122,6 +124,7 @@ class PT(PIQL):
             seed=seed,
             precision=precision,
             chunk_size=chunk_size,
+            ema_decay=ema_decay,
             _init_setup_model=_init_setup_model,
         )
 
