@@ -204,3 +204,59 @@ def test_masked_step_with_a_false_flag_changes_nothing_for_state_made_by_the_ste
     w.grad = th.tensor([1.0, 1.0])
     masked_step(opt, th.tensor(True))
     assert th.allclose(w.detach(), th.tensor([0.9, -1.1]))  # Adam's first step: lr * sign(grad)
+
+
+class _StrictPairs(KVWriter):
+    """A writer that needs, as SB3's stdout and tensorboard writers do, one exclusion entry per value."""
+
+    def __init__(self) -> None:
+        self.dumps: list[tuple[list[str], list[str]]] = []
+
+    def write(self, key_values, key_excluded, step=0) -> None:
+        self.dumps.append((sorted(key_values), sorted(key_excluded)))
+
+
+@pytest.mark.parametrize("algo", ["CPL", "SFT", "PIQL", "PPL", "IPL", "PT"])
+def test_every_dump_pairs_each_value_with_its_exclusions(data, algo):
+    """The device means enter the logger with an exclusion entry each: SB3's stdout writer zips the two strictly,
+    so a missing entry crashed ``learn(log_interval=...)`` with ``verbose=1`` (and train.py on button-press-v2)."""
+    import io
+
+    from stable_baselines3.common.logger import HumanOutputFormat
+
+    import sb3_cpl
+
+    extra = {
+        "IPL": dict(critic_net_arch=[16]),
+        "PIQL": dict(reward_steps=2, iql_batch_size=16, critic_net_arch=[16], reward_kwargs=dict(net_arch=[16])),
+        "PT": dict(
+            reward_steps=2,
+            reward_schedule="joint",
+            iql_batch_size=16,
+            critic_net_arch=[16],
+            segment_length=10,
+            reward_kwargs=dict(embed_dim=8, attn_dim=8, n_heads=2),
+        ),
+    }.get(algo, {})
+    model = getattr(sb3_cpl, algo)("MlpPolicy", "PointGoal-v0", data, **TINY, **extra)
+    strict, text = _StrictPairs(), io.StringIO()
+    model.set_logger(Logger(None, [strict, HumanOutputFormat(text)]))
+    model.learn(6, log_interval=3)
+    assert len(strict.dumps) == 2
+    for values, excluded in strict.dumps:
+        assert values == excluded and any(k.endswith("_loss") for k in values)
+    assert "_loss" in text.getvalue()
+
+
+def test_the_skipped_steps_count_is_written_by_the_stdout_writer(data):
+    import io
+
+    from stable_baselines3.common.logger import HumanOutputFormat
+
+    model = CPL("MlpPolicy", "PointGoal-v0", data, **TINY)
+    _nan_at(model, {2})
+    text = io.StringIO()
+    model.set_logger(Logger(None, [HumanOutputFormat(text)]))
+    with pytest.warns(RuntimeWarning, match="1 of the 4 gradient steps 1-4 were skipped"):
+        model.learn(4, log_interval=4)
+    assert "skipped_nonfinite | 1" in text.getvalue()

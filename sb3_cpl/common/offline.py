@@ -401,10 +401,13 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             old = log.name_to_value.get(key, 0.0) if n_old else 0.0
             log.name_to_value[key] = (old * n_old + mean * n_new) / (n_old + n_new)
             log.name_to_count[key] = n_old + n_new
+            # every writer pairs the values with their exclusions key by key (SB3 zips the two, strictly)
+            log.name_to_excluded.setdefault(key, log.to_tuple(None))
         if not out.skipped:
             return
         key = "train/skipped_nonfinite"
         log.name_to_value[key] = log.name_to_value.get(key, 0) + out.skipped
+        log.name_to_excluded.setdefault(key, log.to_tuple(None))
         first, last = start + out.first_skipped, start + out.steps
         bad = ", ".join(f"{k} = {v}" for k, v in out.bad_values.items())
         name = type(self).__name__
