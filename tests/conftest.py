@@ -32,3 +32,22 @@ def success_rate(model, env_id: str | None = "PointGoal-v0", n_episodes: int = 5
 
     evaluate_policy(model, env, n_eval_episodes=n_episodes, callback=_cb, warn=False)
     return float(np.mean(successes))
+
+
+#: the extra arguments each algorithm needs (next to tiny policy settings) to train its policy in every step of a
+#: short run on the toy: tiny critics and reward models, P-IQL / PT with their reward model trained alongside IQL
+TINY_ALGO_KWARGS: dict[str, dict] = {
+    "CPL": {},
+    "SFT": {},
+    "PPL": {},
+    "IPL": dict(critic_net_arch=[16]),
+    "PIQL": dict(reward_steps=2, iql_batch_size=16, critic_net_arch=[16], reward_kwargs=dict(net_arch=[16])),
+    "PT": dict(
+        reward_steps=2,
+        reward_schedule="joint",
+        iql_batch_size=16,
+        critic_net_arch=[16],
+        segment_length=10,
+        reward_kwargs=dict(embed_dim=8, attn_dim=8, n_heads=2),
+    ),
+}

@@ -16,6 +16,7 @@ from sb3_cpl import CPL, PIQL, SFT
 from sb3_cpl.common.checks import NonFiniteLossError, check_finite_loss
 from sb3_cpl.common.device_metrics import DeviceMetrics, masked_step
 from sb3_cpl.envs import make_point_dataset
+from tests.conftest import TINY_ALGO_KWARGS
 
 TINY = dict(batch_size=8, learning_rate=1e-3, policy_kwargs=dict(net_arch=[16]), seed=0)
 
@@ -216,7 +217,7 @@ class _StrictPairs(KVWriter):
         self.dumps.append((sorted(key_values), sorted(key_excluded)))
 
 
-@pytest.mark.parametrize("algo", ["CPL", "SFT", "PIQL", "PPL", "IPL", "PT"])
+@pytest.mark.parametrize("algo", list(TINY_ALGO_KWARGS))
 def test_every_dump_pairs_each_value_with_its_exclusions(data, algo):
     """The device means enter the logger with an exclusion entry each: SB3's stdout writer zips the two strictly,
     so a missing entry crashed ``learn(log_interval=...)`` with ``verbose=1`` (and train.py on button-press-v2)."""
@@ -226,18 +227,7 @@ def test_every_dump_pairs_each_value_with_its_exclusions(data, algo):
 
     import sb3_cpl
 
-    extra = {
-        "IPL": dict(critic_net_arch=[16]),
-        "PIQL": dict(reward_steps=2, iql_batch_size=16, critic_net_arch=[16], reward_kwargs=dict(net_arch=[16])),
-        "PT": dict(
-            reward_steps=2,
-            reward_schedule="joint",
-            iql_batch_size=16,
-            critic_net_arch=[16],
-            segment_length=10,
-            reward_kwargs=dict(embed_dim=8, attn_dim=8, n_heads=2),
-        ),
-    }.get(algo, {})
+    extra = TINY_ALGO_KWARGS[algo]
     model = getattr(sb3_cpl, algo)("MlpPolicy", "PointGoal-v0", data, **TINY, **extra)
     strict, text = _StrictPairs(), io.StringIO()
     model.set_logger(Logger(None, [strict, HumanOutputFormat(text)]))

@@ -6,6 +6,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_cpl import CPL, IPL, PIQL, PPL, PT, SFT
+from tests.conftest import TINY_ALGO_KWARGS
 
 KW = dict(batch_size=8, learning_rate=1e-2, policy_kwargs=dict(net_arch=[16]), seed=0, precision="fp32")
 
@@ -22,28 +23,10 @@ class RecordWeights(BaseCallback):
         return True
 
 
-#: the extra arguments each algorithm needs to train its policy in every one of 5 steps, on tiny networks
-EXTRA: dict[type, dict] = {
-    CPL: {},
-    SFT: {},
-    PPL: {},
-    IPL: dict(critic_net_arch=[16]),
-    PIQL: dict(reward_steps=2, iql_batch_size=16, critic_net_arch=[16], reward_kwargs=dict(net_arch=[16])),
-    PT: dict(
-        reward_steps=2,
-        reward_schedule="joint",
-        iql_batch_size=16,
-        critic_net_arch=[16],
-        segment_length=10,
-        reward_kwargs=dict(embed_dim=8, attn_dim=8, n_heads=2),
-    ),
-}
-
-
-@pytest.mark.parametrize("algo", list(EXTRA), ids=lambda a: a.__name__)
+@pytest.mark.parametrize("algo", [CPL, SFT, PPL, IPL, PIQL, PT], ids=lambda a: a.__name__)
 def test_ema_follows_the_polyak_recursion(point_data, algo):
     decay = 0.75
-    model = algo("MlpPolicy", "PointGoal-v0", point_data, ema_decay=decay, **{**KW, **EXTRA[algo]})
+    model = algo("MlpPolicy", "PointGoal-v0", point_data, ema_decay=decay, **{**KW, **TINY_ALGO_KWARGS[algo.__name__]})
     start = [p.detach().clone() for p in model.policy.parameters()]
     record = RecordWeights()
     model.learn(5, callback=record)
