@@ -18,6 +18,9 @@ Usage::
 
     SB3_CPL_CACHE=/work/cache nice -n 5 python benchmarks/tune_defaults.py run --tasks door-open,sweep-into --trials 6
     python benchmarks/tune_defaults.py report
+    # the 3-seed check of a study's best trial, through the zoo's front door:
+    python benchmarks/zoo_defaults.py run --tasks door-open --algos cpl --results benchmarks/results/defaults/tuned \
+        --params $(python benchmarks/tune_defaults.py best --task door-open --algo cpl)
 """
 
 from __future__ import annotations
@@ -121,6 +124,23 @@ def best_and_default(result: dict[str, Any]) -> tuple[dict[str, Any], dict[str, 
     return best, default
 
 
+def as_zoo_params(params: dict[str, Any], n_timesteps: int) -> list[str]:
+    """A trial's parameters as ``train.py -params`` items: the samplers' ``<phase>_fraction`` become step counts
+    (as :func:`sb3_cpl.zoo.samplers.phase_steps` computes them)."""
+    items = []
+    for key, value in sorted(params.items()):
+        if key.endswith("_fraction"):
+            key, value = f"{key.removesuffix('_fraction')}_steps", int(round(value * n_timesteps))
+        items.append(f"{key}:{value!r}" if isinstance(value, str) else f"{key}:{value}")
+    return items
+
+
+def cmd_best(args: argparse.Namespace) -> None:
+    result = json.loads((Path(args.results) / f"{args.task}_{args.algo}.json").read_text())
+    best, _ = best_and_default(result)
+    print(" ".join(as_zoo_params(best["params"], result["protocol"]["n_timesteps"])))
+
+
 def cmd_run(args: argparse.Namespace) -> None:
     jobs = [(task, algo) for task in args.tasks.split(",") for algo in args.algos.split(",")]
     with ThreadPoolExecutor(max_workers=args.workers) as pool:
@@ -136,16 +156,13 @@ def cmd_report(args: argparse.Namespace) -> None:
     for path in sorted(results.glob("*.json")):
         result = json.loads(path.read_text())
         best, default = best_and_default(result)
-        params = ", ".join(
-            f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in sorted(best["params"].items())
-        )
+        params = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in sorted(best["params"].items()))
         scores = " ".join(f"{t['score']:.2f}" for t in sorted(result["trials"], key=lambda t: t["number"]))
+        default_score = f"{default['score']:.2f}" if default is not None else "-"
+        shown = "(the default)" if best["packaged_default"] else params
         lines.append(
-            f"| {result['task']} | {result['algo']} | {len(result['trials'])} | "
-            f"{default['score']:.2f} | {best['score']:.2f} ({best['number']}) | "
-            f"{'(the default)' if best['packaged_default'] else params} | {scores} |"
-            if default is not None
-            else f"| {result['task']} | {result['algo']} | {len(result['trials'])} | - | {best['score']:.2f} | {params} | {scores} |"
+            f"| {result['task']} | {result['algo']} | {len(result['trials'])} | {default_score} | "
+            f"{best['score']:.2f} ({best['number']}) | {shown} | {scores} |"
         )
     text = "\n".join(lines) + "\n"
     (results / "table.md").write_text(text)
@@ -170,6 +187,11 @@ def main() -> None:
     report = sub.add_parser("report", help="tune/table.md")
     report.add_argument("--results", default=str(RESULTS))
     report.set_defaults(func=cmd_report)
+    best = sub.add_parser("best", help="the best trial of a study as train.py -params items")
+    best.add_argument("--task", required=True)
+    best.add_argument("--algo", required=True)
+    best.add_argument("--results", default=str(RESULTS))
+    best.set_defaults(func=cmd_best)
     args = parser.parse_args()
     args.func(args)
 

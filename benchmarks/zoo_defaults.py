@@ -34,13 +34,17 @@ RESULTS = ROOT / "benchmarks" / "results" / "defaults" / "zoo"
 PAPER_TASKS = ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into")
 
 
-def run_one(task: str, algo: str, seed: int, log_folder: Path, results: Path) -> dict[str, Any] | None:
+def run_one(
+    task: str, algo: str, seed: int, log_folder: Path, results: Path, params: list[str] | None = None
+) -> dict[str, Any] | None:
     out = results / task / f"{algo}_s{seed}.json"
     if out.exists():
         return None
     folder = log_folder / task / f"{algo}_s{seed}"
     cmd = [sys.executable, str(ROOT / "train.py"), "--algo", algo, "--env", f"{task}-v2", "--seed", str(seed)]
     cmd += ["-f", str(folder)]
+    if params:
+        cmd += ["-params", *params]  # a candidate entry (e.g. a tuning study's best trial) on top of the yml's
     start = time.time()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.time() - start
@@ -89,7 +93,7 @@ def cmd_run(args: argparse.Namespace) -> None:
         for algo in args.algos.split(",")
     ]
     with ThreadPoolExecutor(max_workers=args.workers) as pool:
-        list(pool.map(lambda job: run_one(*job, Path(args.log_folder), Path(args.results)), jobs))
+        list(pool.map(lambda job: run_one(*job, Path(args.log_folder), Path(args.results), args.params), jobs))
 
 
 def cmd_report(args: argparse.Namespace) -> None:
@@ -154,6 +158,9 @@ def main() -> None:
     run.add_argument("--workers", type=int, default=2, help="runs side by side")
     run.add_argument("--log-folder", default="/tmp/sb3_cpl_zoo_defaults")
     run.add_argument("--results", default=str(RESULTS))
+    run.add_argument(
+        "--params", nargs="+", default=None, help="train.py -params on top of the yml (key:value ...); use --results too"
+    )
     run.set_defaults(func=cmd_run)
     report = sub.add_parser("report", help="table.md, curves_<task>.png and the goal checks")
     report.add_argument("--results", default=str(RESULTS))
