@@ -181,3 +181,31 @@ def test_samplers_return_constructor_arguments():
         params = sampler(trial, 2, 1, {"n_timesteps": 1000})
         ppo_args = {"n_steps", "ent_coef"} if name == "ppo_rlhf" else set()  # PPO's, through **ppo_kwargs
         assert params and set(params) <= set(algorithms()[name].__init__.__code__.co_varnames) | ppo_args
+
+
+def test_tuned_entries_are_the_checked_candidates_and_build():
+    """door-open's tuned CPL entry is its study's best trial (``benchmarks/results/defaults/tune``) with the default
+    block's EMA, exactly the candidate of the 3-seed check (``defaults/tuned_ema``); it builds as every entry does."""
+    import json
+
+    root = HYPERPARAMS_DIR.parent.parent / "benchmarks" / "results" / "defaults"
+    entries = yaml.safe_load((HYPERPARAMS_DIR / "cpl.yml").read_text())
+    study = json.loads((root / "tune" / "door-open_cpl.json").read_text())
+    best = max(study["trials"], key=lambda t: (t["score"], -t["number"]))["params"]
+    check = json.loads((root / "tuned_ema" / "door-open" / "cpl_s0.json").read_text())["command"]
+    for env_id in ("door-open-v2", "door-open-v3"):
+        entry = entries[env_id]
+        changed = {k: v for k, v in entry.items() if entries["default"].get(k) != v and k != "pref_data"}
+        assert changed == {
+            "alpha": best["alpha"],
+            "contrastive_bias": best["contrastive_bias"],
+            "learning_rate": best["learning_rate"],
+            "batch_size": best["batch_size"],
+            "bc_steps": int(round(best["bc_fraction"] * entry["n_timesteps"])),
+        }
+        assert entry["ema_decay"] == 0.99 and f"ema_decay:{entry['ema_decay']}" in check
+        assert all(f"{k}:{v}" in check for k, v in changed.items())
+        kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "pref_data")}
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # as rl-zoo3 does
+        model = CPL("MlpPolicy", "PointGoal-v0", make_point_dataset(n_episodes=20, n_pairs=200), **kwargs)
+        assert model.batch_size == 96 and model.bc_steps == 2724 and model.ema_decay == 0.99
