@@ -33,7 +33,7 @@ button-press-v2:
   <<: *default
   pref_data: button-press-dense
 
-door-open-v3:  # tuned: benchmark.md section 17 (the door-open study's best trial + the default's EMA, checked on 3 seeds)
+door-open-v3: &door-open  # tuned: benchmark.md section 17 (the door-open study's best trial + the default's EMA, 3 seeds)
   <<: *default
   pref_data: door-open-dense
   alpha: 0.12520653814999466
@@ -42,14 +42,8 @@ door-open-v3:  # tuned: benchmark.md section 17 (the door-open study's best tria
   batch_size: 96
   bc_steps: 2724
 
-door-open-v2:  # tuned: benchmark.md section 17 (the door-open study's best trial + the default's EMA, checked on 3 seeds)
-  <<: *default
-  pref_data: door-open-dense
-  alpha: 0.12520653814999466
-  contrastive_bias: 0.7863920247793146
-  learning_rate: 0.0004815573400076282
-  batch_size: 96
-  bc_steps: 2724
+door-open-v2:
+  <<: *door-open
 
 drawer-open-v3:
   <<: *default
