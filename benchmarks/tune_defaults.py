@@ -126,11 +126,13 @@ def best_and_default(result: dict[str, Any]) -> tuple[dict[str, Any], dict[str, 
 
 def as_zoo_params(params: dict[str, Any], n_timesteps: int) -> list[str]:
     """A trial's parameters as ``train.py -params`` items: the samplers' ``<phase>_fraction`` become step counts
-    (as :func:`sb3_cpl.zoo.samplers.phase_steps` computes them)."""
+    (:func:`sb3_cpl.zoo.samplers.fraction_steps`, as the samplers compute them)."""
+    from sb3_cpl.zoo.samplers import fraction_steps
+
     items = []
     for key, value in sorted(params.items()):
         if key.endswith("_fraction"):
-            key, value = f"{key.removesuffix('_fraction')}_steps", int(round(value * n_timesteps))
+            key, value = f"{key.removesuffix('_fraction')}_steps", fraction_steps(value, n_timesteps)
         items.append(f"{key}:{value!r}" if isinstance(value, str) else f"{key}:{value}")
     return items
 

@@ -186,12 +186,19 @@ def test_samplers_return_constructor_arguments():
 def test_tuned_entries_are_the_checked_candidates_and_build():
     """door-open's tuned CPL entry is its study's best trial (``benchmarks/results/defaults/tune``) with the default
     block's EMA, exactly the candidate of the 3-seed check (``defaults/tuned_ema``); it builds as every entry does."""
+    import importlib.util
     import json
 
-    root = HYPERPARAMS_DIR.parent.parent / "benchmarks" / "results" / "defaults"
+    from sb3_cpl.zoo.samplers import fraction_steps
+
+    repo = HYPERPARAMS_DIR.parent.parent
+    spec = importlib.util.spec_from_file_location("tune_defaults", repo / "benchmarks" / "tune_defaults.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    root = repo / "benchmarks" / "results" / "defaults"
     entries = yaml.safe_load((HYPERPARAMS_DIR / "cpl.yml").read_text())
     study = json.loads((root / "tune" / "door-open_cpl.json").read_text())
-    best = max(study["trials"], key=lambda t: (t["score"], -t["number"]))["params"]
+    best = tune.best_and_default(study)[0]["params"]  # the script's own choice of the best trial
     check = json.loads((root / "tuned_ema" / "door-open" / "cpl_s0.json").read_text())["command"]
     for env_id in ("door-open-v2", "door-open-v3"):
         entry = entries[env_id]
@@ -201,7 +208,7 @@ def test_tuned_entries_are_the_checked_candidates_and_build():
             "contrastive_bias": best["contrastive_bias"],
             "learning_rate": best["learning_rate"],
             "batch_size": best["batch_size"],
-            "bc_steps": int(round(best["bc_fraction"] * entry["n_timesteps"])),
+            "bc_steps": fraction_steps(best["bc_fraction"], entry["n_timesteps"]),
         }
         assert entry["ema_decay"] == 0.99 and f"ema_decay:{entry['ema_decay']}" in check
         assert all(f"{k}:{v}" in check for k, v in changed.items())

@@ -39,7 +39,16 @@ def phase_steps(trial: Any, name: str, n_timesteps: int, low: float, high: float
     :param high: largest fraction
     :param at_least: smallest number of steps (1 for a phase that must run)
     """
-    fraction = trial.suggest_float(f"{name}_fraction", low, high)
+    return fraction_steps(trial.suggest_float(f"{name}_fraction", low, high), n_timesteps, at_least)
+
+
+def fraction_steps(fraction: float, n_timesteps: int, at_least: int = 0) -> int:
+    """A phase's share of the budget as its number of steps (how a trial's ``<name>_fraction`` becomes ``<name>_steps``).
+
+    :param fraction: the share of the budget
+    :param n_timesteps: the budget
+    :param at_least: smallest number of steps
+    """
     return max(at_least, int(round(fraction * n_timesteps)))
 
 
