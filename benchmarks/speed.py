@@ -11,8 +11,9 @@ Sections:
   ``torch.compile`` with ``--compile``), all measured round-robin. Batch sampling is timed on its own and
   reported as a fraction of the default step.
 - ``piql``: P-IQL's reward-model and IQL steps/s and parameter count beside CPL's, same data and width.
-- ``data``: raw Meta-World step rate (one process) x workers vs the rollout rate of ``collect()``
-  (return teacher: behaviour only), and the regret teacher's cost per segment (regret minus return run).
+- ``data``: the rollout rate of ``collect()`` (return teacher: behaviour only) vs the raw Meta-World step rate of
+  as many processes stepping at the same time, round by round; the fixed cost of a call; the regret teacher's cost
+  per segment (regret minus return run).
 - ``eval``: evaluation episodes/s, sequential vs ``n_envs`` environments with batched policy calls.
 
 Every figure is the median of ``--repeats`` timed windows of ``--seconds`` each. On a machine shared with
@@ -287,38 +288,128 @@ def section_piql(args: argparse.Namespace) -> dict[str, Any]:
     return res
 
 
-def section_data(args: argparse.Namespace) -> dict[str, Any]:
+def _raw_rate(seconds: float) -> float:
+    """Env steps/s of ``drawer-open-v3`` with random actions in this process (the env as ``collect`` builds it)."""
+    import warnings
+
     import gymnasium as gym
 
-    from sb3_cpl.data.collect import collect
-
-    env = gym.make("drawer-open-v3")
+    warnings.filterwarnings("ignore", module="gymnasium")
+    env = gym.make("drawer-open-v3", disable_env_checker=True)
     env.reset(seed=0)
     space = env.action_space
-
-    def env_step() -> None:
+    for _ in range(10):
+        env.step(space.sample())
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
         _, _, term, trunc, _ = env.step(space.sample())
+        n += 1
         if term or trunc:
             env.reset()
+    out = n / (time.perf_counter() - start)
+    env.close()
+    return out
 
-    raw = rate(env_step, args.seconds, args.repeats, warmup=10)
-    res: dict[str, Any] = {"raw env steps/s (1 process, random actions)": raw, "workers": args.workers}
-    timings = {}
-    for teacher, workers in (("return", 1), ("return", args.workers), ("regret", args.workers)):
-        n_ep = args.episodes_per_worker * workers
+
+def _raw_rate_parallel(seconds: float, workers: int) -> float:
+    """The raw rate summed over ``workers`` processes stepping at the same time (the ceiling for ``workers``)."""
+    if workers <= 1:
+        return _raw_rate(seconds)
+    import multiprocessing as mp
+
+    with mp.get_context("fork").Pool(workers) as pool:
+        return float(sum(pool.map(_raw_rate, [seconds] * workers)))
+
+
+def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
+    """Where one worker's time goes (drawer-open-v3, the default behaviour, return teacher): the shares of
+    ``env.step``, the behaviour call, saving simulator states, ``env.reset`` and the rest (segment cutting, lists),
+    timed inside :class:`~sb3_cpl.data.generate.workers.EpisodeWorker` in this process after 3 warm-up episodes."""
+    import warnings
+
+    from sb3_cpl.data.generate.behaviour import make_behaviour
+    from sb3_cpl.data.generate.collect import _make_kwargs, _resolve_config
+    from sb3_cpl.data.generate.workers import EpisodeJob, EpisodeWorker
+
+    warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
+    cfg, _ = _resolve_config("drawer-open-v3", "dense", "return", 0, None, None, {})
+    beh = make_behaviour(cfg.behaviour, cfg.env_id, cfg.behaviour_params)
+    worker = EpisodeWorker(EpisodeJob(cfg, _make_kwargs(cfg), beh, None, np.full(cfg.n_episodes, 5)))
+    spent = {"env.step": 0.0, "behaviour": 0.0, "get_sim_state": 0.0, "env.reset": 0.0}
+
+    def timed(fn: Callable[..., Any], key: str) -> Callable[..., Any]:
+        def inner(*a: Any, **k: Any) -> Any:
+            start = time.perf_counter()
+            out = fn(*a, **k)
+            spent[key] += time.perf_counter() - start
+            return out
+
+        return inner
+
+    worker.env.step = timed(worker.env.step, "env.step")  # type: ignore[method-assign]
+    worker.env.reset = timed(worker.env.reset, "env.reset")  # type: ignore[method-assign]
+    base: Any = worker.env.unwrapped
+    base.get_sim_state = timed(base.get_sim_state, "get_sim_state")
+
+    class TimedBehaviour:
+        """The behaviour, its calls timed (everything else passed through)."""
+
+        def __call__(self, obs: np.ndarray) -> np.ndarray:
+            return timed(beh, "behaviour")(obs)
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(beh, name)
+
+    worker.behaviour = TimedBehaviour()  # type: ignore[assignment]
+    for i in range(3):
+        worker.run(i)
+    spent.update(dict.fromkeys(spent, 0.0))
+    start = time.perf_counter()
+    for i in range(3, 3 + n_episodes):
+        worker.run(i)
+    total = time.perf_counter() - start
+    out = {f"share: {k}": v / total for k, v in spent.items()}
+    out["share: other"] = 1.0 - sum(spent.values()) / total
+    out["us per step"] = total / (n_episodes * 250) * 1e6
+    return out
+
+
+def section_data(args: argparse.Namespace) -> dict[str, Any]:
+    """``collect()`` (return teacher, the default behaviour) against the raw env rate with the same number of
+    processes, round by round (raw window, then the collect run), so both see the same load; the ratio of each
+    round, median over rounds. The fixed cost of a call (env probe, worker start-up) is measured on its own
+    (two episodes of 2 steps per worker) and is inside the collect rates, whose runs are ``--episodes-per-worker`` episodes."""
+    from sb3_cpl.data.collect import collect
+
+    def run(workers: int, n_ep: int, length: int = 250, teacher: str = "return") -> float:
         start = time.perf_counter()
-        d = collect("drawer-open-v3", "dense", teacher, seed=0, n_episodes=n_ep, n_segments=5 * n_ep, workers=workers)
-        timings[f"{teacher}, {workers} workers"] = elapsed = time.perf_counter() - start
-        res[f"{teacher} teacher, {workers} workers: env steps/s"] = n_ep * 250 / elapsed
-        res[f"{teacher} teacher, {workers} workers: segments"] = len(d)
-    ret_w = res[f"return teacher, {args.workers} workers: env steps/s"]
-    res["collect efficiency vs raw x workers (return teacher)"] = ret_w / (raw * args.workers)
-    res["collect efficiency vs raw (1 worker, return teacher)"] = res["return teacher, 1 workers: env steps/s"] / raw
-    n_seg = res[f"regret teacher, {args.workers} workers: segments"]
-    extra = timings[f"regret, {args.workers} workers"] - timings[f"return, {args.workers} workers"]
-    res["regret labelling s per segment (wall, all workers)"] = extra / n_seg
-    res["regret labelling core-s per segment"] = extra * args.workers / n_seg
-    res["timings_s"] = timings
+        collect(
+            "drawer-open-v3", "dense", teacher, seed=0, n_episodes=n_ep, n_segments=n_ep, workers=workers,
+            episode_length=length, segment_length=min(length, 64), progress=False,
+        )  # fmt: skip
+        return time.perf_counter() - start
+
+    res: dict[str, Any] = {"workers": args.workers, "episodes per worker": args.episodes_per_worker}
+    per_round: dict[str, list[float]] = {}
+    for _ in range(args.repeats):
+        for w in sorted({1, args.workers}):
+            raw = _raw_rate_parallel(args.seconds, w)
+            n_ep = args.episodes_per_worker * w
+            steps_s = n_ep * 250 / run(w, n_ep)
+            per_round.setdefault(f"raw x {w} processes: env steps/s", []).append(raw)
+            per_round.setdefault(f"return teacher, {w} workers: env steps/s", []).append(steps_s)
+            per_round.setdefault(f"collect efficiency, {w} workers (vs raw x {w})", []).append(steps_s / raw)
+    res.update({k: statistics.median(v) for k, v in per_round.items()})
+    res["per round"] = per_round
+    res["fixed cost per call (s), 1 worker"] = statistics.median(run(1, 2, length=2) for _ in range(3))
+    res[f"fixed cost per call (s), {args.workers} workers"] = statistics.median(
+        run(args.workers, 2 * args.workers, length=2) for _ in range(3)
+    )
+    n_ep = args.episodes_per_worker * args.workers
+    t_return, t_regret = run(args.workers, n_ep), run(args.workers, n_ep, teacher="regret")
+    res["regret labelling s per segment (wall, all workers)"] = (t_regret - t_return) / n_ep
+    res["regret labelling core-s per segment"] = (t_regret - t_return) * args.workers / n_ep
+    res["one worker's time (same process)"] = rollout_breakdown()
     print("data", json.dumps(res, indent=1), flush=True)
     return res
 
@@ -396,12 +487,15 @@ def markdown(results: dict[str, Any]) -> str:
         w = r["workers"]
         lines += [
             "",
-            f"Data generation (drawer-open-v3): raw env.step {r['raw env steps/s (1 process, random actions)']:.0f} steps/s "
-            f"in one process; collect() with the return teacher {r['return teacher, 1 workers: env steps/s']:.0f} steps/s "
-            f"on 1 worker ({100 * r['collect efficiency vs raw (1 worker, return teacher)']:.0f}% of raw) and "
-            f"{r[f'return teacher, {w} workers: env steps/s']:.0f} on {w} workers "
-            f"({100 * r['collect efficiency vs raw x workers (return teacher)']:.0f}% of raw x {w}); the regret teacher "
-            f"adds {r['regret labelling core-s per segment']:.3f} core-seconds per segment.",
+            f"Data generation (drawer-open-v3, {r['episodes per worker']} episodes of 250 steps per worker, return "
+            f"teacher): collect() at {100 * r['collect efficiency, 1 workers (vs raw x 1)']:.0f}% of the raw env rate "
+            f"on 1 worker ({r['return teacher, 1 workers: env steps/s']:.0f} vs "
+            f"{r['raw x 1 processes: env steps/s']:.0f} steps/s) and "
+            f"{100 * r[f'collect efficiency, {w} workers (vs raw x {w})']:.0f}% of raw x {w} on {w} workers "
+            f"({r[f'return teacher, {w} workers: env steps/s']:.0f} vs {r[f'raw x {w} processes: env steps/s']:.0f}); "
+            f"fixed cost per call {r['fixed cost per call (s), 1 worker']:.2f} s (1 worker), "
+            f"{r[f'fixed cost per call (s), {w} workers']:.2f} s ({w} workers); the regret teacher adds "
+            f"{r['regret labelling core-s per segment']:.3f} core-seconds per segment.",
         ]
     if "eval" in results:
         lines += [
@@ -421,7 +515,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--configs", default="512x96,256x32", help="train section: WIDTHxPAIRS, comma-separated")
     p.add_argument("--workers", type=int, default=2, help="collection workers (data section)")
-    p.add_argument("--episodes-per-worker", type=int, default=10, help="data section: episodes per worker")
+    p.add_argument("--episodes-per-worker", type=int, default=40, help="data section: episodes per worker")
     p.add_argument("--compile", action="store_true", help="also time torch.compile (slow first call)")
     p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     p.add_argument("--out", default=str(OUT))

@@ -217,3 +217,44 @@ def test_older_collect_files_get_the_same_values_rebuilt_from_their_metadata(
     np.testing.assert_allclose(new.behaviour_log_prob, data.behaviour_log_prob, rtol=1e-5, atol=1e-5)
     assert new.metadata["generator_version"] == 3 and new.metadata["upgraded_from_version"] == 2
     np.testing.assert_array_equal(new.obs, data.obs)
+
+
+def test_an_episode_s_log_probs_in_one_call_equal_the_per_step_values_exactly() -> None:
+    from sb3_cpl.data.generate.behaviour import episode_log_probs
+
+    rng = np.random.default_rng(0)
+    beh = PolicyBehaviour(_Fixed(), action_noise=0.5)  # mean (0.9, -0.2): many draws clip at +1
+    beh.reset(rng)
+    steps, per_step = [], []
+    for _ in range(50):
+        beh(np.zeros(2))
+        assert beh.last_gaussian is not None
+        steps.append(beh.last_gaussian)
+        per_step.append(beh.last_log_prob)  # computed from the same tuple, one step at a time
+    assert any(s[0][0] == 1.0 for s in steps)  # the bound's atom is exercised
+    assert episode_log_probs(steps) == per_step  # float64 values, bit for bit
+    # a float step (a known density of another kind) stays as it is; another noise level goes step by step
+    other = (np.array([0.1, 0.2]), np.array([0.0, 0.0]), 0.2, -1.0, 1.0)
+    mixed = episode_log_probs([steps[0], -1.5, other])
+    assert mixed == [per_step[0], -1.5, float(bl.clipped_gaussian_log_prob(*other))]
+    assert episode_log_probs([steps[0], None]) is None  # one unknown step: unknown for the episode
+    assert episode_log_probs([]) == []
+
+
+def test_the_misled_expert_sees_offsets_on_present_objects_and_the_goal_only() -> None:
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.generate.behaviour import PerturbedExpert
+
+    beh = PerturbedExpert("drawer-open-v3")
+    beh.reset(np.random.default_rng(0))
+    beh._obj_offset, beh._goal_offset = np.array([0.1, 0.2, 0.3]), np.array([-1.0, 0.0, 2.0])
+    obs = np.arange(1, 40, dtype=np.float64)
+    obs[11:18] = 0.0  # no second object (this frame)
+    obs[29:36] = 0.0  # nor in the previous frame
+    seen = beh.perceived(obs)
+    expected = obs.copy()
+    expected[4:7] += [0.1, 0.2, 0.3]  # object 1, this frame
+    expected[22:25] += [0.1, 0.2, 0.3]  # object 1, previous frame
+    expected[36:39] += [-1.0, 0.0, 2.0]  # the goal
+    np.testing.assert_array_equal(seen, expected)
+    assert obs[4] == 5.0  # the observation itself is not changed

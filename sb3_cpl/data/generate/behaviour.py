@@ -51,8 +51,24 @@ class BehaviourPolicy:
     """Base class: one episode at a time, ``reset(rng)`` then ``policy(obs) -> action``."""
 
     name = "behaviour"
-    #: log-likelihood of the last action returned, where the behaviour knows it (None: unknown)
-    last_log_prob: float | None = None
+    #: ``(action, mean, std, low, high)`` when the last action was drawn from a Gaussian clipped to the bounds (None
+    #: otherwise): its likelihood is then computed only when asked for, and ``collect`` computes an episode's in one
+    #: vectorized call at the episode's end instead of one small call per step
+    last_gaussian: tuple[np.ndarray, np.ndarray, float, Any, Any] | None = None
+    _last_log_prob: float | None = None
+
+    @property
+    def last_log_prob(self) -> float | None:
+        """Log-likelihood of the last action returned, where the behaviour knows it (None: unknown)."""
+        g = self.last_gaussian
+        if g is not None:
+            return float(clipped_gaussian_log_prob(*g))
+        return self._last_log_prob
+
+    @last_log_prob.setter
+    def last_log_prob(self, value: float | None) -> None:
+        self.last_gaussian = None
+        self._last_log_prob = value
 
     def reset(self, rng: np.random.Generator) -> dict[str, float]:
         """Start an episode.
@@ -78,6 +94,11 @@ class BehaviourPolicy:
     def config(self) -> dict[str, Any]:
         """The parameters that define this behaviour (recorded in the dataset's metadata)."""
         return {"type": self.name}
+
+
+#: the indices of each object slot of the observation (4 x 7) and of its position (4 x 3), for ``perceived``
+_SLOT_INDEX = np.array([np.arange(start, end) for start, end in OBS_OBJECT_SLOTS])
+_SLOT_POSITION = _SLOT_INDEX[:, :3]
 
 
 def _unit_vector(rng: np.random.Generator, dim: int = 3) -> np.ndarray:
@@ -149,9 +170,8 @@ class PerturbedExpert(BehaviourPolicy):
         :param obs: the true 39-dim observation
         """
         seen = np.array(obs, dtype=np.float64, copy=True)
-        for start, end in OBS_OBJECT_SLOTS:
-            if np.any(seen[start:end]):  # padded (absent) object slots stay zero
-                seen[start : start + 3] += self._obj_offset
+        present = seen[_SLOT_INDEX].any(axis=1, keepdims=True)  # padded (absent) object slots stay zero
+        seen[_SLOT_POSITION] += present * self._obj_offset
         seen[OBS_GOAL] += self._goal_offset
         return seen
 
@@ -160,10 +180,10 @@ class PerturbedExpert(BehaviourPolicy):
         action = mean
         if self.action_noise > 0:
             action = mean + self.action_noise * self._rng.standard_normal(mean.shape)
-        action = np.clip(action, -1.0, 1.0).astype(np.float32)
-        self.last_log_prob = (
-            float(clipped_gaussian_log_prob(action, mean, self.action_noise, -1.0, 1.0)) if self.action_noise > 0 else None
-        )
+        action = np.minimum(np.maximum(action, -1.0), 1.0).astype(np.float32)  # np.clip's values, cheaper per call
+        self.last_log_prob = None
+        if self.action_noise > 0:
+            self.last_gaussian = (action, mean, self.action_noise, -1.0, 1.0)
         return action
 
     def log_prob(self, obs: np.ndarray, action: np.ndarray) -> float | None:
@@ -243,10 +263,9 @@ class PolicyBehaviour(BehaviourPolicy):
             if self.low is not None or self.high is not None:
                 action = np.clip(action, self.low, self.high)
             action = action.astype(np.float32)
-        known = noisy and self._deterministic_policy
-        self.last_log_prob = (
-            float(clipped_gaussian_log_prob(action, mean, self.action_noise, self.low, self.high)) if known else None
-        )
+        self.last_log_prob = None
+        if noisy and self._deterministic_policy:
+            self.last_gaussian = (action, mean, self.action_noise, self.low, self.high)
         return action
 
     def log_prob(self, obs: np.ndarray, action: np.ndarray) -> float | None:
@@ -330,7 +349,8 @@ class PerturbedExpertMix(BehaviourPolicy):
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         action = self._active(obs)
-        self.last_log_prob = self._active.last_log_prob
+        self.last_log_prob = self._active._last_log_prob
+        self.last_gaussian = self._active.last_gaussian
         return action
 
     def log_prob(self, obs: np.ndarray, action: np.ndarray) -> float | None:
@@ -453,3 +473,36 @@ class RandomBehaviour(BehaviourPolicy):
         if self.action_space is not None:
             out["action_space"] = str(self.action_space)
         return out
+
+
+def episode_log_probs(steps: list[Any]) -> list[float] | None:
+    """The log-likelihoods of an episode's actions from what the behaviour stated at each step (``last_gaussian``
+    where set, else ``last_log_prob``); None when one of them is unknown.
+
+    The clipped-Gaussian steps of one noise level and bounds (the usual case: one behaviour for the whole episode)
+    go through :func:`~sb3_cpl.data.behaviour_logp.clipped_gaussian_log_prob` in one call on the stacked arrays;
+    it is elementwise before its sum over the action dimensions, so each value equals the per-step call's.
+
+    :param steps: per step, a ``(action, mean, std, low, high)`` tuple or a float (or None: unknown)
+    """
+    if any(step is None for step in steps):
+        return None
+    out = [float("nan") if isinstance(step, tuple) else float(step) for step in steps]
+    gauss = [i for i, step in enumerate(steps) if isinstance(step, tuple)]
+    if not gauss:
+        return out
+    first = steps[gauss[0]]
+
+    def same_spec(step: tuple[Any, ...]) -> bool:
+        return all(x is y or np.array_equal(x, y) for x, y in zip(step[2:], first[2:], strict=True))
+
+    if all(same_spec(steps[i]) for i in gauss):
+        actions = np.stack([np.asarray(steps[i][0]) for i in gauss])
+        means = np.stack([np.asarray(steps[i][1]) for i in gauss])
+        values = clipped_gaussian_log_prob(actions, means, *first[2:])
+        for i, v in zip(gauss, values.tolist(), strict=True):
+            out[i] = v
+    else:
+        for i in gauss:
+            out[i] = float(clipped_gaussian_log_prob(*steps[i]))
+    return out

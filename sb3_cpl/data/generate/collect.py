@@ -94,24 +94,33 @@ def collect(
     make_kwargs = _make_kwargs(cfg)
     if cfg.teacher == "regret" and expert is None and critic is None and not is_metaworld(cfg.env_id):
         raise ValueError(f"the regret teacher needs an expert for {cfg.env_id!r} (pass expert=...; Meta-World has its own)")
-    spaces_desc, action_space = _probe_spaces(cfg, make_kwargs)
-    beh = make_behaviour(policy if policy is not None else cfg.behaviour, cfg.env_id, cfg.behaviour_params)
-    if isinstance(beh, RandomBehaviour) and beh.action_space is None:
-        beh.bind(action_space)  # the env's own action space (not Meta-World's 4 dimensions)
-    if policy is not None:
-        cfg.behaviour = str(beh.config().get("policy", beh.name))
-    counts = segments_per_episode(cfg.n_segments, cfg.n_episodes)
-    remote = None
-    if ray_address is not None:
-        from sb3_cpl.data.generate.ray_pool import ray_episodes, ray_session
+    probe_env = _probe_env(cfg, make_kwargs)
+    spaces_desc = {"observation": str(probe_env.observation_space), "action": str(probe_env.action_space)}
+    action_space = probe_env.action_space
+    try:
+        beh = make_behaviour(policy if policy is not None else cfg.behaviour, cfg.env_id, cfg.behaviour_params)
+        if isinstance(beh, RandomBehaviour) and beh.action_space is None:
+            beh.bind(action_space)  # the env's own action space (not Meta-World's 4 dimensions)
+        if policy is not None:
+            cfg.behaviour = str(beh.config().get("policy", beh.name))
+        counts = segments_per_episode(cfg.n_segments, cfg.n_episodes)
+        remote = None
+        if ray_address is not None:
+            from sb3_cpl.data.generate.ray_pool import ray_episodes, ray_session
 
-        address = ray_address
-        remote = lambda job, n, on_result: ray_episodes(job, n, address, on_result)  # noqa: E731
-        if workers is None:
-            workers = max(1, int(ray_session(ray_address).cluster_resources().get("CPU", 1)))
-    n_workers = max(1, min(int(workers or default_workers()), cfg.n_episodes))
-    job = EpisodeJob(cfg, make_kwargs, beh, expert, counts, use_critic=critic is not None)
-    episodes = run_episodes(job, n_workers, progress, remote)
+            address = ray_address
+            remote = lambda job, n, on_result: ray_episodes(job, n, address, on_result)  # noqa: E731
+            if workers is None:
+                workers = max(1, int(ray_session(ray_address).cluster_resources().get("CPU", 1)))
+        n_workers = max(1, min(int(workers or default_workers()), cfg.n_episodes))
+        job = EpisodeJob(cfg, make_kwargs, beh, expert, counts, use_critic=critic is not None)
+    except BaseException:
+        probe_env.close()
+        raise
+    if remote is not None:
+        probe_env.close()
+        probe_env = None
+    episodes = run_episodes(job, n_workers, progress, remote, env=probe_env)  # the probe env is reused (and closed)
 
     seg = _segments(episodes, cfg)
     return_score, regret = _scores(seg, cfg, critic)
@@ -187,15 +196,12 @@ def _make_kwargs(cfg: CollectConfig) -> dict[str, Any]:
     return make_kwargs
 
 
-def _probe_spaces(cfg: CollectConfig, make_kwargs: dict[str, Any]) -> tuple[dict[str, str], Any]:
-    """Build the env once here (bad env options fail now, not in a worker); its spaces described, its action space."""
+def _probe_env(cfg: CollectConfig, make_kwargs: dict[str, Any]) -> Any:
+    """Build the env once here, so bad env options fail now, not in a worker; the episodes reuse it (building a
+    Meta-World env compiles its MuJoCo model: about 0.13 s, most of the fixed cost of a call)."""
     if cfg.image is not None:  # MuJoCo picks its OpenGL backend at import: before the first env
         ensure_offscreen_gl()
-    env = gym.make(cfg.env_id, **make_kwargs)
-    desc = {"observation": str(env.observation_space), "action": str(env.action_space)}
-    action_space = env.action_space
-    env.close()
-    return desc, action_space
+    return gym.make(cfg.env_id, **make_kwargs)
 
 
 def _segments(episodes: list[dict[str, Any]], cfg: CollectConfig) -> dict[str, Any]:

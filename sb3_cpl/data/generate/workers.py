@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_cpl.data.generate.behaviour import BehaviourPolicy
+from sb3_cpl.data.generate.behaviour import BehaviourPolicy, episode_log_probs
 from sb3_cpl.data.generate.config import CollectConfig
 from sb3_cpl.data.generate.segments import sample_starts
 from sb3_cpl.data.generate.teachers import expert_value
@@ -41,9 +41,13 @@ class EpisodeJob:
 class EpisodeWorker:
     """One environment, behaviour and expert; runs whole episodes and cuts their segments."""
 
-    def __init__(self, job: EpisodeJob) -> None:
+    def __init__(self, job: EpisodeJob, env: Any = None) -> None:
+        """:param job: the episodes' parameters
+        :param env: an env built with the job's ``gym.make`` arguments and never stepped (None: build one); each
+            episode resets it with its own seed, so the episodes do not depend on where the env came from
+        """
         self.job = job
-        self.env = gym.make(job.config.env_id, **job.make_kwargs)
+        self.env = gym.make(job.config.env_id, **job.make_kwargs) if env is None else env
         self.behaviour = job.behaviour
         self.expert = job.expert
         self.camera: Any = None
@@ -105,14 +109,15 @@ class EpisodeWorker:
         obs, _ = self.env.reset(seed=env_seed)
         params = self.behaviour.reset(rng)
         observations, actions, rewards = [obs], [], []
-        log_probs: list[float | None] = []
+        log_probs: list[Any] = []  # per step: a float, None (unknown) or a clipped Gaussian (last_gaussian)
         states: list[np.ndarray] | None = [] if get_state is not None else None
         success, terminated = False, False
         while True:
             if states is not None:
                 states.append(get_state())  # type: ignore[misc]
             action = self.behaviour(obs)
-            log_probs.append(self.behaviour.last_log_prob)
+            gauss = self.behaviour.last_gaussian  # computed for the whole episode at its end
+            log_probs.append(gauss if gauss is not None else self.behaviour.last_log_prob)
             obs, reward, term, trunc, info = self.env.step(action)
             observations.append(obs)
             actions.append(np.asarray(action))
@@ -128,7 +133,7 @@ class EpisodeWorker:
             "actions": actions,
             "rewards": rewards,
             "states": states,
-            "log_probs": None if any(lp is None for lp in log_probs) else log_probs,
+            "log_probs": episode_log_probs(log_probs),
             "success": success,
             "terminated": terminated,
             "params": params,
@@ -176,6 +181,8 @@ class EpisodeWorker:
 
 
 _WORKER: EpisodeWorker | None = None
+#: the parent's never-stepped env, inherited by forked workers (each gets its own copy of the process memory)
+_FORK_ENV: Any = None
 
 
 def _init_worker(job: EpisodeJob) -> None:
@@ -189,7 +196,7 @@ def _init_worker(job: EpisodeJob) -> None:
         torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
     warnings.filterwarnings("ignore", module="gymnasium")
-    _WORKER = EpisodeWorker(job)
+    _WORKER = EpisodeWorker(job, env=_FORK_ENV)
 
 
 def _run_in_worker(index: int) -> dict[str, Any]:
@@ -202,10 +209,17 @@ def _run_in_worker(index: int) -> dict[str, Any]:
 RemoteRunner = Callable[[EpisodeJob, int, Callable[[], None]], list[dict[str, Any]]]
 
 
-def run_episodes(job: EpisodeJob, workers: int, progress: bool, remote: RemoteRunner | None = None) -> list[dict[str, Any]]:
+def run_episodes(
+    job: EpisodeJob, workers: int, progress: bool, remote: RemoteRunner | None = None, env: Any = None
+) -> list[dict[str, Any]]:
     """The episodes of ``job`` in index order: in this process (``workers`` 1), a local pool of ``workers``
     processes, or ``workers`` actors of a remote runner (a Ray cluster, :mod:`~sb3_cpl.data.generate.ray_pool`);
-    the same arrays in every case."""
+    the same arrays in every case.
+
+    :param env: a never-stepped env of the job (``collect``'s probe), used by the episodes of this process or
+        inherited by forked workers instead of building one each; closed here
+    """
+    global _FORK_ENV
     from tqdm.auto import tqdm
 
     n = job.config.n_episodes
@@ -217,7 +231,8 @@ def run_episodes(job: EpisodeJob, workers: int, progress: bool, remote: RemoteRu
         if workers <= 1:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
-                worker = EpisodeWorker(job)
+                worker = EpisodeWorker(job, env=env)
+                env = None  # the worker closes it
                 for i in range(n):
                     results.append(worker.run(i))
                     bar.update(1)
@@ -227,11 +242,17 @@ def run_episodes(job: EpisodeJob, workers: int, progress: bool, remote: RemoteRu
         else:
             # fork shares the behaviour/expert objects (SB3 models included) without pickling them
             method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-            with mp.get_context(method).Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
-                for res in pool.imap_unordered(_run_in_worker, range(n), chunksize=1):
-                    results.append(res)
-                    bar.update(1)
+            _FORK_ENV = env if method == "fork" else None
+            try:
+                with mp.get_context(method).Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
+                    for res in pool.imap_unordered(_run_in_worker, range(n), chunksize=1):
+                        results.append(res)
+                        bar.update(1)
+            finally:
+                _FORK_ENV = None
     finally:
         bar.close()
+        if env is not None:
+            env.close()
     results.sort(key=lambda r: r["index"])
     return results
