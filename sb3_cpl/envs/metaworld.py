@@ -349,7 +349,7 @@ class ScriptedExpert:
             # metaworld's `move` warns when its gain saturates the action; that is expected here
             warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
             action = self._policy.get_action(np.asarray(obs, dtype=np.float64))
-        # np.minimum(np.maximum(.)) is np.clip's result (NaN included) at a third of its call overhead (per env step)
+        # np.minimum(np.maximum(.)) is np.clip's result (NaN included) at less than half its call overhead (per env step)
         return np.minimum(np.maximum(np.asarray(action, dtype=np.float32), -1.0), 1.0)
 
     def predict(
