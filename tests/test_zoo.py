@@ -183,36 +183,50 @@ def test_samplers_return_constructor_arguments():
         assert params and set(params) <= set(algorithms()[name].__init__.__code__.co_varnames) | ppo_args
 
 
-def test_tuned_entries_are_the_checked_candidates_and_build():
-    """door-open's tuned CPL entry is its study's best trial (``benchmarks/results/defaults/tune``) with the default
-    block's EMA, exactly the candidate of the 3-seed check (``defaults/tuned_ema``); it builds as every entry does."""
-    import importlib.util
-    import json
+#: the per-task entries chosen by the tuning (benchmark.md section 17): (algo, task) -> (folder of the 3-seed check under
+#: ``benchmarks/results/defaults``, what the entry sets beyond the study's best trial)
+TUNED = {
+    ("cpl", "door-open"): ("tuned_ema", {"ema_decay": 0.99}),  # the best trial + the default block's EMA (part 4)
+    ("sft", "drawer-open"): ("tuned", {}),
+}
 
-    from sb3_cpl.zoo.samplers import fraction_steps
+
+def _zoo_params(items: list[str]) -> dict:
+    """``train.py -params`` items (``key:value``) as a dict of Python values."""
+    return {key: yaml.safe_load(value) for key, value in (item.split(":", 1) for item in items)}
+
+
+@pytest.mark.parametrize(("algo", "task"), sorted(TUNED))
+def test_tuned_entries_are_the_checked_candidates_and_build(algo, task):
+    """A tuned entry is its study's best trial (``benchmarks/results/defaults/tune``, chosen by the script's own
+    ``best_and_default``) plus the listed changes, exactly the candidate of its 3-seed check; it sets nothing else
+    beyond the default block, and it builds with those values."""
+    import importlib.util
+    import inspect
+    import json
 
     repo = HYPERPARAMS_DIR.parent.parent
     spec = importlib.util.spec_from_file_location("tune_defaults", repo / "benchmarks" / "tune_defaults.py")
     tune = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tune)
     root = repo / "benchmarks" / "results" / "defaults"
-    entries = yaml.safe_load((HYPERPARAMS_DIR / "cpl.yml").read_text())
-    study = json.loads((root / "tune" / "door-open_cpl.json").read_text())
-    best = tune.best_and_default(study)[0]["params"]  # the script's own choice of the best trial
-    check = json.loads((root / "tuned_ema" / "door-open" / "cpl_s0.json").read_text())["command"]
-    for env_id in ("door-open-v2", "door-open-v3"):
+    folder, extra = TUNED[(algo, task)]
+    study = json.loads((root / "tune" / f"{task}_{algo}.json").read_text())
+    best = tune.best_and_default(study)[0]
+    assert not best["packaged_default"], "a study whose best trial is the default gives no entry"
+    params = _zoo_params(tune.as_zoo_params(best["params"], study["protocol"]["n_timesteps"])) | extra
+    for seed in (0, 1, 2):
+        check = json.loads((root / folder / task / f"{algo}_s{seed}.json").read_text())["command"]
+        assert _zoo_params(check.split(" -params ")[1].split()) == params
+    entries = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
+    cls = algorithms()[algo]
+    class_defaults = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items()}
+    for env_id in (f"{task}-v2", f"{task}-v3"):
         entry = entries[env_id]
-        changed = {k: v for k, v in entry.items() if entries["default"].get(k) != v and k != "pref_data"}
-        assert changed == {
-            "alpha": best["alpha"],
-            "contrastive_bias": best["contrastive_bias"],
-            "learning_rate": best["learning_rate"],
-            "batch_size": best["batch_size"],
-            "bc_steps": fraction_steps(best["bc_fraction"], entry["n_timesteps"]),
-        }
-        assert entry["ema_decay"] == 0.99 and f"ema_decay:{entry['ema_decay']}" in check
-        assert all(f"{k}:{v}" in check for k, v in changed.items())
+        assert {k: entry.get(k, class_defaults.get(k)) for k in params} == params
+        changed = {k for k, v in entry.items() if entries["default"].get(k) != v and k != "pref_data"}
+        assert changed <= set(params), f"{env_id} sets more than the checked candidate: {changed - set(params)}"
         kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "pref_data")}
         kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # as rl-zoo3 does
-        model = CPL("MlpPolicy", "PointGoal-v0", make_point_dataset(n_episodes=20, n_pairs=200), **kwargs)
-        assert model.batch_size == 96 and model.bc_steps == 2724 and model.ema_decay == 0.99
+        model = cls("MlpPolicy", "PointGoal-v0", make_point_dataset(n_episodes=20, n_pairs=200), **kwargs)
+        assert {k: getattr(model, k) for k in params} == params

@@ -37,13 +37,15 @@ door-open-v2:
   <<: *default
   pref_data: door-open-dense
 
-drawer-open-v3:
+drawer-open-v3: &drawer-open  # tuned: benchmark.md section 17 (the drawer-open study's best trial, 3 seeds)
   <<: *default
   pref_data: drawer-open-dense
+  learning_rate: 0.002876974032693554
+  bc_steps: 428
+  ema_decay: 0.0
 
 drawer-open-v2:
-  <<: *default
-  pref_data: drawer-open-dense
+  <<: *drawer-open
 
 plate-slide-v3:
   <<: *default
