@@ -187,6 +187,7 @@ def test_samplers_return_constructor_arguments():
 #: ``benchmarks/results/defaults``, what the entry sets beyond the study's best trial)
 TUNED = {
     ("cpl", "door-open"): ("tuned_ema", {"ema_decay": 0.99}),  # the best trial + the default block's EMA (part 4)
+    ("sft", "button-press"): ("tuned", {}),
     ("sft", "drawer-open"): ("tuned", {}),
 }
 

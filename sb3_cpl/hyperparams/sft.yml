@@ -21,13 +21,16 @@ bin-picking-v2:
   <<: *default
   pref_data: bin-picking-dense
 
-button-press-v3:
+button-press-v3: &button-press  # tuned: benchmark.md section 17 (the button-press study's best trial, 3 seeds)
   <<: *default
   pref_data: button-press-dense
+  learning_rate: 0.0022465104750516644
+  batch_size: 16
+  bc_steps: 3787
+  ema_decay: 0.999
 
 button-press-v2:
-  <<: *default
-  pref_data: button-press-dense
+  <<: *button-press
 
 door-open-v3:
   <<: *default
