@@ -5,7 +5,9 @@ last evaluation, here after the full 10k-step budget), with the package's sample
 searches alpha, lambda, lr, BC share, batch, EMA decay; SFT searches lr, batch, which segments it clones, its BC-on-all
 share, EMA decay). Trial 0 of every study is the packaged ``default`` block (enqueued), so each study measures its
 candidates against the current entry under the same protocol (same seed, same evaluation episodes); the other trials
-are TPE's (its first ``--startup`` random). One worker per study, training seed 0 for every trial.
+are TPE's (its first ``--startup`` random). One worker per study, training seed 0 for every trial. The sampler is
+seeded too, so TPE's random start-up trials draw the same parameters in every study of one algorithm (trials 1-3 are
+one shared set of candidates, scored on each task); only the later trials follow each task's scores.
 
 A study's trials are exported to ``benchmarks/results/defaults/tune/<task>_<algo>.json`` when it ends (existing files
 are skipped: the sweep resumes at study granularity; the sqlite file under ``--work`` resumes an interrupted study).
@@ -16,7 +18,7 @@ per-task entry of ``cpl.yml`` / ``sft.yml`` only if its 3-seed zoo run (``zoo_de
 
 Usage::
 
-    SB3_CPL_CACHE=/work/cache nice -n 5 python benchmarks/tune_defaults.py run --tasks door-open,sweep-into --trials 6
+    SB3_CPL_CACHE=/work/cache nice -n 5 python benchmarks/tune_defaults.py run --trials 6 --workers 3   # the six paper tasks
     python benchmarks/tune_defaults.py report
     # the 3-seed check of a study's best trial, through the zoo's front door:
     python benchmarks/zoo_defaults.py run --tasks door-open --algos cpl --results benchmarks/results/defaults/tuned \
@@ -175,7 +177,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
     run = sub.add_parser("run", help="run the missing studies")
-    run.add_argument("--tasks", default="door-open,sweep-into")
+    run.add_argument("--tasks", default="bin-picking,button-press,door-open,drawer-open,plate-slide,sweep-into")
     run.add_argument("--algos", default="cpl,sft")
     run.add_argument("--trials", type=int, default=6, help="trials per study, the packaged default included")
     run.add_argument("--startup", type=int, default=3, help="TPE's random trials (after the enqueued default)")

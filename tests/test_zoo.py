@@ -187,6 +187,7 @@ def test_samplers_return_constructor_arguments():
 #: ``benchmarks/results/defaults``, what the entry sets beyond the study's best trial)
 TUNED = {
     ("cpl", "door-open"): ("tuned_ema", {"ema_decay": 0.99}),  # the best trial + the default block's EMA (part 4)
+    ("cpl", "plate-slide"): ("tuned", {}),
     ("sft", "button-press"): ("tuned", {}),
     ("sft", "drawer-open"): ("tuned", {}),
 }
@@ -231,3 +232,16 @@ def test_tuned_entries_are_the_checked_candidates_and_build(algo, task):
         kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # as rl-zoo3 does
         model = cls("MlpPolicy", "PointGoal-v0", make_point_dataset(n_episodes=20, n_pairs=200), **kwargs)
         assert {k: getattr(model, k) for k in params} == params
+
+
+@pytest.mark.parametrize("algo", ["cpl", "sft"])
+def test_untuned_paper_tasks_keep_the_default_block(algo):
+    """Where the tuning kept the default (its best trial was the default, or the 3-seed check did not beat it), the
+    paper task's entries are the ``default`` block with their dataset, nothing else."""
+    entries = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
+    tasks = ("bin-picking", "button-press", "door-open", "drawer-open", "plate-slide", "sweep-into")
+    kept = [t for t in tasks if (algo, t) not in TUNED]
+    assert kept, "every task tuned: this test then has nothing to check"
+    for task in kept:
+        for env_id in (f"{task}-v2", f"{task}-v3"):
+            assert entries[env_id] == entries["default"] | {"pref_data": f"{task}-dense"}, env_id
