@@ -183,11 +183,11 @@ def test_samplers_return_constructor_arguments():
         assert params and set(params) <= set(algorithms()[name].__init__.__code__.co_varnames) | ppo_args
 
 
-#: the per-task entries chosen by the tuning (benchmark.md section 17): (algo, task) -> (folder of the 3-seed check under
+#: the per-task entries chosen by the tuning (benchmark.md section 17: a study's best trial whose 3-seed check has a
+#: higher final success than the default's and no more collapses): (algo, task) -> (folder of the 3-seed check under
 #: ``benchmarks/results/defaults``, what the entry sets beyond the study's best trial)
 TUNED = {
     ("cpl", "door-open"): ("tuned_ema", {"ema_decay": 0.99}),  # the best trial + the default block's EMA (part 4)
-    ("cpl", "plate-slide"): ("tuned", {}),
     ("sft", "button-press"): ("tuned", {}),
     ("sft", "drawer-open"): ("tuned", {}),
 }

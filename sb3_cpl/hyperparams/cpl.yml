@@ -53,17 +53,13 @@ drawer-open-v2:
   <<: *default
   pref_data: drawer-open-dense
 
-plate-slide-v3: &plate-slide  # tuned: benchmark.md section 17 (the plate-slide study's best trial, 3 seeds)
+plate-slide-v3:
   <<: *default
   pref_data: plate-slide-dense
-  alpha: 0.11423254155608371
-  contrastive_bias: 0.6760334208204493
-  learning_rate: 0.0021296808772217693
-  batch_size: 64
-  bc_steps: 355
 
 plate-slide-v2:
-  <<: *plate-slide
+  <<: *default
+  pref_data: plate-slide-dense
 
 sweep-into-v3:
   <<: *default
