@@ -294,19 +294,19 @@ def _raw_rate(seconds: float) -> float:
 
     import gymnasium as gym
 
+    import sb3_cpl.envs  # noqa: F401  (registers the Meta-World ids)
+
     warnings.filterwarnings("ignore", module="gymnasium")
     env = gym.make("drawer-open-v3", disable_env_checker=True)
     env.reset(seed=0)
     space = env.action_space
-    for _ in range(10):
-        env.step(space.sample())
-    n, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
+
+    def env_step() -> None:
         _, _, term, trunc, _ = env.step(space.sample())
-        n += 1
         if term or trunc:
             env.reset()
-    out = n / (time.perf_counter() - start)
+
+    out = rate(env_step, seconds, repeats=1, warmup=10)  # one window: the rounds of section_data repeat it
     env.close()
     return out
 
