@@ -1,4 +1,4 @@
-"""Measure the dense data preset on the paper's six Meta-World tasks.
+"""Measure a data preset (``dense`` or ``hard``) on the paper's six Meta-World tasks, and [fair]'s criterion.
 
 For each task: generate the ``dense`` preset (2,500 segments of 64 steps from 500 episodes of 250
 steps, perturbed-expert behaviour, regret teacher), record the behaviour success rate, the
@@ -6,12 +6,16 @@ generation time and the dataset summary; then train pure BC on all segments
 (``CPL(..., bc_steps=total_steps)``, MLP 256x256, Adam lr 1e-3, batch 96) and, as a reference for what the data's best
 segments show, BC on the top 20% of segments by teacher score; evaluate each on 25 episodes.
 
-Results are appended task by task to ``benchmarks/results/data_presets.json`` (rerunning a task
-replaces its entry), so an interrupted run keeps what it measured.
+Results are appended task by task to ``benchmarks/results/data_presets.json`` (``--preset hard``:
+``data_presets_hard.json``; rerunning a task replaces its entry), so an interrupted run keeps what it measured.
+``--report`` prints the table with [fair]'s criterion: BC on the best 20% at least 15 points above BC on all the
+data (means over the BC seeds, at least 3) and a behaviour success rate in 30-60%.
 
 Usage::
 
     nice -n 10 python benchmarks/data_presets.py --tasks drawer-open,bin-picking --workers 2
+    python benchmarks/data_presets.py --preset hard --bc-seeds 0,1,2 --workers 2
+    python benchmarks/data_presets.py --preset hard --report
 """
 
 from __future__ import annotations
@@ -27,7 +31,105 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-RESULTS = Path(__file__).parent / "results" / "data_presets.json"
+RESULTS_DIR = Path(__file__).parent / "results"
+#: [fair]'s criterion
+MIN_GAP, MIN_BC_SEEDS, BEHAVIOUR_RANGE = 0.15, 3, (0.30, 0.60)
+
+
+def results_path(preset: str) -> Path:
+    """Where a preset's measurements go (``dense`` keeps the file of before)."""
+    return RESULTS_DIR / ("data_presets.json" if preset == "dense" else f"data_presets_{preset}.json")
+
+
+def _mean_std(runs: list[dict[str, Any]]) -> tuple[float, float, int]:
+    x = np.array([r["success"] for r in runs], dtype=np.float64)
+    return float(x.mean()) if len(x) else float("nan"), float(x.std(ddof=1)) if len(x) > 1 else 0.0, len(x)
+
+
+def criterion(entry: dict[str, Any]) -> dict[str, Any]:
+    """[fair]'s data criterion for one task's entry: the gap (BC top 20% minus BC on all, means over seeds), whether
+    it holds (gap >= 15 points on >= 3 seeds, behaviour success in 30-60%)."""
+    a, _, n_a = _mean_std(entry.get("bc_all", []))
+    t, _, n_t = _mean_std(entry.get("bc_top20", []))
+    rate = entry["behaviour_success_rate"]
+    gap = t - a
+    behaviour_ok = BEHAVIOUR_RANGE[0] <= rate <= BEHAVIOUR_RANGE[1]
+    return {
+        "gap": gap,
+        "seeds": min(n_a, n_t),
+        "behaviour_ok": behaviour_ok,
+        "gap_ok": bool(gap >= MIN_GAP - 1e-9),
+        "holds": bool(gap >= MIN_GAP - 1e-9 and min(n_a, n_t) >= MIN_BC_SEEDS and behaviour_ok),
+    }
+
+
+def component_stats(data: Any) -> dict[str, Any] | None:
+    """For two-behaviour data: each component's success rate and the share of the poor component (index 1) among
+    the best 20% of segments by the teacher's score and by the segment return (how well the teacher separates them)."""
+    from sb3_cpl.data.generate.teachers import return_scores
+
+    episodes = data.metadata.get("episodes", {})
+    if "behaviour_component" not in episodes or data.score is None:
+        return None
+    comp = np.asarray(episodes["behaviour_component"], dtype=np.int64)
+    success = np.asarray(episodes["success"], dtype=np.float64)
+    seg_comp = comp[np.asarray(data.metadata["segments"]["episode"])]
+    k = len(data) // 5
+    top_score = np.argsort(data.score)[-k:]
+    out: dict[str, Any] = {
+        "component_success": [float(success[comp == c].mean()) for c in range(int(comp.max()) + 1)],
+        "component_episodes": [int((comp == c).sum()) for c in range(int(comp.max()) + 1)],
+        "top20_poor_share_by_score": float((seg_comp[top_score] == 1).mean()),
+    }
+    if data.reward is not None:
+        top_return = np.argsort(return_scores(data.reward, 1.0))[-k:]
+        out["top20_poor_share_by_return"] = float((seg_comp[top_return] == 1).mean())
+    return out
+
+
+def report(preset: str) -> str:
+    """The markdown table of a preset's measurements with the criterion."""
+    results = json.loads(results_path(preset).read_text())
+    lines = [
+        f"**Data preset `{preset}`: [fair]'s criterion** (BC on the best 20% by the teacher's score at least "
+        f"{MIN_GAP * 100:.0f} points above BC on all, mean over >= {MIN_BC_SEEDS} BC seeds; behaviour success "
+        f"{BEHAVIOUR_RANGE[0] * 100:.0f}-{BEHAVIOUR_RANGE[1] * 100:.0f}%)",
+        "",
+        "| task | behaviour success | BC on all | BC on top 20% | gap | criterion | poor share of top 20% (score / return) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    held = 0
+    for env_id in sorted(results):
+        e = results[env_id]
+        a, sa, na = _mean_std(e.get("bc_all", []))
+        t, st, nt = _mean_std(e.get("bc_top20", []))
+        c = criterion(e)
+        held += c["holds"]
+        why = (
+            "holds"
+            if c["holds"]
+            else ", ".join(
+                w
+                for w, bad in (
+                    ("gap < 15", not c["gap_ok"]),
+                    ("behaviour outside 30-60%", not c["behaviour_ok"]),
+                    (f"{c['seeds']} BC seeds", c["seeds"] < MIN_BC_SEEDS),
+                )
+                if bad
+            )
+        )
+        comp = e.get("components") or {}
+        by_return = comp.get("top20_poor_share_by_return", float("nan"))
+        share = f"{comp['top20_poor_share_by_score'] * 100:.0f}% / {by_return * 100:.0f}%" if comp else "-"
+        rate = e["behaviour_success_rate"]
+        lines.append(
+            f"| {env_id.removesuffix('-v3')} | {rate * 100:.0f}% | {a * 100:.0f} ± {sa * 100:.0f} ({na}) "
+            f"| {t * 100:.0f} ± {st * 100:.0f} ({nt}) | {c['gap'] * 100:+.0f} | {why} | {share} |"
+        )
+    lines += ["", f"The criterion holds on {held} of {len(results)} tasks."]
+    return "\n".join(lines)
+
+
 PAPER_TASKS = ("drawer-open", "bin-picking", "button-press", "door-open", "plate-slide", "sweep-into")
 
 
@@ -69,22 +171,28 @@ def main() -> None:
     parser.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reuse", action="store_true", help="load the dataset from --data-dir when it exists")
+    parser.add_argument("--preset", default="dense", choices=("dense", "hard"), help="the data preset")
+    parser.add_argument("--report", action="store_true", help="print the criterion table of --preset and stop")
     args = parser.parse_args()
+    if args.report:
+        print(report(args.preset))
+        return
+    results_file = results_path(args.preset)
 
     from sb3_cpl.data.collect import collect
     from sb3_cpl.data.dataset import PreferenceDataset
 
-    results: dict[str, Any] = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    results: dict[str, Any] = json.loads(results_file.read_text()) if results_file.exists() else {}
     for task in args.tasks.split(","):
         env_id = f"{task}-v3"
-        out = Path(args.data_dir) / f"{task}-dense-regret-s{args.seed}.npz"
+        out = Path(args.data_dir) / f"{task}-{args.preset}-regret-s{args.seed}.npz"
         if args.reuse and out.exists():
             data = PreferenceDataset.load(out)
             print(f"reusing {out} (generated in {data.metadata['time_taken_s']} s)", flush=True)
         else:
             data = collect(
                 env_id,
-                "dense",
+                args.preset,
                 "regret",
                 seed=args.seed,
                 n_episodes=args.episodes,
@@ -95,7 +203,7 @@ def main() -> None:
         md = data.metadata
         entry: dict[str, Any] = {
             "env_id": env_id,
-            "preset": "dense",
+            "preset": args.preset,
             "teacher": "regret",
             "seed": args.seed,
             "n_segments": len(data),
@@ -108,6 +216,7 @@ def main() -> None:
             "workers": md["workers"],
             "summary": md["summary"],
             "dataset": str(out),
+            "components": component_stats(data),
         }
         print(json.dumps({k: entry[k] for k in ("env_id", "behaviour_success_rate", "generation_time_s")}), flush=True)
         if not args.no_bc:
@@ -125,8 +234,8 @@ def main() -> None:
                 done = {r["seed"] for r in entry.get(key, [])}
                 entry[key] = [r for r in previous.get(key, []) if r["seed"] not in done] + entry.get(key, [])
         results[env_id] = entry
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps(results, indent=2, sort_keys=True))
+        results_file.parent.mkdir(parents=True, exist_ok=True)
+        results_file.write_text(json.dumps(results, indent=2, sort_keys=True))
 
 
 if __name__ == "__main__":

@@ -29,7 +29,10 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--preset",
         default="dense",
-        help="dense, sparse or mixed (dense data from a good and a poor behaviour) (default: dense)",
+        help=(
+            "dense, sparse, mixed (dense data from a good and a poor behaviour) or hard (a good behaviour and one "
+            "with a systematic error, which BC on all the data cannot average out) (default: dense)"
+        ),
     )
     p.add_argument("--teacher", default="regret", help="regret or return (default: regret)")
     p.add_argument("--seed", type=int, default=0, help="seed of everything; the same seed gives the same arrays (default: 0)")

@@ -258,3 +258,24 @@ def test_the_misled_expert_sees_offsets_on_present_objects_and_the_goal_only() -
     expected[36:39] += [-1.0, 0.0, 2.0]  # the goal
     np.testing.assert_array_equal(seen, expected)
     assert obs[4] == 5.0  # the observation itself is not changed
+
+
+def test_a_fixed_direction_gives_every_episode_the_same_offsets_and_is_recorded() -> None:
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.generate.behaviour import PerturbedExpert, make_behaviour
+
+    beh = PerturbedExpert("drawer-open-v3", strength=(0.1, 0.3), direction=[3.0, 0.0, 4.0])
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        s = beh.reset(rng)["strength"]
+        assert 0.1 <= s <= 0.3
+        np.testing.assert_allclose(beh._obj_offset, [0.6 * s, 0.0, 0.8 * s])  # normalised: (3, 0, 4) / 5
+        np.testing.assert_allclose(beh._goal_offset, beh._obj_offset)
+    assert beh.config()["direction"] == [0.6, 0.0, 0.8]
+    rebuilt = make_behaviour("perturbed-expert", "drawer-open-v3", {k: beh.config()[k] for k in ("strength", "direction")})
+    assert isinstance(rebuilt, PerturbedExpert) and rebuilt.direction is not None
+    np.testing.assert_array_equal(rebuilt.direction, beh.direction)
+    assert "direction" not in PerturbedExpert("drawer-open-v3").config()  # random directions: the config of before
+    for bad in ([0.0, 0.0, 0.0], [1.0, 2.0], [1.0, float("nan"), 0.0]):
+        with pytest.raises(ValueError, match="direction must be 3 finite numbers"):
+            PerturbedExpert("drawer-open-v3", direction=bad)

@@ -115,9 +115,13 @@ class PaperTask:
         the perturbed scripted expert (:class:`sb3_cpl.data.generate.behaviour.PerturbedExpert`) sees, calibrated so
         that its behaviour success rate lies in 30-60% (with action noise 0.3, metaworld 3.1.1, paper protocol:
         probes of 16-24 episodes per strength; ``benchmarks/data_presets.py`` measures the rate on the dense preset)
+    :param hard_offset: the ``hard`` preset's systematic error (metres, x y z): the offset its poor component sees on
+        the object(s) and the goal in every episode (:func:`sb3_cpl.data.generate.behaviour.hard_mix`; chosen by
+        probes so that BC on all the data falls well below BC on its best segments, benchmark.md §2)
     """
 
     strength: tuple[float, float]
+    hard_offset: tuple[float, float, float]
 
 
 #: The six state-based tasks of the CPL paper, the one place they are written. A row here gives a task its
@@ -125,17 +129,19 @@ class PaperTask:
 #: ``<task>-image-dense``, ``<task>-image-tiny``: :data:`sb3_cpl.data.generate.cache.NAMED_DATASETS`); the scripted
 #: expert of every Meta-World task comes from metaworld (:class:`ScriptedExpert`).
 PAPER_TASK_TABLE: dict[str, PaperTask] = {
-    "bin-picking": PaperTask(strength=(0.0, 0.03)),
-    "button-press": PaperTask(strength=(0.0, 0.12)),
-    "door-open": PaperTask(strength=(0.0, 0.08)),
-    "drawer-open": PaperTask(strength=(0.0, 0.12)),
-    "plate-slide": PaperTask(strength=(0.0, 0.1)),
-    "sweep-into": PaperTask(strength=(0.0, 0.07)),
+    "bin-picking": PaperTask(strength=(0.0, 0.03), hard_offset=(0.06, 0.0, 0.0)),
+    "button-press": PaperTask(strength=(0.0, 0.12), hard_offset=(0.24, 0.0, 0.0)),
+    "door-open": PaperTask(strength=(0.0, 0.08), hard_offset=(0.16, 0.0, 0.0)),
+    "drawer-open": PaperTask(strength=(0.0, 0.12), hard_offset=(0.24, 0.0, 0.0)),
+    "plate-slide": PaperTask(strength=(0.0, 0.1), hard_offset=(0.2, 0.0, 0.0)),
+    "sweep-into": PaperTask(strength=(0.0, 0.07), hard_offset=(0.14, 0.0, 0.0)),
 }
 PAPER_TASKS: tuple[str, ...] = tuple(PAPER_TASK_TABLE)
 
 #: The perturbation strength ranges of the table by v3 id (the one dict the behaviour and the cache key read).
 CALIBRATED_STRENGTH: dict[str, tuple[float, float]] = {f"{t}-v3": row.strength for t, row in PAPER_TASK_TABLE.items()}
+#: The ``hard`` preset's fixed offsets by v3 id.
+HARD_OFFSET: dict[str, tuple[float, float, float]] = {f"{t}-v3": row.hard_offset for t, row in PAPER_TASK_TABLE.items()}
 #: Range used for tasks without a calibration (a warning says so).
 DEFAULT_STRENGTH: tuple[float, float] = (0.0, 0.15)
 

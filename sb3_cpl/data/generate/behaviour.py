@@ -25,7 +25,7 @@ policy: a point mass; an SB3 model sampling its own actions).
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -36,6 +36,7 @@ from sb3_cpl.data.behaviour_logp import clipped_gaussian_log_prob, uniform_log_p
 from sb3_cpl.envs.metaworld import (
     CALIBRATED_STRENGTH,
     DEFAULT_STRENGTH,
+    HARD_OFFSET,
     OBS_GOAL,
     OBS_OBJECT_SLOTS,
     ScriptedExpert,
@@ -121,6 +122,10 @@ class PerturbedExpert(BehaviourPolicy):
         :data:`CALIBRATED_STRENGTH` for the task (or :data:`DEFAULT_STRENGTH`, with a warning)
     :param action_noise: std of the Gaussian action noise
     :param perturb_goal: also shift the goal the expert sees
+    :param direction: a fixed direction (3 numbers, normalised here) of both offsets in every episode, instead of
+        two random directions per episode. Random offsets cancel out over episodes, so BC on all the data recovers
+        the expert; a fixed direction is a *systematic* error that averaging keeps (the ``hard`` preset's poor
+        component, [fair])
     """
 
     name = "perturbed-expert"
@@ -131,8 +136,16 @@ class PerturbedExpert(BehaviourPolicy):
         strength: tuple[float, float] | None = None,
         action_noise: float = DEFAULT_ACTION_NOISE,
         perturb_goal: bool = True,
+        direction: Sequence[float] | None = None,
     ) -> None:
         self.env_id = resolve_task(env_id)
+        self.direction: np.ndarray | None = None
+        if direction is not None:
+            d = np.asarray(direction, dtype=np.float64).reshape(-1)
+            norm = float(np.linalg.norm(d)) if d.shape == (3,) and np.isfinite(d).all() else 0.0
+            if norm == 0.0:
+                raise ValueError(f"direction must be 3 finite numbers, not all zero, got {direction!r}")
+            self.direction = d / norm
         if strength is None:
             if self.env_id in CALIBRATED_STRENGTH:
                 strength = CALIBRATED_STRENGTH[self.env_id]
@@ -160,8 +173,12 @@ class PerturbedExpert(BehaviourPolicy):
     def reset(self, rng: np.random.Generator) -> dict[str, float]:
         self._rng = rng
         s = float(rng.uniform(*self.strength))
-        self._obj_offset = s * _unit_vector(rng)
-        self._goal_offset = s * _unit_vector(rng) if self.perturb_goal else np.zeros(3)
+        if self.direction is None:
+            self._obj_offset = s * _unit_vector(rng)
+            self._goal_offset = s * _unit_vector(rng) if self.perturb_goal else np.zeros(3)
+        else:
+            self._obj_offset = s * self.direction
+            self._goal_offset = s * self.direction if self.perturb_goal else np.zeros(3)
         return {"strength": s}
 
     def perceived(self, obs: np.ndarray) -> np.ndarray:
@@ -199,6 +216,7 @@ class PerturbedExpert(BehaviourPolicy):
             "strength": list(self.strength),
             "action_noise": self.action_noise,
             "perturb_goal": self.perturb_goal,
+            **({} if self.direction is None else {"direction": self.direction.tolist()}),
             "expert": "metaworld.policies." + type(self.expert._policy).__name__,
         }
 
@@ -306,6 +324,32 @@ def default_mix(env_id: str) -> list[dict[str, Any]]:
     ]
 
 
+def hard_mix(env_id: str) -> list[dict[str, Any]]:
+    """The two components of the ``hard`` preset for a task ([fair]: data where BC on all of it stays well below BC
+    on its best segments): ``good`` = random offsets in ``(0, hi / 2)`` with action noise 0.3, ``poor`` = the task's
+    fixed offset :data:`~sb3_cpl.envs.metaworld.HARD_OFFSET` (the same in every episode) with action noise 0.3.
+
+    Why a fixed offset: random per-episode offsets are zero-mean, so BC on all the data averages them out and
+    recovers something close to the expert (``dense``: BC on all 60% = BC on the best 20% on door-open). A fixed
+    offset is a systematic error that averaging keeps, while the good half still holds segments worth imitating.
+    Tasks without a row get ``(2 hi, 0, 0)``.
+
+    :param env_id: Meta-World task id
+    """
+    task = resolve_task(env_id)
+    hi = float(CALIBRATED_STRENGTH.get(task, DEFAULT_STRENGTH)[1])
+    offset = np.asarray(HARD_OFFSET.get(task, (2.0 * hi, 0.0, 0.0)), dtype=np.float64)
+    length = float(np.linalg.norm(offset))
+    return [
+        {"strength": [0.0, 0.5 * hi], "action_noise": DEFAULT_ACTION_NOISE},
+        {"strength": [length, length], "action_noise": DEFAULT_ACTION_NOISE, "direction": (offset / length).tolist()},
+    ]
+
+
+#: The named two-behaviour recipes of :class:`PerturbedExpertMix` (the ``mixed`` and ``hard`` presets).
+MIX_RECIPES: dict[str, Callable[[str], list[dict[str, Any]]]] = {"mixed": default_mix, "hard": hard_mix}
+
+
 class PerturbedExpertMix(BehaviourPolicy):
     """Episodes from one of several :class:`PerturbedExpert` behaviours of different quality (the "mixed behaviour"
     data of PPL's heterogeneous setting): each episode draws its component with probabilities ``weights`` and keeps
@@ -313,9 +357,10 @@ class PerturbedExpertMix(BehaviourPolicy):
     episode's ``component`` index is recorded with its other parameters.
 
     :param env_id: Meta-World task id
-    :param components: keyword arguments of each :class:`PerturbedExpert` (``strength``, ``action_noise``, ...);
-        None: :func:`default_mix`
+    :param components: keyword arguments of each :class:`PerturbedExpert` (``strength``, ``action_noise``,
+        ``direction``, ...); None: the ``recipe``'s
     :param weights: probability of each component (None: equal)
+    :param recipe: the components when none are given: ``mixed`` (:func:`default_mix`) or ``hard`` (:func:`hard_mix`)
     """
 
     name = "perturbed-expert-mix"
@@ -325,9 +370,13 @@ class PerturbedExpertMix(BehaviourPolicy):
         env_id: str,
         components: list[dict[str, Any]] | None = None,
         weights: list[float] | None = None,
+        recipe: str = "mixed",
     ) -> None:
         self.env_id = resolve_task(env_id)
-        specs = default_mix(self.env_id) if components is None else [dict(c) for c in components]
+        if recipe not in MIX_RECIPES:
+            raise ValueError(f"unknown recipe {recipe!r} (choose one of {', '.join(MIX_RECIPES)})")
+        self.recipe = recipe
+        specs = MIX_RECIPES[recipe](self.env_id) if components is None else [dict(c) for c in components]
         if len(specs) < 1:
             raise ValueError("components must hold at least one behaviour")
         w = np.full(len(specs), 1.0 / len(specs)) if weights is None else np.asarray(weights, dtype=np.float64)
@@ -377,7 +426,7 @@ def make_behaviour(
 
     Names: ``perturbed-expert`` (:class:`PerturbedExpert`; params ``strength``, ``action_noise``,
     ``perturb_goal``), ``perturbed-expert-mix`` (:class:`PerturbedExpertMix`; params ``components``,
-    ``weights``), ``expert`` (the scripted expert with optional ``action_noise``), ``random`` (uniform actions
+    ``weights``, ``recipe``), ``expert`` (the scripted expert with optional ``action_noise``), ``random`` (uniform actions
     in [-1, 1]).
 
     :param behaviour: the name or the policy

@@ -4,7 +4,10 @@ the paper's :data:`PRESETS`.
 Presets follow the CPL paper: ``dense`` keeps 2,500 scored segments without pairs (CPL's ``rank`` mode samples
 pairs from the scores at every batch), ``sparse`` holds 20,000 segments in 10,000 fixed labelled pairs. ``mixed``
 is ``dense`` collected by two behaviours of different quality (PPL's heterogeneous data; Meta-World:
-:class:`~sb3_cpl.data.generate.behaviour.PerturbedExpertMix`, half the episodes each). The paper
+:class:`~sb3_cpl.data.generate.behaviour.PerturbedExpertMix`, half the episodes each). ``hard`` is ``dense``
+collected by a good behaviour and one with a *systematic* error, the same offset in every episode
+(:func:`~sb3_cpl.data.generate.behaviour.hard_mix`), so that BC on all the data cannot average the errors out
+([fair]'s criterion: BC on the best 20% of segments well above BC on all of it). The paper
 drew one segment from each of 2,500 (dense) episodes; by default we draw 5 segments from each of 500 (dense) or 10
 from each of 2,000 (sparse) episodes, which costs a fifth of the simulation and keeps the segments spread over many
 episodes (``n_episodes`` overrides it).
@@ -25,7 +28,7 @@ import numpy as np
 from sb3_cpl.data.generate.behaviour import CALIBRATED_STRENGTH, DEFAULT_ACTION_NOISE, DEFAULT_STRENGTH
 from sb3_cpl.data.generate.teachers import check_teacher
 from sb3_cpl.envs.image import IMAGE_DEFAULTS, image_options
-from sb3_cpl.envs.metaworld import is_metaworld, parse_env_id, resolve_task, split_image_id
+from sb3_cpl.envs.metaworld import HARD_OFFSET, is_metaworld, parse_env_id, resolve_task, split_image_id
 from sb3_cpl.envs.registry import check_env_id
 
 #: Bump when a change makes the same parameters generate different data (invalidates caches).
@@ -38,6 +41,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     "dense": {"n_segments": 2500, "n_pairs": 0, "n_episodes": 500},
     "sparse": {"n_segments": 20000, "n_pairs": 10000, "n_episodes": 2000},
     "mixed": {"n_segments": 2500, "n_pairs": 0, "n_episodes": 500, "behaviour": "perturbed-expert-mix"},
+    "hard": {
+        "n_segments": 2500,
+        "n_pairs": 0,
+        "n_episodes": 500,
+        "behaviour": "perturbed-expert-mix",
+        "behaviour_params": {"recipe": "hard"},
+    },
 }
 
 
@@ -61,7 +71,7 @@ class CollectConfig:
     """Every parameter that determines a generated dataset (hashed by the dataset cache).
 
     :param env_id: gymnasium id (Meta-World ``-v2`` aliases are resolved to ``-v3``)
-    :param preset: ``dense``, ``sparse`` or ``mixed`` (:data:`PRESETS`; the fields below override them)
+    :param preset: ``dense``, ``sparse``, ``mixed`` or ``hard`` (:data:`PRESETS`; the fields below override them)
     :param teacher: ``regret`` or ``return``
     :param seed: seed of everything
     :param n_segments: number of segments N
@@ -122,6 +132,8 @@ class CollectConfig:
         if unknown:
             raise TypeError(f"unknown collect parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(fields))})")
         kw: dict[str, Any] = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+        # the preset's behaviour parameters (``hard``: its recipe) stay unless overridden one by one
+        kw["behaviour_params"] = {**PRESETS[preset].get("behaviour_params", {}), **(overrides.get("behaviour_params") or {})}
         env_id, kw["image"], kw["env_kwargs"] = _image_request(env_id, kw.get("image"), kw.get("env_kwargs"))
         if "episode_length" not in kw:
             kw["episode_length"] = 250 if is_metaworld(env_id) else None
@@ -172,6 +184,8 @@ class CollectConfig:
                 "strength": list(CALIBRATED_STRENGTH.get(self.env_id, DEFAULT_STRENGTH)),
                 "action_noise": DEFAULT_ACTION_NOISE,
             }
+            if self.behaviour_params.get("recipe") == "hard":  # the table's offset (only here: other keys unchanged)
+                content["behaviour_defaults"]["hard_offset"] = list(HARD_OFFSET.get(self.env_id, ()))
         blob = json.dumps(content, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

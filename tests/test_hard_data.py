@@ -1,0 +1,105 @@
+"""The ``hard`` data preset ([fair]): a good behaviour plus one with a systematic (fixed) error, and the data criterion
+of ``benchmarks/data_presets.py`` (BC on the best 20% at least 15 points above BC on all, behaviour success 30-60%)."""
+
+import importlib.util
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+spec = importlib.util.spec_from_file_location("data_presets", ROOT / "benchmarks" / "data_presets.py")
+assert spec is not None and spec.loader is not None
+data_presets = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(data_presets)
+
+
+def test_hard_mix_is_a_random_good_half_and_the_table_s_fixed_offset() -> None:
+    from sb3_cpl.data.generate.behaviour import PerturbedExpertMix, hard_mix
+    from sb3_cpl.envs.metaworld import CALIBRATED_STRENGTH, HARD_OFFSET
+
+    for env_id, offset in HARD_OFFSET.items():
+        hi = CALIBRATED_STRENGTH[env_id][1]
+        good, poor = hard_mix(env_id)
+        assert good == {"strength": [0.0, 0.5 * hi], "action_noise": 0.3}
+        length = float(np.linalg.norm(offset))
+        assert poor["strength"] == [length, length] and poor["action_noise"] == 0.3
+        np.testing.assert_allclose(np.multiply(poor["direction"], length), offset)
+    pytest.importorskip("metaworld")
+    mix = PerturbedExpertMix("door-open-v3", recipe="hard")
+    rng = np.random.default_rng(0)
+    seen_poor = 0
+    for _ in range(12):
+        k = int(mix.reset(rng)["component"])
+        if k == 1:  # the systematic error: the same offset in every poor episode
+            seen_poor += 1
+            np.testing.assert_allclose(mix._active._obj_offset, HARD_OFFSET["door-open-v3"])
+            np.testing.assert_allclose(mix._active._goal_offset, HARD_OFFSET["door-open-v3"])
+        else:
+            assert np.linalg.norm(mix._active._obj_offset) <= 0.5 * CALIBRATED_STRENGTH["door-open-v3"][1] + 1e-12
+    assert 0 < seen_poor < 12
+    with pytest.raises(ValueError, match="unknown recipe 'hrad'"):
+        PerturbedExpertMix("door-open-v3", recipe="hrad")
+
+
+def test_the_hard_preset_is_named_keyed_apart_and_keeps_its_recipe_under_overrides() -> None:
+    from sb3_cpl.data.generate.cache import NAMED_DATASETS, config_for
+    from sb3_cpl.data.generate.config import CollectConfig
+
+    assert NAMED_DATASETS["sweep-into-hard"]["preset"] == "hard"
+    hard = config_for("sweep-into-hard")
+    assert hard.behaviour == "perturbed-expert-mix" and hard.behaviour_params == {"recipe": "hard"}
+    keys = {config_for(f"sweep-into-{p}").key() for p in ("dense", "mixed", "hard")}
+    assert len(keys) == 3
+    cfg = CollectConfig.from_preset("sweep-into-v3", "hard", behaviour_params={"weights": [0.3, 0.7]})
+    assert cfg.behaviour_params == {"recipe": "hard", "weights": [0.3, 0.7]}
+    assert CollectConfig.from_preset("sweep-into-v3", "dense").behaviour_params == {}
+    from sb3_cpl.data.generate.config import PRESETS
+
+    assert PRESETS["hard"]["behaviour_params"] == {"recipe": "hard"}  # the preset itself is not changed by overrides
+
+
+def test_collect_hard_records_both_components_and_their_offsets() -> None:
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.collect import collect
+    from sb3_cpl.envs.metaworld import HARD_OFFSET
+
+    kw: dict[str, Any] = dict(n_segments=6, n_episodes=6, segment_length=5, episode_length=15, progress=False, workers=1)
+    data = collect("door-open-v3", "hard", "return", seed=4, **kw)
+    md = data.metadata
+    good, poor = md["behaviour"]["components"]
+    assert "direction" not in good and poor["strength"][0] == poor["strength"][1]
+    np.testing.assert_allclose(np.multiply(poor["direction"], poor["strength"][0]), HARD_OFFSET["door-open-v3"])
+    components = np.asarray(md["episodes"]["behaviour_component"])
+    strength = np.asarray(md["episodes"]["behaviour_strength"])
+    np.testing.assert_allclose(strength[components == 1], poor["strength"][0])
+    stats = data_presets.component_stats(data)
+    assert stats is not None and sum(stats["component_episodes"]) == 6
+    assert 0.0 <= stats["top20_poor_share_by_score"] <= 1.0
+
+
+def _entry(rate: float, bc_all: list[float], top: list[float]) -> dict[str, Any]:
+    return {
+        "behaviour_success_rate": rate,
+        "bc_all": [{"success": s, "seed": i} for i, s in enumerate(bc_all)],
+        "bc_top20": [{"success": s, "seed": i} for i, s in enumerate(top)],
+    }
+
+
+def test_criterion_by_hand(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    c = data_presets.criterion(_entry(0.45, [0.20, 0.24, 0.28], [0.36, 0.40, 0.44]))  # 0.40 - 0.24 = 0.16
+    assert c["gap"] == pytest.approx(0.16) and c["holds"]
+    c = data_presets.criterion(_entry(0.45, [0.20, 0.24, 0.28], [0.32, 0.40, 0.44]))  # gap 0.1467 < 0.15
+    assert c["gap"] == pytest.approx(0.44 / 3 + 0.0) and not c["gap_ok"] and not c["holds"]
+    assert data_presets.criterion(_entry(0.45, [0.20, 0.24, 0.28], [0.35, 0.39, 0.43]))["holds"]  # 0.15 exactly
+    assert not data_presets.criterion(_entry(0.64, [0.0] * 3, [0.6] * 3))["holds"]  # behaviour above 60%
+    assert not data_presets.criterion(_entry(0.45, [0.0, 0.0], [0.6, 0.6]))["holds"]  # 2 BC seeds only
+    monkeypatch.setattr(data_presets, "RESULTS_DIR", tmp_path)
+    results = {"a-v3": _entry(0.45, [0.2] * 3, [0.6] * 3), "b-v3": _entry(0.64, [0.6] * 3, [0.6] * 3)}
+    (tmp_path / "data_presets_hard.json").write_text(json.dumps(results))
+    table = data_presets.report("hard")
+    assert "| a | 45% | 20 ± 0 (3) | 60 ± 0 (3) | +40 | holds | - |" in table
+    assert "| b | 64% | 60 ± 0 (3) | 60 ± 0 (3) | +0 | gap < 15, behaviour outside 30-60% | - |" in table
+    assert table.endswith("The criterion holds on 1 of 2 tasks.")
