@@ -233,9 +233,14 @@ def main() -> None:
             for key in ("bc_all", "bc_top20"):
                 done = {r["seed"] for r in entry.get(key, [])}
                 entry[key] = [r for r in previous.get(key, []) if r["seed"] not in done] + entry.get(key, [])
+        # re-read before writing: two processes measuring different tasks share the file
+        from sb3_cpl.data.dataset import atomic_write
+
+        results = json.loads(results_file.read_text()) if results_file.exists() else {}
         results[env_id] = entry
         results_file.parent.mkdir(parents=True, exist_ok=True)
-        results_file.write_text(json.dumps(results, indent=2, sort_keys=True))
+        text = json.dumps(results, indent=2, sort_keys=True)
+        atomic_write(results_file, lambda tmp, text=text: Path(tmp).write_text(text))
 
 
 if __name__ == "__main__":

@@ -106,6 +106,12 @@ PLANS["algos"] = [
 RESULTS = {"v2": HERE / "results" / "dense_v2", "algos": HERE / "results" / "algos_dense"}
 
 
+def default_results(plan: str | None, data: str = "dense") -> Path:
+    """The results folder of a plan on a data preset (``hard``: ``<folder>_hard``, e.g. ``results/dense_v2_hard``)."""
+    base = RESULTS.get(plan or "", HERE / "results" / "dense")
+    return base if data == "dense" else base.with_name(f"{base.name}_{data}")
+
+
 def dataset_path(data_dir: Path, task: str, preset: str = "dense") -> Path:
     return data_dir / f"{task}-{preset}-regret-s0.npz"
 
@@ -128,8 +134,12 @@ class Job(NamedTuple):
     out: Path
 
 
-def plan_jobs(groups: list[Group], data_dir: Path, results: Path) -> list[Job]:
-    """Every unit run of ``groups``, seed-major (all of seed 0 first), each once, unknown methods refused."""
+def plan_jobs(groups: list[Group], data_dir: Path, results: Path, data: str = "dense") -> list[Job]:
+    """Every unit run of ``groups``, seed-major (all of seed 0 first), each once, unknown methods refused.
+
+    :param data: the preset of the main columns' datasets: ``dense`` or ``hard`` ([fair]'s data where BC on all of it
+        stays below BC on its best segments); the sparse and mixed columns keep their own presets
+    """
     jobs: list[Job] = []
     seen: set[tuple[str, str, int]] = set()
     for seed in sorted({s for g in groups for s in g.seeds}):
@@ -146,6 +156,7 @@ def plan_jobs(groups: list[Group], data_dir: Path, results: Path) -> list[Job]:
                         continue
                     seen.add((task, method, seed))
                     preset = METHOD_SPECS[method][1]
+                    preset = data if preset == "dense" else preset
                     out = results / task / f"{method}_s{seed}.json"
                     jobs.append(Job(task, method, seed, dataset_path(data_dir, task, preset), out))
     return jobs
@@ -202,8 +213,8 @@ def selected_groups(args: argparse.Namespace) -> list[Group]:
 
 def cmd_run(args: argparse.Namespace) -> None:
     data_dir = Path(args.data_dir)
-    results = Path(args.results) if args.results else RESULTS.get(args.plan or "", HERE / "results" / "dense")
-    jobs = plan_jobs(selected_groups(args), data_dir, results)
+    results = Path(args.results) if args.results else default_results(args.plan, args.data)
+    jobs = plan_jobs(selected_groups(args), data_dir, results, args.data)
     todo = [j for j in jobs if not j.out.exists()]
     extra = [*PRESETS[args.preset], *(args.extra.split() if args.extra else [])]
     datasets = sorted({j.data for j in todo})
@@ -370,7 +381,7 @@ def cmd_report(args: argparse.Namespace) -> None:
     tasks = [t for t in PAPER_TASKS if t in table]
     methods = [m for m in LABELS if any(m in table[t] for t in tasks)]
     presets: dict[str, Any] = {}
-    preset_file = HERE / "results" / "data_presets.json"
+    preset_file = HERE / "results" / ("data_presets.json" if args.data == "dense" else f"data_presets_{args.data}.json")
     if preset_file.exists():
         presets = json.loads(preset_file.read_text())
     lines = [f"<!-- written by: python benchmarks/dense_table.py report --results {args.results} -->", ""]
@@ -470,7 +481,7 @@ def cmd_report(args: argparse.Namespace) -> None:
             ax.grid(alpha=0.3)
             if ax.lines:
                 ax.legend(fontsize=8)
-        fig.suptitle(f"{t}-v3, dense data (25 evaluation episodes per point, mean ± std over seeds)")
+        fig.suptitle(f"{t}-v3, {args.data} data (25 evaluation episodes per point, mean ± std over seeds)")
         fig.tight_layout()
         png = results / f"curves_{t}.png"
         fig.savefig(png, dpi=80)
@@ -494,6 +505,12 @@ def main() -> None:
         "--results", default=None, help="results folder (default: results/dense_v2 for --plan v2, else results/dense)"
     )
     r.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="budget: cpu (default) or gpu (paper scale)")
+    r.add_argument(
+        "--data",
+        choices=("dense", "hard"),
+        default="dense",
+        help="the main columns' data preset: dense (default) or hard ([fair]: a good and a systematically wrong behaviour)",
+    )
     r.add_argument("--extra", default="", help="extra arguments for compare.py, e.g. '--steps 500000 --width 512'")
     r.add_argument(
         "--ray-address",
@@ -503,6 +520,7 @@ def main() -> None:
     r.add_argument("--dry-run", action="store_true", help="list the runs (and their compare.py commands); run nothing")
     rep = sub.add_parser("report", help="tables and plots from the results")
     rep.add_argument("--results", default=str(HERE / "results" / "dense"))
+    rep.add_argument("--data", choices=("dense", "hard"), default="dense", help="whose behaviour success rates to show")
     args = p.parse_args()
     {"run": cmd_run, "report": cmd_report}[args.command](args)
 

@@ -95,3 +95,14 @@ def test_report_pairs_runs_by_seed(tmp_path):
     assert "| drawer-open | +20 ± 20 (2/3, t +1.7) |" in table  # CPL − SFT: 20, 0, 40 points
     assert "CPL (sparse) − SFT (sparse)" in table and "| drawer-open | +0 ± 10 (1/3, t +0.0) |" in table
     assert "- CPL vs SFT: CPL higher on 1 of 1 tasks (significantly on 0); significantly lower on 0" in table
+
+
+def test_the_hard_data_swaps_the_main_columns_datasets_only(tmp_path):
+    jobs = dense_table.plan_jobs(dense_table.PLANS["v2"], tmp_path / "data", tmp_path / "res", data="hard")
+    by_method = {}
+    for j in jobs:
+        by_method.setdefault(j.method, set()).add(j.data.name.split("-regret-")[0].rsplit("-", 1)[1])
+    assert by_method["cpl"] == by_method["piql"] == by_method["cpl_kl"] == {"hard"}
+    assert by_method["cpl_sparse"] == by_method["sft_sparse"] == {"sparse"}
+    assert dense_table.default_results("v2", "hard").name == "dense_v2_hard"
+    assert dense_table.default_results("v2") == dense_table.RESULTS["v2"]

@@ -133,8 +133,8 @@ PAPER_TASK_TABLE: dict[str, PaperTask] = {
     "button-press": PaperTask(strength=(0.0, 0.12), hard_offset=(0.24, 0.0, 0.0)),
     "door-open": PaperTask(strength=(0.0, 0.08), hard_offset=(0.16, 0.0, 0.0)),
     "drawer-open": PaperTask(strength=(0.0, 0.12), hard_offset=(0.24, 0.0, 0.0)),
-    "plate-slide": PaperTask(strength=(0.0, 0.1), hard_offset=(0.2, 0.0, 0.0)),
-    "sweep-into": PaperTask(strength=(0.0, 0.07), hard_offset=(0.14, 0.0, 0.0)),
+    "plate-slide": PaperTask(strength=(0.0, 0.1), hard_offset=(0.4, 0.0, 0.0)),
+    "sweep-into": PaperTask(strength=(0.0, 0.07), hard_offset=(0.0, 0.14, 0.0)),
 }
 PAPER_TASKS: tuple[str, ...] = tuple(PAPER_TASK_TABLE)
 
