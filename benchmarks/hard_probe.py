@@ -1,0 +1,92 @@
+"""Probe one candidate of the ``hard`` preset's systematic error on one task, before a full-size measurement.
+
+The ``hard`` preset (:func:`sb3_cpl.data.generate.behaviour.hard_mix`) mixes a good behaviour (random offsets in
+``(0, hi / 2)``) with a poor one that sees the object(s) and goal shifted by the *same* offset in every episode.
+This script collects a small dataset with a candidate offset ``k * hi`` along a direction, then trains one BC seed
+on all of it and one on its best 20% by the regret score (``benchmarks/data_presets.py``'s BC: MLP 256x256, lr 1e-3,
+batch 96, 25 evaluation episodes) and appends a line to ``benchmarks/results/hard_data/probes.jsonl``:
+behaviour success, each component's success, the poor component's share of the best 20% (by score and by return),
+BC on all, BC on the best 20%. The chosen offsets are :data:`sb3_cpl.envs.metaworld.HARD_OFFSET`.
+
+Usage::
+
+    python benchmarks/hard_probe.py --task sweep-into --k 2 --direction 0,1,0 --episodes 200 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+
+from data_presets import bc_success, component_stats  # noqa: E402
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", required=True, help="a paper task, e.g. sweep-into")
+    p.add_argument("--k", type=float, default=2.0, help="the poor component's offset length in units of the calibrated hi")
+    p.add_argument("--direction", default="1,0,0", help="x,y,z of the offset direction")
+    p.add_argument("--episodes", type=int, default=100, help="behaviour episodes (5 segments each)")
+    p.add_argument("--bc-steps", type=int, default=3000)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
+    p.add_argument("--out", default=str(HERE / "results" / "hard_data" / "probes.jsonl"))
+    args = p.parse_args()
+
+    from sb3_cpl.data.collect import collect
+    from sb3_cpl.envs.metaworld import CALIBRATED_STRENGTH
+
+    env_id = f"{args.task}-v3"
+    hi = CALIBRATED_STRENGTH[env_id][1]
+    direction = [float(x) for x in args.direction.split(",")]
+    components = [
+        {"strength": [0.0, 0.5 * hi], "action_noise": 0.3},
+        {"strength": [args.k * hi, args.k * hi], "action_noise": 0.3, "direction": direction},
+    ]
+    path = Path(args.data_dir) / f"{args.task}-hardprobe-k{args.k}-d{args.direction}-e{args.episodes}.npz"
+    start = time.time()
+    data = collect(
+        env_id,
+        "dense",
+        "regret",
+        seed=0,
+        n_episodes=args.episodes,
+        n_segments=5 * args.episodes,
+        workers=args.workers,
+        progress=False,
+        behaviour="perturbed-expert-mix",
+        behaviour_params={"components": components},
+        out=path,
+    )
+    assert data.score is not None
+    row = {
+        "task": args.task,
+        "k": args.k,
+        "offset": (args.k * hi * np.asarray(direction) / np.linalg.norm(direction)).round(4).tolist(),
+        "episodes": args.episodes,
+        "generation_s": round(time.time() - start, 1),
+        "behaviour_success": data.metadata["behaviour_success_rate"],
+        **(component_stats(data) or {}),
+    }
+    top = np.argsort(data.score)[-len(data) // 5 :]
+    row["bc_steps"] = args.bc_steps
+    row["bc_all"] = bc_success(data, env_id, args.bc_steps, 25, 0)["success"]
+    row["bc_top20"] = bc_success(data.subset(top), env_id, args.bc_steps, 25, 0)["success"]
+    row["command"] = " ".join(["python", *sys.argv])
+    print(json.dumps(row), flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()
