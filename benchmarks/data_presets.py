@@ -9,7 +9,8 @@ segments show, BC on the top 20% of segments by teacher score; evaluate each on 
 Results are appended task by task to ``benchmarks/results/data_presets.json`` (``--preset hard``:
 ``data_presets_hard.json``; rerunning a task replaces its entry), so an interrupted run keeps what it measured.
 ``--report`` prints the table with [fair]'s criterion: BC on the best 20% at least 15 points above BC on all the
-data (means over the BC seeds, at least 3) and a behaviour success rate in 30-60%.
+data (means over the BC seeds, at least 3) and a behaviour success rate in 30-60%; it also draws
+``results/data_presets.png`` (both presets side by side).
 
 Usage::
 
@@ -130,6 +131,46 @@ def report(preset: str) -> str:
     return "\n".join(lines)
 
 
+def plot(presets: tuple[str, ...] = ("dense", "hard")) -> Path:
+    """Bars of BC on all vs BC on the best 20% per task, one panel per preset (mean and std over the BC seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = [p for p in presets if results_path(p).exists()]
+    fig, axes = plt.subplots(1, len(shown), figsize=(6 * len(shown), 3.6), squeeze=False)
+    for ax, preset in zip(axes[0], shown, strict=True):
+        results = json.loads(results_path(preset).read_text())
+        tasks = sorted(results)
+        x = np.arange(len(tasks))
+        for j, (key, label) in enumerate((("bc_all", "BC on all"), ("bc_top20", "BC on best 20%"))):
+            stats = [_mean_std(results[t].get(key, [])) for t in tasks]
+            ax.bar(
+                x + (j - 0.5) * 0.38, [100 * m for m, _, _ in stats], 0.38, yerr=[100 * s for _, s, _ in stats], label=label
+            )
+        ax.scatter(
+            x,
+            [100 * results[t]["behaviour_success_rate"] for t in tasks],
+            color="k",
+            marker="_",
+            s=300,
+            zorder=3,
+            label="behaviour success",
+        )
+        ax.set_xticks(x, [t.removesuffix("-v3") for t in tasks], rotation=30, ha="right")
+        ax.set_ylim(0, 105)
+        ax.set_ylabel("success (%)")
+        ax.set_title(f"preset {preset}")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    out = RESULTS_DIR / "data_presets.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 PAPER_TASKS = ("drawer-open", "bin-picking", "button-press", "door-open", "plate-slide", "sweep-into")
 
 
@@ -176,6 +217,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.report:
         print(report(args.preset))
+        print(f"\nplot: {plot()}")
         return
     results_file = results_path(args.preset)
 

@@ -186,7 +186,7 @@ def test_mixed_preset_labels_each_segment_with_its_own_behaviour() -> None:
         PerturbedExpertMix("drawer-open-v3", weights=[0.9, 0.3])
 
 
-@pytest.mark.parametrize("preset", ["dense", "mixed"])
+@pytest.mark.parametrize("preset", ["dense", "mixed", "hard"])
 def test_older_collect_files_get_the_same_values_rebuilt_from_their_metadata(
     tmp_path: Path, preset: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
