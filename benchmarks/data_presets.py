@@ -96,8 +96,9 @@ def report(preset: str) -> str:
         f"{MIN_GAP * 100:.0f} points above BC on all, mean over >= {MIN_BC_SEEDS} BC seeds; behaviour success "
         f"{BEHAVIOUR_RANGE[0] * 100:.0f}-{BEHAVIOUR_RANGE[1] * 100:.0f}%)",
         "",
-        "| task | behaviour success | BC on all | BC on top 20% | gap | criterion | poor share of top 20% (score / return) |",
-        "|---|---|---|---|---|---|---|",
+        "| task | behaviour success | BC on all | BC on top 20% | gap | criterion | poor share of top 20% (score / return) "
+        "| return/regret label agreement |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     held = 0
     for env_id in sorted(results):
@@ -125,7 +126,8 @@ def report(preset: str) -> str:
         rate = e["behaviour_success_rate"]
         lines.append(
             f"| {env_id.removesuffix('-v3')} | {rate * 100:.0f}% | {a * 100:.0f} ± {sa * 100:.0f} ({na}) "
-            f"| {t * 100:.0f} ± {st * 100:.0f} ({nt}) | {c['gap'] * 100:+.0f} | {why} | {share} |"
+            f"| {t * 100:.0f} ± {st * 100:.0f} ({nt}) | {c['gap'] * 100:+.0f} | {why} | {share} "
+            f"| {e.get('summary', {}).get('return_regret_agreement', float('nan')):.2f} |"
         )
     lines += ["", f"The criterion holds on {held} of {len(results)} tasks."]
     return "\n".join(lines)

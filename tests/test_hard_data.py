@@ -98,8 +98,9 @@ def test_criterion_by_hand(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert not data_presets.criterion(_entry(0.45, [0.0, 0.0], [0.6, 0.6]))["holds"]  # 2 BC seeds only
     monkeypatch.setattr(data_presets, "RESULTS_DIR", tmp_path)
     results = {"a-v3": _entry(0.45, [0.2] * 3, [0.6] * 3), "b-v3": _entry(0.64, [0.6] * 3, [0.6] * 3)}
+    results["a-v3"]["summary"] = {"return_regret_agreement": 0.7}
     (tmp_path / "data_presets_hard.json").write_text(json.dumps(results))
     table = data_presets.report("hard")
-    assert "| a | 45% | 20 ± 0 (3) | 60 ± 0 (3) | +40 | holds | - |" in table
-    assert "| b | 64% | 60 ± 0 (3) | 60 ± 0 (3) | +0 | gap < 15, behaviour outside 30-60% | - |" in table
+    assert "| a | 45% | 20 ± 0 (3) | 60 ± 0 (3) | +40 | holds | - | 0.70 |" in table
+    assert "| b | 64% | 60 ± 0 (3) | 60 ± 0 (3) | +0 | gap < 15, behaviour outside 30-60% | - | nan |" in table
     assert table.endswith("The criterion holds on 1 of 2 tasks.")
