@@ -2,9 +2,9 @@
 
 The ``hard`` preset (:func:`sb3_cpl.data.generate.behaviour.hard_mix`) mixes a good behaviour (random offsets in
 ``(0, hi / 2)``) with a poor one that sees the object(s) and goal shifted by the *same* offset in every episode.
-This script collects a small dataset with a candidate offset ``k * hi`` along a direction, then trains one BC seed
-on all of it and one on its best 20% by the regret score (``benchmarks/data_presets.py``'s BC: MLP 256x256, lr 1e-3,
-batch 96, 25 evaluation episodes) and appends a line to ``benchmarks/results/hard_data/probes.jsonl``:
+This script collects a small dataset with a candidate offset ``k * hi`` along a direction, then trains BC (one
+seed by default) on all of it and on its best 20% by the regret score (``benchmarks/data_presets.py``'s BC: MLP
+256x256, lr 1e-3, batch 96, 25 evaluation episodes) and appends a line to ``benchmarks/results/hard_data/probes.jsonl``:
 behaviour success, each component's success, the poor component's share of the best 20% (by score and by return),
 BC on all, BC on the best 20%. The chosen offsets are :data:`sb3_cpl.envs.metaworld.HARD_OFFSET`.
 
@@ -37,7 +37,9 @@ def main() -> None:
     p.add_argument("--direction", default="1,0,0", help="x,y,z of the offset direction")
     p.add_argument("--episodes", type=int, default=100, help="behaviour episodes (5 segments each)")
     p.add_argument("--bc-steps", type=int, default=3000)
+    p.add_argument("--bc-seeds", default="0", help="comma-separated BC seeds (the lists in the output line follow them)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--no-tail", action="store_true", help="the regret teacher's V* without the tail bootstrap")
     p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     p.add_argument("--out", default=str(HERE / "results" / "hard_data" / "probes.jsonl"))
     args = p.parse_args()
@@ -52,7 +54,8 @@ def main() -> None:
         {"strength": [0.0, 0.5 * hi], "action_noise": 0.3},
         {"strength": [args.k * hi, args.k * hi], "action_noise": 0.3, "direction": direction},
     ]
-    path = Path(args.data_dir) / f"{args.task}-hardprobe-k{args.k}-d{args.direction}-e{args.episodes}.npz"
+    tail = "-notail" if args.no_tail else ""
+    path = Path(args.data_dir) / f"{args.task}-hardprobe-k{args.k}-d{args.direction}-e{args.episodes}{tail}.npz"
     start = time.time()
     data = collect(
         env_id,
@@ -65,6 +68,7 @@ def main() -> None:
         progress=False,
         behaviour="perturbed-expert-mix",
         behaviour_params={"components": components},
+        bootstrap_tail=not args.no_tail,
         out=path,
     )
     assert data.score is not None
@@ -73,14 +77,18 @@ def main() -> None:
         "k": args.k,
         "offset": (args.k * hi * np.asarray(direction) / np.linalg.norm(direction)).round(4).tolist(),
         "episodes": args.episodes,
+        "bootstrap_tail": not args.no_tail,
         "generation_s": round(time.time() - start, 1),
         "behaviour_success": data.metadata["behaviour_success_rate"],
         **(component_stats(data) or {}),
     }
     top = np.argsort(data.score)[-len(data) // 5 :]
+    seeds = [int(s) for s in args.bc_seeds.split(",")]
     row["bc_steps"] = args.bc_steps
-    row["bc_all"] = bc_success(data, env_id, args.bc_steps, 25, 0)["success"]
-    row["bc_top20"] = bc_success(data.subset(top), env_id, args.bc_steps, 25, 0)["success"]
+    all_ = [bc_success(data, env_id, args.bc_steps, 25, s)["success"] for s in seeds]
+    top20 = [bc_success(data.subset(top), env_id, args.bc_steps, 25, s)["success"] for s in seeds]
+    row["bc_all"], row["bc_top20"] = (all_[0], top20[0]) if len(seeds) == 1 else (all_, top20)
+    row["bc_seeds"] = seeds
     row["command"] = " ".join(["python", *sys.argv])
     print(json.dumps(row), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
