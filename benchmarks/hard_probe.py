@@ -45,15 +45,14 @@ def main() -> None:
     args = p.parse_args()
 
     from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate.behaviour import hard_mix
     from sb3_cpl.envs.metaworld import CALIBRATED_STRENGTH
 
     env_id = f"{args.task}-v3"
     hi = CALIBRATED_STRENGTH[env_id][1]
     direction = [float(x) for x in args.direction.split(",")]
-    components = [
-        {"strength": [0.0, 0.5 * hi], "action_noise": 0.3},
-        {"strength": [args.k * hi, args.k * hi], "action_noise": 0.3, "direction": direction},
-    ]
+    good, poor = hard_mix(env_id)  # the preset's components, with the candidate offset in the poor one
+    components = [good, {**poor, "strength": [args.k * hi, args.k * hi], "direction": direction}]
     tail = "-notail" if args.no_tail else ""
     path = Path(args.data_dir) / f"{args.task}-hardprobe-k{args.k}-d{args.direction}-e{args.episodes}{tail}.npz"
     start = time.time()

@@ -375,7 +375,6 @@ class PerturbedExpertMix(BehaviourPolicy):
         self.env_id = resolve_task(env_id)
         if recipe not in MIX_RECIPES:
             raise ValueError(f"unknown recipe {recipe!r} (choose one of {', '.join(MIX_RECIPES)})")
-        self.recipe = recipe
         specs = MIX_RECIPES[recipe](self.env_id) if components is None else [dict(c) for c in components]
         if len(specs) < 1:
             raise ValueError("components must hold at least one behaviour")
