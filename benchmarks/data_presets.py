@@ -42,6 +42,11 @@ def results_path(preset: str) -> Path:
     return RESULTS_DIR / ("data_presets.json" if preset == "dense" else f"data_presets_{preset}.json")
 
 
+def best_fifth(score: np.ndarray) -> np.ndarray:
+    """Indices of the best 20% of segments by ``score`` (the criterion's "best segments", the same set everywhere)."""
+    return np.argsort(score)[-len(score) // 5 :]
+
+
 def _mean_std(runs: list[dict[str, Any]]) -> tuple[float, float, int]:
     x = np.array([r["success"] for r in runs], dtype=np.float64)
     return float(x.mean()) if len(x) else float("nan"), float(x.std(ddof=1)) if len(x) > 1 else 0.0, len(x)
@@ -75,15 +80,14 @@ def component_stats(data: Any) -> dict[str, Any] | None:
     comp = np.asarray(episodes["behaviour_component"], dtype=np.int64)
     success = np.asarray(episodes["success"], dtype=np.float64)
     seg_comp = comp[np.asarray(data.metadata["segments"]["episode"])]
-    k = len(data) // 5
-    top_score = np.argsort(data.score)[-k:]
+    top_score = best_fifth(data.score)
     out: dict[str, Any] = {
         "component_success": [float(success[comp == c].mean()) for c in range(int(comp.max()) + 1)],
         "component_episodes": [int((comp == c).sum()) for c in range(int(comp.max()) + 1)],
         "top20_poor_share_by_score": float((seg_comp[top_score] == 1).mean()),
     }
     if data.reward is not None:
-        top_return = np.argsort(return_scores(data.reward, 1.0))[-k:]
+        top_return = best_fifth(return_scores(data.reward, 1.0))
         out["top20_poor_share_by_return"] = float((seg_comp[top_return] == 1).mean())
     return out
 
@@ -267,7 +271,7 @@ def main() -> None:
             seeds = [int(s) for s in args.bc_seeds.split(",")]
             entry["bc_all"] = [bc_success(data, env_id, args.bc_steps, args.eval_episodes, s) for s in seeds]
             assert data.score is not None
-            top = np.argsort(data.score)[-len(data) // 5 :]
+            top = best_fifth(data.score)
             entry["bc_top20"] = [bc_success(data.subset(top), env_id, args.bc_steps, args.eval_episodes, s) for s in seeds]
             print(json.dumps({"env_id": env_id, "bc_all": entry["bc_all"], "bc_top20": entry["bc_top20"]}), flush=True)
         entry["versions"] = md["versions"]

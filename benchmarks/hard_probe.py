@@ -27,7 +27,7 @@ import numpy as np
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 
-from data_presets import bc_success, component_stats  # noqa: E402
+from data_presets import bc_success, best_fifth, component_stats  # noqa: E402
 
 
 def main() -> None:
@@ -81,7 +81,7 @@ def main() -> None:
         "behaviour_success": data.metadata["behaviour_success_rate"],
         **(component_stats(data) or {}),
     }
-    top = np.argsort(data.score)[-len(data) // 5 :]
+    top = best_fifth(data.score)
     seeds = [int(s) for s in args.bc_seeds.split(",")]
     row["bc_steps"] = args.bc_steps
     all_ = [bc_success(data, env_id, args.bc_steps, 25, s)["success"] for s in seeds]
