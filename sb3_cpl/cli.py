@@ -116,7 +116,7 @@ def _collect(args: argparse.Namespace) -> int:
             behaviour_params=behaviour_params,
             gamma=args.gamma,
             horizon=args.horizon,
-            bootstrap_tail=not args.no_bootstrap_tail,
+            bootstrap_tail=False if args.no_bootstrap_tail else None,  # None: the preset's (hard: off)
             temperature=args.temperature,
             mistake_rate=args.mistake_rate,
             tie_tolerance=args.tie_tolerance,

@@ -61,6 +61,32 @@ def test_the_hard_preset_is_named_keyed_apart_and_keeps_its_recipe_under_overrid
     assert PRESETS["hard"]["behaviour_params"] == {"recipe": "hard"}  # the preset itself is not changed by overrides
 
 
+def test_the_hard_preset_scores_without_the_tail_bootstrap_and_the_cli_keeps_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """V* of ``hard`` is the 100-step expert rollout alone (the tail ranked poor segments among the best on
+    sweep-into); other presets keep the tail, an explicit value wins, and ``sb3-cpl collect`` passes the preset's."""
+    import sb3_cpl.data.generate.collect as collect_module
+    from sb3_cpl.cli import main
+    from sb3_cpl.data.generate.config import CollectConfig
+
+    assert CollectConfig.from_preset("door-open-v3", "hard").bootstrap_tail is False
+    assert CollectConfig.from_preset("door-open-v3", "dense").bootstrap_tail is True
+    assert CollectConfig.from_preset("door-open-v3", "hard", bootstrap_tail=True).bootstrap_tail is True
+    assert (
+        CollectConfig.from_preset("door-open-v3", "hard").key()
+        != CollectConfig.from_preset("door-open-v3", "hard", bootstrap_tail=True).key()
+    )
+    seen: list[CollectConfig] = []
+
+    def fake_collect(config: CollectConfig, **kwargs: Any) -> Any:
+        seen.append(config)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(collect_module, "collect", fake_collect)
+    for preset, extra, tail in (("hard", [], False), ("dense", [], True), ("dense", ["--no-bootstrap-tail"], False)):
+        assert main(["collect", "--env", "door-open-v3", "--preset", preset, *extra, "--out", "/nonexistent/x.npz"]) == 2
+        assert seen[-1].preset == preset and seen[-1].bootstrap_tail is tail
+
+
 def test_collect_hard_records_both_components_and_their_offsets() -> None:
     pytest.importorskip("metaworld")
     from sb3_cpl.data.collect import collect

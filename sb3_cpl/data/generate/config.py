@@ -47,6 +47,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "n_episodes": 500,
         "behaviour": "perturbed-expert-mix",
         "behaviour_params": {"recipe": "hard"},
+        # V* from the 100-step expert rollout alone: the tail bootstrap ranks the poor half's segments near a
+        # high-reward state among the best (sweep-into: 49% of the best fifth by regret vs 4% without; [fair])
+        "bootstrap_tail": False,
     },
 }
 
@@ -84,7 +87,8 @@ class CollectConfig:
     :param behaviour_params: keyword arguments of the behaviour (e.g. ``strength``, ``action_noise``)
     :param gamma: discount of both teachers
     :param horizon: expert rollout length H for ``V*`` (regret teacher)
-    :param bootstrap_tail: add ``gamma^H r_{H-1} / (1 - gamma)`` to the expert's value (regret teacher)
+    :param bootstrap_tail: add ``gamma^H r_{H-1} / (1 - gamma)`` to the expert's value (regret teacher; the ``hard``
+        preset turns it off)
     :param temperature: Bradley-Terry temperature of the labels (0: hard labels)
     :param mistake_rate: probability of flipping a label
     :param tie_tolerance: score differences up to this are labelled 0.5
