@@ -39,6 +39,7 @@ def main() -> None:
     p.add_argument("--bc-steps", type=int, default=3000)
     p.add_argument("--bc-seeds", default="0", help="comma-separated BC seeds (the lists in the output line follow them)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--offset-from", type=int, default=0, help="the poor component's offset applies from this step on")
     p.add_argument("--no-tail", action="store_true", help="the regret teacher's V* without the tail bootstrap")
     p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     p.add_argument("--out", default=str(HERE / "results" / "hard_data" / "probes.jsonl"))
@@ -53,8 +54,11 @@ def main() -> None:
     direction = [float(x) for x in args.direction.split(",")]
     good, poor = hard_mix(env_id)  # the preset's components, with the candidate offset in the poor one
     components = [good, {**poor, "strength": [args.k * hi, args.k * hi], "direction": direction}]
+    if args.offset_from:
+        components[1]["offset_from"] = args.offset_from
     tail = "-notail" if args.no_tail else ""
-    path = Path(args.data_dir) / f"{args.task}-hardprobe-k{args.k}-d{args.direction}-e{args.episodes}{tail}.npz"
+    late = f"-from{args.offset_from}" if args.offset_from else ""
+    path = Path(args.data_dir) / f"{args.task}-hardprobe-k{args.k}-d{args.direction}-e{args.episodes}{late}{tail}.npz"
     start = time.time()
     data = collect(
         env_id,
@@ -76,6 +80,7 @@ def main() -> None:
         "k": args.k,
         "offset": (args.k * hi * np.asarray(direction) / np.linalg.norm(direction)).round(4).tolist(),
         "episodes": args.episodes,
+        "offset_from": args.offset_from,
         "bootstrap_tail": not args.no_tail,
         "generation_s": round(time.time() - start, 1),
         "behaviour_success": data.metadata["behaviour_success_rate"],

@@ -130,3 +130,28 @@ def test_criterion_by_hand(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert "| a | 45% | 20 ± 0 (3) | 60 ± 0 (3) | +40 | holds | - | 0.70 |" in table
     assert "| b | 64% | 60 ± 0 (3) | 60 ± 0 (3) | +0 | gap < 15, behaviour outside 30-60% | - | nan |" in table
     assert table.endswith("The criterion holds on 1 of 2 tasks.")
+
+
+def test_offset_from_keeps_the_true_positions_until_its_step() -> None:
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.generate.behaviour import PerturbedExpert
+
+    beh = PerturbedExpert("door-open-v3", strength=(0.1, 0.1), direction=(1, 0, 0), offset_from=3, action_noise=0.0)
+    assert beh.config()["offset_from"] == 3
+    assert "offset_from" not in PerturbedExpert("door-open-v3", strength=(0.1, 0.1)).config()  # old configs unchanged
+    obs = np.zeros(39)
+    obs[4:7] = (0.1, 0.7, 0.15)  # the door handle (object slot 0)
+    obs[36:39] = (0.2, 0.8, 0.15)  # the goal
+    for episode in range(2):  # reset starts the count again
+        beh.reset(np.random.default_rng(episode))
+        for step in range(5):
+            seen = beh.perceived(obs)
+            shift = 0.1 if step >= 3 else 0.0
+            np.testing.assert_allclose(seen[4:7], obs[4:7] + (shift, 0, 0))
+            np.testing.assert_allclose(seen[36:39], obs[36:39] + (shift, 0, 0))
+            beh(obs)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="offset_from must be an integer >= 0"):
+            PerturbedExpert("door-open-v3", offset_from=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="needs the episode step"):
+        PerturbedExpert("door-open-v3", strength=(0.1, 0.1), offset_from=3).log_prob(obs, np.zeros(4))

@@ -118,10 +118,14 @@ class PaperTask:
     :param hard_offset: the ``hard`` preset's systematic error (metres, x y z): the offset its poor component sees on
         the object(s) and the goal in every episode (:func:`sb3_cpl.data.generate.behaviour.hard_mix`; chosen by
         probes so that BC on all the data falls well below BC on its best segments, benchmark.md §2)
+    :param hard_offset_from: the episode step from which the poor component sees that offset (0: from the start).
+        door-open: 40, where the scripted expert starts pushing; from the start, the poor trajectories leave the good
+        ones' states at once and BC on all the data imitates the good half anyway (benchmark.md §2.1)
     """
 
     strength: tuple[float, float]
     hard_offset: tuple[float, float, float]
+    hard_offset_from: int = 0
 
 
 #: The six state-based tasks of the CPL paper, the one place they are written. A row here gives a task its
@@ -131,7 +135,7 @@ class PaperTask:
 PAPER_TASK_TABLE: dict[str, PaperTask] = {
     "bin-picking": PaperTask(strength=(0.0, 0.03), hard_offset=(0.06, 0.0, 0.0)),
     "button-press": PaperTask(strength=(0.0, 0.12), hard_offset=(0.24, 0.0, 0.0)),
-    "door-open": PaperTask(strength=(0.0, 0.08), hard_offset=(0.16, 0.0, 0.0)),
+    "door-open": PaperTask(strength=(0.0, 0.08), hard_offset=(0.16, 0.0, 0.0), hard_offset_from=40),
     "drawer-open": PaperTask(strength=(0.0, 0.12), hard_offset=(0.24, 0.0, 0.0)),
     "plate-slide": PaperTask(strength=(0.0, 0.1), hard_offset=(0.4, 0.0, 0.0)),
     "sweep-into": PaperTask(strength=(0.0, 0.07), hard_offset=(0.0, 0.14, 0.0)),
@@ -142,6 +146,8 @@ PAPER_TASKS: tuple[str, ...] = tuple(PAPER_TASK_TABLE)
 CALIBRATED_STRENGTH: dict[str, tuple[float, float]] = {f"{t}-v3": row.strength for t, row in PAPER_TASK_TABLE.items()}
 #: The ``hard`` preset's fixed offsets by v3 id.
 HARD_OFFSET: dict[str, tuple[float, float, float]] = {f"{t}-v3": row.hard_offset for t, row in PAPER_TASK_TABLE.items()}
+#: The step from which the ``hard`` preset's poor component sees its offset, by v3 id.
+HARD_OFFSET_FROM: dict[str, int] = {f"{t}-v3": row.hard_offset_from for t, row in PAPER_TASK_TABLE.items()}
 #: Range used for tasks without a calibration (a warning says so).
 DEFAULT_STRENGTH: tuple[float, float] = (0.0, 0.15)
 

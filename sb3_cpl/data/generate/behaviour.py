@@ -37,6 +37,7 @@ from sb3_cpl.envs.metaworld import (
     CALIBRATED_STRENGTH,
     DEFAULT_STRENGTH,
     HARD_OFFSET,
+    HARD_OFFSET_FROM,
     OBS_GOAL,
     OBS_OBJECT_SLOTS,
     ScriptedExpert,
@@ -126,6 +127,9 @@ class PerturbedExpert(BehaviourPolicy):
         two random directions per episode. Random offsets cancel out over episodes, so BC on all the data recovers
         the expert; a fixed direction is a *systematic* error that averaging keeps (the ``hard`` preset's poor
         component, [fair])
+    :param offset_from: the episode step from which the offsets apply (before it the expert sees the true
+        positions): a behaviour that starts right and goes wrong later shares its early states with good data, so BC
+        on all the data averages the two where they meet (door-open's ``hard`` poor component). 0: from the start
     """
 
     name = "perturbed-expert"
@@ -137,8 +141,13 @@ class PerturbedExpert(BehaviourPolicy):
         action_noise: float = DEFAULT_ACTION_NOISE,
         perturb_goal: bool = True,
         direction: Sequence[float] | None = None,
+        offset_from: int = 0,
     ) -> None:
         self.env_id = resolve_task(env_id)
+        if isinstance(offset_from, bool) or int(offset_from) != offset_from or offset_from < 0:
+            raise ValueError(f"offset_from must be an integer >= 0 (an episode step), got {offset_from!r}")
+        self.offset_from = int(offset_from)
+        self._step = 0
         self.direction: np.ndarray | None = None
         if direction is not None:
             d = np.asarray(direction, dtype=np.float64).reshape(-1)
@@ -172,6 +181,7 @@ class PerturbedExpert(BehaviourPolicy):
 
     def reset(self, rng: np.random.Generator) -> dict[str, float]:
         self._rng = rng
+        self._step = 0
         s = float(rng.uniform(*self.strength))
         if self.direction is None:
             self._obj_offset = s * _unit_vector(rng)
@@ -187,6 +197,8 @@ class PerturbedExpert(BehaviourPolicy):
         :param obs: the true 39-dim observation
         """
         seen = np.array(obs, dtype=np.float64, copy=True)
+        if self._step < self.offset_from:
+            return seen
         present = seen[_SLOT_INDEX].any(axis=1, keepdims=True)  # padded (absent) object slots stay zero
         seen[_SLOT_POSITION] += present * self._obj_offset
         seen[OBS_GOAL] += self._goal_offset
@@ -194,6 +206,7 @@ class PerturbedExpert(BehaviourPolicy):
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         mean = self.expert(self.perceived(obs))
+        self._step += 1
         action = mean
         if self.action_noise > 0:
             action = mean + self.action_noise * self._rng.standard_normal(mean.shape)
@@ -206,6 +219,8 @@ class PerturbedExpert(BehaviourPolicy):
     def log_prob(self, obs: np.ndarray, action: np.ndarray) -> float | None:
         if self.action_noise <= 0:
             return None
+        if self.offset_from > 0:  # what the expert saw depends on the step, which the observation does not hold
+            raise ValueError(f"log_prob of a perturbed expert with offset_from={self.offset_from} needs the episode step")
         mean = self.expert(self.perceived(obs))
         return float(clipped_gaussian_log_prob(np.asarray(action), mean, self.action_noise, -1.0, 1.0))
 
@@ -217,6 +232,7 @@ class PerturbedExpert(BehaviourPolicy):
             "action_noise": self.action_noise,
             "perturb_goal": self.perturb_goal,
             **({} if self.direction is None else {"direction": self.direction.tolist()}),
+            **({} if self.offset_from == 0 else {"offset_from": self.offset_from}),
             "expert": "metaworld.policies." + type(self.expert._policy).__name__,
         }
 
@@ -332,7 +348,9 @@ def hard_mix(env_id: str) -> list[dict[str, Any]]:
     Why a fixed offset: random per-episode offsets are zero-mean, so BC on all the data averages them out and
     recovers something close to the expert (``dense``: BC on all 60% = BC on the best 20% on door-open). A fixed
     offset is a systematic error that averaging keeps, while the good half still holds segments worth imitating.
-    Tasks without a row get ``(2 hi, 0, 0)``.
+    Where the table gives a step :data:`~sb3_cpl.envs.metaworld.HARD_OFFSET_FROM` (door-open), the poor component
+    sees the offset only from that step on: it starts like the good half and goes wrong where the task is decided,
+    so the two share states and BC on all the data averages them there. Tasks without a row get ``(2 hi, 0, 0)``.
 
     :param env_id: Meta-World task id
     """
@@ -340,10 +358,11 @@ def hard_mix(env_id: str) -> list[dict[str, Any]]:
     hi = float(CALIBRATED_STRENGTH.get(task, DEFAULT_STRENGTH)[1])
     offset = np.asarray(HARD_OFFSET.get(task, (2.0 * hi, 0.0, 0.0)), dtype=np.float64)
     length = float(np.linalg.norm(offset))
-    return [
-        {"strength": [0.0, 0.5 * hi], "action_noise": DEFAULT_ACTION_NOISE},
-        {"strength": [length, length], "action_noise": DEFAULT_ACTION_NOISE, "direction": (offset / length).tolist()},
-    ]
+    poor: dict[str, Any] = {"strength": [length, length], "action_noise": DEFAULT_ACTION_NOISE}
+    poor["direction"] = (offset / length).tolist()
+    if HARD_OFFSET_FROM.get(task, 0):
+        poor["offset_from"] = int(HARD_OFFSET_FROM[task])
+    return [{"strength": [0.0, 0.5 * hi], "action_noise": DEFAULT_ACTION_NOISE}, poor]
 
 
 #: The named two-behaviour recipes of :class:`PerturbedExpertMix` (the ``mixed`` and ``hard`` presets).

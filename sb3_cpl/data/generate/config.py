@@ -28,7 +28,7 @@ import numpy as np
 from sb3_cpl.data.generate.behaviour import CALIBRATED_STRENGTH, DEFAULT_ACTION_NOISE, DEFAULT_STRENGTH
 from sb3_cpl.data.generate.teachers import check_teacher
 from sb3_cpl.envs.image import IMAGE_DEFAULTS, image_options
-from sb3_cpl.envs.metaworld import HARD_OFFSET, is_metaworld, parse_env_id, resolve_task, split_image_id
+from sb3_cpl.envs.metaworld import HARD_OFFSET, HARD_OFFSET_FROM, is_metaworld, parse_env_id, resolve_task, split_image_id
 from sb3_cpl.envs.registry import check_env_id
 
 #: Bump when a change makes the same parameters generate different data (invalidates caches).
@@ -190,6 +190,8 @@ class CollectConfig:
             }
             if self.behaviour_params.get("recipe") == "hard":  # the table's offset (only here: other keys unchanged)
                 content["behaviour_defaults"]["hard_offset"] = list(HARD_OFFSET.get(self.env_id, ()))
+                if HARD_OFFSET_FROM.get(self.env_id, 0):  # only where set: the other tasks' keys stay
+                    content["behaviour_defaults"]["hard_offset_from"] = HARD_OFFSET_FROM[self.env_id]
         blob = json.dumps(content, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
