@@ -155,3 +155,23 @@ def test_offset_from_keeps_the_true_positions_until_its_step() -> None:
             PerturbedExpert("door-open-v3", offset_from=bad)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="needs the episode step"):
         PerturbedExpert("door-open-v3", strength=(0.1, 0.1), offset_from=3).log_prob(obs, np.zeros(4))
+
+
+def test_door_open_s_poor_component_goes_wrong_from_its_step_and_only_its_key_says_so(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import sb3_cpl.data.generate.config as config_module
+    from sb3_cpl.data.generate.behaviour import hard_mix
+    from sb3_cpl.data.generate.cache import config_for
+    from sb3_cpl.envs.metaworld import HARD_OFFSET_FROM, PAPER_TASKS
+
+    assert HARD_OFFSET_FROM == {f"{t}-v3": 40 if t == "door-open" else 0 for t in PAPER_TASKS}
+    for task in PAPER_TASKS:
+        good, poor = hard_mix(f"{task}-v3")
+        assert "offset_from" not in good
+        assert poor.get("offset_from", 0) == HARD_OFFSET_FROM[f"{task}-v3"]
+    # the key of a task without a step is the one its datasets were generated with (the no-tail hard data)
+    assert config_for("sweep-into-hard").key() == "730d79284b32ee80"
+    door = config_for("door-open-hard").key()
+    monkeypatch.setitem(config_module.HARD_OFFSET_FROM, "door-open-v3", 0)
+    assert config_for("door-open-hard").key() != door
