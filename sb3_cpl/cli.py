@@ -71,7 +71,10 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gamma", type=float, default=0.99, help="discount of the teachers (default: 0.99)")
     p.add_argument("--horizon", type=int, default=100, help="regret: expert rollout length for V* (default: 100)")
     p.add_argument(
-        "--no-bootstrap-tail", action="store_true", help="regret: do not extend V* beyond the horizon by the last reward"
+        "--bootstrap-tail",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="regret: extend V* beyond the horizon by the last reward (default: the preset's; on, except for hard)",
     )
     p.add_argument(
         "--temperature", type=float, default=0.0, help="Bradley-Terry label temperature, 0 for hard labels (default: 0)"
@@ -116,7 +119,7 @@ def _collect(args: argparse.Namespace) -> int:
             behaviour_params=behaviour_params,
             gamma=args.gamma,
             horizon=args.horizon,
-            bootstrap_tail=False if args.no_bootstrap_tail else None,  # None: the preset's (hard: off)
+            bootstrap_tail=args.bootstrap_tail,  # None: the preset's (hard: off)
             temperature=args.temperature,
             mistake_rate=args.mistake_rate,
             tie_tolerance=args.tie_tolerance,

@@ -82,7 +82,12 @@ def test_the_hard_preset_scores_without_the_tail_bootstrap_and_the_cli_keeps_it(
         raise ValueError("stop here")
 
     monkeypatch.setattr(collect_module, "collect", fake_collect)
-    for preset, extra, tail in (("hard", [], False), ("dense", [], True), ("dense", ["--no-bootstrap-tail"], False)):
+    for preset, extra, tail in (
+        ("hard", [], False),
+        ("hard", ["--bootstrap-tail"], True),
+        ("dense", [], True),
+        ("dense", ["--no-bootstrap-tail"], False),
+    ):
         assert main(["collect", "--env", "door-open-v3", "--preset", preset, *extra, "--out", "/nonexistent/x.npz"]) == 2
         assert seen[-1].preset == preset and seen[-1].bootstrap_tail is tail
 
