@@ -170,7 +170,7 @@ def test_door_open_s_poor_component_goes_wrong_from_its_step_and_only_its_key_sa
     from sb3_cpl.data.generate.cache import config_for
     from sb3_cpl.envs.metaworld import HARD_OFFSET_FROM, PAPER_TASKS
 
-    assert HARD_OFFSET_FROM == {f"{t}-v3": 40 if t == "door-open" else 0 for t in PAPER_TASKS}
+    assert {f"{t}-v3": 40 if t == "door-open" else 0 for t in PAPER_TASKS} == HARD_OFFSET_FROM
     for task in PAPER_TASKS:
         good, poor = hard_mix(f"{task}-v3")
         assert "offset_from" not in good
