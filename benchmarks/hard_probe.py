@@ -53,9 +53,11 @@ def main() -> None:
     hi = CALIBRATED_STRENGTH[env_id][1]
     direction = [float(x) for x in args.direction.split(",")]
     good, poor = hard_mix(env_id)  # the preset's components, with the candidate offset in the poor one
-    components = [good, {**poor, "strength": [args.k * hi, args.k * hi], "direction": direction}]
-    if args.offset_from:
-        components[1]["offset_from"] = args.offset_from
+    # --offset-from always replaces the preset's step (door-open's 40), so the row's offset_from is what ran
+    components = [
+        good,
+        {**poor, "strength": [args.k * hi, args.k * hi], "direction": direction, "offset_from": args.offset_from},
+    ]
     tail = "-notail" if args.no_tail else ""
     late = f"-from{args.offset_from}" if args.offset_from else ""
     path = Path(args.data_dir) / f"{args.task}-hardprobe-k{args.k}-d{args.direction}-e{args.episodes}{late}{tail}.npz"
