@@ -146,7 +146,7 @@ def run_loop(task: str, method: str, n_labels: int, seed: int, work: Path, ppo_s
 
 def cmd_run(args: argparse.Namespace) -> None:
     th.set_num_threads(1)
-    out = RESULTS / args.task
+    out = Path(args.results) / args.task
     out.mkdir(parents=True, exist_ok=True)
     methods = args.methods.split(",")
     for method in methods:
@@ -190,9 +190,9 @@ def _cpu() -> str:
     return platform.processor()
 
 
-def _load() -> dict[tuple[str, int, str], dict[int, dict[str, Any]]]:
+def _load(results: Path = RESULTS) -> dict[tuple[str, int, str], dict[int, dict[str, Any]]]:
     runs: dict[tuple[str, int, str], dict[int, dict[str, Any]]] = {}
-    for path in sorted(RESULTS.glob("*/*.json")):
+    for path in sorted(results.glob("*/*.json")):
         rec = json.loads(path.read_text())
         runs.setdefault((rec["task"], int(rec["n_labels"]), rec["method"]), {})[int(rec["seed"])] = rec
     return runs
@@ -205,7 +205,9 @@ def _ms(x: list[float], fmt: str = ".2f") -> str:
 
 
 def cmd_report(args: argparse.Namespace) -> None:
-    runs = _load()
+    results = Path(args.results)
+    results.mkdir(parents=True, exist_ok=True)
+    runs = _load(results)
     lines = [
         "| task | labels | method | seeds | success (mean ± std) | per seed | return | paired Δ success vs offline "
         "| wall-clock s | CPU s | PPO transitions | rollout transitions |",
@@ -232,12 +234,12 @@ def cmd_report(args: argparse.Namespace) -> None:
                 f"{int(np.mean([rows[s]['rollout_transitions'] for s in seeds])):,} |"
             )
     table = "\n".join(lines) + "\n"
-    (RESULTS / "table.md").write_text(table)
+    (results / "table.md").write_text(table)
     print(table)
-    _plot(runs)
+    _plot(runs, results)
 
 
-def _plot(runs: dict[tuple[str, int, str], dict[int, dict[str, Any]]]) -> None:
+def _plot(runs: dict[tuple[str, int, str], dict[int, dict[str, Any]]], results: Path = RESULTS) -> None:
     try:
         import matplotlib
 
@@ -275,8 +277,8 @@ def _plot(runs: dict[tuple[str, int, str], dict[int, dict[str, Any]]]) -> None:
             a.grid(alpha=0.3)
             a.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(RESULTS / "success_vs_labels.png", dpi=110)
-    print(f"wrote {RESULTS / 'success_vs_labels.png'}")
+    fig.savefig(results / "success_vs_labels.png", dpi=110)
+    print(f"wrote {results / 'success_vs_labels.png'}")
 
 
 def main() -> None:
@@ -289,8 +291,10 @@ def main() -> None:
     p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, of {', '.join(METHODS)}")
     p.add_argument("--ppo-steps", type=int, default=None, help="rlhf-loop*: PPO transitions per round (default: by method)")
     p.add_argument("--work", default="/tmp/sb3_cpl_loop_metaworld", help="the loops' run folders (resumable)")
+    p.add_argument("--results", default=str(RESULTS), help="results folder (one <task>/ folder of JSONs per task)")
     p.set_defaults(func=cmd_run)
     r = sub.add_parser("report", help="table.md and success_vs_labels.png from the results")
+    r.add_argument("--results", default=str(RESULTS), help="results folder")
     r.set_defaults(func=cmd_report)
     args = parser.parse_args()
     args.func(args)
