@@ -97,8 +97,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         eval_freq = max(args.ppo_eval_freq // args.ppo_envs, 1)
     else:
         kwargs.update(batch_size=args.batch_size, policy_kwargs=net | dict(dropout=args.dropout))
-        if not issubclass(algo_cls, PIQL):
-            kwargs.update(precision=args.precision)
+        # every offline method at --precision (default auto: bf16 on this CPU); P-IQL's and PT's IQL networks too
+        kwargs.update(precision=args.precision)
         bc_steps = int(BC_PRETRAIN_FRACTION * args.steps) if args.algo in BC_PRETRAIN else args.bc_steps
         if algo_cls in (CPL, PPL):
             kwargs.update(bc_steps=bc_steps, lr_warmup_steps=args.warmup)
@@ -224,7 +224,12 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto (training device)")
-    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"], help="CPL/SFT training precision")
+    p.add_argument(
+        "--precision",
+        default="auto",
+        choices=["auto", "fp32", "bf16"],
+        help="training precision of every offline method (P-IQL / PT: actor, Q and V; their reward model stays fp32)",
+    )
     p.add_argument("--label", default=None, help="method name recorded in the result (default: --algo), e.g. cpl_sparse")
     p.add_argument("--out", required=True, help="result JSON (skipped when it exists)")
     args = p.parse_args()

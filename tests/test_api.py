@@ -130,6 +130,40 @@ def test_piql_bf16_runs_the_actor_under_autocast(data, monkeypatch):
     assert _piql_one_iql_step(data, rm).resolved_precision == "fp32"  # P-IQL's default keeps fp32
 
 
+def test_piql_bf16_runs_the_critics_and_value_net_under_autocast_and_stays_near_fp32(data, monkeypatch):
+    """precision bf16: Q, target Q and V forward passes autocast (fp32: none do); losses stay fp32 and one step's
+    critic update is within bf16 rounding of the fp32 step's."""
+    rm = PreferenceRewardModel(gym.make("PointGoal-v0").observation_space, gym.make("PointGoal-v0").action_space, [16], seed=0)
+    rm.fit(data, 5, val_fraction=0.0)
+    models = {}
+    for precision in ("fp32", "bf16"):
+        model = PIQL(
+            "MlpPolicy", "PointGoal-v0", pref_data=data, **{**tiny(PIQL), "reward_steps": 0}, reward_model=rm,
+            precision=precision,
+        )  # fmt: skip
+        seen: dict[str, list[bool]] = {"critic": [], "critic_target": [], "value_net": []}
+        for name in seen:
+            net = getattr(model, name)
+            forward = net.forward
+
+            def spy(*args, _forward=forward, _log=seen[name], **kw):
+                _log.append(th.is_autocast_enabled("cpu"))
+                return _forward(*args, **kw)
+
+            monkeypatch.setattr(net, "forward", spy)
+        model.learn(1)
+        want = precision == "bf16"
+        assert seen == {"critic": [want], "critic_target": [want], "value_net": [want, want]}
+        models[precision] = model
+    moved = 0.0
+    initial = PIQL("MlpPolicy", "PointGoal-v0", **tiny(PIQL)).critic.parameters()
+    for a, b, c in zip(models["fp32"].critic.parameters(), models["bf16"].critic.parameters(), initial):
+        assert a.dtype == b.dtype == th.float32
+        th.testing.assert_close(a, b, rtol=0, atol=5e-3)  # Adam's first step moves each weight by about lr = 1e-3
+        moved = max(moved, float((a - c).detach().abs().max()))
+    assert moved > 1e-4  # the critic did take a step
+
+
 def test_ppo_rlhf_bc_chunks_give_the_gradient_of_the_whole_batch(data):
     models = []
     for chunk_size in (None, 3):  # bc_batch_size 4 = 3 + 1 segments

@@ -14,6 +14,7 @@ the reward model stops after its share of the run (``reward_fraction``, paper: 1
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import os
 import warnings
@@ -106,8 +107,9 @@ class PIQL(OfflinePreferenceAlgorithm):
     :param verbose: verbosity
     :param device: ``cpu``, ``cuda`` or ``auto``
     :param seed: seed
-    :param precision: ``fp32`` (default), ``bf16`` (autocast of the actor's forward pass in training) or ``auto``
-        (bf16 where the hardware computes it natively); the critics, value net and reward model train in fp32
+    :param precision: ``fp32`` (default), ``bf16`` (autocast of the forward passes of the actor, the Q-functions and
+        V in the IQL step; losses, targets, weights and optimizer states stay fp32) or ``auto`` (bf16 where the
+        hardware computes it natively); the reward model trains in fp32
     :param chunk_size: transitions per forward/backward piece of the actor's batch (the pieces' gradients add up
         to the whole batch's); None: the whole batch at once
     :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
@@ -443,10 +445,14 @@ class PIQL(OfflinePreferenceAlgorithm):
         update_learning_rate(self.policy.optimizer, actor_lr)
 
         metrics = self.device_metrics
+        # precision bf16: the networks' forward passes under autocast, every loss and target in fp32
+        autocast = functools.partial(th.autocast, self.device.type, dtype=th.bfloat16, enabled=self._bf16)
         # V: expectile regression of V(s) towards min_i Q_target_i(s, a)
-        with th.no_grad():
+        with th.no_grad(), autocast():
             q_target = self.critic_target(obs, action).min(dim=0).values
-        v = self.value_net(obs)
+        with autocast():
+            v = self.value_net(obs)
+        q_target, v = q_target.float(), v.float()
         adv = q_target - v
         v_loss = expectile_loss(adv, self.expectile)
         self.value_net.optimizer.zero_grad(set_to_none=True)
@@ -454,9 +460,12 @@ class PIQL(OfflinePreferenceAlgorithm):
         metrics.update(self.value_net.optimizer, {"v_loss": v_loss})  # a NaN/inf loss: no update (on the device)
 
         # Q: TD regression towards r + gamma * V(s') (no terminals in the data)
-        with th.no_grad():
-            td_target = reward + self.gamma * self.value_net(next_obs)
-        q = self.critic(obs, action)
+        with th.no_grad(), autocast():
+            next_v = self.value_net(next_obs)
+        td_target = reward + self.gamma * next_v.float()
+        with autocast():
+            q = self.critic(obs, action)
+        q = q.float()
         q_loss = (q - td_target[None]).square().mean(dim=1).sum()
         self.critic.optimizer.zero_grad(set_to_none=True)
         q_loss.backward()
