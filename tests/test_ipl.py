@@ -104,3 +104,27 @@ def test_validation_metrics(point_data: PreferenceDataset) -> None:
 def test_bad_hyperparameters(point_data: PreferenceDataset, kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         IPL("MlpPolicy", "PointGoal-v0", point_data, **{**KW, **kwargs})
+
+
+def test_bf16_autocasts_every_network_and_still_learns_the_toy(point_data: PreferenceDataset, monkeypatch) -> None:
+    """precision bf16: the Q, target-Q, V and actor forward passes run under autocast (fp32: none), the weights stay
+    fp32, and IPL still passes the learning test."""
+    for precision in ("fp32", "bf16"):
+        model = IPL("MlpPolicy", "PointGoal-v0", point_data, precision=precision, **KW)
+        seen: dict[str, list[bool]] = {"critic": [], "critic_target": [], "value_net": [], "policy": []}
+        for name, log in seen.items():
+            net = getattr(model, name)
+            method = "log_prob" if name == "policy" else "forward"
+            original = getattr(net, method)
+
+            def spy(*args, _original=original, _log=log, **kw):
+                _log.append(th.is_autocast_enabled("cpu"))
+                return _original(*args, **kw)
+
+            monkeypatch.setattr(net, method, spy)
+        model.learn(1)
+        want = precision == "bf16"
+        assert seen == {"critic": [want], "critic_target": [want], "value_net": [want, want], "policy": [want]}
+        assert all(p.dtype == th.float32 for p in model.critic.parameters())
+    success = success_rate(_train(point_data, precision="bf16"), n_episodes=100)
+    assert success >= IPL_MIN_SUCCESS, success
