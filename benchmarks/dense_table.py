@@ -201,14 +201,41 @@ def run_on_ray(todo: list[Job], extra: list[str], address: str) -> None:
 
 
 def selected_groups(args: argparse.Namespace) -> list[Group]:
-    """The plan's groups, or one group of ``--methods`` x ``--tasks`` x ``--seeds`` (any of them given: a custom run)."""
-    if args.plan is not None and not (args.methods or args.tasks or args.seeds):
-        return PLANS[args.plan]
-    groups = PLANS[args.plan] if args.plan is not None else [Group(MAIN_METHODS, tuple(PAPER_TASKS), SEEDS3)]
-    methods = tuple(args.methods.split(",")) if args.methods else tuple(m for g in groups for m in g.methods)
-    tasks = tuple(args.tasks.split(",")) if args.tasks else tuple(PAPER_TASKS)
-    seeds = tuple(int(x) for x in args.seeds.split(",")) if args.seeds else SEEDS3
-    return [Group(tuple(dict.fromkeys(methods)), tasks, seeds)]
+    """The runs to make: a plan's groups, each narrowed to ``--methods`` / ``--tasks`` / ``--seeds`` where given
+    (a method keeps the tasks and seeds of its group: ``--plan v2 --methods cpl_kl`` runs the ablation on its two
+    tasks only); without a plan, one group of ``--methods`` x ``--tasks`` x ``--seeds`` (defaults: the main methods,
+    all six tasks, seeds 0-2)."""
+
+    def pick(option: str | None) -> set[str] | None:
+        return None if not option else set(option.split(","))
+
+    methods, tasks, seeds = pick(args.methods), pick(args.tasks), pick(args.seeds)
+    if tasks is not None and tasks - set(PAPER_TASKS):
+        raise SystemExit(f"unknown task {','.join(sorted(tasks - set(PAPER_TASKS)))!r}; known: {', '.join(PAPER_TASKS)}")
+    if args.plan is None:
+        return [
+            Group(
+                tuple(args.methods.split(",")) if args.methods else MAIN_METHODS,
+                tuple(args.tasks.split(",")) if args.tasks else tuple(PAPER_TASKS),
+                tuple(int(x) for x in args.seeds.split(",")) if args.seeds else SEEDS3,
+            )
+        ]
+    plan = PLANS[args.plan]
+    known = {m for g in plan for m in g.methods}
+    if methods is not None and methods - known:
+        raise SystemExit(
+            f"--methods {','.join(sorted(methods - known))}: not in the {args.plan} plan ({', '.join(sorted(known))})"
+        )
+    groups = []
+    for g in plan:
+        group = Group(
+            tuple(m for m in g.methods if methods is None or m in methods),
+            tuple(t for t in g.tasks if tasks is None or t in tasks),
+            tuple(x for x in g.seeds if seeds is None or str(x) in seeds),
+        )
+        if group.methods and group.tasks and group.seeds:
+            groups.append(group)
+    return groups
 
 
 def cmd_run(args: argparse.Namespace) -> None:

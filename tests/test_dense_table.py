@@ -61,6 +61,15 @@ def test_dry_run_lists_the_runs_and_skips_existing_ones(tmp_path):
     script = str(ROOT / "benchmarks" / "dense_table.py")
     out = subprocess.run([sys.executable, script, *narrowed], capture_output=True, text=True)
     assert out.stdout.splitlines()[0].startswith("2 runs in"), out.stdout
+    # a method keeps its group's tasks and seeds: the ablation runs on its two tasks, not on all six
+    out = subprocess.run([sys.executable, script, *args, "--methods", "cpl_kl,sft"], capture_output=True, text=True)
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("40 runs in"), out.stdout  # cpl_kl: 2 tasks x 5 seeds; sft: 6 tasks x 5 seeds
+    assert {line.split("] ")[1].split()[0] for line in lines if "cpl_kl seed" in line} == set(dense_table.TWO_TASKS)
+    bad = subprocess.run([sys.executable, script, *args, "--methods", "nope"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "not in the v2 plan" in bad.stderr
+    bad = subprocess.run([sys.executable, script, *args, "--tasks", "door-close"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "unknown task 'door-close'" in bad.stderr
 
 
 def test_paired_comparison_by_hand():
