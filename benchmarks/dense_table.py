@@ -12,8 +12,8 @@ Subcommands::
     # tables (markdown, with a paired per-seed comparison per task) and learning curves (PNG)
     python benchmarks/dense_table.py report --results benchmarks/results/dense_v2
 
-The table v2 (:data:`PLANS`): CPL, SFT, SFT with the paper code's BC-on-all pretraining and P-IQL (trained as
-the paper's code trains it) with 5 seeds on all six tasks; PPO-RLHF (beta_kl 2 and 5) with 3 seeds; PPO-RLHF with
+The table v2 (:data:`PLANS`): CPL, SFT, SFT with the paper code's BC-on-all pretraining, P-IQL (trained as
+the paper's code trains it) and PT with 5 seeds on all six tasks; PPO-RLHF (beta_kl 2) with 3 seeds; PPO-RLHF with
 4x the dataset's state-action pairs as online transitions on drawer-open and button-press (3 seeds); the CPL
 ablations (lambda = 1, BC pretraining, CPL-KL) and a sparse-data column (the ``sparse`` preset, 20K segments in
 10K labelled pairs) for CPL and SFT on drawer-open and sweep-into (5 seeds). Every method of a task trains on
@@ -92,7 +92,8 @@ TWO_TASKS = ("drawer-open", "sweep-into")  # ablations and sparse data: a task C
 PLANS: dict[str, list[Group]] = {
     "v2": [
         Group(("cpl", "sft", "sft_bcpre", "piql", "pt"), tuple(PAPER_TASKS), SEEDS5),
-        Group(("ppo_rlhf_kl2", "ppo_rlhf_kl5"), tuple(PAPER_TASKS), SEEDS3),
+        # the issue asks for PPO-RLHF with 3 seeds: beta_kl 2 (v1's); beta_kl 5 stays a method for a run by hand
+        Group(("ppo_rlhf_kl2",), tuple(PAPER_TASKS), SEEDS3),
         Group(("ppo_rlhf_kl2_x4",), TWO_TASKS_PPO, SEEDS3),
         Group(ABLATIONS, TWO_TASKS, SEEDS5),
         Group(SPARSE, TWO_TASKS, SEEDS5),

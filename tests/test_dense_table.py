@@ -22,12 +22,11 @@ def test_plan_v2_has_every_column_with_its_seeds(tmp_path):
     six = set(dense_table.PAPER_TASKS)
     for m in ("cpl", "sft", "sft_bcpre", "piql", "pt"):
         assert count[m] == {(t, s) for t in six for s in range(5)}, m
-    for m in ("ppo_rlhf_kl2", "ppo_rlhf_kl5"):
-        assert count[m] == {(t, s) for t in six for s in range(3)}, m
+    assert count["ppo_rlhf_kl2"] == {(t, s) for t in six for s in range(3)} and "ppo_rlhf_kl5" not in count
     assert count["ppo_rlhf_kl2_x4"] == {(t, s) for t in ("drawer-open", "button-press") for s in range(3)}
     for m in ("cpl_lambda1", "cpl_bcpre", "cpl_kl", "cpl_sparse", "sft_sparse"):
         assert {t for t, _ in count[m]} == {"drawer-open", "sweep-into"} and len(count[m]) == 10, m
-    assert len(jobs) == len({(j.task, j.method, j.seed) for j in jobs}) == 5 * 30 + 2 * 18 + 6 + 5 * 10
+    assert len(jobs) == len({(j.task, j.method, j.seed) for j in jobs}) == 5 * 30 + 18 + 6 + 5 * 10
     assert [j.seed for j in jobs] == sorted(j.seed for j in jobs)  # seed-major: a partial sweep is a usable table
     sparse = [j for j in jobs if j.method == "cpl_sparse"][0]
     assert sparse.data.name == f"{sparse.task}-sparse-regret-s0.npz"
@@ -54,7 +53,7 @@ def test_dry_run_lists_the_runs_and_skips_existing_ones(tmp_path):
     args = ["run", "--plan", "v2", "--dry-run", "--results", str(res), "--data-dir", str(tmp_path / "data")]
     out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "dense_table.py"), *args], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.splitlines()[0].startswith("242 runs in") and "1 exist, 241 to run" in out.stdout
+    assert out.stdout.splitlines()[0].startswith("224 runs in") and "1 exist, 223 to run" in out.stdout
     assert "[exists] drawer-open cpl seed 0" in out.stdout and "[to run] sweep-into sft_sparse seed 4" in out.stdout
     assert not (tmp_path / "data").exists()  # nothing generated, nothing run
     narrowed = [*args, "--methods", "piql", "--tasks", "door-open", "--seeds", "0,1"]
