@@ -335,6 +335,11 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         """Whether the policy's forward passes in training run under bf16 autocast."""
         return getattr(self, "resolved_precision", "fp32") == "bf16"
 
+    def _autocast(self) -> th.autocast:
+        """bf16 autocast on the training device when the resolved precision is ``bf16``, else a disabled one (for the
+        forward passes of networks other than the policy's log-likelihood, e.g. P-IQL's and IPL's critics)."""
+        return th.autocast(self.device.type, dtype=th.bfloat16, enabled=self._bf16)
+
     def bc_backward(self, seg: SegmentBatch) -> th.Tensor:
         """Backpropagate the BC loss of ``seg`` piece by piece (``chunk_size`` segments); return its detached value."""
         return bc_backward(self.policy.log_prob, seg, self.chunk_size, self._bf16)

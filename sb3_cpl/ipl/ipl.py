@@ -19,7 +19,6 @@ Only feedback data is used (the authors' Meta-World configuration has no unlabel
 from __future__ import annotations
 
 import copy
-import functools
 from typing import Any, ClassVar
 
 import torch as th
@@ -227,25 +226,24 @@ class IPL(OfflinePreferenceAlgorithm):
                 self.device_metrics.update(net.optimizer, {name: loss})
 
         # precision bf16: the networks' forward passes under autocast, every loss and target in fp32
-        autocast = functools.partial(th.autocast, self.device.type, dtype=th.bfloat16, enabled=self._bf16)
         # V: expectile regression of V(s) towards min_k Q_target_k(s, a)
-        with th.no_grad(), autocast():
+        with th.no_grad(), self._autocast():
             q_target = self.critic_target(obs, action).min(dim=0).values.float()
-        with autocast():
+        with self._autocast():
             v = self.value_net(obs).float()
         adv = (q_target - v).detach()  # A = min_k Q_target_k(s, a) - V(s), for the actor
         v_loss = _masked_expectile(q_target - v, flat_mask, self.expectile)
         step(self.value_net, v_loss, "v_loss")
         # Q: preferences through the implied reward r_k = Q_k(s, a) - gamma * V(s'), plus the chi^2 regularizer
-        with th.no_grad(), autocast():
+        with th.no_grad(), self._autocast():
             v_next = self.value_net(next_obs).float().view(s, t)
-        with autocast():
+        with self._autocast():
             q = self.critic(obs, action).float().view(self.n_critics, s, t)
         q_loss = ipl_loss(q, v_next, mask, batch.pairs, batch.label, self.gamma, self.chi2_coef)
         step(self.critic, q_loss, "q_loss")
         # actor: advantage-weighted regression, weights exp(A / beta) clipped at max_weight
         weight = th.exp(adv / self.beta).clamp(max=self.max_weight)
-        with autocast():
+        with self._autocast():
             log_prob = self.policy.log_prob(obs, action).float()
         actor_loss = -(weight * log_prob * flat_mask).sum() / flat_mask.sum().clamp_min(1.0)
         step(self.policy, actor_loss, "actor_loss")

@@ -14,7 +14,6 @@ the reward model stops after its share of the run (``reward_fraction``, paper: 1
 from __future__ import annotations
 
 import copy
-import functools
 import math
 import os
 import warnings
@@ -446,11 +445,10 @@ class PIQL(OfflinePreferenceAlgorithm):
 
         metrics = self.device_metrics
         # precision bf16: the networks' forward passes under autocast, every loss and target in fp32
-        autocast = functools.partial(th.autocast, self.device.type, dtype=th.bfloat16, enabled=self._bf16)
         # V: expectile regression of V(s) towards min_i Q_target_i(s, a)
-        with th.no_grad(), autocast():
+        with th.no_grad(), self._autocast():
             q_target = self.critic_target(obs, action).min(dim=0).values
-        with autocast():
+        with self._autocast():
             v = self.value_net(obs)
         q_target, v = q_target.float(), v.float()
         adv = q_target - v
@@ -460,10 +458,10 @@ class PIQL(OfflinePreferenceAlgorithm):
         metrics.update(self.value_net.optimizer, {"v_loss": v_loss})  # a NaN/inf loss: no update (on the device)
 
         # Q: TD regression towards r + gamma * V(s') (no terminals in the data)
-        with th.no_grad(), autocast():
+        with th.no_grad(), self._autocast():
             next_v = self.value_net(next_obs)
         td_target = reward + self.gamma * next_v.float()
-        with autocast():
+        with self._autocast():
             q = self.critic(obs, action)
         q = q.float()
         q_loss = (q - td_target[None]).square().mean(dim=1).sum()
@@ -504,7 +502,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         value = th.zeros((), device=weight.device)
         for start in range(0, n, c):
             piece = slice(start, start + c)
-            with th.autocast(self.device.type, dtype=th.bfloat16, enabled=self._bf16):
+            with self._autocast():
                 log_prob = self.policy.log_prob(obs[piece], action[piece])
             loss = -(weight[piece] * log_prob.float()).mean() * (log_prob.shape[0] / n)
             loss.backward()
