@@ -207,26 +207,27 @@ def selected_groups(args: argparse.Namespace) -> list[Group]:
     tasks only); without a plan, one group of ``--methods`` x ``--tasks`` x ``--seeds`` (defaults: the main methods,
     all six tasks, seeds 0-2)."""
 
-    def pick(option: str | None) -> set[str] | None:
-        return None if not option else set(option.split(","))
+    def pick(option: str | None) -> tuple[str, ...] | None:
+        """The comma-separated values of an option in their order, each once (None: not given)."""
+        return None if not option else tuple(dict.fromkeys(option.split(",")))
 
     methods, tasks, seeds = pick(args.methods), pick(args.tasks), pick(args.seeds)
-    if tasks is not None and tasks - set(PAPER_TASKS):
-        raise SystemExit(f"unknown task {','.join(sorted(tasks - set(PAPER_TASKS)))!r}; known: {', '.join(PAPER_TASKS)}")
+    unknown_tasks = sorted(set(tasks or ()) - set(PAPER_TASKS))
+    if unknown_tasks:
+        raise SystemExit(f"unknown task {','.join(unknown_tasks)!r}; known: {', '.join(PAPER_TASKS)}")
     if args.plan is None:
         return [
             Group(
-                tuple(args.methods.split(",")) if args.methods else MAIN_METHODS,
-                tuple(args.tasks.split(",")) if args.tasks else tuple(PAPER_TASKS),
-                tuple(int(x) for x in args.seeds.split(",")) if args.seeds else SEEDS3,
+                methods or MAIN_METHODS,
+                tasks or tuple(PAPER_TASKS),
+                tuple(int(x) for x in seeds) if seeds else SEEDS3,
             )
         ]
     plan = PLANS[args.plan]
     known = {m for g in plan for m in g.methods}
-    if methods is not None and methods - known:
-        raise SystemExit(
-            f"--methods {','.join(sorted(methods - known))}: not in the {args.plan} plan ({', '.join(sorted(known))})"
-        )
+    unknown_methods = sorted(set(methods or ()) - known)
+    if unknown_methods:
+        raise SystemExit(f"--methods {','.join(unknown_methods)}: not in the {args.plan} plan ({', '.join(sorted(known))})")
     groups = []
     for g in plan:
         group = Group(
