@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -27,6 +25,7 @@ import numpy as np
 import torch as th
 
 from sb3_cpl import CPL, IPL, PPL
+from sb3_cpl.common.provenance import cpu_name
 from sb3_cpl.data.behaviour_logp import agreement, estimate
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.data.toy import make_point_dataset
@@ -53,14 +52,6 @@ def success_rate(model: Any, n_episodes: int = 100, seed: int = 123) -> float:
             done = term or trunc
         wins += bool(info.get("is_success"))
     return wins / n_episodes
-
-
-def cpu_name() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-        return next(line.split(":", 1)[1].strip() for line in out.splitlines() if line.startswith("Model name"))
-    except (OSError, StopIteration):
-        return platform.processor()
 
 
 def main() -> None:

@@ -24,6 +24,7 @@ from stable_baselines3.common.monitor import Monitor
 import sb3_cpl
 from sb3_cpl import CPL, IPL, PIQL, PPL, PT, SFT, PreferenceDataset
 from sb3_cpl.common.evaluation import SeededEvalCallback, parameter_count
+from sb3_cpl.common.provenance import cpu_name, file_digest
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.rlhf import PPORLHF
 
@@ -143,6 +144,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "method": args.label or args.algo,
         "eval_seed": EVAL_SEED,
         "data": str(args.data),
+        "data_sha256": file_digest(args.data),
         "env_id": env_id,
         "seed": args.seed,
         "steps": total,
@@ -160,6 +162,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "parameters": int(params),
         "precision": getattr(model, "resolved_precision", "fp32"),
         "threads": args.threads,
+        "cpu": cpu_name(),
         "versions": {"sb3_cpl": sb3_cpl.__version__, "torch": th.__version__},
     }
     if isinstance(model, PPORLHF):

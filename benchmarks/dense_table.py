@@ -34,6 +34,7 @@ import os
 import subprocess
 import sys
 import time
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -404,6 +405,33 @@ def _success_table(
     return [*lines, "| **mean over tasks** | | " + " | ".join(avg) + " |", ""]
 
 
+def _counts(values: list[str]) -> str:
+    return ", ".join(f"{v} ({n})" for v, n in sorted(Counter(values).items(), key=lambda kv: -kv[1]))
+
+
+def provenance_lines(table: dict[str, dict[str, list[dict[str, Any]]]], tasks: list[str]) -> list[str]:
+    """Per task and dataset file: the content digests, CPUs and precisions of its runs, with how many runs each
+    (files written before a field was recorded count as "not recorded"), and a warning where the runs of one
+    dataset name saw two different files (a dataset regenerated on another machine that came out different)."""
+    lines = ["**Provenance** (per dataset file: content digest, CPU, precision; runs in brackets)", ""]
+    lines += ["| task | dataset | sha256[:16] | CPU | precision |", "|---|---|---|---|---|"]
+    mixed = []
+    for t in tasks:
+        by_file: dict[str, list[dict[str, Any]]] = {}
+        for r in (r for rs in table[t].values() for r in rs):
+            by_file.setdefault(Path(str(r.get("data", "?"))).name, []).append(r)
+        for name, runs in sorted(by_file.items()):
+            digests = [r.get("data_sha256", "not recorded") for r in runs]
+            if len({d for d in digests if d != "not recorded"}) > 1:
+                mixed.append(name)
+            cpus = _counts([r.get("cpu", "not recorded") for r in runs])
+            precisions = _counts([r.get("precision", "not recorded") for r in runs])
+            lines += [f"| {t} | {name} | {_counts(digests)} | {cpus} | {precisions} |"]
+    if mixed:
+        lines += ["", f"Warning: runs on two or more different files of one dataset are pooled: {', '.join(mixed)}."]
+    return lines + [""]
+
+
 def cmd_report(args: argparse.Namespace) -> None:
     results = Path(args.results)
     table = load_results(results)
@@ -477,6 +505,7 @@ def cmd_report(args: argparse.Namespace) -> None:
             f"{median('train_s'):.0f} | "
             f"{median('gradient_steps_per_s'):.1f} | {median('eval_s'):.0f} | {median('online_transitions'):,.0f} |"
         ]
+    lines += ["", *provenance_lines(table, tasks)]
     out = results / "table.md"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

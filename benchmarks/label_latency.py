@@ -20,9 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -33,17 +31,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
-
-
-def cpu_name() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def stats(ms: list[float]) -> dict[str, float]:
@@ -85,6 +72,7 @@ def main() -> None:
     parser.add_argument("--out", default=str(ROOT / "benchmarks/results/label_latency.json"))
     args = parser.parse_args()
 
+    from sb3_cpl.common.provenance import cpu_name
     from sb3_cpl.data.dataset import atomic_write
     from sb3_cpl.label.demo import metaworld_segments
     from sb3_cpl.label.render import ClipRenderer

@@ -114,3 +114,37 @@ def test_the_hard_data_swaps_the_main_columns_datasets_only(tmp_path):
     assert by_method["cpl_sparse"] == by_method["sft_sparse"] == {"sparse"}
     assert dense_table.default_results("v2", "hard").name == "dense_v2_hard"
     assert dense_table.default_results("v2") == dense_table.RESULTS["v2"]
+
+
+def test_provenance_counts_digests_cpus_and_precisions_per_dataset_and_warns_on_a_changed_file(tmp_path):
+    from sb3_cpl.common.provenance import file_digest
+
+    f = tmp_path / "d.npz"
+    f.write_bytes(b"abc")
+    # sha256("abc") = ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad
+    assert file_digest(f) == "ba7816bf8f01cfea"
+    assert file_digest(f, chunk_bytes=1) == "ba7816bf8f01cfea"  # read piece by piece, the same digest
+
+    def run(data, digest=None, cpu=None, precision="bf16"):
+        r = {"data": f"/x/{data}", "precision": precision}
+        if digest:
+            r["data_sha256"] = digest
+        if cpu:
+            r["cpu"] = cpu
+        return r
+
+    table = {
+        "drawer-open": {
+            "cpl": [run("a.npz"), run("a.npz", "1111", "AMD EPYC", "fp32"), run("s.npz", "3333", "AMD EPYC", "fp32")],
+            "sft": [run("a.npz"), run("a.npz", "1111", "AMD EPYC", "fp32")],
+        }
+    }
+    lines = dense_table.provenance_lines(table, ["drawer-open"])
+    rows = [ln for ln in lines if ln.startswith("| drawer-open")]
+    assert rows == [
+        "| drawer-open | a.npz | not recorded (2), 1111 (2) | not recorded (2), AMD EPYC (2) | bf16 (2), fp32 (2) |",
+        "| drawer-open | s.npz | 3333 (1) | AMD EPYC (1) | fp32 (1) |",
+    ]
+    assert not any("Warning" in ln for ln in lines)  # unrecorded digests are not a second file
+    table["drawer-open"]["sft"].append(run("a.npz", "2222"))
+    assert any(ln.startswith("Warning") and "a.npz" in ln for ln in dense_table.provenance_lines(table, ["drawer-open"]))
