@@ -279,7 +279,8 @@ def part_render(args: argparse.Namespace, sz: Sizes, deadline: float) -> dict[st
     env = gym.make("drawer-open-image-v3", width=sz.image, height=sz.image)
     env.reset(seed=0)
     n, start = 0, time.perf_counter()
-    while n < sz.render_steps and time.perf_counter() < deadline - (2 if sz.smoke else 30):
+    # at least one step: a part that starts late (an earlier part used the budget, a loaded machine) still measures
+    while n < 1 or (n < sz.render_steps and time.perf_counter() < deadline - (2 if sz.smoke else 30)):
         _, _, term, trunc, _ = env.step(env.action_space.sample())
         n += 1
         if term or trunc:

@@ -1,5 +1,7 @@
 """The fast training paths ([perf]) against a plain step written out here: chunking and bf16 change speed, not math."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch as th
@@ -132,6 +134,17 @@ def test_resolve_precision(monkeypatch):
     monkeypatch.setattr(th.cpu, "_is_avx512_bf16_supported", lambda: True)
     assert resolve_precision("auto", cpu) == "bf16"
     assert resolve_precision("auto", th.device("meta")) == "fp32"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # native bf16 (the probe above says so): an explicit bf16 is silent
+        assert resolve_precision("bf16", cpu, warn=True) == "bf16"
+    monkeypatch.setattr(th.cpu, "_is_avx512_bf16_supported", lambda: False)
+    with pytest.warns(UserWarning, match="without native bf16 matmuls"):
+        assert resolve_precision("bf16", cpu, warn=True) == "bf16"  # warned, but what was asked for
+    with pytest.warns(UserWarning, match="emulates bf16"):
+        assert _model(precision="bf16").resolved_precision == "bf16"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert resolve_precision("fp32", cpu, warn=True) == "fp32" and _model(precision="auto").resolved_precision == "fp32"
     with pytest.raises(ValueError, match="precision must be one of"):
         _model(precision="fp16")
     with pytest.raises(ValueError, match="chunk_size must be >= 1"):
@@ -162,7 +175,16 @@ def test_accuracy_without_boolean_indexing_equals_the_indexed_mean(seed):
     assert preference_accuracy(a1, a2, th.full((37,), 0.5)).isnan()
 
 
-@pytest.mark.skipif(not th.backends.mkldnn.is_available(), reason="oneDNN (mkldnn) not in this torch build")
+def _fused_available():
+    from sb3_cpl.common.torch_layers import _fused_linear_relu_available
+
+    return _fused_linear_relu_available()
+
+
+NO_FUSED = "oneDNN's bf16 Linear + ReLU does not run on this CPU or torch build (no AVX-512 bf16 kernels)"
+
+
+@pytest.mark.skipif(not _fused_available(), reason=NO_FUSED)
 @pytest.mark.parametrize("dropout", [0.0, 0.25])
 def test_fused_linear_relu_bf16_step_is_the_unfused_step_bit_for_bit(monkeypatch, dropout):
     """Under CPU bf16 autocast the hidden Linear + ReLU pairs run as one oneDNN op with a hand-written backward:
@@ -205,6 +227,43 @@ def _eval_log_prob(model):
         return offline.segment_log_prob(model.policy.log_prob, batch, bf16=False)
 
 
+def test_without_the_fused_op_bf16_autocast_runs_the_unfused_layers(monkeypatch):
+    """Where oneDNN cannot run the bf16 op (an AVX2-only CPU refuses its primitive), mlp_forward falls back to the
+    plain layers under autocast: no error, no NaN carrier, the unfused output exactly."""
+    import sb3_cpl.common.torch_layers as layers
+
+    monkeypatch.setattr(layers, "_fused_linear_relu_available", lambda: False)
+    calls = []
+    monkeypatch.setattr(layers._LinearReLU, "apply", lambda *a: calls.append(1))
+    mlp = th.nn.Sequential(th.nn.Linear(4, 8), th.nn.ReLU(), th.nn.Linear(8, 8), th.nn.ReLU())
+    x = th.randn(16, 4)
+    with th.autocast("cpu", dtype=th.bfloat16):
+        out, carrier = layers.mlp_forward_checked(mlp, x)
+        assert carrier is None and not calls
+        assert out.dtype == th.bfloat16 and th.equal(out, mlp(x))
+
+
+def test_the_fused_op_is_used_exactly_where_its_probe_runs():
+    """The availability probe agrees with what oneDNN does on this CPU: where it says yes, the op runs and gives
+    relu(x W^T + b); where it says no, calling the op raises (so the fallback is needed, not a guess)."""
+    from sb3_cpl.common.torch_layers import _fused_linear_relu_available
+
+    if not (th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")):
+        pytest.skip("no oneDNN _linear_pointwise in this torch build")
+    x = th.tensor([[1.0, -2.0]], dtype=th.bfloat16)
+    w = th.tensor([[1.0, 1.0], [-1.0, 0.5]], dtype=th.bfloat16)
+    b = th.tensor([0.5, 0.0], dtype=th.bfloat16)
+    if _fused_linear_relu_available():
+        out = th.ops.mkldnn._linear_pointwise(x, w, b, "relu", [], "")
+        assert out.tolist() == [[0.0, 0.0]]  # (1 - 2 + 0.5, -1 - 1 + 0) = (-0.5, -2) -> relu -> 0, 0
+        out = th.ops.mkldnn._linear_pointwise(-x, w, b, "relu", [], "")
+        assert out.tolist() == [[1.5, 2.0]]  # (-1 + 2 + 0.5, 1 + 1) = (1.5, 2)
+    else:
+        with pytest.raises(RuntimeError):
+            th.ops.mkldnn._linear_pointwise(x, w, b, "relu", [], "")
+
+
+@pytest.mark.skipif(not _fused_available(), reason=NO_FUSED)
 def test_fused_linear_relu_keeps_a_nan_of_the_weights_in_the_output():
     """oneDNN's fused ReLU maps NaN to 0; mlp_forward puts the NaN back, so a poisoned policy still gives a NaN loss."""
     from sb3_cpl.common.torch_layers import mlp_forward

@@ -92,25 +92,45 @@ def bc_backward(log_prob_fn: LogProbFn, seg: SegmentBatch, chunk_size: int | Non
     return value
 
 
-def resolve_precision(precision: str, device: th.device) -> str:
-    """``auto`` -> ``bf16`` where ``device`` computes bf16 matmuls natively, else ``fp32``.
+def native_bf16(device: th.device) -> bool:
+    """Whether ``device`` computes bf16 matmuls natively: CUDA ``torch.cuda.is_bf16_supported()``; CPU AMX tiles
+    or AVX-512 bf16 (measured on a 2-core AMD EPYC with AVX-512 bf16 and no AMX: a 256x256 CPL step 2.2x faster
+    than fp32, see benchmark.md). Elsewhere (an AVX2-only CPU, MPS, ...) False.
 
-    CUDA: ``torch.cuda.is_bf16_supported()``. CPU: AMX tiles or AVX-512 bf16 (measured on a 2-core AMD EPYC
-    with AVX-512 bf16 and no AMX: a 256x256 CPL step 2.2x faster than fp32, see benchmark.md). Elsewhere fp32.
+    :param device: the training device
+    """
+    if device.type == "cuda":
+        return bool(th.cuda.is_bf16_supported())
+    if device.type == "cpu":
+        cpu = getattr(th, "cpu", None)
+        return any(cpu is not None and getattr(cpu, probe, lambda: False)() for probe in BF16_CPU_PROBES)
+    return False
+
+
+#: the torch.cpu probes of a CPU with native bf16 matmuls
+BF16_CPU_PROBES = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+
+
+def resolve_precision(precision: str, device: th.device, warn: bool = False) -> str:
+    """``auto`` -> ``bf16`` where ``device`` computes bf16 matmuls natively (:func:`native_bf16`), else ``fp32``.
+
+    An explicit ``bf16`` stays ``bf16``; with ``warn`` it warns where the device has no native bf16, since PyTorch
+    then emulates it (on an AVX2-only AMD EPYC a 256x256 MLP step ran about 15x slower than fp32).
 
     :param precision: ``auto``, ``fp32`` or ``bf16``
     :param device: the training device
+    :param warn: warn about an explicit ``bf16`` without native support
     """
-    if precision != "auto":
-        return precision
-    if device.type == "cuda":
-        return "bf16" if th.cuda.is_bf16_supported() else "fp32"
-    if device.type == "cpu":
-        cpu = getattr(th, "cpu", None)
-        for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
-            if cpu is not None and getattr(cpu, probe, lambda: False)():
-                return "bf16"
-    return "fp32"
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    if precision == "bf16" and warn and not native_bf16(device):
+        warnings.warn(
+            f"precision='bf16' on {device.type} without native bf16 matmuls (CPU: no AMX and no AVX-512 bf16): "
+            "PyTorch emulates bf16 here, which is far slower than fp32 (about 15x for an MLP step on an AVX2-only "
+            "CPU); precision='auto' picks fp32 on this machine",
+            stacklevel=3,
+        )
+    return precision
 
 
 class CheckedSchedule:
@@ -251,7 +271,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             )
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
-        self.resolved_precision = resolve_precision(self.precision, self.device)
+        self.resolved_precision = resolve_precision(self.precision, self.device, warn=True)
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs)
         self.policy = self.policy.to(self.device)
         self._setup_networks()

@@ -8,6 +8,7 @@ encoder sees the images unchanged.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -156,8 +157,22 @@ class DrQEncoder(BaseFeaturesExtractor):
 FUSE_LINEAR_RELU = True
 
 
+@functools.cache
 def _fused_linear_relu_available() -> bool:
-    return th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")
+    """oneDNN's bf16 ``_linear_pointwise`` exists and runs on this CPU: oneDNN has bf16 kernels only where the
+    CPU has AVX-512 (an AVX2-only CPU, e.g. some AMD EPYC, refuses the primitive: "could not create a primitive
+    descriptor"), so the op is tried once on a tiny input; elsewhere the unfused layers run, under autocast as
+    before."""
+    mkldnn = th.ops.mkldnn
+    if not (th.backends.mkldnn.is_available() and hasattr(mkldnn, "_linear_pointwise")):
+        return False
+    if hasattr(mkldnn, "_is_mkldnn_bf16_supported") and not mkldnn._is_mkldnn_bf16_supported():
+        return False
+    try:
+        one = th.ones(1, 1, dtype=th.bfloat16)
+        return bool(mkldnn._linear_pointwise(one, one, one.view(1), "relu", [], "").item() == 1.0)
+    except RuntimeError:
+        return False
 
 
 class _LinearReLU(th.autograd.Function):
