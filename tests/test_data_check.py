@@ -1,0 +1,39 @@
+"""benchmarks/data_check.py: a regenerated dataset's summary against the recorded one, and its digest."""
+
+import hashlib
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+spec = importlib.util.spec_from_file_location("data_check", ROOT / "benchmarks" / "data_check.py")
+data_check = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(data_check)
+
+
+def _write(path, env_id, summary):
+    np.savez(path, metadata=np.array(json.dumps({"env_id": env_id, "summary": summary, "versions": {"x": "1"}})))
+
+
+def test_same_different_and_unrecorded_datasets_are_told_apart(tmp_path):
+    summary = dict.fromkeys(data_check.KEYS, 0.5) | {"mean_return": 95.86481943643788}
+    _write(tmp_path / "a-hard-regret-s0.npz", "a-v3", summary)
+    _write(tmp_path / "b-hard-regret-s0.npz", "b-v3", summary | {"score_std": 9.957899860458157})  # last digit
+    _write(tmp_path / "c-hard-regret-s0.npz", "c-v3", summary)
+    _write(tmp_path / "a-dense-regret-s0.npz", "a-v3", summary)  # another preset: not read
+    recorded = {"a-v3": {"summary": summary}, "b-v3": {"summary": summary | {"score_std": 9.957899860458156}}}
+    rows = data_check.compare(tmp_path, "hard", recorded)
+    assert sorted(rows) == ["a-hard-regret-s0.npz", "b-hard-regret-s0.npz", "c-hard-regret-s0.npz"]
+    assert rows["a-hard-regret-s0.npz"]["same_summary"] is True
+    assert rows["b-hard-regret-s0.npz"]["same_summary"] is False
+    assert rows["b-hard-regret-s0.npz"]["differences (recorded, now)"] == {"score_std": [9.957899860458156, 9.957899860458157]}
+    assert rows["c-hard-regret-s0.npz"]["same_summary"] is None
+    digest = hashlib.sha256((tmp_path / "a-hard-regret-s0.npz").read_bytes()).hexdigest()[:16]
+    assert rows["a-hard-regret-s0.npz"]["sha256_16"] == digest
+    rec = tmp_path / "rec.json"
+    rec.write_text(json.dumps(recorded))
+    out = tmp_path / "out.json"
+    assert data_check.main(["--data-dir", str(tmp_path), "--recorded", str(rec), "--out", str(out)]) == 1  # b differs
+    assert json.loads(out.read_text())["files"]["a-hard-regret-s0.npz"]["same_summary"] is True
