@@ -1,6 +1,9 @@
 """The GPU measurements of [perf2], prepared to run in one call of at most 10 minutes on a CUDA machine.
 
     MUJOCO_GL=egl python benchmarks/gpu.py --out $OUT/gpu.json          # on the GPU machine (about 8 minutes)
+    # the device tool's machine has no gymnasium / Meta-World / MuJoCo / SB3 and reaches no registry: first
+    # `bash benchmarks/device/bundle.sh` here, then run with carry [".device_wheels"]:
+    #   source benchmarks/device/setup.sh && python benchmarks/gpu.py --out $OUT/gpu.json
     python benchmarks/gpu.py --smoke --out /tmp/gpu_smoke.json            # anywhere, CPU, seconds (CI runs this)
 
 Parts, each with its own time budget (seconds, ``--budget-scale`` multiplies them) and its own try/except, the
