@@ -8,7 +8,12 @@ elif [ ! -f .device_wheels/requirements.txt ]; then
   echo "no .device_wheels/ here: run 'bash benchmarks/device/bundle.sh' on the dev machine and carry .device_wheels" >&2
   exit 2
 else
-  python -m pip install -q --no-index --no-deps .device_wheels/*.whl
+  # into a folder of the checkout, not the image's venv (whose files may be read-only); without pip there,
+  # a wheel is a zip file that unpacks onto the path
+  rm -rf .device_pkgs
+  python -m pip install -q --no-index --no-deps --target .device_pkgs .device_wheels/*.whl 2>/dev/null ||
+    python -c "import sys, zipfile; [zipfile.ZipFile(w).extractall('.device_pkgs') for w in sys.argv[1:]]" .device_wheels/*.whl
+  export PYTHONPATH="$PWD/.device_pkgs"
 fi
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" MUJOCO_GL="${MUJOCO_GL:-egl}"
 python - <<'PY'
