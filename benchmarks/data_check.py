@@ -3,10 +3,10 @@
     python benchmarks/data_check.py --data-dir /work/bench_data --preset hard --out results/hard_data/regen.json
 
 For every ``<task>-<preset>-regret-s0.npz`` in ``--data-dir``, compares the summary in its metadata (behaviour
-success, return and regret-score mean and std, return/regret label agreement, label balance) with the one recorded in
-``results/data_presets[_<preset>].json``, and records the file's SHA-256 (first 16 hex digits). Datasets are seeded,
-so on the same library versions the summaries are equal; a difference means other data (and results of the two
-files should not be pooled).
+success, return and regret-score mean and std, return/regret label agreement, label balance) with the one recorded
+in ``results/data_presets[_<preset>].json`` (equal, or within float rounding: :data:`ROUNDING`), and records the
+file's SHA-256 (first 16 hex digits). Datasets are seeded, so on the same library versions the summaries are
+equal; a difference means other data (and results of the two files should not be pooled).
 """
 
 from __future__ import annotations
@@ -34,6 +34,18 @@ KEYS = (
 )
 
 
+#: a summary value that differs by at most this relative amount differs by float rounding only: a mean summed in
+#: another order (numpy's pairwise sums follow the CPU's SIMD width), not other data
+ROUNDING = 1e-12
+
+
+def _rounding(a: Any, b: Any) -> bool:
+    try:
+        return abs(float(a) - float(b)) <= ROUNDING * max(abs(float(a)), abs(float(b)))
+    except (TypeError, ValueError):
+        return False
+
+
 def compare(data_dir: Path, preset: str, recorded: dict[str, Any]) -> dict[str, Any]:
     """``{file name: {digest, same, differences}}`` for the preset's files in ``data_dir``."""
     out: dict[str, Any] = {}
@@ -45,7 +57,8 @@ def compare(data_dir: Path, preset: str, recorded: dict[str, Any]) -> dict[str, 
         diffs = None if then is None else {k: [then.get(k), now.get(k)] for k in KEYS if then.get(k) != now.get(k)}
         out[f.name] = {
             "sha256_16": file_digest(f),
-            "same_summary": None if then is None else not diffs,
+            "same_summary": None if then is None else all(_rounding(a, b) for a, b in diffs.values()),
+            "exact": None if then is None else not diffs,
             "differences (recorded, now)": diffs,
             "versions": meta.get("versions"),
         }
@@ -66,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = compare(Path(args.data_dir), args.preset, json.loads(rec.read_text()))
     for name, r in rows.items():
         state = {True: "same summary", False: "DIFFERENT", None: "nothing recorded"}[r["same_summary"]]
+        state += " (float rounding only)" if r["same_summary"] and not r["exact"] else ""
         print(f"{name}: {r['sha256_16']} {state} {r['differences (recorded, now)'] or ''}")
     if args.out:
         result = {

@@ -22,18 +22,26 @@ def test_same_different_and_unrecorded_datasets_are_told_apart(tmp_path):
     _write(tmp_path / "a-hard-regret-s0.npz", "a-v3", summary)
     _write(tmp_path / "b-hard-regret-s0.npz", "b-v3", summary | {"score_std": 9.957899860458157})  # last digit
     _write(tmp_path / "c-hard-regret-s0.npz", "c-v3", summary)
+    _write(tmp_path / "d-hard-regret-s0.npz", "d-v3", summary | {"behaviour_success_rate": 0.46})
     _write(tmp_path / "a-dense-regret-s0.npz", "a-v3", summary)  # another preset: not read
-    recorded = {"a-v3": {"summary": summary}, "b-v3": {"summary": summary | {"score_std": 9.957899860458156}}}
+    recorded = {
+        "a-v3": {"summary": summary},
+        "b-v3": {"summary": summary | {"score_std": 9.957899860458156}},
+        "d-v3": {"summary": summary},
+    }
     rows = data_check.compare(tmp_path, "hard", recorded)
-    assert sorted(rows) == ["a-hard-regret-s0.npz", "b-hard-regret-s0.npz", "c-hard-regret-s0.npz"]
+    assert sorted(rows) == [f"{c}-hard-regret-s0.npz" for c in "abcd"]
+    assert rows["d-hard-regret-s0.npz"]["same_summary"] is False  # 0.46 vs 0.5: other data
     assert rows["a-hard-regret-s0.npz"]["same_summary"] is True
-    assert rows["b-hard-regret-s0.npz"]["same_summary"] is False
+    # one ulp of a mean: float rounding (another summation order), the same data
+    assert rows["b-hard-regret-s0.npz"]["same_summary"] is True and rows["b-hard-regret-s0.npz"]["exact"] is False
     assert rows["b-hard-regret-s0.npz"]["differences (recorded, now)"] == {"score_std": [9.957899860458156, 9.957899860458157]}
+    assert rows["a-hard-regret-s0.npz"]["exact"] is True
     assert rows["c-hard-regret-s0.npz"]["same_summary"] is None
     digest = hashlib.sha256((tmp_path / "a-hard-regret-s0.npz").read_bytes()).hexdigest()[:16]
     assert rows["a-hard-regret-s0.npz"]["sha256_16"] == digest
     rec = tmp_path / "rec.json"
     rec.write_text(json.dumps(recorded))
     out = tmp_path / "out.json"
-    assert data_check.main(["--data-dir", str(tmp_path), "--recorded", str(rec), "--out", str(out)]) == 1  # b differs
+    assert data_check.main(["--data-dir", str(tmp_path), "--recorded", str(rec), "--out", str(out)]) == 1  # d differs
     assert json.loads(out.read_text())["files"]["a-hard-regret-s0.npz"]["same_summary"] is True
