@@ -34,8 +34,8 @@ KEYS = (
 )
 
 
-#: a summary value that differs by at most this relative amount differs by float rounding only: a mean summed in
-#: another order (numpy's pairwise sums follow the CPU's SIMD width), not other data
+#: a summary value that differs by at most this relative amount differs by float rounding only (numpy dispatches
+#: its sums and math by the CPU's SIMD width: a sum's order or a value's last bit can differ between CPUs)
 ROUNDING = 1e-12
 
 
