@@ -10,7 +10,7 @@
 # library versions; benchmarks/data_check.py compares their summaries with the recorded ones), runs the planned
 # runs on --workers processes sharing the GPU (--device cuda; precision auto = bf16 there), stops launching at
 # BUDGET_S, and packs the finished runs' JSON and logs into $OUT/table.tar.gz. Rerunning skips finished runs.
-# Environment: METHODS (piql,pt), SEEDS (1,2,3,4), TASKS (all six), WORKERS (12), BUDGET_S (500), DEVICE (cuda),
+# Environment: PLAN (v2; algos for IPL/PPL), METHODS (piql,pt), SEEDS (1,2,3,4), TASKS (all six), WORKERS (12), BUDGET_S (500), DEVICE (cuda),
 # EXTRA (more compare.py arguments), SKIP_INSTALL=1 to use the packages installed (a CPU trial of the script).
 set -uo pipefail
 cd "$(dirname "$0")/../.."
@@ -39,7 +39,7 @@ left=$(( ${BUDGET_S:-500} - ($(date +%s) - start) ))
 echo "runs: ${left} s left of BUDGET_S"
 if [ "$left" -gt 60 ]; then
   set -m  # the sweep in its own process group: stopping it stops its compare.py runs too
-  python benchmarks/dense_table.py run --plan v2 --data hard \
+  python benchmarks/dense_table.py run --plan "${PLAN:-v2}" --data hard \
     --methods "${METHODS:-piql,pt}" --seeds "${SEEDS:-1,2,3,4}" --tasks "$tasks" --workers "$workers" \
     --data-dir .device_data --results "$res" --extra "--device ${DEVICE:-cuda} ${EXTRA:-}" &
   pid=$!
