@@ -47,7 +47,7 @@ EVAL_SEED = 10_000
 METHODS["cpl_bcpre"] = (CPL, {})
 METHODS["sft_bcpre"] = (SFT, {"bc_data": "preferred"})
 METHODS["cpl_kl"] = (CPL, {"kl_reference": True, "alpha": 0.2, "contrastive_bias": 0.75})
-BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl")
+BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl", "ppl_bcpre")
 # PPO-RLHF with at least PPO_DATA_FACTOR times the dataset's state-action pairs as online transitions (the
 # comparison "CPL matches PPO with a quarter of its data": 640k transitions for the 160k of the dense preset)
 PPO_DATA_FACTOR = 4
@@ -56,6 +56,7 @@ METHODS["ppo_rlhf_kl2_x4"] = (PPORLHF, {"beta_kl": 2.0})
 # NeurIPS 2023); their own options are --ppl-alpha, --kl-coef, --ppl-gamma and --chi2-coef
 METHODS["ppl"] = (PPL, {})
 METHODS["ipl"] = (IPL, {})
+METHODS["ppl_bcpre"] = (PPL, {})  # PPL after BC on all segments (BC_PRETRAIN_FRACTION of the steps), as cpl_bcpre
 
 
 def dataset_state_actions(data: PreferenceDataset) -> int:

@@ -62,6 +62,7 @@ LABELS = {
     "sft_sparse": "SFT (sparse)",
     "ppl": "PPL",
     "ipl": "IPL",
+    "ppl_bcpre": "PPL + BC pretrain",
     "cpl_mixed": "CPL (mixed data)",
     "ppl_mixed": "PPL (mixed data)",
 }
@@ -76,7 +77,7 @@ ABLATIONS = ("cpl_lambda1", "cpl_bcpre", "cpl_kl")
 SPARSE = ("cpl_sparse", "sft_sparse")
 MIXED = ("cpl_mixed", "ppl_mixed")
 #: the baselines CPL is compared with, seed by seed
-BASELINES = ("sft", "sft_bcpre", "piql", "pt", "ppo_rlhf_kl2", "ppo_rlhf_kl5", "ppo_rlhf_kl2_x4", "ppl", "ipl")
+BASELINES = ("sft", "sft_bcpre", "piql", "pt", "ppo_rlhf_kl2", "ppo_rlhf_kl5", "ppo_rlhf_kl2_x4", "ppl", "ipl", "ppl_bcpre")
 
 
 class Group(NamedTuple):
