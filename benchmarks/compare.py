@@ -99,6 +99,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         eval_freq = max(args.ppo_eval_freq // args.ppo_envs, 1)
     else:
         kwargs.update(batch_size=args.batch_size, policy_kwargs=net | dict(dropout=args.dropout))
+        if args.distribution is not None:
+            kwargs["policy_kwargs"]["distribution"] = args.distribution
         # every offline method at --precision (default auto: bf16 on this CPU); P-IQL's and PT's IQL networks too
         kwargs.update(precision=args.precision)
         bc_steps = int(BC_PRETRAIN_FRACTION * args.steps) if args.algo in BC_PRETRAIN else args.bc_steps
@@ -150,7 +152,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "seed": args.seed,
         "steps": total,
         "hyperparameters": {k: v for k, v in kwargs.items() if k not in ("policy_kwargs", "reward_kwargs")}
-        | {"net_arch": [args.width] * 2, "dropout": args.dropout},
+        | {"net_arch": [args.width] * 2, "dropout": args.dropout}
+        | ({"distribution": args.distribution} if args.distribution is not None else {}),
         "dataset_state_actions": dataset_state_actions(data),
         "timesteps": [int(t) for t in cb.evaluations_timesteps],
         "success": succ.tolist(),
@@ -218,6 +221,12 @@ def main() -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--width", type=int, default=256)
     p.add_argument("--dropout", type=float, default=0.0)
+    p.add_argument(
+        "--distribution",
+        choices=("deterministic", "gaussian", "clipped_gaussian"),
+        default=None,
+        help="the policy's action distribution (default: the algorithm's own; CPL/SFT deterministic, PPL gaussian)",
+    )
     p.add_argument("--eval-freq", type=int, default=1000)
     p.add_argument("--eval-episodes", type=int, default=25)
     p.add_argument("--ppo-transitions", type=int, default=100_000, help="PPO-RLHF: online environment transitions")

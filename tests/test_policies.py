@@ -43,6 +43,51 @@ def test_gaussian_log_prob_is_tanh_squashed_normal():
     th.testing.assert_close(policy._predict(obs, deterministic=True), th.tanh(mean))
 
 
+def test_clipped_gaussian_log_prob_by_hand_and_equal_to_the_behaviours_likelihood():
+    """Density inside the box, the Gaussian's mass beyond a face on it: hand values, and the same numbers as the
+    numpy likelihood the behaviours write into ``behaviour_log_prob``."""
+    import math
+
+    from scipy.stats import norm
+
+    from sb3_cpl.common.policies import clipped_gaussian_log_prob
+    from sb3_cpl.data.behaviour_logp import clipped_gaussian_log_prob as np_clipped
+
+    mu = th.tensor([[0.0, 0.0], [0.5, 0.0]])
+    log_std = th.log(th.tensor([[1.0, 1.0], [0.5, 1.0]]))
+    act = th.tensor([[0.5, 1.0], [-1.0, 0.0]])
+    got = clipped_gaussian_log_prob(act, mu, log_std)
+    want0 = (-0.125 - 0.5 * math.log(2 * math.pi)) + math.log(norm.sf(1.0))  # N(0.5; 0, 1) + P(N(0,1) >= 1)
+    want1 = math.log(norm.cdf(-3.0)) + (-0.5 * math.log(2 * math.pi))  # P(N(0.5, 0.25) <= -1) + N(0; 0, 1)
+    th.testing.assert_close(got, th.tensor([want0, want1]), rtol=1e-5, atol=1e-5)
+    std = log_std.exp().numpy()
+    ref = [np_clipped(act[i].numpy(), mu[i].numpy(), std[i]) for i in range(2)]
+    th.testing.assert_close(got, th.tensor(ref, dtype=th.float32), rtol=1e-5, atol=1e-5)
+    assert th.isfinite(clipped_gaussian_log_prob(th.ones(1, 2), th.full((1, 2), -3.0), th.zeros(1, 2))).all()
+
+
+def test_clipped_gaussian_policy_log_prob_predict_and_round_trip(tmp_path):
+    from sb3_cpl.common.policies import clipped_gaussian_log_prob
+
+    policy = PreferencePolicy(BOX_OBS, BOX_ACT, _lr, net_arch=[8], distribution="clipped_gaussian", log_std_bounds=(-2.0, 0.5))
+    with th.no_grad():
+        policy.mu.bias.fill_(3.0)  # means far beyond the upper face: the deterministic action is clipped to it
+    obs = th.randn(5, 3)
+    act = th.tensor([[1.0, 0.2], [-1.0, -0.3], [0.1, 1.0], [0.0, 0.0], [1.0, 1.0]])
+    latent = policy.latent_pi(obs)
+    mean, log_std = policy.mu(latent), policy.log_std(latent).clamp(-2.0, 0.5)
+    th.testing.assert_close(policy.log_prob(obs, act), clipped_gaussian_log_prob(act, mean, log_std))
+    th.testing.assert_close(policy._predict(obs, deterministic=True), mean.clamp(-1, 1))
+    assert (policy._predict(obs, deterministic=True) == 1.0).all()
+    th.manual_seed(0)
+    sample = policy._predict(obs, deterministic=False)
+    assert sample.abs().max() <= 1.0 and not th.equal(sample, policy._predict(obs, deterministic=False))
+    rebuilt = PreferencePolicy(**policy._get_constructor_parameters() | {"lr_schedule": _lr})
+    assert rebuilt.distribution == "clipped_gaussian" and hasattr(rebuilt, "log_std")
+    with pytest.raises(ValueError, match="distribution must be one of"):
+        PreferencePolicy(BOX_OBS, BOX_ACT, _lr, distribution="beta")
+
+
 def test_categorical_log_prob_is_log_softmax():
     policy = PreferencePolicy(BOX_OBS, spaces.Discrete(4), _lr, net_arch=[8])
     obs = th.randn(6, 3)

@@ -101,12 +101,16 @@ def test_the_learning_test_catches_a_broken_ppl(point_data: PreferenceDataset, m
     assert broken < PPL_MIN_SUCCESS, broken
 
 
-def test_save_load_and_load_safe_give_identical_actions(point_data: PreferenceDataset, tmp_path) -> None:
-    model = _train(point_data, steps=20)
+@pytest.mark.parametrize("distribution", ["gaussian", "clipped_gaussian"])
+def test_save_load_and_load_safe_give_identical_actions(point_data: PreferenceDataset, tmp_path, distribution) -> None:
+    policy_kwargs = {**KW.get("policy_kwargs", {}), "distribution": distribution}
+    model = _train(point_data, steps=20, policy_kwargs=policy_kwargs)
+    assert model.policy.distribution == distribution
     model.save(tmp_path / "ppl.zip")
     obs = point_data.obs[:8, 0]
     for loaded in (PPL.load(tmp_path / "ppl.zip"), PPL.load_safe(tmp_path / "ppl.zip", "PointGoal-v0")):
         assert isinstance(loaded, PPL) and loaded.kl_coef == 1.0 and loaded.gamma == 0.99
+        assert loaded.policy.distribution == distribution
         np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 

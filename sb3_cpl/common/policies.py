@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import torch as th
@@ -20,7 +21,33 @@ from torch import nn
 
 from sb3_cpl.common.torch_layers import DrQEncoder, mlp_forward, mlp_forward_checked
 
-Distribution = Literal["deterministic", "gaussian"]
+Distribution = Literal["deterministic", "gaussian", "clipped_gaussian"]
+DISTRIBUTIONS = ("deterministic", "gaussian", "clipped_gaussian")
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def clipped_gaussian_log_prob(actions: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+    """Log-likelihood of ``a = clip(mean + std * eps, -1, 1)``, ``eps ~ N(0, I)``, summed over the last axis: the
+    Gaussian log-density inside the bounds, the log of the Gaussian's mass beyond a bound on it::
+
+        log pi(a|s) = sum_d  log N(a_d; mu_d, sigma_d)          -1 < a_d < 1
+                             log Phi((mu_d - 1) / sigma_d)        a_d >= 1   (P[mu + sigma eps >= 1])
+                             log Phi((-1 - mu_d) / sigma_d)       a_d <= -1
+
+    the torch twin of :func:`sb3_cpl.data.behaviour_logp.clipped_gaussian_log_prob` (the behaviours' own
+    likelihood), so a policy and its data's ``behaviour_log_prob`` are in the same units.
+
+    :param actions: (B, D) actions in [-1, 1]
+    :param mean: (B, D) means before the clip
+    :param log_std: (B, D) log standard deviations
+    :return: (B,) log-likelihoods
+    """
+    a, mu, log_std = actions.float(), mean.float(), log_std.float()
+    sigma = log_std.exp()
+    inside = -0.5 * th.square((a - mu) / sigma) - log_std - LOG_SQRT_2PI
+    out = th.where(a >= 1.0, th.special.log_ndtr((mu - 1.0) / sigma), inside)
+    out = th.where(a <= -1.0, th.special.log_ndtr((-1.0 - mu) / sigma), out)
+    return out.sum(dim=-1)
 
 
 def mlp_with_dropout(input_dim: int, net_arch: list[int], activation_fn: type[nn.Module], dropout: float) -> nn.Sequential:
@@ -41,7 +68,12 @@ class PreferencePolicy(BasePolicy):
 
     - ``deterministic`` (the CPL paper's Meta-World choice): ``log pi(a|s) = -||mu(s) - a||^2``;
     - ``gaussian``: a tanh-squashed diagonal Gaussian with state-dependent, bounded log-std
-      (SB3's ``SquashedDiagGaussianDistribution``).
+      (SB3's ``SquashedDiagGaussianDistribution``);
+    - ``clipped_gaussian``: a diagonal Gaussian whose samples are clipped to [-1, 1] (the mean unsquashed, the
+      same log-std head): a density inside the box and a probability mass on its faces
+      (:func:`clipped_gaussian_log_prob`), the model of the package's own behaviours (Gaussian noise, then the
+      env's clip). Data with many actions on the bounds gives the tanh-Gaussian a log-likelihood dominated by
+      ``atanh`` near +-1; this one stays finite and moderate there.
 
     ``Discrete`` actions use a categorical distribution (``log_softmax`` of the logits).
 
@@ -78,8 +110,8 @@ class PreferencePolicy(BasePolicy):
     ) -> None:
         if not isinstance(action_space, (spaces.Box, spaces.Discrete)):
             raise ValueError(f"PreferencePolicy supports Box and Discrete action spaces, got {action_space}")
-        if distribution not in ("deterministic", "gaussian"):
-            raise ValueError(f"distribution must be 'deterministic' or 'gaussian', got {distribution!r}")
+        if distribution not in DISTRIBUTIONS:
+            raise ValueError(f"distribution must be one of {DISTRIBUTIONS}, got {distribution!r}")
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
         if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
@@ -111,6 +143,7 @@ class PreferencePolicy(BasePolicy):
             self.mu = nn.Linear(last, action_dim)
             if distribution == "gaussian":
                 self.action_dist = SquashedDiagGaussianDistribution(action_dim)
+            if distribution in ("gaussian", "clipped_gaussian"):
                 self.log_std = nn.Linear(last, action_dim)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
@@ -150,7 +183,10 @@ class PreferencePolicy(BasePolicy):
         :return: (B,) log-probabilities
         """
         latent, nonfinite = mlp_forward_checked(self.latent_pi, self.extract_features(obs, self.features_extractor))
-        if self.action_dist is None:
+        if self.distribution == "clipped_gaussian" and self.action_dist is None:
+            log_std = self.log_std(latent).clamp(*self.log_std_bounds)
+            log_prob = clipped_gaussian_log_prob(actions.reshape(log_std.shape), self.mu(latent), log_std)
+        elif self.action_dist is None:
             mean = th.tanh(self.mu(latent))
             log_prob = -th.square(mean - actions.reshape(mean.shape)).sum(dim=-1)
         elif isinstance(self.action_dist, CategoricalDistribution):
@@ -164,6 +200,11 @@ class PreferencePolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         latent = self._latent(observation)
+        if self.distribution == "clipped_gaussian" and self.action_dist is None:
+            mean = self.mu(latent)
+            if not deterministic:
+                mean = mean + self.log_std(latent).clamp(*self.log_std_bounds).exp() * th.randn_like(mean)
+            return mean.clamp(-1.0, 1.0)
         if self.action_dist is None:
             return th.tanh(self.mu(latent))
         return self._dist(latent).get_actions(deterministic=deterministic)

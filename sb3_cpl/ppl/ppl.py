@@ -48,8 +48,10 @@ class PPL(CPL):
     (:func:`~sb3_cpl.common.losses.ppl_loss`). Shares CPL's loop, sampler, BC pretraining and chunked backward.
 
     The policy should have a density: ``distribution`` defaults to ``gaussian`` (a tanh-squashed Gaussian), since
-    the KL compares ``log pi`` with the behaviour's log-density. The behaviour's log-probabilities (env action
-    units) are shifted by ``sum log((high - low) / 2)`` to the policy's [-1, 1] scale.
+    the KL compares ``log pi`` with the behaviour's log-density. ``clipped_gaussian`` (a Gaussian clipped to the
+    box: a density inside, a mass on the faces) is the same model as the package's behaviours (Gaussian noise,
+    then the env's clip), for data with many actions on the bounds (benchmark.md section 14.1). The behaviour's
+    log-probabilities (env action units) are shifted by ``sum log((high - low) / 2)`` to the policy's [-1, 1] scale.
 
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
@@ -125,7 +127,8 @@ class PPL(CPL):
         if policy_kwargs["distribution"] == "deterministic":
             warnings.warn(
                 "PPL with a deterministic policy: its 'log pi' is -||mu(s) - a||^2, not a density, so the KL to the "
-                "behaviour's log-density is off by an unknown constant per step; use distribution='gaussian'",
+                "behaviour's log-density is off by an unknown constant per step; use distribution='gaussian' or "
+                "'clipped_gaussian'",
                 UserWarning,
                 stacklevel=2,
             )
