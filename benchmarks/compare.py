@@ -53,7 +53,7 @@ BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl", "ppl_bcpre")
 PPO_DATA_FACTOR = 4
 METHODS["ppo_rlhf_kl2_x4"] = (PPORLHF, {"beta_kl": 2.0})
 # beyond the CPL paper: PPL (Cho et al., ICML 2025; needs behaviour_log_prob in the data) and IPL (Hejna & Sadigh,
-# NeurIPS 2023); their own options are --ppl-alpha, --kl-coef, --ppl-gamma and --chi2-coef
+# NeurIPS 2023); their own options are --ppl-alpha, --kl-coef, --ppl-gamma, --ppl-lambda and --chi2-coef
 METHODS["ppl"] = (PPL, {})
 METHODS["ipl"] = (IPL, {})
 METHODS["ppl_bcpre"] = (PPL, {})  # PPL after BC on all segments (BC_PRETRAIN_FRACTION of the steps), as cpl_bcpre
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         extra.setdefault("alpha", args.alpha)
         extra.setdefault("contrastive_bias", args.contrastive_bias)
     if algo_cls is PPL:  # PPL's lambda defaults to 1 (plain Bradley-Terry), not CPL's --contrastive-bias
-        extra.update(alpha=args.ppl_alpha, kl_coef=args.kl_coef, gamma=args.ppl_gamma)
+        extra.update(alpha=args.ppl_alpha, kl_coef=args.kl_coef, gamma=args.ppl_gamma, contrastive_bias=args.ppl_lambda)
     if algo_cls is IPL:
         extra.update(chi2_coef=args.chi2_coef, critic_net_arch=[args.width, args.width])
     kwargs: dict[str, Any] = dict(learning_rate=args.lr, seed=args.seed, device=args.device, **extra)
@@ -216,6 +216,7 @@ def main() -> None:
     p.add_argument("--ppl-alpha", type=float, default=0.02, help="PPL: alpha (its yml default)")
     p.add_argument("--kl-coef", type=float, default=1.0, help="PPL: beta, the weight of the KL terms")
     p.add_argument("--ppl-gamma", type=float, default=0.99, help="PPL: discount of the KL terms")
+    p.add_argument("--ppl-lambda", type=float, default=1.0, help="PPL's contrastive bias (1: plain Bradley-Terry)")
     p.add_argument("--chi2-coef", type=float, default=3.0, help="IPL: weight c of the chi^2 regularizer (Meta-World: 3)")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--batch-size", type=int, default=32)
