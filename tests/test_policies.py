@@ -79,9 +79,15 @@ def test_clipped_gaussian_policy_log_prob_predict_and_round_trip(tmp_path):
     th.testing.assert_close(policy.log_prob(obs, act), clipped_gaussian_log_prob(act, mean, log_std))
     th.testing.assert_close(policy._predict(obs, deterministic=True), mean.clamp(-1, 1))
     assert (policy._predict(obs, deterministic=True) == 1.0).all()
+    with th.no_grad():  # means near 0 and std e^0.5 = 1.65: about half the draws inside the box, half on a face
+        policy.mu.weight.zero_()
+        policy.mu.bias.fill_(0.0)
+        policy.log_std.weight.zero_()
+        policy.log_std.bias.fill_(0.5)
     th.manual_seed(0)
-    sample = policy._predict(obs, deterministic=False)
-    assert sample.abs().max() <= 1.0 and not th.equal(sample, policy._predict(obs, deterministic=False))
+    samples = th.stack([policy._predict(obs, deterministic=False) for _ in range(200)])
+    assert samples.abs().max() <= 1.0 and not th.equal(samples[0], samples[1])
+    assert ((samples.abs() < 1.0).float().mean() > 0.2) and ((samples.abs() == 1.0).float().mean() > 0.0)
     rebuilt = PreferencePolicy(**policy._get_constructor_parameters() | {"lr_schedule": _lr})
     assert rebuilt.distribution == "clipped_gaussian" and hasattr(rebuilt, "log_std")
     with pytest.raises(ValueError, match="distribution must be one of"):
