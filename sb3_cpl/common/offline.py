@@ -92,6 +92,10 @@ def bc_backward(log_prob_fn: LogProbFn, seg: SegmentBatch, chunk_size: int | Non
     return value
 
 
+#: the torch.cpu probes of a CPU with native bf16 matmuls
+BF16_CPU_PROBES = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+
+
 def native_bf16(device: th.device) -> bool:
     """Whether ``device`` computes bf16 matmuls natively: CUDA ``torch.cuda.is_bf16_supported()``; CPU AMX tiles
     or AVX-512 bf16 (measured on a 2-core AMD EPYC with AVX-512 bf16 and no AMX: a 256x256 CPL step 2.2x faster
@@ -105,10 +109,6 @@ def native_bf16(device: th.device) -> bool:
         cpu = getattr(th, "cpu", None)
         return any(cpu is not None and getattr(cpu, probe, lambda: False)() for probe in BF16_CPU_PROBES)
     return False
-
-
-#: the torch.cpu probes of a CPU with native bf16 matmuls
-BF16_CPU_PROBES = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
 
 
 def resolve_precision(precision: str, device: th.device, warn: bool = False) -> str:
