@@ -26,27 +26,38 @@ DISTRIBUTIONS = ("deterministic", "gaussian", "clipped_gaussian")
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def clipped_gaussian_log_prob(actions: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-    """Log-likelihood of ``a = clip(mean + std * eps, -1, 1)``, ``eps ~ N(0, I)``, summed over the last axis: the
-    Gaussian log-density inside the bounds, the log of the Gaussian's mass beyond a bound on it::
+def clipped_gaussian_log_prob(
+    actions: th.Tensor,
+    mean: th.Tensor,
+    log_std: th.Tensor,
+    low: float | th.Tensor | None = -1.0,
+    high: float | th.Tensor | None = 1.0,
+) -> th.Tensor:
+    """Log-likelihood of ``a = clip(mean + std * eps, low, high)``, ``eps ~ N(0, I)``, summed over the last axis:
+    the Gaussian log-density inside the bounds, the log of the Gaussian's mass beyond a bound on it::
 
-        log pi(a|s) = sum_d  log N(a_d; mu_d, sigma_d)          -1 < a_d < 1
-                             log Phi((mu_d - 1) / sigma_d)        a_d >= 1   (P[mu + sigma eps >= 1])
-                             log Phi((-1 - mu_d) / sigma_d)       a_d <= -1
+        log pi(a|s) = sum_d  log N(a_d; mu_d, sigma_d)          low < a_d < high
+                             log Phi((mu_d - high) / sigma_d)     a_d >= high   (P[mu + sigma eps >= high])
+                             log Phi((low - mu_d) / sigma_d)      a_d <= low
 
     the torch twin of :func:`sb3_cpl.data.behaviour_logp.clipped_gaussian_log_prob` (the behaviours' own
-    likelihood), so a policy and its data's ``behaviour_log_prob`` are in the same units.
+    likelihood), so a policy and its data's ``behaviour_log_prob`` are in the same units; also the likelihood that
+    :func:`sb3_cpl.data.behaviour_logp.estimate` fits.
 
-    :param actions: (B, D) actions in [-1, 1]
+    :param actions: (B, D) actions
     :param mean: (B, D) means before the clip
     :param log_std: (B, D) log standard deviations
+    :param low: lower bound(s) of the clip (None: no clip on that side)
+    :param high: upper bound(s) of the clip (None: no clip on that side)
     :return: (B,) log-likelihoods
     """
-    a, mu, log_std = actions.float(), mean.float(), log_std.float()
-    sigma = log_std.exp()
-    inside = -0.5 * th.square((a - mu) / sigma) - log_std - LOG_SQRT_2PI
-    out = th.where(a >= 1.0, th.special.log_ndtr((mu - 1.0) / sigma), inside)
-    out = th.where(a <= -1.0, th.special.log_ndtr((-1.0 - mu) / sigma), out)
+    a, mu = actions.float(), mean.float()
+    sigma = log_std.float().exp()
+    out = -0.5 * th.square((a - mu) / sigma) - th.log(sigma) - LOG_SQRT_2PI
+    if low is not None:
+        out = th.where(a <= low, th.special.log_ndtr((low - mu) / sigma), out)
+    if high is not None:
+        out = th.where(a >= high, th.special.log_ndtr((mu - high) / sigma), out)
     return out.sum(dim=-1)
 
 
@@ -183,14 +194,14 @@ class PreferencePolicy(BasePolicy):
         :return: (B,) log-probabilities
         """
         latent, nonfinite = mlp_forward_checked(self.latent_pi, self.extract_features(obs, self.features_extractor))
-        if self.distribution == "clipped_gaussian" and self.action_dist is None:
+        if isinstance(self.action_dist, CategoricalDistribution):
+            log_prob = self._dist(latent).log_prob(actions.reshape(-1).long())
+        elif self.distribution == "clipped_gaussian":
             log_std = self.log_std(latent).clamp(*self.log_std_bounds)
             log_prob = clipped_gaussian_log_prob(actions.reshape(log_std.shape), self.mu(latent), log_std)
         elif self.action_dist is None:
             mean = th.tanh(self.mu(latent))
             log_prob = -th.square(mean - actions.reshape(mean.shape)).sum(dim=-1)
-        elif isinstance(self.action_dist, CategoricalDistribution):
-            log_prob = self._dist(latent).log_prob(actions.reshape(-1).long())
         else:
             log_prob = self._dist(latent).log_prob(actions.reshape(latent.shape[0], -1))
         return log_prob if nonfinite is None else log_prob + nonfinite  # a NaN the fused ReLU hid (fused path)
@@ -200,14 +211,14 @@ class PreferencePolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         latent = self._latent(observation)
-        if self.distribution == "clipped_gaussian" and self.action_dist is None:
+        if self.action_dist is not None:  # categorical or tanh-Gaussian
+            return self._dist(latent).get_actions(deterministic=deterministic)
+        if self.distribution == "clipped_gaussian":
             mean = self.mu(latent)
             if not deterministic:
                 mean = mean + self.log_std(latent).clamp(*self.log_std_bounds).exp() * th.randn_like(mean)
             return mean.clamp(-1.0, 1.0)
-        if self.action_dist is None:
-            return th.tanh(self.mu(latent))
-        return self._dist(latent).get_actions(deterministic=deterministic)
+        return th.tanh(self.mu(latent))
 
 
 class CnnPreferencePolicy(PreferencePolicy):

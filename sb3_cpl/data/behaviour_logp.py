@@ -119,6 +119,8 @@ def estimate(
     import torch as th
     from torch import nn
 
+    from sb3_cpl.common.policies import clipped_gaussian_log_prob as clipped_gaussian_log_prob_t
+
     if data.action.dtype != np.float32:
         raise DatasetError(f"{data.source or 'dataset'}: field 'action': estimate() needs continuous actions")
     if low is None or high is None:
@@ -147,14 +149,7 @@ def estimate(
 
     def log_lik(o: th.Tensor, a: th.Tensor) -> th.Tensor:
         mu, log_std = head(body(o)).chunk(2, dim=-1)
-        sigma = log_std.clamp(-5.0, 2.0).exp()
-        z = (a - mu) / sigma
-        out = -0.5 * z.square() - th.log(sigma) - LOG_SQRT_2PI
-        if lo_t is not None:
-            out = th.where(a <= lo_t, th.special.log_ndtr((lo_t - mu) / sigma), out)
-        if hi_t is not None:
-            out = th.where(a >= hi_t, th.special.log_ndtr((mu - hi_t) / sigma), out)
-        return out.sum(dim=-1)
+        return clipped_gaussian_log_prob_t(a, mu, log_std.clamp(-5.0, 2.0), lo_t, hi_t)
 
     real_idx = th.nonzero(real).squeeze(1)
     loss = th.zeros(())
