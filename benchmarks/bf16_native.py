@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import torch as th
+from speed import rate  # benchmarks/speed.py: calls per second over timed windows
 
 from sb3_cpl.common.offline import native_bf16, resolve_precision
 from sb3_cpl.common.provenance import cpu_name
@@ -46,12 +46,8 @@ def main() -> None:
     rates: dict[str, list[float]] = {"fp32": [], "bf16": []}
     for _ in range(args.repeats):
         for name in ("fp32", "bf16"):
-            step(name == "bf16")
-            n, start = 0, time.perf_counter()
-            while time.perf_counter() - start < args.seconds:
-                step(name == "bf16")
-                n += 1
-            rates[name].append(round(n / (time.perf_counter() - start), 2))
+            one_window = rate(lambda bf16=name == "bf16": step(bf16), args.seconds, repeats=1, warmup=1)
+            rates[name].append(round(one_window, 2))
     cpu = th.device("cpu")
     result = {
         "cpu": cpu_name(),
