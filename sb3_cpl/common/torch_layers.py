@@ -170,7 +170,7 @@ def _fused_linear_relu_available() -> bool:
         return False
     try:
         one = th.ones(1, 1, dtype=th.bfloat16)
-        return bool(mkldnn._linear_pointwise(one, one, one.view(1), "relu", [], "").item() == 1.0)
+        return bool(mkldnn._linear_pointwise(one, one, one.view(1), "relu", [], "").item() == 2.0)  # relu(1*1 + 1)
     except RuntimeError:
         return False
 
