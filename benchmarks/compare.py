@@ -47,7 +47,7 @@ EVAL_SEED = 10_000
 METHODS["cpl_bcpre"] = (CPL, {})
 METHODS["sft_bcpre"] = (SFT, {"bc_data": "preferred"})
 METHODS["cpl_kl"] = (CPL, {"kl_reference": True, "alpha": 0.2, "contrastive_bias": 0.75})
-BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl", "ppl_bcpre")
+BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl", "ppl_bcpre", "ppl_cg")
 # PPO-RLHF with at least PPO_DATA_FACTOR times the dataset's state-action pairs as online transitions (the
 # comparison "CPL matches PPO with a quarter of its data": 640k transitions for the 160k of the dense preset)
 PPO_DATA_FACTOR = 4
@@ -57,6 +57,11 @@ METHODS["ppo_rlhf_kl2_x4"] = (PPORLHF, {"beta_kl": 2.0})
 METHODS["ppl"] = (PPL, {})
 METHODS["ipl"] = (IPL, {})
 METHODS["ppl_bcpre"] = (PPL, {})  # PPL after BC on all segments (BC_PRETRAIN_FRACTION of the steps), as cpl_bcpre
+# PPL with the two changes benchmark.md section 14.1 measured on drawer-open (seed 0): an actor that can fit actions on
+# the bounds (a Gaussian clipped to the box, the behaviours' own model) and CPL's conservative lambda 0.5, after BC
+# on all segments. Chosen on one task and one seed, then run unchanged on all six.
+METHODS["ppl_cg"] = (PPL, {"contrastive_bias": 0.5})
+DISTRIBUTIONS = {"ppl_cg": "clipped_gaussian"}  # a variant's own action distribution (--distribution overrides it)
 
 
 def dataset_state_actions(data: PreferenceDataset) -> int:
@@ -76,7 +81,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         extra.setdefault("alpha", args.alpha)
         extra.setdefault("contrastive_bias", args.contrastive_bias)
     if algo_cls is PPL:  # PPL's lambda defaults to 1 (plain Bradley-Terry), not CPL's --contrastive-bias
-        extra.update(alpha=args.ppl_alpha, kl_coef=args.kl_coef, gamma=args.ppl_gamma, contrastive_bias=args.ppl_lambda)
+        ppl_args = dict(alpha=args.ppl_alpha, kl_coef=args.kl_coef, gamma=args.ppl_gamma, contrastive_bias=args.ppl_lambda)
+        extra = ppl_args | extra  # a variant's own settings (ppl_cg's lambda) stay
     if algo_cls is IPL:
         extra.update(chi2_coef=args.chi2_coef, critic_net_arch=[args.width, args.width])
     kwargs: dict[str, Any] = dict(learning_rate=args.lr, seed=args.seed, device=args.device, **extra)
@@ -99,8 +105,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         eval_freq = max(args.ppo_eval_freq // args.ppo_envs, 1)
     else:
         kwargs.update(batch_size=args.batch_size, policy_kwargs=net | dict(dropout=args.dropout))
-        if args.distribution is not None:
-            kwargs["policy_kwargs"]["distribution"] = args.distribution
+        distribution = args.distribution if args.distribution is not None else DISTRIBUTIONS.get(args.algo)
+        if distribution is not None:
+            kwargs["policy_kwargs"]["distribution"] = distribution
         # every offline method at --precision (default auto: bf16 on this CPU); P-IQL's and PT's IQL networks too
         kwargs.update(precision=args.precision)
         bc_steps = int(BC_PRETRAIN_FRACTION * args.steps) if args.algo in BC_PRETRAIN else args.bc_steps
@@ -153,7 +160,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "steps": total,
         "hyperparameters": {k: v for k, v in kwargs.items() if k not in ("policy_kwargs", "reward_kwargs")}
         | {"net_arch": [args.width] * 2, "dropout": args.dropout}
-        | ({"distribution": args.distribution} if args.distribution is not None else {}),
+        | {k: v for k, v in kwargs.get("policy_kwargs", {}).items() if k == "distribution"},
         "dataset_state_actions": dataset_state_actions(data),
         "timesteps": [int(t) for t in cb.evaluations_timesteps],
         "success": succ.tolist(),

@@ -63,6 +63,7 @@ LABELS = {
     "ppl": "PPL",
     "ipl": "IPL",
     "ppl_bcpre": "PPL + BC pretrain",
+    "ppl_cg": "PPL, clipped Gaussian, λ=0.5, BC first",
     "cpl_mixed": "CPL (mixed data)",
     "ppl_mixed": "PPL (mixed data)",
 }
@@ -77,7 +78,8 @@ ABLATIONS = ("cpl_lambda1", "cpl_bcpre", "cpl_kl")
 SPARSE = ("cpl_sparse", "sft_sparse")
 MIXED = ("cpl_mixed", "ppl_mixed")
 #: the baselines CPL is compared with, seed by seed
-BASELINES = ("sft", "sft_bcpre", "piql", "pt", "ppo_rlhf_kl2", "ppo_rlhf_kl5", "ppo_rlhf_kl2_x4", "ppl", "ipl", "ppl_bcpre")
+BASELINES = ("sft", "sft_bcpre", "piql", "pt", "ppo_rlhf_kl2", "ppo_rlhf_kl5", "ppo_rlhf_kl2_x4")
+BASELINES += ("ppl", "ipl", "ppl_bcpre", "ppl_cg")
 
 
 class Group(NamedTuple):
@@ -103,7 +105,7 @@ PLANS: dict[str, list[Group]] = {
 }
 # PPL and IPL next to CPL (same data, budget and evaluation), and PPL vs CPL on the mixed-behaviour data
 PLANS["algos"] = [
-    Group(("cpl", "ppl", "ipl"), tuple(PAPER_TASKS), SEEDS5),
+    Group(("cpl", "ppl", "ipl", "ppl_cg"), tuple(PAPER_TASKS), SEEDS5),
     Group(("cpl_mixed", "ppl_mixed"), tuple(PAPER_TASKS), SEEDS5),
 ]
 RESULTS = {"v2": HERE / "results" / "dense_v2", "algos": HERE / "results" / "algos_dense"}

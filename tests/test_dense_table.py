@@ -37,13 +37,13 @@ def test_plan_v2_has_every_column_with_its_seeds(tmp_path):
 def test_plan_algos_pairs_ppl_and_ipl_with_cpl_and_the_mixed_data(tmp_path):
     jobs = dense_table.plan_jobs(dense_table.PLANS["algos"], tmp_path / "data", tmp_path / "res")
     six = set(dense_table.PAPER_TASKS)
-    for m in ("cpl", "ppl", "ipl", "cpl_mixed", "ppl_mixed"):
+    for m in ("cpl", "ppl", "ipl", "ppl_cg", "cpl_mixed", "ppl_mixed"):
         assert {(j.task, j.seed) for j in jobs if j.method == m} == {(t, s) for t in six for s in range(5)}, m
     mixed = [j for j in jobs if j.method == "ppl_mixed"][0]
     assert mixed.data.name == f"{mixed.task}-mixed-regret-s0.npz"
     cmd = dense_table.compare_command(mixed, [])
     assert cmd[cmd.index("--algo") + 1] == "ppl" and cmd[cmd.index("--label") + 1] == "ppl_mixed"
-    assert {"ppl", "ipl"} <= set(dense_table.BASELINES)
+    assert {"ppl", "ipl", "ppl_cg"} <= set(dense_table.BASELINES)
 
 
 def test_dry_run_lists_the_runs_and_skips_existing_ones(tmp_path):

@@ -1,0 +1,42 @@
+"""benchmarks/compare.py: one table run, as dense_table.py launches it (the toy task, a few steps)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sb3_cpl.envs import make_point_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(tmp_path: Path, algo: str, *extra: str) -> dict:
+    data = tmp_path / "toy.npz"
+    if not data.exists():
+        make_point_dataset(n_episodes=20, expert_fraction=0.3, seed=0).save(data)
+    out = tmp_path / f"{algo}.json"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "compare.py"), "--data", str(data), "--algo", algo, "--steps", "20"]
+    cmd += ["--eval-freq", "10", "--eval-episodes", "1", "--width", "8", "--precision", "fp32", "--out", str(out), *extra]
+    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, timeout=300)
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize(
+    "algo, distribution, lam, bc_steps",
+    [("ppl", None, 1.0, 0), ("ppl_bcpre", None, 1.0, 8), ("ppl_cg", "clipped_gaussian", 0.5, 8)],
+)
+def test_ppl_variants_train_with_their_own_settings(tmp_path, algo, distribution, lam, bc_steps):
+    r = _run(tmp_path, algo)
+    hp = r["hyperparameters"]
+    assert hp.get("distribution") == distribution
+    assert hp["contrastive_bias"] == lam and hp["bc_steps"] == bc_steps  # BC on 40% of the 20 steps
+    assert hp["alpha"] == 0.02 and hp["kl_coef"] == 1.0  # PPL's own alpha and beta, not CPL's --alpha
+    assert r["timesteps"] == [10, 20] and r["gradient_steps"] == 20
+
+
+def test_a_command_line_distribution_overrides_the_variants(tmp_path):
+    r = _run(tmp_path, "ppl_cg", "--distribution", "gaussian", "--ppl-lambda", "0.9")
+    assert r["hyperparameters"]["distribution"] == "gaussian"
+    assert r["hyperparameters"]["contrastive_bias"] == 0.5  # the variant's own lambda is part of its definition
