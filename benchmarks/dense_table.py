@@ -63,7 +63,7 @@ LABELS = {
     "ppl": "PPL",
     "ipl": "IPL",
     "ppl_bcpre": "PPL + BC pretrain",
-    "ppl_cg": "PPL, clipped Gaussian, λ=0.5, BC first",
+    "ppl_cg": "PPL-CG",  # PPL with a clipped-Gaussian actor, lambda 0.5, BC first (compare.py)
     "cpl_mixed": "CPL (mixed data)",
     "ppl_mixed": "PPL (mixed data)",
 }
