@@ -86,6 +86,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if algo_cls is IPL:
         extra.update(chi2_coef=args.chi2_coef, critic_net_arch=[args.width, args.width])
     kwargs: dict[str, Any] = dict(learning_rate=args.lr, seed=args.seed, device=args.device, **extra)
+    distribution = args.distribution if args.distribution is not None else DISTRIBUTIONS.get(args.algo)
     ppo_reward_steps = 2000 if args.reward_steps is None else args.reward_steps
     if algo_cls is PPORLHF:
         # online: --ppo-transitions environment transitions after the offline reward-model and BC stages
@@ -105,7 +106,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         eval_freq = max(args.ppo_eval_freq // args.ppo_envs, 1)
     else:
         kwargs.update(batch_size=args.batch_size, policy_kwargs=net | dict(dropout=args.dropout))
-        distribution = args.distribution if args.distribution is not None else DISTRIBUTIONS.get(args.algo)
         if distribution is not None:
             kwargs["policy_kwargs"]["distribution"] = distribution
         # every offline method at --precision (default auto: bf16 on this CPU); P-IQL's and PT's IQL networks too
@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "steps": total,
         "hyperparameters": {k: v for k, v in kwargs.items() if k not in ("policy_kwargs", "reward_kwargs")}
         | {"net_arch": [args.width] * 2, "dropout": args.dropout}
-        | {k: v for k, v in kwargs.get("policy_kwargs", {}).items() if k == "distribution"},
+        | ({"distribution": distribution} if distribution is not None else {}),
         "dataset_state_actions": dataset_state_actions(data),
         "timesteps": [int(t) for t in cb.evaluations_timesteps],
         "success": succ.tolist(),
