@@ -72,13 +72,14 @@ def main() -> None:
     parser.add_argument("--out", default=str(ROOT / "benchmarks/results/label_latency.json"))
     args = parser.parse_args()
 
+    from test_label_page import make_driver
+
     from sb3_cpl.common.provenance import cpu_name
     from sb3_cpl.data.dataset import atomic_write
     from sb3_cpl.label.demo import metaworld_segments
     from sb3_cpl.label.render import ClipRenderer
     from sb3_cpl.label.server import random_pairs, serve_in_thread
     from sb3_cpl.label.store import LabelStore
-    from test_label_page import make_driver
 
     load_start = os.getloadavg()[0]
     work = Path(tempfile.mkdtemp(prefix="label_latency_"))
@@ -164,18 +165,20 @@ def main() -> None:
             )
         else:
             verdict = f"At {p['think_s']} s per pair with two never-rendered segments per pair rendering ahead keeps up."
+        paced_cells = " | ".join([str(p["n"])] + [f"{p[k]} ms" for k in ("median_ms", "p90_ms", "p99_ms", "max_ms")])
         text = f"""## Labeling page latency (`sb3-cpl label`)
 
 Time from a key press to the next pair on screen (both clips' first frame decoded and painted), measured with
 `performance.now()` in the page, headless Chromium driven by selenium, on {out["cpu"]} ({out["cores"]} cores shared
-with other work), Meta-World drawer-open-v3, {L}-step segments replayed from `sim_state` (every 2nd step), 128x128 H.264 clips at 15 fps.
+with other work), Meta-World drawer-open-v3, {L}-step segments replayed from `sim_state` (every 2nd step), 128x128
+H.264 clips at 15 fps.
 Command: `{out["command"]}` (1-minute load average {out["load_average_1min"]["start"]} at the start,
 {out["load_average_1min"]["end"]} at the end: other jobs shared the cores).
 
 | run | labels | median | p90 | p99 | max |
 |---|---|---|---|---|---|
 | warm (clips rendered ahead) | {w["n"]} | {w["median_ms"]} ms | {w["p90_ms"]} ms | {w["p99_ms"]} ms | {w["max_ms"]} ms |
-| paced cold ({p["think_s"]} s per pair, two new segments per pair) | {p["n"]} | {p["median_ms"]} ms | {p["p90_ms"]} ms | {p["p99_ms"]} ms | {p["max_ms"]} ms |
+| paced cold ({p["think_s"]} s per pair, two new segments per pair) | {paced_cells} |
 
 Rendering one {L}-step clip takes {clip_s:.2f} s (median; software OpenGL, {out["gl_backend"]}), the render worker
 starts in {startup_s:.1f} s. All {w["labels_stored"]} labels of the warm run are in the store.
@@ -183,9 +186,9 @@ starts in {startup_s:.1f} s. All {w["labels_stored"]} labels of the warm run are
 Labels per minute: a person could not be measured here. The machine-side bound is about
 {out["machine_bound_labels_per_min"]["cached_clips"]:.0f} labels/min when the clips are cached (the warm median), and
 {out["machine_bound_labels_per_min"]["two_new_clips_per_pair_one_worker"]} labels/min when every pair brings two segments
-never rendered before (one render worker, {2 * clip_s:.1f} s per pair). A person watching a {(L // 2 + 1) / 15:.1f} s clip pair at least
-once and deciding needs several seconds per pair, so the person, not the page, sets the pace as long as rendering keeps
-up. {verdict}
+never rendered before (one render worker, {2 * clip_s:.1f} s per pair). A person watching a
+{(L // 2 + 1) / 15:.1f} s clip pair at least once and deciding needs several seconds per pair, so the person, not the
+page, sets the pace as long as rendering keeps up. {verdict}
 """
         md.write_text(text)
         print(json.dumps(out, indent=2))
