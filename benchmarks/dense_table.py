@@ -66,6 +66,7 @@ LABELS = {
     "ppl_cg": "PPL-CG",  # PPL with a clipped-Gaussian actor, lambda 0.5, BC first (compare.py)
     "cpl_mixed": "CPL (mixed data)",
     "ppl_mixed": "PPL (mixed data)",
+    "ppl_cg_mixed": "PPL-CG (mixed data)",
 }
 #: method name -> (compare.py --algo, data preset); the preset picks the task's dataset
 METHOD_SPECS: dict[str, tuple[str, str]] = {m: (m, "dense") for m in LABELS}
@@ -74,9 +75,10 @@ METHOD_SPECS["sft_sparse"] = ("sft", "sparse")
 # the "mixed behaviour" data (segments of a good and a poor behaviour, sb3_cpl.data.generate.config.PRESETS["mixed"])
 METHOD_SPECS["cpl_mixed"] = ("cpl", "mixed")
 METHOD_SPECS["ppl_mixed"] = ("ppl", "mixed")
+METHOD_SPECS["ppl_cg_mixed"] = ("ppl_cg", "mixed")
 ABLATIONS = ("cpl_lambda1", "cpl_bcpre", "cpl_kl")
 SPARSE = ("cpl_sparse", "sft_sparse")
-MIXED = ("cpl_mixed", "ppl_mixed")
+MIXED = ("cpl_mixed", "ppl_mixed", "ppl_cg_mixed")
 #: the baselines CPL is compared with, seed by seed
 BASELINES = ("sft", "sft_bcpre", "piql", "pt", "ppo_rlhf_kl2", "ppo_rlhf_kl5", "ppo_rlhf_kl2_x4")
 BASELINES += ("ppl", "ipl", "ppl_bcpre", "ppl_cg")
@@ -106,7 +108,7 @@ PLANS: dict[str, list[Group]] = {
 # PPL and IPL next to CPL (same data, budget and evaluation), and PPL vs CPL on the mixed-behaviour data
 PLANS["algos"] = [
     Group(("cpl", "ppl", "ipl", "ppl_cg"), tuple(PAPER_TASKS), SEEDS5),
-    Group(("cpl_mixed", "ppl_mixed"), tuple(PAPER_TASKS), SEEDS5),
+    Group(MIXED, tuple(PAPER_TASKS), SEEDS5),
 ]
 RESULTS = {"v2": HERE / "results" / "dense_v2", "algos": HERE / "results" / "algos_dense"}
 
@@ -475,9 +477,10 @@ def cmd_report(args: argparse.Namespace) -> None:
     if mixed_tasks:
         lines += ["**Mixed behaviour data** (segments of a good and a poor behaviour): final success (%)", ""]
         lines += _success_table(table, mixed_tasks, [m for m in MIXED if m in methods], "final_success", presets)
-        if "cpl_mixed" in methods and "ppl_mixed" in methods:
-            lines += ["Paired: PPL minus CPL on the mixed data", ""]
-            lines += _paired_table(table, mixed_tasks, "ppl_mixed", ["cpl_mixed"])
+        ppl_variants = [m for m in MIXED[1:] if m in methods]
+        if "cpl_mixed" in methods and ppl_variants:
+            lines += ["Paired: CPL minus each PPL variant on the mixed data", ""]
+            lines += _paired_table(table, mixed_tasks, "cpl_mixed", ppl_variants)
     lines += ["**The hypothesis** (final success; 'higher' = higher mean over seeds, 'significant' = paired t, 5%)", ""]
     for other in baselines:
         both = [t for t in tasks if "cpl" in table[t] and other in table[t]]

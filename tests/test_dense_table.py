@@ -37,12 +37,15 @@ def test_plan_v2_has_every_column_with_its_seeds(tmp_path):
 def test_plan_algos_pairs_ppl_and_ipl_with_cpl_and_the_mixed_data(tmp_path):
     jobs = dense_table.plan_jobs(dense_table.PLANS["algos"], tmp_path / "data", tmp_path / "res")
     six = set(dense_table.PAPER_TASKS)
-    for m in ("cpl", "ppl", "ipl", "ppl_cg", "cpl_mixed", "ppl_mixed"):
+    for m in ("cpl", "ppl", "ipl", "ppl_cg", "cpl_mixed", "ppl_mixed", "ppl_cg_mixed"):
         assert {(j.task, j.seed) for j in jobs if j.method == m} == {(t, s) for t in six for s in range(5)}, m
     mixed = [j for j in jobs if j.method == "ppl_mixed"][0]
     assert mixed.data.name == f"{mixed.task}-mixed-regret-s0.npz"
     cmd = dense_table.compare_command(mixed, [])
     assert cmd[cmd.index("--algo") + 1] == "ppl" and cmd[cmd.index("--label") + 1] == "ppl_mixed"
+    cg = [j for j in jobs if j.method == "ppl_cg_mixed"][0]  # PPL-CG's settings (compare.py --algo ppl_cg), mixed data
+    cmd = dense_table.compare_command(cg, [])
+    assert cg.data.name.endswith("-mixed-regret-s0.npz") and cmd[cmd.index("--algo") + 1] == "ppl_cg"
     assert {"ppl", "ipl", "ppl_cg"} <= set(dense_table.BASELINES)
 
 
@@ -85,6 +88,7 @@ def test_paired_comparison_by_hand():
 def test_report_pairs_runs_by_seed(tmp_path):
     res = tmp_path / "res"
     finals = {"cpl": [0.8, 0.7, 0.9], "sft": [0.6, 0.7, 0.5], "cpl_sparse": [0.5, 0.5, 0.5], "sft_sparse": [0.4, 0.6, 0.5]}
+    finals |= {"cpl_mixed": [0.3, 0.5, 0.4], "ppl_mixed": [0.0, 0.0, 0.0], "ppl_cg_mixed": [0.5, 0.6, 0.5]}
     for method, values in finals.items():
         algo = method.split("_")[0]
         for seed, v in enumerate(values):
@@ -102,6 +106,9 @@ def test_report_pairs_runs_by_seed(tmp_path):
     assert "| 80 ± 10 (3) | 60 ± 10 (3) |" in table  # sample std over the 3 seeds
     assert "| drawer-open | +20 ± 20 (2/3, t +1.7) |" in table  # CPL − SFT: 20, 0, 40 points
     assert "CPL (sparse) − SFT (sparse)" in table and "| drawer-open | +0 ± 10 (1/3, t +0.0) |" in table
+    # CPL minus each PPL variant on the mixed data: +30, +50, +40 (t 6.9 > 4.30: significant), -20, -10, -10 (t -4.0)
+    assert "| task | CPL (mixed data) − PPL (mixed data) | CPL (mixed data) − PPL-CG (mixed data) |" in table
+    assert "| drawer-open | +40 ± 10 (3/3, t +6.9*) | -13 ± 6 (0/3, t -4.0) |" in table
     assert "- CPL vs SFT: CPL higher on 1 of 1 tasks (significantly on 0); significantly lower on 0" in table
 
 
