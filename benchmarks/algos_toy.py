@@ -9,7 +9,9 @@ with ``--steps`` gradient steps; success rate over 100 evaluation episodes (seed
 Methods: ``cpl`` (alpha 0.1, lambda 0.5, deterministic actor: the package's CPL), ``ppl`` (alpha 0.02, beta 1, lambda
 1, Gaussian actor), ``ppl_beta0`` (PPL without its KL term: CPL's loss with PPL's alpha, lambda and Gaussian actor,
 the ablation of the KL term), ``ppl_estimated`` (PPL on BC-estimated behaviour log-probabilities instead of the
-true ones), ``ipl`` (chi^2 weight 0.5, expectile 0.75, beta 1/3).
+true ones), ``ipl`` (chi^2 weight 0.5, expectile 0.75, beta 1/3), ``ppl_cg_nobc`` (PPL with a clipped-Gaussian
+actor and lambda 0.5, benchmark.md section 14.1) and ``ppl_cg`` (the same after BC on all segments for 40% of the
+steps: the six-task table's PPL-CG), ``ppl_cg_nobc_beta0`` (``ppl_cg_nobc`` without its KL term).
 """
 
 from __future__ import annotations
@@ -37,7 +39,28 @@ METHODS: dict[str, tuple[type, dict[str, Any]]] = {
     "ppl_beta0": (PPL, dict(alpha=0.02, kl_coef=0.0)),
     "ppl_estimated": (PPL, dict(alpha=0.02)),
     "ipl": (IPL, dict(chi2_coef=0.5)),
+    # benchmark.md section 14.1's two changes (a clipped-Gaussian actor, lambda 0.5), without and with BC first
+    "ppl_cg_nobc": (
+        PPL,
+        dict(alpha=0.02, contrastive_bias=0.5, policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian")),
+    ),
+    "ppl_cg": (
+        PPL,
+        dict(alpha=0.02, contrastive_bias=0.5, policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian")),
+    ),
+    # ppl_cg_nobc without its KL term (kl_coef 0): CPL's loss with that actor, alpha and lambda
+    "ppl_cg_nobc_beta0": (
+        PPL,
+        dict(
+            alpha=0.02,
+            kl_coef=0.0,
+            contrastive_bias=0.5,
+            policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian"),
+        ),
+    ),
 }
+#: methods with BC on all segments for this share of the steps first (compare.py's BC_PRETRAIN_FRACTION)
+BC_FIRST = {"ppl_cg": 0.4}
 
 
 def success_rate(model: Any, n_episodes: int = 100, seed: int = 123) -> float:
@@ -80,6 +103,8 @@ def main() -> None:
                 train = estimated
                 assert data.behaviour_log_prob is not None and estimated.behaviour_log_prob is not None
                 extra["estimate_agreement"] = agreement(estimated.behaviour_log_prob, data.behaviour_log_prob)
+            if method in BC_FIRST:
+                kw = {**kw, "bc_steps": int(BC_FIRST[method] * args.steps)}
             start = time.time()
             model = cls("MlpPolicy", "PointGoal-v0", train, seed=seed, **{**BASE, **kw})
             model.learn(args.steps)

@@ -47,7 +47,7 @@ EVAL_SEED = 10_000
 METHODS["cpl_bcpre"] = (CPL, {})
 METHODS["sft_bcpre"] = (SFT, {"bc_data": "preferred"})
 METHODS["cpl_kl"] = (CPL, {"kl_reference": True, "alpha": 0.2, "contrastive_bias": 0.75})
-BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl", "ppl_bcpre", "ppl_cg")
+BC_PRETRAIN = ("cpl_bcpre", "sft_bcpre", "cpl_kl", "ppl_bcpre", "ppl_cg", "ppl_cg_beta0")
 # PPO-RLHF with at least PPO_DATA_FACTOR times the dataset's state-action pairs as online transitions (the
 # comparison "CPL matches PPO with a quarter of its data": 640k transitions for the 160k of the dense preset)
 PPO_DATA_FACTOR = 4
@@ -61,7 +61,12 @@ METHODS["ppl_bcpre"] = (PPL, {})  # PPL after BC on all segments (BC_PRETRAIN_FR
 # the bounds (a Gaussian clipped to the box, the behaviours' own model) and CPL's conservative lambda 0.5, after BC
 # on all segments. Chosen on one task and one seed, then run unchanged on all six.
 METHODS["ppl_cg"] = (PPL, {"contrastive_bias": 0.5})
-DISTRIBUTIONS = {"ppl_cg": "clipped_gaussian"}  # a variant's own action distribution (--distribution overrides it)
+# its ablation without the contrastive KL term (beta = kl_coef = 0): CPL's loss with PPL-CG's actor, alpha, lambda, BC
+METHODS["ppl_cg_beta0"] = (PPL, {"contrastive_bias": 0.5, "kl_coef": 0.0})
+DISTRIBUTIONS = {
+    "ppl_cg": "clipped_gaussian",
+    "ppl_cg_beta0": "clipped_gaussian",
+}  # a variant's own action distribution (--distribution overrides it)
 
 
 def dataset_state_actions(data: PreferenceDataset) -> int:

@@ -64,6 +64,7 @@ LABELS = {
     "ipl": "IPL",
     "ppl_bcpre": "PPL + BC pretrain",
     "ppl_cg": "PPL-CG",  # PPL with a clipped-Gaussian actor, lambda 0.5, BC first (compare.py)
+    "ppl_cg_beta0": "PPL-CG β=0",  # its ablation without the contrastive KL term
     "cpl_mixed": "CPL (mixed data)",
     "ppl_mixed": "PPL (mixed data)",
     "ppl_cg_mixed": "PPL-CG (mixed data)",
@@ -77,6 +78,7 @@ METHOD_SPECS["cpl_mixed"] = ("cpl", "mixed")
 METHOD_SPECS["ppl_mixed"] = ("ppl", "mixed")
 METHOD_SPECS["ppl_cg_mixed"] = ("ppl_cg", "mixed")
 ABLATIONS = ("cpl_lambda1", "cpl_bcpre", "cpl_kl")
+PPL_ABLATIONS = ("ppl_cg_beta0",)  # PPL-CG's own ablations, paired with PPL-CG
 SPARSE = ("cpl_sparse", "sft_sparse")
 MIXED = ("cpl_mixed", "ppl_mixed", "ppl_cg_mixed")
 #: the baselines CPL is compared with, seed by seed
@@ -109,6 +111,7 @@ PLANS: dict[str, list[Group]] = {
 PLANS["algos"] = [
     Group(("cpl", "ppl", "ipl", "ppl_cg"), tuple(PAPER_TASKS), SEEDS5),
     Group(MIXED, tuple(PAPER_TASKS), SEEDS5),
+    Group(PPL_ABLATIONS, TWO_TASKS, SEEDS5),
 ]
 RESULTS = {"v2": HERE / "results" / "dense_v2", "algos": HERE / "results" / "algos_dense"}
 
@@ -447,7 +450,8 @@ def cmd_report(args: argparse.Namespace) -> None:
     if preset_file.exists():
         presets = json.loads(preset_file.read_text())
     lines = [f"<!-- written by: python benchmarks/dense_table.py report --results {args.results} -->", ""]
-    main_methods = [m for m in methods if m not in ABLATIONS and m not in SPARSE and m not in MIXED]
+    side = (*ABLATIONS, *PPL_ABLATIONS, *SPARSE, *MIXED)  # columns with their own tables below
+    main_methods = [m for m in methods if m not in side]
     for key, title in (("final_success", "Final success"), ("best_success", "Best success")):
         lines += [f"**{title}** (%, mean ± sample std over seeds, number of seeds in brackets)", ""]
         lines += _success_table(table, tasks, main_methods, key, presets)
@@ -467,6 +471,13 @@ def cmd_report(args: argparse.Namespace) -> None:
         lines += _success_table(table, ablation_tasks, ["cpl", *ablated], "final_success", presets)
         lines += ["Paired: CPL minus each ablation", ""]
         lines += _paired_table(table, ablation_tasks, "cpl", ablated)
+    ppl_ablation_tasks = [t for t in tasks if any(m in table[t] for m in PPL_ABLATIONS)]
+    if ppl_ablation_tasks:
+        ablated = [m for m in PPL_ABLATIONS if m in methods]
+        lines += ["**Ablations of PPL-CG** (its KL term): final success (%), mean ± sample std over seeds", ""]
+        lines += _success_table(table, ppl_ablation_tasks, ["ppl_cg", *ablated], "final_success", presets)
+        lines += ["Paired: PPL-CG minus each ablation", ""]
+        lines += _paired_table(table, ppl_ablation_tasks, "ppl_cg", ablated)
     sparse_tasks = [t for t in tasks if any(m in table[t] for m in SPARSE)]
     if sparse_tasks:
         lines += ["**Sparse data** (20K segments in 10K labelled pairs): final success (%)", ""]

@@ -24,15 +24,20 @@ def _run(tmp_path: Path, algo: str, *extra: str) -> dict:
 
 
 @pytest.mark.parametrize(
-    "algo, distribution, lam, bc_steps",
-    [("ppl", None, 1.0, 0), ("ppl_bcpre", None, 1.0, 8), ("ppl_cg", "clipped_gaussian", 0.5, 8)],
+    "algo, distribution, lam, bc_steps, beta",
+    [
+        ("ppl", None, 1.0, 0, 1.0),
+        ("ppl_bcpre", None, 1.0, 8, 1.0),
+        ("ppl_cg", "clipped_gaussian", 0.5, 8, 1.0),
+        ("ppl_cg_beta0", "clipped_gaussian", 0.5, 8, 0.0),  # PPL-CG without its KL term
+    ],
 )
-def test_ppl_variants_train_with_their_own_settings(tmp_path, algo, distribution, lam, bc_steps):
+def test_ppl_variants_train_with_their_own_settings(tmp_path, algo, distribution, lam, bc_steps, beta):
     r = _run(tmp_path, algo)
     hp = r["hyperparameters"]
     assert hp.get("distribution") == distribution
     assert hp["contrastive_bias"] == lam and hp["bc_steps"] == bc_steps  # BC on 40% of the 20 steps
-    assert hp["alpha"] == 0.02 and hp["kl_coef"] == 1.0  # PPL's own alpha and beta, not CPL's --alpha
+    assert hp["alpha"] == 0.02 and hp["kl_coef"] == beta  # PPL's own alpha and beta, not CPL's --alpha
     assert r["timesteps"] == [10, 20] and r["gradient_steps"] == 20
 
 

@@ -47,6 +47,8 @@ def test_plan_algos_pairs_ppl_and_ipl_with_cpl_and_the_mixed_data(tmp_path):
     cmd = dense_table.compare_command(cg, [])
     assert cg.data.name.endswith("-mixed-regret-s0.npz") and cmd[cmd.index("--algo") + 1] == "ppl_cg"
     assert {"ppl", "ipl", "ppl_cg"} <= set(dense_table.BASELINES)
+    beta0 = {(j.task, j.seed) for j in jobs if j.method == "ppl_cg_beta0"}  # PPL-CG's KL ablation on two tasks
+    assert beta0 == {(t, s) for t in ("drawer-open", "sweep-into") for s in range(5)}
 
 
 def test_dry_run_lists_the_runs_and_skips_existing_ones(tmp_path):
@@ -89,6 +91,7 @@ def test_report_pairs_runs_by_seed(tmp_path):
     res = tmp_path / "res"
     finals = {"cpl": [0.8, 0.7, 0.9], "sft": [0.6, 0.7, 0.5], "cpl_sparse": [0.5, 0.5, 0.5], "sft_sparse": [0.4, 0.6, 0.5]}
     finals |= {"cpl_mixed": [0.3, 0.5, 0.4], "ppl_mixed": [0.0, 0.0, 0.0], "ppl_cg_mixed": [0.5, 0.6, 0.5]}
+    finals |= {"ppl_cg": [0.5, 0.5, 0.6], "ppl_cg_beta0": [0.5, 0.3, 0.4]}
     for method, values in finals.items():
         algo = method.split("_")[0]
         for seed, v in enumerate(values):
@@ -109,6 +112,8 @@ def test_report_pairs_runs_by_seed(tmp_path):
     # CPL minus each PPL variant on the mixed data: +30, +50, +40 (t 6.9 > 4.30: significant), -20, -10, -10 (t -4.0)
     assert "| task | CPL (mixed data) − PPL (mixed data) | CPL (mixed data) − PPL-CG (mixed data) |" in table
     assert "| drawer-open | +40 ± 10 (3/3, t +6.9*) | -13 ± 6 (0/3, t -4.0) |" in table
+    # PPL-CG minus its beta = 0 ablation: 0, +20, +20
+    assert "| task | PPL-CG − PPL-CG β=0 |" in table and "| drawer-open | +13 ± 12 (2/3, t +2.0) |" in table
     assert "- CPL vs SFT: CPL higher on 1 of 1 tasks (significantly on 0); significantly lower on 0" in table
 
 
