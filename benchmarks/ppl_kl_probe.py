@@ -1,0 +1,45 @@
+"""Would PPL's learning test catch a dropped KL term if PPL's actor were a clipped Gaussian? (benchmark.md section 14)
+
+    nice -n 10 python benchmarks/ppl_kl_probe.py > benchmarks/results/algos/kl_probe.jsonl
+
+PPL with section 14.1's two changes (clipped-Gaussian actor, lambda 0.5) at ``tests/test_ppl.py``'s settings (the toy
+data, 1,000 steps, batch 32, lr 1e-3, alpha 0.02, MLP 64x64, 100 evaluation episodes), intact and under each of the
+test's mutations of ``ppl_segment_score`` (sign flipped, KL term dropped), seeds 0 and 1. One JSON line per run.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import torch as th
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import sb3_cpl.ppl.ppl as ppl_module  # noqa: E402
+from sb3_cpl import PPL  # noqa: E402
+from sb3_cpl.data.toy import make_point_dataset  # noqa: E402
+from tests.conftest import success_rate  # noqa: E402
+from tests.test_ppl import MUTATIONS  # noqa: E402
+
+
+def main() -> None:
+    th.set_num_threads(1)
+    data = make_point_dataset(n_episodes=300, expert_fraction=0.3, seed=0)
+    policy_kwargs = dict(net_arch=[64, 64], distribution="clipped_gaussian")
+    kw = dict(batch_size=32, learning_rate=1e-3, alpha=0.02, policy_kwargs=policy_kwargs, contrastive_bias=0.5)
+    intact = ppl_module.ppl_segment_score
+    try:
+        for seed in (0, 1):
+            for mutation in [None, *sorted(MUTATIONS)]:
+                ppl_module.ppl_segment_score = intact if mutation is None else MUTATIONS[mutation](intact)
+                model = PPL("MlpPolicy", "PointGoal-v0", data, seed=seed, **kw).learn(1000)
+                row = dict(seed=seed, steps=1000, mutation=mutation, success=success_rate(model, n_episodes=100))
+                print(json.dumps(row), flush=True)
+    finally:
+        ppl_module.ppl_segment_score = intact
+
+
+if __name__ == "__main__":
+    main()
