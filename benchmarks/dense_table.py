@@ -393,6 +393,13 @@ PRESETS: dict[str, list[str]] = {
 }
 
 
+def _data_presets(preset: str) -> dict[str, Any]:
+    """The data check of a preset's datasets (``results/data_presets[_<preset>].json``; the behaviour's success rate
+    per task), or nothing where that preset was not checked: a column on another preset's data leaves it blank."""
+    path = HERE / "results" / ("data_presets.json" if preset == "dense" else f"data_presets_{preset}.json")
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 def _success_table(
     table: dict[str, dict[str, list[dict[str, Any]]]],
     tasks: list[str],
@@ -445,10 +452,7 @@ def cmd_report(args: argparse.Namespace) -> None:
     table = load_results(results)
     tasks = [t for t in PAPER_TASKS if t in table]
     methods = [m for m in LABELS if any(m in table[t] for t in tasks)]
-    presets: dict[str, Any] = {}
-    preset_file = HERE / "results" / ("data_presets.json" if args.data == "dense" else f"data_presets_{args.data}.json")
-    if preset_file.exists():
-        presets = json.loads(preset_file.read_text())
+    presets = _data_presets(args.data)
     lines = [f"<!-- written by: python benchmarks/dense_table.py report --results {args.results} -->", ""]
     side = (*ABLATIONS, *PPL_ABLATIONS, *SPARSE, *MIXED)  # columns with their own tables below
     main_methods = [m for m in methods if m not in side]
@@ -481,13 +485,16 @@ def cmd_report(args: argparse.Namespace) -> None:
     sparse_tasks = [t for t in tasks if any(m in table[t] for m in SPARSE)]
     if sparse_tasks:
         lines += ["**Sparse data** (20K segments in 10K labelled pairs): final success (%)", ""]
-        lines += _success_table(table, sparse_tasks, [m for m in SPARSE if m in methods], "final_success", presets)
+        sparse_methods = [m for m in SPARSE if m in methods]
+        lines += _success_table(table, sparse_tasks, sparse_methods, "final_success", _data_presets("sparse"))
         if "cpl_sparse" in methods and "sft_sparse" in methods:
             lines += _paired_table(table, sparse_tasks, "cpl_sparse", ["sft_sparse"])
     mixed_tasks = [t for t in tasks if any(m in table[t] for m in MIXED)]
     if mixed_tasks:
         lines += ["**Mixed behaviour data** (segments of a good and a poor behaviour): final success (%)", ""]
-        lines += _success_table(table, mixed_tasks, [m for m in MIXED if m in methods], "final_success", presets)
+        lines += _success_table(
+            table, mixed_tasks, [m for m in MIXED if m in methods], "final_success", _data_presets("mixed")
+        )
         ppl_variants = [m for m in MIXED[1:] if m in methods]
         if "cpl_mixed" in methods and ppl_variants:
             lines += ["Paired: CPL minus each PPL variant on the mixed data", ""]

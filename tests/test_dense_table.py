@@ -110,6 +110,8 @@ def test_report_pairs_runs_by_seed(tmp_path):
     assert "| drawer-open | +20 ± 20 (2/3, t +1.7) |" in table  # CPL − SFT: 20, 0, 40 points
     assert "CPL (sparse) − SFT (sparse)" in table and "| drawer-open | +0 ± 10 (1/3, t +0.0) |" in table
     # CPL minus each PPL variant on the mixed data: +30, +50, +40 (t 6.9 > 4.30: significant), -20, -10, -10 (t -4.0)
+    # no data check of the mixed preset: its behaviour cell stays blank (not the main preset's drawer-open value)
+    assert "| drawer-open |  | 40 ± 10 (3) | 0 ± 0 (3) | 53 ± 6 (3) |" in table
     assert "| task | CPL (mixed data) − PPL (mixed data) | CPL (mixed data) − PPL-CG (mixed data) |" in table
     assert "| drawer-open | +40 ± 10 (3/3, t +6.9*) | -13 ± 6 (0/3, t -4.0) |" in table
     # PPL-CG minus its beta = 0 ablation: 0, +20, +20
