@@ -447,6 +447,26 @@ def provenance_lines(table: dict[str, dict[str, list[dict[str, Any]]]], tasks: l
     return lines + [""]
 
 
+def _ablation_block(
+    table: dict[str, dict[str, list[dict[str, Any]]]],
+    tasks: list[str],
+    methods: list[str],
+    ref: str,
+    ablations: tuple[str, ...],
+    title: str,
+    presets: dict[str, Any],
+) -> list[str]:
+    """A method's ablations on the tasks where any ran: their success next to ``ref``'s, then ``ref`` minus each."""
+    ablation_tasks = [t for t in tasks if any(m in table[t] for m in ablations)]
+    if not ablation_tasks:
+        return []
+    ablated = [m for m in ablations if m in methods]
+    lines = [f"{title}: final success (%), mean ± sample std over seeds", ""]
+    lines += _success_table(table, ablation_tasks, [ref, *ablated], "final_success", presets)
+    lines += [f"Paired: {LABELS[ref]} minus each ablation", ""]
+    return lines + _paired_table(table, ablation_tasks, ref, ablated)
+
+
 def cmd_report(args: argparse.Namespace) -> None:
     results = Path(args.results)
     table = load_results(results)
@@ -468,20 +488,8 @@ def cmd_report(args: argparse.Namespace) -> None:
             "",
         ]
         lines += _paired_table(table, tasks, "cpl", baselines)
-    ablation_tasks = [t for t in tasks if any(m in table[t] for m in ABLATIONS)]
-    if ablation_tasks:
-        ablated = [m for m in ABLATIONS if m in methods]
-        lines += ["**Ablations of CPL**: final success (%), mean ± sample std over seeds", ""]
-        lines += _success_table(table, ablation_tasks, ["cpl", *ablated], "final_success", presets)
-        lines += ["Paired: CPL minus each ablation", ""]
-        lines += _paired_table(table, ablation_tasks, "cpl", ablated)
-    ppl_ablation_tasks = [t for t in tasks if any(m in table[t] for m in PPL_ABLATIONS)]
-    if ppl_ablation_tasks:
-        ablated = [m for m in PPL_ABLATIONS if m in methods]
-        lines += ["**Ablations of PPL-CG** (its KL term): final success (%), mean ± sample std over seeds", ""]
-        lines += _success_table(table, ppl_ablation_tasks, ["ppl_cg", *ablated], "final_success", presets)
-        lines += ["Paired: PPL-CG minus each ablation", ""]
-        lines += _paired_table(table, ppl_ablation_tasks, "ppl_cg", ablated)
+    lines += _ablation_block(table, tasks, methods, "cpl", ABLATIONS, "**Ablations of CPL**", presets)
+    lines += _ablation_block(table, tasks, methods, "ppl_cg", PPL_ABLATIONS, "**Ablations of PPL-CG** (its KL term)", presets)
     sparse_tasks = [t for t in tasks if any(m in table[t] for m in SPARSE)]
     if sparse_tasks:
         lines += ["**Sparse data** (20K segments in 10K labelled pairs): final success (%)", ""]
