@@ -33,31 +33,18 @@ from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.data.toy import make_point_dataset
 
 BASE = dict(learning_rate=1e-3, batch_size=32, mode="comparison", policy_kwargs=dict(net_arch=[64, 64]))
+PPL_CG = dict(alpha=0.02, contrastive_bias=0.5, policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian"))
 METHODS: dict[str, tuple[type, dict[str, Any]]] = {
     "cpl": (CPL, dict(alpha=0.1, contrastive_bias=0.5)),
     "ppl": (PPL, dict(alpha=0.02)),
     "ppl_beta0": (PPL, dict(alpha=0.02, kl_coef=0.0)),
     "ppl_estimated": (PPL, dict(alpha=0.02)),
     "ipl": (IPL, dict(chi2_coef=0.5)),
-    # benchmark.md section 14.1's two changes (a clipped-Gaussian actor, lambda 0.5), without and with BC first
-    "ppl_cg_nobc": (
-        PPL,
-        dict(alpha=0.02, contrastive_bias=0.5, policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian")),
-    ),
-    "ppl_cg": (
-        PPL,
-        dict(alpha=0.02, contrastive_bias=0.5, policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian")),
-    ),
-    # ppl_cg_nobc without its KL term (kl_coef 0): CPL's loss with that actor, alpha and lambda
-    "ppl_cg_nobc_beta0": (
-        PPL,
-        dict(
-            alpha=0.02,
-            kl_coef=0.0,
-            contrastive_bias=0.5,
-            policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian"),
-        ),
-    ),
+    # benchmark.md section 14.1's two changes (a clipped-Gaussian actor, lambda 0.5), without and with BC first, and
+    # without the KL term (kl_coef 0: CPL's loss with that actor, alpha and lambda)
+    "ppl_cg_nobc": (PPL, PPL_CG),
+    "ppl_cg": (PPL, PPL_CG),
+    "ppl_cg_nobc_beta0": (PPL, {**PPL_CG, "kl_coef": 0.0}),
 }
 #: methods with BC on all segments for this share of the steps first (compare.py's BC_PRETRAIN_FRACTION)
 BC_FIRST = {"ppl_cg": 0.4}

@@ -63,10 +63,8 @@ METHODS["ppl_bcpre"] = (PPL, {})  # PPL after BC on all segments (BC_PRETRAIN_FR
 METHODS["ppl_cg"] = (PPL, {"contrastive_bias": 0.5})
 # its ablation without the contrastive KL term (beta = kl_coef = 0): CPL's loss with PPL-CG's actor, alpha, lambda, BC
 METHODS["ppl_cg_beta0"] = (PPL, {"contrastive_bias": 0.5, "kl_coef": 0.0})
-DISTRIBUTIONS = {
-    "ppl_cg": "clipped_gaussian",
-    "ppl_cg_beta0": "clipped_gaussian",
-}  # a variant's own action distribution (--distribution overrides it)
+# a variant's own action distribution (--distribution overrides it)
+DISTRIBUTIONS = {"ppl_cg": "clipped_gaussian", "ppl_cg_beta0": "clipped_gaussian"}
 
 
 def dataset_state_actions(data: PreferenceDataset) -> int:
