@@ -126,13 +126,44 @@ def dataset_path(data_dir: Path, task: str, preset: str = "dense") -> Path:
     return data_dir / f"{task}-{preset}-regret-s0.npz"
 
 
-def ensure_dataset(data_dir: Path, task: str, workers: int, preset: str = "dense") -> Path:
-    path = dataset_path(data_dir, task, preset)
-    if not path.exists():
-        from sb3_cpl.data.collect import collect
+def expected_config(task: str, preset: str) -> Any:
+    """The :class:`~sb3_cpl.data.generate.config.CollectConfig` the plan's dataset of ``task`` is generated with."""
+    from sb3_cpl.data.generate.config import CollectConfig
 
-        print(f"generating {path}", flush=True)
-        collect(f"{task}-v3", preset, "regret", seed=0, workers=workers, progress=False, out=path)
+    return CollectConfig.from_preset(f"{task}-v3", preset, teacher="regret", seed=0)
+
+
+def check_existing_dataset(path: Path, task: str, preset: str) -> None:
+    """Refuse a dataset file that the preset's current recipe would not generate (its ``config_hash`` differs):
+    a preset changed since the file was written, or another file took its name. Raises naming the file and the
+    fields that differ, so a table never mixes runs on two different datasets under one name."""
+    from sb3_cpl.data.dataset import PreferenceDataset
+
+    cfg = expected_config(task, preset)
+    meta = PreferenceDataset.load(path).metadata
+    if meta.get("config_hash") == cfg.key():
+        return
+    have, want = meta.get("config") or {}, cfg.to_dict()
+    keys = sorted(set(have) | set(want))
+    diff = [f"{k}: file {have.get(k)!r}, preset {want.get(k)!r}" for k in keys if have.get(k) != want.get(k)]
+    version = meta.get("generator_version")
+    detail = "; ".join(diff) if diff else f"generator version or behaviour defaults (file's version {version!r})"
+    raise SystemExit(
+        f"{path}: not the {preset!r} preset's dataset for {task} as the code now generates it (config_hash "
+        f"{meta.get('config_hash')!r}, expected {cfg.key()!r}; {detail}). Move the file aside to regenerate it."
+    )
+
+
+def ensure_dataset(data_dir: Path, task: str, workers: int, preset: str = "dense") -> Path:
+    """The plan's dataset of ``task``: generated when missing, checked against the preset's recipe when present."""
+    path = dataset_path(data_dir, task, preset)
+    if path.exists():
+        check_existing_dataset(path, task, preset)
+        return path
+    from sb3_cpl.data.collect import collect
+
+    print(f"generating {path}", flush=True)
+    collect(expected_config(task, preset), workers=workers, progress=False, out=path)
     return path
 
 

@@ -74,7 +74,7 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         "--bootstrap-tail",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="regret: extend V* beyond the horizon by the last reward (default: the preset's; on, except for hard)",
+        help="regret: extend V* beyond the horizon by the last reward (default: the preset's; on, except for hard and mixed)",
     )
     p.add_argument(
         "--temperature", type=float, default=0.0, help="Bradley-Terry label temperature, 0 for hard labels (default: 0)"
@@ -119,7 +119,7 @@ def _collect(args: argparse.Namespace) -> int:
             behaviour_params=behaviour_params,
             gamma=args.gamma,
             horizon=args.horizon,
-            bootstrap_tail=args.bootstrap_tail,  # None: the preset's (hard: off)
+            bootstrap_tail=args.bootstrap_tail,  # None: the preset's (hard, mixed: off)
             temperature=args.temperature,
             mistake_rate=args.mistake_rate,
             tie_tolerance=args.tie_tolerance,

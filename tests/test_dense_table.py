@@ -162,3 +162,39 @@ def test_provenance_counts_digests_cpus_and_precisions_per_dataset_and_warns_on_
     assert not any("Warning" in ln for ln in lines)  # unrecorded digests are not a second file
     table["drawer-open"]["sft"].append(run("a.npz", "2222"))
     assert any(ln.startswith("Warning") and "a.npz" in ln for ln in dense_table.provenance_lines(table, ["drawer-open"]))
+
+
+def test_an_existing_dataset_is_checked_against_the_presets_recipe(tmp_path, monkeypatch):
+    """ensure_dataset generates a missing file with the preset's config, reuses a matching one untouched, and
+    refuses one the preset would no longer generate, naming the file and the field that differs."""
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.dataset import PreferenceDataset
+    from sb3_cpl.data.generate.config import CollectConfig
+
+    tail = {"on": False}
+
+    def tiny(task, preset):
+        small = dict(n_segments=4, n_episodes=2, segment_length=6, episode_length=20, bootstrap_tail=tail["on"])
+        return CollectConfig.from_preset(f"{task}-v3", preset, teacher="return", seed=0, **small)
+
+    monkeypatch.setattr(dense_table, "expected_config", tiny)
+    path = dense_table.ensure_dataset(tmp_path, "drawer-open", 1, "mixed")
+    assert path == tmp_path / "drawer-open-mixed-regret-s0.npz"
+    assert PreferenceDataset.load(path).metadata["config_hash"] == tiny("drawer-open", "mixed").key()
+    before = (path.stat().st_mtime_ns, path.read_bytes())
+    assert dense_table.ensure_dataset(tmp_path, "drawer-open", 1, "mixed") == path
+    assert (path.stat().st_mtime_ns, path.read_bytes()) == before  # reused, not rewritten
+
+    tail["on"] = True  # the preset's recipe changes after the file was written
+    with pytest.raises(SystemExit, match="bootstrap_tail: file False, preset True") as err:
+        dense_table.ensure_dataset(tmp_path, "drawer-open", 1, "mixed")
+    assert str(path) in str(err.value)
+    assert path.read_bytes() == before[1]  # the refused file is left as it was
+
+
+def test_the_mixed_preset_scores_without_the_tail_bootstrap_as_hard_does():
+    from sb3_cpl.data.generate.config import PRESETS, CollectConfig
+
+    assert PRESETS["mixed"]["bootstrap_tail"] is False and PRESETS["hard"]["bootstrap_tail"] is False
+    assert CollectConfig.from_preset("drawer-open-v3", "mixed").bootstrap_tail is False
+    assert CollectConfig.from_preset("drawer-open-v3", "dense").bootstrap_tail is True

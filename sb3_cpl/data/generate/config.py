@@ -40,7 +40,15 @@ GENERATOR_VERSION = 3
 PRESETS: dict[str, dict[str, Any]] = {
     "dense": {"n_segments": 2500, "n_pairs": 0, "n_episodes": 500},
     "sparse": {"n_segments": 20000, "n_pairs": 10000, "n_episodes": 2000},
-    "mixed": {"n_segments": 2500, "n_pairs": 0, "n_episodes": 500, "behaviour": "perturbed-expert-mix"},
+    "mixed": {
+        "n_segments": 2500,
+        "n_pairs": 0,
+        "n_episodes": 500,
+        "behaviour": "perturbed-expert-mix",
+        # as ``hard``: with the tail bootstrap 11.6% of drawer-open's best fifth by regret came from the poor half
+        # (0.2% by return; session 14, benchmark.md section 14.3)
+        "bootstrap_tail": False,
+    },
     "hard": {
         "n_segments": 2500,
         "n_pairs": 0,
@@ -88,7 +96,7 @@ class CollectConfig:
     :param gamma: discount of both teachers
     :param horizon: expert rollout length H for ``V*`` (regret teacher)
     :param bootstrap_tail: add ``gamma^H r_{H-1} / (1 - gamma)`` to the expert's value (regret teacher; the ``hard``
-        preset turns it off)
+        and ``mixed`` presets turn it off)
     :param temperature: Bradley-Terry temperature of the labels (0: hard labels)
     :param mistake_rate: probability of flipping a label
     :param tie_tolerance: score differences up to this are labelled 0.5
