@@ -1,4 +1,4 @@
-"""Measure a data preset (``dense`` or ``hard``) on the paper's six Meta-World tasks, and [fair]'s criterion.
+"""Measure a data preset (``dense``, ``hard`` or ``mixed``) on the paper's six Meta-World tasks, and [fair]'s criterion.
 
 For each task: generate the ``dense`` preset (2,500 segments of 64 steps from 500 episodes of 250
 steps, perturbed-expert behaviour, regret teacher), record the behaviour success rate, the
@@ -218,7 +218,7 @@ def main() -> None:
     parser.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reuse", action="store_true", help="load the dataset from --data-dir when it exists")
-    parser.add_argument("--preset", default="dense", choices=("dense", "hard"), help="the data preset")
+    parser.add_argument("--preset", default="dense", choices=("dense", "hard", "mixed"), help="the data preset")
     parser.add_argument("--report", action="store_true", help="print the criterion table of --preset and stop")
     args = parser.parse_args()
     if args.report:

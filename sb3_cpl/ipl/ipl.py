@@ -18,7 +18,6 @@ Only feedback data is used (the authors' Meta-World configuration has no unlabel
 
 from __future__ import annotations
 
-import copy
 from typing import Any, ClassVar
 
 import torch as th
@@ -31,7 +30,15 @@ from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
 from sb3_cpl.common.utils import PrefData
-from sb3_cpl.ipl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TwinQNetwork, ValueNetwork
+from sb3_cpl.ipl.policies import (
+    IQL_CRITIC_STATE_DICTS,
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    TwinQNetwork,
+    ValueNetwork,
+    iql_critics,
+)
 
 
 def _masked_expectile(diff: th.Tensor, mask: th.Tensor, expectile: float) -> th.Tensor:
@@ -163,21 +170,9 @@ class IPL(OfflinePreferenceAlgorithm):
     def _setup_networks(self) -> None:
         if self.critic_net_arch is None:
             self.critic_net_arch = list(self.policy.net_arch)
-        critic_kwargs: dict[str, Any] = dict(
-            net_arch=self.critic_net_arch,
-            activation_fn=self.policy.activation_fn,
-            features_extractor_class=self.policy.features_extractor_class,
-            features_extractor_kwargs=self.policy.features_extractor_kwargs,
-            normalize_images=self.policy.normalize_images,
-            optimizer_class=self.policy.optimizer_class,
-            optimizer_kwargs=self.policy.optimizer_kwargs,
+        self.critic, self.critic_target, self.value_net = iql_critics(
+            self.policy, self.lr_schedule, self.critic_net_arch, self.n_critics, self.device
         )
-        args = (self.observation_space, self.action_space, self.lr_schedule)
-        self.critic = TwinQNetwork(*args, n_critics=self.n_critics, **critic_kwargs).to(self.device)
-        self.critic_target = copy.deepcopy(self.critic)
-        self.critic_target.set_training_mode(False)
-        self.critic_target.requires_grad_(False)
-        self.value_net = ValueNetwork(*args, **critic_kwargs).to(self.device)
 
     def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach the data (see :meth:`OfflinePreferenceAlgorithm.set_preference_data`); segments need >= 2 steps.
@@ -191,7 +186,7 @@ class IPL(OfflinePreferenceAlgorithm):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        state_dicts += ["critic", "critic.optimizer", "critic_target", "value_net", "value_net.optimizer"]
+        state_dicts += IQL_CRITIC_STATE_DICTS
         return state_dicts, variables
 
     # ------------------------------------------------------------------ the math

@@ -1,5 +1,21 @@
 """Networks of IPL: the shared preference actor and P-IQL's twin Q critics and state-value network."""
 
-from sb3_cpl.piql.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TwinQNetwork, ValueNetwork
+from sb3_cpl.piql.policies import (
+    IQL_CRITIC_STATE_DICTS,
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    TwinQNetwork,
+    ValueNetwork,
+    iql_critics,
+)
 
-__all__ = ["CnnPolicy", "MlpPolicy", "MultiInputPolicy", "TwinQNetwork", "ValueNetwork"]
+__all__ = [
+    "IQL_CRITIC_STATE_DICTS",
+    "CnnPolicy",
+    "MlpPolicy",
+    "MultiInputPolicy",
+    "TwinQNetwork",
+    "ValueNetwork",
+    "iql_critics",
+]

@@ -13,7 +13,6 @@ the reward model stops after its share of the run (``reward_fraction``, paper: 1
 
 from __future__ import annotations
 
-import copy
 import math
 import os
 import warnings
@@ -30,7 +29,15 @@ from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.common.sampler import ModeOrAuto
 from sb3_cpl.common.utils import PrefData, scale_action
-from sb3_cpl.piql.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TwinQNetwork, ValueNetwork
+from sb3_cpl.piql.policies import (
+    IQL_CRITIC_STATE_DICTS,
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    TwinQNetwork,
+    ValueNetwork,
+    iql_critics,
+)
 
 ActorSchedule = Literal["cosine", "constant"]
 RewardSchedule = Literal["joint", "sequential"]
@@ -247,21 +254,9 @@ class PIQL(OfflinePreferenceAlgorithm):
             self.critic_net_arch = list(self.policy.net_arch)
         for key, value in self._reward_model_defaults().items():
             self.reward_kwargs.setdefault(key, value)
-        critic_kwargs: dict[str, Any] = dict(
-            net_arch=self.critic_net_arch,
-            activation_fn=self.policy.activation_fn,
-            features_extractor_class=self.policy.features_extractor_class,
-            features_extractor_kwargs=self.policy.features_extractor_kwargs,
-            normalize_images=self.policy.normalize_images,
-            optimizer_class=self.policy.optimizer_class,
-            optimizer_kwargs=self.policy.optimizer_kwargs,
+        self.critic, self.critic_target, self.value_net = iql_critics(
+            self.policy, self.lr_schedule, self.critic_net_arch, self.n_critics, self.device
         )
-        args = (self.observation_space, self.action_space, self.lr_schedule)
-        self.critic = TwinQNetwork(*args, n_critics=self.n_critics, **critic_kwargs).to(self.device)
-        self.critic_target = copy.deepcopy(self.critic)
-        self.critic_target.set_training_mode(False)
-        self.critic_target.requires_grad_(False)
-        self.value_net = ValueNetwork(*args, **critic_kwargs).to(self.device)
         self.reward_model = self.reward_model_class(
             self.observation_space, self.action_space, device=self.device, seed=self.seed, **self.reward_kwargs
         )
@@ -282,7 +277,7 @@ class PIQL(OfflinePreferenceAlgorithm):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        state_dicts += ["critic", "critic.optimizer", "critic_target", "value_net", "value_net.optimizer"]
+        state_dicts += IQL_CRITIC_STATE_DICTS
         state_dicts += ["reward_model.net", "reward_model.optimizer"]
         return state_dicts, variables
 

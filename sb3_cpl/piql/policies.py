@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import torch as th
@@ -127,4 +128,47 @@ class ValueNetwork(_CriticBase):
         return self.v_network(self.extract_features(obs, self.features_extractor)).squeeze(1)
 
 
-__all__ = ["PIQLPolicy", "MlpPolicy", "CnnPolicy", "MultiInputPolicy", "TwinQNetwork", "ValueNetwork"]
+#: What :func:`iql_critics` builds, as the algorithms' ``_get_torch_save_params`` name it
+IQL_CRITIC_STATE_DICTS = ["critic", "critic.optimizer", "critic_target", "value_net", "value_net.optimizer"]
+
+
+def iql_critics(
+    policy: PreferencePolicy, lr_schedule: Schedule, net_arch: list[int], n_critics: int, device: th.device | str
+) -> tuple[TwinQNetwork, TwinQNetwork, ValueNetwork]:
+    """IQL's critics (P-IQL, PT, IPL): ``n_critics`` Q-functions, their frozen target copy and ``V(s)``, with the
+    actor's activation, features extractor and optimizer settings and the hidden sizes ``net_arch``.
+
+    :param policy: the actor whose spaces and layer settings the critics take
+    :param lr_schedule: learning-rate schedule (the optimizers' initial learning rate)
+    :param net_arch: hidden layer sizes of every critic
+    :param n_critics: number of Q-functions
+    :param device: where the networks live
+    :return: ``(critic, critic_target, value_net)``
+    """
+    kwargs: dict[str, Any] = dict(
+        net_arch=net_arch,
+        activation_fn=policy.activation_fn,
+        features_extractor_class=policy.features_extractor_class,
+        features_extractor_kwargs=policy.features_extractor_kwargs,
+        normalize_images=policy.normalize_images,
+        optimizer_class=policy.optimizer_class,
+        optimizer_kwargs=policy.optimizer_kwargs,
+    )
+    args = (policy.observation_space, policy.action_space, lr_schedule)
+    critic = TwinQNetwork(*args, n_critics=n_critics, **kwargs).to(device)
+    critic_target = copy.deepcopy(critic)
+    critic_target.set_training_mode(False)
+    critic_target.requires_grad_(False)
+    return critic, critic_target, ValueNetwork(*args, **kwargs).to(device)
+
+
+__all__ = [
+    "IQL_CRITIC_STATE_DICTS",
+    "PIQLPolicy",
+    "MlpPolicy",
+    "CnnPolicy",
+    "MultiInputPolicy",
+    "TwinQNetwork",
+    "ValueNetwork",
+    "iql_critics",
+]
