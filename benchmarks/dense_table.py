@@ -210,15 +210,82 @@ def compare_command(job: Job, extra: list[str], out: str | None = None) -> list[
     return [*cmd, "--label", job.method, "--out", out or str(job.out), *extra]
 
 
+def claim_path(out: Path) -> Path:
+    """The file that marks the run ``out`` as taken: ``<out>.claim``, holding the host and the pids running it."""
+    return out.with_name(out.name + ".claim")
+
+
+def _claim_holder(path: Path) -> str | None:
+    """Who holds the claim at ``path`` (its text) while one of its processes lives; None when the claim is gone or
+    stale (written on this host by processes that have all ended). A claim from another host counts as held."""
+    import socket
+
+    from sb3_cpl.data.dataset import _pid_alive
+
+    try:
+        text = path.read_text().strip()
+    except FileNotFoundError:
+        return None
+    host, *pids = text.split() or [""]
+    if host != socket.gethostname():
+        return text
+    return text if any(_pid_alive(int(pid)) for pid in pids if pid.isdigit()) else None
+
+
+def claim(out: Path, pids: tuple[int, ...] = ()) -> str | None:
+    """Take the run ``out`` for this process (atomically: two ``run`` commands over one results folder split the
+    runs instead of both making them). Returns None when taken, else who holds it; a stale claim is taken over.
+    With ``pids`` (the child that runs it), an existing claim of this process is rewritten to name them too.
+
+    :param out: the run's result file
+    :param pids: more processes of this claim
+    """
+    import socket
+
+    path = claim_path(out)
+    text = " ".join([socket.gethostname(), str(os.getpid()), *map(str, pids)])
+    if pids:
+        path.write_text(text)
+        return None
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            holder = _claim_holder(path)
+            if holder is not None:
+                return holder
+            path.unlink(missing_ok=True)  # stale: its processes are gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        return None
+    return _claim_holder(path) or "another process (the claim changed hands twice)"
+
+
 def run_one(job: Job, extra: list[str]) -> tuple[str, float]:
-    cmd = compare_command(job, extra)
+    """One unit run in a child process, its output in ``<out>.log``; skipped when its result appeared meanwhile or
+    another live process has claimed it (:func:`claim`)."""
+    name = f"{job.out.parent.name}/{job.out.name}"
     start = time.time()
     job.out.parent.mkdir(parents=True, exist_ok=True)
+    if job.out.exists():
+        return f"{name}: skipped (exists)", 0.0
+    holder = claim(job.out)
+    if holder is not None:
+        return f"{name}: skipped (claimed by {holder})", 0.0
+    if job.out.exists():  # written between the check and the claim
+        claim_path(job.out).unlink(missing_ok=True)
+        return f"{name}: skipped (exists)", 0.0
     log = job.out.with_suffix(".log")
-    with open(log, "w") as f:
-        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT)
-    status = "ok" if proc.returncode == 0 else f"FAILED (rc {proc.returncode}, see {log})"
-    return f"{job.out.parent.name}/{job.out.name}: {status}", time.time() - start
+    try:
+        with open(log, "w") as f:
+            proc = subprocess.Popen(compare_command(job, extra), stdout=f, stderr=subprocess.STDOUT)
+            claim(job.out, (proc.pid,))  # the child keeps the claim if this process is killed
+            returncode = proc.wait()
+    finally:
+        claim_path(job.out).unlink(missing_ok=True)
+    status = "ok" if returncode == 0 else f"FAILED (rc {returncode}, see {log})"
+    return f"{name}: {status}", time.time() - start
 
 
 def run_on_ray(todo: list[Job], extra: list[str], address: str) -> None:
@@ -297,7 +364,8 @@ def cmd_run(args: argparse.Namespace) -> None:
         for d in datasets:
             print(f"dataset {d}: {'exists' if d.exists() else 'generated first'}")
         for j in jobs:
-            state = "exists" if j.out.exists() else "to run"
+            holder = None if j.out.exists() else _claim_holder(claim_path(j.out))
+            state = "exists" if j.out.exists() else (f"running: {holder}" if holder else "to run")
             print(f"[{state}] {j.task} {j.method} seed {j.seed}: {' '.join(compare_command(j, extra)[1:])}")
         return
     for path in datasets:  # sequential: collection itself uses the workers

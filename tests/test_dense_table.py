@@ -198,3 +198,54 @@ def test_the_mixed_preset_scores_without_the_tail_bootstrap_as_hard_does():
     assert PRESETS["mixed"]["bootstrap_tail"] is False and PRESETS["hard"]["bootstrap_tail"] is False
     assert CollectConfig.from_preset("drawer-open-v3", "mixed").bootstrap_tail is False
     assert CollectConfig.from_preset("drawer-open-v3", "dense").bootstrap_tail is True
+
+
+def _job(tmp_path, name="cpl_s0.json"):
+    out = tmp_path / "drawer-open" / name
+    return dense_table.Job("drawer-open", "cpl", 0, tmp_path / "d.npz", out)
+
+
+def _writer(monkeypatch, calls):
+    """compare_command replaced by a child that records its run and writes the result file."""
+
+    def cmd(job, extra, out=None):
+        calls.append(job.out)
+        return [sys.executable, "-c", f"import pathlib; pathlib.Path({str(job.out)!r}).write_text('{{}}')"]
+
+    monkeypatch.setattr(dense_table, "compare_command", cmd)
+
+
+def test_a_claimed_run_is_left_to_its_holder_and_a_stale_claim_is_taken_over(tmp_path, monkeypatch):
+    import os
+    import socket
+
+    calls: list = []
+    _writer(monkeypatch, calls)
+    job = _job(tmp_path)
+    job.out.parent.mkdir(parents=True)
+    claim = dense_table.claim_path(job.out)
+    claim.write_text(f"{socket.gethostname()} {os.getpid()}")  # a live process on this host holds it
+    msg, _ = dense_table.run_one(job, [])
+    assert "skipped (claimed by" in msg and calls == [] and not job.out.exists() and claim.exists()
+
+    claim.write_text("some-other-host 1")  # another machine's claim cannot be checked: it counts as held
+    assert "claimed by some-other-host 1" in dense_table.run_one(job, [])[0] and calls == []
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    claim.write_text(f"{socket.gethostname()} {int(gone.stdout)}")  # its process has ended: stale
+    msg, _ = dense_table.run_one(job, [])
+    assert msg.endswith(": ok") and calls == [job.out] and job.out.read_text() == "{}"
+    assert not claim.exists()  # released after the run
+
+    msg, _ = dense_table.run_one(job, [])  # the result exists now (another command wrote it): not run again
+    assert "skipped (exists)" in msg and calls == [job.out]
+
+
+def test_claim_is_atomic_and_names_the_child(tmp_path):
+    import os
+
+    out = tmp_path / "r.json"
+    assert dense_table.claim(out) is None  # taken
+    assert dense_table.claim(out) is not None  # a second taker is refused (this process still lives)
+    assert dense_table.claim(out, (12345,)) is None
+    assert dense_table.claim_path(out).read_text().split()[1:] == [str(os.getpid()), "12345"]
