@@ -244,8 +244,10 @@ def claim(out: Path, pids: tuple[int, ...] = ()) -> str | None:
 
     path = claim_path(out)
     text = " ".join([socket.gethostname(), str(os.getpid()), *map(str, pids)])
-    if pids:
-        path.write_text(text)
+    if pids:  # renamed into place: a reader sees the old claim or the new one, never half of it
+        from sb3_cpl.data.dataset import atomic_write
+
+        atomic_write(path, lambda tmp: Path(tmp).write_text(text))
         return None
     for _ in range(2):
         try:
