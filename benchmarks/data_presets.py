@@ -6,8 +6,11 @@ generation time and the dataset summary; then train pure BC on all segments
 (``CPL(..., bc_steps=total_steps)``, MLP 256x256, Adam lr 1e-3, batch 96) and, as a reference for what the data's best
 segments show, BC on the top 20% of segments by teacher score; evaluate each on 25 episodes.
 
-Results are appended task by task to ``benchmarks/results/data_presets.json`` (``--preset hard``:
-``data_presets_hard.json``; rerunning a task replaces its entry), so an interrupted run keeps what it measured.
+Results go to ``benchmarks/results/data_presets.json`` (``--preset hard``: ``data_presets_hard.json``). A task's entry
+is written as soon as its data is measured, and each BC run is added to it the moment it ends, so an interrupted run
+keeps every BC run it finished. With ``--reuse``, the BC runs already recorded for the same dataset file (same
+SHA-256) with the same steps and evaluation episodes are kept and not run again: the command resumes where it stopped.
+A regenerated dataset starts its BC runs afresh.
 ``--report`` prints the table with [fair]'s criterion: BC on the best 20% at least 15 points above BC on all the
 data (means over the BC seeds, at least 3) and a behaviour success rate in 30-60%; it also draws
 ``results/data_presets.png`` (both presets side by side).
@@ -35,6 +38,8 @@ import numpy as np
 RESULTS_DIR = Path(__file__).parent / "results"
 #: [fair]'s criterion
 MIN_GAP, MIN_BC_SEEDS, BEHAVIOUR_RANGE = 0.15, 3, (0.30, 0.60)
+#: an entry's BC runs: on all segments, and on the best 20% by the teacher's score
+BC_KEYS = ("bc_all", "bc_top20")
 
 
 def results_path(preset: str) -> Path:
@@ -206,6 +211,85 @@ def bc_success(data: Any, env_id: str, steps: int, eval_episodes: int, seed: int
     return {"success": success, "steps": steps, "seed": seed, "train_s": round(train_s, 1), "eval_episodes": eval_episodes}
 
 
+def _update_results(results_file: Path, change: Any) -> dict[str, Any]:
+    """Apply ``change(results)`` to the results file under an exclusive lock and write it atomically.
+
+    Two processes measuring different tasks share one file; the lock keeps one from overwriting the other's entry.
+    """
+    import fcntl
+
+    from sb3_cpl.data.dataset import atomic_write
+
+    results_file.parent.mkdir(parents=True, exist_ok=True)
+    with open(results_file.with_name(results_file.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        results: dict[str, Any] = json.loads(results_file.read_text()) if results_file.exists() else {}
+        change(results)
+        text = json.dumps(results, indent=2, sort_keys=True)
+        atomic_write(results_file, lambda tmp: Path(tmp).write_text(text))
+    return results
+
+
+def _same_dataset(previous: dict[str, Any], entry: dict[str, Any], reuse: bool) -> bool:
+    """Whether ``previous``'s BC runs were measured on ``entry``'s dataset: the same file bytes (SHA-256); entries from
+    before the digest was recorded count as the same when the file was reused from the same path."""
+    if "dataset_sha256" in previous:
+        return bool(previous["dataset_sha256"] == entry["dataset_sha256"])
+    return reuse and previous.get("dataset") == entry["dataset"]
+
+
+def measure_bc(
+    results_file: Path,
+    entry: dict[str, Any],
+    runs: dict[str, Any],
+    seeds: list[int],
+    run_fn: Any,
+    steps: int,
+    eval_episodes: int,
+    reuse: bool,
+) -> dict[str, Any]:
+    """Record ``entry`` and then each BC run as it ends; runs already recorded on the same data are kept.
+
+    :param results_file: the preset's results file
+    :param entry: the task's entry without BC runs (``env_id`` and ``dataset_sha256`` set)
+    :param runs: for each key of the entry (of ``BC_KEYS``) the dataset its BC runs train on; empty: only the
+        entry is written (the runs recorded on the same data stay)
+    :param seeds: BC seeds
+    :param run_fn: ``run_fn(data, env_id, steps, eval_episodes, seed)`` -> one run's record (``bc_success``)
+    :param steps: BC gradient steps; a recorded run with other steps or evaluation episodes is run again
+    :param eval_episodes: evaluation episodes per run
+    :param reuse: whether the dataset was reused rather than generated now
+    :return: the entry as written, with its BC runs
+    """
+    env_id = entry["env_id"]
+
+    def put_entry(results: dict[str, Any]) -> None:
+        previous = results.get(env_id, {})
+        kept = _same_dataset(previous, entry, reuse)
+        results[env_id] = {**entry, **{key: list(previous.get(key, [])) if kept else [] for key in BC_KEYS}}
+
+    results = _update_results(results_file, put_entry)
+    for key, data in runs.items():
+        for seed in seeds:
+            done = [
+                r
+                for r in results[env_id][key]
+                if r["seed"] == seed and r.get("steps") == steps and r.get("eval_episodes") == eval_episodes
+            ]
+            if done:
+                print(f"{env_id} {key} seed {seed}: kept ({done[0]['success']:.2f})", flush=True)
+                continue
+            run = run_fn(data, env_id, steps, eval_episodes, seed)
+            print(json.dumps({"env_id": env_id, key: run}), flush=True)
+
+            def add_run(results: dict[str, Any], key: str = key, run: dict[str, Any] = run) -> None:
+                results.setdefault(env_id, dict(entry)).setdefault(key, [])
+                results[env_id][key] = [r for r in results[env_id][key] if r["seed"] != run["seed"]] + [run]
+
+            results = _update_results(results_file, add_run)
+    return dict(results[env_id])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default=",".join(PAPER_TASKS), help="comma-separated task names")
@@ -227,10 +311,10 @@ def main() -> None:
         return
     results_file = results_path(args.preset)
 
+    from sb3_cpl.common.provenance import file_digest
     from sb3_cpl.data.collect import collect
     from sb3_cpl.data.dataset import PreferenceDataset
 
-    results: dict[str, Any] = json.loads(results_file.read_text()) if results_file.exists() else {}
     for task in args.tasks.split(","):
         env_id = f"{task}-v3"
         out = Path(args.data_dir) / f"{task}-{args.preset}-regret-s{args.seed}.npz"
@@ -264,31 +348,18 @@ def main() -> None:
             "workers": md["workers"],
             "summary": md["summary"],
             "dataset": str(out),
+            "dataset_sha256": file_digest(out),
             "components": component_stats(data),
         }
         print(json.dumps({k: entry[k] for k in ("env_id", "behaviour_success_rate", "generation_time_s")}), flush=True)
-        if not args.no_bc:
-            seeds = [int(s) for s in args.bc_seeds.split(",")]
-            entry["bc_all"] = [bc_success(data, env_id, args.bc_steps, args.eval_episodes, s) for s in seeds]
-            assert data.score is not None
-            top = best_fifth(data.score)
-            entry["bc_top20"] = [bc_success(data.subset(top), env_id, args.bc_steps, args.eval_episodes, s) for s in seeds]
-            print(json.dumps({"env_id": env_id, "bc_all": entry["bc_all"], "bc_top20": entry["bc_top20"]}), flush=True)
         entry["versions"] = md["versions"]
         entry["command"] = " ".join(["python", *sys.argv])
-        previous = results.get(env_id, {})
-        if args.reuse and previous.get("dataset") == entry["dataset"]:  # keep earlier BC seeds
-            for key in ("bc_all", "bc_top20"):
-                done = {r["seed"] for r in entry.get(key, [])}
-                entry[key] = [r for r in previous.get(key, []) if r["seed"] not in done] + entry.get(key, [])
-        # re-read before writing: two processes measuring different tasks share the file
-        from sb3_cpl.data.dataset import atomic_write
-
-        results = json.loads(results_file.read_text()) if results_file.exists() else {}
-        results[env_id] = entry
-        results_file.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(results, indent=2, sort_keys=True)
-        atomic_write(results_file, lambda tmp, text=text: Path(tmp).write_text(text))
+        runs: dict[str, Any] = {}
+        if not args.no_bc:
+            assert data.score is not None
+            runs = {"bc_all": data, "bc_top20": data.subset(best_fifth(data.score))}
+        seeds = [int(s) for s in args.bc_seeds.split(",")]
+        measure_bc(results_file, entry, runs, seeds, bc_success, args.bc_steps, args.eval_episodes, args.reuse)
 
 
 if __name__ == "__main__":

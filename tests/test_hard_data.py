@@ -180,3 +180,46 @@ def test_door_open_s_poor_component_goes_wrong_from_its_step_and_only_its_key_sa
     door = config_for("door-open-hard").key()
     monkeypatch.setitem(config_module.HARD_OFFSET_FROM, "door-open-v3", 0)
     assert config_for("door-open-hard").key() != door
+
+
+def test_bc_runs_are_written_as_they_end_and_a_rerun_resumes(tmp_path: Path) -> None:
+    """An interrupted criterion run keeps the BC runs it finished; ``--reuse`` runs only the missing ones; a
+    regenerated dataset (other bytes) or other BC steps start afresh; an entry without BC keeps the recorded runs."""
+    results_file = tmp_path / "data_presets_mixed.json"
+    calls: list[tuple[str, int, int]] = []
+
+    def run_fn(data: str, env_id: str, steps: int, eval_episodes: int, seed: int) -> dict[str, Any]:
+        if len(calls) == stop_after:
+            raise KeyboardInterrupt  # the machine stops mid-run
+        calls.append((data, seed, steps))
+        return {
+            "success": 0.1 * seed + (0.5 if data == "top" else 0.0),
+            "seed": seed,
+            "steps": steps,
+            "eval_episodes": eval_episodes,
+        }
+
+    def measure(sha: str, steps: int, runs: dict[str, Any], reuse: bool = True) -> dict[str, Any]:
+        entry = {"env_id": "a-v3", "dataset": "/d/a.npz", "dataset_sha256": sha, "behaviour_success_rate": 0.4}
+        return data_presets.measure_bc(results_file, entry, runs, [0, 1, 2], run_fn, steps, 25, reuse)
+
+    both = {"bc_all": "all", "bc_top20": "top"}
+    stop_after = 4
+    with pytest.raises(KeyboardInterrupt):
+        measure("abc", 100, both, reuse=False)
+    saved = json.loads(results_file.read_text())["a-v3"]
+    assert [r["seed"] for r in saved["bc_all"]] == [0, 1, 2] and [r["seed"] for r in saved["bc_top20"]] == [0]
+    stop_after = -1
+    calls.clear()
+    entry = measure("abc", 100, both)
+    assert calls == [("top", 1, 100), ("top", 2, 100)]  # only the two missing runs
+    assert [r["success"] for r in entry["bc_top20"]] == pytest.approx([0.5, 0.6, 0.7])
+    assert data_presets.criterion(entry)["gap"] == pytest.approx(0.5)
+    calls.clear()
+    assert measure("abc", 100, {})["bc_all"] == entry["bc_all"] and calls == []  # --no-bc keeps them
+    measure("abc", 200, both)
+    assert len(calls) == 6 and {r["steps"] for r in json.loads(results_file.read_text())["a-v3"]["bc_all"]} == {200}
+    calls.clear()
+    fresh = measure("def", 200, {"bc_all": "all"}, reuse=False)  # regenerated: the old runs are dropped
+    assert fresh["bc_top20"] == [] and len(fresh["bc_all"]) == 3 and len(calls) == 3
+    assert not list(tmp_path.glob(".*tmp*"))  # no temporary file left behind
