@@ -302,7 +302,7 @@ def main() -> None:
     parser.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reuse", action="store_true", help="load the dataset from --data-dir when it exists")
-    parser.add_argument("--preset", default="dense", choices=("dense", "hard", "mixed"), help="the data preset")
+    parser.add_argument("--preset", default="dense", choices=("dense", "hard", "mixed", "hard-sparse"), help="the data preset")
     parser.add_argument("--report", action="store_true", help="print the criterion table of --preset and stop")
     args = parser.parse_args()
     if args.report:

@@ -16,7 +16,8 @@ The table v2 (:data:`PLANS`): CPL, SFT, SFT with the paper code's BC-on-all pret
 the paper's code trains it) and PT with 5 seeds on all six tasks; PPO-RLHF (beta_kl 2) with 3 seeds; PPO-RLHF with
 4x the dataset's state-action pairs as online transitions on drawer-open and button-press (3 seeds); the CPL
 ablations (lambda = 1, BC pretraining, CPL-KL) and a sparse-data column (the ``sparse`` preset, 20K segments in
-10K labelled pairs) for CPL and SFT on drawer-open and sweep-into (5 seeds). Every method of a task trains on
+10K labelled pairs; with ``--data hard``: ``hard-sparse``, hard's behaviours at those sizes) for CPL and SFT on
+drawer-open and sweep-into (5 seeds). Every method of a task trains on
 the same dataset with the same seeds and is evaluated on the same episodes (compare.py's fixed evaluation
 seeds), so the report pairs runs by seed.
 
@@ -175,11 +176,23 @@ class Job(NamedTuple):
     out: Path
 
 
+def column_preset(method: str, data: str = "dense") -> str:
+    """The data preset of ``method``'s column when the main columns run on ``data``: the main columns take ``data``
+    itself; the sparse column on ``hard`` data takes ``hard-sparse`` (the same behaviours and teacher, only the
+    labels sparse), else ``sparse``; the mixed column keeps ``mixed``."""
+    preset = METHOD_SPECS[method][1]
+    if preset == "dense":
+        return data
+    if preset == "sparse" and data == "hard":
+        return "hard-sparse"
+    return preset
+
+
 def plan_jobs(groups: list[Group], data_dir: Path, results: Path, data: str = "dense") -> list[Job]:
     """Every unit run of ``groups``, seed-major (all of seed 0 first), each once, unknown methods refused.
 
     :param data: the preset of the main columns' datasets: ``dense`` or ``hard`` ([fair]'s data where BC on all of it
-        stays below BC on its best segments); the sparse and mixed columns keep their own presets
+        stays below BC on its best segments); the sparse and mixed columns take theirs (:func:`column_preset`)
     """
     jobs: list[Job] = []
     seen: set[tuple[str, str, int]] = set()
@@ -196,8 +209,7 @@ def plan_jobs(groups: list[Group], data_dir: Path, results: Path, data: str = "d
                     if (task, method, seed) in seen:
                         continue
                     seen.add((task, method, seed))
-                    preset = METHOD_SPECS[method][1]
-                    preset = data if preset == "dense" else preset
+                    preset = column_preset(method, data)
                     out = results / task / f"{method}_s{seed}.json"
                     jobs.append(Job(task, method, seed, dataset_path(data_dir, task, preset), out))
     return jobs
@@ -593,9 +605,10 @@ def cmd_report(args: argparse.Namespace) -> None:
     lines += _ablation_block(table, tasks, methods, "ppl_cg", PPL_ABLATIONS, "**Ablations of PPL-CG** (its KL term)", presets)
     sparse_tasks = [t for t in tasks if any(m in table[t] for m in SPARSE)]
     if sparse_tasks:
-        lines += ["**Sparse data** (20K segments in 10K labelled pairs): final success (%)", ""]
+        sparse_preset = column_preset(SPARSE[0], args.data)
+        lines += [f"**Sparse data** (`{sparse_preset}`: 20K segments in 10K labelled pairs): final success (%)", ""]
         sparse_methods = [m for m in SPARSE if m in methods]
-        lines += _success_table(table, sparse_tasks, sparse_methods, "final_success", _data_presets("sparse"))
+        lines += _success_table(table, sparse_tasks, sparse_methods, "final_success", _data_presets(sparse_preset))
         if "cpl_sparse" in methods and "sft_sparse" in methods:
             lines += _paired_table(table, sparse_tasks, "cpl_sparse", ["sft_sparse"])
     mixed_tasks = [t for t in tasks if any(m in table[t] for m in MIXED)]

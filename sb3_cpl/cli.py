@@ -23,15 +23,17 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         "teacher (regret: sum of optimal advantages with V* from the scripted expert; return: discounted sum "
         "of rewards), label pairs, and write a validated PreferenceDataset atomically. Presets: dense = 2,500 "
         "scored segments from 500 episodes (CPL's rank mode samples pairs from the scores); sparse = 20,000 "
-        "segments in 10,000 labelled pairs from 2,000 episodes. Labels: 1 = the second segment of a pair wins.",
+        "segments in 10,000 labelled pairs from 2,000 episodes. Long runs resume: the finished episodes are kept in "
+        "<out>.partial until the file is written. Labels: 1 = the second segment of a pair wins.",
     )
     p.add_argument("--env", required=True, help="task id, e.g. drawer-open-v3 (the paper's drawer-open-v2 builds the v3 task)")
     p.add_argument(
         "--preset",
         default="dense",
         help=(
-            "dense, sparse, mixed (dense data from a good and a poor behaviour) or hard (a good behaviour and one "
-            "with a systematic error, which BC on all the data cannot average out) (default: dense)"
+            "dense, sparse, mixed (dense data from a good and a poor behaviour), hard (a good behaviour and one "
+            "with a systematic error, which BC on all the data cannot average out) or hard-sparse (hard's "
+            "behaviours at sparse's sizes) (default: dense)"
         ),
     )
     p.add_argument("--teacher", default="regret", help="regret or return (default: regret)")
@@ -42,6 +44,11 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         "--ray-address",
         default=None,
         help="run the episodes on a Ray cluster (auto, ray://HEAD:10001, local; pip install 'sb3_cpl[ray]'): same data",
+    )
+    p.add_argument(
+        "--no-checkpoint",
+        action="store_true",
+        help="do not keep finished episodes in <out>.partial (by default a stopped run resumes from them)",
     )
     p.add_argument("--segments", type=int, default=None, help="number of segments (default: the preset's)")
     p.add_argument("--episodes", type=int, default=None, help="number of behaviour episodes (default: the preset's)")
@@ -124,7 +131,14 @@ def _collect(args: argparse.Namespace) -> int:
             mistake_rate=args.mistake_rate,
             tie_tolerance=args.tie_tolerance,
         )
-        data = collect(config, workers=args.workers, progress=not args.no_progress, out=args.out, ray_address=args.ray_address)
+        data = collect(
+            config,
+            workers=args.workers,
+            progress=not args.no_progress,
+            out=args.out,
+            ray_address=args.ray_address,
+            checkpoint=False if args.no_checkpoint else None,
+        )
     except (ValueError, TypeError) as e:
         print(f"sb3-cpl collect: error: {e}", file=sys.stderr)
         return 2

@@ -380,3 +380,69 @@ def test_one_resolver_for_names_and_paths_only_in_the_dataset(tmp_path: Path) ->
         resolve("auto")
     with pytest.raises(DatasetError, match="did you mean 'toy'"):
         resolve("tyo")
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_stopped_collect_resumes_from_its_finished_episodes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, workers: int
+) -> None:
+    """Each finished episode is kept beside ``out``; the rerun runs only the others and writes the same arrays as an
+    uninterrupted run; the folder goes once the dataset is written; another configuration's episodes are not used."""
+    from sb3_cpl.data.generate.workers import EpisodeWorker
+
+    kw: dict[str, Any] = dict(
+        behaviour="random", n_segments=12, n_pairs=6, n_episodes=6, segment_length=3, episode_length=8, progress=False
+    )
+    whole = collect("TestLine-v0", "sparse", "return", seed=3, workers=1, **kw)
+    out = tmp_path / "line.npz"
+    partial = tmp_path / "line.npz.partial"
+    real_run = EpisodeWorker.run
+    ran: list[int] = []
+
+    def stop_at_4(self: EpisodeWorker, index: int) -> dict[str, Any]:
+        if index == 4:
+            raise KeyboardInterrupt  # the machine stops in the middle of episode 4
+        return real_run(self, index)
+
+    monkeypatch.setattr(EpisodeWorker, "run", stop_at_4)
+    with pytest.raises(KeyboardInterrupt):
+        collect("TestLine-v0", "sparse", "return", seed=3, workers=1, out=out, **kw)
+    assert not out.exists()
+    assert sorted(p.name for p in partial.glob("episode_*.npz")) == [f"episode_{i:06d}.npz" for i in range(4)]
+
+    def counting(self: EpisodeWorker, index: int) -> dict[str, Any]:
+        ran.append(index)
+        return real_run(self, index)
+
+    monkeypatch.setattr(EpisodeWorker, "run", counting)
+    resumed = collect("TestLine-v0", "sparse", "return", seed=3, workers=workers, out=out, **kw)
+    if workers == 1:  # (forked workers count in their own memory)
+        assert ran == [4, 5]
+    assert resumed.metadata["resumed_episodes"] == 4 and not partial.exists()
+    loaded = PreferenceDataset.load(out)
+    assert loaded.arrays().keys() == whole.arrays().keys()
+    for key, arr in whole.arrays().items():
+        np.testing.assert_array_equal(loaded.arrays()[key], arr, err_msg=key)
+    assert loaded.metadata["config_hash"] == whole.metadata["config_hash"]
+    whole.save(tmp_path / "whole.npz")
+    assert loaded.metadata["episodes"] == PreferenceDataset.load(tmp_path / "whole.npz").metadata["episodes"]
+
+    # a folder left by another configuration (here: another seed) is cleared, not mixed in
+    monkeypatch.setattr(EpisodeWorker, "run", stop_at_4)
+    with pytest.raises(KeyboardInterrupt):
+        collect("TestLine-v0", "sparse", "return", seed=9, workers=1, out=tmp_path / "b.npz", **kw)
+    monkeypatch.setattr(EpisodeWorker, "run", real_run)
+    with pytest.warns(UserWarning, match="episodes of another configuration"):
+        other = collect("TestLine-v0", "sparse", "return", seed=3, workers=1, out=tmp_path / "b.npz", **kw)
+    assert "resumed_episodes" not in other.metadata
+    np.testing.assert_array_equal(other.obs, whole.obs)
+
+
+def test_checkpoint_needs_a_keyed_configuration(tmp_path: Path) -> None:
+    kw: dict[str, Any] = dict(n_segments=4, n_episodes=2, segment_length=3, episode_length=8, progress=False, workers=1)
+    with pytest.raises(ValueError, match="behaviour, expert or critic object has no key"):
+        collect("TestLine-v0", "sparse", "return", behaviour=half_step, out=tmp_path / "x.npz", checkpoint=True, **kw)
+    with pytest.raises(ValueError, match="no out= file"):
+        collect("TestLine-v0", "sparse", "return", behaviour="random", checkpoint=True, **kw)
+    data = collect("TestLine-v0", "sparse", "return", behaviour=half_step, out=tmp_path / "x.npz", **kw)  # no folder
+    assert len(data) == 4 and not (tmp_path / "x.npz.partial").exists()

@@ -125,7 +125,17 @@ def test_the_hard_data_swaps_the_main_columns_datasets_only(tmp_path):
     for j in jobs:
         by_method.setdefault(j.method, set()).add(j.data.name.split("-regret-")[0].rsplit("-", 1)[1])
     assert by_method["cpl"] == by_method["piql"] == by_method["cpl_kl"] == {"hard"}
-    assert by_method["cpl_sparse"] == by_method["sft_sparse"] == {"sparse"}
+    # the sparse column: hard's behaviours and teacher with sparse labels, so it differs from the main ones in labels only
+    assert {j.data.name for j in jobs if j.method in ("cpl_sparse", "sft_sparse")} == {
+        f"{t}-hard-sparse-regret-s0.npz" for t in ("drawer-open", "sweep-into")
+    }
+    hard, sparse = (dense_table.expected_config("sweep-into", p) for p in ("hard", "hard-sparse"))
+    assert (sparse.behaviour, sparse.behaviour_params, sparse.bootstrap_tail) == (
+        hard.behaviour,
+        hard.behaviour_params,
+        hard.bootstrap_tail,
+    )
+    assert (sparse.n_segments, sparse.n_pairs, sparse.n_episodes) == (20000, 10000, 2000) and sparse.key() != hard.key()
     assert dense_table.default_results("v2", "hard").name == "dense_v2_hard"
     assert dense_table.default_results("v2") == dense_table.RESULTS["v2"]
 

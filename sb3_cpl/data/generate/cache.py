@@ -23,12 +23,13 @@ from sb3_cpl.envs.metaworld import PAPER_TASKS
 CACHE_ENV = "SB3_CPL_CACHE"
 
 #: Named datasets: the paper's tasks (:data:`sb3_cpl.envs.metaworld.PAPER_TASKS`) in the ``dense``, ``sparse`` and
-#: ``mixed`` presets (mixed: dense collected by a good and a poor behaviour), and ``hard`` (dense collected by a good
-#: behaviour and one with a systematic error, [fair]), regret teacher, seed 0.
+#: ``mixed`` presets (mixed: dense collected by a good and a poor behaviour), ``hard`` (dense collected by a good
+#: behaviour and one with a systematic error, [fair]) and ``hard-sparse`` (hard's behaviours at sparse's sizes),
+#: regret teacher, seed 0.
 NAMED_DATASETS: dict[str, dict[str, Any]] = {
     f"{task}-{preset}": {"env_id": f"{task}-v3", "preset": preset, "teacher": "regret", "seed": 0}
     for task in PAPER_TASKS
-    for preset in ("dense", "sparse", "mixed", "hard")
+    for preset in ("dense", "sparse", "mixed", "hard", "hard-sparse")
 }
 #: Image datasets (64x64 RGB, :mod:`sb3_cpl.envs.image`): ``<task>-image-dense`` is the paper's 2.5K dense data
 #: (rendering 2,500 segments needs a GPU, ``MUJOCO_GL=egl``); ``<task>-image-tiny`` (32 segments of 16 steps,

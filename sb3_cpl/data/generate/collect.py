@@ -24,6 +24,7 @@ import numpy as np
 
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.generate.behaviour import BehaviourPolicy, RandomBehaviour, make_behaviour
+from sb3_cpl.data.generate.checkpoint import EpisodeCheckpoint
 from sb3_cpl.data.generate.config import GENERATOR_VERSION, CollectConfig, build_env_id
 from sb3_cpl.data.generate.segments import segments_per_episode
 from sb3_cpl.data.generate.teachers import (
@@ -55,6 +56,7 @@ def collect(
     progress: bool = True,
     out: str | os.PathLike | None = None,
     ray_address: str | None = None,
+    checkpoint: bool | None = None,
     **fields: Any,
 ) -> PreferenceDataset:
     """Generate a preference dataset (and write it atomically to ``out`` when given).
@@ -81,6 +83,11 @@ def collect(
         :mod:`~sb3_cpl.data.generate.ray_pool`; the ``ray`` extra) instead of local processes; the same data
     :param progress: show a progress bar
     :param out: write the dataset there (``.npz``) atomically
+    :param checkpoint: keep each finished episode in ``<out>.partial/`` so that a stopped run, started again with the
+        same configuration, resumes where it stopped (:mod:`~sb3_cpl.data.generate.checkpoint`; the same arrays as an
+        uninterrupted run; the folder is removed once ``out`` is written). Default: on when ``out`` is given and the
+        configuration names everything that makes the data (a named behaviour, the default expert, no critic); an
+        SB3 model or callable has no key that would tell its episodes apart, so ``checkpoint=True`` raises with one
     :param fields: with an id: more fields of :class:`CollectConfig` (``n_segments``, ``env_kwargs``, ``gamma``, ...)
     :return: the dataset; ``metadata`` records every parameter, versions, time taken and a summary
     """
@@ -109,7 +116,7 @@ def collect(
             from sb3_cpl.data.generate.ray_pool import ray_episodes, ray_session
 
             address = ray_address
-            remote = lambda job, n, on_result: ray_episodes(job, n, address, on_result)  # noqa: E731
+            remote = lambda job, n, todo, on_result: ray_episodes(job, n, todo, address, on_result)  # noqa: E731
             if workers is None:
                 workers = max(1, int(ray_session(ray_address).cluster_resources().get("CPU", 1)))
         n_workers = max(1, min(int(workers or default_workers()), cfg.n_episodes))
@@ -117,10 +124,19 @@ def collect(
     except BaseException:
         probe_env.close()
         raise
+    keyed = policy is None and expert is None and critic is None
+    if checkpoint and (out is None or not keyed):
+        probe_env.close()
+        why = "no out= file to keep them beside" if out is None else "a behaviour, expert or critic object has no key"
+        raise ValueError(f"checkpoint=True needs a configuration that names everything that makes the data ({why})")
+    store = EpisodeCheckpoint(out, cfg.key()) if out is not None and keyed and checkpoint is not False else None
+    done = store.load() if store is not None else {}
     if remote is not None:
         probe_env.close()
         probe_env = None
-    episodes = run_episodes(job, n_workers, progress, remote, env=probe_env)  # the probe env is reused (and closed)
+    on_episode = store.save if store is not None else None
+    # the probe env is reused (and closed)
+    episodes = run_episodes(job, n_workers, progress, remote, env=probe_env, done=done, on_episode=on_episode)
 
     seg = _segments(episodes, cfg)
     return_score, regret = _scores(seg, cfg, critic)
@@ -131,6 +147,8 @@ def collect(
     summary["time_taken_s"] = round(time.time() - start_time, 2)
     metadata = _metadata(cfg, episodes, seg, summary, spaces_desc, beh, expert, critic, n_workers)
     metadata.update(env_id=data_env_id, requested_env_id=requested_env_id, created_unix=round(start_time, 1))
+    if done:  # time_taken_s is this call's; the episodes before it were run by earlier calls
+        metadata["resumed_episodes"] = len(done)
     data = PreferenceDataset(
         obs=seg["obs"],
         action=seg["action"],
@@ -147,6 +165,8 @@ def collect(
     )
     if out is not None:
         data.save(out)
+        if store is not None:
+            store.remove()
     return data
 
 

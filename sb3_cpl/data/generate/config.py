@@ -7,7 +7,8 @@ is ``dense`` collected by two behaviours of different quality (PPL's heterogeneo
 :class:`~sb3_cpl.data.generate.behaviour.PerturbedExpertMix`, half the episodes each). ``hard`` is ``dense``
 collected by a good behaviour and one with a *systematic* error, the same offset in every episode
 (:func:`~sb3_cpl.data.generate.behaviour.hard_mix`), so that BC on all the data cannot average the errors out
-([fair]'s criterion: BC on the best 20% of segments well above BC on all of it). The paper
+([fair]'s criterion: BC on the best 20% of segments well above BC on all of it); ``hard-sparse`` is ``hard``'s
+behaviours and teacher at ``sparse``'s sizes. The paper
 drew one segment from each of 2,500 (dense) episodes; by default we draw 5 segments from each of 500 (dense) or 10
 from each of 2,000 (sparse) episodes, which costs a fifth of the simulation and keeps the segments spread over many
 episodes (``n_episodes`` overrides it).
@@ -60,6 +61,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "bootstrap_tail": False,
     },
 }
+#: ``hard``'s behaviours and teacher at ``sparse``'s sizes: the table v2's sparse column, which then differs from its
+#: main columns only in the labels (20,000 segments in 10,000 fixed pairs instead of 2,500 scored ones)
+PRESETS["hard-sparse"] = {**PRESETS["hard"], **PRESETS["sparse"]}
 
 
 def build_env_id(env_id: str) -> str:
@@ -82,7 +86,8 @@ class CollectConfig:
     """Every parameter that determines a generated dataset (hashed by the dataset cache).
 
     :param env_id: gymnasium id (Meta-World ``-v2`` aliases are resolved to ``-v3``)
-    :param preset: ``dense``, ``sparse``, ``mixed`` or ``hard`` (:data:`PRESETS`; the fields below override them)
+    :param preset: ``dense``, ``sparse``, ``mixed``, ``hard`` or ``hard-sparse`` (:data:`PRESETS`; the fields below
+        override them)
     :param teacher: ``regret`` or ``return``
     :param seed: seed of everything
     :param n_segments: number of segments N
@@ -132,7 +137,7 @@ class CollectConfig:
         """A configuration from a preset, with overrides (None values are ignored).
 
         :param env_id: gymnasium id
-        :param preset: ``dense`` or ``sparse``
+        :param preset: a key of :data:`PRESETS` (``dense``, ``sparse``, ``mixed``, ``hard``, ``hard-sparse``)
         :param overrides: any other field
         """
         if preset not in PRESETS:

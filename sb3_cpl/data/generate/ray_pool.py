@@ -73,32 +73,31 @@ class _EpisodeActor:
         return workers._run_in_worker(index)
 
 
-def ray_episodes(job: Any, n_workers: int, address: str | None, on_result: Callable[[], None]) -> list[dict[str, Any]]:
-    """Run the episodes of ``job`` on ``n_workers`` Ray actors (one CPU each); in index order.
+def ray_episodes(
+    job: Any, n_workers: int, indices: list[int], address: str | None, on_result: Callable[[dict[str, Any]], None]
+) -> None:
+    """Run the episodes ``indices`` of ``job`` on ``n_workers`` Ray actors (one CPU each).
 
     :param job: the :class:`~sb3_cpl.data.generate.workers.EpisodeJob`
     :param n_workers: actors (each keeps its environment for all its episodes)
+    :param indices: the episodes to run
     :param address: the Ray cluster (:func:`ray_session`)
-    :param on_result: called after each finished episode (progress bar)
+    :param on_result: called in the driver with each finished episode's result (in the order they finish)
     """
     ray = ray_session(address)
     from ray.util import ActorPool
 
-    n_workers = max(1, min(n_workers, int(ray.cluster_resources().get("CPU", 1))))  # an actor per CPU, no more
+    n_workers = max(1, min(n_workers, len(indices), int(ray.cluster_resources().get("CPU", 1))))  # an actor per CPU
     actor_cls = ray.remote(num_cpus=1)(_EpisodeActor)
     job_ref = ray.put(job)
     actors = [actor_cls.remote(job_ref) for _ in range(n_workers)]
     try:
-        results = []
         pool = ActorPool(actors)
-        for res in pool.map_unordered(lambda actor, i: actor.run.remote(i), list(range(job.config.n_episodes))):
-            results.append(res)
-            on_result()
+        for res in pool.map_unordered(lambda actor, i: actor.run.remote(i), list(indices)):
+            on_result(res)
     finally:
         for actor in actors:
             ray.kill(actor)
-    results.sort(key=lambda r: r["index"])
-    return results
 
 
 def run_command(cmd: list[str], out_name: str = "{out}") -> tuple[int, str | None, str]:

@@ -204,13 +204,20 @@ def _run_in_worker(index: int) -> dict[str, Any]:
     return _WORKER.run(index)
 
 
-#: A remote runner of a job's episodes: ``(job, workers, on_result) -> results`` (``ray_pool.ray_episodes`` bound to
-#: a cluster address), passed in by the caller so this module does not import the Ray code that imports it.
-RemoteRunner = Callable[[EpisodeJob, int, Callable[[], None]], list[dict[str, Any]]]
+#: A remote runner of a job's episodes: ``(job, workers, indices, on_result)``, calling ``on_result`` with each
+#: finished episode (``ray_pool.ray_episodes`` bound to a cluster address), passed in by the caller so this module
+#: does not import the Ray code that imports it.
+RemoteRunner = Callable[[EpisodeJob, int, list[int], Callable[[dict[str, Any]], None]], None]
 
 
 def run_episodes(
-    job: EpisodeJob, workers: int, progress: bool, remote: RemoteRunner | None = None, env: Any = None
+    job: EpisodeJob,
+    workers: int,
+    progress: bool,
+    remote: RemoteRunner | None = None,
+    env: Any = None,
+    done: dict[int, dict[str, Any]] | None = None,
+    on_episode: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """The episodes of ``job`` in index order: in this process (``workers`` 1), a local pool of ``workers``
     processes, or ``workers`` actors of a remote runner (a Ray cluster, :mod:`~sb3_cpl.data.generate.ray_pool`);
@@ -218,24 +225,38 @@ def run_episodes(
 
     :param env: a never-stepped env of the job (``collect``'s probe), used by the episodes of this process or
         inherited by forked workers instead of building one each; closed here
+    :param done: episodes finished earlier, by index (:class:`~sb3_cpl.data.generate.checkpoint.EpisodeCheckpoint`):
+        only the others are run
+    :param on_episode: called in this process with each episode's result as it finishes (to save it)
     """
     global _FORK_ENV
     from tqdm.auto import tqdm
 
-    n = job.config.n_episodes
-    bar = tqdm(total=n, desc=f"collect {job.config.env_id}", unit="ep", disable=not progress)
-    results: list[dict[str, Any]] = []
+    done = done or {}
+    todo = [i for i in range(job.config.n_episodes) if i not in done]
+    bar = tqdm(
+        total=job.config.n_episodes, initial=len(done), desc=f"collect {job.config.env_id}", unit="ep", disable=not progress
+    )
+    results: list[dict[str, Any]] = list(done.values())
+
+    def finished(res: dict[str, Any]) -> None:
+        if on_episode is not None:
+            on_episode(res)
+        results.append(res)
+        bar.update(1)
+
     try:
-        if remote is not None:
-            return remote(job, workers, lambda: bar.update(1))
-        if workers <= 1:
+        if not todo:
+            pass
+        elif remote is not None:
+            remote(job, workers, todo, finished)
+        elif workers <= 1:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
                 worker = EpisodeWorker(job, env=env)
                 env = None  # the worker closes it
-                for i in range(n):
-                    results.append(worker.run(i))
-                    bar.update(1)
+                for i in todo:
+                    finished(worker.run(i))
                 if worker.camera is not None:
                     worker.camera.close()
                 worker.env.close()
@@ -244,10 +265,9 @@ def run_episodes(
             method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
             _FORK_ENV = env if method == "fork" else None
             try:
-                with mp.get_context(method).Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
-                    for res in pool.imap_unordered(_run_in_worker, range(n), chunksize=1):
-                        results.append(res)
-                        bar.update(1)
+                with mp.get_context(method).Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(job,)) as pool:
+                    for res in pool.imap_unordered(_run_in_worker, todo, chunksize=1):
+                        finished(res)
             finally:
                 _FORK_ENV = None
     finally:
