@@ -361,13 +361,21 @@ def selected_groups(args: argparse.Namespace) -> list[Group]:
     return groups
 
 
+def _partial_note(path: Path) -> str:
+    """How far an interrupted generation of ``path`` got (its episodes kept by ``collect``'s checkpoint), or ''."""
+    partial = path.with_name(path.name + ".partial")
+    done = len(list(partial.glob("episode_*.npz"))) if partial.is_dir() else 0
+    return f" ({done} episodes kept in {partial.name}: it resumes there)" if done else ""
+
+
 def cmd_run(args: argparse.Namespace) -> None:
     data_dir = Path(args.data_dir)
     results = Path(args.results) if args.results else default_results(args.plan, args.data)
     jobs = plan_jobs(selected_groups(args), data_dir, results, args.data)
     todo = [j for j in jobs if not j.out.exists()]
     extra = [*PRESETS[args.preset], *(args.extra.split() if args.extra else [])]
-    datasets = sorted({j.data for j in todo})
+    # (file, task, preset) from the jobs: a file name cannot be split back (``drawer-open-hard-sparse-...``)
+    datasets = sorted({(j.data, j.task, column_preset(j.method, args.data)) for j in todo})
     if args.dry_run:
         print(f"{len(jobs)} runs in {results} (preset {args.preset}), {len(jobs) - len(todo)} exist, {len(todo)} to run")
         by_method: dict[str, int] = {}
@@ -375,15 +383,14 @@ def cmd_run(args: argparse.Namespace) -> None:
             by_method[j.method] = by_method.get(j.method, 0) + 1
         for method, n in by_method.items():
             print(f"  {method}: {n} runs")
-        for d in datasets:
-            print(f"dataset {d}: {'exists' if d.exists() else 'generated first'}")
+        for d, _, _ in datasets:
+            print(f"dataset {d}: {'exists' if d.exists() else 'generated first' + _partial_note(d)}")
         for j in jobs:
             holder = None if j.out.exists() else _claim_holder(claim_path(j.out))
             state = "exists" if j.out.exists() else (f"running: {holder}" if holder else "to run")
             print(f"[{state}] {j.task} {j.method} seed {j.seed}: {' '.join(compare_command(j, extra)[1:])}")
         return
-    for path in datasets:  # sequential: collection itself uses the workers
-        task, preset = path.name.split("-regret-")[0].rsplit("-", 1)
+    for _, task, preset in datasets:  # sequential: collection itself uses the workers
         ensure_dataset(data_dir, task, args.workers, preset)
     if args.ray_address:
         print(f"{len(jobs) - len(todo)} of {len(jobs)} runs exist; running {len(todo)} on Ray ({args.ray_address})")

@@ -110,8 +110,11 @@ def test_report_pairs_runs_by_seed(tmp_path):
     assert "| drawer-open | +20 ± 20 (2/3, t +1.7) |" in table  # CPL − SFT: 20, 0, 40 points
     assert "CPL (sparse) − SFT (sparse)" in table and "| drawer-open | +0 ± 10 (1/3, t +0.0) |" in table
     # CPL minus each PPL variant on the mixed data: +30, +50, +40 (t 6.9 > 4.30: significant), -20, -10, -10 (t -4.0)
-    # no data check of the mixed preset: its behaviour cell stays blank (not the main preset's drawer-open value)
-    assert "| drawer-open |  | 40 ± 10 (3) | 0 ± 0 (3) | 53 ± 6 (3) |" in table
+    # the mixed column's behaviour cell is the mixed preset's data check, blank where there is none (never the main
+    # preset's drawer-open value)
+    mixed_rate = dense_table._data_presets("mixed").get("drawer-open-v3", {}).get("behaviour_success_rate")
+    mixed_cell = "" if mixed_rate is None else f"{mixed_rate * 100:.0f}"
+    assert f"| drawer-open | {mixed_cell} | 40 ± 10 (3) | 0 ± 0 (3) | 53 ± 6 (3) |" in table
     assert "| task | CPL (mixed data) − PPL (mixed data) | CPL (mixed data) − PPL-CG (mixed data) |" in table
     assert "| drawer-open | +40 ± 10 (3/3, t +6.9*) | -13 ± 6 (0/3, t -4.0) |" in table
     # PPL-CG minus its beta = 0 ablation: 0, +20, +20
@@ -259,3 +262,47 @@ def test_claim_is_atomic_and_names_the_child(tmp_path):
     assert dense_table.claim(out) is not None  # a second taker is refused (this process still lives)
     assert dense_table.claim(out, (12345,)) is None
     assert dense_table.claim_path(out).read_text().split()[1:] == [str(os.getpid()), "12345"]
+
+
+def test_the_sparse_column_s_dataset_is_generated_with_its_own_preset_and_its_progress_shown(tmp_path, monkeypatch):
+    """``run`` generates ``<task>-hard-sparse`` with the task and preset of its jobs (the file name alone splits as
+    task ``drawer-open-hard``, preset ``sparse``), and ``--dry-run`` shows how far a stopped generation got."""
+    import argparse
+
+    data = tmp_path / "data"
+    partial = data / "drawer-open-hard-sparse-regret-s0.npz.partial"
+    partial.mkdir(parents=True)
+    for i in range(3):
+        (partial / f"episode_{i:06d}.npz").write_bytes(b"")
+    args = ["run", "--plan", "v2", "--data", "hard", "--methods", "cpl_sparse", "--seeds", "0", "--dry-run"]
+    args += ["--results", str(tmp_path / "res"), "--data-dir", str(data), "--tasks", "drawer-open"]
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "dense_table.py"), *args], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert (
+        f"dataset {data / 'drawer-open-hard-sparse-regret-s0.npz'}: generated first (3 episodes kept in "
+        "drawer-open-hard-sparse-regret-s0.npz.partial: it resumes there)" in out.stdout
+    )
+    made: list[tuple[str, str]] = []
+
+    def fake_ensure(data_dir, task, workers, preset="dense"):
+        made.append((task, preset))
+        raise SystemExit("stop after the dataset step")
+
+    monkeypatch.setattr(dense_table, "ensure_dataset", fake_ensure)
+    ns = argparse.Namespace(
+        data_dir=str(data),
+        results=str(tmp_path / "res"),
+        plan="v2",
+        data="hard",
+        methods="cpl_sparse,sft_sparse",
+        tasks="drawer-open",
+        seeds="0",
+        preset="cpu",
+        extra="",
+        dry_run=False,
+        ray_address=None,
+        workers=1,
+    )
+    with pytest.raises(SystemExit, match="stop after the dataset step"):
+        dense_table.cmd_run(ns)
+    assert made == [("drawer-open", "hard-sparse")]
