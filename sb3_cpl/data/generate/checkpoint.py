@@ -3,8 +3,9 @@
 ``collect(..., out="data.npz")`` writes each episode's result to ``data.npz.partial/episode_<index>.npz`` as it
 finishes. Run again with the same configuration, it loads those and runs only the missing episodes; the dataset is
 the same, array for array, as an uninterrupted run's, since episode ``i`` depends on ``(seed, i)`` alone
-(:mod:`~sb3_cpl.data.generate.workers`). The folder holds the configuration's key (``key.txt``): episodes of another
-configuration are never mixed in (the folder is cleared, with a warning). Once the dataset is written, the folder is
+(:mod:`~sb3_cpl.data.generate.workers`). The folder holds the configuration's key and the versions of the code that
+makes the episodes (``key.txt``): episodes of another configuration or another version are never mixed in (the
+folder is cleared, with a warning). Once the dataset is written, the folder is
 removed. Files are ``.npz`` without pickle: arrays as they are, the episode's scalars and behaviour parameters as
 JSON in the entry ``__json__``.
 """
@@ -38,7 +39,8 @@ class EpisodeCheckpoint:
     """The finished episodes of one ``collect`` configuration, next to its output file.
 
     :param out: the dataset file the run writes; the episodes go to ``<out>.partial/``
-    :param key: the configuration's key (:meth:`~sb3_cpl.data.generate.config.CollectConfig.key`)
+    :param key: what the episodes depend on: the configuration's key
+        (:meth:`~sb3_cpl.data.generate.config.CollectConfig.key`) and the versions of the code that runs them
     """
 
     def __init__(self, out: str | os.PathLike, key: str) -> None:
@@ -58,7 +60,8 @@ class EpisodeCheckpoint:
         have = key_file.read_text().strip() if key_file.exists() else None
         if have != self.key:
             warnings.warn(
-                f"{self.folder}: episodes of another configuration (key {have!r}, this run {self.key!r}); cleared",
+                f"{self.folder}: episodes of another configuration or code version (kept: {have}, this run: "
+                f"{self.key}); cleared",
                 UserWarning,
                 stacklevel=3,
             )

@@ -12,6 +12,7 @@ first step) whenever the env can save its state (Meta-World).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import platform
 import time
@@ -129,7 +130,10 @@ def collect(
         probe_env.close()
         why = "no out= file to keep them beside" if out is None else "a behaviour, expert or critic object has no key"
         raise ValueError(f"checkpoint=True needs a configuration that names everything that makes the data ({why})")
-    store = EpisodeCheckpoint(out, cfg.key()) if out is not None and keyed and checkpoint is not False else None
+    store = None
+    if out is not None and keyed and checkpoint is not False:  # episodes of other code versions are not reused
+        made_by = {k: v for k, v in _versions().items() if k in ("sb3_cpl", "metaworld", "mujoco", "gymnasium", "numpy")}
+        store = EpisodeCheckpoint(out, json.dumps({"config_hash": cfg.key(), "versions": made_by}, sort_keys=True))
     done = store.load() if store is not None else {}
     if remote is not None:
         probe_env.close()
