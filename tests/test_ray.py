@@ -88,3 +88,28 @@ def test_dense_table_runs_on_ray_write_what_the_local_pool_writes(local_ray, tmp
         assert json.loads(b.out.read_text()) == json.loads(a.out.read_text())
         assert json.loads(b.out.read_text())["seed"] == a.seed
     assert len({json.loads(j.out.read_text())["value"] for j in ray_jobs}) == 3
+
+
+def test_a_stopped_local_collect_resumes_on_ray(local_ray, tmp_path, monkeypatch):
+    """The episodes a stopped local run kept are not run again on Ray; the dataset is the uninterrupted one."""
+    from sb3_cpl.data.dataset import PreferenceDataset
+    from sb3_cpl.data.generate.workers import EpisodeWorker
+
+    whole = _collect(workers=1)
+    real_run = EpisodeWorker.run
+
+    def stop_at_3(self, index):
+        if index == 3:
+            raise KeyboardInterrupt
+        return real_run(self, index)
+
+    monkeypatch.setattr(EpisodeWorker, "run", stop_at_3)
+    out = tmp_path / "point.npz"
+    with pytest.raises(KeyboardInterrupt):
+        _collect(workers=1, out=out)
+    monkeypatch.setattr(EpisodeWorker, "run", real_run)
+    resumed = _collect(workers=2, ray_address=local_ray, out=out)
+    assert resumed.metadata["resumed_episodes"] == 3 and not (tmp_path / "point.npz.partial").exists()
+    loaded = PreferenceDataset.load(out)
+    for key, arr in whole.arrays().items():
+        np.testing.assert_array_equal(loaded.arrays()[key], arr, err_msg=key)
