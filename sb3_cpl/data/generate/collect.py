@@ -88,7 +88,7 @@ def collect(
         same configuration, resumes where it stopped (:mod:`~sb3_cpl.data.generate.checkpoint`; the same arrays as an
         uninterrupted run; the folder is removed once ``out`` is written). Default: on when ``out`` is given and the
         configuration names everything that makes the data (a named behaviour, the default expert, no critic); an
-        SB3 model or callable has no key that would tell its episodes apart, so ``checkpoint=True`` raises with one
+        SB3 model or a callable has no key that would tell its episodes apart, so ``checkpoint=True`` with one raises
     :param fields: with an id: more fields of :class:`CollectConfig` (``n_segments``, ``env_kwargs``, ``gamma``, ...)
     :return: the dataset; ``metadata`` records every parameter, versions, time taken and a summary
     """
