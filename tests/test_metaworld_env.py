@@ -169,7 +169,7 @@ def test_the_task_table_feeds_the_calibration_and_the_named_datasets() -> None:
 
     assert tuple(PAPER_TASK_TABLE) == PAPER_TASKS and behaviour_strength is CALIBRATED_STRENGTH
     assert {f"{t}-v3": row.strength for t, row in PAPER_TASK_TABLE.items()} == CALIBRATED_STRENGTH
-    suffixes = ("dense", "sparse", "mixed", "hard", "image-dense", "image-tiny")
+    suffixes = ("dense", "sparse", "mixed", "hard", "hard-sparse", "image-dense", "image-tiny")
     assert set(NAMED_DATASETS) == {f"{t}-{s}" for t in PAPER_TASKS for s in suffixes}
 
 
