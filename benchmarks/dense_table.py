@@ -363,7 +363,9 @@ def selected_groups(args: argparse.Namespace) -> list[Group]:
 
 def _partial_note(path: Path) -> str:
     """How far an interrupted generation of ``path`` got (its episodes kept by ``collect``'s checkpoint), or ''."""
-    partial = path.with_name(path.name + ".partial")
+    from sb3_cpl.data.generate.checkpoint import partial_folder
+
+    partial = partial_folder(path)
     done = len(list(partial.glob("episode_*.npz"))) if partial.is_dir() else 0
     return f" ({done} episodes kept in {partial.name}: it resumes there)" if done else ""
 

@@ -35,6 +35,12 @@ def _plain(value: Any) -> Any:
     raise TypeError(f"cannot store {type(value).__name__} in an episode checkpoint")
 
 
+def partial_folder(out: str | os.PathLike) -> Path:
+    """Where the finished episodes of a run writing ``out`` are kept: ``<out>.partial/``."""
+    out = Path(out)
+    return out.with_name(out.name + ".partial")
+
+
 class EpisodeCheckpoint:
     """The finished episodes of one ``collect`` configuration, next to its output file.
 
@@ -44,8 +50,7 @@ class EpisodeCheckpoint:
     """
 
     def __init__(self, out: str | os.PathLike, key: str) -> None:
-        out = Path(out)
-        self.folder = out.with_name(out.name + ".partial")
+        self.folder = partial_folder(out)
         self.key = key
 
     def load(self) -> dict[int, dict[str, Any]]:
