@@ -18,6 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 
@@ -143,11 +144,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     cb = SeededEvalCallback(
         eval_env, seed=EVAL_SEED, n_eval_episodes=args.eval_episodes, eval_freq=eval_freq, log_path=str(log_dir), verbose=0
     )
+    callbacks: list[Any] = [cb]
+    if args.pair_weights:  # CPL's gradient weight by the behaviours of each pair (benchmarks/pair_weights.py)
+        from pair_weights import PairWeightCallback
+
+        if algo_cls is not CPL:
+            raise SystemExit(f"--pair-weights needs a CPL method, got --algo {args.algo}")
+        callbacks.append(PairWeightCallback(data, freq=eval_freq))
     start = time.time()
     if algo_cls is PPORLHF:
         model.learn(total, callback=cb)
     else:
-        model.learn(total, callback=cb, log_interval=args.eval_freq)
+        model.learn(total, callback=cb if len(callbacks) == 1 else CallbackList(callbacks), log_interval=args.eval_freq)
     wall = time.time() - start
     succ = np.array(cb.evaluations_successes, dtype=float).mean(axis=1) if cb.evaluations_successes else np.array([])
     params = parameter_count(model)
@@ -179,6 +187,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "cpu": cpu_name(),
         "versions": {"sb3_cpl": sb3_cpl.__version__, "torch": th.__version__},
     }
+    if args.pair_weights:
+        result["pair_weights"] = callbacks[1].records
     if isinstance(model, PPORLHF):
         n_updates = int(model._n_updates) * (args.ppo_envs * args.ppo_n_steps // 64)
         result |= {
@@ -253,6 +263,11 @@ def main() -> None:
         default="auto",
         choices=["auto", "fp32", "bf16"],
         help="training precision of every offline method (P-IQL / PT: actor, Q and V; their reward model stays fp32)",
+    )
+    p.add_argument(
+        "--pair-weights",
+        action="store_true",
+        help="CPL on two-behaviour data: record each pair kind's gradient weight (benchmarks/pair_weights.py)",
     )
     p.add_argument("--label", default=None, help="method name recorded in the result (default: --algo), e.g. cpl_sparse")
     p.add_argument("--out", required=True, help="result JSON (skipped when it exists)")

@@ -69,6 +69,8 @@ LABELS = {
     "cpl_mixed": "CPL (mixed data)",
     "ppl_mixed": "PPL (mixed data)",
     "ppl_cg_mixed": "PPL-CG (mixed data)",
+    "cpl_bcpre_mixed": "CPL + BC pretrain (mixed data)",
+    "cpl_kl_mixed": "CPL-KL (mixed data)",
 }
 #: method name -> (compare.py --algo, data preset); the preset picks the task's dataset
 METHOD_SPECS: dict[str, tuple[str, str]] = {m: (m, "dense") for m in LABELS}
@@ -78,10 +80,14 @@ METHOD_SPECS["sft_sparse"] = ("sft", "sparse")
 METHOD_SPECS["cpl_mixed"] = ("cpl", "mixed")
 METHOD_SPECS["ppl_mixed"] = ("ppl", "mixed")
 METHOD_SPECS["ppl_cg_mixed"] = ("ppl_cg", "mixed")
+METHOD_SPECS["cpl_bcpre_mixed"] = ("cpl_bcpre", "mixed")
+METHOD_SPECS["cpl_kl_mixed"] = ("cpl_kl", "mixed")
 ABLATIONS = ("cpl_lambda1", "cpl_bcpre", "cpl_kl")
 PPL_ABLATIONS = ("ppl_cg_beta0",)  # PPL-CG's own ablations, paired with PPL-CG
 SPARSE = ("cpl_sparse", "sft_sparse")
-MIXED = ("cpl_mixed", "ppl_mixed", "ppl_cg_mixed")
+MIXED = ("cpl_mixed", "ppl_mixed", "ppl_cg_mixed", "cpl_bcpre_mixed", "cpl_kl_mixed")
+# why CPL stays at BC-on-all's level on the mixed data (benchmark.md section 14.5): CPL anchored by BC on all of it
+MIXED_CPL = ("cpl_bcpre_mixed", "cpl_kl_mixed")
 #: the baselines CPL is compared with, seed by seed
 BASELINES = ("sft", "sft_bcpre", "piql", "pt", "ppo_rlhf_kl2", "ppo_rlhf_kl5", "ppo_rlhf_kl2_x4")
 BASELINES += ("ppl", "ipl", "ppl_bcpre", "ppl_cg")
@@ -111,7 +117,8 @@ PLANS: dict[str, list[Group]] = {
 # PPL and IPL next to CPL (same data, budget and evaluation), and PPL vs CPL on the mixed-behaviour data
 PLANS["algos"] = [
     Group(("cpl", "ppl", "ipl", "ppl_cg"), tuple(PAPER_TASKS), SEEDS5),
-    Group(MIXED, tuple(PAPER_TASKS), SEEDS5),
+    Group(MIXED[:3], tuple(PAPER_TASKS), SEEDS5),
+    Group(MIXED_CPL, ("drawer-open",), SEEDS3),
     Group(PPL_ABLATIONS, TWO_TASKS, SEEDS5),
 ]
 RESULTS = {"v2": HERE / "results" / "dense_v2", "algos": HERE / "results" / "algos_dense"}
@@ -628,7 +635,7 @@ def cmd_report(args: argparse.Namespace) -> None:
         )
         ppl_variants = [m for m in MIXED[1:] if m in methods]
         if "cpl_mixed" in methods and ppl_variants:
-            lines += ["Paired: CPL minus each PPL variant on the mixed data", ""]
+            lines += ["Paired: CPL minus each variant on the mixed data", ""]
             lines += _paired_table(table, mixed_tasks, "cpl_mixed", ppl_variants)
     lines += ["**The hypothesis** (final success; 'higher' = higher mean over seeds, 'significant' = paired t, 5%)", ""]
     for other in baselines:
