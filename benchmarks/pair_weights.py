@@ -17,10 +17,14 @@ the share and mean weight ``w`` of each kind, the share of the total winner weig
 (``poor_winner_share``), and the policy's mean per-step ``-log pi(a|s)`` on each behaviour's segments. It draws
 its pairs with its own generator and runs without gradients, so the run it watches is unchanged.
 ``compare.py --pair-weights`` attaches it and writes its records in the result's ``pair_weights``.
+
+    python benchmarks/pair_weights.py subset --data drawer-open-mixed-regret-s0.npz --component 0 --out good.npz
+    python benchmarks/pair_weights.py report benchmarks/results/pair_weights/*.json
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -91,16 +95,16 @@ def pair_weight_stats(
 class PairWeightCallback(BaseCallback):
     """Every ``freq`` steps, :func:`pair_weight_stats` of the model's policy on ``n_pairs`` fixed pairs of ``data``.
 
-    The pairs are drawn once (``seed``) from all segments and labelled by the dataset's ``score`` (pairs with
-    equal scores are left out); each record also holds the policy's mean per-step ``-log pi(a|s)`` on the good and
-    the poor segments of those pairs. For CPL-KL (a model with a ``ref_policy``) the advantage is the one it trains
-on, ``alpha * sum_t (log pi - log pi_ref)``; the ``-log pi`` stays the policy's own.
+        The pairs are drawn once (``seed``) from all segments and labelled by the dataset's ``score`` (pairs with
+        equal scores are left out); each record also holds the policy's mean per-step ``-log pi(a|s)`` on the good and
+        the poor segments of those pairs. For CPL-KL (a model with a ``ref_policy``) the advantage is the one it trains
+    on, ``alpha * sum_t (log pi - log pi_ref)``; the ``-log pi`` stays the policy's own.
 
-    :param data: the training dataset, with scores and behaviour components (:func:`segment_components`)
-    :param freq: record every this many calls (training steps); also once at the start
-    :param n_pairs: fixed pairs per record
-    :param chunk: segments per forward pass
-    :param seed: seed of the pairs
+        :param data: the training dataset, with scores and behaviour components (:func:`segment_components`)
+        :param freq: record every this many calls (training steps); also once at the start
+        :param n_pairs: fixed pairs per record
+        :param chunk: segments per forward pass
+        :param seed: seed of the pairs
     """
 
     def __init__(self, data: PreferenceDataset, freq: int = 1000, n_pairs: int = 1024, chunk: int = 256, seed: int = 0):
@@ -168,3 +172,67 @@ on, ``alpha * sum_t (log pi - log pi_ref)``; the ``-log pi`` stays the policy's 
         }
         stats["step"] = int(self.num_timesteps)
         self.records.append(stats)
+
+
+def component_subset(data: PreferenceDataset, component: int) -> PreferenceDataset:
+    """The segments of one behaviour component only (e.g. 0: the good half of the mixed data), as a dataset.
+
+    :param data: a ``perturbed-expert-mix`` dataset
+    :param component: the component to keep
+    """
+    keep = np.flatnonzero(segment_components(data) == component)
+    if keep.size == 0:
+        raise ValueError(f"{data.source or 'dataset'}: no segment of behaviour component {component}")
+    return data.subset(keep)
+
+
+def report(paths: list[str]) -> str:
+    """A markdown table of compare.py results: final success and, for runs with ``pair_weights``, the last record's
+    poor-winner share, mean weight per pair kind and ``-log pi`` per step of each behaviour's segments.
+
+    :param paths: compare.py result files
+    """
+    import json
+
+    lines = [
+        "| run | final success | curve | poor-winner share | w good>good | w good>poor | w poor>good | w poor>poor "
+        "| -log pi good / poor |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for path in paths:
+        r = json.loads(Path(path).read_text())
+        curve = " ".join(f"{x:.2f}".lstrip("0") for x in r["success"])
+        row = [f"{r.get('method', r['algo'])} s{r['seed']} ({r['steps']} steps)", f"{100 * r['final_success']:.0f}", curve]
+        if r.get("pair_weights"):
+            last = r["pair_weights"][-1]
+            row.append(f"{last['poor_winner_share']:.2f} (start {r['pair_weights'][0]['poor_winner_share']:.2f})")
+            row += [f"{last['mean_weight'][k]:.2f}" for k in KINDS]
+            row.append(f"{last['nll_per_step']['good']:.3f} / {last['nll_per_step']['poor']:.3f}")
+        else:
+            row += [""] * 6
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    import argparse
+
+    p = argparse.ArgumentParser(description="The mixed data's probe: one behaviour's segments as a dataset, or a report.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("subset", help="write the segments of one behaviour component as a dataset")
+    s.add_argument("--data", required=True, help="a perturbed-expert-mix dataset (.npz)")
+    s.add_argument("--component", type=int, default=0, help="the component to keep (0: the good half)")
+    s.add_argument("--out", required=True, help="the new dataset (.npz)")
+    r = sub.add_parser("report", help="a markdown table of compare.py results (with --pair-weights records)")
+    r.add_argument("results", nargs="+", help="compare.py result files")
+    args = p.parse_args()
+    if args.cmd == "report":
+        print(report(args.results))
+        return
+    data = component_subset(PreferenceDataset.load(args.data), args.component)
+    data.save(args.out)
+    print(f"{args.out}: {len(data)} segments of component {args.component}")
+
+
+if __name__ == "__main__":
+    main()

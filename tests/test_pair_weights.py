@@ -1,6 +1,7 @@
 """benchmarks/pair_weights.py: CPL's gradient weight by pair kind, against hand-derived values, and a callback that
 leaves the run it watches unchanged."""
 
+import json
 import math
 import sys
 from pathlib import Path
@@ -13,7 +14,14 @@ from sb3_cpl import CPL
 from sb3_cpl.envs import PointGoalEnv, make_point_dataset
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from pair_weights import PairWeightCallback, pair_weight_stats, segment_components  # noqa: E402
+from pair_weights import (  # noqa: E402
+    KINDS,
+    PairWeightCallback,
+    component_subset,
+    pair_weight_stats,
+    report,
+    segment_components,
+)
 
 
 def _sigmoid(x: float) -> float:
@@ -51,6 +59,12 @@ def _two_behaviour_data():
 def test_segment_components_follow_each_segment_to_its_episode():
     data, expected = _two_behaviour_data()
     assert np.array_equal(segment_components(data), expected)
+    good = component_subset(data, 0)
+    keep = np.flatnonzero(expected == 0)
+    assert len(good) == keep.size and np.array_equal(good.obs, data.obs[keep]) and np.array_equal(good.score, data.score[keep])
+    assert np.array_equal(segment_components(good), np.zeros(keep.size, dtype=int))  # episodes follow the segments
+    with pytest.raises(ValueError, match="component 7"):
+        component_subset(data, 7)
     del data.metadata["episodes"]
     with pytest.raises(ValueError, match="behaviour_component"):
         segment_components(data)
@@ -81,3 +95,22 @@ def test_the_callback_records_without_changing_the_run():
     with th.no_grad():
         nll = -watched.policy.log_prob(obs, act).reshape(len(good), -1).mean(dim=1).mean()
     assert last["nll_per_step"]["good"] == pytest.approx(float(nll), rel=1e-5)
+
+
+def test_the_report_shows_the_first_and_last_record(tmp_path):
+    rec = lambda share, w: {  # noqa: E731
+        "poor_winner_share": share,
+        "mean_weight": dict.fromkeys(KINDS, w),
+        "nll_per_step": {"good": 0.25, "poor": 1.1},
+    }
+    run = {"algo": "cpl", "method": "cpl_mixed", "seed": 0, "steps": 20, "success": [0.12, 0.2], "final_success": 0.16}
+    with_pw = tmp_path / "a.json"
+    with_pw.write_text(json.dumps(run | {"pair_weights": [rec(0.22, 0.99), rec(0.42, 0.5)]}))
+    plain = tmp_path / "b.json"
+    plain.write_text(json.dumps(run | {"method": "cpl_goodhalf", "seed": 1}))
+    lines = report([str(with_pw), str(plain)]).splitlines()
+    assert (
+        lines[2]
+        == "| cpl_mixed s0 (20 steps) | 16 | .12 .20 | 0.42 (start 0.22) | 0.50 | 0.50 | 0.50 | 0.50 | 0.250 / 1.100 |"
+    )
+    assert lines[3].startswith("| cpl_goodhalf s1 (20 steps) | 16 | .12 .20 |") and len(lines) == 4
