@@ -85,9 +85,10 @@ METHOD_SPECS["cpl_kl_mixed"] = ("cpl_kl", "mixed")
 ABLATIONS = ("cpl_lambda1", "cpl_bcpre", "cpl_kl")
 PPL_ABLATIONS = ("ppl_cg_beta0",)  # PPL-CG's own ablations, paired with PPL-CG
 SPARSE = ("cpl_sparse", "sft_sparse")
-MIXED = ("cpl_mixed", "ppl_mixed", "ppl_cg_mixed", "cpl_bcpre_mixed", "cpl_kl_mixed")
+MIXED_PPL = ("cpl_mixed", "ppl_mixed", "ppl_cg_mixed")  # PPL's claim on heterogeneous data, on the six tasks
 # why CPL stays at BC-on-all's level on the mixed data (benchmark.md section 14.5): CPL anchored by BC on all of it
 MIXED_CPL = ("cpl_bcpre_mixed", "cpl_kl_mixed")
+MIXED = MIXED_PPL + MIXED_CPL
 #: the baselines CPL is compared with, seed by seed
 BASELINES = ("sft", "sft_bcpre", "piql", "pt", "ppo_rlhf_kl2", "ppo_rlhf_kl5", "ppo_rlhf_kl2_x4")
 BASELINES += ("ppl", "ipl", "ppl_bcpre", "ppl_cg")
@@ -117,7 +118,7 @@ PLANS: dict[str, list[Group]] = {
 # PPL and IPL next to CPL (same data, budget and evaluation), and PPL vs CPL on the mixed-behaviour data
 PLANS["algos"] = [
     Group(("cpl", "ppl", "ipl", "ppl_cg"), tuple(PAPER_TASKS), SEEDS5),
-    Group(MIXED[:3], tuple(PAPER_TASKS), SEEDS5),
+    Group(MIXED_PPL, tuple(PAPER_TASKS), SEEDS5),
     Group(MIXED_CPL, ("drawer-open",), SEEDS3),
     Group(PPL_ABLATIONS, TWO_TASKS, SEEDS5),
 ]
@@ -633,10 +634,10 @@ def cmd_report(args: argparse.Namespace) -> None:
         lines += _success_table(
             table, mixed_tasks, [m for m in MIXED if m in methods], "final_success", _data_presets("mixed")
         )
-        ppl_variants = [m for m in MIXED[1:] if m in methods]
-        if "cpl_mixed" in methods and ppl_variants:
+        variants = [m for m in MIXED[1:] if m in methods]
+        if "cpl_mixed" in methods and variants:
             lines += ["Paired: CPL minus each variant on the mixed data", ""]
-            lines += _paired_table(table, mixed_tasks, "cpl_mixed", ppl_variants)
+            lines += _paired_table(table, mixed_tasks, "cpl_mixed", variants)
     lines += ["**The hypothesis** (final success; 'higher' = higher mean over seeds, 'significant' = paired t, 5%)", ""]
     for other in baselines:
         both = [t for t in tasks if "cpl" in table[t] and other in table[t]]

@@ -95,16 +95,16 @@ def pair_weight_stats(
 class PairWeightCallback(BaseCallback):
     """Every ``freq`` steps, :func:`pair_weight_stats` of the model's policy on ``n_pairs`` fixed pairs of ``data``.
 
-        The pairs are drawn once (``seed``) from all segments and labelled by the dataset's ``score`` (pairs with
-        equal scores are left out); each record also holds the policy's mean per-step ``-log pi(a|s)`` on the good and
-        the poor segments of those pairs. For CPL-KL (a model with a ``ref_policy``) the advantage is the one it trains
-    on, ``alpha * sum_t (log pi - log pi_ref)``; the ``-log pi`` stays the policy's own.
+    The pairs are drawn once (``seed``) from all segments and labelled by the dataset's ``score`` (pairs with equal
+    scores are left out); each record also holds the policy's mean per-step ``-log pi(a|s)`` on the good and the poor
+    segments of those pairs. For CPL-KL (a model with a ``ref_policy``) the advantage is the one it trains on,
+    ``alpha * sum_t (log pi - log pi_ref)``; the ``-log pi`` stays the policy's own.
 
-        :param data: the training dataset, with scores and behaviour components (:func:`segment_components`)
-        :param freq: record every this many calls (training steps); also once at the start
-        :param n_pairs: fixed pairs per record
-        :param chunk: segments per forward pass
-        :param seed: seed of the pairs
+    :param data: the training dataset, with scores and behaviour components (:func:`segment_components`)
+    :param freq: record every this many calls (training steps); also once at the start
+    :param n_pairs: fixed pairs per record
+    :param chunk: segments per forward pass
+    :param seed: seed of the pairs
     """
 
     def __init__(self, data: PreferenceDataset, freq: int = 1000, n_pairs: int = 1024, chunk: int = 256, seed: int = 0):
@@ -120,9 +120,16 @@ class PairWeightCallback(BaseCallback):
         first_wins = s[idx[:, 0]] > s[idx[:, 1]]
         self.win = np.where(first_wins, idx[:, 0], idx[:, 1])
         self.lose = np.where(first_wins, idx[:, 1], idx[:, 0])
+        # the pairs' segments, each once, and where each pair's two segments sit among them
+        self.segs, where = np.unique(np.concatenate([self.win, self.lose]), return_inverse=True)
+        self.win_at, self.lose_at = where[: len(self.win)], where[len(self.win) :]
+        mask = data.mask[self.segs] if data.mask is not None else np.ones(data.obs[self.segs].shape[:2], dtype=bool)
+        self.mask = th.as_tensor(mask, dtype=th.float32)
+        self.action: np.ndarray | None = None  # the segments' actions on the policy's scale, set at the start
         self.records: list[dict[str, Any]] = []
 
     def _on_training_start(self) -> None:
+        self.action = scale_action(self.model.action_space, self.data.action[self.segs])
         self._record()
 
     def _on_step(self) -> bool:
@@ -132,10 +139,8 @@ class PairWeightCallback(BaseCallback):
 
     @th.no_grad()
     def _record(self) -> None:
-        model = self.model
-        segs = np.unique(np.concatenate([self.win, self.lose]))
-        action = scale_action(model.action_space, self.data.action[segs])
-        mask = self.data.mask[segs] if self.data.mask is not None else np.ones(action.shape[:2], dtype=bool)
+        model, segs, action = self.model, self.segs, self.action
+        assert action is not None
         device = model.device
         was_training = model.policy.training
         model.policy.set_training_mode(False)
@@ -148,21 +153,21 @@ class PairWeightCallback(BaseCallback):
                 seg = SegmentBatch(
                     th.as_tensor(self.data.obs[segs[sl]], device=device),
                     th.as_tensor(action[sl], device=device),
-                    th.as_tensor(mask[sl], device=device, dtype=th.float32),
+                    self.mask[sl].to(device),
                 )
                 lp = model.segment_log_prob(seg).float()
                 per_step.append(lp.cpu())
                 ratio.append((lp if ref is None else lp - model.segment_log_prob(seg, ref).float()).cpu())
         finally:
             model.policy.set_training_mode(was_training)
-        log_prob = th.cat(per_step)
-        m = th.as_tensor(mask, dtype=th.float32)
+        log_prob, m = th.cat(per_step), self.mask
         adv = segment_advantage(th.cat(ratio), m, float(model.alpha)).numpy()
-        where = {int(k): j for j, k in enumerate(segs)}
-        w_i = np.array([where[int(k)] for k in self.win])
-        l_i = np.array([where[int(k)] for k in self.lose])
         stats = pair_weight_stats(
-            adv[w_i], adv[l_i], self.components[self.win], self.components[self.lose], float(model.contrastive_bias)
+            adv[self.win_at],
+            adv[self.lose_at],
+            self.components[self.win],
+            self.components[self.lose],
+            float(model.contrastive_bias),
         )
         nll = (-(log_prob * m).sum(dim=1) / m.sum(dim=1).clamp_min(1)).numpy()
         comp = self.components[segs]
