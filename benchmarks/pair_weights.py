@@ -8,9 +8,10 @@ For one pair, ``L = softplus(-(A_w - lambda * A_l))`` with ``A = alpha * sum_t l
 CPL raises the likelihood of each winner's actions with weight ``alpha * w`` and lowers each loser's with
 ``alpha * lambda * w``: a *weighted behaviour cloning of the winners*. On data from a good and a poor behaviour
 (``perturbed-expert-mix``: each episode's ``behaviour_component``, 0 good and 1 poor) the pairs fall in four kinds
-by (winner, loser): good-good, good-poor, poor-good, poor-poor. Where the poor half's actions are much noisier,
-every good-poor pair is decided at once, ``w`` there goes to 0, and what is left to imitate is the winners of the
-good-good and poor-poor pairs, half of them poor segments: BC on all the data, by another road.
+by (winner, loser): good-good, good-poor, poor-good, poor-poor. The question it was built for: where the poor half's
+actions are much noisier, are the good-poor pairs decided at once (``w`` near 0), leaving the winners of the
+good-good and poor-poor pairs, many of them poor segments, to be imitated? (benchmark.md section 14.5: they are, but
+CPL on the good half alone learns little too, so that is not the whole story.)
 
 :class:`PairWeightCallback` records, every ``freq`` steps of an offline run, on fixed pairs of the dataset:
 the share and mean weight ``w`` of each kind, the share of the total winner weight that goes to poor winners
@@ -46,17 +47,16 @@ def segment_components(data: PreferenceDataset) -> np.ndarray:
         and ``metadata['segments']['episode']``)
     :raises ValueError: when the metadata lack either field
     """
-    meta = data.metadata or {}
+    episode = data.episodes()  # checked there: one integer per segment (DatasetError, a ValueError, otherwise)
     try:
-        comp = np.asarray(meta["episodes"]["behaviour_component"], dtype=np.int64)
-        episode = np.asarray(meta["segments"]["episode"], dtype=np.int64)
+        comp = np.asarray((data.metadata or {})["episodes"]["behaviour_component"], dtype=np.int64)
     except (KeyError, TypeError) as e:
         raise ValueError(
-            f"{data.source or 'dataset'}: metadata needs episodes.behaviour_component and segments.episode "
-            f"(a perturbed-expert-mix dataset); missing {e}"
+            f"{data.source or 'dataset'}: metadata needs episodes.behaviour_component (a perturbed-expert-mix dataset); "
+            f"missing {e}"
         ) from None
-    if episode.shape != (len(data),):
-        raise ValueError(f"{data.source or 'dataset'}: segments.episode has {episode.shape[0]} entries, expected {len(data)}")
+    if episode is None:
+        raise ValueError(f"{data.source or 'dataset'}: metadata needs segments.episode (a perturbed-expert-mix dataset)")
     return comp[episode]
 
 
