@@ -36,6 +36,9 @@ import gymnasium as gym
 import numpy as np
 
 RESULTS_DIR = Path(__file__).parent / "results"
+sys.path.insert(0, str(RESULTS_DIR.parent))
+
+from dense_table import data_check_path  # noqa: E402  (the results files' naming rule, shared with the report)
 #: [fair]'s criterion
 MIN_GAP, MIN_BC_SEEDS, BEHAVIOUR_RANGE = 0.15, 3, (0.30, 0.60)
 #: an entry's BC runs: on all segments, and on the best 20% by the teacher's score
@@ -43,8 +46,9 @@ BC_KEYS = ("bc_all", "bc_top20")
 
 
 def results_path(preset: str) -> Path:
-    """Where a preset's measurements go (``dense`` keeps the file of before)."""
-    return RESULTS_DIR / ("data_presets.json" if preset == "dense" else f"data_presets_{preset}.json")
+    """Where a preset's measurements go (``dense`` keeps the file of before): :func:`dense_table.data_check_path`,
+    the file the table's report reads the behaviour column from."""
+    return data_check_path(preset)
 
 
 def best_fifth(score: np.ndarray) -> np.ndarray:
@@ -291,6 +295,8 @@ def measure_bc(
 
 
 def main() -> None:
+    from sb3_cpl.data.generate.config import PRESETS
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default=",".join(PAPER_TASKS), help="comma-separated task names")
     parser.add_argument("--workers", type=int, default=2, help="collection workers")
@@ -302,7 +308,7 @@ def main() -> None:
     parser.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reuse", action="store_true", help="load the dataset from --data-dir when it exists")
-    parser.add_argument("--preset", default="dense", choices=("dense", "hard", "mixed", "hard-sparse"), help="the data preset")
+    parser.add_argument("--preset", default="dense", choices=tuple(PRESETS), help="the data preset (sb3_cpl.data.collect.PRESETS)")
     parser.add_argument("--report", action="store_true", help="print the criterion table of --preset and stop")
     args = parser.parse_args()
     if args.report:

@@ -523,10 +523,17 @@ PRESETS: dict[str, list[str]] = {
 }
 
 
+def data_check_path(preset: str) -> Path:
+    """Where ``benchmarks/data_presets.py`` writes a preset's data check and this report reads it: the one place of
+    the naming rule (``dense`` keeps the file of before, ``results/data_presets.json``; any other preset
+    ``results/data_presets_<preset>.json``)."""
+    return HERE / "results" / ("data_presets.json" if preset == "dense" else f"data_presets_{preset}.json")
+
+
 def _data_presets(preset: str) -> dict[str, Any]:
-    """The data check of a preset's datasets (``results/data_presets[_<preset>].json``; the behaviour's success rate
-    per task), or nothing where that preset was not checked: a column on another preset's data leaves it blank."""
-    path = HERE / "results" / ("data_presets.json" if preset == "dense" else f"data_presets_{preset}.json")
+    """The data check of a preset's datasets (:func:`data_check_path`; the behaviour's success rate per task), or
+    nothing where that preset was not checked: a column on another preset's data leaves it blank."""
+    path = data_check_path(preset)
     return json.loads(path.read_text()) if path.exists() else {}
 
 
