@@ -48,7 +48,7 @@ BC_KEYS = ("bc_all", "bc_top20")
 def results_path(preset: str) -> Path:
     """Where a preset's measurements go (``dense`` keeps the file of before): :func:`dense_table.data_check_path`,
     the file the table's report reads the behaviour column from."""
-    return data_check_path(preset)
+    return data_check_path(preset, RESULTS_DIR)
 
 
 def best_fifth(score: np.ndarray) -> np.ndarray:

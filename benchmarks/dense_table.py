@@ -523,11 +523,15 @@ PRESETS: dict[str, list[str]] = {
 }
 
 
-def data_check_path(preset: str) -> Path:
+def data_check_path(preset: str, results_dir: Path | None = None) -> Path:
     """Where ``benchmarks/data_presets.py`` writes a preset's data check and this report reads it: the one place of
-    the naming rule (``dense`` keeps the file of before, ``results/data_presets.json``; any other preset
-    ``results/data_presets_<preset>.json``)."""
-    return HERE / "results" / ("data_presets.json" if preset == "dense" else f"data_presets_{preset}.json")
+    the naming rule (``dense`` keeps the file of before, ``data_presets.json``; any other preset
+    ``data_presets_<preset>.json``).
+
+    :param results_dir: the folder of these files (default ``benchmarks/results``)
+    """
+    name = "data_presets.json" if preset == "dense" else f"data_presets_{preset}.json"
+    return (HERE / "results" if results_dir is None else results_dir) / name
 
 
 def _data_presets(preset: str) -> dict[str, Any]:
