@@ -11,6 +11,8 @@ Subcommands::
     python benchmarks/dense_table.py run --methods cpl_lambda1,cpl_bcpre --tasks drawer-open,button-press --seeds 0,1,2
     # tables (markdown, with a paired per-seed comparison per task) and learning curves (PNG)
     python benchmarks/dense_table.py report --results benchmarks/results/dense_v2
+    # the same, and the tables of benchmark.md's section 1 replaced by the new ones (matched by their bold titles)
+    python benchmarks/dense_table.py report --results benchmarks/results/dense_v2_hard --data hard --into benchmark.md
 
 The table v2 (:data:`PLANS`): CPL, SFT, SFT with the paper code's BC-on-all pretraining, P-IQL (trained as
 the paper's code trains it) and PT with 5 seeds on all six tasks; PPO-RLHF (beta_kl 2) with 3 seeds; PPO-RLHF with
@@ -608,6 +610,54 @@ def _ablation_block(
     return lines + _paired_table(table, ablation_tasks, ref, ablated)
 
 
+def _blocks(lines: list[str]) -> dict[str, list[str]]:
+    """The report's blocks by their bold title (``**Final success**``): the title line, then, after one blank line,
+    the run of non-blank lines below it (a table or a list)."""
+    blocks: dict[str, list[str]] = {}
+    for i, line in enumerate(lines):
+        if not line.startswith("**") or "**" not in line[2:] or i + 2 >= len(lines) or lines[i + 1] != "":
+            continue
+        end = i + 2
+        while end < len(lines) and lines[end] != "":
+            end += 1
+        blocks.setdefault(line[: line.index("**", 2) + 2], lines[i:end])
+    return blocks
+
+
+def update_markdown(path: Path, report: list[str], section: str) -> list[str]:
+    """Copy the report's blocks into the markdown file ``path``, inside the section whose heading starts with
+    ``section`` (to the next heading of the same level): each block there whose bold title matches one of the
+    report's (the title line, a blank line, a table or list) is replaced by the report's block. Blocks that appear
+    in that section more than once are refused (the file is not changed); the file is replaced atomically.
+
+    :return: the titles replaced
+    """
+    from sb3_cpl.data.dataset import atomic_write
+
+    text = path.read_text().split("\n")
+    start = next((i for i, line in enumerate(text) if line.startswith(section)), None)
+    if start is None:
+        raise SystemExit(f"{path}: no heading starting with {section!r}")
+    level = section.split(" ")[0] + " "
+    end = next((i for i in range(start + 1, len(text)) if text[i].startswith(level)), len(text))
+    new, done = _blocks(report), []
+    body = text[start:end]
+    for title, block in new.items():
+        hits = [i for i, line in enumerate(body) if line.startswith(title) and i + 1 < len(body) and body[i + 1] == ""]
+        if len(hits) > 1:
+            raise SystemExit(f"{path}: block {title} appears {len(hits)} times under {section!r}; expected at most once")
+        if not hits:
+            continue
+        i, j = hits[0], hits[0] + 2
+        while j < len(body) and body[j] != "":
+            j += 1
+        body[i:j] = block
+        done.append(title)
+    out = "\n".join(text[:start] + body + text[end:])
+    atomic_write(path, lambda tmp: Path(tmp).write_text(out))
+    return done
+
+
 def cmd_report(args: argparse.Namespace) -> None:
     results = Path(args.results)
     table = load_results(results)
@@ -684,6 +734,9 @@ def cmd_report(args: argparse.Namespace) -> None:
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"wrote {out}")
+    if args.into:
+        done = update_markdown(Path(args.into), lines, args.section)
+        print(f"updated {args.into} ({args.section!r}): {', '.join(done) or 'no block matched'}")
     try:
         import matplotlib
 
@@ -753,6 +806,12 @@ def main() -> None:
     rep = sub.add_parser("report", help="tables and plots from the results")
     rep.add_argument("--results", default=str(HERE / "results" / "dense"))
     rep.add_argument("--data", choices=("dense", "hard"), default="dense", help="whose behaviour success rates to show")
+    rep.add_argument(
+        "--into", default=None, help="also copy the tables into this markdown file (benchmark.md), by their titles"
+    )
+    rep.add_argument(
+        "--section", default="## 1. ", help="with --into: only the blocks under the heading that starts so"
+    )
     args = p.parse_args()
     {"run": cmd_run, "report": cmd_report}[args.command](args)
 

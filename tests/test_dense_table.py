@@ -306,3 +306,47 @@ def test_the_sparse_column_s_dataset_is_generated_with_its_own_preset_and_its_pr
     with pytest.raises(SystemExit, match="stop after the dataset step"):
         dense_table.cmd_run(ns)
     assert made == [("drawer-open", "hard-sparse")]
+
+
+def test_report_blocks_are_copied_into_their_section_only(tmp_path):
+    md = tmp_path / "bench.md"
+    before = [
+        "# title",
+        "## 1. Table",
+        "",
+        "**Final success** (old caption)",
+        "",
+        "| a | b |",
+        "|---|---|",
+        "| 1 | 2 |",
+        "",
+        "Prose that stays.",
+        "",
+        "**Cost** (per run)",
+        "",
+        "- old",
+        "## 2. Other",
+        "",
+        "**Final success** (another table of the same title)",
+        "",
+        "| x |",
+        "",
+    ]
+    md.write_text("\n".join(before))
+    report = ["<!-- header -->", "", "**Final success** (new caption)", "", "| a | b |", "|---|---|", "| 3 | 4 |"]
+    report += ["| 5 | 6 |", "", "**Not in the file**", "", "| z |", "", "**Cost** (per run)", "", "- new", "- newer"]
+    done = dense_table.update_markdown(md, report, "## 1. ")
+    assert done == ["**Final success**", "**Cost**"]
+    after = md.read_text().split("\n")
+    assert after[:4] == before[:3] + ["**Final success** (new caption)"]
+    assert after[4:12] == ["", "| a | b |", "|---|---|", "| 3 | 4 |", "| 5 | 6 |", "", "Prose that stays.", ""]
+    assert after[12:16] == ["**Cost** (per run)", "", "- new", "- newer"]
+    assert after[16:] == before[14:]  # section 2 untouched, its table of the same title too
+    # a title twice in the section: refused, the file as it was
+    md.write_text("\n".join(before[:9] + before[3:9] + before[14:]))
+    kept = md.read_text()
+    with pytest.raises(SystemExit, match="appears 2 times"):
+        dense_table.update_markdown(md, report, "## 1. ")
+    assert md.read_text() == kept
+    with pytest.raises(SystemExit, match="no heading"):
+        dense_table.update_markdown(md, report, "## 9. ")
