@@ -39,6 +39,7 @@ RESULTS_DIR = Path(__file__).parent / "results"
 sys.path.insert(0, str(RESULTS_DIR.parent))
 
 from dense_table import data_check_path  # noqa: E402  (the results files' naming rule, shared with the report)
+
 #: [fair]'s criterion
 MIN_GAP, MIN_BC_SEEDS, BEHAVIOUR_RANGE = 0.15, 3, (0.30, 0.60)
 #: an entry's BC runs: on all segments, and on the best 20% by the teacher's score
@@ -308,7 +309,7 @@ def main() -> None:
     parser.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reuse", action="store_true", help="load the dataset from --data-dir when it exists")
-    parser.add_argument("--preset", default="dense", choices=tuple(PRESETS), help="the data preset (sb3_cpl.data.collect.PRESETS)")
+    parser.add_argument("--preset", default="dense", choices=tuple(PRESETS), help="the data preset (sb3_cpl PRESETS)")
     parser.add_argument("--report", action="store_true", help="print the criterion table of --preset and stop")
     args = parser.parse_args()
     if args.report:

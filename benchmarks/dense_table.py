@@ -809,9 +809,7 @@ def main() -> None:
     rep.add_argument(
         "--into", default=None, help="also copy the tables into this markdown file (benchmark.md), by their titles"
     )
-    rep.add_argument(
-        "--section", default="## 1. ", help="with --into: only the blocks under the heading that starts so"
-    )
+    rep.add_argument("--section", default="## 1. ", help="with --into: only the blocks under the heading that starts so")
     args = p.parse_args()
     {"run": cmd_run, "report": cmd_report}[args.command](args)
 
