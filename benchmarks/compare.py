@@ -25,7 +25,7 @@ from stable_baselines3.common.monitor import Monitor
 import sb3_cpl
 from sb3_cpl import CPL, IPL, PIQL, PPL, PT, SFT, PreferenceDataset
 from sb3_cpl.common.evaluation import SeededEvalCallback, parameter_count
-from sb3_cpl.common.provenance import cpu_name, file_digest
+from sb3_cpl.common.provenance import arrays_digest, cpu_name, file_digest
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.rlhf import PPORLHF
 
@@ -166,6 +166,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "eval_seed": EVAL_SEED,
         "data": str(args.data),
         "data_sha256": file_digest(args.data),
+        "data_arrays_sha256": arrays_digest(args.data),
         "env_id": env_id,
         "seed": args.seed,
         "steps": total,

@@ -318,7 +318,7 @@ def main() -> None:
         return
     results_file = results_path(args.preset)
 
-    from sb3_cpl.common.provenance import file_digest
+    from sb3_cpl.common.provenance import arrays_digest, file_digest
     from sb3_cpl.data.collect import collect
     from sb3_cpl.data.dataset import PreferenceDataset
 
@@ -356,6 +356,7 @@ def main() -> None:
             "summary": md["summary"],
             "dataset": str(out),
             "dataset_sha256": file_digest(out),
+            "dataset_arrays_sha256": arrays_digest(out),
             "components": component_stats(data),
         }
         print(json.dumps({k: entry[k] for k in ("env_id", "behaviour_success_rate", "generation_time_s")}), flush=True)

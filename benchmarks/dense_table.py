@@ -568,25 +568,41 @@ def _counts(values: list[str]) -> str:
 
 
 def provenance_lines(table: dict[str, dict[str, list[dict[str, Any]]]], tasks: list[str]) -> list[str]:
-    """Per task and dataset file: the content digests, CPUs and precisions of its runs, with how many runs each
-    (files written before a field was recorded count as "not recorded"), and a warning where the runs of one
-    dataset name saw two different files (a dataset regenerated on another machine that came out different)."""
-    lines = ["**Provenance** (per dataset file: content digest, CPU, precision; runs in brackets)", ""]
-    lines += ["| task | dataset | sha256[:16] | CPU | precision |", "|---|---|---|---|---|"]
-    mixed = []
+    """Per task and dataset file: the file and array digests, CPUs and precisions of its runs, with how many runs
+    each (files written before a field was recorded count as "not recorded"), and a warning where the runs of one
+    dataset name saw different data.
+
+    A regenerated dataset file has new bytes (its metadata holds the creation time) even where its arrays are the
+    same, so the arrays digest decides: runs whose files differ but whose arrays digests are all recorded and equal
+    trained on the same data; two arrays digests are different data; differing files without arrays digests for
+    all of them are flagged as possibly different."""
+    lines = ["**Provenance** (per dataset file: file and arrays digests, CPU, precision; runs in brackets)", ""]
+    lines += ["| task | dataset | file sha256[:16] | arrays sha256[:16] | CPU | precision |", "|---|---|---|---|---|---|"]
+    differ, unknown = [], []
     for t in tasks:
         by_file: dict[str, list[dict[str, Any]]] = {}
         for r in (r for rs in table[t].values() for r in rs):
             by_file.setdefault(Path(str(r.get("data", "?"))).name, []).append(r)
         for name, runs in sorted(by_file.items()):
-            digests = [r.get("data_sha256", "not recorded") for r in runs]
-            if len({d for d in digests if d != "not recorded"}) > 1:
-                mixed.append(name)
+            files = [r.get("data_sha256", "not recorded") for r in runs]
+            arrays = [r.get("data_arrays_sha256", "not recorded") for r in runs]
+            if len({a for a in arrays if a != "not recorded"}) > 1:
+                differ.append(name)
+            elif len({f for f in files if f != "not recorded"}) > 1:
+                decided = [a for f, a in zip(files, arrays) if f != "not recorded"]
+                if "not recorded" in decided:
+                    unknown.append(name)
             cpus = _counts([r.get("cpu", "not recorded") for r in runs])
             precisions = _counts([r.get("precision", "not recorded") for r in runs])
-            lines += [f"| {t} | {name} | {_counts(digests)} | {cpus} | {precisions} |"]
-    if mixed:
-        lines += ["", f"Warning: runs on two or more different files of one dataset are pooled: {', '.join(mixed)}."]
+            lines += [f"| {t} | {name} | {_counts(files)} | {_counts(arrays)} | {cpus} | {precisions} |"]
+    if differ:
+        lines += ["", f"Warning: runs on different data under one dataset name are pooled: {', '.join(differ)}."]
+    if unknown:
+        lines += [
+            "",
+            "Warning: runs on two or more files of one dataset are pooled, and not every file's arrays digest is "
+            f"recorded (a regenerated file differs in its creation time even with the same arrays): {', '.join(unknown)}.",
+        ]
     return lines + [""]
 
 

@@ -152,10 +152,12 @@ def test_provenance_counts_digests_cpus_and_precisions_per_dataset_and_warns_on_
     assert file_digest(f) == "ba7816bf8f01cfea"
     assert file_digest(f, chunk_bytes=1) == "ba7816bf8f01cfea"  # read piece by piece, the same digest
 
-    def run(data, digest=None, cpu=None, precision="bf16"):
+    def run(data, digest=None, cpu=None, precision="bf16", arrays=None):
         r = {"data": f"/x/{data}", "precision": precision}
         if digest:
             r["data_sha256"] = digest
+        if arrays:
+            r["data_arrays_sha256"] = arrays
         if cpu:
             r["cpu"] = cpu
         return r
@@ -168,13 +170,46 @@ def test_provenance_counts_digests_cpus_and_precisions_per_dataset_and_warns_on_
     }
     lines = dense_table.provenance_lines(table, ["drawer-open"])
     rows = [ln for ln in lines if ln.startswith("| drawer-open")]
+    nr = "not recorded"
     assert rows == [
-        "| drawer-open | a.npz | not recorded (2), 1111 (2) | not recorded (2), AMD EPYC (2) | bf16 (2), fp32 (2) |",
-        "| drawer-open | s.npz | 3333 (1) | AMD EPYC (1) | fp32 (1) |",
+        f"| drawer-open | a.npz | {nr} (2), 1111 (2) | {nr} (4) | {nr} (2), AMD EPYC (2) | bf16 (2), fp32 (2) |",
+        f"| drawer-open | s.npz | 3333 (1) | {nr} (1) | AMD EPYC (1) | fp32 (1) |",
     ]
     assert not any("Warning" in ln for ln in lines)  # unrecorded digests are not a second file
     table["drawer-open"]["sft"].append(run("a.npz", "2222"))
-    assert any(ln.startswith("Warning") and "a.npz" in ln for ln in dense_table.provenance_lines(table, ["drawer-open"]))
+    warn = [ln for ln in dense_table.provenance_lines(table, ["drawer-open"]) if ln.startswith("Warning")]
+    assert len(warn) == 1 and "not every file's arrays digest" in warn[0] and warn[0].endswith(": a.npz.")
+    # two files (regenerated: new creation time) with the same arrays: the same data, no warning
+    table["drawer-open"] = {"cpl": [run("a.npz", "1111", arrays="aaaa"), run("a.npz", "2222", arrays="aaaa")]}
+    assert not any(ln.startswith("Warning") for ln in dense_table.provenance_lines(table, ["drawer-open"]))
+    # different arrays: different data, whatever the files
+    table["drawer-open"]["sft"] = [run("a.npz", "2222", arrays="bbbb")]
+    warn = [ln for ln in dense_table.provenance_lines(table, ["drawer-open"]) if ln.startswith("Warning")]
+    assert warn == ["Warning: runs on different data under one dataset name are pooled: a.npz."]
+
+
+def test_arrays_digest_ignores_the_metadata_and_sees_every_array(tmp_path):
+    from sb3_cpl.common.provenance import arrays_digest, file_digest
+    from sb3_cpl.data.toy import make_point_dataset
+
+    data = make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=8, seed=0)
+    a, b = data.save(tmp_path / "a.npz"), tmp_path / "b.npz"
+    data.metadata["created_unix"] = data.metadata.get("created_unix", 0) + 1.0  # a regeneration: a later time
+    data.save(b)
+    assert file_digest(a) != file_digest(b)
+    assert arrays_digest(a) == arrays_digest(b)
+    data.action[0, 0, 0] += 1e-3  # one value of one array
+    data.save(b)
+    assert arrays_digest(a) != arrays_digest(b)
+    # by hand: the digest of a file with one array
+    import hashlib
+
+    import numpy as np
+
+    x = np.arange(3, dtype=np.int16)
+    np.savez(tmp_path / "c.npz", x=x, metadata=np.array("{}"))
+    want = hashlib.sha256(b"x|<i2|(3,)|" + x.tobytes()).hexdigest()[:16]
+    assert arrays_digest(tmp_path / "c.npz") == want
 
 
 def test_an_existing_dataset_is_checked_against_the_presets_recipe(tmp_path, monkeypatch):

@@ -1,7 +1,8 @@
-"""Where a benchmark run ran and on what data: the CPU's name and a dataset file's content digest.
+"""Where a benchmark run ran and on what data: the CPU's name and a dataset file's digests.
 
-Result files record both, so a table resumed on another machine (or on a regenerated dataset) says which runs
-came from where instead of mixing them silently.
+Result files record them, so a table resumed on another machine (or on a regenerated dataset) says which runs
+came from where instead of mixing them silently. Two digests, because a dataset file's bytes include its creation
+time: :func:`file_digest` tells two files apart, :func:`arrays_digest` tells whether they hold the same data.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ import hashlib
 import os
 import platform
 import subprocess
+
+import numpy as np
 
 
 def cpu_name() -> str:
@@ -34,4 +37,21 @@ def file_digest(path: str | os.PathLike, chunk_bytes: int = 1 << 22) -> str:
     with open(path, "rb") as f:
         while chunk := f.read(chunk_bytes):
             h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def arrays_digest(path: str | os.PathLike, skip: tuple[str, ...] = ("metadata",)) -> str:
+    """The first 16 hex digits of a SHA-256 over an ``.npz`` file's arrays (name, dtype, shape and bytes of each, in
+    name order), without its ``metadata`` entry: the same for a dataset regenerated from the same recipe, where
+    :func:`file_digest` differs by the metadata's creation time and generation seconds.
+
+    :param path: an ``.npz`` file (a :class:`~sb3_cpl.data.dataset.PreferenceDataset` file)
+    :param skip: entries left out of the digest
+    """
+    h = hashlib.sha256()
+    with np.load(path, allow_pickle=False) as arrays:
+        for name in sorted(k for k in arrays.files if k not in skip):
+            a = np.ascontiguousarray(arrays[name])
+            h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+            h.update(a.tobytes())
     return h.hexdigest()[:16]
