@@ -232,6 +232,11 @@ def test_an_existing_dataset_is_checked_against_the_presets_recipe(tmp_path, mon
     before = (path.stat().st_mtime_ns, path.read_bytes())
     assert dense_table.ensure_dataset(tmp_path, "drawer-open", 1, "mixed") == path
     assert (path.stat().st_mtime_ns, path.read_bytes()) == before  # reused, not rewritten
+    # generated again elsewhere from the same recipe: other bytes (the metadata's creation time), the same arrays
+    from sb3_cpl.common.provenance import arrays_digest, file_digest
+
+    again = dense_table.ensure_dataset(tmp_path / "again", "drawer-open", 1, "mixed")
+    assert file_digest(again) != file_digest(path) and arrays_digest(again) == arrays_digest(path)
 
     tail["on"] = True  # the preset's recipe changes after the file was written
     with pytest.raises(SystemExit, match="bootstrap_tail: file False, preset True") as err:
