@@ -5,7 +5,9 @@
 For every ``<task>-<preset>-regret-s0.npz`` in ``--data-dir``, compares the summary in its metadata (behaviour
 success, return and regret-score mean and std, return/regret label agreement, label balance) with the one recorded
 in ``results/data_presets[_<preset>].json`` (equal, or within float rounding: :data:`ROUNDING`), and records the
-file's SHA-256 (first 16 hex digits). Datasets are seeded, so on the same library versions the summaries are
+file's SHA-256 and its arrays' (first 16 hex digits; the arrays digest leaves out the metadata, whose creation time
+makes every regenerated file's bytes new). Where the recorded entry has an arrays digest, the two are compared too:
+equal arrays are the same data exactly. Datasets are seeded, so on the same library versions the summaries are
 equal; a difference means other data (and results of the two files should not be pooled).
 """
 
@@ -19,10 +21,14 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cpl.common.provenance import cpu_name, file_digest
+from sb3_cpl.common.provenance import arrays_digest, cpu_name, file_digest
 from sb3_cpl.data.dataset import atomic_write
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from dense_table import data_check_path  # noqa: E402  (where data_presets.py records each preset)
+
 KEYS = (
     "behaviour_success_rate",
     "mean_return",
@@ -55,8 +61,11 @@ def compare(data_dir: Path, preset: str, recorded: dict[str, Any]) -> dict[str, 
         now = meta.get("summary", {})
         then = recorded.get(meta["env_id"], {}).get("summary")
         diffs = None if then is None else {k: [then.get(k), now.get(k)] for k in KEYS if then.get(k) != now.get(k)}
+        arrays, recorded_arrays = arrays_digest(f), recorded.get(meta["env_id"], {}).get("dataset_arrays_sha256")
         out[f.name] = {
             "sha256_16": file_digest(f),
+            "arrays_sha256_16": arrays,
+            "same_arrays": None if recorded_arrays is None else arrays == recorded_arrays,
             "same_summary": None if then is None else all(_rounding(a, b) for a, b in diffs.values()),
             "exact": None if then is None else not diffs,
             "differences (recorded, now)": diffs,
@@ -72,15 +81,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--recorded", default=None, help="default: results/data_presets[_<preset>].json")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
-    rec = Path(
-        args.recorded
-        or HERE / "results" / ("data_presets.json" if args.preset == "dense" else f"data_presets_{args.preset}.json")
-    )
+    rec = Path(args.recorded) if args.recorded else data_check_path(args.preset, HERE / "results")
     rows = compare(Path(args.data_dir), args.preset, json.loads(rec.read_text()))
     for name, r in rows.items():
         state = {True: "same summary", False: "DIFFERENT", None: "nothing recorded"}[r["same_summary"]]
         state += " (float rounding only)" if r["same_summary"] and not r["exact"] else ""
-        print(f"{name}: {r['sha256_16']} {state} {r['differences (recorded, now)'] or ''}")
+        state += {True: ", same arrays", False: ", DIFFERENT arrays", None: ""}[r["same_arrays"]]
+        print(f"{name}: {r['sha256_16']} (arrays {r['arrays_sha256_16']}) {state} {r['differences (recorded, now)'] or ''}")
     if args.out:
         result = {
             "cpu": cpu_name(),

@@ -13,8 +13,9 @@ data_check = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(data_check)
 
 
-def _write(path, env_id, summary):
-    np.savez(path, metadata=np.array(json.dumps({"env_id": env_id, "summary": summary, "versions": {"x": "1"}})))
+def _write(path, env_id, summary, x=(1.0, 2.0)):
+    meta = np.array(json.dumps({"env_id": env_id, "summary": summary, "versions": {"x": "1"}}))
+    np.savez(path, x=np.asarray(x, dtype=np.float32), metadata=meta)
 
 
 def test_same_different_and_unrecorded_datasets_are_told_apart(tmp_path):
@@ -40,6 +41,15 @@ def test_same_different_and_unrecorded_datasets_are_told_apart(tmp_path):
     assert rows["c-hard-regret-s0.npz"]["same_summary"] is None
     digest = hashlib.sha256((tmp_path / "a-hard-regret-s0.npz").read_bytes()).hexdigest()[:16]
     assert rows["a-hard-regret-s0.npz"]["sha256_16"] == digest
+    # no arrays digest recorded: undecided; recorded: the arrays decide, whatever the metadata
+    assert rows["a-hard-regret-s0.npz"]["same_arrays"] is None
+    x = np.asarray((1.0, 2.0), dtype=np.float32)
+    same = hashlib.sha256(b"x|<f4|(2,)|" + x.tobytes()).hexdigest()[:16]
+    assert rows["a-hard-regret-s0.npz"]["arrays_sha256_16"] == same
+    _write(tmp_path / "c-hard-regret-s0.npz", "c-v3", summary, x=(1.0, 2.5))
+    recorded |= {"a-v3": recorded["a-v3"] | {"dataset_arrays_sha256": same}, "c-v3": {"dataset_arrays_sha256": same}}
+    rows = data_check.compare(tmp_path, "hard", recorded)
+    assert rows["a-hard-regret-s0.npz"]["same_arrays"] is True and rows["c-hard-regret-s0.npz"]["same_arrays"] is False
     rec = tmp_path / "rec.json"
     rec.write_text(json.dumps(recorded))
     out = tmp_path / "out.json"
