@@ -44,6 +44,9 @@ from dense_table import data_check_path  # noqa: E402  (the results files' namin
 MIN_GAP, MIN_BC_SEEDS, BEHAVIOUR_RANGE = 0.15, 3, (0.30, 0.60)
 #: an entry's BC runs: on all segments, and on the best 20% by the teacher's score
 BC_KEYS = ("bc_all", "bc_top20")
+#: the criterion's BC (pure BC: CPL with ``bc_steps`` = all steps); not the table's SFT budget (lr 3e-4, batch 32,
+#: ``compare.py --algo bc``), so its numbers are the data's, not a column of the table
+BC_LR, BC_BATCH, BC_NET = 1e-3, 96, [256, 256]
 
 
 def results_path(preset: str) -> Path:
@@ -108,7 +111,8 @@ def report(preset: str) -> str:
     lines = [
         f"**Data preset `{preset}`: [fair]'s criterion** (BC on the best 20% by the teacher's score at least "
         f"{MIN_GAP * 100:.0f} points above BC on all, mean over >= {MIN_BC_SEEDS} BC seeds; behaviour success "
-        f"{BEHAVIOUR_RANGE[0] * 100:.0f}-{BEHAVIOUR_RANGE[1] * 100:.0f}%)",
+        f"{BEHAVIOUR_RANGE[0] * 100:.0f}-{BEHAVIOUR_RANGE[1] * 100:.0f}%). BC here: MLP {'x'.join(map(str, BC_NET))}, "
+        f"lr {BC_LR:g}, batch {BC_BATCH} pairs, both segments of each (the table's SFT: lr 3e-4, batch 32 segments)",
         "",
         "| task | behaviour success | BC on all | BC on top 20% | gap | criterion | poor share of top 20% (score / return) "
         "| return/regret label agreement |",
@@ -203,10 +207,10 @@ def bc_success(data: Any, env_id: str, steps: int, eval_episodes: int, seed: int
         "MlpPolicy",
         gym.make(env_id, disable_env_checker=True),
         data,
-        learning_rate=1e-3,
-        batch_size=min(96, len(data) // 2),
+        learning_rate=BC_LR,
+        batch_size=min(BC_BATCH, len(data) // 2),
         bc_steps=steps,
-        policy_kwargs=dict(net_arch=[256, 256]),
+        policy_kwargs=dict(net_arch=list(BC_NET)),
         seed=seed,
         device="cpu",
     )
