@@ -20,6 +20,7 @@ Usage::
     nice -n 10 python benchmarks/data_presets.py --tasks drawer-open,bin-picking --workers 2
     python benchmarks/data_presets.py --preset hard --bc-seeds 0,1,2 --workers 2
     python benchmarks/data_presets.py --preset hard --report
+    python benchmarks/data_presets.py --preset hard --report --into benchmark.md   # and its table in section 2.1
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ import numpy as np
 RESULTS_DIR = Path(__file__).parent / "results"
 sys.path.insert(0, str(RESULTS_DIR.parent))
 
-from dense_table import data_check_path  # noqa: E402  (the results files' naming rule, shared with the report)
+from dense_table import data_check_path, update_markdown  # noqa: E402  (the results files' naming rule, shared with the report)
 
 #: [fair]'s criterion
 MIN_GAP, MIN_BC_SEEDS, BEHAVIOUR_RANGE = 0.15, 3, (0.30, 0.60)
@@ -315,9 +316,15 @@ def main() -> None:
     parser.add_argument("--reuse", action="store_true", help="load the dataset from --data-dir when it exists")
     parser.add_argument("--preset", default="dense", choices=tuple(PRESETS), help="the data preset (sb3_cpl PRESETS)")
     parser.add_argument("--report", action="store_true", help="print the criterion table of --preset and stop")
+    parser.add_argument("--into", default=None, help="with --report: also replace the table in this markdown file")
+    parser.add_argument("--section", default="### 2.1 ", help="with --into: the heading the table stands under")
     args = parser.parse_args()
     if args.report:
-        print(report(args.preset))
+        table = report(args.preset)
+        print(table)
+        if args.into:
+            done = update_markdown(Path(args.into), table.split("\n"), args.section)
+            print(f"updated {args.into} ({args.section!r}): {', '.join(done) or 'no block matched'}")
         print(f"\nplot: {plot()}")
         return
     results_file = results_path(args.preset)
