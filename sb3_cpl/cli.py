@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -13,6 +14,16 @@ def _floats(text: str) -> tuple[float, float]:
     if len(parts) != 2:
         raise argparse.ArgumentTypeError(f"expected two comma-separated numbers LOW,HIGH, got {text!r}")
     return parts[0], parts[1]
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({err})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object {{...}}, got {type(value).__name__}: {text!r}")
+    return value
 
 
 def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
@@ -75,6 +86,14 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         "expert sees (default: calibrated per task)",
     )
     p.add_argument("--action-noise", type=float, default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)")
+    p.add_argument(
+        "--behaviour-params",
+        type=_json_object,
+        default=None,
+        help="the behaviour's keyword arguments as a JSON object, over the preset's (--strength and --action-noise "
+        "over these), e.g. for perturbed-expert-mix: "
+        '\'{"components": [{"strength": [0, 0.05], "action_noise": 0.1}, {"strength": [0.1, 0.2], "action_noise": 0.1}]}\'',
+    )
     p.add_argument("--gamma", type=float, default=0.99, help="discount of the teachers (default: 0.99)")
     p.add_argument("--horizon", type=int, default=100, help="regret: expert rollout length for V* (default: 100)")
     p.add_argument(
@@ -105,7 +124,7 @@ def _collect(args: argparse.Namespace) -> int:
         env_kwargs["random_hand_init"] = False
     if args.goal_mode is not None:
         env_kwargs["goal_mode"] = args.goal_mode
-    behaviour_params: dict = {}
+    behaviour_params: dict = dict(args.behaviour_params or {})
     if args.strength is not None:
         behaviour_params["strength"] = args.strength
     if args.action_noise is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -446,3 +447,31 @@ def test_checkpoint_needs_a_keyed_configuration(tmp_path: Path) -> None:
         collect("TestLine-v0", "sparse", "return", behaviour="random", checkpoint=True, **kw)
     data = collect("TestLine-v0", "sparse", "return", behaviour=half_step, out=tmp_path / "x.npz", **kw)  # no folder
     assert len(data) == 4 and not (tmp_path / "x.npz.partial").exists()
+
+
+def test_cli_collect_takes_the_behaviours_parameters_as_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--behaviour-params sets a mix's components (here the mixed preset's two behaviours at one noise level);
+    --action-noise still goes over it; bad JSON, a non-object and an unknown parameter are refused by name."""
+    pytest.importorskip("metaworld")
+    from sb3_cpl.cli import main
+
+    out = tmp_path / "d.npz"
+    comps = [{"strength": [0.0, 0.02], "action_noise": 0.1}, {"strength": [0.1, 0.2], "action_noise": 0.1}]
+    argv = ["collect", "--env", "drawer-open-v3", "--preset", "mixed", "--teacher", "return", "--seed", "0"]
+    argv += ["--out", str(out), "--segments", "4", "--episodes", "2", "--segment-length", "10"]
+    argv += ["--episode-length", "20", "--workers", "1", "--no-progress"]
+    assert main([*argv, "--behaviour-params", json.dumps({"components": comps, "weights": [0.5, 0.5]})]) == 0
+    meta = PreferenceDataset.load(out).metadata
+    assert meta["config"]["behaviour_params"] == {"components": comps, "weights": [0.5, 0.5]}
+    assert [c["action_noise"] for c in meta["behaviour"]["components"]] == [0.1, 0.1]
+    capsys.readouterr()
+    before = out.read_bytes()
+    with pytest.raises(SystemExit):
+        main([*argv, "--behaviour-params", "{components: 1}"])
+    assert "--behaviour-params: expected a JSON object" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*argv, "--behaviour-params", "[1, 2]"])
+    assert "got list" in capsys.readouterr().err
+    assert main([*argv, "--behaviour-params", '{"noise": 0.1}']) == 2
+    assert "noise" in capsys.readouterr().err
+    assert out.read_bytes() == before  # nothing replaced the good file
