@@ -626,6 +626,15 @@ def _ablation_block(
     return lines + _paired_table(table, ablation_tasks, ref, ablated)
 
 
+def _block_end(lines: list[str], title: int) -> int:
+    """The end (exclusive) of the block whose title line is ``lines[title]``: the run of non-blank lines that starts
+    after the blank line below the title."""
+    end = title + 2
+    while end < len(lines) and lines[end] != "":
+        end += 1
+    return end
+
+
 def _blocks(lines: list[str]) -> dict[str, list[str]]:
     """The report's blocks by their bold title (``**Final success**``): the title line, then, after one blank line,
     the run of non-blank lines below it (a table or a list)."""
@@ -633,10 +642,7 @@ def _blocks(lines: list[str]) -> dict[str, list[str]]:
     for i, line in enumerate(lines):
         if not line.startswith("**") or "**" not in line[2:] or i + 2 >= len(lines) or lines[i + 1] != "":
             continue
-        end = i + 2
-        while end < len(lines) and lines[end] != "":
-            end += 1
-        blocks.setdefault(line[: line.index("**", 2) + 2], lines[i:end])
+        blocks.setdefault(line[: line.index("**", 2) + 2], lines[i : _block_end(lines, i)])
     return blocks
 
 
@@ -664,10 +670,7 @@ def update_markdown(path: Path, report: list[str], section: str) -> list[str]:
             raise SystemExit(f"{path}: block {title} appears {len(hits)} times under {section!r}; expected at most once")
         if not hits:
             continue
-        i, j = hits[0], hits[0] + 2
-        while j < len(body) and body[j] != "":
-            j += 1
-        body[i:j] = block
+        body[hits[0] : _block_end(body, hits[0])] = block
         done.append(title)
     out = "\n".join(text[:start] + body + text[end:])
     atomic_write(path, lambda tmp: Path(tmp).write_text(out))
