@@ -58,10 +58,10 @@ def compare(data_dir: Path, preset: str, recorded: dict[str, Any]) -> dict[str, 
     for f in sorted(data_dir.glob(f"*-{preset}-regret-s0.npz")):
         with np.load(f, allow_pickle=False) as z:
             meta = json.loads(str(z["metadata"]))
-        now = meta.get("summary", {})
-        then = recorded.get(meta["env_id"], {}).get("summary")
+        now, entry = meta.get("summary", {}), recorded.get(meta["env_id"], {})
+        then = entry.get("summary")
         diffs = None if then is None else {k: [then.get(k), now.get(k)] for k in KEYS if then.get(k) != now.get(k)}
-        arrays, recorded_arrays = arrays_digest(f), recorded.get(meta["env_id"], {}).get("dataset_arrays_sha256")
+        arrays, recorded_arrays = arrays_digest(f), entry.get("dataset_arrays_sha256")
         out[f.name] = {
             "sha256_16": file_digest(f),
             "arrays_sha256_16": arrays,

@@ -123,7 +123,7 @@ class PairWeightCallback(BaseCallback):
         # the pairs' segments, each once, and where each pair's two segments sit among them
         self.segs, where = np.unique(np.concatenate([self.win, self.lose]), return_inverse=True)
         self.win_at, self.lose_at = where[: len(self.win)], where[len(self.win) :]
-        mask = data.mask[self.segs] if data.mask is not None else np.ones(data.obs[self.segs].shape[:2], dtype=bool)
+        mask = data.mask[self.segs] if data.mask is not None else np.ones((len(self.segs), data.obs.shape[1]), dtype=bool)
         self.mask = th.as_tensor(mask, dtype=th.float32)
         self.action: np.ndarray | None = None  # the segments' actions on the policy's scale, set at the start
         self.records: list[dict[str, Any]] = []
