@@ -131,6 +131,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             )
             if args.reward_schedule is not None:  # default: each algorithm's own (P-IQL joint, PT sequential)
                 kwargs.update(reward_schedule=args.reward_schedule)
+            if args.reward_normalization is not None:  # default: each algorithm's own (P-IQL none, PT standardize)
+                kwargs.update(reward_normalization=args.reward_normalization)
             if algo_cls is PIQL:
                 kwargs.update(reward_kwargs=dict(net_arch=[args.width, args.width]))
             else:  # PT: the Preference Transformer's defaults, tokens --pt-embed-dim wide
@@ -224,6 +226,13 @@ def main() -> None:
         default=None,
         choices=["joint", "sequential"],
         help="P-IQL / PT: reward model and IQL together (joint) or one after the other (default: P-IQL joint, PT sequential)",
+    )
+    p.add_argument(
+        "--reward-normalization",
+        default=None,
+        choices=["none", "standardize", "length"],
+        help="P-IQL / PT: scale of the relabelled rewards (default: P-IQL none, PT standardize; length: divided by "
+        "the segment's steps)",
     )
     p.add_argument("--pt-embed-dim", type=int, default=64, help="PT: token and attention size of the transformer")
     p.add_argument(

@@ -315,6 +315,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reuse", action="store_true", help="load the dataset from --data-dir when it exists")
     parser.add_argument("--preset", default="dense", choices=tuple(PRESETS), help="the data preset (sb3_cpl PRESETS)")
+    parser.add_argument(
+        "--file",
+        default=None,
+        help="measure this existing dataset (any file name; its task, preset and seed from its metadata) instead of "
+        "--tasks; needs --out",
+    )
+    parser.add_argument("--out", default=None, help="results file (default: the preset's, results/data_presets_*.json)")
     parser.add_argument("--report", action="store_true", help="print the criterion table of --preset and stop")
     parser.add_argument("--into", default=None, help="with --report: also replace the table in this markdown file")
     parser.add_argument("--section", default="### 2.1 ", help="with --into: the heading the table stands under")
@@ -327,18 +334,23 @@ def main() -> None:
             print(f"updated {args.into} ({args.section!r}): {', '.join(done) or 'no block matched'}")
         print(f"\nplot: {plot()}")
         return
-    results_file = results_path(args.preset)
+    if args.file and not args.out:
+        parser.error("--file needs --out (the preset's results file keeps the preset's own datasets)")
+    results_file = Path(args.out) if args.out else results_path(args.preset)
 
     from sb3_cpl.common.provenance import arrays_digest, file_digest
     from sb3_cpl.data.collect import collect
     from sb3_cpl.data.dataset import PreferenceDataset
 
-    for task in args.tasks.split(","):
+    tasks = [""] if args.file else args.tasks.split(",")
+    for task in tasks:
         env_id = f"{task}-v3"
-        out = Path(args.data_dir) / f"{task}-{args.preset}-regret-s{args.seed}.npz"
-        if args.reuse and out.exists():
+        out = Path(args.file) if args.file else Path(args.data_dir) / f"{task}-{args.preset}-regret-s{args.seed}.npz"
+        if args.file or (args.reuse and out.exists()):
             data = PreferenceDataset.load(out)
             print(f"reusing {out} (generated in {data.metadata['time_taken_s']} s)", flush=True)
+            if args.file:
+                env_id, args.preset, args.seed = data.metadata["env_id"], data.metadata["preset"], data.metadata["seed"]
         else:
             data = collect(
                 env_id,
@@ -354,7 +366,7 @@ def main() -> None:
         entry: dict[str, Any] = {
             "env_id": env_id,
             "preset": args.preset,
-            "teacher": "regret",
+            "teacher": md.get("teacher", "regret"),
             "seed": args.seed,
             "n_segments": len(data),
             "segment_length": data.segment_length,
@@ -378,7 +390,9 @@ def main() -> None:
             assert data.score is not None
             runs = {"bc_all": data, "bc_top20": data.subset(best_fifth(data.score))}
         seeds = [int(s) for s in args.bc_seeds.split(",")]
-        measure_bc(results_file, entry, runs, seeds, bc_success, args.bc_steps, args.eval_episodes, args.reuse)
+        measure_bc(
+            results_file, entry, runs, seeds, bc_success, args.bc_steps, args.eval_episodes, args.reuse or bool(args.file)
+        )
 
 
 if __name__ == "__main__":

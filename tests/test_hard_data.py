@@ -3,6 +3,7 @@ of ``benchmarks/data_presets.py`` (BC on the best 20% at least 15 points above B
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -223,3 +224,36 @@ def test_bc_runs_are_written_as_they_end_and_a_rerun_resumes(tmp_path: Path) -> 
     fresh = measure("def", 200, {"bc_all": "all"}, reuse=False)  # regenerated: the old runs are dropped
     assert fresh["bc_top20"] == [] and len(fresh["bc_all"]) == 3 and len(calls) == 3
     assert not list(tmp_path.glob(".*tmp*"))  # no temporary file left behind
+
+
+def test_file_mode_measures_an_existing_dataset_of_any_name(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``data_presets.py --file PATH --out JSON``: the task, preset and seed come from the file's metadata, BC runs on
+    all its segments and on its best fifth by score, and the results go to --out (the preset's file is untouched)."""
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.collect import collect
+
+    kw: dict[str, Any] = dict(n_segments=10, n_episodes=4, segment_length=5, episode_length=15, progress=False, workers=1)
+    path = tmp_path / "my-own-name.npz"
+    data = collect("door-open-v3", "hard", "return", seed=3, out=path, **kw)
+    seen: list[tuple[int, int]] = []
+
+    def fake_bc(d: Any, env_id: str, steps: int, eval_episodes: int, seed: int) -> dict[str, Any]:
+        assert env_id == "door-open-v3" and steps == 7
+        seen.append((len(d), seed))
+        return {"success": float(len(d)) / 100, "seed": seed, "steps": steps, "eval_episodes": eval_episodes}
+
+    monkeypatch.setattr(data_presets, "bc_success", fake_bc)
+    monkeypatch.setattr(data_presets, "RESULTS_DIR", tmp_path / "preset_results")
+    out = tmp_path / "crit.json"
+    argv = ["data_presets.py", "--file", str(path), "--out", str(out), "--bc-seeds", "0,1", "--bc-steps", "7"]
+    monkeypatch.setattr(sys, "argv", argv)
+    data_presets.main()
+    entry = json.loads(out.read_text())["door-open-v3"]
+    assert entry["preset"] == "hard" and entry["seed"] == 3 and entry["teacher"] == "return"
+    assert entry["dataset"] == str(path) and entry["behaviour_success_rate"] == data.metadata["behaviour_success_rate"]
+    assert seen == [(10, 0), (10, 1), (2, 0), (2, 1)]  # all 10 segments, then the best fifth (2)
+    assert [r["success"] for r in entry["bc_top20"]] == [0.02, 0.02]
+    assert not (tmp_path / "preset_results").exists()
+    monkeypatch.setattr(sys, "argv", ["data_presets.py", "--file", str(path)])
+    with pytest.raises(SystemExit):  # --file without --out: refused by argparse
+        data_presets.main()

@@ -70,6 +70,38 @@ def test_transitions_are_relabelled_with_each_segments_causal_rewards(point_data
     assert reward.shape == (32,) and th.isfinite(reward).all() and reward.std() > 0
 
 
+def test_length_normalization_divides_each_reward_by_its_segments_real_steps(point_data):
+    """reward_normalization="length": r_t / H (H the segment's real steps), in the cache and in the joint phase."""
+    n, length = point_data.obs.shape[:2]
+    lengths = point_data.mask.sum(axis=1) if point_data.mask is not None else np.full(n, length)
+    model = PT("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "reward_normalization": "length"}).learn(6)
+    tr = model.relabelled_transitions()
+    r, _ = model.reward_model.predict_segments(point_data.obs, point_data.action, point_data.mask)
+    seg, t = tr["seg"].numpy(), tr["t"].numpy()
+    np.testing.assert_allclose(tr["reward"][tr["seg"], tr["t"]].numpy(), r[seg, t] / lengths[seg], rtol=1e-4, atol=1e-7)
+    assert model.reward_stats[1] == pytest.approx(float(r[seg, t].std(ddof=1)), rel=1e-3)  # stats of the raw rewards
+    # joint schedule: the same division on the model's current rewards
+    joint = PT(
+        "MlpPolicy",
+        "PointGoal-v0",
+        point_data,
+        **{**SMALL, "reward_schedule": "joint", "reward_steps": 100, "reward_normalization": "length"},
+    )
+    with pytest.warns(UserWarning, match="stops short"):
+        joint.learn(2)
+    state = joint._transition_generator.get_state()
+    _, _, reward, _ = joint._iql_batch()
+    joint._transition_generator.set_state(state)
+    joint.reward_normalization = "none"
+    _, _, raw, _ = joint._iql_batch()  # the same transitions (same generator state), the model's raw rewards
+    tr = joint.relabelled_transitions()
+    joint._transition_generator.set_state(state)
+    idx = th.randint(tr["seg"].shape[0], (32,), generator=joint._transition_generator)  # iql_batch_size=32
+    expected = raw / th.as_tensor(lengths, dtype=th.float32)[tr["seg"][idx]]
+    np.testing.assert_allclose(reward.numpy(), expected.numpy(), rtol=1e-5)
+    assert not np.allclose(reward.numpy(), raw.numpy())
+
+
 def test_save_load_and_load_safe(point_data, tmp_path):
     model = PT("MlpPolicy", "PointGoal-v0", point_data, **SMALL).learn(8)
     model.save(tmp_path / "pt")

@@ -43,8 +43,8 @@ ActorSchedule = Literal["cosine", "constant"]
 RewardSchedule = Literal["joint", "sequential"]
 REWARD_SCHEDULES = ("joint", "sequential")
 ACTOR_SCHEDULES = ("cosine", "constant")
-RewardNormalization = Literal["none", "standardize"]
-REWARD_NORMALIZATIONS = ("none", "standardize")
+RewardNormalization = Literal["none", "standardize", "length"]
+REWARD_NORMALIZATIONS = ("none", "standardize", "length")
 __all__ = ["PIQL", "REWARD_KWARGS", "expectile_loss"]
 
 
@@ -95,7 +95,10 @@ class PIQL(OfflinePreferenceAlgorithm):
         :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch`` (default: the actor's),
         ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0);
         ``batch_size``, ``mode`` and ``segment_length`` are P-IQL's own (given here too, they must agree)
-    :param reward_normalization: ``none`` (paper) or ``standardize`` (zero mean, unit std over the transitions)
+    :param reward_normalization: ``none`` (paper), ``standardize`` (zero mean, unit std over the transitions) or
+        ``length`` (each reward divided by its segment's number of real steps: for a reward model whose segment
+        score is a weighted *mean* of its rewards, as PT's, the rewards then sum over a segment to about its score,
+        the units of P-IQL's summed rewards)
     :param gamma: discount (paper: 0.99)
     :param tau: polyak coefficient of the target critics (paper code: 0.005)
     :param expectile: expectile of the value regression (paper: 0.7)
@@ -371,6 +374,8 @@ class PIQL(OfflinePreferenceAlgorithm):
         self.reward_stats = (mean, std)
         if self.reward_normalization == "standardize":
             reward = (reward - mean) / max(std, 1e-8)
+        elif self.reward_normalization == "length":
+            reward = reward / tr["mask"].sum(dim=1, keepdim=True).clamp_min(1)
         tr["reward"] = reward
         if self.verbose >= 1:
             print(f"{self._display_name}: {flat.numel()} transitions relabelled, reward mean {mean:.4g} std {std:.4g}")
@@ -410,6 +415,8 @@ class PIQL(OfflinePreferenceAlgorithm):
                 reward = self.reward_model.step_rewards(tr["obs"], tr["action"], tr["mask"], seg, t).float()
                 if self.reward_normalization == "standardize" and reward.numel() > 1:
                     reward = (reward - reward.mean()) / reward.std().clamp_min(1e-8)
+                elif self.reward_normalization == "length":
+                    reward = reward / tr["mask"][seg].sum(dim=1).clamp_min(1)
         return obs, action, reward, next_obs
 
     # ------------------------------------------------------------------ training
