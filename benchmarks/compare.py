@@ -174,7 +174,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "steps": total,
         "hyperparameters": {k: v for k, v in kwargs.items() if k not in ("policy_kwargs", "reward_kwargs")}
         | {"net_arch": [args.width] * 2, "dropout": args.dropout}
-        | ({"distribution": distribution} if distribution is not None else {}),
+        | ({"distribution": distribution} if distribution is not None else {})
+        | (  # the reward relabelling as the model ran it (its class's defaults when not given)
+            {"reward_schedule": model.reward_schedule, "reward_normalization": model.reward_normalization}
+            if isinstance(model, PIQL)
+            else {}
+        ),
         "dataset_state_actions": dataset_state_actions(data),
         "timesteps": [int(t) for t in cb.evaluations_timesteps],
         "success": succ.tolist(),
@@ -202,6 +207,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         }
     else:
         result["gradient_steps"] = total
+    if isinstance(model, PIQL):  # the reward model as IQL used it, on the data it was fit on (up to 4,096 pairs)
+        metrics = model.reward_model.evaluate(data)
+        result["reward_train_accuracy"] = round(float(metrics["reward_accuracy"]), 4)
+        result["reward_stats"] = [round(float(x), 6) for x in model.reward_stats]  # mean, std of the raw rewards
     result["gradient_steps_per_s"] = round(result["gradient_steps"] / max(train_s, 1e-9), 2)
     return result
 

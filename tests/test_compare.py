@@ -45,3 +45,18 @@ def test_a_command_line_distribution_overrides_the_variants(tmp_path):
     r = _run(tmp_path, "ppl_cg", "--distribution", "gaussian", "--ppl-lambda", "0.9")
     assert r["hyperparameters"]["distribution"] == "gaussian"
     assert r["hyperparameters"]["contrastive_bias"] == 0.5  # the variant's own lambda is part of its definition
+
+
+def test_the_reward_relabelling_is_recorded_as_run(tmp_path):
+    """P-IQL and PT record the reward schedule and normalization they ran with: each class's default, or the flag's."""
+    pt = _run(tmp_path, "pt", "--reward-steps", "5", "--pt-embed-dim", "8")["hyperparameters"]
+    result = _run(tmp_path, "piql", "--reward-steps", "5", "--reward-normalization", "standardize")
+    piql = result["hyperparameters"]
+    import inspect
+
+    from sb3_cpl import PT
+
+    default = inspect.signature(PT.__init__).parameters["reward_normalization"].default
+    assert pt["reward_schedule"] == "sequential" and pt["reward_normalization"] == default
+    assert piql["reward_schedule"] == "joint" and piql["reward_normalization"] == "standardize"
+    assert 0.0 <= result["reward_train_accuracy"] <= 1.0 and result["reward_stats"][1] > 0

@@ -19,14 +19,24 @@ KW = dict(
     reward_kwargs=RM,
     policy_kwargs=dict(net_arch=[64, 64]),
     critic_net_arch=[64, 64],
+    reward_normalization="standardize",  # see below: on this toy the default (length) learns less
     seed=0,
 )
-SMALL = {**KW, "reward_steps": 5, "iql_batch_size": 32, "policy_kwargs": dict(net_arch=[16]), "critic_net_arch": [16]}
+SMALL = {
+    **KW,
+    "reward_normalization": "length",
+    "reward_steps": 5,
+    "iql_batch_size": 32,
+    "policy_kwargs": dict(net_arch=[16]),
+    "critic_net_arch": [16],
+}
 
 # Measured with KW (800 reward-model steps on 10-step crops, then 1000 IQL steps; 100 evaluation episodes, 2 busy
 # cores, ~40 s): success 0.32, reward-model accuracy 0.71 (seed 0). With the earlier block (attention dropout 0.1):
 # 0.37; whole segments 0.28 (seed 1: 0.20; 2000 IQL steps: 0.34), beta=100 (~BC on all the data) 0.15. P-IQL's MLP
-# reward model gets ~0.8 in its own test. The untrained policy: 0.01.
+# reward model gets ~0.8 in its own test. The untrained policy: 0.01. Session 18, seeds 0 / 1 / 2 (KW with each seed
+# and each reward_normalization, 100 episodes): standardize 0.32 / 0.22 / 0.32, none 0.28 / 0.26 / 0.28, length (PT's
+# default, chosen on Meta-World, where standardised rewards leave PT at 1%) 0.16 / 0.17 / 0.25.
 PT_MIN_SUCCESS, UNTRAINED_MAX_SUCCESS = 0.15, 0.05
 
 
@@ -46,7 +56,7 @@ def test_pt_is_piql_with_the_transformer_reward_model(point_data):
     pt = PT("MlpPolicy", "PointGoal-v0", point_data, **SMALL)
     piql = PIQL("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "reward_kwargs": None})
     assert isinstance(pt, PIQL) and isinstance(pt.reward_model, PreferenceTransformerRewardModel)
-    assert pt.reward_schedule == "sequential" and pt.reward_normalization == "standardize"
+    assert pt.reward_schedule == "sequential" and pt.reward_normalization == "length"
     for name in ("policy", "critic", "value_net"):
         a, b = getattr(pt, name).state_dict(), getattr(piql, name).state_dict()
         assert {k: v.shape for k, v in a.items()} == {k: v.shape for k, v in b.items()}, name
@@ -54,7 +64,8 @@ def test_pt_is_piql_with_the_transformer_reward_model(point_data):
 
 
 def test_transitions_are_relabelled_with_each_segments_causal_rewards(point_data):
-    model = PT("MlpPolicy", "PointGoal-v0", point_data, **SMALL).learn(6)  # 5 reward-model steps, 1 IQL step
+    std_kw = {**SMALL, "reward_normalization": "standardize"}
+    model = PT("MlpPolicy", "PointGoal-v0", point_data, **std_kw).learn(6)  # 5 reward-model steps, 1 IQL step
     tr = model.relabelled_transitions()
     r, _ = model.reward_model.predict_segments(point_data.obs, point_data.action, point_data.mask)
     flat = r[tr["seg"].numpy(), tr["t"].numpy()]
@@ -63,18 +74,23 @@ def test_transitions_are_relabelled_with_each_segments_causal_rewards(point_data
     expected = (flat - mean) / std  # reward_normalization="standardize"
     np.testing.assert_allclose(tr["reward"][tr["seg"], tr["t"]].numpy(), expected, rtol=1e-4, atol=1e-5)
     # joint schedule: IQL reads the model as it is now, segment by segment
-    joint = PT("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "reward_schedule": "joint", "reward_steps": 100})
+    joint = PT("MlpPolicy", "PointGoal-v0", point_data, **{**std_kw, "reward_schedule": "joint", "reward_steps": 100})
     with pytest.warns(UserWarning, match="stops short"):
         joint.learn(2)
     _, _, reward, _ = joint._iql_batch()
     assert reward.shape == (32,) and th.isfinite(reward).all() and reward.std() > 0
 
 
-def test_length_normalization_divides_each_reward_by_its_segments_real_steps(point_data):
-    """reward_normalization="length": r_t / H (H the segment's real steps), in the cache and in the joint phase."""
+@pytest.mark.parametrize("crop", [10, None])
+def test_length_normalization_divides_each_reward_by_its_scored_window(point_data, crop):
+    """reward_normalization="length": r_t / H, H the window the reward model scored (crops of 10 of the 20-step
+    segments, or the whole segments), in the cache and in the joint phase."""
     n, length = point_data.obs.shape[:2]
     lengths = point_data.mask.sum(axis=1) if point_data.mask is not None else np.full(n, length)
-    model = PT("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "reward_normalization": "length"}).learn(6)
+    assert lengths.min() == 20
+    lengths = np.minimum(lengths, crop or length)
+    kw = {**SMALL, "segment_length": crop, "reward_normalization": "length"}
+    model = PT("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(6)
     tr = model.relabelled_transitions()
     r, _ = model.reward_model.predict_segments(point_data.obs, point_data.action, point_data.mask)
     seg, t = tr["seg"].numpy(), tr["t"].numpy()
@@ -85,7 +101,7 @@ def test_length_normalization_divides_each_reward_by_its_segments_real_steps(poi
         "MlpPolicy",
         "PointGoal-v0",
         point_data,
-        **{**SMALL, "reward_schedule": "joint", "reward_steps": 100, "reward_normalization": "length"},
+        **{**kw, "reward_schedule": "joint", "reward_steps": 100},
     )
     with pytest.warns(UserWarning, match="stops short"):
         joint.learn(2)

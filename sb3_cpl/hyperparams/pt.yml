@@ -1,7 +1,8 @@
 # rl-zoo3 hyperparameters of PT (Preference Transformer reward model + IQL): python train.py --algo pt --env <id>.
 # n_timesteps counts gradient steps: the reward model alone for the first reward_steps (PT's two stages,
-# reward_schedule sequential), then IQL on its frozen, standardised rewards. The reward model is small for CPU runs
-# (PT's D4RL command: embed_dim 256, 1 layer, 4 heads); iql_batch_size 256 as piql.yml.
+# reward_schedule sequential), then IQL on its frozen rewards, each divided by its segment's length (the units of
+# P-IQL's summed rewards). The reward model is small for CPU runs (PT's D4RL command: embed_dim 256, 1 layer,
+# 4 heads); iql_batch_size 256 as piql.yml.
 default: &default
   n_timesteps: 10000
   policy: MlpPolicy
@@ -11,7 +12,7 @@ default: &default
   iql_batch_size: 256
   reward_steps: 2000
   reward_schedule: sequential
-  reward_normalization: standardize
+  reward_normalization: length
   expectile: 0.7
   beta: 0.3333
   reward_kwargs: {embed_dim: 64, n_layers: 1, n_heads: 4, attn_dim: 64, dropout: 0.1}

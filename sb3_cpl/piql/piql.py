@@ -96,9 +96,10 @@ class PIQL(OfflinePreferenceAlgorithm):
         ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0);
         ``batch_size``, ``mode`` and ``segment_length`` are P-IQL's own (given here too, they must agree)
     :param reward_normalization: ``none`` (paper), ``standardize`` (zero mean, unit std over the transitions) or
-        ``length`` (each reward divided by its segment's number of real steps: for a reward model whose segment
-        score is a weighted *mean* of its rewards, as PT's, the rewards then sum over a segment to about its score,
-        the units of P-IQL's summed rewards)
+        ``length`` (each reward divided by its segment's number of real steps, or by ``segment_length`` when the
+        reward model trained on shorter crops: for a reward model whose segment score is a weighted *mean* of its
+        rewards, as PT's, the rewards then sum over a scored window to about its score, the units of P-IQL's summed
+        rewards)
     :param gamma: discount (paper: 0.99)
     :param tau: polyak coefficient of the target critics (paper code: 0.005)
     :param expectile: expectile of the value regression (paper: 0.7)
@@ -375,10 +376,17 @@ class PIQL(OfflinePreferenceAlgorithm):
         if self.reward_normalization == "standardize":
             reward = (reward - mean) / max(std, 1e-8)
         elif self.reward_normalization == "length":
-            reward = reward / tr["mask"].sum(dim=1, keepdim=True).clamp_min(1)
+            reward = reward / self._score_window(tr["mask"].sum(dim=1, keepdim=True))
         tr["reward"] = reward
         if self.verbose >= 1:
             print(f"{self._display_name}: {flat.numel()} transitions relabelled, reward mean {mean:.4g} std {std:.4g}")
+
+    def _score_window(self, lengths: th.Tensor) -> th.Tensor:
+        """Steps of the window a segment's score covered when the reward model was fit (``length`` normalization):
+        its real steps, or the crop length when the model trained on shorter crops (``segment_length``)."""
+        window = lengths.clamp_min(1)
+        crop = self.reward_model.segment_length
+        return window.clamp_max(crop) if crop is not None else window
 
     def relabelled_transitions(self) -> dict[str, th.Tensor]:
         """The transition index and, once the reward model is done, every transition's reward (``reward``, (N, L))."""
@@ -416,7 +424,7 @@ class PIQL(OfflinePreferenceAlgorithm):
                 if self.reward_normalization == "standardize" and reward.numel() > 1:
                     reward = (reward - reward.mean()) / reward.std().clamp_min(1e-8)
                 elif self.reward_normalization == "length":
-                    reward = reward / tr["mask"][seg].sum(dim=1).clamp_min(1)
+                    reward = reward / self._score_window(tr["mask"][seg].sum(dim=1))
         return obs, action, reward, next_obs
 
     # ------------------------------------------------------------------ training

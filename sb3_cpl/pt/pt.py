@@ -9,9 +9,14 @@ IQL code and networks) with the reward model swapped for :class:`PreferenceTrans
                   the segment's steps 0..t (PT's code, ``label_mode=last``), then P-IQL's V / Q / actor losses
 
 Defaults that follow PT's recipe rather than P-IQL's: the reward model first, then IQL on the frozen model's
-rewards (``reward_schedule="sequential"``, PT's two-stage pipeline), rewards standardised over the transitions
-(``reward_normalization="standardize"``; PT's code rescales them by the range of trajectory returns: either way a
-fixed scale, which the Bradley-Terry loss on a *weighted mean* leaves free). Both can be set as in P-IQL.
+rewards (``reward_schedule="sequential"``, PT's two-stage pipeline). The rewards' scale is free: the Bradley-Terry
+loss on a *weighted mean* ``sum_t w_t r_t`` (the ``w_t`` sum to 1) fixes the mean's scale, so ``r_t`` comes out about
+``H`` times a summed model's per-step reward (``H`` the segment length). The default
+``reward_normalization="length"`` divides each ``r_t`` by its segment's ``H``: IQL then sees rewards in the units of
+P-IQL's summed ones, at the same ``beta`` and ``expectile``, so P-IQL and PT differ only in the reward model. PT's
+code rescales by the range of trajectory returns instead (IQL's D4RL recipe, tuned with IQL's D4RL ``beta``).
+Measured on drawer-open (benchmark.md section 15.1): standardised rewards (std 1) make ``exp(A / beta)`` saturate
+and PT ends at 1%; ``length`` does not.
 """
 
 from __future__ import annotations
@@ -42,7 +47,8 @@ class PT(PIQL):
 
     :param reward_schedule: ``sequential`` (default, PT's two stages: the reward model alone for ``reward_steps``
         or ``reward_fraction`` of the steps, then IQL on its frozen rewards) or ``joint`` (P-IQL's default)
-    :param reward_normalization: ``standardize`` (default; zero mean, unit std over the transitions) or ``none``
+    :param reward_normalization: ``length`` (default; each reward divided by its segment's real steps),
+        ``standardize`` (zero mean, unit std over the transitions) or ``none``
     :param reward_model: a fitted :class:`PreferenceTransformerRewardModel` (or its file) to start from
     :param reward_kwargs: the reward model's options (:data:`PT_REWARD_KWARGS`): ``embed_dim`` (64), ``n_layers``
         (1), ``n_heads`` (4), ``attn_dim`` (64), ``dropout`` (0.1), ``attn_dropout`` (0), ``max_length`` (1000),
@@ -71,7 +77,7 @@ class PT(PIQL):
         reward_schedule: RewardSchedule = "sequential",
         reward_model: PreferenceTransformerRewardModel | str | os.PathLike | None = None,
         reward_kwargs: dict[str, Any] | None = None,
-        reward_normalization: RewardNormalization = "standardize",
+        reward_normalization: RewardNormalization = "length",
         gamma: float = 0.99,
         tau: float = 0.005,
         expectile: float = 0.7,
