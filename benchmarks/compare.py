@@ -73,6 +73,45 @@ def dataset_state_actions(data: PreferenceDataset) -> int:
     return int(data.mask.sum()) if data.mask is not None else int(np.prod(data.obs.shape[:2]))
 
 
+def _ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks from 0, ties given their mean rank (as Spearman's correlation takes them)."""
+    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+    ends = np.cumsum(counts)
+    return ((ends - counts + ends - 1) / 2.0)[inverse]
+
+
+@th.no_grad()
+def iql_reward_diagnosis(model: PIQL, data: PreferenceDataset, batches: int = 8) -> dict[str, float]:
+    """The relabelled rewards as IQL saw them at the end of a P-IQL / PT run, and what they did to its actor weights.
+
+    ``step_reward_pearson``: Pearson correlation of each transition's reward with the environment's (when the data
+    records it); ``segment_score_spearman``: Spearman correlation of each segment's summed reward with the teacher's
+    score (when recorded); ``iql_reward_std``: std of the rewards after ``reward_normalization``; over ``batches``
+    IQL batches, ``weight_clipped`` is the share of actor weights ``exp((Q - V) / beta)`` at ``max_weight`` and
+    ``weight_ess`` the weights' effective sample size as a share of the batch, ``(sum w)^2 / (n sum w^2)`` (1: all
+    weights equal; 1/n: one transition carries the batch).
+    """
+    tr = model.relabelled_transitions()
+    seg, t = tr["seg"], tr["t"]
+    reward = tr["reward"][seg, t].double().cpu().numpy()
+    out: dict[str, float] = {"iql_reward_std": float(reward.std())}
+    if data.reward is not None:
+        env_reward = np.asarray(data.reward, dtype=float)[seg.cpu().numpy(), t.cpu().numpy()]
+        out["step_reward_pearson"] = float(np.corrcoef(reward, env_reward)[0, 1])
+    if data.score is not None:
+        seg_sum = (tr["reward"] * tr["valid"]).sum(dim=1).double().cpu().numpy()
+        out["segment_score_spearman"] = float(np.corrcoef(_ranks(seg_sum), _ranks(np.asarray(data.score)))[0, 1])
+    weights = []
+    for _ in range(batches):
+        obs, action, _, _ = model._iql_batch()
+        adv = model.critic_target(obs, action).min(dim=0).values.float() - model.value_net(obs).float()
+        weights.append(th.exp(adv / model.beta).clamp(max=model.max_weight).double())
+    w = th.cat(weights)
+    out["weight_clipped"] = float((w >= model.max_weight).double().mean())
+    out["weight_ess"] = float(w.sum() ** 2 / (w.numel() * w.square().sum()))
+    return {key: round(value, 4) for key, value in out.items()}
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     th.set_num_threads(args.threads)
     data = PreferenceDataset.load(args.data)
@@ -131,7 +170,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             )
             if args.reward_schedule is not None:  # default: each algorithm's own (P-IQL joint, PT sequential)
                 kwargs.update(reward_schedule=args.reward_schedule)
-            if args.reward_normalization is not None:  # default: each algorithm's own (P-IQL none, PT standardize)
+            if args.reward_normalization is not None:  # default: each algorithm's own (P-IQL none, PT length)
                 kwargs.update(reward_normalization=args.reward_normalization)
             if algo_cls is PIQL:
                 kwargs.update(reward_kwargs=dict(net_arch=[args.width, args.width]))
@@ -211,6 +250,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         metrics = model.reward_model.evaluate(data)
         result["reward_train_accuracy"] = round(float(metrics["reward_accuracy"]), 4)
         result["reward_stats"] = [round(float(x), 6) for x in model.reward_stats]  # mean, std of the raw rewards
+        result["iql_reward_diagnosis"] = iql_reward_diagnosis(model, data)
     result["gradient_steps_per_s"] = round(result["gradient_steps"] / max(train_s, 1e-9), 2)
     return result
 
@@ -240,8 +280,8 @@ def main() -> None:
         "--reward-normalization",
         default=None,
         choices=["none", "standardize", "length"],
-        help="P-IQL / PT: scale of the relabelled rewards (default: P-IQL none, PT standardize; length: divided by "
-        "the segment's steps)",
+        help="P-IQL / PT: scale of the relabelled rewards (default: P-IQL none, PT length: divided by the steps the "
+        "reward model scored; standardize: zero mean, unit std)",
     )
     p.add_argument("--pt-embed-dim", type=int, default=64, help="PT: token and attention size of the transformer")
     p.add_argument(

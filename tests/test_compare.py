@@ -60,3 +60,33 @@ def test_the_reward_relabelling_is_recorded_as_run(tmp_path):
     assert pt["reward_schedule"] == "sequential" and pt["reward_normalization"] == default
     assert piql["reward_schedule"] == "joint" and piql["reward_normalization"] == "standardize"
     assert 0.0 <= result["reward_train_accuracy"] <= 1.0 and result["reward_stats"][1] > 0
+
+
+def test_the_iql_reward_diagnosis_against_hand_derived_cases():
+    """The diagnosis reads the rewards IQL trains on: the environment's own rewards correlate 1 with themselves and
+    rank the segments as a score equal to their sums; equal weights have an ESS of 1 and none clipped, weights all at
+    the clip are all clipped (the diagnosis rounds to 4 decimals)."""
+    import numpy as np
+    import torch as th
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from compare import iql_reward_diagnosis
+
+    from sb3_cpl import PIQL
+    from sb3_cpl.envs import PointGoalEnv
+
+    data = make_point_dataset(n_episodes=20, expert_fraction=0.3, seed=0)
+    assert data.next_obs is not None  # so every step of a segment is a transition
+    data.score = data.reward.sum(axis=1).astype(np.float32)
+    model = PIQL("MlpPolicy", PointGoalEnv(), data, reward_steps=2, batch_size=8, seed=0, policy_kwargs={"net_arch": [8]})
+    model.learn(4)
+    tr = model.relabelled_transitions()
+    tr["reward"] = th.as_tensor(data.reward, dtype=th.float32)
+    model.beta = 1e9  # exp(A / beta) = 1 for every transition
+    d = iql_reward_diagnosis(model, data, batches=2)
+    assert d["step_reward_pearson"] == pytest.approx(1.0) and d["segment_score_spearman"] == pytest.approx(1.0)
+    assert d["iql_reward_std"] == pytest.approx(float(data.reward.std()), abs=1e-4)
+    assert d["weight_clipped"] == 0.0 and d["weight_ess"] == pytest.approx(1.0)
+    model.max_weight = 1e-30  # every weight at the clip
+    d = iql_reward_diagnosis(model, data, batches=2)
+    assert d["weight_clipped"] == 1.0 and d["weight_ess"] == pytest.approx(1.0)
