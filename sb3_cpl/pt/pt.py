@@ -15,8 +15,9 @@ loss on a *weighted mean* ``sum_t w_t r_t`` (the ``w_t`` sum to 1) fixes the mea
 ``reward_normalization="length"`` divides each ``r_t`` by its segment's ``H``: IQL then sees rewards in the units of
 P-IQL's summed ones, at the same ``beta`` and ``expectile``, so P-IQL and PT differ only in the reward model. PT's
 code rescales by the range of trajectory returns instead (IQL's D4RL recipe, tuned with IQL's D4RL ``beta``).
-Measured on drawer-open (benchmark.md section 15.1): standardised rewards (std 1) make ``exp(A / beta)`` saturate
-and PT ends at 1%; ``length`` does not.
+Measured on drawer-open (benchmark.md section 15.1, seed 0): with standardised rewards (std 1) ``exp(A / beta)``
+puts the actor's weight on a few transitions (effective sample size 8% of a batch) and PT ends at 1%; with
+``length`` the weights stay even and PT ends at 67%.
 """
 
 from __future__ import annotations
