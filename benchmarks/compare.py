@@ -18,6 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from scipy.stats import spearmanr
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
@@ -73,13 +74,6 @@ def dataset_state_actions(data: PreferenceDataset) -> int:
     return int(data.mask.sum()) if data.mask is not None else int(np.prod(data.obs.shape[:2]))
 
 
-def _ranks(x: np.ndarray) -> np.ndarray:
-    """Ranks from 0, ties given their mean rank (as Spearman's correlation takes them)."""
-    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
-    ends = np.cumsum(counts)
-    return ((ends - counts + ends - 1) / 2.0)[inverse]
-
-
 @th.no_grad()
 def iql_reward_diagnosis(model: PIQL, data: PreferenceDataset, batches: int = 8) -> dict[str, float]:
     """The relabelled rewards as IQL saw them at the end of a P-IQL / PT run, and what they did to its actor weights.
@@ -100,7 +94,7 @@ def iql_reward_diagnosis(model: PIQL, data: PreferenceDataset, batches: int = 8)
         out["step_reward_pearson"] = float(np.corrcoef(reward, env_reward)[0, 1])
     if data.score is not None:
         seg_sum = (tr["reward"] * tr["valid"]).sum(dim=1).double().cpu().numpy()
-        out["segment_score_spearman"] = float(np.corrcoef(_ranks(seg_sum), _ranks(np.asarray(data.score)))[0, 1])
+        out["segment_score_spearman"] = float(spearmanr(seg_sum, np.asarray(data.score))[0])
     weights = []
     for _ in range(batches):
         obs, action, _, _ = model._iql_batch()
