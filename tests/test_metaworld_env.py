@@ -181,3 +181,28 @@ def test_one_check_env_id() -> None:
     assert checks.check_env_id is check_env_id and checks.UnknownEnvIdError is UnknownEnvIdError
     with pytest.raises(UnknownEnvIdError, match="unknown environment id 'drawer-opn-v3'; did you mean 'drawer-open-v3'"):
         CollectConfig.from_preset("drawer-opn-v3")
+
+
+def test_the_experts_saturation_warning_is_ignored_only_where_it_comes_from() -> None:
+    """The scripted expert's "Constant(s) may be too high" (Meta-World's ``move``, a gain that saturates) is ignored
+    by one filter scoped to that module, kept first in the list: an ``error`` filter added after it does not turn the
+    expected warning into an exception, and the same message from any other module still reaches the user."""
+    import metaworld.policies.policy as mw_policy
+
+    expert = get_expert("drawer-open-v3")
+    obs = np.zeros(39)
+    obs[4:7] = (0.0, 0.9, 0.1)  # the handle far from the hand: the policy's move saturates and warns
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        mw_policy.move(np.zeros(3), np.ones(3), p=50.0)  # "always" in front of the filter: shown
+        assert [str(w.message) for w in seen] == ["Constant(s) may be too high. Environments clip response to [-1, 1]"]
+        warnings.simplefilter("error")  # put in front of everything, as `-W error` would
+        action = expert(obs)  # the expert re-installs its filter first: no exception
+        np.testing.assert_array_equal(action, [0.0, 1.0, 1.0, -1.0])
+        assert warnings.filters[0][0] == "ignore" and warnings.filters[0][3].pattern == r"metaworld\.policies\.policy\Z"
+        with pytest.raises(UserWarning, match="may be too high"):  # another module's warning is not hidden
+            warnings.warn("Constant(s) may be too high", UserWarning, stacklevel=1)
+    expert(obs)  # outside the block the list is restored (perhaps without the filter): installed again
+    count = len(warnings.filters)
+    expert(obs)  # and then only checked
+    assert len(warnings.filters) == count and warnings.filters[0] is mw_envs._MOVE_FILTER

@@ -309,6 +309,26 @@ GOAL_MODES = ("mt1", "uniform", "fixed")
 
 _mt1_cache: dict[tuple[str, int], list[Any]] = {}
 
+#: Meta-World's scripted policies warn (``metaworld.policies.policy.move``) on every step whose gain saturates the
+#: action, which is expected. A ``warnings.catch_warnings`` block around each call cost more than the policy's own
+#: arithmetic (and invalidates every module's warning registry), so one filter, scoped to that message from that
+#: module, is kept in the filter list instead: the filter this module installed, or None.
+_MOVE_FILTER: Any = None
+
+
+def ignore_move_warning() -> None:
+    """Keep Meta-World's "Constant(s) may be too high" warning (from ``metaworld.policies.policy`` only) ignored.
+
+    The filter is put first in the list, as a ``catch_warnings`` block around the call would (so an ``error`` filter
+    added later, for instance by pytest's ``-W error``, does not turn the expected warning into an exception), and
+    put back whenever it is not first any more (``catch_warnings`` restores an older list on exit, as pytest does
+    around each test); otherwise the check is one identity comparison.
+    """
+    global _MOVE_FILTER
+    if not warnings.filters or warnings.filters[0] is not _MOVE_FILTER:
+        warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", module=r"metaworld\.policies\.policy\Z")
+        _MOVE_FILTER = warnings.filters[0]
+
 
 def _require_metaworld() -> None:
     import importlib.util
@@ -357,10 +377,8 @@ class ScriptedExpert:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """The expert's action for one 39-dim observation, clipped to [-1, 1]."""
-        with warnings.catch_warnings():
-            # metaworld's `move` warns when its gain saturates the action; that is expected here
-            warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
-            action = self._policy.get_action(np.asarray(obs, dtype=np.float64))
+        ignore_move_warning()
+        action = self._policy.get_action(np.asarray(obs, dtype=np.float64))
         # np.minimum(np.maximum(.)) is np.clip's result (NaN included) at less than half its call overhead (per env step)
         return np.minimum(np.maximum(np.asarray(action, dtype=np.float32), -1.0), 1.0)
 
