@@ -23,7 +23,7 @@ from sb3_cpl.data.generate.config import CollectConfig
 from sb3_cpl.data.generate.segments import sample_starts
 from sb3_cpl.data.generate.teachers import expert_value
 from sb3_cpl.envs.image import camera_for
-from sb3_cpl.envs.metaworld import ScriptedExpert
+from sb3_cpl.envs.metaworld import ScriptedExpert, ignore_move_warning
 
 
 @dataclasses.dataclass
@@ -194,7 +194,7 @@ def _init_worker(job: EpisodeJob) -> None:
         import torch
 
         torch.set_num_threads(1)
-    warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
+    ignore_move_warning()
     warnings.filterwarnings("ignore", module="gymnasium")
     _WORKER = EpisodeWorker(job, env=_FORK_ENV)
 
@@ -251,15 +251,14 @@ def run_episodes(
         elif remote is not None:
             remote(job, workers, todo, finished)
         elif workers <= 1:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
-                worker = EpisodeWorker(job, env=env)
-                env = None  # the worker closes it
-                for i in todo:
-                    finished(worker.run(i))
-                if worker.camera is not None:
-                    worker.camera.close()
-                worker.env.close()
+            ignore_move_warning()
+            worker = EpisodeWorker(job, env=env)
+            env = None  # the worker closes it
+            for i in todo:
+                finished(worker.run(i))
+            if worker.camera is not None:
+                worker.camera.close()
+            worker.env.close()
         else:
             # fork shares the behaviour/expert objects (SB3 models included) without pickling them
             method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
