@@ -324,7 +324,16 @@ def _raw_rate_parallel(seconds: float, workers: int) -> float:
 def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
     """Where one worker's time goes (drawer-open-v3, the default behaviour, return teacher): the shares of
     ``env.step``, the behaviour call, saving simulator states, ``env.reset`` and the rest (segment cutting, lists),
-    timed inside :class:`~sb3_cpl.data.generate.workers.EpisodeWorker` in this process after 3 warm-up episodes."""
+    timed inside :class:`~sb3_cpl.data.generate.workers.EpisodeWorker` in this process after 3 warm-up episodes.
+
+    After each timed episode the raw env (:func:`_raw_rate`'s: random actions, ``gym.make``'s own time limit) makes
+    as many steps in the same process, so ``raw us per step (interleaved)`` and the worker's ``us per step`` see the
+    same load; their ratio is ``efficiency vs raw (same process)``: one worker's episodes against the raw rate,
+    without the fixed cost of a ``collect`` call (env probe, worker start-up), which :func:`section_data` times."""
+
+    import warnings
+
+    import gymnasium as gym
 
     from sb3_cpl.data.generate.behaviour import make_behaviour
     from sb3_cpl.data.generate.collect import _make_kwargs, _resolve_config
@@ -332,6 +341,7 @@ def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
     from sb3_cpl.envs.metaworld import ignore_move_warning
 
     ignore_move_warning()
+    warnings.filterwarnings("ignore", module="gymnasium")
     cfg, _ = _resolve_config("drawer-open-v3", "dense", "return", 0, None, None, {})
     beh = make_behaviour(cfg.behaviour, cfg.env_id, cfg.behaviour_params)
     worker = EpisodeWorker(EpisodeJob(cfg, _make_kwargs(cfg), beh, None, np.full(cfg.n_episodes, 5)))
@@ -361,24 +371,44 @@ def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
             return getattr(beh, name)
 
     worker.behaviour = TimedBehaviour()  # type: ignore[assignment]
+    raw_env = gym.make("drawer-open-v3", disable_env_checker=True)
+    raw_env.reset(seed=0)
+    space = raw_env.action_space
+
+    def raw_steps(n: int) -> float:
+        start = time.perf_counter()
+        for _ in range(n):
+            _, _, term, trunc, _ = raw_env.step(space.sample())
+            if term or trunc:
+                raw_env.reset()
+        return time.perf_counter() - start
+
     for i in range(3):
         worker.run(i)
+        raw_steps(250)
     spent.update(dict.fromkeys(spent, 0.0))
-    start = time.perf_counter()
+    total, raw_total, steps = 0.0, 0.0, 0
     for i in range(3, 3 + n_episodes):
-        worker.run(i)
-    total = time.perf_counter() - start
+        start = time.perf_counter()
+        length = worker.run(i)["length"]
+        total += time.perf_counter() - start
+        raw_total += raw_steps(length)
+        steps += length
+    raw_env.close()
     out = {f"share: {k}": v / total for k, v in spent.items()}
     out["share: other"] = 1.0 - sum(spent.values()) / total
-    out["us per step"] = total / (n_episodes * 250) * 1e6
+    out["us per step"] = total / steps * 1e6
+    out["raw us per step (interleaved)"] = raw_total / steps * 1e6
+    out["efficiency vs raw (same process)"] = raw_total / total
     return out
 
 
 def section_data(args: argparse.Namespace) -> dict[str, Any]:
     """``collect()`` (return teacher, the default behaviour) against the raw env rate with the same number of
-    processes, round by round (raw window, then the collect run), so both see the same load; the ratio of each
-    round, median over rounds. The fixed cost of a call (env probe, worker start-up) is measured on its own
-    (two episodes of 2 steps per worker) and is inside the collect rates, whose runs are ``--episodes-per-worker`` episodes."""
+    processes, round by round (a raw window, the collect run, another raw window: the run is compared with the mean
+    of the two windows, so both see about the same load); the ratio of each round, median over rounds. The fixed cost
+    of a call (env probe, worker start-up) is measured on its own (two episodes of 2 steps per worker) and is inside
+    the collect rates, whose runs are ``--episodes-per-worker`` episodes (the dense preset's whole dataset is 500)."""
     from sb3_cpl.data.collect import collect
 
     def run(workers: int, n_ep: int, length: int = 250, teacher: str = "return") -> float:
@@ -393,9 +423,11 @@ def section_data(args: argparse.Namespace) -> dict[str, Any]:
     per_round: dict[str, list[float]] = {}
     for _ in range(args.repeats):
         for w in sorted({1, args.workers}):
-            raw = _raw_rate_parallel(args.seconds, w)
+            # the raw rate just before and just after the collect run: their mean brackets the run's load
+            before = _raw_rate_parallel(args.seconds, w)
             n_ep = args.episodes_per_worker * w
             steps_s = n_ep * 250 / run(w, n_ep)
+            raw = 0.5 * (before + _raw_rate_parallel(args.seconds, w))
             per_round.setdefault(f"raw x {w} processes: env steps/s", []).append(raw)
             per_round.setdefault(f"return teacher, {w} workers: env steps/s", []).append(steps_s)
             per_round.setdefault(f"collect efficiency, {w} workers (vs raw x {w})", []).append(steps_s / raw)
@@ -405,7 +437,7 @@ def section_data(args: argparse.Namespace) -> dict[str, Any]:
     res[f"fixed cost per call (s), {args.workers} workers"] = statistics.median(
         run(args.workers, 2 * args.workers, length=2) for _ in range(3)
     )
-    n_ep = args.episodes_per_worker * args.workers
+    n_ep = (args.regret_episodes_per_worker or args.episodes_per_worker) * args.workers
     t_return, t_regret = run(args.workers, n_ep), run(args.workers, n_ep, teacher="regret")
     res["regret labelling s per segment (wall, all workers)"] = (t_regret - t_return) / n_ep
     res["regret labelling core-s per segment"] = (t_regret - t_return) * args.workers / n_ep
@@ -516,6 +548,12 @@ def main() -> None:
     p.add_argument("--configs", default="512x96,256x32", help="train section: WIDTHxPAIRS, comma-separated")
     p.add_argument("--workers", type=int, default=2, help="collection workers (data section)")
     p.add_argument("--episodes-per-worker", type=int, default=40, help="data section: episodes per worker")
+    p.add_argument(
+        "--regret-episodes-per-worker",
+        type=int,
+        default=None,
+        help="data section: episodes per worker of the regret-labelling timing (default: --episodes-per-worker)",
+    )
     p.add_argument("--compile", action="store_true", help="also time torch.compile (slow first call)")
     p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     p.add_argument("--out", default=str(OUT))
