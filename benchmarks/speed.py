@@ -442,6 +442,15 @@ def section_data(args: argparse.Namespace) -> dict[str, Any]:
     res["regret labelling s per segment (wall, all workers)"] = (t_regret - t_return) / n_ep
     res["regret labelling core-s per segment"] = (t_regret - t_return) * args.workers / n_ep
     res["one worker's time (same process)"] = rollout_breakdown()
+    if args.workers > 1:  # the same, in as many processes at once as the pool has workers (their load on the cores)
+        import multiprocessing as mp
+
+        with mp.get_context("fork").Pool(args.workers) as pool:
+            each = pool.map(rollout_breakdown, [20] * args.workers)
+        res[f"{args.workers} workers at once (same process each)"] = {
+            "efficiency vs raw (same process), each": [b["efficiency vs raw (same process)"] for b in each],
+            "us per step, each": [b["us per step"] for b in each],
+        }
     print("data", json.dumps(res, indent=1), flush=True)
     return res
 
