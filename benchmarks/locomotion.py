@@ -51,7 +51,8 @@ PAPER_QUERIES = {"medium-expert": 100, "medium-replay": 500}
 METHODS = ("cpl", "piql", "pt", "sft")
 LABELS = {"cpl": "CPL (relabelled)", "piql": "P-IQL", "pt": "PT", "sft": "SFT"}
 #: the CPL paper's normalised scores with real human labels on D4RL, as issue #22 lists them ("Walker / Hopper,
-#: medium-expert and medium-replay"); the column order walker-ME, walker-MR, hopper-ME, hopper-MR is our reading
+#: medium-expert and medium-replay"); the column order walker-ME, walker-MR, hopper-ME, hopper-MR is the paper's
+#: table's (the design notes' ../shared/reference/PAPER-NOTES.md name the columns in that order)
 PAPER = {
     "cpl": (109.2, 48.3, 109.1, 72.4),
     "piql": (99.9, 71.6, 88.6, 60.2),
