@@ -288,8 +288,9 @@ def section_piql(args: argparse.Namespace) -> dict[str, Any]:
     return res
 
 
-def _raw_rate(seconds: float) -> float:
-    """Env steps/s of ``drawer-open-v3`` with random actions in this process (the env as ``collect`` builds it)."""
+def _raw_env() -> tuple[Any, Callable[[], None]]:
+    """``drawer-open-v3`` (the env as ``collect`` builds it, ``gym.make``'s own time limit) and its raw step: a random
+    action, a reset at the end of an episode."""
     import warnings
 
     import gymnasium as gym
@@ -306,6 +307,12 @@ def _raw_rate(seconds: float) -> float:
         if term or trunc:
             env.reset()
 
+    return env, env_step
+
+
+def _raw_rate(seconds: float) -> float:
+    """Env steps/s of ``drawer-open-v3`` with random actions in this process (:func:`_raw_env`)."""
+    env, env_step = _raw_env()
     out = rate(env_step, seconds, repeats=1, warmup=10)  # one window: the rounds of section_data repeat it
     env.close()
     return out
@@ -326,14 +333,10 @@ def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
     ``env.step``, the behaviour call, saving simulator states, ``env.reset`` and the rest (segment cutting, lists),
     timed inside :class:`~sb3_cpl.data.generate.workers.EpisodeWorker` in this process after 3 warm-up episodes.
 
-    After each timed episode the raw env (:func:`_raw_rate`'s: random actions, ``gym.make``'s own time limit) makes
+    After each timed episode the raw env (:func:`_raw_env`: random actions, ``gym.make``'s own time limit) makes
     as many steps in the same process, so ``raw us per step (interleaved)`` and the worker's ``us per step`` see the
     same load; their ratio is ``efficiency vs raw (same process)``: one worker's episodes against the raw rate,
     without the fixed cost of a ``collect`` call (env probe, worker start-up), which :func:`section_data` times."""
-
-    import warnings
-
-    import gymnasium as gym
 
     from sb3_cpl.data.generate.behaviour import make_behaviour
     from sb3_cpl.data.generate.collect import _make_kwargs, _resolve_config
@@ -341,7 +344,6 @@ def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
     from sb3_cpl.envs.metaworld import ignore_move_warning
 
     ignore_move_warning()
-    warnings.filterwarnings("ignore", module="gymnasium")
     cfg, _ = _resolve_config("drawer-open-v3", "dense", "return", 0, None, None, {})
     beh = make_behaviour(cfg.behaviour, cfg.env_id, cfg.behaviour_params)
     worker = EpisodeWorker(EpisodeJob(cfg, _make_kwargs(cfg), beh, None, np.full(cfg.n_episodes, 5)))
@@ -371,16 +373,12 @@ def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
             return getattr(beh, name)
 
     worker.behaviour = TimedBehaviour()  # type: ignore[assignment]
-    raw_env = gym.make("drawer-open-v3", disable_env_checker=True)
-    raw_env.reset(seed=0)
-    space = raw_env.action_space
+    raw_env, raw_step = _raw_env()
 
     def raw_steps(n: int) -> float:
         start = time.perf_counter()
         for _ in range(n):
-            _, _, term, trunc, _ = raw_env.step(space.sample())
-            if term or trunc:
-                raw_env.reset()
+            raw_step()
         return time.perf_counter() - start
 
     for i in range(3):
