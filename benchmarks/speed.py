@@ -341,9 +341,7 @@ def rollout_breakdown(n_episodes: int = 20) -> dict[str, float]:
     from sb3_cpl.data.generate.behaviour import make_behaviour
     from sb3_cpl.data.generate.collect import _make_kwargs, _resolve_config
     from sb3_cpl.data.generate.workers import EpisodeJob, EpisodeWorker
-    from sb3_cpl.envs.metaworld import ignore_move_warning
 
-    ignore_move_warning()
     cfg, _ = _resolve_config("drawer-open-v3", "dense", "return", 0, None, None, {})
     beh = make_behaviour(cfg.behaviour, cfg.env_id, cfg.behaviour_params)
     worker = EpisodeWorker(EpisodeJob(cfg, _make_kwargs(cfg), beh, None, np.full(cfg.n_episodes, 5)))

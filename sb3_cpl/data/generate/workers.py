@@ -23,7 +23,7 @@ from sb3_cpl.data.generate.config import CollectConfig
 from sb3_cpl.data.generate.segments import sample_starts
 from sb3_cpl.data.generate.teachers import expert_value
 from sb3_cpl.envs.image import camera_for
-from sb3_cpl.envs.metaworld import ScriptedExpert, ignore_move_warning
+from sb3_cpl.envs.metaworld import ScriptedExpert
 
 
 @dataclasses.dataclass
@@ -194,7 +194,6 @@ def _init_worker(job: EpisodeJob) -> None:
         import torch
 
         torch.set_num_threads(1)
-    ignore_move_warning()
     warnings.filterwarnings("ignore", module="gymnasium")
     _WORKER = EpisodeWorker(job, env=_FORK_ENV)
 
@@ -251,7 +250,6 @@ def run_episodes(
         elif remote is not None:
             remote(job, workers, todo, finished)
         elif workers <= 1:
-            ignore_move_warning()
             worker = EpisodeWorker(job, env=env)
             env = None  # the worker closes it
             for i in todo:
