@@ -110,3 +110,40 @@ def test_page_keys_label_the_pairs(tmp_path, segments):
     ]
     assert all(r["response_ms"] is not None and r["response_ms"] >= 0 for r in rows)
     store.close()
+
+
+def test_a_pair_that_fails_to_load_does_not_stick_the_page(tmp_path, segments):
+    """The next pair's clips fail to load after a label was saved: a key press loads it again, never resends the old."""
+    from selenium.webdriver.common.keys import Keys
+
+    driver = make_driver()
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_queries(segments, [[0, 1], [2, 3]], batch="b")
+    try:
+        with serve_in_thread(store, batch="b", clip_size=64, fps=10) as h:
+            driver.execute_cdp_cmd("Network.enable", {})
+            driver.execute_cdp_cmd("Network.setCacheDisabled", {"cacheDisabled": True})
+            driver.execute_cdp_cmd("Network.setBlockedURLs", {"urls": ["*/clips/*/2", "*/clips/*/3"]})
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[0]
+            from selenium.webdriver.common.action_chains import ActionChains
+
+            ActionChains(driver).send_keys(Keys.ARROW_LEFT).perform()  # saved; the next pair's clips are blocked
+            wait_for(driver, "window.sb3cpl.error && window.sb3cpl.state === 'ready'")
+            assert "cannot load" in driver.execute_script("return window.sb3cpl.error")
+            assert driver.execute_script("return window.sb3cpl.queryId") is None
+            driver.execute_script("window.sb3cpl.error = null")
+            ActionChains(driver).send_keys(Keys.ARROW_RIGHT).perform()  # still blocked: it tries again, posts nothing
+            wait_for(driver, "window.sb3cpl.error && window.sb3cpl.state === 'ready'")
+            assert "cannot load" in driver.execute_script("return window.sb3cpl.error")  # not a 409 of the old pair
+            driver.execute_cdp_cmd("Network.setBlockedURLs", {"urls": []})
+            press(driver, Keys.ARROW_RIGHT)  # loads the pair now
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[1]
+            press(driver, Keys.ARROW_DOWN)
+            wait_for(driver, "window.sb3cpl.state === 'done'")
+            assert driver.execute_script("return window.sb3cpl.labelsSent") == 2
+    finally:
+        driver.quit()
+    assert [(r["query_id"], r["choice"]) for r in store.labels(batch="b")] == [(ids[0], "left"), (ids[1], "equal")]
+    store.close()

@@ -86,6 +86,7 @@ def test_api(tmp_path, point_file, renderer):
             "mine": 0,
             "target": 3,
             "overlap": 1,
+            "unservable": 0,
         }
         clip = c.get(body["left"]["clip"])
         assert clip.status_code == 200 and clip.headers["content-type"] == "image/png"
@@ -312,3 +313,74 @@ def test_pairs_random_and_from_file(tmp_path, point_file, renderer):
     np.savez(tmp_path / "bad.npz", pairs=np.array([[0, 99]]))
     with pytest.raises(ValueError, match="outside"):
         LabelApp(tmp_path / "m.db", data=[point_file], pairs_from=tmp_path / "bad.npz", renderer=renderer)
+
+
+def test_any_labeler_name_and_malformed_bodies(tmp_path, point_file, renderer):
+    store = LabelStore(tmp_path / "labels.db")
+    with serve_in_thread(store, data=[point_file], n_pairs=3, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60)
+        name = '李 Ølaf "x"; y=1'  # outside Latin-1, with a quote and cookie separators
+        r = c.get("/api/next", params={"labeler": name})
+        assert r.status_code == 200, r.text
+        qid = r.json()["query_id"]
+        r = c.post("/api/label", params={"labeler": name}, json={"query_id": qid, "choice": "left"})
+        assert r.status_code == 200 and r.json()["labeler"] == name
+        assert c.get("/api/progress").json()["mine"] == 1  # no ?labeler=: the name comes back from the cookie
+        assert c.post("/api/undo").json()["undone"]["labeler"] == name
+
+        def post(payload):
+            return c.post("/api/label", params={"labeler": "ann"}, json=payload)
+
+        qid = c.get("/api/next", params={"labeler": "ann"}).json()["query_id"]
+        r = post({"query_id": 2**70, "choice": "left"})
+        assert r.status_code == 404 and str(2**70) in r.json()["detail"]
+        r = post({"query_id": qid, "choice": "left", "response_ms": 10**400})
+        assert r.status_code == 422 and "response_ms" in r.json()["detail"]
+        r = c.post("/api/label", content=b"[" * 100_000 + b"]" * 100_000, headers={"content-type": "application/json"})
+        assert r.status_code == 413 and "at most 65536" in r.json()["detail"]
+        r = c.post("/api/label", content=b"[" * 30_000 + b"]" * 30_000, headers={"content-type": "application/json"})
+        assert r.status_code == 400 and "RecursionError" in r.json()["detail"]
+        r = c.post("/api/label", json={"query_id": qid, "choice": "left", "labeler": {"x": 1}})
+        assert r.status_code == 422 and "'labeler' must be a string" in r.json()["detail"]
+        assert post({"query_id": qid, "choice": "right"}).status_code == 200
+        c.close()
+    assert [(r["labeler"], r["choice"]) for r in store.labels()] == [("ann", "right")]
+    store.close()
+    with pytest.raises(ValueError, match="pairs must be >= 1, got 0"):
+        random_pairs(5, 0)
+
+
+def test_a_query_that_cannot_be_shown_is_set_aside(tmp_path, point_file, renderer, caplog):
+    store = LabelStore(tmp_path / "labels.db", overlap=2)
+    n = len(PreferenceDataset.load(point_file))
+    (bad,) = store.add_queries(point_file, [[0, n + 5]], priority=[9.0])  # e.g. the file was regenerated shorter
+    (good,) = store.add_queries(point_file, [[0, 1]])
+    with serve_in_thread(store, data=[point_file], renderer=renderer) as h, caplog.at_level("WARNING", "sb3_cpl.label"):
+        c = httpx.Client(base_url=h.url, timeout=60)
+        for name in ("ann", "bob"):  # every labeler gets the good pair, none is stuck on the bad one
+            r = c.get("/api/next", params={"labeler": name})
+            assert r.status_code == 200 and r.json()["query_id"] == good, r.text
+            assert r.json()["progress"]["unservable"] == 1
+            c.post("/api/label", params={"labeler": name}, json={"query_id": good, "choice": "skip"})
+        assert c.get("/api/next", params={"labeler": "ann"}).status_code == 204
+        why = f"KeyError: 'query {bad}: segment {n + 5} outside [0, {n - 1}] of {point_file}'"
+        assert h.label_app.unservable == {bad: why}
+        c.close()
+    assert f"query {bad} set aside" in caplog.text
+    assert store.next_query("carol")["query_id"] == bad  # its lease was released: another server may serve it
+    store.close()
+
+
+def test_renderer_replaces_a_dead_worker(tmp_path, point_file):
+    r = ClipRenderer(tmp_path / "clips", size=32, fps=5)
+    try:
+        assert r.get(point_file, 0).kind
+        for proc in list(r._pool._processes.values()):  # the worker dies (killed, out of memory)
+            proc.kill()
+            proc.join(30)
+        time.sleep(0.5)
+        clip = r.get(point_file, 1)  # a new worker renders it
+        assert Path(clip.path).exists() and r.restarts == 1
+        assert r.get(point_file, 2).kind and r.restarts == 1
+    finally:
+        r.close()

@@ -204,3 +204,83 @@ def test_postgresql_store(postgres_url):
 def test_postgresql_two_processes(postgres_url):
     _reset(postgres_url)
     _two_processes_label_everything(postgres_url)
+
+
+def test_bad_queries_and_priorities_are_refused(tmp_path):
+    store = LabelStore(tmp_path / "l.db")
+    with pytest.raises(ValueError, match="pair 1 compares segment 4 with itself"):
+        store.add_queries("d.npz", [[0, 1], [4, 4]])
+    with pytest.raises(ValueError, match=r"finite numbers, found nan at position 1"):
+        store.add_queries("d.npz", [[0, 1], [2, 3]], priority=[0.0, float("nan")])
+    with pytest.raises(ValueError, match=r"segment indices in \[0, 9223372036854775807\]"):
+        store.add_queries("d.npz", np.array([[0, 2**63]], dtype=np.uint64))
+    assert store.queries() == []  # nothing of a refused call is stored
+    ids = store.add_queries("d.npz", [[0, 1]])
+    with pytest.raises(ValueError, match="found inf at position 0"):
+        store.set_priority(ids, [float("inf")])
+    assert store.get_query(ids[0])["priority"] == 0.0
+    with pytest.raises(KeyError, match="no query with id 1180591620717411303424"):
+        store.add_label(2**70, "left", "a")  # beyond an SQL integer: unknown, not an overflow
+    store.close()
+
+
+def test_overlap_change_reaches_every_open_store(tmp_path):
+    first = LabelStore(tmp_path / "l.db")
+    ids = first.add_queries("d.npz", _pairs(1))
+    first.add_label(ids[0], "left", "a")
+    assert first.next_query("b") is None  # overlap 1: done
+    second = LabelStore(tmp_path / "l.db", overlap=2)  # e.g. a second server started with --overlap 2
+    assert first.overlap == 2 and first.next_query("b")["query_id"] == ids[0]  # the first store sees it at once
+    first.add_label(ids[0], "right", "b")
+    assert second.progress() == first.progress() == {"labelled": 1, "skipped": 0, "total": 1, "remaining": 0}
+    first.close()
+    second.close()
+
+
+def test_undo_leaves_another_labelers_lease_alone(tmp_path):
+    store = LabelStore(tmp_path / "l.db", overlap=2)
+    (qid,) = store.add_queries("d.npz", _pairs(1))
+    store.add_label(qid, "left", "a")
+    assert store.next_query("b")["query_id"] == qid  # b now holds the lease
+    assert store.undo_last("a")["query_id"] == qid
+    store.add_label(qid, "right", "b")  # b's answer still counts
+    assert store.next_query("a")["query_id"] == qid  # and a is served the pair again to redo the label
+    store.add_label(qid, "equal", "a")
+    assert [(r["labeler"], r["choice"]) for r in store.labels()] == [("b", "right"), ("a", "equal")]
+    store.release("a")  # nothing held: a no-op
+    assert store.next_query("c") is None
+    store.close()
+
+
+def test_release_one_query(tmp_path):
+    store = LabelStore(tmp_path / "l.db")
+    ids = store.add_queries("d.npz", _pairs(2))
+    assert store.next_query("a")["query_id"] == ids[0]
+    store.release("a", ids[1])  # not the held one: the lease stays
+    assert store.next_query("b")["query_id"] == ids[1]
+    store.release("a", ids[0])
+    assert store.next_query("c")["query_id"] == ids[0]
+    store.close()
+
+
+def _open_at_once(url: str, barrier: object, out: mp.Queue) -> None:
+    barrier.wait(60)  # type: ignore[attr-defined]
+    try:
+        with LabelStore(url, overlap=2) as store:
+            out.put(("ok", store.overlap))
+    except Exception as e:  # reported to the test
+        out.put(("error", repr(e)))
+
+
+def test_postgresql_first_open_from_several_processes(postgres_url):
+    """A team's servers started together on an empty database: one creates the tables, none fails."""
+    _reset(postgres_url)
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(4), ctx.Queue()
+    procs = [ctx.Process(target=_open_at_once, args=(postgres_url, barrier, out)) for _ in range(4)]
+    for p in procs:
+        p.start()
+    got = [out.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=60)
+    assert got == [("ok", 2)] * 4

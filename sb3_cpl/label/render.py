@@ -20,6 +20,7 @@ import json
 import os
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -314,12 +315,18 @@ class ClipRenderer:
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.size, self.fps, self.frame_step = int(size), int(fps), int(frame_step)
         self.gl_backend = default_gl_backend()
-        self._pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(self.gl_backend,)
-        )
-        self._lock = threading.Lock()
+        self.workers = int(workers)
+        self._mp = mp.get_context("spawn")
+        self._pool = self._new_pool()
+        self.restarts = 0  # times a dead worker pool was replaced
+        self._lock = threading.RLock()  # RLock: a future done already runs its callback in the submitting thread
         self._pending: dict[str, Future] = {}
         self.notes: dict[str, str] = {}  # key -> how it was rendered (replay / frames / plot: why)
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=self._mp, initializer=_init_worker, initargs=(self.gl_backend,)
+        )
 
     def _submit(self, data_path: str, index: int) -> tuple[str, Future | None]:
         key = clip_key(data_path, index, self.size, self.fps, self.frame_step)
@@ -327,16 +334,24 @@ class ClipRenderer:
             if find_cached(self.cache_dir, key) is not None:
                 return key, None
             fut = self._pending.get(key)
+            if fut is not None and fut.done() and not fut.cancelled() and isinstance(fut.exception(), BrokenProcessPool):
+                fut = None  # its worker died before the callback ran: render it again
             if fut is None:
-                fut = self._pool.submit(
-                    render_clip, str(data_path), int(index), str(self.cache_dir / key), self.size, self.fps, self.frame_step
-                )
+                args = (str(data_path), int(index), str(self.cache_dir / key), self.size, self.fps, self.frame_step)
+                try:
+                    fut = self._pool.submit(render_clip, *args)
+                except BrokenProcessPool:  # a worker died (killed, out of memory): start a new pool, once
+                    self._pool.shutdown(wait=False, cancel_futures=True)
+                    self._pool = self._new_pool()
+                    self.restarts += 1
+                    fut = self._pool.submit(render_clip, *args)
                 self._pending[key] = fut
 
                 def _done(f: Future, key: str = key) -> None:
                     with self._lock:
-                        self._pending.pop(key, None)
-                    if f.exception() is None:
+                        if self._pending.get(key) is f:
+                            del self._pending[key]
+                    if not f.cancelled() and f.exception() is None:
                         self.notes[key] = f.result()[1]
 
                 fut.add_done_callback(_done)
@@ -349,11 +364,18 @@ class ClipRenderer:
     def get(self, data_path: str, index: int, timeout: float = 120.0) -> Clip:
         """The clip of a segment, rendering it now (waiting for it) when it is not cached.
 
+        A worker that died on the way (its pool broken) is replaced and the clip rendered again, once.
+
         :raises RuntimeError: when the worker failed
         """
         key, fut = self._submit(data_path, index)
         if fut is not None:
-            fut.result(timeout=timeout)
+            try:
+                fut.result(timeout=timeout)
+            except BrokenProcessPool:
+                key, fut = self._submit(data_path, index)
+                if fut is not None:
+                    fut.result(timeout=timeout)
         clip = find_cached(self.cache_dir, key)
         if clip is None:  # pragma: no cover - the worker always writes a file or raises
             raise RuntimeError(f"no clip was written for segment {index} of {data_path}")

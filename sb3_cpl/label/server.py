@@ -5,6 +5,8 @@
 "next"?}`` records a label (committed before the answer returns; with ``"next": true`` the answer carries the next
 pair as ``"next"``, null when nothing is left); ``POST /api/undo`` deletes the labeler's last label and serves its
 pair again; ``GET /api/progress`` counts. Bad JSON, unknown ids and bad choices get 4xx with a ``detail``.
+A query whose clips cannot be made (its data file is gone or shorter than its indices, or its segment fails to
+render) is logged, set aside for the server's life (``progress["unservable"]``) and the next query is served.
 
 The labeler's name comes from ``?labeler=NAME`` (then a cookie), the JSON body's ``labeler``, or the
 ``X-Labeler`` header; ``anonymous`` otherwise. With a token every request needs ``Authorization: Bearer T``,
@@ -25,9 +27,12 @@ import tempfile
 import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote, unquote
 
 import numpy as np
 from fastapi import FastAPI, Request
@@ -42,6 +47,7 @@ STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_COOKIE = "sb3cpl_token"
 LABELER_COOKIE = "sb3cpl_labeler"
 QUERY_STRATEGIES = ("random", "disagreement")
+MAX_BODY_BYTES = 64 * 1024  # a label's JSON is ~100 bytes
 logger = logging.getLogger("sb3_cpl.label")
 
 
@@ -99,6 +105,8 @@ def random_pairs(n_segments: int, n_pairs: int, seed: int = 0) -> np.ndarray:
     :param n_pairs: how many pairs
     :param seed: seed of the draw
     """
+    if int(n_pairs) < 1:
+        raise ValueError(f"the number of pairs must be >= 1, got {n_pairs}")
     if n_segments < 2:
         raise ValueError(f"at least 2 segments are needed to make pairs, got {n_segments}")
     rng = np.random.default_rng(seed)
@@ -170,6 +178,7 @@ class LabelApp:
         self._data: dict[str, _DataInfo] = {}
         self._by_id: dict[str, _DataInfo] = {}
         self._lock = threading.Lock()
+        self.unservable: dict[int, str] = {}  # query id -> why its clips cannot be made (set aside, logged)
         for path in data:
             info = self._info(str(Path(path).resolve()))
             if not any(q["data_path"] == info.path for q in self.store.queries(batch)):
@@ -243,21 +252,31 @@ class LabelApp:
         }
 
     def _prefetch(self, labeler: str) -> None:
-        for q in self.store.peek_queries(labeler, self.ahead, batch=self.batch):
+        for q in self.store.peek_queries(labeler, self.ahead, batch=self.batch, exclude=tuple(self.unservable)):
             with contextlib.suppress(Exception):
                 for index in (q["first"], q["second"]):
                     self.renderer.prefetch(q["data_path"], index)
 
-    def payload(self, q: dict[str, Any], labeler: str) -> dict[str, Any]:
-        """The JSON of a leased query: both sides (clip URLs, env id, step range) and the progress."""
+    def _sides(self, q: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Both sides of a query, their clips rendered (or cached).
+
+        :raises KeyError: an index outside the data file; what loading the file or rendering a clip raises
+        """
         info = self._info(q["data_path"])
         for index in (q["first"], q["second"]):
             if not 0 <= index < info.n_segments:
                 raise KeyError(f"query {q['query_id']}: segment {index} outside [0, {info.n_segments - 1}] of {info.path}")
             self.renderer.prefetch(info.path, index)
-        left, right = self._side(info, q["first"]), self._side(info, q["second"])
+        return self._side(info, q["first"]), self._side(info, q["second"])
+
+    def payload(self, q: dict[str, Any], labeler: str) -> dict[str, Any]:
+        """The JSON of a leased query: both sides (clip URLs, env id, step range) and the progress."""
+        left, right = self._sides(q)
+        return self._payload(q, labeler, left, right)
+
+    def _payload(self, q: dict[str, Any], labeler: str, left: dict[str, Any], right: dict[str, Any]) -> dict[str, Any]:
         upcoming = []  # clips of the pairs after this one: the page fetches them into the browser's cache
-        for nq in self.store.peek_queries(labeler, self.ahead + 1, batch=self.batch):
+        for nq in self.store.peek_queries(labeler, self.ahead + 1, batch=self.batch, exclude=tuple(self.unservable)):
             if nq["query_id"] != q["query_id"] and nq["data_path"] in self._data:
                 data_id = self._data[nq["data_path"]].data_id
                 upcoming += [f"/clips/{data_id}/{nq['first']}", f"/clips/{data_id}/{nq['second']}"]
@@ -270,18 +289,35 @@ class LabelApp:
         }
 
     def next_payload(self, labeler: str) -> dict[str, Any] | None:
-        """Lease the labeler's next query and return its JSON (None when nothing is left); render further ahead."""
-        q = self.store.next_query(labeler, batch=self.batch)
-        if q is None:
-            return None
-        body = self.payload(q, labeler)
-        self._prefetch(labeler)
-        return body
+        """Lease the labeler's next query and return its JSON (None when nothing is left); render further ahead.
+
+        A query whose clips cannot be made is released, set aside in :attr:`unservable` (logged with the reason) and
+        the next one is served; a render that timed out or a render worker that died is an error of this call only.
+        """
+        while True:
+            q = self.store.next_query(labeler, batch=self.batch, exclude=tuple(self.unservable))
+            if q is None:
+                return None
+            try:
+                left, right = self._sides(q)
+            except (FutureTimeout, BrokenProcessPool):
+                self.store.release(labeler, q["query_id"])
+                raise
+            except Exception as e:
+                reason = f"{type(e).__name__}: {e}"
+                self.unservable[q["query_id"]] = reason
+                self.store.release(labeler, q["query_id"])
+                logger.warning("query %d set aside, its clips cannot be made: %s", q["query_id"], reason)
+                continue
+            body = self._payload(q, labeler, left, right)
+            self._prefetch(labeler)
+            return body
 
     def progress(self, labeler: str | None = None) -> dict[str, Any]:
         out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
         out["target"] = out["total"]
         out["overlap"] = self.store.overlap
+        out["unservable"] = len(self.unservable)
         return out
 
     # ------------------------------------------------------------------ the app
@@ -310,16 +346,17 @@ class LabelApp:
             if set_cookie and token is not None:
                 response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict")
             name = request.query_params.get("labeler")
-            if name:
-                response.set_cookie(LABELER_COOKIE, name, samesite="strict", max_age=365 * 24 * 3600)
+            if name:  # percent-encoded: a cookie (an HTTP header) holds Latin-1 only, a name may be any text
+                response.set_cookie(LABELER_COOKIE, quote(name[:256], safe=""), samesite="strict", max_age=365 * 24 * 3600)
             return response
 
         def _labeler(request: Request, body: dict[str, Any] | None = None) -> str:
+            cookie = request.cookies.get(LABELER_COOKIE)
             name = (
                 request.query_params.get("labeler")
                 or (body or {}).get("labeler")
                 or request.headers.get("x-labeler")
-                or request.cookies.get(LABELER_COOKIE)
+                or (unquote(cookie) if cookie else None)
                 or "anonymous"
             )
             return str(name)[:256]
@@ -328,12 +365,16 @@ class LabelApp:
             raw = await request.body()
             if not raw:
                 return {}
+            if len(raw) > MAX_BODY_BYTES:
+                return _error(413, f"the request body has {len(raw)} bytes, at most {MAX_BODY_BYTES} are accepted")
             try:
                 body = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError) as e:
-                return _error(400, f"the request body is not valid JSON: {e}")
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+                return _error(400, f"the request body is not valid JSON: {type(e).__name__}: {e}")
             if not isinstance(body, dict):
                 return _error(400, f"expected a JSON object, found {type(body).__name__}")
+            if "labeler" in body and not isinstance(body["labeler"], str):
+                return _error(422, f"'labeler' must be a string, found {body['labeler']!r}"[:300])
             return body
 
         @app.get("/")
@@ -360,8 +401,13 @@ class LabelApp:
                 return _error(422, f"'query_id' must be an integer, found {qid!r}")
             if choice not in CHOICES:
                 return _error(422, f"'choice' must be one of {', '.join(CHOICES)}, found {choice!r}")
-            if rms is not None and (isinstance(rms, bool) or not isinstance(rms, (int, float)) or not np.isfinite(rms)):
-                return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}")
+            if rms is not None:
+                try:
+                    finite = not isinstance(rms, bool) and isinstance(rms, (int, float)) and np.isfinite(float(rms))
+                except OverflowError:  # an integer beyond a float's range
+                    finite = False
+                if not finite:
+                    return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300])
             labeler = _labeler(request, body)
             try:
                 label_id = await run_in_threadpool(

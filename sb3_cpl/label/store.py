@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy import event
+from sqlalchemy.dialects.postgresql import insert as postgresql_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 
 CHOICES = ("left", "right", "equal", "skip")
 
@@ -67,6 +69,22 @@ settings_table = sa.Table(
     sa.Column("key", sa.String(64), primary_key=True),
     sa.Column("value", sa.String(1024), nullable=False),
 )
+
+
+_MAX_INT = 2**63 - 1  # the largest id / index an SQL INTEGER holds
+_SCHEMA_LOCK = 0x5B3C_9E1A  # the PostgreSQL advisory lock taken while the tables are created
+
+
+def _overlap_sql() -> Any:
+    """The store's ``overlap`` setting as an SQL expression, read in the statement's own transaction."""
+    value = sa.select(sa.cast(settings_table.c.value, sa.Integer)).where(settings_table.c.key == "overlap")
+    return sa.func.coalesce(value.scalar_subquery(), 1)
+
+
+def _check_finite(priority: np.ndarray) -> None:
+    bad = np.flatnonzero(~np.isfinite(priority))
+    if bad.size:
+        raise ValueError(f"priority must be finite numbers, found {priority[bad[0]]} at position {int(bad[0])}")
 
 
 class LabelConflict(RuntimeError):
@@ -124,12 +142,18 @@ class LabelStore:
         else:
             self.engine = sa.create_engine(self.url, pool_pre_ping=True)
         with self.engine.begin() as conn:
+            if self.dialect == "postgresql":  # two processes creating the tables at once would collide
+                conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _SCHEMA_LOCK})
             _meta.create_all(conn)
         if overlap is not None:
             if int(overlap) < 1:
                 raise ValueError(f"overlap must be >= 1, got {overlap}")
             self.set_setting("overlap", str(int(overlap)))
-        self.overlap = int(self.get_setting("overlap") or "1")
+
+    @property
+    def overlap(self) -> int:
+        """Labels wanted per query, as the store holds it now (every process sharing the store sees a change)."""
+        return int(self.get_setting("overlap") or "1")
 
     def __repr__(self) -> str:
         return f"LabelStore({self.url!r}, overlap={self.overlap})"
@@ -151,7 +175,14 @@ class LabelStore:
         return default if row is None else str(row[0])
 
     def set_setting(self, key: str, value: str) -> None:
-        with self.engine.begin() as conn:
+        if self.dialect in ("sqlite", "postgresql"):  # one upsert: no race between two first writers
+            insert = sqlite_insert if self.dialect == "sqlite" else postgresql_insert
+            stmt = insert(settings_table).values(key=key, value=value)
+            stmt = stmt.on_conflict_do_update(index_elements=[settings_table.c.key], set_={"value": value})
+            with self.engine.begin() as conn:
+                conn.execute(stmt)
+            return
+        with self.engine.begin() as conn:  # pragma: no cover - other databases
             done = conn.execute(settings_table.update().where(settings_table.c.key == key).values(value=value))
             if done.rowcount == 0:
                 conn.execute(settings_table.insert().values(key=key, value=value))
@@ -177,11 +208,15 @@ class LabelStore:
             return []
         if arr.ndim != 2 or arr.shape[1] != 2 or not np.issubdtype(arr.dtype, np.integer):
             raise ValueError(f"pairs must be an (M, 2) integer array, found shape {arr.shape} dtype {arr.dtype}")
-        if (arr < 0).any():
-            raise ValueError(f"pairs must hold segment indices >= 0, found {int(arr.min())}")
+        if (arr < 0).any() or (arr > _MAX_INT).any():
+            raise ValueError(f"pairs must hold segment indices in [0, {_MAX_INT}], found {int(arr.min())}..{int(arr.max())}")
+        same = np.flatnonzero(arr[:, 0] == arr[:, 1])
+        if same.size:
+            raise ValueError(f"pair {int(same[0])} compares segment {int(arr[same[0], 0])} with itself")
         prio = np.zeros(len(arr)) if priority is None else np.asarray(list(priority), dtype=np.float64)
         if prio.shape != (len(arr),):
             raise ValueError(f"priority must have shape ({len(arr)},), found {prio.shape}")
+        _check_finite(prio)
         now = time.time()
         key, name = _data_key(data_path), batch or ""
         rows = [
@@ -208,6 +243,7 @@ class LabelStore:
             raise ValueError(f"{len(query_ids)} query ids but {len(priority)} priorities")
         if not len(query_ids):
             return
+        _check_finite(np.asarray(priority, dtype=np.float64))
         q = queries_table
         stmt = q.update().where(q.c.id == sa.bindparam("qid")).values(priority=sa.bindparam("prio"))
         with self.engine.begin() as conn:
@@ -224,19 +260,22 @@ class LabelStore:
             "n_labels": int(row.n_labels),
         }
 
-    def _open_queries(self, labeler: str, batch: str | None, now: float) -> Any:
+    def _open_queries(self, labeler: str, batch: str | None, now: float, exclude: Iterable[int] = ()) -> Any:
         q, lab = queries_table, labels_table
         mine = sa.select(lab.c.query_id).where(lab.c.labeler == labeler)
         cond = [
-            q.c.n_labels < self.overlap,
+            q.c.n_labels < _overlap_sql(),
             q.c.id.not_in(mine),
             sa.or_(q.c.lease_holder.is_(None), q.c.lease_expires < now, q.c.lease_holder == labeler),
         ]
         if batch is not None:
             cond.append(q.c.batch == batch)
+        skip = sorted({int(i) for i in exclude})
+        if skip:
+            cond.append(q.c.id.not_in(skip))
         return sa.select(q).where(*cond)
 
-    def next_query(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
+    def next_query(self, labeler: str, batch: str | None = None, exclude: Iterable[int] = ()) -> dict[str, Any] | None:
         """Lease the next query to a labeler (the one it already holds, if any) and return it.
 
         A query is open to a labeler while it has fewer than ``overlap`` labels, this labeler has not labelled it,
@@ -244,13 +283,14 @@ class LabelStore:
 
         :param labeler: who asks
         :param batch: only queries of this batch (None: any)
+        :param exclude: query ids never to serve (e.g. ones whose clips cannot be made)
         :return: ``{"query_id", "data_path", "first", "second", "batch", "priority", "n_labels"}`` or None when
             nothing is left for this labeler
         """
         q = queries_table
         now = time.time()
         with self.engine.begin() as conn:
-            stmt = self._open_queries(labeler, batch, now)
+            stmt = self._open_queries(labeler, batch, now, exclude)
             held = stmt.where(q.c.lease_holder == labeler, q.c.lease_expires >= now).order_by(q.c.lease_expires.desc())
             row = conn.execute(held.limit(1)).first()
             if row is None:
@@ -263,15 +303,18 @@ class LabelStore:
             conn.execute(q.update().where(q.c.id == row.id).values(lease_holder=labeler, lease_expires=now + self.lease_s))
         return self._query_dict(row)
 
-    def peek_queries(self, labeler: str, n: int, batch: str | None = None) -> list[dict[str, Any]]:
+    def peek_queries(
+        self, labeler: str, n: int, batch: str | None = None, exclude: Iterable[int] = ()
+    ) -> list[dict[str, Any]]:
         """The next ``n`` queries a labeler would get (nothing is leased), e.g. to render their clips ahead.
 
         :param labeler: who asks
         :param n: how many
         :param batch: only queries of this batch (None: any)
+        :param exclude: query ids to leave out
         """
         q = queries_table
-        stmt = self._open_queries(labeler, batch, time.time()).order_by(q.c.priority.desc(), q.c.id).limit(n)
+        stmt = self._open_queries(labeler, batch, time.time(), exclude).order_by(q.c.priority.desc(), q.c.id).limit(n)
         with self.engine.connect() as conn:
             return [self._query_dict(r) for r in conn.execute(stmt)]
 
@@ -295,11 +338,16 @@ class LabelStore:
         with self.engine.connect() as conn:
             return [self._query_dict(r) for r in conn.execute(stmt)]
 
-    def release(self, labeler: str) -> None:
-        """Drop the leases a labeler holds (e.g. when they leave)."""
+    def release(self, labeler: str, query_id: int | None = None) -> None:
+        """Drop the leases a labeler holds (e.g. when they leave).
+
+        :param labeler: whose leases
+        :param query_id: only the lease on this query (None: all of them)
+        """
         q = queries_table
+        cond = [q.c.lease_holder == labeler] + ([] if query_id is None else [q.c.id == int(query_id)])
         with self.engine.begin() as conn:
-            conn.execute(q.update().where(q.c.lease_holder == labeler).values(lease_holder=None, lease_expires=None))
+            conn.execute(q.update().where(*cond).values(lease_holder=None, lease_expires=None))
 
     # ------------------------------------------------------------------ labels
     def add_label(
@@ -321,6 +369,8 @@ class LabelStore:
             raise ValueError(f"choice must be one of {', '.join(CHOICES)}, got {choice!r}")
         if response_ms is not None and not np.isfinite(response_ms):
             raise ValueError(f"response_ms must be a finite number, got {response_ms!r}")
+        if not 0 <= int(query_id) <= _MAX_INT:
+            raise KeyError(f"no query with id {query_id}")
         q, lab = queries_table, labels_table
         now = time.time() if created is None else float(created)
         with self.engine.begin() as conn:
@@ -330,8 +380,9 @@ class LabelStore:
             row = conn.execute(lock).first()
             if row is None:
                 raise KeyError(f"no query with id {query_id}")
-            if row.n_labels >= self.overlap:
-                raise LabelConflict(f"query {query_id} already has {row.n_labels} label(s) (overlap {self.overlap})")
+            overlap = int(conn.execute(sa.select(_overlap_sql())).scalar_one())
+            if row.n_labels >= overlap:
+                raise LabelConflict(f"query {query_id} already has {row.n_labels} label(s) (overlap {overlap})")
             if row.lease_holder not in (None, labeler) and (row.lease_expires or 0.0) >= time.time():
                 raise LabelConflict(f"query {query_id} is leased to another labeler ({row.lease_holder!r})")
             dup = conn.execute(sa.select(lab.c.id).where(lab.c.query_id == row.id, lab.c.labeler == labeler)).first()
@@ -351,6 +402,9 @@ class LabelStore:
     def undo_last(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
         """Delete the labeler's most recent label and lease its query back to them (it is served next).
 
+        When another labeler holds a live lease on that query (with ``overlap`` > 1), that lease is left alone: the
+        query is served to this labeler again once it is free.
+
         :param labeler: whose label
         :param batch: only a label of this batch (None: any)
         :return: the deleted label (as in :meth:`labels`) or None when the labeler has none
@@ -369,11 +423,12 @@ class LabelStore:
             row = conn.execute(stmt).first()
             if row is None:
                 return None
+            now = time.time()
             conn.execute(lab.delete().where(lab.c.id == row.id))
+            conn.execute(q.update().where(q.c.id == row.query_id).values(n_labels=q.c.n_labels - 1))
+            free = sa.or_(q.c.lease_holder.is_(None), q.c.lease_holder == labeler, q.c.lease_expires < now)
             conn.execute(
-                q.update()
-                .where(q.c.id == row.query_id)
-                .values(n_labels=q.c.n_labels - 1, lease_holder=labeler, lease_expires=time.time() + self.lease_s)
+                q.update().where(q.c.id == row.query_id, free).values(lease_holder=labeler, lease_expires=now + self.lease_s)
             )
         return self._label_dict(row)
 
@@ -427,7 +482,7 @@ class LabelStore:
             .where(lab.c.query_id == q.c.id, lab.c.choice != "skip")
             .scalar_subquery()
         )
-        done = q.c.n_labels >= self.overlap
+        done = q.c.n_labels >= _overlap_sql()
         stmt = sa.select(
             sa.func.count(),
             sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, real > 0), 1), else_=0)), 0),

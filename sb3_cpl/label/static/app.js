@@ -110,7 +110,7 @@
       headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
     });
     const out = await resp.json().catch(() => ({}));
-    if (!resp.ok) throw new Error(out.detail || resp.statusText);
+    if (!resp.ok) { const err = new Error(out.detail || resp.statusText); err.status = resp.status; throw err; }
     return out;
   }
 
@@ -123,10 +123,12 @@
         const out = await post("/api/undo", {});
         setStatus("undone: query " + out.undone.query_id + " (" + out.undone.choice + ")");
       } else {
-        if (!current || page.state !== "ready") return;
+        if (page.state !== "ready") return;
+        if (!current) { await loadNext(t0); return; } // the last pair failed to load: any key tries again
         const rms = t0 - shownAt;
         page.state = "loading";
         const out = await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms, next: true });
+        current = null; page.queryId = null; // labelled: never sent again, even if the next pair fails to load
         page.labelsSent += 1;
         setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
         if (out.next) { await showPair(out.next, t0); return; }
@@ -134,8 +136,9 @@
       }
       await loadNext(t0);
     } catch (e) {
+      if (e.status === 409) { current = null; page.queryId = null; } // labelled or taken already: move on
       page.error = String(e.message || e);
-      setStatus("error: " + page.error);
+      setStatus("error: " + page.error + (current ? "" : " (press a key to load the next pair)"));
       if (page.state !== "done") page.state = "ready";
     } finally {
       busy = false;
@@ -154,5 +157,9 @@
     b.addEventListener("click", () => act(b.dataset.choice));
   }
   $("labeler").textContent = labeler ? "labeling as " + labeler : "";
-  loadNext().catch((e) => { page.error = String(e.message || e); setStatus("error: " + page.error); });
+  loadNext().catch((e) => {
+    page.error = String(e.message || e);
+    setStatus("error: " + page.error + " (press a key to try again)");
+    page.state = "ready"; // with no pair shown, a key press loads one
+  });
 })();
