@@ -449,6 +449,15 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
 def _iterate(args: argparse.Namespace) -> int:
     from sb3_cpl.loop import IterativeCPL, IterativeRLHF
 
+    if args.teacher != "human":
+        given = [
+            flag
+            for flag, on in (("--store", args.store), ("--serve", args.serve), ("--timeout", args.timeout))
+            if on not in (None, False)
+        ]
+        if given:
+            print(f"sb3-cpl iterate: error: {', '.join(given)} apply to --teacher human only", file=sys.stderr)
+            return 2
     learner: dict[str, Any] = {"warm_start": args.warm_start}
     loop_class: type[IterativeCPL] = IterativeCPL
     if args.learner == "ppo_rlhf":
@@ -489,7 +498,7 @@ def _iterate(args: argparse.Namespace) -> int:
             **learner,
         )
         loop.run(args.rounds)
-    except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError) as e:
+    except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError, RuntimeError) as e:
         print(f"sb3-cpl iterate: error: {e}", file=sys.stderr)
         return 2
     print(f"written: {args.out}/history.json, {args.out}/policy.zip")

@@ -299,3 +299,19 @@ def test_cli_rejects_bad_arguments(tmp_path, capsys):
     assert "needs a label store" in capsys.readouterr().err
     assert main(["iterate", "--env", ENV, "--teacher", "regret", "--out", str(tmp_path / "y")]) == 2
     assert "regret teacher" in capsys.readouterr().err
+    args = ["iterate", "--env", ENV, "--teacher", "return", "--store", "l.db", "--timeout", "5", "--out", str(tmp_path / "z")]
+    assert main(args) == 2
+    assert "--store, --timeout apply to --teacher human only" in capsys.readouterr().err
+    assert not (tmp_path / "z").exists()
+
+
+def test_no_pair_left_to_ask_is_an_error_not_an_empty_round():
+    from sb3_cpl import PreferenceDataset
+    from sb3_cpl.loop.queries import select_queries
+
+    pool = PreferenceDataset(np.zeros((3, 2, 4), np.float32), np.zeros((3, 2, 2), np.float32), score=np.zeros(3))
+    asked = np.array([[0, 2], [2, 1]])  # segment 2 (this round's only one) was compared with both others
+    with pytest.raises(ValueError, match="no pair of segments is left to ask"):
+        select_queries("random", pool, None, None, np.array([2]), 2, np.random.default_rng(0), asked=asked)
+    pairs, _ = select_queries("random", pool, None, None, np.array([2]), 2, np.random.default_rng(0), asked=asked[:1])
+    assert pairs.tolist() in ([[1, 2]], [[2, 1]])

@@ -100,26 +100,171 @@ def test_human_teacher_times_out_and_a_rerun_waits_for_the_same_queries(tmp_path
     _check_round(tmp_path / "run", 0)
 
 
+def _answer_when_asked(store, plan: dict[str, list[str]], n_queries: int, stop: threading.Event) -> None:
+    """Labelers answering the store's queries in id order: ``plan[labeler][i]`` is the answer to the i-th query."""
+    while not stop.is_set() and len(store.queries()) < n_queries:
+        time.sleep(0.01)
+    ids = [q["query_id"] for q in store.queries()]
+    for name, answers in plan.items():
+        for qid, choice in zip(ids, answers):
+            store.add_label(qid, choice, name)
+
+
+def _label_in_thread(teacher, store, plan, pool, pairs, round_dir):
+    stop = threading.Event()
+    worker = threading.Thread(target=_answer_when_asked, args=(store, plan, len(pairs), stop), daemon=True)
+    worker.start()
+    try:
+        return teacher.label(pool, np.asarray(pairs), np.random.default_rng(0), 0, round_dir)
+    finally:
+        stop.set()
+        worker.join(10)
+
+
+POOL = PreferenceDataset(np.zeros((3, 2, 4), np.float32), np.zeros((3, 2, 2), np.float32), score=np.zeros(3))
+
+
 def test_several_answers_to_one_query_are_averaged(tmp_path):
-    class TwoLabelers:  # the store's labels() rows for one query answered twice, another skipped
-        def add_queries(self, data_path, pairs, batch):
-            return [7, 8]
-
-        def progress(self, batch):
-            return {"labelled": 1, "skipped": 1, "total": 2, "remaining": 0}
-
-        def labels(self, batch):
-            return [
-                {"query_id": 7, "choice": "right"},
-                {"query_id": 7, "choice": "equal"},
-                {"query_id": 8, "choice": "skip"},
-            ]
-
-    pool = PreferenceDataset(np.zeros((3, 2, 4), np.float32), np.zeros((3, 2, 2), np.float32), score=np.zeros(3))
-    pairs, label = HumanTeacher(TwoLabelers(), print_fn=lambda *_: None).label(
-        pool, np.array([[0, 1], [2, 0]]), np.random.default_rng(0), 0, tmp_path
-    )
+    store = store_mod.LabelStore(tmp_path / "l.db", overlap=2)
+    teacher = HumanTeacher(store, poll_interval=0.01, timeout=30, print_fn=lambda *_: None)
+    plan = {"a": ["right", "skip"], "b": ["equal", "skip"]}  # query 1 answered twice, query 2 skipped by both
+    pairs, label = _label_in_thread(teacher, store, plan, POOL, [[0, 1], [2, 0]], tmp_path)
     assert pairs.tolist() == [[0, 1]] and label.tolist() == [0.75]
+    store.close()
+
+
+def test_human_round_waits_for_its_own_queries_only(tmp_path):
+    store = store_mod.LabelStore(tmp_path / "l.db")
+    store.add_queries(tmp_path / "elsewhere.npz", [[0, 1]], batch="round-0")  # e.g. an earlier run on this store
+    teacher = HumanTeacher(store, poll_interval=0.01, timeout=30, print_fn=lambda *_: None)
+    stop = threading.Event()
+
+    def answer_mine() -> None:  # leaves the other query alone
+        while not stop.is_set():
+            mine = [q for q in store.queries() if q["data_path"].endswith("human_segments.npz") and not q["n_labels"]]
+            for q in mine:
+                store.add_label(q["query_id"], "left", "a")
+            time.sleep(0.01)
+
+    worker = threading.Thread(target=answer_mine, daemon=True)
+    worker.start()
+    try:
+        pairs, label = teacher.label(POOL, np.array([[0, 1], [1, 2]]), np.random.default_rng(0), 0, tmp_path)
+    finally:
+        stop.set()
+        worker.join(10)
+    assert pairs.tolist() == [[0, 1], [1, 2]] and label.tolist() == [0.0, 0.0]
+    store.close()
+
+
+def test_human_queries_added_before_a_crash_are_not_added_twice(tmp_path):
+    store = store_mod.LabelStore(tmp_path / "l.db")
+    teacher = HumanTeacher(store, print_fn=lambda *_: None)
+    info = teacher._queries(POOL, np.array([[0, 1], [2, 0]]), 0, tmp_path)
+    record = tmp_path / "human_queries.json"
+    crashed = {**info, "query_ids": None}  # the process died after add_queries, before the ids were recorded
+    record.write_text(json.dumps(crashed))
+    again = teacher._queries(POOL, np.array([[0, 1], [2, 0]]), 0, tmp_path)
+    assert again["query_ids"] == info["query_ids"] and len(store.queries()) == 2
+    assert json.loads(record.read_text())["query_ids"] == info["query_ids"]
+    store.close()
+
+
+def test_a_resumed_human_round_refuses_another_store(tmp_path):
+    first = store_mod.LabelStore(tmp_path / "first.db")
+    HumanTeacher(first, print_fn=lambda *_: None)._queries(POOL, np.array([[0, 1]]), 0, tmp_path)
+    other = store_mod.LabelStore(tmp_path / "other.db")  # empty: the round's queries are not there
+    with pytest.raises(ValueError, match=r"other\.db has no queries \[1\] of batch 'round-0'"):
+        HumanTeacher(other, print_fn=lambda *_: None, timeout=1).label(
+            POOL, np.array([[0, 1]]), np.random.default_rng(0), 0, tmp_path
+        )
+    first.close()
+    other.close()
+
+
+def test_a_query_the_page_set_aside_does_not_hold_the_round(tmp_path):
+    from types import SimpleNamespace
+
+    store = store_mod.LabelStore(tmp_path / "l.db")
+    said: list[str] = []
+    teacher = HumanTeacher(store, poll_interval=0.01, timeout=30, print_fn=said.append)
+    info = teacher._queries(POOL, np.array([[0, 1], [2, 0]]), 0, tmp_path)
+    bad, good = info["query_ids"]
+    store.add_label(good, "right", "a")
+    teacher._server = SimpleNamespace(label_app=SimpleNamespace(unservable={bad: "KeyError: ..."}), stop=lambda: None)
+    pairs, label = teacher.label(POOL, np.array([[0, 1], [2, 0]]), np.random.default_rng(0), 0, tmp_path)
+    assert pairs.tolist() == [[2, 0]] and label.tolist() == [1.0]
+    assert any(f"queries [{bad}] cannot be shown" in line for line in said)
+    store.close()
+
+
+def test_skipped_pairs_are_not_asked_again_and_an_all_skipped_round_can_be_redone(tmp_path, monkeypatch):
+    import sb3_cpl.loop.loop as loop_mod
+
+    db = tmp_path / "labels.db"
+    kw = dict(teacher="human", store=str(db), poll_interval=0.02, timeout=60, workers=1, verbose=0, print_fn=lambda *_: None)
+    stop = threading.Event()
+
+    def skip_all() -> None:
+        store = store_mod.LabelStore(db)
+        while not stop.is_set():
+            q = store.next_query("s")
+            if q is None:
+                time.sleep(0.01)
+                continue
+            store.add_label(q["query_id"], "skip", "s")
+        store.close()
+
+    worker = threading.Thread(target=skip_all, daemon=True)
+    worker.start()
+    try:
+        with pytest.raises(RuntimeError, match="round 0: every query was skipped"):
+            IterativeCPL(ENV, tmp_path / "run", candidates="pool", **kw, **TINY).run(1)
+    finally:
+        stop.set()
+        worker.join(10)
+    assert not (tmp_path / "run" / "round-000" / "labels.npz").exists()  # nothing final was written
+    with store_mod.LabelStore(db) as store:  # the labeler undoes four skips and answers those pairs
+        for _ in range(4):
+            store.undo_last("s")
+        redo = [q for q in store.queries() if q["n_labels"] == 0]
+        for q in redo:
+            store.add_label(q["query_id"], "left", "s")
+    asked_in_round_1: list[np.ndarray] = []
+    real = loop_mod.select_queries
+
+    def spy(*args, **kwargs):
+        asked_in_round_1.append(np.asarray(kwargs["asked"]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(loop_mod, "select_queries", spy)
+    stop.clear()
+    worker = threading.Thread(target=_store_labeler, args=(str(db), stop), daemon=True)
+    worker.start()
+    try:
+        IterativeCPL(ENV, tmp_path / "run", candidates="pool", **kw, **TINY).run(2)
+    finally:
+        stop.set()
+        worker.join(10)
+    with np.load(tmp_path / "run" / "round-000" / "labels.npz") as f:
+        assert len(f["label"]) == 4 and (f["label"] == 0.0).all()
+    round0 = json.loads((tmp_path / "run" / "round-000" / "queries.json").read_text())["pairs"]
+    assert len(asked_in_round_1) == 1 and asked_in_round_1[0].tolist() == round0  # the 6 skipped pairs included
+    round1 = json.loads((tmp_path / "run" / "round-001" / "queries.json").read_text())["pairs"]
+    assert not {tuple(sorted(p)) for p in round1} & {tuple(sorted(p)) for p in round0}
+
+
+def test_loop_parameters_are_checked_before_anything_runs(tmp_path):
+    for bad, match in (
+        ({"mistake_rate": 1.5}, r"mistake_rate must lie in \[0, 1\], got 1.5"),
+        ({"gamma": -3.0}, r"gamma must lie in \(0, 1\], got -3.0"),
+        ({"tie_tolerance": -1.0}, "tie_tolerance must be >= 0, got -1.0"),
+        ({"temperature": float("nan")}, "temperature must be >= 0, got nan"),
+        ({"ensemble_steps": 0}, "ensemble_steps must be >= 1, got 0"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            IterativeCPL(ENV, tmp_path / "run", teacher="return", workers=1, verbose=0, **bad, **TINY)
+        assert not (tmp_path / "run" / "config.json").exists()
 
 
 def _http_labeler(url: str, stop: threading.Event) -> None:

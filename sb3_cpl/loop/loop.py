@@ -161,6 +161,16 @@ class LoopConfig:
             raise ValueError(f"action_noise must be >= 0, got {self.action_noise}")
         if self.candidate_factor < 1:
             raise ValueError(f"candidate_factor must be >= 1, got {self.candidate_factor}")
+        for name in ("ensemble_size", "ensemble_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in (0, 1], got {self.gamma}")
+        if not 0.0 <= self.mistake_rate <= 1.0:
+            raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
+        for name in ("temperature", "tie_tolerance"):
+            if not float(getattr(self, name)) >= 0.0:  # NaN fails too
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.query == "disagreement" and self.ensemble_size < 2:
             raise ValueError(f"disagreement queries need ensemble_size >= 2, got {self.ensemble_size}")
         if self.teacher == "regret" and _is_toy(self.env_id):
@@ -490,6 +500,14 @@ class IterativeCPL:
         )
         return pool, np.arange(offset, offset + len(new))
 
+    def _asked_before(self, k: int) -> np.ndarray:
+        """Every pair asked in rounds before ``k``, answered or skipped (pool indices)."""
+        asked = [np.zeros((0, 2), np.int64)]
+        for j in range(k):
+            record = json.loads((self.round_dir(j) / "queries.json").read_text())
+            asked.append(np.asarray(record["pairs"], dtype=np.int64).reshape(-1, 2))
+        return np.concatenate(asked)
+
     def _labels_before(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         pairs, labels = [np.zeros((0, 2), np.int64)], [np.zeros(0, np.float32)]
         for j in range(k):
@@ -526,7 +544,7 @@ class IterativeCPL:
             new,
             cfg.queries,
             np.random.default_rng(_seed(cfg.seed, k, 1)),
-            asked=old_pairs,
+            asked=self._asked_before(k),  # skipped pairs too: a pair is never asked twice
             labelled=self._labelled(pool, old_pairs, old_labels) if len(old_pairs) else None,
             candidate_factor=cfg.candidate_factor,
             ensemble_size=cfg.ensemble_size,
@@ -545,6 +563,11 @@ class IterativeCPL:
             answered, labels = self.teacher.label(
                 pool, pairs, np.random.default_rng(_seed(self.config.seed, k, 3)), k, self.round_dir(k)
             )
+            if len(answered) == 0 and k == 0:  # not written: a rerun asks the store again (after skips are undone)
+                raise RuntimeError(
+                    f"round {k}: every query was skipped, nothing to train on (undo skips on the labeling page, "
+                    "or label the round's pairs, and run the same command again)"
+                )
 
             def write(tmp: str) -> None:
                 with open(tmp, "wb") as f:

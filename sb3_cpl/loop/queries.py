@@ -188,6 +188,11 @@ def select_queries(
         raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
     first = new if candidates == "new" else np.arange(len(pool))
     cand = candidate_pairs(first, len(pool), n_candidates, rng, exclude=asked)
+    if len(cand) == 0:
+        raise ValueError(
+            f"no pair of segments is left to ask: all pairs of the {len(first)} candidate segments with the pool's "
+            f"{len(pool)} were asked before ({0 if asked is None else len(asked)} asked); collect more episodes"
+        )
     if not use_disagreement:
         return cand[:n_pairs], {"method": "random" if method == "random" else "random (no labels yet)"}
     assert labelled is not None

@@ -137,21 +137,65 @@ class HumanTeacher:
             self._store.close()
         self._store = None
 
+    def _stored(self, info: dict[str, Any]) -> list[dict[str, Any]] | None:
+        """The store's queries of a round's record, in its order: None when the store holds none of them.
+
+        :raises ValueError: when the store holds queries of that batch and file that are not the record's pairs
+        """
+        mine = [q for q in self.store.queries(info["batch"]) if q["data_path"] == info["data_path"]]
+        if not mine:
+            return None
+        local = [[q["first"], q["second"]] for q in mine]
+        if local != info["local_pairs"]:
+            raise ValueError(
+                f"label store {self.store.url}, batch {info['batch']!r}: its {len(local)} queries on {info['data_path']} "
+                f"are not this round's {len(info['local_pairs'])} pairs (another run on the same store and batch? "
+                "give a --batch-prefix)"
+            )
+        return mine
+
     def _queries(self, pool: PreferenceDataset, pairs: np.ndarray, round_index: int, round_dir: Path) -> dict[str, Any]:
         record = round_dir / "human_queries.json"
         if record.exists():
-            return dict(json.loads(record.read_text()))
-        used, local = np.unique(pairs, return_inverse=True)
-        segments = pool.subset(used)
-        shown = segments.replace(
-            pairs=None, label=None, metadata={**pool.metadata, "loop_round": round_index, "pool_index": used.tolist()}
-        )
-        data_path = shown.save(round_dir / "human_segments.npz").resolve()
-        batch = f"{self.batch_prefix}round-{round_index}"
-        ids = self.store.add_queries(str(data_path), local.reshape(-1, 2).astype(np.int64), batch=batch)
-        info = {"batch": batch, "data_path": str(data_path), "query_ids": [int(i) for i in ids], "pairs": pairs.tolist()}
+            info = dict(json.loads(record.read_text()))
+            if info.get("query_ids") is not None:  # the queries were added: the store must still hold them
+                known = {q["query_id"] for q in self.store.queries(info["batch"])}
+                missing = [i for i in info["query_ids"] if i not in known]
+                if missing:
+                    raise ValueError(
+                        f"{record}: the label store {self.store.url} has no queries {missing[:5]} of batch "
+                        f"{info['batch']!r} ({len(missing)} of {len(info['query_ids'])} missing): is it the store "
+                        "this run started with?"
+                    )
+                return info
+        else:
+            used, local = np.unique(pairs, return_inverse=True)
+            segments = pool.subset(used)
+            shown = segments.replace(
+                pairs=None, label=None, metadata={**pool.metadata, "loop_round": round_index, "pool_index": used.tolist()}
+            )
+            data_path = shown.save(round_dir / "human_segments.npz").resolve()
+            info = {
+                "batch": f"{self.batch_prefix}round-{round_index}",
+                "data_path": str(data_path),
+                "query_ids": None,  # written first: a crash before the ids are recorded does not add them twice
+                "pairs": pairs.tolist(),
+                "local_pairs": local.reshape(-1, 2).astype(np.int64).tolist(),
+            }
+            atomic_write(record, lambda tmp: Path(tmp).write_text(json.dumps(info)))
+        stored = self._stored(info)
+        if stored is None:
+            local_pairs = np.asarray(info["local_pairs"], dtype=np.int64).reshape(-1, 2)
+            ids = self.store.add_queries(info["data_path"], local_pairs, batch=info["batch"])
+        else:  # added before a crash, not recorded
+            ids = [q["query_id"] for q in stored]
+        info = {**info, "query_ids": [int(i) for i in ids]}
         atomic_write(record, lambda tmp: Path(tmp).write_text(json.dumps(info)))
         return info
+
+    def _unservable(self) -> set[int]:
+        """Queries the page started here has set aside (their clips cannot be made)."""
+        return set(self._server.label_app.unservable) if self._server is not None else set()
 
     def label(
         self, pool: PreferenceDataset, pairs: np.ndarray, rng: np.random.Generator, round_index: int, round_dir: Path
@@ -172,26 +216,35 @@ class HumanTeacher:
 
             self._server = serve_in_thread(self.store, host=self.host, port=self.port, token=self.token)
             self.print_fn(f"labeling page: {self._server.url}")
+        ids = set(info["query_ids"])
         start = time.monotonic()
         last = None
-        while True:
-            progress = self.store.progress(batch=batch)
+        while True:  # this round's queries only (the batch may hold others)
+            overlap = self.store.overlap
+            mine = [q for q in self.store.queries(batch) if q["query_id"] in ids]
+            open_ids = sorted(q["query_id"] for q in mine if q["n_labels"] < overlap)
+            set_aside = sorted(self._unservable() & set(open_ids))
+            if set_aside:
+                self.print_fn(f"{batch}: queries {set_aside} cannot be shown (their clips fail) and are left out")
+                ids -= set(set_aside)
+                continue
+            progress = (len(mine) - len(open_ids), len(open_ids), len(mine))
             if progress != last:
-                self.print_fn(
-                    f"{batch}: {progress['labelled']} labelled, {progress['skipped']} skipped, "
-                    f"{progress['remaining']} of {progress['total']} remaining"
-                )
+                self.print_fn(f"{batch}: {progress[0]} answered, {progress[1]} of {progress[2]} remaining")
                 last = progress
-            if progress["remaining"] <= 0:
+            if not open_ids:
                 break
             if self.timeout is not None and time.monotonic() - start > self.timeout:
+                shown = ", ".join(map(str, open_ids[:10])) + (", ..." if len(open_ids) > 10 else "")
                 raise TimeoutError(
-                    f"{batch}: {progress['remaining']} of {progress['total']} queries unanswered after {self.timeout} s "
-                    "(run the same command again to go on waiting for them)"
+                    f"{batch}: {len(open_ids)} of {len(mine)} queries unanswered after {self.timeout} s (ids {shown}; "
+                    "run the same command again to go on waiting for them)"
                 )
             time.sleep(self.poll_interval)
         answers: dict[int, list[float]] = {}
         for row in self.store.labels(batch=batch):
+            if int(row["query_id"]) not in ids:
+                continue
             choice = row["choice"]
             if choice == "skip":
                 continue
