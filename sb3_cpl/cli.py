@@ -574,6 +574,19 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(func=_label_export)
 
 
+def _sql_error() -> type[Exception]:
+    """SQLAlchemy's base error (a store that is not a database, a server that refuses the connection)."""
+    import sqlalchemy.exc
+
+    return sqlalchemy.exc.SQLAlchemyError
+
+
+def _one_line(e: BaseException) -> str:
+    """An error's first line (SQLAlchemy's messages carry the statement and a link below it)."""
+    text = str(e).strip().splitlines()
+    return text[0] if text else type(e).__name__
+
+
 def _label_serve(args: argparse.Namespace) -> int:
     try:
         from sb3_cpl.label.server import serve
@@ -600,8 +613,8 @@ def _label_serve(args: argparse.Namespace) -> int:
             fps=args.fps,
             frame_step=args.frame_step,
         )
-    except (ValueError, OSError) as e:
-        print(f"sb3-cpl label serve: error: {e}", file=sys.stderr)
+    except (ValueError, OSError, _sql_error()) as e:
+        print(f"sb3-cpl label serve: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         pass
@@ -616,8 +629,8 @@ def _label_export(args: argparse.Namespace) -> int:
         return 2
     try:
         data = export_labels(args.store, args.data, args.out, force=args.force, batch=args.batch)
-    except (ValueError, OSError) as e:
-        print(f"sb3-cpl label export: error: {e}", file=sys.stderr)
+    except (ValueError, OSError, _sql_error()) as e:
+        print(f"sb3-cpl label export: error: {_one_line(e)}", file=sys.stderr)
         return 2
     counts = data.metadata["labels"]["counts"]
     print(data)

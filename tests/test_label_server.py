@@ -384,3 +384,108 @@ def test_renderer_replaces_a_dead_worker(tmp_path, point_file):
         assert r.get(point_file, 2).kind and r.restarts == 1
     finally:
         r.close()
+
+
+def test_a_data_file_regenerated_under_its_labels_is_refused(tmp_path, capsys):
+    from sb3_cpl.cli import main
+
+    path = tmp_path / "segments.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    store = LabelStore(tmp_path / "labels.db")
+    (qid,) = store.add_queries(path, [[0, 1]])
+    store.add_label(qid, "right", "a")
+    store.check_data(path)  # unchanged: fine
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=1).save(path)  # same size
+    with pytest.raises(ValueError, match="changed since its queries were added"):
+        store.check_data(path)
+    with pytest.raises(ValueError, match="changed since its queries were added"):
+        store.add_queries(path, [[2, 3]])
+    assert len(store.queries()) == 1
+    with pytest.raises(ValueError, match="changed since its queries were added"):
+        serve_in_thread(store, data=[path])
+    with pytest.raises(ValueError, match="its segments are not the ones labelled"):
+        export_labels(store, path, tmp_path / "prefs.npz")
+    assert not (tmp_path / "prefs.npz").exists()
+    store.close()
+    args = ["label", "export", "--store", str(tmp_path / "labels.db"), "--data", str(path), "--out", str(tmp_path / "p")]
+    assert main(args) == 2 and "changed since its queries were added" in capsys.readouterr().err
+
+
+def test_export_refuses_a_missing_store_a_swapped_argument_and_its_own_data_file(tmp_path, point_file, capsys):
+    from sb3_cpl.cli import main
+
+    def export(store, data, out, *extra):
+        return main(["label", "export", "--store", str(store), "--data", str(data), "--out", str(out), *extra])
+
+    assert export(tmp_path / "typo.db", point_file, tmp_path / "p.npz") == 2
+    assert "no label store" in capsys.readouterr().err and not (tmp_path / "typo.db").exists()  # none was created
+    before = Path(point_file).read_bytes()
+    assert export(point_file, tmp_path / "labels.db", tmp_path / "p.npz") == 2  # --store and --data swapped
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "file is not a database" in err
+    assert Path(point_file).read_bytes() == before  # the segments file is untouched
+    store = LabelStore(tmp_path / "labels.db")
+    (qid,) = store.add_queries(point_file, [[0, 1]])
+    store.add_label(qid, "left", "a")
+    store.close()
+    assert export(tmp_path / "labels.db", point_file, point_file, "--force") == 2
+    assert "is the segments file the queries refer to" in capsys.readouterr().err
+    assert Path(point_file).read_bytes() == before
+
+
+def test_agreement_is_reported_whatever_the_overlap_setting_is_now(tmp_path, point_file):
+    store = LabelStore(tmp_path / "labels.db", overlap=2)
+    (qid,) = store.add_queries(point_file, [[0, 1]])
+    store.add_label(qid, "right", "a")
+    store.add_label(qid, "left", "b")
+    store.close()
+    store = LabelStore(tmp_path / "labels.db", overlap=1)  # a later `label serve --overlap 1`
+    meta = export_labels(store, point_file, tmp_path / "p.npz").metadata["labels"]
+    assert meta["overlap"] == 1 and meta["max_labels_per_query"] == 2
+    assert meta["agreement"] == {"queries": 1, "unanimous": 0.0, "pairwise": 0.0}
+    store.close()
+
+
+def test_the_refitter_survives_errors_and_its_first_fit_waits_for_real_labels(tmp_path, point_file, monkeypatch):
+    from sb3_cpl.label import active
+    from sb3_cpl.label.active import DisagreementRefitter
+
+    data = PreferenceDataset.load(point_file)
+    store = LabelStore(tmp_path / "labels.db")
+    pairs = random_pairs(len(data), 14, seed=0)
+    ids = store.add_queries(point_file, pairs)
+    gone = tmp_path / "gone.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=2).save(gone)
+    (g,) = store.add_queries(gone, [[0, 1]])
+    store.add_label(store.add_queries(gone, [[1, 2]])[0], "left", "t")
+    gone.unlink()  # one data file moved away: the other is still refitted
+    for qid in ids[:3]:
+        store.add_label(qid, "left", "t")
+    store.add_label(ids[3], "skip", "t")
+    refitter = DisagreementRefitter(store, refit_every=20, min_labels=4)
+    assert refitter.refit() == 0 and refitter.fits == 0  # 3 real labels on the file: nothing fitted, nothing counted
+    assert str(gone) in refitter.file_errors and "FileNotFoundError" in refitter.file_errors[str(gone)]
+    store.add_label(ids[4], "right", "t")
+    calls = {"progress": 0}
+    real_progress = store.progress
+
+    def flaky(*args, **kwargs):  # a database locked once
+        calls["progress"] += 1
+        if calls["progress"] == 1:
+            raise RuntimeError("database is locked")
+        return real_progress(*args, **kwargs)
+
+    monkeypatch.setattr(store, "progress", flaky)
+    monkeypatch.setattr(active, "disagreement", lambda data, pairs, seed: np.full(len(pairs), np.nan))
+    refitter.start()
+    try:
+        deadline = time.time() + 60
+        while refitter.fits == 0 and time.time() < deadline:
+            refitter.notify()
+            time.sleep(0.05)
+        assert refitter.fits == 1 and refitter._thread.is_alive()  # the 4th real label started the first fit
+    finally:
+        refitter.stop()
+    prio = [q["priority"] for q in store.queries() if q["n_labels"] == 0 and q["query_id"] != g]
+    assert prio == [0.0] * len(prio)  # a NaN disagreement is stored as 0, never as NULL
+    store.close()

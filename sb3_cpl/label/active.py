@@ -98,11 +98,13 @@ class DisagreementRefitter:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
         self.store, self.batch = store, batch
         self.refit_every, self.min_labels, self.seed = int(refit_every), int(min_labels), int(seed)
-        self.fits = 0
+        self.fits = 0  # refits that fitted at least one data file
         self.last_error: str | None = None
+        self.file_errors: dict[str, str] = {}  # data file -> why its last refit failed (the others go on)
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._fitted_at = 0
+        self._tried_at = -1  # the label count of the last attempt: no retry before a new label
         self._thread = threading.Thread(target=self._run, name="sb3-cpl-label-refit", daemon=True)
 
     def start(self) -> None:
@@ -126,21 +128,29 @@ class DisagreementRefitter:
         from sb3_cpl.data.dataset import DatasetError
         from sb3_cpl.label.export import labels_to_dataset
 
-        updated = 0
-        open_queries = [q for q in self.store.queries(self.batch) if q["n_labels"] < self.store.overlap]
+        updated, fitted = 0, 0
+        overlap = self.store.overlap
+        open_queries = [q for q in self.store.queries(self.batch) if q["n_labels"] < overlap]
         for path in sorted({q["data_path"] for q in open_queries}):
             try:
                 data = labels_to_dataset(self.store, path, batch=self.batch)
-            except DatasetError:
+            except DatasetError:  # no labels on this file yet
+                continue
+            except Exception as e:  # this file only (moved, changed, unreadable): the others are still refitted
+                self.file_errors[path] = f"{type(e).__name__}: {e}"
+                logger.warning("disagreement refit skips %s: %s", path, self.file_errors[path])
                 continue
             if data.num_pairs < self.min_labels:
                 continue
             mine = [q for q in open_queries if q["data_path"] == path]
             pairs = np.array([[q["first"], q["second"]] for q in mine], dtype=np.int64)
-            score = disagreement(data, pairs, seed=self.seed + self.fits)
+            score = np.nan_to_num(disagreement(data, pairs, seed=self.seed + self.fits), nan=0.0, posinf=0.0, neginf=0.0)
             self.store.set_priority([q["query_id"] for q in mine], score.tolist())
+            self.file_errors.pop(path, None)
             updated += len(mine)
-        self.fits += 1
+            fitted += 1
+        if fitted:  # a refit that fitted nothing (too few labels everywhere) does not delay the first real one
+            self.fits += 1
         return updated
 
     def _run(self) -> None:
@@ -149,14 +159,17 @@ class DisagreementRefitter:
             self._wake.clear()
             if self._stop.is_set():
                 break
-            n = self.store.progress(batch=self.batch, detail=True)["labels"]
-            if n - self._fitted_at < self.refit_every and self.fits:
-                continue
-            if n < self.min_labels:
-                continue
-            try:
+            try:  # the thread never dies: a failure (a locked database, ...) is logged, serving goes on
+                n = self.store.progress(batch=self.batch, detail=True)["labels"]
+                if n < self.min_labels or n == self._tried_at:
+                    continue
+                if self.fits and n - self._fitted_at < self.refit_every:
+                    continue
+                self._tried_at = n
+                fits = self.fits
                 self.refit()
-                self._fitted_at = n
+                if self.fits > fits:
+                    self._fitted_at = n
                 self.last_error = None
             except Exception as e:  # keep serving in the stored order
                 self.last_error = f"{type(e).__name__}: {e}"

@@ -17,7 +17,7 @@ import numpy as np
 import sqlalchemy as sa
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-from sb3_cpl.label.store import LabelStore
+from sb3_cpl.label.store import LabelStore, store_url
 
 CHOICE_LABEL = {"left": 0.0, "right": 1.0, "equal": 0.5}
 _TEACHER_KEYS = ("teacher", "teacher_params", "labels", "n_pairs", "summary")
@@ -59,6 +59,7 @@ def labels_to_dataset(
         path, dataset = data.source, data
     else:
         path, dataset = os.fspath(data), PreferenceDataset.load(data)
+    store.check_data(path)
     rows = store.labels(batch=batch, data_path=path)
     by_query: dict[int, list[float]] = defaultdict(list)
     pair_of: dict[int, tuple[int, int]] = {}
@@ -88,8 +89,10 @@ def labels_to_dataset(
         "batch": batch,
         "labelers": sorted({r["labeler"] for r in rows}),
         "overlap": store.overlap,
+        "max_labels_per_query": max(len(v) for v in by_query.values()),
         "counts": {"queries": len(qids), **{c: counts.get(c, 0) for c in ("left", "right", "equal", "skip")}},
-        "agreement": agreement([by_query[q] for q in qids]) if store.overlap > 1 else None,
+        # whenever a query has several labels (the overlap setting may have changed since they were given)
+        "agreement": agreement([by_query[q] for q in qids]) if any(len(v) > 1 for v in by_query.values()) else None,
         "median_response_ms": _median([r["response_ms"] for r in rows if r["response_ms"] is not None]),
     }
     return dataset.replace(pairs=pairs, label=label, score=None, metadata=metadata, source=None)
@@ -120,6 +123,12 @@ def export_labels(
         final = final.with_name(final.name + ".npz")
     if final.exists() and not force:
         raise FileExistsError(f"{final} exists; pass --force to overwrite it")
+    if final.resolve() == Path(data).resolve():
+        raise ValueError(f"--out {final} is the segments file the queries refer to: write the labels to another file")
+    if not isinstance(store, LabelStore):
+        url = store_url(store)
+        if url.startswith("sqlite:///") and not Path(url[len("sqlite:///") :]).is_file():
+            raise FileNotFoundError(f"no label store {url[len('sqlite:///') :]} (export reads an existing store)")
     own = not isinstance(store, LabelStore)
     st = LabelStore(store) if not isinstance(store, LabelStore) else store
     try:

@@ -181,6 +181,7 @@ class LabelApp:
         self.unservable: dict[int, str] = {}  # query id -> why its clips cannot be made (set aside, logged)
         for path in data:
             info = self._info(str(Path(path).resolve()))
+            self.store.check_data(info.path)  # a file regenerated under its queries would show other segments
             if not any(q["data_path"] == info.path for q in self.store.queries(batch)):
                 if pairs_from is not None:
                     pairs = _pairs_from(pairs_from)

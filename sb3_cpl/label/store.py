@@ -63,6 +63,14 @@ labels_table = sa.Table(
     sa.Index("ix_labels_labeler", "labeler"),
     sqlite_autoincrement=True,  # ids never reused: the last label is the one with the largest id
 )
+data_files_table = sa.Table(  # what each data file held when its first queries were added
+    "data_files",
+    _meta,
+    sa.Column("data_path", sa.String(1024), primary_key=True),
+    sa.Column("digest", sa.String(64), nullable=False),
+    sa.Column("created", sa.Float, nullable=False),
+)
+
 settings_table = sa.Table(
     "settings",
     _meta,
@@ -79,6 +87,22 @@ def _overlap_sql() -> Any:
     """The store's ``overlap`` setting as an SQL expression, read in the statement's own transaction."""
     value = sa.select(sa.cast(settings_table.c.value, sa.Integer)).where(settings_table.c.key == "overlap")
     return sa.func.coalesce(value.scalar_subquery(), 1)
+
+
+def _file_digest(path: str) -> str | None:
+    """The arrays digest of a data file (None when there is no such file, e.g. a store used without files)."""
+    if not os.path.isfile(path):
+        return None
+    from sb3_cpl.common.provenance import arrays_digest
+
+    return arrays_digest(path)
+
+
+def _changed(path: str, known: str, now: str) -> str:
+    return (
+        f"{path} changed since its queries were added (arrays digest {known} then, {now} now): its segments are not "
+        "the ones labelled; serve or export the file that was labelled, or start a new store for the new file"
+    )
 
 
 def _check_finite(priority: np.ndarray) -> None:
@@ -224,7 +248,16 @@ class LabelStore:
             for (a, b), p in zip(arr.tolist(), prio.tolist())
         ]
         ids: list[int] = []
+        digest = _file_digest(key)
         with self.engine.begin() as conn:
+            if digest is not None:
+                known = conn.execute(
+                    sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)
+                ).scalar_one_or_none()
+                if known is None:
+                    conn.execute(data_files_table.insert().values(data_path=key, digest=digest, created=now))
+                elif known != digest:
+                    raise ValueError(_changed(key, known, digest))
             for chunk in range(0, len(rows), 1000):
                 result = conn.execute(
                     queries_table.insert().returning(queries_table.c.id, sort_by_parameter_order=True),
@@ -514,6 +547,21 @@ class LabelStore:
         with self.engine.connect() as conn:
             rows = conn.execute(sa.select(labels_table.c.labeler).distinct().order_by(labels_table.c.labeler))
             return [str(r[0]) for r in rows]
+
+    def check_data(self, data_path: str | os.PathLike) -> None:
+        """Check that a data file still holds the arrays it held when its first queries were added.
+
+        :raises ValueError: naming the file and both digests when it changed (e.g. regenerated at the same path)
+        """
+        key = _data_key(data_path)
+        with self.engine.connect() as conn:
+            known = conn.execute(
+                sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)
+            ).scalar_one_or_none()
+        if known is not None:
+            now = _file_digest(key)
+            if now is not None and now != known:
+                raise ValueError(_changed(key, known, now))
 
     def data_paths(self) -> list[str]:
         """The data files the queries refer to, sorted."""
