@@ -466,3 +466,74 @@ def test_minari_package_reads_what_the_h5py_reader_reads(tmp_path, monkeypatch):
     assert by_package["episode_starts"].nonzero()[0].tolist() == [0, 5, 12]
     with pytest.raises(ValueError, match="backend must be"):
         load_minari("toy/point-v0", backend="arrow")
+
+
+# ----------------------------------------------------------------------------------------------- review of the importers
+def test_segment_stacked_cpl_file_keeps_its_pairs_and_labels(tmp_path):
+    rng = np.random.default_rng(11)
+    obs, act = rng.normal(size=(6, L, OBS)).astype(np.float32), rng.normal(size=(6, L, ACT)).astype(np.float32)
+    pairs, label = np.array([[0, 1], [2, 3], [4, 5]]), np.array([1.0, 0.0, 0.5], np.float32)
+    _savez(tmp_path / "seg.npz", obs=obs, action=act, rl_sum=rng.normal(size=6), pairs=pairs, label=label)
+    data = from_cpl_npz(tmp_path / "seg.npz")
+    np.testing.assert_array_equal(data.pairs, pairs)
+    np.testing.assert_array_equal(data.label, label)
+    np.testing.assert_array_equal(data.obs, obs)
+
+
+def test_pt_start_indices_beyond_int64_are_refused_not_wrapped():
+    rng = np.random.default_rng(6)
+    traj = _flat_trajectories(rng)
+    s1, s2, human = _pt_labels(rng)
+    huge = s1.astype(np.uint64)
+    huge[2] = np.iinfo(np.uint64).max  # becomes -1 as int64
+    with pytest.raises(DatasetError, match=r"'start_indices'.*entry 2 = 18446744073709551615 is not a step index"):
+        from_preference_transformer({"start_indices": huge, "start_indices_2": s2, "human_label": human}, traj, query_len=L)
+
+
+def test_imitation_export_refuses_padded_segments(small):
+    mask = np.ones(small.obs.shape[:2], bool)
+    mask[3, -2:] = False
+    with pytest.raises(DatasetError, match="'mask'.*1 segments here are padded"):
+        to_imitation_arrays(small.replace(mask=mask))
+
+
+def test_reward_and_next_obs_of_the_wrong_kind_are_refused():
+    obs, act = np.zeros((2, 3, 4), np.float32), np.zeros((2, 3, 1), np.float32)
+    with pytest.raises(DatasetError, match="field 'reward': expected real numbers, found dtype <U1"):
+        PreferenceDataset(obs, act, score=np.zeros(2), reward=np.full((2, 3), "a"))
+    with pytest.raises(DatasetError, match="field 'reward': expected real numbers, found dtype bool"):
+        PreferenceDataset(obs, act, score=np.zeros(2), reward=np.ones((2, 3), bool))
+    with pytest.raises(DatasetError, match=r"field 'next_obs': expected the dtype of 'obs' \(float32\), found bool"):
+        PreferenceDataset(obs, act, score=np.zeros(2), next_obs=np.ones((2, 4), bool))
+
+
+def test_bad_hdf5_files_name_the_file_and_field(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    (tmp_path / "fake.hdf5").write_bytes(b"not hdf5 at all")
+    with pytest.raises(DatasetError, match=r"fake\.hdf5: not a readable HDF5 file"):
+        load_trajectories(tmp_path / "fake.hdf5")
+    with h5py.File(tmp_path / "grp.hdf5", "w") as f:
+        f.create_group("observations").create_dataset("x", data=np.zeros(3))
+        f.create_dataset("actions", data=np.zeros((3, 1)))
+    with pytest.raises(DatasetError, match=r"grp\.hdf5.*'observations'.*expected an array, found an HDF5 Group"):
+        load_trajectories(tmp_path / "grp.hdf5")
+
+
+def test_unlabelled_segments_with_a_scalar_obs_are_refused(tmp_path):
+    from sb3_cpl.data.relabel import load_unlabeled
+
+    _savez(tmp_path / "u.npz", obs=np.float32(1.0), action=np.zeros((2, 3, 1), np.float32))
+    with pytest.raises(DatasetError, match=r"field 'obs': expected shape \(N, L, \.\.\.\), found \(\)"):
+        load_unlabeled(tmp_path / "u.npz")
+
+
+def test_hdf5_arrays_are_size_checked_before_reading(tmp_path, monkeypatch):
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(tmp_path / "big.hdf5", "w") as f:
+        f.create_dataset("observations", data=np.zeros((1000, 50), np.float32), compression="gzip")  # 200,000 bytes
+        f.create_dataset("actions", data=np.zeros((1000, 2), np.float32))
+    monkeypatch.setenv("SB3_CPL_MAX_ARRAY_BYTES", "100000")
+    with pytest.raises(DatasetError, match=r"big\.hdf5.*'observations'.*200,000 bytes.*above the limit of 100,000"):
+        load_trajectories(tmp_path / "big.hdf5")
+    monkeypatch.setenv("SB3_CPL_MAX_ARRAY_BYTES", "1000000")
+    assert load_trajectories(tmp_path / "big.hdf5")[0]["observations"].shape == (1000, 50)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from sb3_cpl import CPL
+from sb3_cpl import CPL, DatasetError, PreferenceDataset
 from sb3_cpl.envs import make_point_dataset
 
 pytest.importorskip("rl_zoo3")
@@ -535,3 +535,34 @@ def test_collect_workers_ignore_ctrl_c_so_only_the_parent_reports_it():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, saved)
+
+
+def test_npz_members_that_are_not_npy_are_refused_before_reading(tmp_path):
+    import io
+    import zipfile
+
+    from sb3_cpl.data.dataset import read_npz
+
+    buf = io.BytesIO()
+    np.save(buf, np.zeros((2000, 50, 100), np.float32))  # 40 MB of zeros, a few kB deflated
+    with zipfile.ZipFile(tmp_path / "bomb.npz", "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("obs", buf.getvalue())  # np.load serves a member without the .npy suffix too
+    with pytest.raises(DatasetError, match=r"member 'obs' is not an \.npy array \(40,000,128 bytes inflated\)"):
+        read_npz(tmp_path / "bomb.npz", "x", max_bytes=1_000_000)
+
+
+def test_a_corrupt_deflate_stream_is_a_dataset_error_naming_the_file(tmp_path):
+    import zipfile
+
+    rng = np.random.default_rng(0)
+    path = tmp_path / "c.npz"
+    obs = rng.normal(size=(50, 10, 4)).astype(np.float32)
+    np.savez_compressed(path, obs=obs, action=np.zeros((50, 10, 1), np.float32), score=np.zeros(50, np.float32))
+    raw = bytearray(path.read_bytes())
+    info = zipfile.ZipFile(path).getinfo("obs.npy")
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+    for i in range(start + 5, start + 40):
+        raw[i] ^= 0xFF
+    (tmp_path / "bad.npz").write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match=r"bad\.npz: corrupt or truncated \.npz file \((error|BadZipFile)"):
+        PreferenceDataset.load(tmp_path / "bad.npz")

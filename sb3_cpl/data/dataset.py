@@ -35,6 +35,7 @@ import os
 import tempfile
 import warnings
 import zipfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -274,11 +275,15 @@ class PreferenceDataset:
                     f"a real step after a padded one (first: segment {int(gaps[0])}, mask {row})",
                 )
         if self.reward is not None:
+            if self.reward.dtype != np.float32:
+                raise self._err("reward", f"expected real numbers, found dtype {self.reward.dtype}")
             if self.reward.shape != (n, seg_len):
                 raise self._err("reward", f"expected shape ({n}, {seg_len}), found {self.reward.shape}")
             if not np.isfinite(self.reward).all():
                 raise self._err("reward", "contains NaN or inf values")
         if self.next_obs is not None:
+            if self.next_obs.dtype != obs.dtype:
+                raise self._err("next_obs", f"expected the dtype of 'obs' ({obs.dtype}), found {self.next_obs.dtype}")
             if self.next_obs.shape != (n, *obs.shape[2:]):
                 raise self._err("next_obs", f"expected shape {(n, *obs.shape[2:])}, found {self.next_obs.shape}")
             if self.next_obs.dtype == np.float32 and not np.isfinite(self.next_obs).all():
@@ -648,8 +653,13 @@ def _declared_sizes(source: str, archive: zipfile.ZipFile) -> dict[str, tuple[tu
     out: dict[str, tuple[tuple[int, ...], np.dtype, int]] = {}
     fmt = np.lib.format
     for info in archive.infolist():
-        if not info.filename.endswith(".npy"):
+        if info.is_dir():
             continue
+        if not info.filename.endswith(".npy"):  # np.load serves these too (raw bytes, or an array by its magic)
+            raise DatasetError(
+                f"{source}: member '{info.filename}' is not an .npy array ({info.file_size:,} bytes inflated); "
+                "an .npz holds .npy members only"
+            )
         key = info.filename[: -len(".npy")]
         with archive.open(info) as f:
             try:
@@ -693,8 +703,8 @@ def npz_fields(path: str | os.PathLike, what: str) -> list[str]:
     try:
         with zipfile.ZipFile(source) as archive:
             return [n[: -len(".npy")] if n.endswith(".npy") else n for n in archive.namelist()]
-    except (zipfile.BadZipFile, OSError) as e:
-        raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
+    except (zipfile.BadZipFile, OSError, zlib.error) as e:
+        raise DatasetError(f"{source}: corrupt or truncated .npz file ({type(e).__name__}: {e})") from e
 
 
 def read_npz(
@@ -744,8 +754,8 @@ def read_npz(
                             f"(a {what} must be plain arrays)"
                         ) from e
                     raise DatasetError(f"{source}: field '{key}' cannot be read: {e}") from e
-    except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise DatasetError(f"{source}: corrupt or truncated .npz file ({e})") from e
+    except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as e:
+        raise DatasetError(f"{source}: corrupt or truncated .npz file ({type(e).__name__}: {e})") from e
     except MemoryError as e:
         raise DatasetError(f"{source}: not enough memory to read it ({e}); lower ${MAX_ARRAY_BYTES_ENV}") from e
     return arrays

@@ -290,6 +290,8 @@ def _segments_from_arrays(arrays: dict[str, np.ndarray], source: str) -> Prefere
     for key in ("obs", "action"):
         if key not in arrays:
             raise DatasetError(f"{source}: field '{key}': required for segments (found: {', '.join(sorted(arrays))})")
+        if np.ndim(arrays[key]) < 2:
+            raise DatasetError(f"{source}: field '{key}': expected shape (N, L, ...), found {np.shape(arrays[key])}")
     n = arrays["obs"].shape[0]
     # no preferences yet: a dummy score (dropped again by relabel) satisfies the dataset's validation
     return PreferenceDataset(

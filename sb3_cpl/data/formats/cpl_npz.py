@@ -36,7 +36,7 @@ def from_cpl_npz(path: str | os.PathLike, score_key: str | None = None) -> Prefe
     source = str(path)
     arrays = read_npz(path, "CPL")
     paired = ("obs_1", "obs_2", "action_1", "action_2", "label")
-    if any(k in arrays for k in paired):
+    if any(k in arrays for k in paired[:4]):  # a 'label' alone belongs to the segment-stacked layout's pairs
         for key in paired:
             if key not in arrays:
                 raise format_error(source, key, f"the paired CPL layout needs {', '.join(paired)}; this key is missing")

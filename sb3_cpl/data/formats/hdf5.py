@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cpl.data.dataset import DatasetError
+from sb3_cpl.data.dataset import MAX_ARRAY_BYTES_ENV, DatasetError, max_array_bytes
 from sb3_cpl.data.formats._common import TRAJ_KEYS, format_error
 
 
@@ -32,14 +32,31 @@ def _read_hdf5(path: str | os.PathLike, keys: tuple[str, ...]) -> dict[str, np.n
     """
     h5py = _import_h5py(path)
     out: dict[str, np.ndarray] = {}
-    with h5py.File(path, "r") as f:
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:  # h5py's message names no file
+        raise DatasetError(f"{path}: not a readable HDF5 file ({e})") from e
+    limit, total = max_array_bytes(), 0
+    with f:
         if "observations" not in f and any(_MINARI_EPISODE.fullmatch(k) for k in f):
             minari = True
         else:
             minari = False
             for key in keys:
                 if key in f:
-                    out[key] = np.asarray(f[key][()])
+                    node = f[key]
+                    if not isinstance(node, h5py.Dataset):
+                        raise format_error(str(path), key, f"expected an array, found an HDF5 {type(node).__name__}")
+                    total += int(node.nbytes)  # declared, before anything is read (a compressed array can be any size)
+                    if total > limit:
+                        raise format_error(
+                            str(path),
+                            key,
+                            f"declares shape {node.shape} of {node.dtype} ({int(node.nbytes):,} bytes, "
+                            f"{total:,} with the fields before it), above the limit of {limit:,} bytes; set "
+                            f"${MAX_ARRAY_BYTES_ENV} to read it anyway",
+                        )
+                    out[key] = np.asarray(node[()])
     if minari:
         return _read_minari_file(Path(path))
     return out

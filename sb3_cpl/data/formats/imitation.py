@@ -177,6 +177,11 @@ def to_imitation_arrays(data: PreferenceDataset) -> dict[str, np.ndarray]:
     """
     if data.pairs is None or data.label is None:
         raise DatasetError(f"{data.source or 'dataset'}: field 'pairs': imitation's format needs labelled pairs")
+    if data.mask is not None and not data.mask.all():
+        raise DatasetError(
+            f"{data.source or 'dataset'}: field 'mask': imitation's fragments have no padding, and "
+            f"{int((~data.mask.all(axis=1)).sum())} segments here are padded (export segments of full length)"
+        )
     obs = data.obs
     if data.next_obs is not None:
         obs = np.concatenate([data.obs, data.next_obs[:, None]], axis=1)

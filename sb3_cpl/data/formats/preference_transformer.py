@@ -98,6 +98,8 @@ def from_preference_transformer(
     for key, arr in (("start_indices", s1), ("start_indices_2", s2)):
         if arr.ndim != 1 or arr.dtype.kind not in "iu":
             raise format_error(lsource, key, f"expected a 1-D integer array, found shape {arr.shape} dtype {arr.dtype}")
+        if arr.dtype.kind == "u" and arr.size and int(arr.max()) > np.iinfo(np.int64).max:  # would wrap to < 0
+            raise format_error(lsource, key, f"entry {int(arr.argmax())} = {int(arr.max())} is not a step index")
     m = s1.shape[0]
     if s2.shape != (m,):
         raise format_error(lsource, "start_indices_2", f"expected shape ({m},) like start_indices, found {s2.shape}")
