@@ -258,3 +258,26 @@ def test_every_network_is_as_wide_as_the_actor_by_default(point_data):
     assert widths == {24, 1}
     given = PIQL("MlpPolicy", "PointGoal-v0", point_data, critic_net_arch=[8], reward_kwargs=dict(net_arch=[4]), seed=0)
     assert given.critic_net_arch == [8] and given.reward_model.net_arch == [4]
+
+
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_resume_from_checkpoint_repeats_the_uninterrupted_run(point_data, tmp_path, schedule):
+    """The IQL transition batches' random stream and the cosine actor schedule survive save/load."""
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+    class StopAt(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.num_timesteps < 20
+
+    kw = {**SMALL, "reward_steps": 5, "actor_schedule": schedule}
+    straight = PIQL("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(40)
+    ckpt = CheckpointCallback(save_freq=20, save_path=str(tmp_path), name_prefix="run")
+    PIQL("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(40, callback=[ckpt, StopAt()])
+    resumed = PIQL.load(tmp_path / "run_20_steps.zip", env=gym.make("PointGoal-v0"))
+    resumed.set_preference_data(point_data)
+    resumed.learn(20, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 40
+    for net in ("policy", "critic", "value_net"):
+        a, b = getattr(straight, net).state_dict(), getattr(resumed, net).state_dict()
+        for key in a:
+            assert th.equal(a[key], b[key]), f"{net}.{key}"

@@ -231,6 +231,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         self.reward_stats = (0.0, 1.0)  # mean, std of the relabelled rewards (for reward_normalization)
         self._transitions: dict[str, th.Tensor] | None = None
         self._transition_generator: th.Generator | None = None
+        self._transition_state: np.ndarray | None = None  # a saved run's transition stream, set when it is rebuilt
         super().__init__(
             policy,
             env,
@@ -277,7 +278,32 @@ class PIQL(OfflinePreferenceAlgorithm):
         self._transitions = None  # relabelled again from the new data when IQL needs them
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_transitions", "_transition_generator", "_init_reward_model"]
+        return [
+            *super()._excluded_save_params(),
+            "_transitions",
+            "_transition_generator",
+            "_transition_state",
+            "_init_reward_model",
+        ]
+
+    # the IQL transition batches' generator is a random stream of the run too: saved and restored with the others
+    def _capture_rng_states(self) -> None:
+        super()._capture_rng_states()
+        gen = self._transition_generator
+        if self._rng_states is not None:
+            self._rng_states["transitions"] = None if gen is None else gen.get_state().numpy().copy()
+
+    def _restore_rng_states(self) -> None:
+        states = getattr(self, "_rng_states", None)
+        if (
+            states
+            and self.sampler is not None
+            and states.get("sampler_device") == self.sampler.device.type
+            and (states.get("transitions") is not None)
+        ):
+            self._transition_state = states["transitions"]
+            self._transition_generator = None
+        super()._restore_rng_states()
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -355,6 +381,9 @@ class PIQL(OfflinePreferenceAlgorithm):
         if self._transition_generator is None:
             self._transition_generator = th.Generator(device=dev)
             self._transition_generator.manual_seed(int(np.random.SeedSequence([self.seed or 0, 1]).generate_state(1)[0]))
+            if self._transition_state is not None:  # a resumed run goes on with the saved stream
+                self._transition_generator.set_state(th.from_numpy(self._transition_state))
+                self._transition_state = None
         if self.verbose >= 1:
             dropped = "" if data.next_obs is not None else " (no next_obs: each segment's last step dropped)"
             print(f"{self._display_name}: {seg_idx.size} transitions indexed{dropped}")
@@ -431,7 +460,7 @@ class PIQL(OfflinePreferenceAlgorithm):
     def _actor_learning_rate(self) -> float:
         lr = self.lr_schedule(self._current_progress_remaining)
         if self.actor_schedule == "cosine":
-            start = max(self._iql_start_timestep, self._num_timesteps_at_start)
+            start = self._iql_start_timestep  # absolute, as SB3's schedules: a resumed learn() goes on, not over
             frac = (self.num_timesteps - start) / max(self._total_timesteps - start, 1)
             lr *= 0.5 * (1.0 + math.cos(math.pi * min(max(frac, 0.0), 1.0)))
         return lr
