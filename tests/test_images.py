@@ -171,6 +171,9 @@ def test_cnn_policy_save_load_round_trip(algo, tmp_path):
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     loaded.set_preference_data(data)
     loaded.learn(3, reset_num_timesteps=False)  # goes on training with augmentation
+    safe = algo.load_safe(tmp_path / "model", "PointGoalImage-v0", device="cpu")  # the encoder's n_layers is no PT's
+    assert isinstance(safe.policy.features_extractor, DrQEncoder) and safe.policy.features_extractor.pad == 1
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], safe.predict(obs, deterministic=True)[0])
 
 
 @pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="needs rl-zoo3 (the zoo extra)")

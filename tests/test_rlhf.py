@@ -310,3 +310,35 @@ def test_ppo_rlhf_needs_data_and_checks_it(point_data):
 def test_ppo_rlhf_bad_arguments(point_data, kwargs, match):
     with pytest.raises(ValueError, match=match):
         PPORLHF("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, **kwargs})
+
+
+def test_reward_model_load_checks_its_config_before_building(point_data, tmp_path):
+    import json
+
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[16, 8], n_ensemble=2, seed=3)
+    path = rm.save(tmp_path / "rm")
+
+    def edited(name, edit):
+        out = tmp_path / f"{name}.zip"
+        with zipfile.ZipFile(path) as zin, zipfile.ZipFile(out, "w") as zout:
+            for item in zin.infolist():
+                raw = zin.read(item.filename)
+                if item.filename == "config.json":
+                    config = json.loads(raw)
+                    edit(config)
+                    raw = json.dumps(config).encode()
+                zout.writestr(item, raw)
+        return out
+
+    huge = edited("huge", lambda c: c.update(net_arch=[10**6, 10**6]))
+    with pytest.raises(ValueError, match=r"huge\.zip: config\['net_arch'\] declares a layer of size 1000000"):
+        PreferenceRewardModel.load(huge)
+    many = edited("many", lambda c: c.update(n_ensemble=10**7))
+    with pytest.raises(ValueError, match=r"many\.zip: config\['n_ensemble'\] holds 10000000"):
+        PreferenceRewardModel.load(many)
+    extra = edited("extra", lambda c: c.update(foo=1))
+    with pytest.raises(ValueError, match=r"extra\.zip: config\.json or the weights do not fit.*'foo'"):
+        PreferenceRewardModel.load(extra)
+    nospace = edited("nospace", lambda c: c.pop("action_space"))
+    with pytest.raises(ValueError, match=r"nospace\.zip: config\.json has no 'action_space'"):
+        PreferenceRewardModel.load(nospace)

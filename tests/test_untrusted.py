@@ -566,3 +566,67 @@ def test_a_corrupt_deflate_stream_is_a_dataset_error_naming_the_file(tmp_path):
     (tmp_path / "bad.npz").write_bytes(bytes(raw))
     with pytest.raises(DatasetError, match=r"bad\.npz: corrupt or truncated \.npz file \((error|BadZipFile)"):
         PreferenceDataset.load(tmp_path / "bad.npz")
+
+
+def test_load_safe_bounds_network_counts(data, tmp_path, monkeypatch):
+    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.piql import PIQL
+
+    kw = dict(batch_size=8, reward_steps=2, iql_batch_size=16, policy_kwargs=dict(net_arch=[16]), critic_net_arch=[16])
+    PIQL("MlpPolicy", "PointGoal-v0", data, **kw).learn(3).save(tmp_path / "p.zip")
+    built = []
+    monkeypatch.setattr(PIQL, "_setup_model", lambda self: built.append(1))
+
+    def many_critics(d):
+        d["n_critics"] = 10**7
+
+    def many_members(d):
+        d["reward_kwargs"]["n_ensemble"] = 10**7
+
+    for edit, field in ((many_critics, "n_critics"), (many_members, "n_ensemble")):
+        bad = _edit_zip(tmp_path / "p.zip", tmp_path / f"{field}.zip", edit)
+        with pytest.raises(UnsafeModelError, match=rf"'{field}'\] holds 10000000: a number of networks must be"):
+            PIQL.load_safe(bad, "PointGoal-v0")
+    assert built == []
+
+
+def test_load_safe_refuses_members_that_inflate_past_the_limit(data, tmp_path, monkeypatch):
+    import zipfile
+
+    from sb3_cpl.common.safe_load import UnsafeModelError
+
+    CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as zin, zipfile.ZipFile(tmp_path / "bomb.zip", "w") as zout:
+        for item in zin.infolist():
+            zout.writestr(item, zin.read(item.filename))
+        zout.writestr(zipfile.ZipInfo("extra.pth"), b"\0" * 3_000_000, compress_type=zipfile.ZIP_DEFLATED)
+    assert (tmp_path / "bomb.zip").stat().st_size < 200_000
+    monkeypatch.setenv("SB3_CPL_MAX_ARRAY_BYTES", "2000000")
+    with pytest.raises(UnsafeModelError, match=r"bomb\.zip: member 'extra\.pth' inflates to 3,000,000 bytes"):
+        CPL.load_safe(tmp_path / "bomb.zip", "PointGoal-v0")
+    monkeypatch.delenv("SB3_CPL_MAX_ARRAY_BYTES")
+    assert CPL.load_safe(tmp_path / "m.zip", "PointGoal-v0").policy is not None
+
+
+def test_load_safe_names_the_file_for_a_missing_module_and_deep_json(data, tmp_path):
+    from sb3_cpl.common.safe_load import UnsafeModelError
+
+    CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
+
+    def no_module(d):
+        d["policy_kwargs"]["activation_fn"] = "<class 'torch.nn.nope.ReLU'>"
+
+    bad = _edit_zip(tmp_path / "m.zip", tmp_path / "nomod.zip", no_module)
+    with pytest.raises(
+        UnsafeModelError, match=r"nomod\.zip: policy_kwargs\['activation_fn'\] = torch\.nn\.nope\.ReLU: no such"
+    ):
+        CPL.load_safe(bad, "PointGoal-v0")
+
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "m.zip") as zin, zipfile.ZipFile(tmp_path / "deep.zip", "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item.filename)
+            zout.writestr(item, b"[" * 100_000 + b"]" * 100_000 if item.filename == "data" else raw)
+    with pytest.raises(UnsafeModelError, match=r"deep\.zip: 'data' is nested too deeply"):
+        CPL.load_safe(tmp_path / "deep.zip", "PointGoal-v0")

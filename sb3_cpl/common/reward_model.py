@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import pickle  # only for its exception class: nothing is unpickled
 import zipfile
 from typing import Any
 
@@ -493,16 +494,31 @@ class PreferenceRewardModel:
             raise FileNotFoundError(f"{source}: no such reward-model file")
         if not zipfile.is_zipfile(source):
             raise ValueError(f"{source}: not a reward-model file (not a zip archive)")
+        from sb3_cpl.common.safe_load import UnsafeModelError, check_layer_sizes
+        from sb3_cpl.data.dataset import MAX_ARRAY_BYTES_ENV, max_array_bytes
+
         with zipfile.ZipFile(source) as zf:
             names = set(zf.namelist())
             for required in ("config.json", "state_dict.pth"):
                 if required not in names:
                     raise ValueError(f"{source}: not a reward-model file ('{required}' is missing)")
-            config = json.loads(zf.read("config.json"))
-            state = th.load(io.BytesIO(zf.read("state_dict.pth")), map_location="cpu", weights_only=True)
-            optim = None
-            if "optimizer.pth" in names:
-                optim = th.load(io.BytesIO(zf.read("optimizer.pth")), map_location="cpu", weights_only=True)
+            limit = max_array_bytes()
+            total = sum(info.file_size for info in zf.infolist())  # declared, before anything is inflated
+            if total > limit:
+                raise ValueError(
+                    f"{source}: its members inflate to {total:,} bytes, above the limit of {limit:,} bytes; set "
+                    f"${MAX_ARRAY_BYTES_ENV} to load it"
+                )
+            try:
+                config = json.loads(zf.read("config.json"))
+                state = th.load(io.BytesIO(zf.read("state_dict.pth")), map_location="cpu", weights_only=True)
+                optim = None
+                if "optimizer.pth" in names:
+                    optim = th.load(io.BytesIO(zf.read("optimizer.pth")), map_location="cpu", weights_only=True)
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError, RuntimeError, pickle.UnpicklingError) as e:
+                raise ValueError(f"{source}: not a readable reward-model file ({type(e).__name__}: {e})") from e
+        if not isinstance(config, dict):
+            raise ValueError(f"{source}: config.json is not a JSON object")
         version = config.pop("format_version", None)
         if version != FILE_FORMAT_VERSION:
             raise ValueError(
@@ -512,12 +528,21 @@ class PreferenceRewardModel:
         if saved_class != cls.__name__:
             raise ValueError(f"{source}: a {saved_class} file, not a {cls.__name__} one; load it with {saved_class}.load")
         n_updates = int(config.pop("n_updates", 0))
-        config["observation_space"] = space_from_json(config["observation_space"])
-        config["action_space"] = space_from_json(config["action_space"])
-        model = cls(device=device, **config)
-        model.net.load_state_dict(state)
-        if optim is not None:
-            model.optimizer.load_state_dict(optim)
+        for key in ("observation_space", "action_space"):
+            if key not in config:
+                raise ValueError(f"{source}: config.json has no '{key}'")
+            config[key] = space_from_json(config[key])
+        try:  # the sizes it declares must be those of its stored weights, before the networks are built
+            check_layer_sizes(source, {"state_dict": state}, config=config)
+        except UnsafeModelError as e:
+            raise ValueError(str(e)) from e
+        try:
+            model = cls(device=device, **config)
+            model.net.load_state_dict(state)
+            if optim is not None:
+                model.optimizer.load_state_dict(optim)
+        except (TypeError, RuntimeError, ValueError) as e:
+            raise ValueError(f"{source}: config.json or the weights do not fit a {cls.__name__}: {e}") from e
         model.n_updates = n_updates
         return model
 

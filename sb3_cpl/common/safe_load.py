@@ -49,6 +49,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import get_device
 
 from sb3_cpl.common.save_util import atomic_save, check_saved_by, existing_zip, saved_by_mismatch
+from sb3_cpl.data.dataset import MAX_ARRAY_BYTES_ENV, max_array_bytes
 
 SelfAlgo = TypeVar("SelfAlgo")
 SelfModel = TypeVar("SelfModel", bound="ModelFileMixin")
@@ -84,6 +85,15 @@ def _read_zip(path: pathlib.Path, device: th.device) -> tuple[dict[str, Any], di
             names = archive.namelist()
             if "data" not in names:
                 raise UnsafeModelError(f"{path}: not an SB3 model file (no 'data' member)")
+            name = "data"
+            limit, total = max_array_bytes(), 0
+            for info in archive.infolist():  # the sizes the zip declares, before anything is inflated
+                total += info.file_size
+                if total > limit:
+                    raise UnsafeModelError(
+                        f"{path}: member '{info.filename}' inflates to {info.file_size:,} bytes ({total:,} with the "
+                        f"members before it), above the limit of {limit:,} bytes; set ${MAX_ARRAY_BYTES_ENV} to load it"
+                    )
             data = json.loads(archive.read("data").decode())
             params: dict[str, Any] = {}
             variables = None
@@ -98,8 +108,10 @@ def _read_zip(path: pathlib.Path, device: th.device) -> tuple[dict[str, Any], di
                     params[os.path.splitext(name)[0]] = obj
     except (zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise UnsafeModelError(f"{path}: not an SB3 model file ({e})") from e
+    except RecursionError as e:  # before RuntimeError, its base class
+        raise UnsafeModelError(f"{path}: 'data' is nested too deeply to be a model's parameters") from e
     except (RuntimeError, pickle.UnpicklingError) as e:  # weights_only refuses anything but tensors and plain containers
-        raise UnsafeModelError(f"{path}: a .pth member holds more than tensors and plain values: refused ({e})") from e
+        raise UnsafeModelError(f"{path}: member '{name}' holds more than tensors and plain values: refused ({e})") from e
     if not isinstance(data, dict):
         raise UnsafeModelError(f"{path}: 'data' is not a JSON object")
     return data, params, variables
@@ -192,7 +204,11 @@ def _resolve_class(path: pathlib.Path, key: str, text: Any, base: type) -> type:
             f"{path}: policy_kwargs['{key}'] is {match.group(1)}, outside torch / stable_baselines3 / sb3_cpl: "
             "not imported; pass custom_objects={'policy_kwargs': ...}"
         )
-    klass = getattr(importlib.import_module(module_name), name, None)
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise UnsafeModelError(f"{path}: policy_kwargs['{key}'] = {match.group(1)}: no such module ({e})") from e
+    klass = getattr(module, name, None)
     if not (isinstance(klass, type) and issubclass(klass, base)):
         raise UnsafeModelError(f"{path}: policy_kwargs['{key}'] = {match.group(1)} is not a {base.__name__}")
     return klass
@@ -299,7 +315,9 @@ def _tensor_dims(obj: Any, out: set[int]) -> set[int]:
 def _layer_sizes(value: Any, key: str, where: str, found: list[tuple[str, Any]]) -> None:
     """Every entry of the ``*net_arch*`` / ``features_dim`` arguments inside ``value`` (nested dicts and lists)."""
     # embed_dim / max_length: the Preference Transformer's token size and timestep-embedding rows (PT's reward_kwargs)
-    layer_key = "net_arch" in key or key in ("pi", "vf", "qf", "features_dim", "embed_dim", "max_length")
+    layer_key = "net_arch" in key or key in (
+        "pi", "vf", "qf", "features_dim", "embed_dim", "max_length", "attn_dim", "n_filters"
+    )  # fmt: skip
     if isinstance(value, dict):
         for k, v in value.items():
             _layer_sizes(v, str(k), f"{where}[{k!r}]", found)
@@ -331,9 +349,31 @@ def _block_counts(value: Any, where: str) -> list[tuple[str, Any]]:
         for k, v in value.items():
             if k == "n_layers":
                 found.append((f"{where}[{k!r}]", v))
-            else:
+            elif k != "features_extractor_kwargs":  # the image encoder's n_layers counts conv layers, not blocks
                 found.extend(_block_counts(v, f"{where}[{k!r}]"))
     return found
+
+
+def _counts(value: Any, where: str) -> list[tuple[str, Any]]:
+    """Every ``n_critics`` / ``n_ensemble`` entry inside ``value`` (nested dicts): numbers of networks."""
+    found: list[tuple[str, Any]] = []
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if k in ("n_critics", "n_ensemble"):
+                found.append((f"{where}[{k!r}]", v))
+            else:
+                found.extend(_counts(v, f"{where}[{k!r}]"))
+    return found
+
+
+def _n_tensors(obj: Any) -> int:
+    if isinstance(obj, th.Tensor):
+        return 1
+    if isinstance(obj, dict):
+        return sum(_n_tensors(v) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return sum(_n_tensors(v) for v in obj)
+    return 0
 
 
 def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None:
@@ -349,7 +389,14 @@ def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None
     """
     dims = _tensor_dims(params, set())
     blocks = _block_indices(params, set())
+    n_tensors = _n_tensors(params)
     for name, value in sources.items():
+        for where, count in _counts(value, name):  # each network holds at least one stored tensor
+            if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= n_tensors:
+                raise UnsafeModelError(
+                    f"{path}: {where} holds {count!r}: a number of networks must be an integer in [1, {n_tensors}] "
+                    "(the stored tensors): refused before building the networks"
+                )
         for where, count in _block_counts(value, name):
             if isinstance(count, bool) or not isinstance(count, int) or count < 1:
                 raise UnsafeModelError(f"{path}: {where} holds {count!r}: a number of blocks must be an integer >= 1")
@@ -363,7 +410,8 @@ def check_layer_sizes(path: Any, params: dict[str, Any], **sources: Any) -> None
         for where, size in found:
             if isinstance(size, bool) or not isinstance(size, int) or size < 1:
                 raise UnsafeModelError(f"{path}: {where} holds {size!r}: layer sizes must be integers >= 1")
-            if size not in dims:
+            stored = 2 * size + 1 if where.endswith("['attn_dim']") else size  # PT's (q, k, r) projection
+            if stored not in dims:
                 shown = sorted(dims)[:20]
                 raise UnsafeModelError(
                     f"{path}: {where} declares a layer of size {size}, which no stored tensor has (their sizes: "
@@ -464,6 +512,7 @@ def load_safe(
         zip_path,
         params,
         policy_kwargs=policy_kwargs,
+        data={k: plain[k] for k in ("n_critics", "n_ensemble") if k in plain},  # numbers of networks of the algorithm
         **{k: v for k, v in plain.items() if isinstance(v, dict) or "net_arch" in k},
     )
     check_hyperparameters(model, zip_path, exclude=given)
