@@ -110,7 +110,8 @@ def test_vecnormalize_pickle_is_refused_unless_trusted(data, tmp_path):
         _enjoy(tmp_path)
 
 
-def test_train_continue_from_a_model_uses_load_safe(data, tmp_path, monkeypatch):
+@pytest.mark.parametrize("form", ["-i PATH", "-iPATH", "--trained PATH"])
+def test_train_continue_from_a_model_uses_load_safe(data, tmp_path, monkeypatch, form):
     from sb3_cpl.zoo import train
 
     run = _run_folder(tmp_path, data)
@@ -124,9 +125,11 @@ def test_train_continue_from_a_model_uses_load_safe(data, tmp_path, monkeypatch)
     monkeypatch.setattr(CPL, "load_safe", classmethod(spy_safe))
     monkeypatch.chdir(tmp_path)
     argv = ["--algo", "cpl", "--env", "PointGoal-v0", "-n", "4", "--eval-freq", "-1", "-f", str(tmp_path / "out")]
-    argv += ["-i", str(run / "PointGoal-v0.zip"), "-params", "batch_size:8", "bc_steps:0"]
+    model = str(run / "PointGoal-v0.zip")
+    argv += {"-i PATH": ["-i", model], "-iPATH": ["-i" + model], "--trained PATH": ["--trained", model]}[form]
+    argv += ["-params", "batch_size:8", "bc_steps:0"]
     train(argv)
-    assert calls == ["load_safe"]
+    assert calls == ["load_safe"]  # whichever spelling argparse accepts
     assert list((tmp_path / "out" / "cpl").glob("PointGoal-v0_*/PointGoal-v0.zip"))
 
 

@@ -245,3 +245,39 @@ def test_untuned_paper_tasks_keep_the_default_block(algo):
     for task in kept:
         for env_id in (f"{task}-v2", f"{task}-v3"):
             assert entries[env_id] == entries["default"] | {"pref_data": f"{task}-dense"}, env_id
+
+
+def test_defaults_see_the_option_spellings_argparse_accepts():
+    from sb3_cpl.zoo import _with_defaults
+
+    args = _with_defaults(["--algo", "cpl", "--eval-f", "200", "--eval-ep", "3"])  # abbreviations
+    assert "--eval-freq" not in args and "--eval-episodes" not in args and args[3] == "200"
+    for spelling in ("-conf=cpl_gpu", "--conf=cpl_gpu", "--conf-file=cpl_gpu"):
+        args = _with_defaults(["--algo", "cpl", spelling])
+        assert args[2] == f"{spelling.split('=')[0]}={HYPERPARAMS_DIR / 'cpl_gpu.yml'}", spelling
+    args = _with_defaults(["--algo", "sft", "--algo", "cpl"])  # the last value counts, as argparse keeps it
+    assert args[args.index("--conf-file") + 1] == str(HYPERPARAMS_DIR / "cpl.yml")
+
+
+def test_a_study_trial_is_loaded_back_as_the_algorithms_hyperparameters(tmp_path):
+    """`--trial-id N`: the sampler replayed on the trial's values, with the budget the trial ran with."""
+    from types import SimpleNamespace
+
+    import optuna
+
+    from sb3_cpl.zoo.experiment import ExperimentManager
+    from sb3_cpl.zoo.samplers import SAMPLERS
+
+    storage = f"sqlite:///{tmp_path / 's.db'}"
+    for algo in ("cpl", "pt"):
+        study = optuna.create_study(storage=storage, study_name=algo, direction="maximize")
+        sampled = []
+        for value in (0.2, 0.9):
+            trial = study.ask()
+            trial.set_user_attr("n_timesteps", 600)
+            sampled.append(SAMPLERS[algo](trial, 0, 1, {}))
+            study.tell(trial, value)
+        manager = SimpleNamespace(algo=algo, n_timesteps=10_000, n_envs=1)  # another -n now: the trial's 600 counts
+        assert ExperimentManager.load_trial(manager, storage, algo, 0) == sampled[0]
+        assert ExperimentManager.load_trial(manager, storage, algo, None) == sampled[1]  # the best trial
+    assert "reward_kwargs" in sampled[1] and "n_layers" in sampled[1]["reward_kwargs"]  # PT's, back in reward_kwargs

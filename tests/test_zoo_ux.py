@@ -68,6 +68,15 @@ def test_plain_pref_data_paths_are_quoted_for_rl_zoo3():
         "alpha:0.5",
     ]
     assert with_pref_data_option(["--env", "E", "--pref-data=toy"]) == ["--env", "E", "-params", "pref_data:'toy'"]
+    # with two -params rl-zoo3 keeps the last dict: the dataset joins that one; --hyper is --hyperparams to argparse
+    assert with_pref_data_option(["--pref-data", "d.npz", "-params", "a:1", "-params", "b:2"]) == [
+        "-params",
+        "a:1",
+        "-params",
+        "pref_data:'d.npz'",
+        "b:2",
+    ]
+    assert with_pref_data_option(["--hyper", "a:1", "--pref-data", "d.npz"]) == ["--hyper", "pref_data:'d.npz'", "a:1"]
     with pytest.raises(ValueError, match="given twice"):
         with_pref_data_option(["--pref-data", "a.npz", "-params", "pref_data:b.npz"])
     with pytest.raises(ValueError, match="needs a value"):
@@ -363,7 +372,8 @@ def test_push_writes_the_repo_folder_and_uploads_it(tmp_path, monkeypatch):
     metrics = header["model-index"][0]["results"][0]["metrics"]
     assert [m["value"] for m in metrics] == ["2.00 +/- 1.00", 50.0]
     assert "sb3-cpl load-from-hub --algo cpl --env PointGoal-v0 -orga me -f logs/" in card
-    loaded = CPL.load(folder / "cpl-PointGoal-v0.zip")
+    assert 'CPL.load_safe("cpl-PointGoal-v0.zip", "PointGoal-v0")' in card  # the card's loader unpickles nothing
+    loaded = CPL.load_safe(folder / "cpl-PointGoal-v0.zip", "PointGoal-v0")  # as the card shows it
     assert loaded.observation_space == model.observation_space
     assert main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-orga", "me", "-name", "x", "--private"]) == 0
     assert calls == [("create", "me/x", True), ("upload", "me/x", files)]

@@ -47,14 +47,27 @@ def register() -> None:
     rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
 
 
-def _option(argv: Sequence[str], *names: str) -> str | None:
-    for i, arg in enumerate(argv):
-        for name in names:
-            if arg == name and i + 1 < len(argv):
-                return argv[i + 1]
-            if arg.startswith(name + "="):
-                return arg.split("=", 1)[1]
+def _spells(arg: str, name: str) -> bool:
+    """Whether ``arg`` (before any ``=``) is ``name`` or an abbreviation argparse takes for it (``--eval-f``)."""
+    head = arg.split("=", 1)[0]
+    return head == name or (name.startswith("--") and len(head) > 3 and head.startswith("--") and name.startswith(head))
+
+
+def _option_index(argv: Sequence[str], *names: str) -> int | None:
+    """The index of the last use of an option (rl-zoo3's argparse keeps the last value)."""
+    for i in reversed(range(len(argv))):
+        if any(_spells(argv[i], name) for name in names):
+            return i
     return None
+
+
+def _option(argv: Sequence[str], *names: str) -> str | None:
+    i = _option_index(argv, *names)
+    if i is None:
+        return None
+    if "=" in argv[i]:
+        return argv[i].split("=", 1)[1]
+    return argv[i + 1] if i + 1 < len(argv) else None
 
 
 def _with_defaults(argv: Sequence[str]) -> list[str]:
@@ -80,9 +93,10 @@ def _with_defaults(argv: Sequence[str]) -> list[str]:
         if conf.is_file():
             args += ["--conf-file", str(conf)]
     elif not os.path.exists(given) and (HYPERPARAMS_DIR / f"{given}.yml").is_file():  # a packaged preset: cpl_gpu
-        i = next(i for i, a in enumerate(args) if a in ("--conf-file", "-conf", "--conf") or a.startswith("--conf-file="))
-        if args[i].startswith("--conf-file="):
-            args[i] = f"--conf-file={HYPERPARAMS_DIR / given}.yml"
+        i = _option_index(args, "--conf-file", "-conf", "--conf")
+        assert i is not None  # _option found it
+        if "=" in args[i]:
+            args[i] = f"{args[i].split('=', 1)[0]}={HYPERPARAMS_DIR / given}.yml"
         else:
             args[i + 1] = str(HYPERPARAMS_DIR / f"{given}.yml")
     return args
@@ -127,8 +141,9 @@ def train(argv: Sequence[str] | None = None) -> None:
     given, trust = pop_trust_flag(with_pref_data_option(sys.argv[1:] if argv is None else argv))
     args = _with_defaults(given)
     experiment.LAST_RUN = None
-    trained_agent = _option(args, "-i", "--trained-agent") not in (None, "")
-    with experiment.our_experiment_manager(), safe_files(trust, models=trained_agent):
+    # models=True always: argparse also takes `-iPATH` and abbreviations (`--trained PATH`), so whether a model is
+    # loaded cannot be told from the arguments; and rl-zoo3 reads `<env>/vecnormalize.pkl` from the working directory
+    with experiment.our_experiment_manager(), safe_files(trust, models=True):
         _run(rl_zoo3.train.train, "train.py", args)
     run = experiment.LAST_RUN
     if run is not None and not run.optimize_hyperparameters:
@@ -232,10 +247,15 @@ def _quote_path_param(token: str) -> str:
     return f"{key}:{value!r}"
 
 
+def _is_params_flag(arg: str) -> bool:
+    """``-params``, ``--hyperparams`` or an abbreviation argparse accepts for it (``--hyper``)."""
+    return arg in _PARAMS_FLAGS or (arg.startswith("--hy") and "--hyperparams".startswith(arg))
+
+
 def with_pref_data_option(argv: Sequence[str]) -> list[str]:
     """``--pref-data X`` -> ``pref_data:X`` in ``-params``; plain paths/names of :data:`PATH_PARAMS` quoted.
 
-    rl-zoo3 keeps one ``-params`` dict (a second ``-params`` replaces the first), so the value joins the first one.
+    rl-zoo3 keeps one ``-params`` dict (a later ``-params`` replaces an earlier one), so the value joins the last one.
 
     :param argv: the command line of ``train``
     :raises ValueError: ``--pref-data`` without a value
@@ -257,7 +277,7 @@ def with_pref_data_option(argv: Sequence[str]) -> list[str]:
         i += 1
     in_params = False
     for j, arg in enumerate(args):
-        if arg in _PARAMS_FLAGS:
+        if _is_params_flag(arg):
             in_params = True
         elif arg.startswith("-") and not arg[1:2].isdigit():
             in_params = False
@@ -267,7 +287,7 @@ def with_pref_data_option(argv: Sequence[str]) -> list[str]:
         if any(a.startswith("pref_data:") for a in args):
             raise ValueError("the dataset is given twice: --pref-data and -params pref_data:...; keep one")
         token = _quote_path_param(f"pref_data:{pref_data}")
-        flag = next((j for j, a in enumerate(args) if a in _PARAMS_FLAGS), None)
+        flag = next((j for j in reversed(range(len(args))) if _is_params_flag(args[j])), None)
         if flag is None:
             args += ["-params", token]
         else:

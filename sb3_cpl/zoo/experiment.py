@@ -209,6 +209,29 @@ class ExperimentManager(rl_zoo3.exp_manager.ExperimentManager):
         finally:
             logger.close()
 
+    def load_trial(self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True) -> dict[str, Any]:
+        """A trial's hyperparameters (``--trial-id``; the best trial when None), as the algorithm takes them.
+
+        rl-zoo3 converts a trial's parameters with a per-algorithm converter; this package's samplers are replayed
+        instead on the trial's own values (an optuna ``FixedTrial``), with the budget the trial ran with, so the
+        phase fractions become steps and PT's reward-model values go back into ``reward_kwargs`` as in the study.
+        """
+        from sb3_cpl.zoo.samplers import SAMPLERS
+
+        if self.algo not in SAMPLERS:
+            return dict(super().load_trial(storage, study_name, trial_id, convert))
+        if storage.endswith(".log"):
+            backend = optuna.storages.journal.JournalFileBackend(storage)  # type: ignore[attr-defined]
+            study = optuna.load_study(storage=optuna.storages.JournalStorage(backend), study_name=study_name)
+        else:
+            study = optuna.load_study(storage=storage, study_name=study_name)
+        frozen = study.best_trial if trial_id is None else study.trials[trial_id]
+        if not convert:
+            return dict(frozen.params)
+        fixed = optuna.trial.FixedTrial(frozen.params, number=frozen.number)
+        fixed.set_user_attr("n_timesteps", int(frozen.user_attrs.get("n_timesteps", self.n_timesteps)))
+        return SAMPLERS[self.algo](fixed, 0, int(getattr(self, "n_envs", 1)), {})
+
     def objective(self, trial: optuna.Trial) -> float:
         trial.set_user_attr("n_timesteps", int(self.n_timesteps))  # the samplers size the phases from it
         with _patched(rl_zoo3.exp_manager, TrialEvalCallback=SuccessTrialEvalCallback):

@@ -128,11 +128,11 @@ sb3-cpl load-from-hub --algo {algo} --env {env_id} -orga {organization} -f logs/
 sb3-cpl enjoy --algo {algo} --env {env_id} -f logs/ --no-render
 ```
 
-or in Python (the model file holds no pickle; `load` needs no dataset):
+or in Python (`load_safe` unpickles nothing, so it is the loader for a downloaded file; it needs no dataset):
 
 ```python
 from sb3_cpl import {class_name}
-model = {class_name}.load("{algo}-{env_id}.zip")
+model = {class_name}.load_safe("{algo}-{env_id}.zip", "{env_id}")
 ```
 
 ## Training
