@@ -281,3 +281,11 @@ def test_resume_from_checkpoint_repeats_the_uninterrupted_run(point_data, tmp_pa
     assert resumed.num_timesteps == 80
     for (key, a), (_, b) in zip(straight.policy.state_dict().items(), resumed.policy.state_dict().items()):
         assert th.equal(a, b), key
+
+
+def test_validation_metrics_weight_each_chunk_by_its_pairs(point_data):
+    """A validation set of 300 pairs is scored in chunks of 256 and 44: the mean is over pairs, not chunks."""
+    model = CPL("MlpPolicy", "PointGoal-v0", point_data, **{**KW, "val_fraction": 0.0})
+    big = [({"cpl_loss": th.tensor(1.0)}, 256), ({"cpl_loss": th.tensor(2.0)}, 44)]
+    assert model._mean_over(big)["cpl_loss"] == pytest.approx((256 * 1.0 + 44 * 2.0) / 300)
+    assert model._mean_over([{"x": 1.0}, {"x": float("nan")}, {"x": 3.0}])["x"] == 2.0  # unweighted, NaNs skipped

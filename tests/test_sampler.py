@@ -44,6 +44,17 @@ def test_rank_batches_are_labelled_by_score():
     assert label_from_scores(th.tensor([1.0, 2.0, 3.0]), th.tensor([2.0, 2.0, 1.0])).tolist() == [1.0, 0.5, 0.0]
 
 
+def test_rank_batches_never_pair_a_segment_with_itself():
+    data = _data()  # 20 segments; obs[:, 0, 0] is the segment's index
+    s = PreferenceSampler(data, batch_size=10, mode="rank", seed=0)
+    for _ in range(50):
+        seg = s.sample().obs[:, 0, 0].long()
+        assert len(set(seg.tolist())) == 20  # 2 x 10 different segments: no self-pair, no repeat in the batch
+    s = PreferenceSampler(data, batch_size=10, mode="rank", seed=0)
+    idx, _ = s._random_scored_pairs(40)  # more pairs than half the segments (a direct call): still never itself
+    assert (idx[:, 0] != idx[:, 1]).all() and idx.min() >= 0 and idx.max() < 20
+
+
 def test_score_batches_hold_every_pair():
     data = _data()
     s = PreferenceSampler(data, batch_size=6, mode="score", seed=0)

@@ -303,5 +303,8 @@ class CPL(OfflinePreferenceAlgorithm):
 
     def validation_metrics(self) -> dict[str, float]:
         assert self.val_sampler is not None
-        batches = ({k: v.detach() for k, v in self._cpl_terms(b).items()} for b in self.val_sampler.evaluation_batches())
+        batches = (
+            ({k: v.detach() for k, v in self._cpl_terms(b).items()}, b.pairs.shape[0])  # weighted by its pairs
+            for b in self.val_sampler.evaluation_batches()
+        )
         return {f"val/{key}": value for key, value in self._mean_over(batches).items()}

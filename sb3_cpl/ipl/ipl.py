@@ -268,5 +268,5 @@ class IPL(OfflinePreferenceAlgorithm):
 
     def validation_metrics(self) -> dict[str, float]:
         assert self.val_sampler is not None
-        batches = (self._terms(b) for b in self.val_sampler.evaluation_batches())
+        batches = ((self._terms(b), b.pairs.shape[0]) for b in self.val_sampler.evaluation_batches())
         return {f"val/{key}": value for key, value in self._mean_over(batches).items()}

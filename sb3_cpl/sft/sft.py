@@ -141,6 +141,6 @@ class SFT(OfflinePreferenceAlgorithm):
             for b in self.val_sampler.evaluation_batches():
                 lp = self.segment_log_prob(b)
                 idx = winners(b.pairs, b.label) if self.bc_data == "preferred" else th.arange(lp.shape[0])
-                yield {"bc_loss": bc_loss(lp[idx], b.mask[idx])}
+                yield {"bc_loss": bc_loss(lp[idx], b.mask[idx])}, int(idx.shape[0])
 
         return {f"val/{key}": value for key, value in self._mean_over(_batches()).items()}
