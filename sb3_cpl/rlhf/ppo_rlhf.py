@@ -4,7 +4,7 @@ One ``learn()`` call runs the whole recipe::
 
     1. reward model  r_psi(s, a)  fit on the preferences (Bradley-Terry on summed segment rewards)
     2. BC            pi_ref       fit on the dataset's segments; the PPO policy starts as a copy of it
-    3. PPO           on  bound(r_psi(s, a)) - beta_kl * (log pi(a|s) - log pi_ref(a|s))   (online)
+    3. PPO           on  bound(r_psi(s, a)) - beta_kl * KL(pi(.|s) || pi_ref(.|s))   (online; the KL in closed form)
 
 Steps 1 and 2 run once (at the first ``learn()``); ``total_timesteps`` counts *environment transitions*
 of step 3, as in SB3's PPO. The transitions used are reported as ``online_transitions`` (and the logger's
@@ -270,6 +270,9 @@ class PPORLHF(ModelFileMixin, PPO):
             self.reward_scale = max(self.reward_scale, 1e-8)
         self._reward_fitted = True
         self.pretrain_metrics.update(metrics)
+        # the fitted model's accuracy on the labels (the fit's logged one averages every step from its random start)
+        final = self.reward_model.evaluate(self.pref_data)
+        self.pretrain_metrics["reward_accuracy"] = float(final["reward_accuracy"])
         if self.env is not None:
             self.env = self._reward_wrapped(self.env)  # with the fitted normalization
         return metrics
