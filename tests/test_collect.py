@@ -154,6 +154,34 @@ def test_bad_arguments_name_the_problem() -> None:
         collect("TestLine-v0", teacher="return", behaviour=half_step, episode_length=10, progress=False)
 
 
+def test_options_that_would_be_ignored_or_crash_later_are_refused_up_front() -> None:
+    kw: dict[str, Any] = dict(teacher="return", behaviour=half_step, episode_length=20, segment_length=5, progress=False)
+    with pytest.raises(ValueError, match="seed must be >= 0, got -1"):
+        collect("TestLine-v0", seed=-1, **kw)
+    with pytest.raises(ValueError, match="n_segments must be a whole number, got 2.5"):
+        collect("TestLine-v0", n_segments=2.5, **kw)
+    with pytest.raises(ValueError, match=r"env_kwargs\['max_episode_steps'\]: give the episode length as episode_length="):
+        collect("TestLine-v0", env_kwargs={"max_episode_steps": 12}, **kw)
+    with pytest.raises(ValueError, match="n_pairs=0 stores scores only"):
+        collect("TestLine-v0", temperature=5.0, **kw)
+    with pytest.raises(ValueError, match="unknown preset 'bogus'"):
+        CollectConfig("TestLine-v0", preset="bogus").validate()
+    one = collect("TestLine-v0", n_segments=1, n_episodes=1, **kw)  # one segment: no summary pairs, no crash
+    assert len(one) == 1 and one.pairs is None
+
+
+def test_one_experts_options_are_refused_for_the_mixed_presets_and_another_behaviour_drops_the_recipe() -> None:
+    with pytest.raises(ValueError, match="the hard preset mixes several perturbed experts: strength"):
+        CollectConfig.from_preset("drawer-open-v3", "hard", behaviour_params={"strength": [0.0, 0.05]})
+    with pytest.raises(ValueError, match="the mixed preset mixes several perturbed experts: action_noise"):
+        CollectConfig.from_preset("drawer-open-v3", "mixed", behaviour_params={"action_noise": 0.1})
+    cfg = CollectConfig.from_preset(
+        "drawer-open-v3", "hard", behaviour="perturbed-expert", behaviour_params={"strength": [0, 0.1]}
+    )
+    assert cfg.behaviour_params == {"strength": [0, 0.1]}  # the hard recipe belongs to the mix
+    assert CollectConfig.from_preset("drawer-open-v3", "hard").behaviour_params == {"recipe": "hard"}
+
+
 # ---------------------------------------------------------------------- Meta-World
 SMALL = dict(
     n_segments=8,
@@ -475,3 +503,17 @@ def test_cli_collect_takes_the_behaviours_parameters_as_json(tmp_path: Path, cap
     assert main([*argv, "--behaviour-params", '{"noise": 0.1}']) == 2
     assert "noise" in capsys.readouterr().err
     assert out.read_bytes() == before  # nothing replaced the good file
+
+
+@pytest.mark.parametrize("damage", ["empty", "truncated"])
+def test_a_damaged_checkpoint_episode_is_dropped_and_run_again(tmp_path: Path, damage: str) -> None:
+    from sb3_cpl.data.generate.checkpoint import EpisodeCheckpoint
+
+    ckpt = EpisodeCheckpoint(tmp_path / "out.npz", key="k")
+    ckpt.save({"index": 0, "obs": np.zeros((3, 1), np.float32)})
+    ckpt.save({"index": 1, "obs": np.ones((3, 1), np.float32)})
+    bad = ckpt.folder / "episode_000001.npz"
+    bad.write_bytes(b"" if damage == "empty" else bad.read_bytes()[:40])
+    with pytest.warns(UserWarning, match="unreadable"):
+        done = ckpt.load()
+    assert sorted(done) == [0] and not bad.exists()

@@ -17,6 +17,7 @@ import os
 import re
 import shutil
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -79,7 +80,7 @@ class EpisodeCheckpoint:
                 continue
             try:
                 done[int(match.group(1))] = self._read(path)
-            except (OSError, ValueError, KeyError) as err:
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:  # empty or cut short
                 warnings.warn(f"{path}: unreadable ({err}); the episode runs again", UserWarning, stacklevel=3)
                 path.unlink()
         return done

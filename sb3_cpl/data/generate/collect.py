@@ -287,6 +287,8 @@ def _labels(score: np.ndarray, cfg: CollectConfig) -> tuple[np.ndarray | None, n
     if cfg.n_pairs > 0:
         pairs = random_pairs(n, cfg.n_pairs, rng)
         label = label_pairs(score, pairs, rng, cfg.temperature, cfg.mistake_rate, cfg.tie_tolerance)
+    if pairs is None and n < 2:  # one segment: nothing to compare in the summary either
+        return None, None, np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
     summary_pairs = pairs if pairs is not None else random_pairs(n, min(_SUMMARY_PAIRS, n // 2), rng)
     summary_labels = label if label is not None else label_pairs(score, summary_pairs, rng, tie_tolerance=cfg.tie_tolerance)
     return pairs, label, summary_pairs, summary_labels

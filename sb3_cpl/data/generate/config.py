@@ -86,8 +86,9 @@ class CollectConfig:
     """Every parameter that determines a generated dataset (hashed by the dataset cache).
 
     :param env_id: gymnasium id (Meta-World ``-v2`` aliases are resolved to ``-v3``)
-    :param preset: ``dense``, ``sparse``, ``mixed``, ``hard`` or ``hard-sparse`` (:data:`PRESETS`; the fields below
-        override them)
+    :param preset: ``dense``, ``sparse``, ``mixed``, ``hard`` or ``hard-sparse`` (:data:`PRESETS`): the name of the
+        preset the fields come from. :meth:`from_preset` applies a preset's fields; the constructor takes the fields as
+        given and records the name only
     :param teacher: ``regret`` or ``return``
     :param seed: seed of everything
     :param n_segments: number of segments N
@@ -149,8 +150,19 @@ class CollectConfig:
         if unknown:
             raise TypeError(f"unknown collect parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(fields))})")
         kw: dict[str, Any] = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
-        # the preset's behaviour parameters (``hard``: its recipe) stay unless overridden one by one
-        kw["behaviour_params"] = {**PRESETS[preset].get("behaviour_params", {}), **(overrides.get("behaviour_params") or {})}
+        # the preset's behaviour parameters (``hard``: its recipe) stay unless overridden one by one, and belong to
+        # the preset's behaviour only: another behaviour starts from its own defaults
+        own = kw.get("behaviour", "perturbed-expert") == PRESETS[preset].get("behaviour", "perturbed-expert")
+        preset_params = PRESETS[preset].get("behaviour_params", {}) if own else {}
+        kw["behaviour_params"] = {**preset_params, **(overrides.get("behaviour_params") or {})}
+        if kw.get("behaviour") == "perturbed-expert-mix":
+            one = sorted({"strength", "action_noise"} & set(kw["behaviour_params"]))
+            if one:
+                raise ValueError(
+                    f"the {preset} preset mixes several perturbed experts: {', '.join(one)} (--strength / "
+                    "--action-noise) set one expert's; give --behaviour perturbed-expert, or the mix's components "
+                    "in --behaviour-params"
+                )
         env_id, kw["image"], kw["env_kwargs"] = _image_request(env_id, kw.get("image"), kw.get("env_kwargs"))
         if "episode_length" not in kw:
             kw["episode_length"] = 250 if is_metaworld(env_id) else None
@@ -161,11 +173,22 @@ class CollectConfig:
     def validate(self) -> None:
         """Raise a ValueError naming the first bad parameter."""
         check_teacher(self.teacher)
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r} (choose one of {', '.join(PRESETS)})")
+        for name in ("seed", "n_segments", "n_episodes", "segment_length", "horizon", "n_pairs"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be a whole number, got {value!r}")
         for name in ("n_segments", "n_episodes", "segment_length", "horizon"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.n_pairs < 0:
             raise ValueError(f"n_pairs must be >= 0, got {self.n_pairs}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        for key in ("episode_length", "max_episode_steps"):
+            if key in self.env_kwargs:
+                raise ValueError(f"env_kwargs[{key!r}]: give the episode length as episode_length= (it would be overridden)")
         if self.episode_length is not None and self.episode_length < self.segment_length:
             raise ValueError(
                 f"episode_length={self.episode_length} is shorter than segment_length={self.segment_length}: no segment fits"
@@ -180,6 +203,11 @@ class CollectConfig:
             raise ValueError(f"tie_tolerance must be a finite number >= 0, got {self.tie_tolerance}")
         if not 0.0 <= self.mistake_rate <= 1.0:
             raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
+        if self.n_pairs == 0 and (self.temperature > 0 or self.mistake_rate > 0):
+            raise ValueError(
+                "temperature and mistake_rate make the labels of pairs noisy, and n_pairs=0 stores scores only "
+                "(no labels): set n_pairs (--pairs) or leave them at 0"
+            )
         if self.n_pairs > 0 and self.n_segments < 2:
             raise ValueError("pairs need at least 2 segments")
         if self.image is not None and not is_metaworld(self.env_id):
