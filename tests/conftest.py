@@ -51,3 +51,20 @@ TINY_ALGO_KWARGS: dict[str, dict] = {
         reward_kwargs=dict(embed_dim=8, attn_dim=8, n_heads=2),
     ),
 }
+
+
+def edit_zip_json(src, dst, member: str, edit):
+    """A copy of the zip ``src`` at ``dst`` whose JSON member ``member`` went through ``edit`` (a dict, changed in
+    place): how the tests craft a model or reward-model file that a loader must refuse."""
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item.filename)
+            if item.filename == member:
+                d = json.loads(raw)
+                edit(d)
+                raw = json.dumps(d).encode()
+            zout.writestr(item, raw)
+    return dst

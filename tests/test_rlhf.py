@@ -321,22 +321,13 @@ def test_ppo_rlhf_bad_arguments(point_data, kwargs, match):
 
 
 def test_reward_model_load_checks_its_config_before_building(point_data, tmp_path):
-    import json
+    from tests.conftest import edit_zip_json
 
     rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[16, 8], n_ensemble=2, seed=3)
     path = rm.save(tmp_path / "rm")
 
     def edited(name, edit):
-        out = tmp_path / f"{name}.zip"
-        with zipfile.ZipFile(path) as zin, zipfile.ZipFile(out, "w") as zout:
-            for item in zin.infolist():
-                raw = zin.read(item.filename)
-                if item.filename == "config.json":
-                    config = json.loads(raw)
-                    edit(config)
-                    raw = json.dumps(config).encode()
-                zout.writestr(item, raw)
-        return out
+        return edit_zip_json(path, tmp_path / f"{name}.zip", "config.json", edit)
 
     huge = edited("huge", lambda c: c.update(net_arch=[10**6, 10**6]))
     with pytest.raises(ValueError, match=r"huge\.zip: config\['net_arch'\] declares a layer of size 1000000"):

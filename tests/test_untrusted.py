@@ -16,6 +16,7 @@ import yaml
 
 from sb3_cpl import CPL, DatasetError, PreferenceDataset
 from sb3_cpl.envs import make_point_dataset
+from tests.conftest import edit_zip_json
 
 pytest.importorskip("rl_zoo3")
 
@@ -135,18 +136,7 @@ def test_train_continue_from_a_model_uses_load_safe(data, tmp_path, monkeypatch,
 
 # ---------------------------------------------------------------------- model files: sizes and hyperparameters
 def _edit_zip(src: Path, dst: Path, edit) -> Path:
-    import json
-    import zipfile
-
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            raw = zin.read(item.filename)
-            if item.filename == "data":
-                d = json.loads(raw)
-                edit(d)
-                raw = json.dumps(d).encode()
-            zout.writestr(item, raw)
-    return dst
+    return edit_zip_json(src, dst, "data", edit)
 
 
 def test_load_safe_checks_layer_sizes_before_building_the_network(data, tmp_path, monkeypatch):
