@@ -498,7 +498,7 @@ def _iterate(args: argparse.Namespace) -> int:
             **learner,
         )
         loop.run(args.rounds)
-    except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError, RuntimeError) as e:
+    except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError) as e:
         print(f"sb3-cpl iterate: error: {e}", file=sys.stderr)
         return 2
     print(f"written: {args.out}/history.json, {args.out}/policy.zip")

@@ -489,3 +489,17 @@ def test_the_refitter_survives_errors_and_its_first_fit_waits_for_real_labels(tm
     prio = [q["priority"] for q in store.queries() if q["n_labels"] == 0 and q["query_id"] != g]
     assert prio == [0.0] * len(prio)  # a NaN disagreement is stored as 0, never as NULL
     store.close()
+
+
+def test_the_refitter_records_a_file_whose_pairs_do_not_fit_it(tmp_path):
+    from sb3_cpl.label.active import DisagreementRefitter
+
+    small = tmp_path / "small.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=3).save(small)
+    store = LabelStore(tmp_path / "labels.db")
+    (qid,) = store.add_queries(small, [[0, 999]])  # e.g. queries from a longer file that stood at this path
+    store.add_queries(small, [[0, 1]])
+    store.add_label(qid, "left", "t")
+    refitter = DisagreementRefitter(store, min_labels=1)
+    assert refitter.refit() == 0 and "index segment 999" in refitter.file_errors[str(small)]
+    store.close()

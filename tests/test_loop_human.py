@@ -15,6 +15,7 @@ from sb3_cpl import PreferenceDataset
 store_mod = pytest.importorskip("sb3_cpl.label.store")
 
 from sb3_cpl.loop import HumanTeacher, IterativeCPL  # noqa: E402
+from sb3_cpl.loop.loop import NothingToTrainError  # noqa: E402
 
 ENV = "PointGoal-v0"
 TINY = dict(
@@ -218,7 +219,7 @@ def test_skipped_pairs_are_not_asked_again_and_an_all_skipped_round_can_be_redon
     worker = threading.Thread(target=skip_all, daemon=True)
     worker.start()
     try:
-        with pytest.raises(RuntimeError, match="round 0: every query was skipped"):
+        with pytest.raises(NothingToTrainError, match="round 0: every query was skipped"):
             IterativeCPL(ENV, tmp_path / "run", candidates="pool", **kw, **TINY).run(1)
     finally:
         stop.set()
@@ -258,8 +259,9 @@ def test_loop_parameters_are_checked_before_anything_runs(tmp_path):
     for bad, match in (
         ({"mistake_rate": 1.5}, r"mistake_rate must lie in \[0, 1\], got 1.5"),
         ({"gamma": -3.0}, r"gamma must lie in \(0, 1\], got -3.0"),
-        ({"tie_tolerance": -1.0}, "tie_tolerance must be >= 0, got -1.0"),
-        ({"temperature": float("nan")}, "temperature must be >= 0, got nan"),
+        ({"tie_tolerance": -1.0}, "tie_tolerance must be a finite number >= 0, got -1.0"),
+        ({"temperature": float("nan")}, "temperature must be a finite number >= 0, got nan"),
+        ({"temperature": float("inf")}, "temperature must be a finite number >= 0, got inf"),
         ({"ensemble_steps": 0}, "ensemble_steps must be >= 1, got 0"),
     ):
         with pytest.raises(ValueError, match=match):

@@ -47,12 +47,14 @@ def test_rank_batches_are_labelled_by_score():
 def test_rank_batches_never_pair_a_segment_with_itself():
     data = _data()  # 20 segments; obs[:, 0, 0] is the segment's index
     s = PreferenceSampler(data, batch_size=10, mode="rank", seed=0)
-    for _ in range(50):
-        seg = s.sample().obs[:, 0, 0].long()
-        assert len(set(seg.tolist())) == 20  # 2 x 10 different segments: no self-pair, no repeat in the batch
-    s = PreferenceSampler(data, batch_size=10, mode="rank", seed=0)
-    idx, _ = s._random_scored_pairs(40)  # more pairs than half the segments (a direct call): still never itself
-    assert (idx[:, 0] != idx[:, 1]).all() and idx.min() >= 0 and idx.max() < 20
+    seen = set()
+    for _ in range(200):
+        b = s.sample()
+        seg = b.obs[:, 0, 0].long()
+        first, second = seg[b.pairs[:, 0]], seg[b.pairs[:, 1]]
+        assert (first != second).all()  # with replacement, ~1 pair in 20 compared a segment with itself
+        seen |= {(int(a), int(c)) for a, c in zip(first, second)}
+    assert len({a for a, _ in seen} | {c for _, c in seen}) == 20 and len(seen) > 300  # every segment, many pairs
 
 
 def test_score_batches_hold_every_pair():
@@ -89,9 +91,11 @@ def test_bc_segments_preferred_are_winners():
     expected = th.where(k % 2 == 0, 2 * k + 1, 2 * k)
     assert th.equal(seg, expected)
     ranked = PreferenceSampler(data, batch_size=4, mode="rank", seed=0)
-    winners = ranked.sample_segments(400, "preferred").obs[:, 0, 0].long()
-    everyone = ranked.sample_segments(400, "all").obs[:, 0, 0].long()
+    winners = ranked.sample_segments(4000, "preferred").obs[:, 0, 0].long()
+    everyone = ranked.sample_segments(4000, "all").obs[:, 0, 0].long()
     sc = th.tensor(data.score)
+    # hand-computed: E[max of two different segments' scores] - E[score] = 4.011 - 2.85 = 1.16 (std of this
+    # 4000-sample estimate ~0.04); BC on all segments would give 0
     assert sc[winners].float().mean() > sc[everyone].float().mean() + 1.0
 
 

@@ -494,7 +494,7 @@ class PreferenceRewardModel:
             raise FileNotFoundError(f"{source}: no such reward-model file")
         if not zipfile.is_zipfile(source):
             raise ValueError(f"{source}: not a reward-model file (not a zip archive)")
-        from sb3_cpl.common.safe_load import UnsafeModelError, check_layer_sizes
+        from sb3_cpl.common.safe_load import check_layer_sizes
         from sb3_cpl.data.dataset import MAX_ARRAY_BYTES_ENV, max_array_bytes
 
         with zipfile.ZipFile(source) as zf:
@@ -532,10 +532,8 @@ class PreferenceRewardModel:
             if key not in config:
                 raise ValueError(f"{source}: config.json has no '{key}'")
             config[key] = space_from_json(config[key])
-        try:  # the sizes it declares must be those of its stored weights, before the networks are built
-            check_layer_sizes(source, {"state_dict": state}, config=config)
-        except UnsafeModelError as e:
-            raise ValueError(str(e)) from e
+        # the sizes it declares must be those of its stored weights, before the networks are built (a ValueError)
+        check_layer_sizes(source, {"state_dict": state}, config=config)
         try:
             model = cls(device=device, **config)
             model.net.load_state_dict(state)

@@ -139,12 +139,9 @@ class PreferenceSampler:
     def _random_scored_pairs(self, n_pairs: int) -> tuple[th.Tensor, th.Tensor]:
         assert self.score is not None
         n = len(self)
-        if 2 * n_pairs <= n:  # 2b different segments (the batch size is at most half of them)
-            idx = th.randperm(n, generator=self.generator, device=self.device)[: 2 * n_pairs].view(2, n_pairs).T
-        else:  # never a segment against itself: the second is another one, uniformly
-            first = self._randint(n, n_pairs)
-            second = (first + 1 + self._randint(n - 1, n_pairs)) % n
-            idx = th.stack([first, second], dim=1)
+        first = self._randint(n, n_pairs)
+        second = (first + 1 + self._randint(n - 1, n_pairs)) % n  # uniform over the other n - 1: never itself
+        idx = th.stack([first, second], dim=1)
         return idx, label_from_scores(self.score[idx[:, 0]], self.score[idx[:, 1]])
 
     def sample(self) -> PreferenceBatch:

@@ -125,8 +125,7 @@ class DisagreementRefitter:
 
         :return: the number of queries re-prioritised
         """
-        from sb3_cpl.data.dataset import DatasetError
-        from sb3_cpl.label.export import labels_to_dataset
+        from sb3_cpl.label.export import NoLabelsError, labels_to_dataset
 
         updated, fitted = 0, 0
         overlap = self.store.overlap
@@ -134,7 +133,7 @@ class DisagreementRefitter:
         for path in sorted({q["data_path"] for q in open_queries}):
             try:
                 data = labels_to_dataset(self.store, path, batch=self.batch)
-            except DatasetError:  # no labels on this file yet
+            except NoLabelsError:  # no labels on this file yet
                 continue
             except Exception as e:  # this file only (moved, changed, unreadable): the others are still refitted
                 self.file_errors[path] = f"{type(e).__name__}: {e}"

@@ -43,6 +43,10 @@ def agreement(values_per_query: list[list[float]]) -> dict[str, Any]:
     return {"queries": len(multi), "unanimous": unanimous, "pairwise": same / total}
 
 
+class NoLabelsError(DatasetError):
+    """No label (other than skips) refers to the data file yet."""
+
+
 def labels_to_dataset(
     store: LabelStore, data: PreferenceDataset | str | os.PathLike, batch: str | None = None
 ) -> PreferenceDataset:
@@ -51,7 +55,7 @@ def labels_to_dataset(
     :param store: the label store
     :param data: the segments file the queries refer to (or the loaded dataset, whose ``source`` names the file)
     :param batch: only labels of this batch (None: all)
-    :raises DatasetError: when no label (other than skips) refers to the file
+    :raises NoLabelsError: when no label (other than skips) refers to the file (a :class:`DatasetError`)
     """
     if isinstance(data, PreferenceDataset):
         if data.source is None:
@@ -73,7 +77,7 @@ def labels_to_dataset(
     if not by_query:
         where = store.url if batch is None else f"{store.url} (batch {batch!r})"
         known = ", ".join(store.data_paths()) or "none"
-        raise DatasetError(f"{where}: no labels (other than skips) on {path}: nothing to export (data files: {known})")
+        raise NoLabelsError(f"{where}: no labels (other than skips) on {path}: nothing to export (data files: {known})")
     qids = sorted(by_query)
     pairs = np.array([pair_of[q] for q in qids], dtype=np.int64)
     if pairs.max() >= len(dataset):

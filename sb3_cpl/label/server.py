@@ -363,6 +363,9 @@ class LabelApp:
             return str(name)[:256]
 
         async def _json_body(request: Request) -> dict[str, Any] | JSONResponse:
+            declared = request.headers.get("content-length", "")
+            if declared.isdigit() and int(declared) > MAX_BODY_BYTES:  # before reading it into memory
+                return _error(413, f"the request body has {int(declared)} bytes, at most {MAX_BODY_BYTES} are accepted")
             raw = await request.body()
             if not raw:
                 return {}

@@ -250,13 +250,14 @@ class LabelStore:
         ids: list[int] = []
         digest = _file_digest(key)
         with self.engine.begin() as conn:
-            if digest is not None:
+            if digest is not None:  # the first writer's digest stays (an insert that two first writers cannot race)
+                insert = sqlite_insert if self.dialect == "sqlite" else postgresql_insert
+                row = dict(data_path=key, digest=digest, created=now)
+                conn.execute(insert(data_files_table).values(**row).on_conflict_do_nothing(index_elements=["data_path"]))
                 known = conn.execute(
                     sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)
-                ).scalar_one_or_none()
-                if known is None:
-                    conn.execute(data_files_table.insert().values(data_path=key, digest=digest, created=now))
-                elif known != digest:
+                ).scalar_one()
+                if known != digest:
                     raise ValueError(_changed(key, known, digest))
             for chunk in range(0, len(rows), 1000):
                 result = conn.execute(

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 import time
@@ -169,8 +170,9 @@ class LoopConfig:
         if not 0.0 <= self.mistake_rate <= 1.0:
             raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
         for name in ("temperature", "tie_tolerance"):
-            if not float(getattr(self, name)) >= 0.0:  # NaN fails too
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+            value = float(getattr(self, name))
+            if not (value >= 0.0 and math.isfinite(value)):  # NaN fails too
+                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
         if self.query == "disagreement" and self.ensemble_size < 2:
             raise ValueError(f"disagreement queries need ensemble_size >= 2, got {self.ensemble_size}")
         if self.teacher == "regret" and _is_toy(self.env_id):
@@ -186,6 +188,10 @@ class LoopConfig:
         kw = json.loads(json.dumps(base))
         kw.update(self.cpl_kwargs)
         return kw
+
+
+class NothingToTrainError(ValueError):
+    """A round has no labels to train on (every query so far was skipped)."""
 
 
 def _seed(seed: int, round_index: int, stream: int) -> int:
@@ -564,7 +570,7 @@ class IterativeCPL:
                 pool, pairs, np.random.default_rng(_seed(self.config.seed, k, 3)), k, self.round_dir(k)
             )
             if len(answered) == 0 and k == 0:  # not written: a rerun asks the store again (after skips are undone)
-                raise RuntimeError(
+                raise NothingToTrainError(
                     f"round {k}: every query was skipped, nothing to train on (undo skips on the labeling page, "
                     "or label the round's pairs, and run the same command again)"
                 )
@@ -622,7 +628,7 @@ class IterativeCPL:
         t = lap("label_s", t)
         all_pairs, all_labels = np.concatenate([old_pairs, answered]), np.concatenate([old_labels, labels])
         if len(all_pairs) == 0:
-            raise RuntimeError(f"round {k}: no labels so far (every query was skipped), nothing to train on")
+            raise NothingToTrainError(f"round {k}: no labels so far (every query was skipped), nothing to train on")
         model = self._train(k, self._labelled(pool, all_pairs, all_labels))
         t = lap("train_s", t)
         model.save(rdir / "policy.zip")

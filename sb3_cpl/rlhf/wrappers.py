@@ -35,10 +35,9 @@ def policy_kl(policy: Any, ref_policy: Any, obs: np.ndarray) -> np.ndarray:
     version cannot be used here: SB3 clips the action before ``env.step``, and the log-ratio of a clipped action is not
     a KL estimate (a policy whose mean leaves the action box is then *paid* for it)."""
     obs_t, _ = policy.obs_to_tensor(obs)
-    with th.no_grad():
-        p = policy.get_distribution(obs_t).distribution
-        q = ref_policy.get_distribution(obs_t).distribution
-        kl = th.distributions.kl_divergence(p, q)
+    p = policy.get_distribution(obs_t).distribution
+    q = ref_policy.get_distribution(obs_t).distribution
+    kl = th.distributions.kl_divergence(p, q)
     if kl.ndim > 1:
         kl = kl.sum(dim=-1)
     return kl.cpu().numpy()
