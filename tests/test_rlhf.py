@@ -366,3 +366,17 @@ def test_the_reported_reward_accuracy_is_the_fitted_models(point_data):
     final = model.reward_model.evaluate(point_data)["reward_accuracy"]
     assert model.pretrain_metrics["reward_accuracy"] == pytest.approx(final)
     assert model.pretrain_metrics["train/reward_accuracy"] != pytest.approx(final)  # the fit's running mean differs
+
+
+def test_reward_model_accuracy_weighs_each_pair_the_same(point_data, monkeypatch):
+    """300 pairs scored in chunks of 256 and 44 give the loss of all 300 at once (a chunk's mean is not a pair's)."""
+    from sb3_cpl.common.sampler import PreferenceSampler
+
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8], seed=0)
+    sampler = PreferenceSampler(point_data, 1, mode="comparison", action_space=rm.action_space)
+    assert sampler.pairs.shape[0] >= 300
+    chunked = rm.accuracy(sampler, max_pairs=300)
+    real = PreferenceSampler.evaluation_batches
+    monkeypatch.setattr(PreferenceSampler, "evaluation_batches", lambda self, **kw: real(self, **{**kw, "chunk": 300}))
+    whole = rm.accuracy(sampler, max_pairs=300)
+    assert chunked["reward_loss"] == pytest.approx(whole["reward_loss"], rel=1e-5)

@@ -29,7 +29,7 @@ from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
 from sb3_cpl.common.torch_layers import shift_per_segment
-from sb3_cpl.common.utils import PrefData, check_pref_data
+from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
 from sb3_cpl.data.named import resolve
 from sb3_cpl.data.spaces import spaces_from_metadata
 
@@ -530,17 +530,14 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     def _mean_over(self, batches: Iterable[dict[str, Any] | tuple[dict[str, Any], float]]) -> dict[str, float]:
         """Average per-batch metric dicts (NaNs skipped), each batch weighted by the weight it comes with (its number
         of pairs or segments: the last chunk of an evaluation is smaller), else equally."""
-        acc: dict[str, list[tuple[float, float]]] = {}
+        acc: dict[str, tuple[list[float], list[float]]] = {}
         for item in batches:
             metrics, weight = item if isinstance(item, tuple) else (item, 1.0)
             for key, value in metrics.items():
-                v = float(value.detach()) if isinstance(value, th.Tensor) else float(value)
-                acc.setdefault(key, []).append((v, float(weight)))
-        out = {}
-        for key, pairs in acc.items():
-            kept = [(v, w) for v, w in pairs if not math.isnan(v) and w > 0]
-            out[key] = sum(v * w for v, w in kept) / sum(w for _, w in kept) if kept else float("nan")
-        return out
+                values, weights = acc.setdefault(key, ([], []))
+                values.append(float(value.detach()) if isinstance(value, th.Tensor) else float(value))
+                weights.append(float(weight))
+        return {key: nanmean(values, weights) for key, (values, weights) in acc.items()}
 
     # ------------------------------------------------------------------ persistence
     def _before_save(self) -> None:

@@ -335,14 +335,15 @@ class PreferenceRewardModel:
     @th.no_grad()
     def accuracy(self, sampler: PreferenceSampler, max_pairs: int = 4096) -> dict[str, float]:
         """Loss and accuracy over fixed, uncropped comparisons of a sampler's data (its pairs, or a fixed pairing
-        by score); every batch weighs the same, NaN accuracy (all ties) skipped."""
+        by score); every batch weighs by its pairs (the last one is smaller), NaN accuracy (all ties) skipped."""
         self.net.eval()
-        losses, accs = [], []
+        losses, accs, sizes = [], [], []
         for batch in sampler.evaluation_batches(max_pairs=max_pairs):
             terms = self.batch_terms(batch)
             losses.append(float(terms["reward_loss"]))
             accs.append(float(terms["reward_accuracy"]))
-        return {"reward_loss": float(np.mean(losses)), "reward_accuracy": nanmean(accs)}
+            sizes.append(float(batch.pairs.shape[0]))
+        return {"reward_loss": nanmean(losses, sizes), "reward_accuracy": nanmean(accs, sizes)}
 
     def evaluate(self, data: PreferenceDataset | str | os.PathLike, mode: ModeOrAuto | None = None) -> dict[str, float]:
         """Bradley-Terry loss and accuracy of the model on a dataset (e.g. a held-out one).

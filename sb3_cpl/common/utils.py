@@ -54,13 +54,16 @@ def scale_action(action_space: spaces.Space | None, action: np.ndarray) -> np.nd
     return 2.0 * (np.asarray(action, dtype=np.float32) - low) / (high - low) - 1.0
 
 
-def nanmean(values: Iterable[float]) -> float:
-    """The mean of the values that are not NaN; NaN when there are none (no numpy warning).
+def nanmean(values: Iterable[float], weights: Iterable[float] | None = None) -> float:
+    """The (weighted) mean of the values that are not NaN; NaN when there are none (no numpy warning).
 
     :param values: numbers (e.g. per-batch accuracies, NaN for a batch of ties only)
+    :param weights: one weight per value (e.g. each batch's number of pairs); None: equal weights
     """
-    kept = [float(v) for v in values if not math.isnan(float(v))]
-    return float(np.mean(kept)) if kept else float("nan")
+    vals = [float(v) for v in values]
+    ws = [1.0] * len(vals) if weights is None else [float(w) for w in weights]
+    kept = [(v, w) for v, w in zip(vals, ws, strict=True) if not math.isnan(v) and w > 0]
+    return sum(v * w for v, w in kept) / sum(w for _, w in kept) if kept else float("nan")
 
 
 __all__ = ["PrefData", "check_pref_data", "env_id_of", "nanmean", "scale_action"]
