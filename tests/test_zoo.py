@@ -96,6 +96,16 @@ def test_optimize_with_rdb_storage(tmp_path):
     study = optuna.load_study(study_name="toy", storage=storage)
     assert len(study.trials) == 2
     assert {"alpha", "contrastive_bias", "learning_rate", "bc_fraction", "batch_size"} <= set(study.trials[0].params)
+    for trial in (0, 1):  # retrain a trial: its values, its phase fraction as steps of the trial's -n 200
+        _run(
+            "train.py", "--algo", "cpl", "--env", "PointGoal-v0", "-n", "20", "--eval-freq", "-1", "--storage", storage,
+            "--study-name", "toy", "--trial-id", str(trial), "--num-threads", "1", cwd=tmp_path,
+        )  # fmt: skip
+        run = sorted((tmp_path / "logs" / "cpl").glob("PointGoal-v0_*"))[-1]
+        config = dict(yaml.unsafe_load((run / "PointGoal-v0" / "config.yml").read_text()))
+        params = study.trials[trial].params
+        assert config["alpha"] == params["alpha"] and config["batch_size"] == params["batch_size"]
+        assert config["bc_steps"] == round(params["bc_fraction"] * 200)
 
 
 def test_top_level_hyperparams_are_the_packaged_files():

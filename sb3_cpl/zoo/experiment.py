@@ -175,12 +175,21 @@ class SuccessTrialEvalCallback(SuccessEvalCallback):
         return True
 
 
+class _TrialNumber(int):
+    """A trial number that is true even when it is 0: rl-zoo3 loads a study's trial only ``if self.trial_id``."""
+
+    def __bool__(self) -> bool:
+        return True
+
+
 class ExperimentManager(rl_zoo3.exp_manager.ExperimentManager):
     """rl-zoo3's experiment manager with success-rate evaluation, ``progress.csv`` and budget-aware trials."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         global LAST_RUN
         super().__init__(*args, **kwargs)
+        if self.trial_id is not None:  # --trial-id 0 (optuna's first trial) is a trial too
+            self.trial_id = _TrialNumber(self.trial_id)
         LAST_RUN = self
 
     def create_callbacks(self) -> None:
