@@ -313,5 +313,6 @@ def test_no_pair_left_to_ask_is_an_error_not_an_empty_round():
     asked = np.array([[0, 2], [2, 1]])  # segment 2 (this round's only one) was compared with both others
     with pytest.raises(ValueError, match="no pair of segments is left to ask"):
         select_queries("random", pool, None, None, np.array([2]), 2, np.random.default_rng(0), asked=asked)
-    pairs, _ = select_queries("random", pool, None, None, np.array([2]), 2, np.random.default_rng(0), asked=asked[:1])
+    with pytest.warns(UserWarning, match="only 1 new pairs of segments are left to ask, 2 were asked for"):
+        pairs, _ = select_queries("random", pool, None, None, np.array([2]), 2, np.random.default_rng(0), asked=asked[:1])
     assert pairs.tolist() in ([[1, 2]], [[2, 1]])

@@ -14,6 +14,7 @@ sigmoid(R_i(second) - R_i(first))``, with ``R_i`` the segment's summed reward un
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -188,6 +189,13 @@ def select_queries(
         raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
     first = new if candidates == "new" else np.arange(len(pool))
     cand = candidate_pairs(first, len(pool), n_candidates, rng, exclude=asked)
+    if 0 < len(cand) < n_pairs:
+        warnings.warn(
+            f"only {len(cand)} new pairs of segments are left to ask, {n_pairs} were asked for (the rest were asked "
+            "before): this round asks fewer",
+            UserWarning,
+            stacklevel=2,
+        )
     if len(cand) == 0:
         raise ValueError(
             f"no pair of segments is left to ask: all pairs of the {len(first)} candidate segments with the pool's "
