@@ -254,7 +254,7 @@ def test_load_safe_refuses_pickled_weights(data, tmp_path):
     buf = io.BytesIO()
     th.save({"weight": _Payload(str(marker))}, buf)
     bad = _rewrite_zip(tmp_path / "sft.zip", tmp_path / "bad.zip", replace={"policy.pth": buf.getvalue()})
-    with pytest.raises(UnsafeModelError, match=r"bad\.zip: a \.pth member holds more than tensors.*refused"):
+    with pytest.raises(UnsafeModelError, match=r"bad\.zip: member 'policy\.pth' holds more than tensors.*refused"):
         SFT.load_safe(bad, "PointGoal-v0")
     assert not marker.exists()
 
