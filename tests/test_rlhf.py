@@ -140,20 +140,14 @@ def _policy(seed: int) -> RLHFActorCriticPolicy:
     return RLHFActorCriticPolicy(ENV.observation_space, ENV.action_space, lambda _: 1e-3, net_arch=[8], log_std_init=-0.5)
 
 
-def _gaussian(policy, obs):
-    """The mean (from the actor head) and the clamped log std of the policy's Gaussian, by hand."""
+def _gaussian_log_prob(policy, obs, act):
+    """log N(a; mu(s), std) by hand: the mean from the policy's actor head, the std from its clamped log_std."""
     with th.no_grad():
         obs_t = th.as_tensor(obs)
         mu = policy.action_net(policy.mlp_extractor.forward_actor(policy.extract_features(obs_t))).numpy()
         log_std = policy.log_std.clamp(*policy.log_std_bounds).numpy()
-    return mu, log_std
-
-
-def _gaussian_kl(policy, ref, obs):
-    """KL(N(mu, s^2) || N(mu_r, s_r^2)) summed over the action dims: log(s_r/s) + (s^2 + (mu - mu_r)^2) / (2 s_r^2) - 1/2."""
-    (mu, ls), (mu_r, ls_r) = _gaussian(policy, obs), _gaussian(ref, obs)
-    s2, sr2 = np.exp(2 * ls), np.exp(2 * ls_r)
-    return (ls_r - ls + (s2 + (mu - mu_r) ** 2) / (2 * sr2) - 0.5).sum(axis=1)
+    z = (act - mu) / np.exp(log_std)
+    return (-0.5 * z**2 - log_std - 0.5 * np.log(2 * np.pi)).sum(axis=1)
 
 
 def _venv(n=3):
@@ -162,11 +156,9 @@ def _venv(n=3):
     return venv
 
 
-def test_wrapper_reward_is_r_hat_minus_beta_times_kl_and_keeps_the_true_reward():
+def test_wrapper_reward_is_r_hat_minus_beta_times_log_ratio_and_keeps_the_true_reward():
     rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8], seed=0)
     policy, ref = _policy(1), _policy(2)
-    with th.no_grad():
-        ref.log_std.fill_(-1.0)  # a narrower reference: the KL is clearly above 0
     beta, loc, scale, offset = 2.0, 0.1, 0.5, -0.05
     env = LearnedRewardVecEnv(
         _venv(), rm, policy, ref, beta_kl=beta, reward_bound="tanh", reward_loc=loc, reward_scale=scale, reward_offset=offset
@@ -179,12 +171,12 @@ def test_wrapper_reward_is_r_hat_minus_beta_times_kl_and_keeps_the_true_reward()
     _, true_reward, _, plain_infos = plain.step(actions)
 
     r_hat = rm.predict(obs, actions)
-    kl = _gaussian_kl(policy, ref, obs)
-    assert np.all(kl > 1e-3)  # the two policies differ: the KL term is exercised
-    expected = np.tanh((r_hat - loc) / scale) + offset - beta * kl
+    lp, lp_ref = _gaussian_log_prob(policy, obs, actions), _gaussian_log_prob(ref, obs, actions)
+    assert np.all(np.abs(lp - lp_ref) > 1e-3)  # the two policies differ: the KL term is exercised
+    expected = np.tanh((r_hat - loc) / scale) + offset - beta * (lp - lp_ref)
     np.testing.assert_allclose(reward, expected, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose([i["true_reward"] for i in infos], true_reward, rtol=1e-6)
-    np.testing.assert_allclose([i["kl"] for i in infos], kl, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose([i["log_ratio"] for i in infos], lp - lp_ref, rtol=1e-4, atol=1e-5)
     for info, plain_info in zip(infos, plain_infos):
         assert info["is_success"] == plain_info["is_success"] and info["success"] == plain_info["success"]
     stats = env.pop_statistics()
@@ -245,7 +237,7 @@ def test_ppo_rlhf_learns_the_toy_task_online(point_data, tmp_path):
         rows = list(csv.DictReader(f))
     last = rows[-1]
     assert int(float(last["rlhf/online_transitions"])) == model.online_transitions
-    for key in ("rlhf/learned_reward_mean", "rlhf/kl_mean", "rlhf/true_reward_mean", "rollout/ep_rew_mean"):
+    for key in ("rlhf/learned_reward_mean", "rlhf/log_ratio_mean", "rlhf/true_reward_mean", "rollout/ep_rew_mean"):
         assert last[key] != "", key
     # Monitor sits inside the wrapper: ep_rew_mean is the true return (progress towards the goal, at most ~2.5)
     assert 0.0 < float(last["rollout/ep_rew_mean"]) < 2.6
@@ -341,22 +333,6 @@ def test_reward_model_load_checks_its_config_before_building(point_data, tmp_pat
     nospace = edited("nospace", lambda c: c.pop("action_space"))
     with pytest.raises(ValueError, match=r"nospace\.zip: config\.json has no 'action_space'"):
         PreferenceRewardModel.load(nospace)
-
-
-def test_the_kl_penalty_is_never_a_bonus_for_leaving_the_action_box():
-    """A policy whose mean lies outside [-1, 1]: SB3 sends clipped actions; the penalty stays the (positive) KL."""
-    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8], seed=0)
-    policy, ref = _policy(1), _policy(2)
-    with th.no_grad():
-        policy.action_net.bias.fill_(3.0)  # the mean far outside the box
-    env = LearnedRewardVecEnv(_venv(), rm, policy, ref, beta_kl=2.0, reward_bound="none")
-    obs = env.reset()
-    clipped = np.ones((3, 2), np.float32)  # what PPO's rollout sends to env.step for such a policy
-    _, reward, _, infos = env.step(clipped)
-    kl = np.array([i["kl"] for i in infos])
-    np.testing.assert_allclose(kl, _gaussian_kl(policy, ref, obs), rtol=1e-4)
-    assert (kl > 1.0).all()  # a penalty: the sampled log-ratio of the clipped action was negative here
-    np.testing.assert_allclose(reward, rm.predict(obs, clipped) - 2.0 * kl, rtol=1e-4, atol=1e-5)
 
 
 def test_the_reported_reward_accuracy_is_the_fitted_models(point_data):

@@ -4,7 +4,7 @@ One ``learn()`` call runs the whole recipe::
 
     1. reward model  r_psi(s, a)  fit on the preferences (Bradley-Terry on summed segment rewards)
     2. BC            pi_ref       fit on the dataset's segments; the PPO policy starts as a copy of it
-    3. PPO           on  bound(r_psi(s, a)) - beta_kl * KL(pi(.|s) || pi_ref(.|s))   (online; the KL in closed form)
+    3. PPO           on  bound(r_psi(s, a)) - beta_kl * (log pi(a|s) - log pi_ref(a|s))   (online)
 
 Steps 1 and 2 run once (at the first ``learn()``); ``total_timesteps`` counts *environment transitions*
 of step 3, as in SB3's PPO. The transitions used are reported as ``online_transitions`` (and the logger's

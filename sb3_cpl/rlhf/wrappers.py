@@ -27,20 +27,12 @@ def bound_reward(x: np.ndarray, kind: str, bound: float) -> np.ndarray:
 
 
 @th.no_grad()
-def policy_kl(policy: Any, ref_policy: Any, obs: np.ndarray) -> np.ndarray:
-    """``KL(pi(.|s) || pi_ref(.|s))`` per state, in closed form, for SB3 actor-critic policies (anything with
-    ``obs_to_tensor`` and ``get_distribution``; diagonal Gaussians summed over the action dimensions).
-
-    The closed form is the expectation of the sampled ``log pi(a|s) - log pi_ref(a|s)`` over ``a ~ pi``. The sampled
-    version cannot be used here: SB3 clips the action before ``env.step``, and the log-ratio of a clipped action is not
-    a KL estimate (a policy whose mean leaves the action box is then *paid* for it)."""
+def policy_log_prob(policy: Any, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """``log pi(a|s)`` under an SB3 actor-critic policy (anything with ``obs_to_tensor`` and ``get_distribution``),
+    actions in the env's scale (as PPO sends them to ``env.step``)."""
     obs_t, _ = policy.obs_to_tensor(obs)
-    p = policy.get_distribution(obs_t).distribution
-    q = ref_policy.get_distribution(obs_t).distribution
-    kl = th.distributions.kl_divergence(p, q)
-    if kl.ndim > 1:
-        kl = kl.sum(dim=-1)
-    return kl.cpu().numpy()
+    act_t = th.as_tensor(np.asarray(actions), device=policy.device)
+    return policy.get_distribution(obs_t).log_prob(act_t).cpu().numpy()
 
 
 class LearnedRewardVecEnv(VecEnvWrapper):
@@ -50,13 +42,12 @@ class LearnedRewardVecEnv(VecEnvWrapper):
 
         r_hat  = reward_model.predict(s, a)
         r_b    = bound((r_hat - reward_loc) / reward_scale) + reward_offset   (tanh or clip, as the CPL authors had to)
-        reward = r_b - beta_kl * KL(pi(.|s) || pi_ref(.|s))                 (RLHF's per-step KL penalty)
+        reward = r_b - beta_kl * (log pi(a|s) - log pi_ref(a|s))             (RLHF's per-step KL penalty)
 
     ``pi`` is read at step time from ``policy`` (a reference to the learning policy: during a PPO rollout the
-    policy is fixed, so this is the behaviour policy). The KL is in closed form (:func:`policy_kl`): the expected
-    log-ratio of the policy's own actions, which the clipped action sent to the env cannot estimate. The
+    policy is fixed, so this is the behaviour policy's log-probability of the executed action). The
     environment's own reward goes to ``info["true_reward"]`` (and ``r_b`` to ``info["learned_reward"]``,
-    the KL to ``info["kl"]``); every other ``info`` entry passes through, so a ``Monitor``
+    the log-ratio to ``info["log_ratio"]``); every other ``info`` entry passes through, so a ``Monitor``
     *inside* this wrapper keeps reporting the true episode return and ``is_success``.
 
     Put it outermost (or at least outside no wrapper that changes observations): it computes the
@@ -123,16 +114,16 @@ class LearnedRewardVecEnv(VecEnvWrapper):
         self.venv.step_async(actions)
 
     def rewards(self, obs: np.ndarray, actions: np.ndarray) -> dict[str, np.ndarray]:
-        """The wrapper's reward of a batch of (s, a), and its parts: ``learned_reward``, ``kl``, ``reward``."""
+        """The wrapper's reward of a batch of (s, a), and its parts: ``learned_reward``, ``log_ratio``, ``reward``."""
         normalized = (self.reward_model.predict(obs, actions) - self.reward_loc) / self.reward_scale
         learned = bound_reward(normalized, self.reward_bound, self.bound) + self.reward_offset
-        kl = np.zeros_like(learned)
+        log_ratio = np.zeros_like(learned)
         if self.beta_kl > 0:
             if self.policy is None or self.ref_policy is None:
-                raise ValueError("beta_kl > 0 needs both policy and ref_policy to compute KL(pi || pi_ref)")
-            kl = policy_kl(self.policy, self.ref_policy, obs).astype(learned.dtype)
-        reward = learned - self.beta_kl * kl
-        return {"learned_reward": learned, "kl": kl, "reward": reward.astype(np.float32)}
+                raise ValueError("beta_kl > 0 needs both policy and ref_policy to compute log pi - log pi_ref")
+            log_ratio = policy_log_prob(self.policy, obs, actions) - policy_log_prob(self.ref_policy, obs, actions)
+        reward = learned - self.beta_kl * log_ratio
+        return {"learned_reward": learned, "log_ratio": log_ratio, "reward": reward.astype(np.float32)}
 
     def step_wait(self) -> VecEnvStepReturn:
         if self._obs is None or self._actions is None:
@@ -144,7 +135,7 @@ class LearnedRewardVecEnv(VecEnvWrapper):
         for i, info in enumerate(infos):
             info["true_reward"] = float(true_reward[i])
             info["learned_reward"] = float(parts["learned_reward"][i])
-            info["kl"] = float(parts["kl"][i])
+            info["log_ratio"] = float(parts["log_ratio"][i])
         for key, value in (("true_reward", true_reward), *parts.items()):
             self._sums[key] = self._sums.get(key, 0.0) + float(np.sum(value))
         self._count += len(infos)
@@ -152,7 +143,7 @@ class LearnedRewardVecEnv(VecEnvWrapper):
         return obs, parts["reward"], dones, infos
 
     def pop_statistics(self) -> dict[str, float]:
-        """Mean ``true_reward``, ``learned_reward``, ``kl`` and ``reward`` per step since the last call."""
+        """Mean ``true_reward``, ``learned_reward``, ``log_ratio`` and ``reward`` per step since the last call."""
         out = {key: value / self._count for key, value in self._sums.items()} if self._count else {}
         self._sums, self._count = {}, 0
         return out
