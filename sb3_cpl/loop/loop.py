@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import shutil
 import time
@@ -48,7 +47,7 @@ import numpy as np
 
 from sb3_cpl.cpl import CPL
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
-from sb3_cpl.data.generate.teachers import discounted_sum
+from sb3_cpl.data.generate.teachers import check_label_noise, discounted_sum
 from sb3_cpl.loop.behaviours import default_behaviour
 from sb3_cpl.loop.queries import check_query_method, select_queries
 from sb3_cpl.loop.teachers import HumanTeacher, SyntheticTeacher, check_loop_teacher
@@ -167,12 +166,7 @@ class LoopConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must lie in (0, 1], got {self.gamma}")
-        if not 0.0 <= self.mistake_rate <= 1.0:
-            raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
-        for name in ("temperature", "tie_tolerance"):
-            value = float(getattr(self, name))
-            if not (value >= 0.0 and math.isfinite(value)):  # NaN fails too
-                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+        check_label_noise(self.temperature, self.mistake_rate, self.tie_tolerance)
         if self.query == "disagreement" and self.ensemble_size < 2:
             raise ValueError(f"disagreement queries need ensemble_size >= 2, got {self.ensemble_size}")
         if self.teacher == "regret" and _is_toy(self.env_id):

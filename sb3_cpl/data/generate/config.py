@@ -20,14 +20,13 @@ import dataclasses
 import difflib
 import hashlib
 import json
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from sb3_cpl.data.generate.behaviour import CALIBRATED_STRENGTH, DEFAULT_ACTION_NOISE, DEFAULT_STRENGTH
-from sb3_cpl.data.generate.teachers import check_teacher
+from sb3_cpl.data.generate.teachers import check_label_noise, check_teacher
 from sb3_cpl.envs.image import IMAGE_DEFAULTS, image_options
 from sb3_cpl.envs.metaworld import HARD_OFFSET, HARD_OFFSET_FROM, is_metaworld, parse_env_id, resolve_task, split_image_id
 from sb3_cpl.envs.registry import check_env_id
@@ -197,12 +196,7 @@ class CollectConfig:
             raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
         if self.bootstrap_tail and self.gamma >= 1.0 and self.teacher == "regret":
             raise ValueError("bootstrap_tail needs gamma < 1")
-        if not self.temperature >= 0 or not math.isfinite(self.temperature):  # NaN fails every comparison
-            raise ValueError(f"temperature must be a finite number >= 0, got {self.temperature}")
-        if not self.tie_tolerance >= 0 or not math.isfinite(self.tie_tolerance):
-            raise ValueError(f"tie_tolerance must be a finite number >= 0, got {self.tie_tolerance}")
-        if not 0.0 <= self.mistake_rate <= 1.0:
-            raise ValueError(f"mistake_rate must lie in [0, 1], got {self.mistake_rate}")
+        check_label_noise(self.temperature, self.mistake_rate, self.tie_tolerance)
         if self.n_pairs == 0 and (self.temperature > 0 or self.mistake_rate > 0):
             raise ValueError(
                 "temperature and mistake_rate make the labels of pairs noisy, and n_pairs=0 stores scores only "

@@ -14,12 +14,27 @@ the *second* segment wins and 0.5 is a tie.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 TEACHERS = ("return", "regret")
+
+
+def check_label_noise(temperature: float, mistake_rate: float, tie_tolerance: float) -> None:
+    """Raise a ValueError naming the first bad label-noise option (the dataset generator's and the loop's).
+
+    :param temperature: Bradley-Terry temperature, a finite number >= 0
+    :param mistake_rate: probability of flipping a label, in [0, 1]
+    :param tie_tolerance: score differences labelled 0.5, a finite number >= 0
+    """
+    for name, value in (("temperature", temperature), ("tie_tolerance", tie_tolerance)):
+        if not (float(value) >= 0 and math.isfinite(float(value))):  # NaN fails every comparison
+            raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    if not 0.0 <= mistake_rate <= 1.0:
+        raise ValueError(f"mistake_rate must lie in [0, 1], got {mistake_rate}")
 
 
 def check_teacher(teacher: str) -> str:
