@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -24,6 +25,50 @@ def _json_object(text: str) -> dict:
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(f"expected a JSON object {{...}}, got {type(value).__name__}: {text!r}")
     return value
+
+
+def _in_flags(message: str, flags: dict[str, str]) -> str:
+    """Write the Python parameter names of a library error as the command's flags (``n_episodes`` -> ``--episodes``).
+
+    Names with an underscore are replaced wherever they stand as a word; plain names (``gamma``) only where they
+    begin a sentence about themselves (``gamma must ...``), so that ordinary words are left alone.
+    """
+    for name, flag in flags.items():
+        if "_" in name:
+            pattern = rf"(?<![\w\-'\[]){re.escape(name)}\b"
+        else:
+            pattern = rf"(?<![\w\-'\[]){re.escape(name)}(?= (?:must\b|needs\b|and\b|[<>=]))"
+        message = re.sub(pattern, flag, message)
+    return message
+
+
+#: ``sb3-cpl collect``: CollectConfig's fields and the flags that set them.
+_COLLECT_FLAGS = {
+    "n_segments": "--segments",
+    "n_episodes": "--episodes",
+    "n_pairs": "--pairs",
+    "segment_length": "--segment-length",
+    "episode_length": "--episode-length",
+    "bootstrap_tail": "--bootstrap-tail",
+    "mistake_rate": "--mistake-rate",
+    "tie_tolerance": "--tie-tolerance",
+    "action_noise": "--action-noise",
+    "behaviour_params": "--behaviour-params",
+    "goal_mode": "--goal-mode",
+    "seed": "--seed",
+    "gamma": "--gamma",
+    "horizon": "--horizon",
+    "temperature": "--temperature",
+}
+
+#: ``sb3-cpl relabel``: the fit's and the sampling's parameters and their flags.
+_RELABEL_FLAGS = {
+    "n_pairs": "--pairs",
+    "val_fraction": "--val-fraction",
+    "segment_length": "--segment-length",
+    "interactions": "--interactions",
+    "kind": "--kind",
+}
 
 
 def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
@@ -159,7 +204,7 @@ def _collect(args: argparse.Namespace) -> int:
             checkpoint=False if args.no_checkpoint else None,
         )
     except (ValueError, TypeError) as e:
-        print(f"sb3-cpl collect: error: {e}", file=sys.stderr)
+        print(f"sb3-cpl collect: error: {_in_flags(str(e), _COLLECT_FLAGS)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"sb3-cpl collect: interrupted; nothing was written to {args.out}", file=sys.stderr)
@@ -300,7 +345,7 @@ def _relabel(args: argparse.Namespace) -> int:
         data = relabel(clf, unlabeled, args.pairs, seg_len, hard=not args.soft, seed=args.seed, metadata=meta)
         data.save(args.out)
     except (ValueError, TypeError, ImportError, FileNotFoundError) as e:
-        print(f"sb3-cpl relabel: error: {e}", file=sys.stderr)
+        print(f"sb3-cpl relabel: error: {_in_flags(str(e), _RELABEL_FLAGS)}", file=sys.stderr)
         return 2
     print(data)
     print(f"written: {args.out}")

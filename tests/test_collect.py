@@ -316,6 +316,28 @@ def test_cli_collect_writes_a_dataset_and_prints_a_summary(tmp_path: Path, capsy
     assert main(["collect", "--env", "drawer-open-v3", "--teacher", "regrets", "--out", str(out)]) == 2
 
 
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--episodes", "0"], "--episodes must be >= 1, got 0"),
+        (["--episode-length", "10"], "--episode-length=10 is shorter than --segment-length=64: no segment fits"),
+        (["--pairs", "0", "--mistake-rate", "0.1"], "set --pairs or leave them at 0"),
+        (["--gamma", "1.5"], "--gamma must lie in [0, 1], got 1.5"),
+    ],
+)
+def test_cli_collect_errors_name_the_flags(
+    flags: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sb3_cpl.cli import main
+
+    out = tmp_path / "d.npz"
+    assert main(["collect", "--env", "drawer-open-v3", "--out", str(out), "--no-progress", *flags]) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert not any(name in err for name in ("n_episodes", "episode_length", "n_pairs", "mistake_rate")), err
+    assert not out.exists()
+
+
 def test_regret_from_an_sb3_critic() -> None:
     from stable_baselines3 import SAC
 

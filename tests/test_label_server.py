@@ -411,6 +411,28 @@ def test_a_data_file_regenerated_under_its_labels_is_refused(tmp_path, capsys):
     assert main(args) == 2 and "changed since its queries were added" in capsys.readouterr().err
 
 
+def test_export_refuses_a_data_file_replaced_while_it_is_read(tmp_path, monkeypatch):
+    # the file is regenerated between the load and the store's check: the labels would be exported onto segments
+    # other than the ones labelled, under a digest that was checked on the other file
+    path = tmp_path / "segments.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    store = LabelStore(tmp_path / "labels.db")
+    (qid,) = store.add_queries(path, [[0, 1]])
+    store.add_label(qid, "right", "a")
+    load = PreferenceDataset.load.__func__
+
+    def load_then_replace(cls, *args, **kwargs):
+        dataset = load(cls, *args, **kwargs)
+        make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=1).save(path)
+        return dataset
+
+    monkeypatch.setattr(PreferenceDataset, "load", classmethod(load_then_replace))
+    with pytest.raises(ValueError, match="changed while it was read"):
+        export_labels(store, path, tmp_path / "prefs.npz")
+    assert not (tmp_path / "prefs.npz").exists()
+    store.close()
+
+
 def test_export_refuses_a_missing_store_a_swapped_argument_and_its_own_data_file(tmp_path, point_file, capsys):
     from sb3_cpl.cli import main
 

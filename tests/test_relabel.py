@@ -114,6 +114,9 @@ def test_cli_relabel_npz_and_hdf5(tmp_path, capsys):
     assert _agreement(big) >= MIN_AGREEMENT
     assert main([*argv, "--pairs", "5", "--out", str(tmp_path / "x.npz"), "--segment-length", str(EP_LEN + 1)]) == 2
     assert "windows" in capsys.readouterr().err
+    assert main([*argv, "--pairs", "5", "--out", str(tmp_path / "x.npz"), "--val-fraction", "1.5"]) == 2
+    err = capsys.readouterr().err  # the flag, not the Python parameter, is named
+    assert "--val-fraction must lie in [0, 1), got 1.5" in err and "val_fraction" not in err
     h5py = pytest.importorskip("h5py")
     with h5py.File(tmp_path / "traj.hdf5", "w") as f:
         for key, value in traj.items():

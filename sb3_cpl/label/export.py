@@ -61,9 +61,21 @@ def labels_to_dataset(
         if data.source is None:
             raise ValueError("the dataset has no source path, so its labels cannot be looked up in the store")
         path, dataset = data.source, data
+        store.check_data(path)
     else:
-        path, dataset = os.fspath(data), PreferenceDataset.load(data)
-    store.check_data(path)
+        from sb3_cpl.common.provenance import arrays_digest
+
+        # the digest is taken before and after the load, so that the segments exported are the ones it vouches for
+        path = os.fspath(data)
+        try:
+            before: str | None = arrays_digest(data)
+        except (OSError, ValueError):  # missing or not an .npz: the load names the problem
+            before = None
+        dataset = PreferenceDataset.load(data)
+        after = arrays_digest(data)
+        if after != before:
+            raise DatasetError(f"{path} changed while it was read (arrays digest {before}, then {after}): export again")
+        store.check_data(path, digest=before)
     rows = store.labels(batch=batch, data_path=path)
     by_query: dict[int, list[float]] = defaultdict(list)
     pair_of: dict[int, tuple[int, int]] = {}

@@ -549,9 +549,11 @@ class LabelStore:
             rows = conn.execute(sa.select(labels_table.c.labeler).distinct().order_by(labels_table.c.labeler))
             return [str(r[0]) for r in rows]
 
-    def check_data(self, data_path: str | os.PathLike) -> None:
+    def check_data(self, data_path: str | os.PathLike, digest: str | None = None) -> None:
         """Check that a data file still holds the arrays it held when its first queries were added.
 
+        :param data_path: the data file
+        :param digest: the arrays digest of the file as the caller read it (None: read the file now)
         :raises ValueError: naming the file and both digests when it changed (e.g. regenerated at the same path)
         """
         key = _data_key(data_path)
@@ -560,7 +562,7 @@ class LabelStore:
                 sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)
             ).scalar_one_or_none()
         if known is not None:
-            now = _file_digest(key)
+            now = _file_digest(key) if digest is None else digest
             if now is not None and now != known:
                 raise ValueError(_changed(key, known, now))
 

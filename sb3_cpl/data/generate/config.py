@@ -200,7 +200,7 @@ class CollectConfig:
         if self.n_pairs == 0 and (self.temperature > 0 or self.mistake_rate > 0):
             raise ValueError(
                 "temperature and mistake_rate make the labels of pairs noisy, and n_pairs=0 stores scores only "
-                "(no labels): set n_pairs (--pairs) or leave them at 0"
+                "(no labels): set n_pairs or leave them at 0"
             )
         if self.n_pairs > 0 and self.n_segments < 2:
             raise ValueError("pairs need at least 2 segments")
