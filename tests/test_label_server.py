@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -110,7 +111,7 @@ def test_api(tmp_path, point_file, renderer):
         r = post({"query_id": body["query_id"], "choice": "right", "response_ms": 1234.5})
         assert r.status_code == 200 and r.json()["progress"]["labelled"] == 1
         assert post({"query_id": body["query_id"], "choice": "left"}).status_code == 409  # never twice
-        undo = c.post("/api/undo", params={"labeler": "ann"})
+        undo = c.post("/api/undo", params={"labeler": "ann"}, json={})
         assert undo.status_code == 200 and undo.json()["undone"]["query_id"] == body["query_id"]
         assert c.get("/api/next", params={"labeler": "ann"}).json()["query_id"] == body["query_id"]  # served again
         r = post({"query_id": body["query_id"], "choice": "equal", "next": True})  # the next pair in the same answer
@@ -118,7 +119,7 @@ def test_api(tmp_path, point_file, renderer):
         assert r.json()["progress"]["labelled"] == 1 and r.json()["next"]["upcoming"] == [
             f"/clips/{body['left']['clip'].split('/')[2]}/{s}" for q in store.queries()[2:] for s in (q["first"], q["second"])
         ]
-        assert c.post("/api/undo", params={"labeler": "nobody"}).status_code == 404
+        assert c.post("/api/undo", params={"labeler": "nobody"}, json={}).status_code == 404
         _label_all(h.url, "ann", "skip", [])
         assert c.get("/api/next", params={"labeler": "ann"}).status_code == 204
         assert c.get("/api/progress").json()["remaining"] == 0
@@ -294,6 +295,92 @@ def test_disagreement_orders_queries(tmp_path, point_file):
     store.close()
 
 
+def test_other_pages_cannot_label_or_undo(tmp_path, point_file, renderer):
+    # the default server: loopback, no token. A page on another site may send "simple" requests (text/plain, no
+    # preflight) and, after a DNS rebinding, requests under its own host name.
+    store = LabelStore(tmp_path / "labels.db")
+    with serve_in_thread(store, data=[point_file], n_pairs=3, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60)
+        qid = c.get("/api/next", params={"labeler": "alice"}).json()["query_id"]
+        assert c.post("/api/label", params={"labeler": "alice"}, json={"query_id": qid, "choice": "left"}).status_code == 200
+        body = json.dumps({"query_id": qid, "choice": "right"}).encode()
+        r = c.post("/api/undo", params={"labeler": "alice"}, content=body, headers={"content-type": "text/plain"})
+        assert r.status_code == 415 and "application/json" in r.json()["detail"]
+        assert c.post("/api/undo", params={"labeler": "alice"}).status_code == 415  # no body, no type: a form's POST
+        evil = {"content-type": "application/json", "origin": "http://evil.example"}
+        r = c.post("/api/undo", params={"labeler": "alice"}, content=b"{}", headers=evil)
+        assert r.status_code == 403 and "evil.example" in r.json()["detail"]
+        r = c.post("/api/undo", params={"labeler": "alice"}, json={}, headers={"sec-fetch-site": "cross-site"})
+        assert r.status_code == 403
+        r = c.get("/api/progress", headers={"host": "attacker.example"})  # rebinding: the page reads the answers
+        assert r.status_code == 421 and "attacker.example" in r.json()["detail"]
+        own = {"origin": h.url, "sec-fetch-site": "same-origin"}  # the page itself, as a browser sends it
+        assert c.get("/api/progress", headers={"host": "localhost"}).status_code == 200
+        assert c.post("/api/undo", params={"labeler": "alice"}, json={}, headers=own).status_code == 200
+        c.close()
+    assert store.labels() == []  # only the page's own undo took effect
+    store.close()
+
+
+def test_bodies_are_counted_as_they_arrive_and_negative_values_are_refused(tmp_path, point_file, renderer):
+    from sb3_cpl.label.server import MAX_BODY_BYTES, LabelApp
+
+    with pytest.raises(ValueError, match="ahead must be a whole number >= 0, got -1"):
+        LabelApp(tmp_path / "a.db", data=[point_file], ahead=-1, renderer=renderer)
+    store = LabelStore(tmp_path / "labels.db")
+    with serve_in_thread(store, data=[point_file], n_pairs=3, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60)
+
+        def chunks():  # a chunked body declares no length
+            for _ in range(64):
+                yield b" " * MAX_BODY_BYTES
+
+        r = c.post("/api/label", content=chunks(), headers={"content-type": "application/json"})
+        assert "content-length" not in r.request.headers and r.status_code == 413, r.text
+        qid = c.get("/api/next", params={"labeler": "a"}).json()["query_id"]
+        r = c.post("/api/label", params={"labeler": "a"}, json={"query_id": qid, "choice": "left", "response_ms": -5})
+        assert r.status_code == 422 and ">= 0" in r.json()["detail"]
+        c.close()
+    assert store.labels() == []
+    store.close()
+
+
+def test_a_new_batch_asks_new_pairs_and_a_bad_port_changes_nothing(tmp_path, point_file, renderer):
+    from sb3_cpl.cli import main
+    from sb3_cpl.label.server import LabelApp
+
+    store = LabelStore(tmp_path / "l.db")
+    for batch in ("round-1", "round-2"):
+        LabelApp(store, data=[point_file], batch=batch, n_pairs=5, renderer=renderer).close()
+    asked = {b: {tuple(sorted((q["first"], q["second"]))) for q in store.queries(b)} for b in ("round-1", "round-2")}
+    assert len(asked["round-1"]) == len(asked["round-2"]) == 5 and not asked["round-1"] & asked["round-2"]
+    n = len(PreferenceDataset.load(point_file))
+    every = {tuple(sorted(p)) for p in random_pairs(n, 10**6, seed=0, exclude=asked["round-1"]).tolist()}
+    assert len(every) == n * (n - 1) // 2 - 5 and not every & asked["round-1"]
+    with pytest.raises(ValueError, match="asked already"):
+        random_pairs(3, 1, exclude=[(0, 1), (2, 1), (0, 2)])
+    store.close()
+    argv = ["label", "serve", "--store", str(tmp_path / "p.db"), "--data", point_file, "--port", "70000"]
+    assert main(argv) == 2
+    assert not (tmp_path / "p.db").exists() or LabelStore(tmp_path / "p.db").queries() == []
+
+
+def test_a_file_regenerated_under_its_queries_is_set_aside_when_it_is_not_given(tmp_path, renderer, caplog):
+    # served from the store alone (no data=): the file is loaded when its first query is served
+    path = tmp_path / "segments.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    store = LabelStore(tmp_path / "labels.db")
+    store.add_queries(path, [[0, 1], [2, 3]])
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=1).save(path)  # same size
+    with serve_in_thread(store, renderer=renderer) as h, caplog.at_level("WARNING", "sb3_cpl.label"):
+        c = httpx.Client(base_url=h.url, timeout=60)
+        assert c.get("/api/next", params={"labeler": "a"}).status_code == 204  # nothing servable
+        assert c.get("/api/progress").json()["unservable"] == 2
+        c.close()
+    assert "changed since its queries were added" in caplog.text and store.labels() == []
+    store.close()
+
+
 def test_pairs_random_and_from_file(tmp_path, point_file, renderer):
     from sb3_cpl.label.server import LabelApp
 
@@ -326,7 +413,7 @@ def test_any_labeler_name_and_malformed_bodies(tmp_path, point_file, renderer):
         r = c.post("/api/label", params={"labeler": name}, json={"query_id": qid, "choice": "left"})
         assert r.status_code == 200 and r.json()["labeler"] == name
         assert c.get("/api/progress").json()["mine"] == 1  # no ?labeler=: the name comes back from the cookie
-        assert c.post("/api/undo").json()["undone"]["labeler"] == name
+        assert c.post("/api/undo", json={}).json()["undone"]["labeler"] == name
 
         def post(payload):
             return c.post("/api/label", params={"labeler": "ann"}, json=payload)

@@ -88,6 +88,31 @@ def test_sqlite_store(tmp_path):
             assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
 
 
+def test_a_store_path_with_url_characters_opens_that_file(tmp_path):
+    # concatenated into a URL, "we?ird.db" opened "we" (the rest read as a query string), "a%41.db" opened "aA.db"
+    from sb3_cpl.label.store import sqlite_file
+
+    for name in ("we?ird.db", "a%41#b.db", "c@d=e.db"):
+        with LabelStore(tmp_path / name) as store:
+            store.add_queries("d.npz", _pairs(1))
+            assert sqlite_file(store.url) == (tmp_path / name).resolve()
+        assert (tmp_path / name).is_file(), sorted(p.name for p in tmp_path.iterdir())
+        with LabelStore(tmp_path / name) as again:
+            assert len(again.queries()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".db") == ["a%41#b.db", "c@d=e.db", "we?ird.db"]
+    assert sqlite_file("postgresql+psycopg://u@h/db") is None and sqlite_file("sqlite://") is None
+
+
+def test_negative_counts_and_times_are_refused(tmp_path):
+    with LabelStore(tmp_path / "l.db") as store:
+        (qid,) = store.add_queries("d.npz", _pairs(1))
+        with pytest.raises(ValueError, match="n must be a whole number >= 0, got -1"):
+            store.peek_queries("a", -1)  # SQL's LIMIT -1 is no limit
+        with pytest.raises(ValueError, match="response_ms must be a finite number of milliseconds >= 0"):
+            store.add_label(qid, "left", "a", response_ms=-5.0)
+        assert store.labels() == [] and len(store.peek_queries("a", 0)) == 0
+
+
 def test_overlap_and_priority(tmp_path):
     store = LabelStore(tmp_path / "l.db", overlap=2)
     ids = store.add_queries("d.npz", _pairs(2), priority=[0.0, 1.0])

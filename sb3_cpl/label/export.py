@@ -17,7 +17,7 @@ import numpy as np
 import sqlalchemy as sa
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-from sb3_cpl.label.store import LabelStore, store_url
+from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
 
 CHOICE_LABEL = {"left": 0.0, "right": 1.0, "equal": 0.5}
 _TEACHER_KEYS = ("teacher", "teacher_params", "labels", "n_pairs", "summary")
@@ -143,8 +143,9 @@ def export_labels(
         raise ValueError(f"--out {final} is the segments file the queries refer to: write the labels to another file")
     if not isinstance(store, LabelStore):
         url = store_url(store)
-        if url.startswith("sqlite:///") and not Path(url[len("sqlite:///") :]).is_file():
-            raise FileNotFoundError(f"no label store {url[len('sqlite:///') :]} (export reads an existing store)")
+        file = sqlite_file(url)
+        if file is not None and not file.is_file():
+            raise FileNotFoundError(f"no label store {file} (export reads an existing store)")
     own = not isinstance(store, LabelStore)
     st = LabelStore(store) if not isinstance(store, LabelStore) else store
     try:

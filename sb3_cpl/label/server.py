@@ -11,6 +11,11 @@ render) is logged, set aside for the server's life (``progress["unservable"]``) 
 The labeler's name comes from ``?labeler=NAME`` (then a cookie), the JSON body's ``labeler``, or the
 ``X-Labeler`` header; ``anonymous`` otherwise. With a token every request needs ``Authorization: Bearer T``,
 the cookie set by one visit to ``/?token=T``, or ``?token=T`` itself; anything else gets 401.
+
+Other web pages the labeler has open cannot act for them: a ``POST`` must send ``Content-Type: application/json``
+(which a cross-site page cannot send without the browser asking first, 415 otherwise), and one that a browser marks
+as coming from another origin (``Sec-Fetch-Site``, ``Origin``) gets 403. On a loopback bind, a request whose
+``Host`` is not this machine's (DNS rebinding) gets 421.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import socket
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -41,7 +46,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 
 from sb3_cpl.label.render import ClipRenderer
-from sb3_cpl.label.store import CHOICES, LabelConflict, LabelStore
+from sb3_cpl.label.store import CHOICES, LabelConflict, LabelStore, sqlite_file
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_COOKIE = "sb3cpl_token"
@@ -98,29 +103,48 @@ def _pairs_from(path: str | os.PathLike) -> np.ndarray:
     return pairs.astype(np.int64)
 
 
-def random_pairs(n_segments: int, n_pairs: int, seed: int = 0) -> np.ndarray:
+def loopback_hosts(host: str) -> frozenset[str] | None:
+    """The ``Host`` names a server bound to ``host`` answers to (None: any, for a non-loopback bind).
+
+    :param host: the bind address
+    """
+    if not is_loopback(host):
+        return None
+    return frozenset({"localhost", "127.0.0.1", "::1", host.strip("[]").lower()})
+
+
+def random_pairs(n_segments: int, n_pairs: int, seed: int = 0, exclude: Iterable[tuple[int, int]] = ()) -> np.ndarray:
     """``n_pairs`` distinct pairs of different segments, in random order (all pairs when there are fewer).
 
     :param n_segments: N
     :param n_pairs: how many pairs
     :param seed: seed of the draw
+    :param exclude: pairs not to draw (in either order), e.g. those an earlier batch asked already
+    :raises ValueError: when every pair is excluded
     """
     if int(n_pairs) < 1:
         raise ValueError(f"the number of pairs must be >= 1, got {n_pairs}")
     if n_segments < 2:
         raise ValueError(f"at least 2 segments are needed to make pairs, got {n_segments}")
     rng = np.random.default_rng(seed)
-    total = n_segments * (n_segments - 1) // 2
+    taken = {(min(int(a), int(b)), max(int(a), int(b))) for a, b in exclude}
+    taken = {(a, b) for a, b in taken if 0 <= a < b < n_segments}
+    total = n_segments * (n_segments - 1) // 2 - len(taken)
+    if total < 1:
+        raise ValueError(f"every one of the {len(taken)} pairs of {n_segments} segments is asked already")
     n_pairs = min(int(n_pairs), total)
     if total <= 4 * n_pairs:
         i, j = np.triu_indices(n_segments, k=1)
+        if taken:
+            keep = np.array([(int(a), int(b)) not in taken for a, b in zip(i, j)], dtype=bool)
+            i, j = i[keep], j[keep]
         pick = rng.permutation(total)[:n_pairs]
         pairs = np.stack([i[pick], j[pick]], axis=1)
     else:
         seen: set[tuple[int, int]] = set()
         while len(seen) < n_pairs:
             a, b = rng.integers(0, n_segments, size=2)
-            if a != b:
+            if a != b and (int(min(a, b)), int(max(a, b))) not in taken:
                 seen.add((int(min(a, b)), int(max(a, b))))
         pairs = np.array(sorted(seen), dtype=np.int64)[rng.permutation(n_pairs)]
     flip = rng.random(len(pairs)) < 0.5  # which segment is shown on the left is random too
@@ -148,6 +172,8 @@ class LabelApp:
     :param cache_dir: where clips are cached (default: ``<store>.clips`` beside an SQLite store, else a temp dir)
     :param renderer: a running :class:`ClipRenderer` to share (it is not closed with the app; ``clip_size``, ``fps``
         and ``cache_dir`` are then its own)
+    :param allowed_hosts: the ``Host`` names requests may carry (None: any; :func:`serve` passes
+        :func:`loopback_hosts` of its bind address)
     """
 
     def __init__(
@@ -167,9 +193,13 @@ class LabelApp:
         frame_step: int = 2,
         cache_dir: str | os.PathLike | None = None,
         renderer: ClipRenderer | None = None,
+        allowed_hosts: Iterable[str] | None = None,
     ) -> None:
         if query not in QUERY_STRATEGIES:
             raise ValueError(f"query must be one of {', '.join(QUERY_STRATEGIES)}, got {query!r}")
+        if isinstance(ahead, bool) or int(ahead) != ahead or ahead < 0:
+            raise ValueError(f"ahead must be a whole number >= 0, got {ahead!r}")
+        self.allowed_hosts = None if allowed_hosts is None else frozenset(h.lower() for h in allowed_hosts)
         self.own_store = not isinstance(store, LabelStore)
         self.store = store if isinstance(store, LabelStore) else LabelStore(store)
         self.token = token or None
@@ -180,23 +210,24 @@ class LabelApp:
         self._lock = threading.Lock()
         self.unservable: dict[int, str] = {}  # query id -> why its clips cannot be made (set aside, logged)
         for path in data:
-            info = self._info(str(Path(path).resolve()))
-            self.store.check_data(info.path)  # a file regenerated under its queries would show other segments
+            info = self._info(str(Path(path).resolve()))  # checks that the file is not regenerated under its queries
             if not any(q["data_path"] == info.path for q in self.store.queries(batch)):
                 if pairs_from is not None:
                     pairs = _pairs_from(pairs_from)
                 else:
                     n = n_pairs if n_pairs is not None else min(1000, info.n_segments)
-                    pairs = random_pairs(info.n_segments, n, seed)
+                    # a new batch on a file asks pairs that no earlier batch asked
+                    asked = [(q["first"], q["second"]) for q in self.store.queries() if q["data_path"] == info.path]
+                    pairs = random_pairs(info.n_segments, n, seed, exclude=asked)
                 if pairs.size and (pairs.min() < 0 or pairs.max() >= info.n_segments):
                     raise ValueError(f"pairs index segments outside [0, {info.n_segments - 1}] of {info.path}")
                 self.store.add_queries(info.path, pairs, batch=batch)
         self.own_renderer = renderer is None
         if renderer is None:
             if cache_dir is None:
-                url = self.store.url
-                if url.startswith("sqlite:///"):
-                    cache_dir = url[len("sqlite:///") :] + ".clips"
+                db_file = sqlite_file(self.store.url)
+                if db_file is not None:
+                    cache_dir = f"{db_file}.clips"
                 else:
                     cache_dir = Path(tempfile.gettempdir()) / "sb3_cpl_label_clips"
             renderer = ClipRenderer(cache_dir, size=clip_size, fps=fps, frame_step=frame_step)
@@ -218,6 +249,9 @@ class LabelApp:
                 return self._data[path]
         from sb3_cpl.data.dataset import PreferenceDataset
 
+        # every file the store's queries name, not only those given as data: one regenerated under its queries
+        # would show other segments than the ones asked (its queries are then set aside, see next_payload)
+        self.store.check_data(path)
         data = PreferenceDataset.load(path)
         starts = data.metadata.get("segments", {}).get("start") if isinstance(data.metadata.get("segments"), dict) else None
         lengths = [data.segment_length] * len(data) if data.mask is None else [int(x) for x in data.mask.sum(axis=1).tolist()]
@@ -329,8 +363,24 @@ class LabelApp:
         def _error(status: int, detail: str) -> JSONResponse:
             return JSONResponse({"detail": detail}, status_code=status)
 
+        allowed_hosts = self.allowed_hosts
+
         @app.middleware("http")
         async def _auth(request: Request, call_next: Any) -> Any:
+            if allowed_hosts is not None:
+                host = request.headers.get("host", "")
+                name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.rsplit(":", 1)[0]
+                if name.lower() not in allowed_hosts:
+                    return _error(421, f"this server answers to {', '.join(sorted(allowed_hosts))}, not Host {host!r}")
+            if request.method not in ("GET", "HEAD", "OPTIONS"):
+                site = request.headers.get("sec-fetch-site")
+                origin = request.headers.get("origin")
+                own = f"{request.url.scheme}://{request.headers.get('host', '')}"
+                if (site is not None and site not in ("same-origin", "none")) or (origin is not None and origin != own):
+                    return _error(403, f"a request from another page ({origin or site}) cannot change the labels")
+                media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+                if media != "application/json":
+                    return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
             set_cookie = False
             if token is not None:
                 given = None
@@ -366,11 +416,17 @@ class LabelApp:
             declared = request.headers.get("content-length", "")
             if declared.isdigit() and int(declared) > MAX_BODY_BYTES:  # before reading it into memory
                 return _error(413, f"the request body has {int(declared)} bytes, at most {MAX_BODY_BYTES} are accepted")
-            raw = await request.body()
+            chunks, size = [], 0
+            async for chunk in request.stream():  # counted as it arrives: a chunked body declares no length
+                size += len(chunk)
+                if size > MAX_BODY_BYTES:
+                    return _error(
+                        413, f"the request body has more than {MAX_BODY_BYTES} bytes; at most {MAX_BODY_BYTES} are accepted"
+                    )
+                chunks.append(chunk)
+            raw = b"".join(chunks)
             if not raw:
                 return {}
-            if len(raw) > MAX_BODY_BYTES:
-                return _error(413, f"the request body has {len(raw)} bytes, at most {MAX_BODY_BYTES} are accepted")
             try:
                 body = json.loads(raw)
             except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
@@ -410,8 +466,8 @@ class LabelApp:
                     finite = not isinstance(rms, bool) and isinstance(rms, (int, float)) and np.isfinite(float(rms))
                 except OverflowError:  # an integer beyond a float's range
                     finite = False
-                if not finite:
-                    return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300])
+                if not finite or float(rms) < 0:
+                    return _error(422, f"'response_ms' must be a number of milliseconds >= 0, found {rms!r}"[:300])
             labeler = _labeler(request, body)
             try:
                 label_id = await run_in_threadpool(
@@ -502,6 +558,8 @@ class ServerHandle:
 
 
 def _bind(host: str, port: int) -> socket.socket:
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"port must be a whole number in [0, 65535], got {port!r}")
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -530,8 +588,13 @@ def serve_in_thread(
     import uvicorn
 
     check_bind(host, token)
-    label_app = LabelApp(store, token=token, **kwargs)
-    sock = _bind(host, port)
+    sock = _bind(host, port)  # before the app: a port in use fails before any query is added or worker started
+    kwargs.setdefault("allowed_hosts", loopback_hosts(host))
+    try:
+        label_app = LabelApp(store, token=token, **kwargs)
+    except BaseException:
+        sock.close()
+        raise
     actual = sock.getsockname()[1]
     config = uvicorn.Config(label_app.app, log_level="warning", access_log=False, lifespan="off")
     server = uvicorn.Server(config)
@@ -561,8 +624,13 @@ def serve(
     import uvicorn
 
     check_bind(host, token)
-    label_app = LabelApp(store, token=token, **kwargs)
-    sock = _bind(host, port)
+    sock = _bind(host, port)  # before the app: a port in use fails before any query is added or worker started
+    kwargs.setdefault("allowed_hosts", loopback_hosts(host))
+    try:
+        label_app = LabelApp(store, token=token, **kwargs)
+    except BaseException:
+        sock.close()
+        raise
     actual = sock.getsockname()[1]
     shown = f"[{host}]" if ":" in host else host
     suffix = f"?token={token}" if token else ""

@@ -126,7 +126,20 @@ def store_url(store: str | os.PathLike) -> str:
         if text.startswith("postgresql://"):  # SQLAlchemy's default PostgreSQL driver is psycopg2; we ship psycopg 3
             text = "postgresql+psycopg://" + text[len("postgresql://") :]
         return text
-    return "sqlite:///" + str(Path(text).expanduser().resolve())
+    # built, not concatenated: a file name with '?', '#' or '%' would otherwise be read as a URL's query or escape
+    path = str(Path(text).expanduser().resolve())
+    return sa.engine.URL.create("sqlite", database=path).render_as_string(hide_password=False)
+
+
+def sqlite_file(url: str) -> Path | None:
+    """The database file of an SQLite store URL (None for another database or an in-memory one).
+
+    :param url: a store URL, as :func:`store_url` returns it
+    """
+    parsed = sa.engine.make_url(url)
+    if parsed.get_backend_name() != "sqlite" or parsed.database in (None, "", ":memory:"):
+        return None
+    return Path(parsed.database)
 
 
 def _data_key(data_path: str | os.PathLike) -> str:
@@ -346,9 +359,12 @@ class LabelStore:
         :param n: how many
         :param batch: only queries of this batch (None: any)
         :param exclude: query ids to leave out
+        :raises ValueError: for ``n < 0`` (SQL reads ``LIMIT -1`` as no limit)
         """
+        if isinstance(n, bool) or int(n) != n or n < 0:
+            raise ValueError(f"n must be a whole number >= 0, got {n!r}")
         q = queries_table
-        stmt = self._open_queries(labeler, batch, time.time(), exclude).order_by(q.c.priority.desc(), q.c.id).limit(n)
+        stmt = self._open_queries(labeler, batch, time.time(), exclude).order_by(q.c.priority.desc(), q.c.id).limit(int(n))
         with self.engine.connect() as conn:
             return [self._query_dict(r) for r in conn.execute(stmt)]
 
@@ -401,8 +417,8 @@ class LabelStore:
         """
         if choice not in CHOICES:
             raise ValueError(f"choice must be one of {', '.join(CHOICES)}, got {choice!r}")
-        if response_ms is not None and not np.isfinite(response_ms):
-            raise ValueError(f"response_ms must be a finite number, got {response_ms!r}")
+        if response_ms is not None and not (np.isfinite(response_ms) and response_ms >= 0):
+            raise ValueError(f"response_ms must be a finite number of milliseconds >= 0, got {response_ms!r}")
         if not 0 <= int(query_id) <= _MAX_INT:
             raise KeyError(f"no query with id {query_id}")
         q, lab = queries_table, labels_table
@@ -457,8 +473,12 @@ class LabelStore:
             row = conn.execute(stmt).first()
             if row is None:
                 return None
+            if self.dialect == "postgresql":  # two undos at once (two tabs): the second waits, then finds no label
+                conn.execute(sa.select(q.c.id).where(q.c.id == row.query_id).with_for_update())
             now = time.time()
-            conn.execute(lab.delete().where(lab.c.id == row.id))
+            deleted = conn.execute(lab.delete().where(lab.c.id == row.id)).rowcount
+            if deleted != 1:  # removed by a concurrent undo since it was read: count it once
+                return None
             conn.execute(q.update().where(q.c.id == row.query_id).values(n_labels=q.c.n_labels - 1))
             free = sa.or_(q.c.lease_holder.is_(None), q.c.lease_holder == labeler, q.c.lease_expires < now)
             conn.execute(
