@@ -369,18 +369,9 @@ class LabelApp:
         async def _auth(request: Request, call_next: Any) -> Any:
             if allowed_hosts is not None:
                 host = request.headers.get("host", "")
-                name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.rsplit(":", 1)[0]
-                if name.lower() not in allowed_hosts:
+                host_name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.rsplit(":", 1)[0]
+                if host_name.lower() not in allowed_hosts:
                     return _error(421, f"this server answers to {', '.join(sorted(allowed_hosts))}, not Host {host!r}")
-            if request.method not in ("GET", "HEAD", "OPTIONS"):
-                site = request.headers.get("sec-fetch-site")
-                origin = request.headers.get("origin")
-                own = f"{request.url.scheme}://{request.headers.get('host', '')}"
-                if (site is not None and site not in ("same-origin", "none")) or (origin is not None and origin != own):
-                    return _error(403, f"a request from another page ({origin or site}) cannot change the labels")
-                media = request.headers.get("content-type", "").split(";")[0].strip().lower()
-                if media != "application/json":
-                    return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
             set_cookie = False
             if token is not None:
                 given = None
@@ -393,6 +384,15 @@ class LabelApp:
                     given = request.cookies.get(TOKEN_COOKIE)
                 if given is None or not hmac.compare_digest(given.encode(), token.encode()):
                     return _error(401, "missing or wrong token: send 'Authorization: Bearer <token>' or open /?token=<token>")
+            if request.method not in ("GET", "HEAD", "OPTIONS"):
+                site = request.headers.get("sec-fetch-site")
+                origin = request.headers.get("origin")
+                own = f"{request.url.scheme}://{request.headers.get('host', '')}"
+                if (site is not None and site not in ("same-origin", "none")) or (origin is not None and origin != own):
+                    return _error(403, f"a request from another page ({origin or site}) cannot change the labels")
+                media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+                if media != "application/json":
+                    return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
             response = await call_next(request)
             if set_cookie and token is not None:
                 response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict")
