@@ -59,6 +59,7 @@ _COLLECT_FLAGS = {
     "gamma": "--gamma",
     "horizon": "--horizon",
     "temperature": "--temperature",
+    "workers": "--workers",
 }
 
 #: ``sb3-cpl relabel``: the fit's and the sampling's parameters and their flags.

@@ -184,6 +184,24 @@ def test_failed_save_keeps_the_previous_file(tmp_path, monkeypatch):
     assert os.listdir(tmp_path) == ["d.npz"]  # no temporary file left behind
 
 
+def test_metadata_that_save_would_refuse_or_change_is_refused_at_construction(tmp_path):
+    # an int key passed json.dumps, then save's sort_keys raised (str < int), and it would come back as "0"
+    with pytest.raises(DatasetError, match=r"field 'metadata': keys must be strings \(JSON's\), found 0 \(int\)"):
+        PreferenceDataset(**_arrays(), metadata={"counts": {0: 1, "b": 2}})
+    with pytest.raises(DatasetError, match=r"field 'metadata': keys must be strings"):
+        PreferenceDataset(**_arrays(), metadata={"runs": [{1.5: "x"}]})
+    data = PreferenceDataset(**_arrays(), metadata={"counts": {"0": 1, "b": 2}})
+    assert PreferenceDataset.load(data.save(tmp_path / "d.npz")).metadata["counts"] == {"0": 1, "b": 2}
+
+
+def test_a_replaced_file_keeps_its_permissions(tmp_path):
+    path = tmp_path / "d.npz"
+    PreferenceDataset(**_arrays()).save(path)
+    os.chmod(path, 0o640)
+    PreferenceDataset(**_arrays(seed=1)).save(path)
+    assert (path.stat().st_mode & 0o777) == 0o640
+
+
 def test_split_keeps_pairs_whole_and_disjoint():
     rng = np.random.default_rng(0)
     n = 100

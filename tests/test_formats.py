@@ -351,6 +351,43 @@ def test_imitation_arrays_round_trip_flips_the_convention(small, tmp_path):
         np.testing.assert_array_equal(back.next_obs[back.pairs[:, 1]], small.next_obs[small.pairs[:, 1]])
 
 
+def test_imitation_round_trip_is_exact_for_soft_labels_below_a_half(small):
+    # 1 - x in float32 rounds for x < 0.5 (0.1 came back as 0.10000002); the export writes float64
+    labels = np.array([0.1, 0.3, 0.2, 0.7, 1e-7, 0.0, 1.0], np.float32)
+    back = from_imitation_pairs(to_imitation_arrays(small.replace(label=labels)))
+    np.testing.assert_array_equal(back.label, labels)
+
+
+def test_cpl_npz_names_its_own_score_key_for_nan(tmp_path):
+    rng = np.random.default_rng(2)
+    obs, act, rew = rng.normal(size=(6, L, OBS)), rng.normal(size=(6, L, ACT)), rng.normal(size=(6, L))
+    rew[2, 1] = np.nan
+    with pytest.raises(DatasetError, match=r"s\.npz: field 'rl_sum': contains 1 NaN or inf values"):
+        from_cpl_npz(_savez(tmp_path / "s.npz", obs=obs, action=act, rl_sum=rew))
+
+
+def test_preference_transformer_segments_keep_their_episode_through_subset_and_split():
+    rng = np.random.default_rng(0)
+    T = 40
+    traj = {"observations": rng.normal(size=(T, 3)).astype(np.float32), "actions": rng.normal(size=(T, 2)).astype(np.float32),
+            "timeouts": np.zeros(T, bool)}  # fmt: skip
+    traj["timeouts"][19] = True  # episodes: steps 0-19 and 20-39
+    labels = {"start_indices": np.array([0, 2, 20, 4]), "start_indices_2": np.array([2, 22, 24, 26]),
+              "human_label": np.array([0, 1, 0, 1]), "query_len": np.array(5)}  # fmt: skip
+    data = from_preference_transformer(labels, traj)
+    assert data.metadata["segments"] == {"episode": [0, 0, 0, 1, 1, 1, 1], "start": [0, 2, 4, 20, 22, 24, 26]}
+    sub = data.subset(np.array([3, 4, 5, 6]))
+    assert sub.metadata["segments"]["start"] == [20, 22, 24, 26]  # in step with the segments kept
+    train, val = data.split(0.4, seed=1)
+    for part in (train, val):  # each segment's recorded start is where its observations come from
+        for obs, start in zip(part.obs, part.metadata["segments"]["start"]):
+            np.testing.assert_array_equal(obs, traj["observations"][start : start + 5])
+    assert not set(train.episodes().tolist()) & set(val.episodes().tolist())  # overlapping windows stay together
+    crossing = {**labels, "start_indices": np.array([0, 2, 20, 4]), "start_indices_2": np.array([2, 18, 24, 26])}
+    with pytest.raises(DatasetError, match=r"field 'start_indices_2': 1 segments .* first at entry 1 \(start 18\)"):
+        from_preference_transformer(crossing, traj)
+
+
 def test_imitation_arrays_preference_one_means_first_wins():
     rng = np.random.default_rng(7)
     arrays = {f"obs_{i}": rng.normal(size=(3, L, OBS)) for i in (1, 2)}

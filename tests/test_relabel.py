@@ -92,6 +92,33 @@ def test_mlp_soft_labels_and_segment_input():
         relabel(clf, _trajectories(0), n_pairs=10)
 
 
+def test_relabelled_segments_keep_their_fields_and_episodes(tmp_path):
+    # relabel rebuilt the dataset from obs/action/reward/mask/next_obs: behaviour_log_prob (PPL), the states and
+    # the episode of each segment (split's guard against overlapping windows on both sides) were lost
+    from sb3_cpl.envs import make_point_dataset
+
+    src = make_point_dataset(n_episodes=30, episode_length=20, segment_length=10, n_pairs=100, seed=0)
+    assert src.behaviour_log_prob is not None and src.episodes() is not None
+    clf = fit_segment_classifier(src, seed=0)
+    out = relabel(clf, src, 40, seed=0, metadata={"env_id": "PointGoal-v0"})
+    picked = [int(np.flatnonzero((src.obs == o).all(axis=(1, 2)))[0]) for o in out.obs]
+    np.testing.assert_array_equal(out.behaviour_log_prob, src.behaviour_log_prob[picked])
+    np.testing.assert_array_equal(out.episodes(), src.episodes()[picked])
+    assert out.metadata["teacher"] == "relabel-logistic" and "summary" not in out.metadata
+    arrays = {k: v for k, v in src.arrays().items() if k not in ("pairs", "label", "score")}
+    np.savez(tmp_path / "segs.npz", **arrays)  # a segments file without preferences
+    out = relabel(clf, tmp_path / "segs.npz", 40, seed=0)
+    picked = [int(np.flatnonzero((src.obs == o).all(axis=(1, 2)))[0]) for o in out.obs]
+    for key in ("reward", "next_obs", "behaviour_log_prob"):
+        np.testing.assert_array_equal(getattr(out, key), getattr(src, key)[picked])
+    traj = _trajectories(5)  # flat trajectories: each window's episode and start step are recorded
+    out = relabel(fit_segment_classifier(_few_labels(), seed=0), traj, 50, L, seed=1)
+    seg = out.metadata["segments"]
+    for obs, start, episode in zip(out.obs, seg["start"], seg["episode"]):
+        np.testing.assert_array_equal(obs, traj["observations"][start : start + L])
+        assert episode == start // EP_LEN
+
+
 def test_same_seed_same_labels():
     few, traj = _few_labels(), _trajectories(5)
     a = relabel(fit_segment_classifier(few, seed=3), traj, 200, L, seed=4)

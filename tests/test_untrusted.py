@@ -164,8 +164,31 @@ def test_hyperparameters_read_back_from_a_file_are_revalidated(data, tmp_path, l
     bad = _edit_zip(tmp_path / "m.zip", tmp_path / "bad2.zip", lambda d: d.update(batch_size=0))
     with pytest.raises(ValueError, match=r"bad2\.zip: .*batch_size must be an integer >= 1, got 0"):
         CPL.load(bad) if loader == "load" else CPL.load_safe(bad, "PointGoal-v0")
-    model = CPL.load(tmp_path / "m.zip", custom_objects={"learning_rate": 0.0})  # given by the caller: not checked
+    model = CPL.load(tmp_path / "m.zip", custom_objects={"learning_rate": 0.0})  # SB3's idiom to run a model only
     assert model.alpha == 0.1
+
+
+@pytest.mark.parametrize("loader", ["load", "load_safe"])
+def test_hyperparameters_given_to_load_are_checked_too(data, tmp_path, loader):
+    # rl-zoo3's -i passes the yml's and -params' hyperparameters to load: a value the constructor refuses was trained
+    # on, and the file it wrote could not be loaded again
+    from sb3_cpl import IPL, PPL
+
+    for cls, bad, match in [
+        (CPL, {"alpha": -5.0}, "alpha must be a finite number > 0, got -5"),
+        (PPL, {"gamma": 5.0}, "gamma must lie in \\[0, 1\\], got 5.0"),
+        (IPL, {"tau": 0.0}, "tau \\(polyak coefficient\\) must lie in \\(0, 1\\], got 0.0"),
+    ]:
+        path = tmp_path / f"{cls.__name__}.zip"
+        cls("MlpPolicy", "PointGoal-v0", data, **TINY).save(path)
+        with pytest.raises(ValueError, match=rf"{cls.__name__}\.zip: a hyperparameter given to load is refused: {match}"):
+            if loader == "load":
+                cls.load(path, **bad)
+            else:
+                cls.load_safe(path, "PointGoal-v0", custom_objects=bad)
+        good = dict.fromkeys(bad, 0.5)  # an allowed value given the same way is taken
+        model = cls.load(path, **good) if loader == "load" else cls.load_safe(path, "PointGoal-v0", custom_objects=good)
+        assert all(getattr(model, k) == 0.5 for k in good)
 
 
 # ---------------------------------------------------------------------- memory from a small file
@@ -378,9 +401,9 @@ def test_preference_transformer_fractional_query_len_and_infinite_labels_are_ref
 @pytest.mark.parametrize(
     ("option", "value", "match"),
     [
-        ("--temperature", "nan", "temperature must be a finite number >= 0, got nan"),
-        ("--tie-tolerance", "nan", "tie_tolerance must be a finite number >= 0, got nan"),
-        ("--workers", "-3", "workers must be an integer >= 1 .* got -3"),
+        ("--temperature", "nan", "--temperature must be a finite number >= 0, got nan"),
+        ("--tie-tolerance", "nan", "--tie-tolerance must be a finite number >= 0, got nan"),
+        ("--workers", "-3", "--workers must be an integer >= 1 .* got -3"),
     ],
 )
 def test_collect_refuses_nan_and_negative_options(tmp_path, capsys, option, value, match):

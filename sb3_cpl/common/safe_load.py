@@ -36,7 +36,7 @@ import pickle  # only for its exception class: nothing is unpickled here
 import re
 import warnings
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -252,6 +252,10 @@ _NOT_REVALIDATED = frozenset(
 )
 
 
+#: values a caller may give ``load`` that the constructor would refuse (a learning rate of 0 to run a model only)
+_GIVEN_UNCHECKED = frozenset(("learning_rate", "lr_schedule"))
+
+
 class _SpacesOnly:
     """Just the spaces of a model, for re-running its constructor's checks without its env."""
 
@@ -266,31 +270,42 @@ class _SpacesOnly:
         self.env = _Env()
 
 
-def check_hyperparameters(model: Any, source: Any, exclude: Iterable[str] = ()) -> None:
+def check_hyperparameters(model: Any, source: Any, given: Mapping[str, Any] | Iterable[str] = ()) -> None:
     """Re-run the constructor's checks on the hyperparameters of a model read back from a file.
 
     A file may hold values its constructor refuses (``alpha=-5``); this calls the constructor again, without
     building anything (``_init_setup_model=False``), with each constructor argument the model has as an attribute.
+    Values the caller gave to ``load`` (``kwargs``, ``custom_objects``; rl-zoo3's ``-i`` passes the yml's
+    hyperparameters so) are checked too, and named as given, except schedules and other callables, which the
+    constructor's checks do not read, and a given ``learning_rate`` (SB3's ``custom_objects={"learning_rate": 0.0}``
+    for a model that is only run).
 
     :param model: the loaded model (before or after its networks are built)
     :param source: the file (for the message)
-    :param exclude: arguments given by the caller rather than read from the file (not checked)
-    :raises ValueError: the constructor's message, prefixed with the file
+    :param given: the names (or names and values) the caller gave instead of the file's
+    :raises ValueError: the constructor's message, prefixed with the file and whether the value came from it
     """
     cls = type(model)
-    skip = _NOT_REVALIDATED | set(exclude)
+    given_names = set(given)
     values = {
         name: getattr(model, name)
         for name in inspect.signature(cls.__init__).parameters
-        if name not in skip and name in vars(model)
+        if name not in _NOT_REVALIDATED and name in vars(model) and not callable(getattr(model, name))
     }
     env = _SpacesOnly(model.observation_space, model.action_space).env
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            cls(policy=model.policy_class, env=env, _init_setup_model=False, **values)
-    except (ValueError, TypeError, AssertionError) as e:
-        raise ValueError(f"{source}: a hyperparameter read back from the file is refused: {e}") from e
+    # SB3's idiom for loading a model to run it, custom_objects={"learning_rate": 0.0}, stays allowed
+    values = {k: v for k, v in values.items() if not (k in given_names and k in _GIVEN_UNCHECKED)}
+    from_file = {k: v for k, v in values.items() if k not in given_names}
+    checks = [(from_file, "read back from the file")]
+    if len(from_file) < len(values):  # then with the caller's values too
+        checks.append((values, "given to load"))
+    for checked, where in checks:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                cls(policy=model.policy_class, env=env, _init_setup_model=False, **checked)
+        except (ValueError, TypeError, AssertionError) as e:
+            raise ValueError(f"{source}: a hyperparameter {where} is refused: {e}") from e
 
 
 def _tensor_dims(obj: Any, out: set[int]) -> set[int]:
@@ -508,7 +523,7 @@ def load_safe(
         data={k: plain[k] for k in ("n_critics", "n_ensemble") if k in plain},  # numbers of networks of the algorithm
         **{k: v for k, v in plain.items() if isinstance(v, dict) or "net_arch" in k},
     )
-    check_hyperparameters(model, zip_path, exclude=given)
+    check_hyperparameters(model, zip_path, given=given)
     model._setup_model()
     try:
         model.set_parameters(params, exact_match=True, device=dev)
@@ -552,7 +567,7 @@ class ModelFileMixin:
         if not isinstance(path, io.BufferedIOBase):
             path = check_saved_by(path, cls.__name__, cls._legacy_key)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
-        check_hyperparameters(model, path, exclude={*(custom_objects or {}), *kwargs})
+        check_hyperparameters(model, path, given={*(custom_objects or {}), *kwargs})
         return model
 
     @classmethod

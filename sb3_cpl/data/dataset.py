@@ -64,6 +64,23 @@ _ALL_KEYS = (
 )
 
 
+def _non_string_key(value: Any) -> Any:
+    """The first dict key inside ``value`` that is not a string (JSON turns it into one on the way back), else None."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                return key
+            found = _non_string_key(item)
+            if found is not None:
+                return found
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            found = _non_string_key(item)
+            if found is not None:
+                return found
+    return None
+
+
 class DatasetError(ValueError):
     """A preference dataset (array, file or field) is malformed. The message names the problem."""
 
@@ -93,9 +110,12 @@ def atomic_write(path: str | os.PathLike, write_fn: Any, suffix: str = "") -> Pa
         write_fn(tmp)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
+        if final.exists():  # a replaced file keeps its permissions (a 0640 dataset stays 0640)
+            os.chmod(tmp, final.stat().st_mode & 0o7777)
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
         os.replace(tmp, final)
     except BaseException:
         if os.path.exists(tmp):
@@ -345,9 +365,12 @@ class PreferenceDataset:
                 raise self._err("label", f"labels are probabilities in [0, 1], found range [{label.min()}, {label.max()}]")
         if self.pairs is None and self.score is None:
             raise self._err("pairs", "the dataset has neither 'pairs'/'label' nor 'score': there is no preference")
+        bad_key = _non_string_key(self.metadata)
+        if bad_key is not None:
+            raise self._err("metadata", f"keys must be strings (JSON's), found {bad_key!r} ({type(bad_key).__name__})")
         try:
-            json.dumps(self.metadata)
-        except TypeError as e:
+            json.dumps(self.metadata, sort_keys=True)  # as save() writes it
+        except (TypeError, ValueError) as e:
             raise self._err("metadata", f"must be JSON-serialisable: {e}") from e
 
     def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:

@@ -21,7 +21,7 @@ from torch import nn
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset, npz_fields, read_npz
 from sb3_cpl.data.formats.hdf5 import MINARI_PREFIX
-from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts
+from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts, window_provenance
 from sb3_cpl.data.named import resolve
 
 KINDS = ("logistic", "mlp")
@@ -317,6 +317,12 @@ def load_unlabeled(
     )
 
 
+#: the per-segment fields of a dataset, which relabelled segments keep
+_SEGMENT_FIELDS = ("obs", "action", "reward", "mask", "next_obs", "state", "sim_state", "behaviour_log_prob")
+#: metadata of the source that describes its labels, not its segments (replaced by the relabelling's)
+_SOURCE_LABEL_KEYS = ("teacher", "teacher_params", "labels", "n_pairs", "summary", "relabel", "format_version")
+
+
 def _segments_from_arrays(arrays: dict[str, np.ndarray], source: str) -> PreferenceDataset:
     for key in ("obs", "action"):
         if key not in arrays:
@@ -324,10 +330,10 @@ def _segments_from_arrays(arrays: dict[str, np.ndarray], source: str) -> Prefere
         if np.ndim(arrays[key]) < 2:
             raise DatasetError(f"{source}: field '{key}': expected shape (N, L, ...), found {np.shape(arrays[key])}")
     n = arrays["obs"].shape[0]
+    # every per-segment field the file has (behaviour_log_prob for PPL, states for clips), not the file's pairs or scores
+    kept: dict[str, Any] = {k: arrays[k] for k in _SEGMENT_FIELDS if k in arrays and k not in ("obs", "action")}
     # no preferences yet: a dummy score (dropped again by relabel) satisfies the dataset's validation
-    return PreferenceDataset(
-        arrays["obs"], arrays["action"], score=np.zeros(n, np.float32), mask=arrays.get("mask"), source=source
-    )
+    return PreferenceDataset(arrays["obs"], arrays["action"], score=np.zeros(n, np.float32), source=source, **kept)
 
 
 def relabel(
@@ -371,10 +377,10 @@ def relabel(
         n_avail = len(src)
         n_seg = min(n_avail, 2 * n_pairs) if n_segments is None else min(n_segments, n_avail)
         idx = np.sort(rng.choice(n_avail, size=n_seg, replace=False))
-        kw = {
-            k: (None if getattr(src, k) is None else getattr(src, k)[idx])
-            for k in ("obs", "action", "reward", "mask", "next_obs")
-        }
+        # subset() keeps every per-segment field and the per-segment metadata (episode, start) in step
+        segments = src.replace(pairs=None, label=None, score=np.zeros(n_avail, np.float32)).subset(idx)
+        kw = {k: getattr(segments, k) for k in _SEGMENT_FIELDS if getattr(segments, k) is not None}
+        inherited = {k: v for k, v in segments.metadata.items() if k not in _SOURCE_LABEL_KEYS}
         seg_len = src.segment_length
         origin = "segments"
     else:
@@ -388,6 +394,7 @@ def relabel(
         n_seg = min(starts.size, 2 * n_pairs) if n_segments is None else min(n_segments, starts.size)
         chosen = np.sort(rng.choice(starts, size=n_seg, replace=False))
         kw = cut_windows(src, chosen, segment_length)
+        inherited = {"segments": window_provenance(src, chosen)}  # split() keeps an episode's windows on one side
         seg_len = segment_length
         origin = "trajectories"
     if n_seg < 2:
@@ -401,7 +408,7 @@ def relabel(
         label = 0.5 * (np.sign(diff) + 1.0)
     else:
         label = 1.0 / (1.0 + np.exp(-diff))
-    meta = dict(metadata or {})
+    meta = {**inherited, **(metadata or {})}
     meta["relabel"] = {
         "classifier": classifier.info,
         "held_out_accuracy": classifier.held_out_accuracy,

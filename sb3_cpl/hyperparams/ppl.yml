@@ -15,7 +15,7 @@ default: &default
   kl_coef: 1.0
   contrastive_bias: 1.0
   bc_steps: 0
-  lr_warmup_steps: 500
+  lr_warmup_steps: 500  # after BC pretraining only: unused at bc_steps 0, read when a sampler or -params sets bc_steps > 0
   mode: auto
   estimate_behaviour: false
   policy_kwargs: "dict(net_arch=[256, 256], distribution='gaussian')"

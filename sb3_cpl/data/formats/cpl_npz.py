@@ -99,6 +99,8 @@ def from_cpl_npz(path: str | os.PathLike, score_key: str | None = None) -> Prefe
         raw = arrays[score_key]
         if raw.dtype.kind not in "fiub":
             raise format_error(source, score_key, f"expected a numeric score, found dtype {raw.dtype}")
+        if raw.dtype.kind == "f" and not np.isfinite(raw).all():
+            raise format_error(source, score_key, f"contains {int((~np.isfinite(raw)).sum())} NaN or inf values")
         if raw.ndim == 1 and raw.shape == (n,):
             score = raw.astype(np.float32)
         elif raw.ndim == 2 and raw.shape[0] == n:

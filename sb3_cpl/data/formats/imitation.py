@@ -138,7 +138,7 @@ def _from_imitation_arrays(arrays: dict[str, np.ndarray], source: str) -> Prefer
         raise format_error(
             source, "preferences", f"expected a numeric array of shape ({m},), found shape {pref.shape} dtype {pref.dtype}"
         )
-    pref = pref.astype(np.float32)
+    pref = pref.astype(np.float64)  # 1 - p below is exact in float64 (our export writes float64)
     if not np.isfinite(pref).all() or pref.min() < 0 or pref.max() > 1:
         raise format_error(
             source, "preferences", f"expected P(first preferred) in [0, 1], found range [{pref.min()}, {pref.max()}]"
@@ -157,7 +157,8 @@ def _from_imitation_arrays(arrays: dict[str, np.ndarray], source: str) -> Prefer
         np.concatenate(obs_parts),
         np.concatenate([arrays["act_1"], arrays["act_2"]]),
         pairs=pairs,
-        label=(1.0 - pref).astype(np.float32),  # imitation: P(first preferred); ours: P(second preferred)
+        # imitation: P(first preferred); ours: P(second preferred); 1 - p in float64, exact for our float64 export
+        label=(1.0 - np.asarray(pref, dtype=np.float64)).astype(np.float32),
         reward=reward,
         next_obs=next_obs,
         metadata={"imported_from": "imitation", "file": os.path.basename(source)},
@@ -169,7 +170,8 @@ def to_imitation_arrays(data: PreferenceDataset) -> dict[str, np.ndarray]:
     """The plain-array form of imitation's preference data (see :func:`from_imitation_pairs`).
 
     ``obs_i`` is (M, L+1, \\*obs_shape) like imitation's fragments when the dataset has ``next_obs``, else
-    (M, L, \\*obs_shape); ``preferences = 1 - label`` (imitation's P(first preferred)); ``rews_i`` when the
+    (M, L, \\*obs_shape); ``preferences = 1 - label`` (imitation's P(first preferred), float64 so that the import
+    gives the labels back exactly); ``rews_i`` when the
     dataset has rewards. Save it with ``np.savez`` (no pickle).
 
     :param data: a dataset with pairs
@@ -191,5 +193,6 @@ def to_imitation_arrays(data: PreferenceDataset) -> dict[str, np.ndarray]:
         out[f"obs_{i}"], out[f"act_{i}"] = obs[idx], data.action[idx]
         if data.reward is not None:
             out[f"rews_{i}"] = data.reward[idx]
-    out["preferences"] = (1.0 - data.label).astype(np.float32)
+    # float64: 1 - label is exact there (in float32 it rounds for labels below 0.5, and the import would differ)
+    out["preferences"] = 1.0 - data.label.astype(np.float64)
     return out

@@ -11,7 +11,7 @@ import numpy as np
 from sb3_cpl.data.dataset import PreferenceDataset, read_npz
 from sb3_cpl.data.formats._common import TrajectorySource, format_error
 from sb3_cpl.data.formats.hdf5 import MINARI_PREFIX
-from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts
+from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts, window_provenance
 
 _PT_LABEL_KEYS = ("human_label", "labels", "label")
 
@@ -144,22 +144,25 @@ def from_preference_transformer(
         )
     uniq, inverse = np.unique(all_starts, return_inverse=True)
     if check_episodes:
-        valid = np.isin(uniq, valid_window_starts(traj, query_len))
-        if not valid.all():
-            first = int(uniq[~valid][0])
-            raise format_error(
-                lsource,
-                "start_indices",
-                f"{int((~valid).sum())} segments of length {query_len} cross an episode boundary of {tsource} "
-                f"(terminals/timeouts), first at start {first}; pass check_episodes=False to keep them",
-            )
+        allowed = valid_window_starts(traj, query_len)
+        for key, arr in (("start_indices", s1), ("start_indices_2", s2)):
+            crossing = np.flatnonzero(~np.isin(arr, allowed))
+            if crossing.size:
+                raise format_error(
+                    lsource,
+                    key,
+                    f"{crossing.size} segments of length {query_len} cross an episode boundary of {tsource} "
+                    f"(terminals/timeouts), first at entry {int(crossing[0])} (start {int(arr[crossing[0]])}); pass "
+                    "check_episodes=False to keep them",
+                )
     seg = cut_windows(traj, uniq, query_len)
     pairs = np.stack([inverse[:m], inverse[m:]], axis=1).astype(np.int64)
     metadata = {
         "imported_from": "preference_transformer",
         "segment_length": int(query_len),
         "label_key": label_key,
-        "segment_starts": uniq.tolist(),
+        # per segment, where subset() and split() keep them in step (split keeps an episode's windows together)
+        "segments": window_provenance(traj, uniq),
         "labels_file": os.path.basename(lsource),
         "trajectories_file": tsource if tsource.startswith(MINARI_PREFIX) else os.path.basename(tsource),
     }

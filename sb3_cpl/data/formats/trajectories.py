@@ -90,6 +90,19 @@ def valid_window_starts(arrays: Arrays, segment_length: int) -> np.ndarray:
     return starts[crossings == 0].astype(np.int64)
 
 
+def episode_of_steps(arrays: Arrays) -> np.ndarray:
+    """Integer (T,) array: the episode (0, 1, ...) of each step, from :func:`episode_ends`."""
+    end = episode_ends(arrays)
+    return np.concatenate([[0], np.cumsum(end[:-1])]).astype(np.int64)
+
+
+def window_provenance(arrays: Arrays, starts: np.ndarray) -> dict[str, list[int]]:
+    """``metadata["segments"]`` of windows cut at ``starts``: their episode and start step, one entry per window
+    (so that :meth:`PreferenceDataset.split` keeps overlapping windows of one episode on one side)."""
+    idx = np.asarray(starts, dtype=np.int64)
+    return {"episode": episode_of_steps(arrays)[idx].tolist(), "start": idx.tolist()}
+
+
 def cut_windows(arrays: Arrays, starts: np.ndarray, segment_length: int) -> dict[str, np.ndarray]:
     """Segment arrays (``obs``, ``action``, ``reward``, ``next_obs`` where available) of the given windows."""
     idx = np.asarray(starts, dtype=np.int64)[:, None] + np.arange(segment_length)[None, :]
