@@ -279,6 +279,68 @@ def test_ppo_rlhf_save_load_round_trip(point_data, tmp_path):
     assert loaded.env.ref_policy is loaded.ref_policy and loaded.pref_data is None
     loaded.learn(32, reset_num_timesteps=False)  # no data needed: the offline stages are done
     assert loaded.online_transitions == 96
+    # the reward model continues where it was (IterativeRLHF refits a loaded model each round): Adam's moments and
+    # the update count (they were dropped: 20 updates came back as 0, the optimizer state as empty)
+    assert loaded.reward_model.n_updates == model.reward_model.n_updates == 10
+    a, b = model.reward_model.optimizer.state_dict(), loaded.reward_model.optimizer.state_dict()
+    assert a["state"] and a["state"].keys() == b["state"].keys()
+    assert all(th.equal(a["state"][k]["exp_avg"], b["state"][k]["exp_avg"]) for k in a["state"])
+    safe = PPORLHF.load_safe(tmp_path / "ppo_rlhf.zip", "PointGoal-v0")
+    assert safe.reward_model.n_updates == 10 and safe.reward_model.optimizer.state_dict()["state"].keys() == a["state"].keys()
+
+
+def test_ppo_rlhf_loads_a_file_saved_without_the_reward_optimizer(point_data, tmp_path):
+    model = PPORLHF("MlpPolicy", "PointGoal-v0", point_data, **SMALL)
+    model.fit_reward_model()
+    model.save(tmp_path / "new.zip")
+    with zipfile.ZipFile(tmp_path / "new.zip") as src, zipfile.ZipFile(tmp_path / "old.zip", "w") as dst:
+        for item in src.infolist():  # the file as the package wrote it before: no reward_model.optimizer.pth
+            if item.filename != "reward_model.optimizer.pth":
+                dst.writestr(item, src.read(item.filename))
+    obs = np.zeros((1, 4), np.float32)
+    for loader in (PPORLHF.load, lambda f: PPORLHF.load_safe(f, "PointGoal-v0")):
+        old = loader(tmp_path / "old.zip")
+        np.testing.assert_array_equal(old.reward_model.predict(obs, obs[:, :2]), model.reward_model.predict(obs, obs[:, :2]))
+        assert old.reward_model.optimizer.state_dict()["state"] == {}  # a fresh Adam
+    with zipfile.ZipFile(tmp_path / "new.zip") as src, zipfile.ZipFile(tmp_path / "broken.zip", "w") as dst:
+        for item in src.infolist():  # another network missing is still refused
+            if item.filename != "ref_policy.pth":
+                dst.writestr(item, src.read(item.filename))
+    with pytest.raises((RuntimeError, ValueError), match="ref_policy"):
+        PPORLHF.load(tmp_path / "broken.zip")
+
+
+def test_ppo_rlhf_refuses_normalized_observations_foreign_reward_models_and_a_clamped_log_std(point_data):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(make_vec_env("PointGoal-v0", n_envs=1), norm_obs=True, norm_reward=False)
+    with pytest.raises(ValueError, match="VecNormalize env with norm_obs=True"):
+        PPORLHF("MlpPolicy", venv, point_data, **SMALL)
+    PPORLHF("MlpPolicy", VecNormalize(make_vec_env("PointGoal-v0", n_envs=1), norm_obs=False), point_data, **SMALL)
+    wide = gym.spaces.Box(-5.0, 5.0, (2,), np.float32)  # the same size, other bounds: actions would be rescaled
+    fitted = PreferenceRewardModel(ENV.observation_space, wide, net_arch=[16], seed=0)
+    with pytest.raises(ValueError, match="action_space is Box"):
+        PPORLHF("MlpPolicy", "PointGoal-v0", point_data, reward_model=fitted, **SMALL)
+    with pytest.raises(ValueError, match=r"log_std_init must lie in log_std_bounds \[-5.0, 0.0\], got 1.0"):
+        PPORLHF("MlpPolicy", "PointGoal-v0", point_data, **{**SMALL, "policy_kwargs": {"net_arch": [16], "log_std_init": 1.0}})
+
+
+def test_reward_accuracy_is_measured_on_every_pair_not_the_first_4096():
+    # the newest labels of the loop come last: a prefix of 4096 pairs never scored them
+    rng = np.random.default_rng(0)
+    n, length = 200, 3
+    obs = rng.normal(size=(n, length, 4)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, length, 2)).astype(np.float32)
+    pairs = rng.integers(0, n, size=(6000, 2))
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8], seed=0)
+    r = rm.predict(obs.reshape(-1, 4), act.reshape(-1, 2)).reshape(n, length).sum(axis=1)
+    label = (r[pairs[:, 1]] > r[pairs[:, 0]]).astype(np.float32)  # what the model itself prefers
+    label[4096:] = 1.0 - label[4096:]  # the last pairs disagree
+    data = PreferenceDataset(obs, act, pairs=pairs, label=label)
+    acc = rm.evaluate(data)["reward_accuracy"]
+    assert acc == pytest.approx(4096 / len(pairs), abs=1e-3)  # it was 1.0
+    assert rm.evaluate(data, max_pairs=4096)["reward_accuracy"] == pytest.approx(1.0)
 
 
 def test_ppo_rlhf_kl_penalty_is_the_log_ratio_of_the_sampled_action_not_the_clipped_one(point_data, tmp_path):

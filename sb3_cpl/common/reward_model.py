@@ -263,6 +263,10 @@ class PreferenceRewardModel:
 
         :param fitted: a model with the same spaces and architecture (e.g. from :func:`reward_model_options`)
         """
+        for name in ("observation_space", "action_space"):  # a box of other bounds would rescale actions otherwise
+            ours, theirs = getattr(self, name), getattr(fitted, name)
+            if ours != theirs:
+                raise ValueError(f"the fitted reward model's {name} is {theirs}, this one's is {ours}: fit it on these spaces")
         self.net.load_state_dict(fitted.net.state_dict())
         self.optimizer.load_state_dict(fitted.optimizer.state_dict())
         self.n_updates = fitted.n_updates
@@ -342,9 +346,13 @@ class PreferenceRewardModel:
         return values
 
     @th.no_grad()
-    def accuracy(self, sampler: PreferenceSampler, max_pairs: int = 4096) -> dict[str, float]:
+    def accuracy(self, sampler: PreferenceSampler, max_pairs: int | None = 4096) -> dict[str, float]:
         """Loss and accuracy over fixed, uncropped comparisons of a sampler's data (its pairs, or a fixed pairing
-        by score); every batch weighs by its pairs (the last one is smaller), NaN accuracy (all ties) skipped."""
+        by score); every batch weighs by its pairs (the last one is smaller), NaN accuracy (all ties) skipped.
+
+        :param sampler: the data
+        :param max_pairs: at most this many comparisons, the first ones (the validation during a fit); None: all
+        """
         self.net.eval()
         losses, accs, sizes = [], [], []
         for batch in sampler.evaluation_batches(max_pairs=max_pairs):
@@ -354,16 +362,19 @@ class PreferenceRewardModel:
             sizes.append(float(batch.pairs.shape[0]))
         return {"reward_loss": nanmean(losses, sizes), "reward_accuracy": nanmean(accs, sizes)}
 
-    def evaluate(self, data: PreferenceDataset | str | os.PathLike, mode: ModeOrAuto | None = None) -> dict[str, float]:
-        """Bradley-Terry loss and accuracy of the model on a dataset (e.g. a held-out one).
+    def evaluate(
+        self, data: PreferenceDataset | str | os.PathLike, mode: ModeOrAuto | None = None, max_pairs: int | None = None
+    ) -> dict[str, float]:
+        """Bradley-Terry loss and accuracy of the model on a dataset (e.g. a held-out one), on every pair by default.
 
         :param data: the dataset or its path
         :param mode: ``comparison`` (the data's pairs) or ``rank`` (a fixed pairing by score); default: the model's mode
+        :param max_pairs: at most this many comparisons, the first ones (None: all; the loop's newest labels are last)
         """
         data = resolve(data)
         mode = self._resolved_mode(data) if mode is None else mode
         sampler = PreferenceSampler(data, 1, mode=resolve_mode(mode, data), action_space=self.action_space, device=self.device)
-        return self.accuracy(sampler)
+        return self.accuracy(sampler, max_pairs=max_pairs)
 
     def _resolved_mode(self, data: PreferenceDataset) -> Mode:
         return resolve_mode(self.mode, data)

@@ -183,8 +183,13 @@ class PreferenceSampler:
             pairs, label = self._random_scored_pairs(n)
         return self.segments(winners(pairs, label))
 
-    def evaluation_batches(self, max_pairs: int = 4096, chunk: int = 256, seed: int = 0) -> Iterator[PreferenceBatch]:
-        """Fixed, uncropped comparisons for validation: the dataset's pairs, or a fixed random pairing by score."""
+    def evaluation_batches(self, max_pairs: int | None = 4096, chunk: int = 256, seed: int = 0) -> Iterator[PreferenceBatch]:
+        """Fixed, uncropped comparisons for validation: the dataset's pairs, or a fixed random pairing by score.
+
+        :param max_pairs: at most this many comparisons (the first pairs; None: all of them)
+        :param chunk: comparisons per batch
+        :param seed: seed of the pairing by score
+        """
         if self.mode == "comparison":
             assert self.pairs is not None and self.label is not None
             pairs, label = self.pairs[:max_pairs], self.label[:max_pairs]
@@ -192,7 +197,7 @@ class PreferenceSampler:
             assert self.score is not None
             g = th.Generator(device="cpu").manual_seed(seed)
             perm = th.randperm(len(self), generator=g).to(self.device)
-            m = min(len(self) // 2, max_pairs)
+            m = len(self) // 2 if max_pairs is None else min(len(self) // 2, max_pairs)
             pairs = th.stack([perm[:m], perm[m : 2 * m]], dim=1)
             label = label_from_scores(self.score[pairs[:, 0]], self.score[pairs[:, 1]])
         for i in range(0, pairs.shape[0], chunk):

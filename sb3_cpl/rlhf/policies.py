@@ -14,7 +14,8 @@ class _BoundedStdMixin:
     had to bound PPO's std) and start it small (``log_std_init``).
 
     :param log_std_bounds: (low, high) clamp of the Gaussian's log-std
-    :param log_std_init: initial log-std (-1: std 0.37 in the env's action scale)
+    :param log_std_init: initial log-std, inside ``log_std_bounds`` (default -1, std 0.37 in the env's action scale, or
+        the nearest bound when -1 lies outside them)
     """
 
     log_std_bounds: tuple[float, float]
@@ -23,11 +24,19 @@ class _BoundedStdMixin:
     log_std: th.nn.Parameter
 
     def __init__(
-        self, *args: Any, log_std_bounds: tuple[float, float] = (-5.0, 0.0), log_std_init: float = -1.0, **kwargs: Any
+        self,
+        *args: Any,
+        log_std_bounds: tuple[float, float] = (-5.0, 0.0),
+        log_std_init: float | None = None,
+        **kwargs: Any,
     ):
         low, high = log_std_bounds
         if not low < high:
             raise ValueError(f"log_std_bounds must be (low, high) with low < high, got {log_std_bounds}")
+        if log_std_init is None:  # -1, or the nearest bound
+            log_std_init = min(max(-1.0, float(low)), float(high))
+        if not low <= log_std_init <= high:  # clamped from the start, it would get no gradient and never move
+            raise ValueError(f"log_std_init must lie in log_std_bounds [{low}, {high}], got {log_std_init}")
         self.log_std_bounds = (float(low), float(high))
         kwargs["log_std_init"] = log_std_init
         super().__init__(*args, **kwargs)

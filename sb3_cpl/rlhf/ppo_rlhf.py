@@ -28,7 +28,7 @@ from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_cpl.common.offline import Precision, bc_backward, check_training_options, resolve_precision
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
@@ -236,6 +236,7 @@ class PPORLHF(ModelFileMixin, PPO):
         self.reward_model = PreferenceRewardModel(
             self.observation_space, self.action_space, device=self.device, seed=self.seed, **self.reward_kwargs
         )
+        self.reward_model.n_updates = int(getattr(self, "reward_model_updates", 0))  # from a saved file
         if self._init_reward_model is not None:
             self.reward_model.restore_from(self._init_reward_model)
             self._init_reward_model = None
@@ -245,6 +246,13 @@ class PPORLHF(ModelFileMixin, PPO):
             self.env = self._reward_wrapped(self.env)
 
     def _reward_wrapped(self, venv: VecEnv) -> LearnedRewardVecEnv:
+        vec_normalize = unwrap_vec_normalize(venv)
+        if vec_normalize is not None and vec_normalize.norm_obs:
+            raise ValueError(
+                "PPORLHF cannot run on a VecNormalize env with norm_obs=True: the reward model and the reference "
+                "policy are fit on the dataset's raw observations and would be fed normalized ones (use norm_obs=False, "
+                "or leave out rl-zoo3's normalize)"
+            )
         if not isinstance(venv, LearnedRewardVecEnv):
             venv = LearnedRewardVecEnv(venv, self.reward_model)
         venv.reward_model = self.reward_model
@@ -277,7 +285,27 @@ class PPORLHF(ModelFileMixin, PPO):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        return [*state_dicts, "ref_policy", "reward_model.net"], variables
+        # the reward model's Adam state: IterativeRLHF refits from a loaded model each round
+        return [*state_dicts, "ref_policy", "reward_model.net", "reward_model.optimizer"], variables
+
+    def _before_save(self) -> None:
+        super()._before_save()
+        self.reward_model_updates = int(self.reward_model.n_updates)  # its networks and Adam state are state dicts
+
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
+        """SB3's ``set_parameters``; a file saved before the reward model's Adam state was saved loads with a fresh one.
+
+        :param load_path_or_dict: the saved parameters (or the file holding them)
+        :param exact_match: every saved network must be given (SB3's check)
+        :param device: where to load them
+        """
+        optimizer = "reward_model.optimizer"
+        if isinstance(load_path_or_dict, dict) and exact_match and optimizer not in load_path_or_dict:
+            wanted = set(self._get_torch_save_params()[0]) - {optimizer}
+            if wanted <= set(load_path_or_dict):  # only the optimizer is missing: an older file
+                super().set_parameters(load_path_or_dict, exact_match=False, device=device)
+                return
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
 
     # ------------------------------------------------------------------ the offline stages
     def fit_reward_model(self) -> dict[str, float]:
