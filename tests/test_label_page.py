@@ -147,3 +147,69 @@ def test_a_pair_that_fails_to_load_does_not_stick_the_page(tmp_path, segments):
         driver.quit()
     assert [(r["query_id"], r["choice"]) for r in store.labels(batch="b")] == [(ids[0], "left"), (ids[1], "equal")]
     store.close()
+
+
+def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
+    """A held arrow key labels one pair (the keyboard's auto-repeat labelled every pair shown next: 15 in one
+    second); Space after a mouse click does not press the clicked button again on the next pair; the page names the
+    labeler the server files labels under (from the cookie when the URL has none); and on the "nothing for you"
+    screen, a key asks again for a pair that another labeler's lease held."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    from sb3_cpl.envs import make_point_dataset
+
+    data = tmp_path / "point.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(data)
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_queries(data, [[0, 1], [2, 3], [4, 5], [6, 7], [8, 9]], batch="b")
+    driver = make_driver()
+
+    def key(typ: str, repeat: bool = False) -> None:
+        driver.execute_cdp_cmd(
+            "Input.dispatchKeyEvent",
+            {"type": typ, "key": "ArrowLeft", "code": "ArrowLeft", "windowsVirtualKeyCode": 37, "autoRepeat": repeat},
+        )
+
+    try:
+        with serve_in_thread(store, batch="b", clip_size=64, fps=10) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            key("keyDown")
+            for _ in range(20):  # the auto-repeat of a key held for about a second
+                time.sleep(0.04)
+                key("keyDown", repeat=True)
+            key("keyUp")
+            wait_for(driver, "window.sb3cpl.labelsSent === 1 && window.sb3cpl.state === 'ready'")
+            time.sleep(0.3)
+            assert [r["choice"] for r in store.labels(batch="b")] == ["left"]
+            driver.find_element(By.CSS_SELECTOR, 'button[data-choice="right"]').click()
+            wait_for(driver, "window.sb3cpl.labelsSent === 2 && window.sb3cpl.state === 'ready'")
+            ActionChains(driver).send_keys(Keys.SPACE).perform()
+            time.sleep(0.5)
+            assert [r["choice"] for r in store.labels(batch="b")] == ["left", "right"]
+            assert store.next_query("bob", batch="b")["query_id"] == ids[3]  # ada's page holds ids[2], bob ids[3]
+            driver.get(h.url + "/")  # no ?labeler=: the cookie's name, shown
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=60)
+            assert driver.find_element(By.ID, "labeler").text == "labeling as ada"
+            press(driver, Keys.ARROW_DOWN)
+            press(driver, Keys.ARROW_DOWN)
+            wait_for(driver, "window.sb3cpl.state === 'done'")
+            assert driver.find_element(By.ID, "done-title").text == "Nothing for you right now"  # bob's pair is open
+            store.release("bob", ids[3])  # bob closes his tab (or his lease runs out)
+            press(driver, Keys.ARROW_RIGHT)  # asks again: bob's pair is served
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[3]
+            press(driver, Keys.ARROW_RIGHT)
+            assert driver.find_element(By.ID, "done-title").text == "Nothing left to label"
+    finally:
+        driver.quit()
+    rows = store.labels(batch="b")
+    assert [(r["query_id"], r["choice"], r["labeler"]) for r in rows] == [
+        (ids[0], "left", "ada"),
+        (ids[1], "right", "ada"),
+        (ids[2], "equal", "ada"),
+        (ids[4], "equal", "ada"),
+        (ids[3], "right", "ada"),
+    ]
+    store.close()

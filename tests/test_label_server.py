@@ -612,3 +612,30 @@ def test_the_refitter_records_a_file_whose_pairs_do_not_fit_it(tmp_path):
     refitter = DisagreementRefitter(store, min_labels=1)
     assert refitter.refit() == 0 and "index segment 999" in refitter.file_errors[str(small)]
     store.close()
+
+
+def test_one_file_with_an_open_pair_past_its_end_does_not_stop_the_others(tmp_path, monkeypatch):
+    # the open pair [0, 999] of a.npz raised an IndexError out of refit(): b.npz got no priorities, and no error
+    # was recorded for a.npz
+    import sb3_cpl.label.active as active
+
+    def fake(data, pairs, **kw):  # a score per segment, looked up as the real fit's members are
+        return np.arange(len(data), dtype=float)[pairs[:, 1]] + 1.0
+
+    monkeypatch.setattr(active, "disagreement", fake)
+    store = LabelStore(tmp_path / "labels.db")
+    paths = {}
+    for name, seed in (("a", 0), ("b", 1)):
+        paths[name] = tmp_path / f"{name}.npz"
+        make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=seed).save(paths[name])
+        ids = store.add_queries(paths[name], [[0, 1], [2, 3], [4, 5]])
+        for qid in ids[:2]:
+            store.add_label(qid, "left", "t")
+    (bad,) = store.add_queries(paths["a"], [[0, 999]])
+    refitter = active.DisagreementRefitter(store, min_labels=1)
+    assert refitter.refit() == 2 and refitter.file_errors == {} and refitter.fits == 1
+    priority = {q["query_id"]: q["priority"] for q in store.queries()}
+    open_b = [q for q in store.queries() if q["data_path"] == str(paths["b"].resolve()) and q["n_labels"] == 0]
+    assert [priority[q["query_id"]] for q in open_b] == [6.0]  # scored: second segment 5, plus 1
+    assert priority[bad] == 0.0  # not scored
+    store.close()

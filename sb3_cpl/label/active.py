@@ -141,10 +141,18 @@ class DisagreementRefitter:
                 continue
             if data.num_pairs < self.min_labels:
                 continue
-            mine = [q for q in open_queries if q["data_path"] == path]
-            pairs = np.array([[q["first"], q["second"]] for q in mine], dtype=np.int64)
-            score = np.nan_to_num(disagreement(data, pairs, seed=self.seed + self.fits), nan=0.0, posinf=0.0, neginf=0.0)
-            self.store.set_priority([q["query_id"] for q in mine], score.tolist())
+            # open pairs past the file's end cannot be shown (the server sets them aside): they are not scored
+            mine = [q for q in open_queries if q["data_path"] == path and max(q["first"], q["second"]) < len(data)]
+            if not mine:
+                continue
+            try:  # a failure here is this file's too: the other files are still refitted
+                pairs = np.array([[q["first"], q["second"]] for q in mine], dtype=np.int64)
+                score = np.nan_to_num(disagreement(data, pairs, seed=self.seed + self.fits), nan=0.0, posinf=0.0, neginf=0.0)
+                self.store.set_priority([q["query_id"] for q in mine], score.tolist())
+            except Exception as e:
+                self.file_errors[path] = f"{type(e).__name__}: {e}"
+                logger.warning("disagreement refit skips %s: %s", path, self.file_errors[path])
+                continue
             self.file_errors.pop(path, None)
             updated += len(mine)
             fitted += 1

@@ -317,6 +317,7 @@ class LabelApp:
                 upcoming += [f"/clips/{data_id}/{nq['first']}", f"/clips/{data_id}/{nq['second']}"]
         return {
             "query_id": q["query_id"],
+            "labeler": labeler,  # as the server resolved it (the URL's name, else the cookie's): the page shows it
             "left": left,
             "right": right,
             "progress": self.progress(labeler),
@@ -350,7 +351,7 @@ class LabelApp:
 
     def progress(self, labeler: str | None = None) -> dict[str, Any]:
         out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
-        out["target"] = out["total"]
+        out["target"] = out["total"] - len(self.unservable)  # pairs set aside cannot be labelled here
         out["overlap"] = self.store.overlap
         out["unservable"] = len(self.unservable)
         return out
@@ -505,7 +506,8 @@ class LabelApp:
 
         @app.get("/api/progress")
         def progress(request: Request) -> Any:
-            return self.progress(_labeler(request))
+            name = _labeler(request)
+            return {**self.progress(name), "labeler": name}
 
         @app.get("/clips/{data_id}/{index}")
         def clip(data_id: str, index: int) -> Any:

@@ -21,7 +21,12 @@
     $("progress-fill").style.width = target ? (100 * done / target).toFixed(1) + "%" : "0";
     let text = p.labelled + " / " + target + " labelled";
     if (p.skipped) text += " · " + p.skipped + " skipped";
+    if (p.mine !== undefined) text += " · you: " + p.mine;
     $("progress-text").textContent = text;
+  }
+
+  function setLabeler(name) { // the name the server files the labels under (the URL's, else the cookie's)
+    if (name) $("labeler").textContent = "labeling as " + name;
   }
 
   function media(side) {
@@ -76,19 +81,34 @@
     current = data;
     page.queryId = data.query_id;
     setProgress(data.progress);
+    setLabeler(data.labeler);
+    // a clicked button keeps the focus, and Space or Enter would press it again on this new pair
+    if (document.activeElement && document.activeElement.tagName === "BUTTON") document.activeElement.blur();
     await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))); // painted
     shownAt = performance.now();
     if (t0 !== undefined) page.timings.push(shownAt - t0);
     page.state = "ready";
   }
 
+  let recheck = null;
+
   async function showDone(t0) {
     current = null; page.queryId = null;
     $("pair").hidden = true; $("choices").hidden = true; $("done").hidden = false;
     const p = await fetch("/api/progress" + qs).then((r) => r.json());
     setProgress(p);
+    setLabeler(p.labeler);
+    // pairs left that another labeler holds (or that this one labelled, with overlap): free again later
+    const waiting = p.remaining > (p.unservable || 0);
+    $("done-title").textContent = waiting ? "Nothing for you right now" : "Nothing left to label";
+    $("done-text").textContent = waiting
+      ? p.remaining + " pairs are still open: others are labelling them, or they wait for another labeler's view. " +
+        "This page checks again every 20 seconds (or press an arrow key)."
+      : "Every pair has its labels. Thank you! Export them with sb3-cpl label export.";
     if (t0 !== undefined) page.timings.push(performance.now() - t0);
     page.state = "done";
+    clearTimeout(recheck);
+    if (waiting) recheck = setTimeout(() => { if (page.state === "done" && !busy) act("recheck"); }, 20000);
   }
 
   async function showPair(data, t0) {
@@ -123,9 +143,12 @@
         const out = await post("/api/undo", {});
         setStatus("undone: query " + out.undone.query_id + " (" + out.undone.choice + ")");
       } else {
-        if (page.state !== "ready") return;
+        if (page.state === "done" && choice !== "skip") { await loadNext(t0); return; } // a pair may be free again
+        if (page.state !== "ready" || choice === "recheck") return;
         if (!current) { await loadNext(t0); return; } // the last pair failed to load: any key tries again
-        const rms = t0 - shownAt;
+        // the time to the first answer: a retry after an error does not add the failed request's time
+        if (current.responseMs === undefined) current.responseMs = t0 - shownAt;
+        const rms = current.responseMs;
         page.state = "loading";
         const out = await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms, next: true });
         current = null; page.queryId = null; // labelled: never sent again, even if the next pair fails to load
@@ -148,6 +171,7 @@
   const keys = { ArrowLeft: "left", ArrowRight: "right", ArrowDown: "equal", s: "skip", S: "skip", u: "undo", U: "undo" };
   document.addEventListener("keydown", (ev) => {
     if (ev.altKey || ev.ctrlKey || ev.metaKey) return;
+    if (ev.repeat) { if (keys[ev.key]) ev.preventDefault(); return; } // a held key labels one pair, not each one shown
     const choice = keys[ev.key];
     if (!choice) return;
     ev.preventDefault();
@@ -156,7 +180,7 @@
   for (const b of document.querySelectorAll("button[data-choice]")) {
     b.addEventListener("click", () => act(b.dataset.choice));
   }
-  $("labeler").textContent = labeler ? "labeling as " + labeler : "";
+  setLabeler(labeler);
   loadNext().catch((e) => {
     page.error = String(e.message || e);
     setStatus("error: " + page.error + " (press a key to try again)");
