@@ -18,7 +18,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common import utils
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
@@ -153,6 +153,14 @@ class CheckedSchedule:
 
     def __repr__(self) -> str:
         return f"CheckedSchedule({self.schedule!r})"
+
+
+class _StepProgressBar(ProgressBarCallback):
+    """SB3's progress bar advanced by one per gradient step (an offline timestep), whatever the env."""
+
+    def _on_step(self) -> bool:
+        self.pbar.update(1)
+        return True
 
 
 class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
@@ -296,8 +304,18 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         data = resolve(pref_data, self.env)
         data.check_spaces(self.observation_space, self.action_space)
         self.pref_data = data
+        if getattr(self, "_split_seed", None) is None:  # drawn once and saved: a reload holds out the same segments
+            self._split_seed = self.seed if self.seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
         self.sampler, self.val_sampler = make_samplers(
-            data, self.batch_size, self.val_fraction, self.mode, self.segment_length, self.action_space, self.device, self.seed
+            data,
+            self.batch_size,
+            self.val_fraction,
+            self.mode,
+            self.segment_length,
+            self.action_space,
+            self.device,
+            self.seed,
+            split_seed=self._split_seed,
         )
         self._restore_rng_states()
 
@@ -396,6 +414,26 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         if not self._custom_logger:
             self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         return total_timesteps, self._init_callback(callback, progress_bar)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's, with a progress bar that counts gradient steps and works without an env (SB3's counts
+        ``training_env.num_envs`` per step, and a loaded model may have no env)."""
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, _StepProgressBar()])
+        try:
+            callback.init_callback(self)
+        except AssertionError as e:
+            if self.get_env() is None:
+                raise ValueError(
+                    f"{type(self).__name__} has no env, and a callback needs one ({e}): pass env= to the constructor "
+                    "or to load(), or call set_env()"
+                ) from e
+            raise
+        return callback
 
     def _check_finite(self, terms: Mapping[str, th.Tensor | float], applied: bool = False) -> dict[str, float]:
         """The loss terms of the current step as floats; :class:`~sb3_cpl.common.checks.NonFiniteLossError`
@@ -500,6 +538,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         )
         self._check_phases(total_timesteps)
         self._flush_metrics()  # steps made outside learn() (direct train_step calls) start their own interval
+        self._metrics_start = self.num_timesteps  # after a reset too: step numbers in messages count from here
         metrics = self.device_metrics
         callback.on_training_start(locals(), globals())
         while self.num_timesteps < total_timesteps:

@@ -230,6 +230,7 @@ def make_samplers(
     action_space: spaces.Space | None = None,
     device: th.device | str = "cpu",
     seed: int | None = None,
+    split_seed: int | None = None,
 ) -> tuple[PreferenceSampler, PreferenceSampler | None]:
     """Hold out ``val_fraction`` of the segments (:meth:`PreferenceDataset.split`) and build a training sampler
     and, when something is held out, a validation sampler (batches of at most ``batch_size``).
@@ -242,10 +243,20 @@ def make_samplers(
     :param action_space: the env's action space (Box actions rescaled to [-1, 1]; None: as stored)
     :param device: device of the batches
     :param seed: seed of the split and of both samplers
+    :param split_seed: seed of the split only, when it differs from ``seed`` (an algorithm without a seed draws one
+        once and keeps it, so that a reloaded model holds out the same segments)
     :return: (training sampler, validation sampler or None)
+    :raises ValueError: when, with labelled pairs, the held-out segments hold no complete pair
     """
     mode = resolve_mode(mode, data)
-    train, val = (data, None) if val_fraction == 0 else data.split(val_fraction, seed=seed)
+    split = seed if split_seed is None else split_seed
+    train, val = (data, None) if val_fraction == 0 else data.split(val_fraction, seed=split)
+    if val is not None and mode == "comparison" and val.num_pairs == 0:
+        raise ValueError(
+            f"val_fraction={val_fraction}: the {len(val)} held-out segments hold no complete pair of the dataset's "
+            f"{data.num_pairs} (pairs joining a training and a held-out segment are dropped): use a larger "
+            "val_fraction, or 0 for no validation"
+        )
     kw: dict[str, Any] = dict(mode=mode, segment_length=segment_length, action_space=action_space, device=device, seed=seed)
     sampler = PreferenceSampler(train, batch_size, **kw)
     if val is None:
