@@ -283,3 +283,49 @@ def test_a_fixed_direction_gives_every_episode_the_same_offsets_and_is_recorded(
     for bad in ([0.0, 0.0, 0.0], [1.0, 2.0], [1.0, float("nan"), 0.0]):
         with pytest.raises(ValueError, match="direction must be 3 finite numbers"):
             PerturbedExpert("drawer-open-v3", direction=bad)
+
+
+def test_a_policy_and_random_actions_keep_the_env_s_bounds_and_the_metadata_says_so() -> None:
+    # Pendulum's actions lie in [-2, 2]: a policy's 1.8 was stored as 1.0 (clipped to [-1, 1]), the random
+    # behaviour's metadata said [-1, 1], and the values rebuilt from it were those of a [-1, 1]^4 box
+    from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate import upgrade
+
+    kw: dict[str, Any] = dict(n_segments=4, n_pairs=2, n_episodes=2, segment_length=5, episode_length=20, workers=1)
+    kw.update(progress=False)
+    data = collect("Pendulum-v1", "dense", "return", seed=0, behaviour=lambda obs: np.array([1.8], np.float32), **kw)
+    np.testing.assert_allclose(data.action, 1.8, rtol=1e-6)
+    assert data.metadata["behaviour"]["low"] == -2.0 and data.metadata["behaviour"]["high"] == 2.0
+    class _AtOnePointEight:
+        is_deterministic = True  # its mean is known: the noise's likelihood is recorded
+
+        def __call__(self, obs: np.ndarray) -> np.ndarray:
+            return np.array([1.8], dtype=np.float32)
+
+    noisy = PolicyBehaviour(_AtOnePointEight(), action_noise=0.1)
+    data = collect("Pendulum-v1", "dense", "return", seed=0, behaviour=noisy, **kw)
+    assert data.action.max() > 1.0 and data.action.max() <= 2.0
+    inside = data.action[..., 0] < 2.0  # the density of N(1.8, 0.1) where the action was not clipped at +2
+    want = norm.logpdf(data.action[..., 0], loc=1.8, scale=0.1)
+    np.testing.assert_allclose(data.behaviour_log_prob[inside], want[inside], rtol=1e-5)
+    data = collect("Pendulum-v1", "dense", "return", seed=0, behaviour="random", **kw)
+    assert data.metadata["behaviour"]["low"] == -2.0 and data.metadata["behaviour"]["high"] == 2.0
+    np.testing.assert_allclose(data.behaviour_log_prob, -math.log(4.0), rtol=1e-6)
+    rebuilt = upgrade.behaviour_log_prob_from_metadata(data.replace(behaviour_log_prob=None))
+    np.testing.assert_allclose(rebuilt, -math.log(4.0), rtol=1e-6)  # it rebuilt -log(2**4) = -2.77
+
+
+def test_a_behaviour_object_is_not_recorded_as_the_named_behaviour() -> None:
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate import upgrade
+    from sb3_cpl.data.generate.behaviour import PerturbedExpert
+
+    kw: dict[str, Any] = dict(n_segments=2, n_episodes=2, segment_length=5, episode_length=15, progress=False, workers=1)
+    beh = PerturbedExpert("drawer-open-v3", strength=(0.0, 0.0), action_noise=0.05)
+    data = collect("drawer-open-v3", "dense", "return", seed=0, behaviour=beh, **kw)
+    assert data.metadata["config"]["behaviour"] == "object:perturbed-expert"  # it said "perturbed-expert", params {}
+    named = collect("drawer-open-v3", "dense", "return", seed=0, **kw)
+    assert data.metadata["config_hash"] != named.metadata["config_hash"]
+    with pytest.raises(DatasetError, match="cannot be rebuilt from the metadata"):  # it rebuilt noise 0.3's values
+        upgrade.behaviour_log_prob_from_metadata(data.replace(behaviour_log_prob=None))

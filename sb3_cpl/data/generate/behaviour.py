@@ -247,8 +247,9 @@ class PolicyBehaviour(BehaviourPolicy):
     :param policy: an object with SB3's ``predict(obs, deterministic=...)`` or a callable
     :param action_noise: std of Gaussian noise added to the actions (then clipped to ``low``/``high``)
     :param deterministic: passed to ``predict``
-    :param low: lower action bound for clipping (None: no clipping)
-    :param high: upper action bound for clipping (None: no clipping)
+    :param low: lower action bound for clipping (None: no clipping; ``"env"``, the default: the env's, which
+        ``collect`` binds; -1 until then)
+    :param high: upper action bound for clipping (None: no clipping; ``"env"``: the env's, as ``low``)
     :param name: a description recorded in the metadata (default: the policy's class name)
     """
 
@@ -259,10 +260,13 @@ class PolicyBehaviour(BehaviourPolicy):
         policy: PolicyLike,
         action_noise: float = 0.0,
         deterministic: bool = False,
-        low: float | np.ndarray | None = -1.0,
-        high: float | np.ndarray | None = 1.0,
+        low: float | np.ndarray | str | None = "env",
+        high: float | np.ndarray | str | None = "env",
         name: str | None = None,
     ) -> None:
+        for bound, value in (("low", low), ("high", high)):
+            if isinstance(value, str) and value != "env":
+                raise ValueError(f"{bound} must be a number, an array, None or 'env', got {value!r}")
         if not (hasattr(policy, "predict") or callable(policy)):
             raise TypeError(
                 f"the behaviour policy must have .predict (an SB3 model) or be callable, got {type(policy).__name__}"
@@ -272,9 +276,22 @@ class PolicyBehaviour(BehaviourPolicy):
         self.policy = policy
         self.action_noise = float(action_noise)
         self.deterministic = bool(deterministic)
-        self.low, self.high = low, high
+        self._env_bounds = (isinstance(low, str), isinstance(high, str))  # to be taken from the env (bind)
+        self.low: float | np.ndarray | None = -1.0 if isinstance(low, str) else low
+        self.high: float | np.ndarray | None = 1.0 if isinstance(high, str) else high
         self.description = name or type(policy).__name__
         self._rng = np.random.default_rng(0)
+
+    def bind(self, action_space: Any) -> None:
+        """Clip to the env's action bounds where ``low`` / ``high`` were left to the env (a Box space only).
+
+        :param action_space: the env's action space
+        """
+        if hasattr(action_space, "low"):
+            if self._env_bounds[0]:
+                self.low = np.asarray(action_space.low, dtype=np.float64)
+            if self._env_bounds[1]:
+                self.high = np.asarray(action_space.high, dtype=np.float64)
 
     def reset(self, rng: np.random.Generator) -> dict[str, float]:
         self._rng = rng
@@ -324,7 +341,19 @@ class PolicyBehaviour(BehaviourPolicy):
             "policy": self.description,
             "action_noise": self.action_noise,
             "deterministic": self.deterministic,
+            "low": _bound_json(self.low),
+            "high": _bound_json(self.high),
         }
+
+
+def _bound_json(value: float | np.ndarray | None) -> float | list[float] | None:
+    """A clipping bound as JSON (one number when every dimension has the same one)."""
+    if value is None:
+        return None
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0 or np.all(arr == arr.flat[0]):
+        return float(arr.flat[0])
+    return [float(x) for x in arr.ravel()]
 
 
 def default_mix(env_id: str) -> list[dict[str, Any]]:
@@ -536,9 +565,15 @@ class RandomBehaviour(BehaviourPolicy):
         return uniform_log_prob(low, high, int(np.prod(space.shape)))
 
     def config(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"type": self.name, "action_dim": self.action_dim, "low": self.low, "high": self.high}
-        if self.action_space is not None:
-            out["action_space"] = str(self.action_space)
+        low: Any = self.low
+        high: Any = self.high
+        space = self.action_space
+        if space is not None and hasattr(space, "low"):  # the bounds the actions are drawn from, once bound
+            low = _bound_json(np.where(np.isfinite(space.low), space.low, -1.0) if self._given["low"] is None else low)
+            high = _bound_json(np.where(np.isfinite(space.high), space.high, 1.0) if self._given["high"] is None else high)
+        out: dict[str, Any] = {"type": self.name, "action_dim": self.action_dim, "low": low, "high": high}
+        if space is not None:
+            out["action_space"] = str(space)
         return out
 
 

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.data.generate.behaviour import BehaviourPolicy, RandomBehaviour, make_behaviour
+from sb3_cpl.data.generate.behaviour import BEHAVIOURS, BehaviourPolicy, PolicyBehaviour, RandomBehaviour, make_behaviour
 from sb3_cpl.data.generate.checkpoint import EpisodeCheckpoint
 from sb3_cpl.data.generate.config import GENERATOR_VERSION, CollectConfig, build_env_id
 from sb3_cpl.data.generate.segments import segments_per_episode
@@ -109,8 +109,12 @@ def collect(
         beh = make_behaviour(policy if policy is not None else cfg.behaviour, cfg.env_id, cfg.behaviour_params)
         if isinstance(beh, RandomBehaviour) and beh.action_space is None:
             beh.bind(action_space)  # the env's own action space (not Meta-World's 4 dimensions)
+        if isinstance(beh, PolicyBehaviour):
+            beh.bind(action_space)  # clip to the env's bounds, not [-1, 1] (unless the caller gave bounds)
         if policy is not None:
-            cfg.behaviour = str(beh.config().get("policy", beh.name))
+            name = str(beh.config().get("policy", beh.name))
+            # an object, not the named behaviour of the same kind: its parameters are not the preset's
+            cfg.behaviour = f"object:{name}" if name in BEHAVIOURS else name
         counts = segments_per_episode(cfg.n_segments, cfg.n_episodes)
         remote = None
         if ray_address is not None:

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-from sb3_cpl.data.generate.behaviour import make_behaviour
+from sb3_cpl.data.generate.behaviour import PolicyBehaviour, RandomBehaviour, make_behaviour
 from sb3_cpl.data.generate.config import GENERATOR_VERSION, CollectConfig
+from sb3_cpl.data.spaces import spaces_from_metadata
 
 
 def behaviour_log_prob_from_metadata(data: PreferenceDataset) -> np.ndarray:
@@ -40,6 +41,13 @@ def behaviour_log_prob_from_metadata(data: PreferenceDataset) -> np.ndarray:
     if cfg.behaviour not in ("perturbed-expert", "perturbed-expert-mix", "expert", "random"):
         raise DatasetError(f"{where}: behaviour {cfg.behaviour!r} cannot be rebuilt from the metadata")
     beh = make_behaviour(cfg.behaviour, cfg.env_id, cfg.behaviour_params)
+    if isinstance(beh, (RandomBehaviour, PolicyBehaviour)):  # collect bound it to the env's action space
+        try:
+            beh.bind(spaces_from_metadata(md, where)[1])
+        except ValueError as e:
+            raise DatasetError(
+                f"{where}: the env's action space is not recorded, needed to rebuild {cfg.behaviour!r}: {e}"
+            ) from e
     episode = np.asarray(md["segments"]["episode"], dtype=np.int64)
     obs = data.state if data.state is not None else data.obs
     n, length = int(data.action.shape[0]), int(data.action.shape[1])
