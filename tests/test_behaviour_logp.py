@@ -296,6 +296,7 @@ def test_a_policy_and_random_actions_keep_the_env_s_bounds_and_the_metadata_says
     data = collect("Pendulum-v1", "dense", "return", seed=0, behaviour=lambda obs: np.array([1.8], np.float32), **kw)
     np.testing.assert_allclose(data.action, 1.8, rtol=1e-6)
     assert data.metadata["behaviour"]["low"] == -2.0 and data.metadata["behaviour"]["high"] == 2.0
+
     class _AtOnePointEight:
         is_deterministic = True  # its mean is known: the noise's likelihood is recorded
 
