@@ -1,5 +1,5 @@
 # rl-zoo3 hyperparameters of sft: python train.py --algo sft --env <id>.
-# Sized for about 15 minutes on 2 CPU cores, dataset generation included (the paper's scale: sft_gpu.yml).
+# Sized for about 15 minutes on 2 CPU cores, dataset generation included.
 # n_timesteps counts gradient steps. pref_data: a .npz path or a dataset name (sb3_cpl.data.named):
 # "<task>-dense" / "<task>-sparse" are the paper-style presets (regret teacher, seed 0), cached on first use;
 # "auto" is "<env id>:dense". The -v2 ids are the paper's names; they build the v3 tasks.
