@@ -368,10 +368,10 @@ def test_a_new_batch_asks_new_pairs_and_a_bad_port_changes_nothing(tmp_path, poi
 def test_a_file_regenerated_under_its_queries_is_set_aside_when_it_is_not_given(tmp_path, renderer, caplog):
     # served from the store alone (no data=): the file is loaded when its first query is served
     path = tmp_path / "segments.npz"
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    _small_segments(path, seed=0)
     store = LabelStore(tmp_path / "labels.db")
     store.add_queries(path, [[0, 1], [2, 3]])
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=1).save(path)  # same size
+    _small_segments(path, seed=1)
     with serve_in_thread(store, renderer=renderer) as h, caplog.at_level("WARNING", "sb3_cpl.label"):
         c = httpx.Client(base_url=h.url, timeout=60)
         assert c.get("/api/next", params={"labeler": "a"}).status_code == 204  # nothing servable
@@ -473,16 +473,27 @@ def test_renderer_replaces_a_dead_worker(tmp_path, point_file):
         r.close()
 
 
-def test_a_data_file_regenerated_under_its_labels_is_refused(tmp_path, capsys):
-    from sb3_cpl.cli import main
+def _small_segments(path: Path, seed: int) -> None:
+    """A tiny PointGoal segments file (the same size for every seed: a regenerated file differs only in content)."""
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=seed).save(path)
 
+
+def _one_label_on(tmp_path: Path) -> tuple[Path, LabelStore]:
+    """A segments file and a store holding one labelled query on it."""
     path = tmp_path / "segments.npz"
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    _small_segments(path, seed=0)
     store = LabelStore(tmp_path / "labels.db")
     (qid,) = store.add_queries(path, [[0, 1]])
     store.add_label(qid, "right", "a")
+    return path, store
+
+
+def test_a_data_file_regenerated_under_its_labels_is_refused(tmp_path, capsys):
+    from sb3_cpl.cli import main
+
+    path, store = _one_label_on(tmp_path)
     store.check_data(path)  # unchanged: fine
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=1).save(path)  # same size
+    _small_segments(path, seed=1)
     with pytest.raises(ValueError, match="changed since its queries were added"):
         store.check_data(path)
     with pytest.raises(ValueError, match="changed since its queries were added"):
@@ -501,16 +512,12 @@ def test_a_data_file_regenerated_under_its_labels_is_refused(tmp_path, capsys):
 def test_export_refuses_a_data_file_replaced_while_it_is_read(tmp_path, monkeypatch):
     # the file is regenerated between the load and the store's check: the labels would be exported onto segments
     # other than the ones labelled, under a digest that was checked on the other file
-    path = tmp_path / "segments.npz"
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
-    store = LabelStore(tmp_path / "labels.db")
-    (qid,) = store.add_queries(path, [[0, 1]])
-    store.add_label(qid, "right", "a")
+    path, store = _one_label_on(tmp_path)
     load = PreferenceDataset.load.__func__
 
     def load_then_replace(cls, *args, **kwargs):
         dataset = load(cls, *args, **kwargs)
-        make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=1).save(path)
+        _small_segments(path, seed=1)
         return dataset
 
     monkeypatch.setattr(PreferenceDataset, "load", classmethod(load_then_replace))

@@ -571,6 +571,20 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def _bound_app(
+    store: LabelStore | str | os.PathLike, host: str, port: int, token: str | None, kwargs: dict[str, Any]
+) -> tuple[socket.socket, LabelApp]:
+    """The bound socket, then the app: a port in use fails before any query is added or worker started."""
+    check_bind(host, token)
+    sock = _bind(host, port)
+    kwargs.setdefault("allowed_hosts", loopback_hosts(host))
+    try:
+        return sock, LabelApp(store, token=token, **kwargs)
+    except BaseException:
+        sock.close()
+        raise
+
+
 def serve_in_thread(
     store: LabelStore | str | os.PathLike,
     host: str = "127.0.0.1",
@@ -589,14 +603,7 @@ def serve_in_thread(
     """
     import uvicorn
 
-    check_bind(host, token)
-    sock = _bind(host, port)  # before the app: a port in use fails before any query is added or worker started
-    kwargs.setdefault("allowed_hosts", loopback_hosts(host))
-    try:
-        label_app = LabelApp(store, token=token, **kwargs)
-    except BaseException:
-        sock.close()
-        raise
+    sock, label_app = _bound_app(store, host, port, token, kwargs)
     actual = sock.getsockname()[1]
     config = uvicorn.Config(label_app.app, log_level="warning", access_log=False, lifespan="off")
     server = uvicorn.Server(config)
@@ -625,14 +632,7 @@ def serve(
     """
     import uvicorn
 
-    check_bind(host, token)
-    sock = _bind(host, port)  # before the app: a port in use fails before any query is added or worker started
-    kwargs.setdefault("allowed_hosts", loopback_hosts(host))
-    try:
-        label_app = LabelApp(store, token=token, **kwargs)
-    except BaseException:
-        sock.close()
-        raise
+    sock, label_app = _bound_app(store, host, port, token, kwargs)
     actual = sock.getsockname()[1]
     shown = f"[{host}]" if ":" in host else host
     suffix = f"?token={token}" if token else ""
