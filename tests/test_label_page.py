@@ -91,6 +91,9 @@ def test_page_keys_label_the_pairs(tmp_path, segments):
             assert driver.execute_script("return window.sb3cpl.queryId") == ids[1]
             press(driver, Keys.ARROW_DOWN)  # query 1: equal
             assert "2 / 4 labelled" in driver.find_element(By.ID, "progress-text").text
+            bar = driver.find_element(By.ID, "progress-bar")  # the bar's value for screen readers too
+            assert (bar.get_attribute("aria-valuenow"), bar.get_attribute("aria-valuemax")) == ("2", "4")
+            assert driver.find_element(By.CSS_SELECTOR, '.clip[data-side="left"] video').get_attribute("aria-label")
             time.sleep(0.6)  # let the clips play a little for the screenshot
             shot = os.environ.get("SB3_CPL_SCREENSHOT") or str(tmp_path / "label_page.png")
             os.makedirs(os.path.dirname(os.path.abspath(shot)), exist_ok=True)

@@ -19,6 +19,8 @@
     const target = p.target || p.total || 0;
     const done = p.labelled + p.skipped;
     $("progress-fill").style.width = target ? (100 * done / target).toFixed(1) + "%" : "0";
+    $("progress-bar").setAttribute("aria-valuemax", String(target));
+    $("progress-bar").setAttribute("aria-valuenow", String(done));
     let text = p.labelled + " / " + target + " labelled";
     if (p.skipped) text += " · " + p.skipped + " skipped";
     if (p.mine !== undefined) text += " · you: " + p.mine;
@@ -36,6 +38,7 @@
       if (side.kind === "video") {
         el = document.createElement("video");
         el.muted = true; el.playsInline = true; el.preload = "auto";
+        el.setAttribute("aria-label", "segment " + side.segment + " (" + side.steps + ")");
         el.addEventListener("loadeddata", () => resolve(el), { once: true });
       } else {
         el = document.createElement("img");
