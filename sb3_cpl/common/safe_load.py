@@ -36,7 +36,7 @@ import pickle  # only for its exception class: nothing is unpickled here
 import re
 import warnings
 import zipfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -270,7 +270,7 @@ class _SpacesOnly:
         self.env = _Env()
 
 
-def check_hyperparameters(model: Any, source: Any, given: Mapping[str, Any] | Iterable[str] = ()) -> None:
+def check_hyperparameters(model: Any, source: Any, given: Iterable[str] = ()) -> None:
     """Re-run the constructor's checks on the hyperparameters of a model read back from a file.
 
     A file may hold values its constructor refuses (``alpha=-5``); this calls the constructor again, without
@@ -282,7 +282,7 @@ def check_hyperparameters(model: Any, source: Any, given: Mapping[str, Any] | It
 
     :param model: the loaded model (before or after its networks are built)
     :param source: the file (for the message)
-    :param given: the names (or names and values) the caller gave instead of the file's
+    :param given: the names of the values the caller gave instead of the file's
     :raises ValueError: the constructor's message, prefixed with the file and whether the value came from it
     """
     cls = type(model)
