@@ -467,8 +467,8 @@ class LabelApp:
                     finite = not isinstance(rms, bool) and isinstance(rms, (int, float)) and np.isfinite(float(rms))
                 except OverflowError:  # an integer beyond a float's range
                     finite = False
-                if not finite or float(rms) < 0:
-                    return _error(422, f"'response_ms' must be a number of milliseconds >= 0, found {rms!r}"[:300])
+                if not finite:  # a negative time: the store refuses it (422 below)
+                    return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300])
             labeler = _labeler(request, body)
             try:
                 label_id = await run_in_threadpool(
