@@ -314,6 +314,8 @@ def test_other_pages_cannot_label_or_undo(tmp_path, point_file, renderer):
         assert r.status_code == 403
         r = c.get("/api/progress", headers={"host": "attacker.example"})  # rebinding: the page reads the answers
         assert r.status_code == 421 and "attacker.example" in r.json()["detail"]
+        proxied = {"origin": h.url.replace("http://", "https://"), "sec-fetch-site": "same-origin"}  # behind TLS
+        assert c.post("/api/undo", params={"labeler": "nobody"}, json={}, headers=proxied).status_code == 404  # not 403
         own = {"origin": h.url, "sec-fetch-site": "same-origin"}  # the page itself, as a browser sends it
         assert c.get("/api/progress", headers={"host": "localhost"}).status_code == 200
         assert c.post("/api/undo", params={"labeler": "alice"}, json={}, headers=own).status_code == 200

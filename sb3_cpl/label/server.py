@@ -37,7 +37,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote, unquote
+from urllib.parse import quote, unquote, urlsplit
 
 import numpy as np
 from fastapi import FastAPI, Request
@@ -388,8 +388,9 @@ class LabelApp:
             if request.method not in ("GET", "HEAD", "OPTIONS"):
                 site = request.headers.get("sec-fetch-site")
                 origin = request.headers.get("origin")
-                own = f"{request.url.scheme}://{request.headers.get('host', '')}"
-                if (site is not None and site not in ("same-origin", "none")) or (origin is not None and origin != own):
+                # the host only: behind a TLS proxy the browser's origin is https, the request uvicorn sees http
+                foreign = origin is not None and urlsplit(origin).netloc.lower() != request.headers.get("host", "").lower()
+                if (site is not None and site not in ("same-origin", "none")) or foreign:
                     return _error(403, f"a request from another page ({origin or site}) cannot change the labels")
                 media = request.headers.get("content-type", "").split(";")[0].strip().lower()
                 if media != "application/json":
