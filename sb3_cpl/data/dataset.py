@@ -81,6 +81,13 @@ def _non_string_key(value: Any) -> Any:
     return None
 
 
+#: the arrays with one entry per segment besides ``score`` (what a subset or relabelled dataset keeps in step)
+SEGMENT_FIELDS = ("obs", "action", "reward", "mask", "next_obs", "state", "sim_state", "behaviour_log_prob")
+#: metadata describing a dataset's preferences (its teacher and labels), not its segments: dropped when the
+#: segments get other preferences (a human's export, a relabelling)
+LABEL_METADATA_KEYS = ("teacher", "teacher_params", "labels", "n_pairs", "summary")
+
+
 class DatasetError(ValueError):
     """A preference dataset (array, file or field) is malformed. The message names the problem."""
 
@@ -498,7 +505,7 @@ class PreferenceDataset:
         remap = np.full(len(self), -1, dtype=np.int64)
         remap[idx] = np.arange(idx.size)
         kw: dict[str, Any] = {}
-        for key in ("obs", "action", "reward", "mask", "score", "next_obs", "state", "sim_state", "behaviour_log_prob"):
+        for key in (*SEGMENT_FIELDS, "score"):
             arr = getattr(self, key)
             kw[key] = None if arr is None else arr[idx]
         if self.pairs is not None and self.label is not None:

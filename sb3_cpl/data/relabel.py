@@ -19,7 +19,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from sb3_cpl.data.dataset import DatasetError, PreferenceDataset, npz_fields, read_npz
+from sb3_cpl.data.dataset import LABEL_METADATA_KEYS, SEGMENT_FIELDS, DatasetError, PreferenceDataset, npz_fields, read_npz
 from sb3_cpl.data.formats.hdf5 import MINARI_PREFIX
 from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts, window_provenance
 from sb3_cpl.data.named import resolve
@@ -317,10 +317,8 @@ def load_unlabeled(
     )
 
 
-#: the per-segment fields of a dataset, which relabelled segments keep
-_SEGMENT_FIELDS = ("obs", "action", "reward", "mask", "next_obs", "state", "sim_state", "behaviour_log_prob")
 #: metadata of the source that describes its labels, not its segments (replaced by the relabelling's)
-_SOURCE_LABEL_KEYS = ("teacher", "teacher_params", "labels", "n_pairs", "summary", "relabel", "format_version")
+_SOURCE_LABEL_KEYS = (*LABEL_METADATA_KEYS, "relabel", "format_version")
 
 
 def _segments_from_arrays(arrays: dict[str, np.ndarray], source: str) -> PreferenceDataset:
@@ -331,7 +329,7 @@ def _segments_from_arrays(arrays: dict[str, np.ndarray], source: str) -> Prefere
             raise DatasetError(f"{source}: field '{key}': expected shape (N, L, ...), found {np.shape(arrays[key])}")
     n = arrays["obs"].shape[0]
     # every per-segment field the file has (behaviour_log_prob for PPL, states for clips), not the file's pairs or scores
-    kept: dict[str, Any] = {k: arrays[k] for k in _SEGMENT_FIELDS if k in arrays and k not in ("obs", "action")}
+    kept: dict[str, Any] = {k: arrays[k] for k in SEGMENT_FIELDS if k in arrays and k not in ("obs", "action")}
     # no preferences yet: a dummy score (dropped again by relabel) satisfies the dataset's validation
     return PreferenceDataset(arrays["obs"], arrays["action"], score=np.zeros(n, np.float32), source=source, **kept)
 
@@ -379,7 +377,7 @@ def relabel(
         idx = np.sort(rng.choice(n_avail, size=n_seg, replace=False))
         # subset() keeps every per-segment field and the per-segment metadata (episode, start) in step
         segments = src.replace(pairs=None, label=None, score=np.zeros(n_avail, np.float32)).subset(idx)
-        kw = {k: getattr(segments, k) for k in _SEGMENT_FIELDS if getattr(segments, k) is not None}
+        kw = {k: getattr(segments, k) for k in SEGMENT_FIELDS if getattr(segments, k) is not None}
         inherited = {k: v for k, v in segments.metadata.items() if k not in _SOURCE_LABEL_KEYS}
         seg_len = src.segment_length
         origin = "segments"

@@ -16,11 +16,10 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 
-from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
+from sb3_cpl.data.dataset import LABEL_METADATA_KEYS, DatasetError, PreferenceDataset
 from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
 
 CHOICE_LABEL = {"left": 0.0, "right": 1.0, "equal": 0.5}
-_TEACHER_KEYS = ("teacher", "teacher_params", "labels", "n_pairs", "summary")
 
 
 def agreement(values_per_query: list[list[float]]) -> dict[str, Any]:
@@ -95,7 +94,7 @@ def labels_to_dataset(
     if pairs.max() >= len(dataset):
         raise DatasetError(f"{path}: the store's pairs index segment {int(pairs.max())} but the file has {len(dataset)}")
     label = np.array([np.mean(by_query[q]) for q in qids], dtype=np.float32)
-    metadata = {k: v for k, v in dataset.metadata.items() if k not in _TEACHER_KEYS and k != "format_version"}
+    metadata = {k: v for k, v in dataset.metadata.items() if k not in LABEL_METADATA_KEYS and k != "format_version"}
     metadata["teacher"] = "human"
     metadata["labels"] = {
         "convention": "label = P(segment pairs[:, 1] preferred); 1 = second (right) wins, 0.5 = equal",

@@ -549,8 +549,7 @@ class RandomBehaviour(BehaviourPolicy):
         if not hasattr(space, "low"):  # Discrete
             self.last_log_prob = -float(np.log(int(space.n)))
             return np.asarray(int(space.start) + int(self._rng.integers(int(space.n))))
-        low = np.where(np.isfinite(space.low), space.low, -1.0) if self._given["low"] is None else self.low
-        high = np.where(np.isfinite(space.high), space.high, 1.0) if self._given["high"] is None else self.high
+        low, high = self._box_bounds()
         self.last_log_prob = uniform_log_prob(low, high, int(np.prod(space.shape)))
         return self._rng.uniform(low, high, size=space.shape).astype(space.dtype)
 
@@ -560,17 +559,23 @@ class RandomBehaviour(BehaviourPolicy):
             return uniform_log_prob(self.low, self.high, self.action_dim)
         if not hasattr(space, "low"):
             return -float(np.log(int(space.n)))
+        low, high = self._box_bounds()
+        return uniform_log_prob(low, high, int(np.prod(space.shape)))
+
+    def _box_bounds(self) -> tuple[Any, Any]:
+        """The bounds actions are drawn from in a bound Box space: the given ones, else the space's (finite ones;
+        -1 / 1 where the space is unbounded)."""
+        space: Any = self.action_space
         low = np.where(np.isfinite(space.low), space.low, -1.0) if self._given["low"] is None else self.low
         high = np.where(np.isfinite(space.high), space.high, 1.0) if self._given["high"] is None else self.high
-        return uniform_log_prob(low, high, int(np.prod(space.shape)))
+        return low, high
 
     def config(self) -> dict[str, Any]:
         low: Any = self.low
         high: Any = self.high
         space = self.action_space
         if space is not None and hasattr(space, "low"):  # the bounds the actions are drawn from, once bound
-            low = _bound_json(np.where(np.isfinite(space.low), space.low, -1.0) if self._given["low"] is None else low)
-            high = _bound_json(np.where(np.isfinite(space.high), space.high, 1.0) if self._given["high"] is None else high)
+            low, high = (_bound_json(b) for b in self._box_bounds())
         out: dict[str, Any] = {"type": self.name, "action_dim": self.action_dim, "low": low, "high": high}
         if space is not None:
             out["action_space"] = str(space)
