@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
+from sb3_cpl.data.scores import segment_scores, top_segments
 
 Mode = Literal["comparison", "rank", "score"]
 MODES = ("comparison", "rank", "score")
@@ -18,6 +19,10 @@ MODES = ("comparison", "rank", "score")
 ModeOrAuto = Literal["auto", "comparison", "rank", "score"]
 BCData = Literal["all", "preferred"]
 BC_DATA = ("all", "preferred")
+#: the segments SFT can clone: :data:`BC_DATA`, or ``top`` (filtered BC: the best-ranked fraction, see
+#: :meth:`PreferenceSampler.set_top_segments`)
+SFTData = Literal["all", "preferred", "top"]
+SFT_DATA = ("all", "preferred", "top")
 
 
 class SegmentBatch(NamedTuple):
@@ -117,6 +122,20 @@ class PreferenceSampler:
         blp = dataset.behaviour_log_prob
         self.behaviour_log_prob = None if blp is None else th.as_tensor(blp, device=self.device)
         self._offsets = th.arange(self.segment_length, device=self.device)
+        self.top_idx: th.Tensor | None = None  # the segments ``sample_segments(n, "top")`` draws from
+
+    def set_top_segments(self, fraction: float, l2: float = 1e-2) -> int:
+        """Rank this sampler's segments by what its labels say (:func:`~sb3_cpl.data.scores.segment_scores`: a
+        Bradley-Terry fit of the labelled pairs, or the per-segment scores of rank-mode data) and keep the best
+        ``fraction`` for ``sample_segments(n, "top")``.
+
+        :param fraction: share of the segments kept, in (0, 1]
+        :param l2: the Bradley-Terry fit's prior weight
+        :return: the number of segments kept
+        """
+        idx = top_segments(segment_scores(self.dataset, l2=l2), fraction)
+        self.top_idx = th.as_tensor(idx, device=self.device)
+        return int(idx.shape[0])
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -167,15 +186,20 @@ class PreferenceSampler:
         seg = self.segments(seg_idx)
         return PreferenceBatch(seg.obs, seg.action, seg.mask, pairs, label, seg.behaviour_log_prob)
 
-    def sample_segments(self, n: int, bc_data: BCData = "all") -> SegmentBatch:
-        """``n`` segments for behaviour cloning: any segment (``all``) or the winner of a comparison (``preferred``).
+    def sample_segments(self, n: int, bc_data: SFTData = "all") -> SegmentBatch:
+        """``n`` segments for behaviour cloning: any segment (``all``), the winner of a comparison (``preferred``) or
+        one of the best-ranked segments (``top``, after :meth:`set_top_segments`).
 
         In ``preferred`` mode with scores only, random pairs are drawn and the higher-scored segment is kept.
         """
-        if bc_data not in BC_DATA:
-            raise ValueError(f"bc_data must be one of {BC_DATA}, got {bc_data!r}")
+        if bc_data not in SFT_DATA:
+            raise ValueError(f"bc_data must be one of {SFT_DATA}, got {bc_data!r}")
         if bc_data == "all":
             return self.segments(self._randint(len(self), n))
+        if bc_data == "top":
+            if self.top_idx is None:
+                raise ValueError("bc_data='top' needs set_top_segments(fraction) first")
+            return self.segments(self.top_idx[self._randint(self.top_idx.shape[0], n)])
         if self.pairs is not None and self.label is not None and self.mode == "comparison":
             k = self._randint(self.pairs.shape[0], n)
             pairs, label = self.pairs[k], self.label[k]

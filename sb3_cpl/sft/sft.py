@@ -1,10 +1,12 @@
-"""SFT: behaviour cloning on the preferred segments (the CPL paper's supervised baseline), or on all of them."""
+"""SFT: behaviour cloning on the preferred segments (the CPL paper's supervised baseline), on the best-ranked
+fraction of the segments (filtered BC), or on all of them."""
 
 from __future__ import annotations
 
 import warnings
 from typing import Any, ClassVar
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
@@ -13,7 +15,7 @@ from stable_baselines3.common.utils import update_learning_rate
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, winners
+from sb3_cpl.common.sampler import SFT_DATA, ModeOrAuto, SFTData, winners
 from sb3_cpl.common.utils import PrefData
 from sb3_cpl.sft.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 
@@ -21,7 +23,11 @@ from sb3_cpl.sft.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 class SFT(OfflinePreferenceAlgorithm):
     """Supervised fine-tuning baseline: maximise ``log pi(a|s)`` on the preferred segment of each comparison.
 
-    ``bc_data="all"`` gives plain behaviour cloning on every segment. Same policies, loop, logging and
+    ``bc_data="all"`` gives plain behaviour cloning on every segment. ``bc_data="top"`` is **filtered BC**: the
+    segments are ranked by a score fitted to the labels alone (a Bradley-Terry fit of the labelled pairs; with
+    rank-mode data, the order of its scores: :func:`~sb3_cpl.data.scores.segment_scores`), and BC trains on the best
+    ``top_fraction`` of them. It needs no teacher scores, so it works from pairwise human labels. Same policies,
+    loop, logging and
     save/load as :class:`~sb3_cpl.CPL`; in ``rank``/``score`` data the preferred segment of a random
     pair is the one with the higher score.
 
@@ -34,7 +40,8 @@ class SFT(OfflinePreferenceAlgorithm):
         (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
     :param learning_rate: learning rate or schedule (paper: 1e-4)
     :param batch_size: segments per gradient step
-    :param bc_data: ``preferred`` (SFT) or ``all`` (BC)
+    :param bc_data: ``preferred`` (SFT), ``top`` (filtered BC) or ``all`` (BC)
+    :param top_fraction: with ``bc_data="top"``: the share of the (training) segments BC trains on, in (0, 1]
     :param bc_steps: steps of BC on all segments before training on ``bc_data`` (paper code's pretraining; 0: none)
     :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (which comparisons define "preferred")
     :param segment_length: random crops of this length (None: whole segments)
@@ -67,7 +74,8 @@ class SFT(OfflinePreferenceAlgorithm):
         pref_data: PrefData | None = None,
         learning_rate: float | Schedule = 1e-4,
         batch_size: int = 96,
-        bc_data: BCData = "preferred",
+        bc_data: SFTData = "preferred",
+        top_fraction: float = 0.2,
         bc_steps: int = 0,
         mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
@@ -82,11 +90,14 @@ class SFT(OfflinePreferenceAlgorithm):
         ema_decay: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
-        if bc_data not in BC_DATA:
-            raise ValueError(f"bc_data must be one of {BC_DATA}, got {bc_data!r}")
-        if bc_steps < 0:
-            raise ValueError(f"bc_steps must be >= 0, got {bc_steps}")
+        if bc_data not in SFT_DATA:
+            raise ValueError(f"bc_data must be one of {SFT_DATA}, got {bc_data!r}")
+        if isinstance(bc_steps, bool) or not isinstance(bc_steps, (int, np.integer)) or bc_steps < 0:
+            raise ValueError(f"bc_steps must be an integer >= 0, got {bc_steps!r}")
+        if isinstance(top_fraction, bool) or not (isinstance(top_fraction, (int, float)) and 0.0 < top_fraction <= 1.0):
+            raise ValueError(f"top_fraction must be a number in (0, 1], got {top_fraction!r}")
         self.bc_data = bc_data
+        self.top_fraction = float(top_fraction)
         self.bc_steps = bc_steps
         super().__init__(
             policy,
@@ -108,7 +119,17 @@ class SFT(OfflinePreferenceAlgorithm):
             _init_setup_model=_init_setup_model,
         )
 
-    def phase_data(self, step: int | None = None) -> BCData:
+    def set_preference_data(self, pref_data: PrefData) -> None:
+        """Attach the training data (see the base class); with ``bc_data="top"`` also rank the training segments
+        (the validation split's on their own) and keep the best ``top_fraction`` of each."""
+        super().set_preference_data(pref_data)
+        if self.bc_data != "top":
+            return
+        for sampler in (self.sampler, self.val_sampler):
+            if sampler is not None:
+                sampler.set_top_segments(self.top_fraction)
+
+    def phase_data(self, step: int | None = None) -> SFTData:
         """The segments step ``step`` (default: the next one) trains on: ``all`` during ``bc_steps``, then ``bc_data``."""
         step = self.num_timesteps if step is None else step
         return "all" if step < self.bc_steps else self.bc_data
@@ -137,7 +158,16 @@ class SFT(OfflinePreferenceAlgorithm):
     def validation_metrics(self) -> dict[str, float]:
         assert self.val_sampler is not None
 
+        def _top_batches(chunk: int = 256):
+            assert self.val_sampler is not None and self.val_sampler.top_idx is not None
+            for start in range(0, self.val_sampler.top_idx.shape[0], chunk):
+                seg = self.val_sampler.segments(self.val_sampler.top_idx[start : start + chunk], crop=False)
+                yield {"bc_loss": bc_loss(self.segment_log_prob(seg), seg.mask)}, int(seg.mask.shape[0])
+
         def _batches():
+            if self.bc_data == "top":
+                yield from _top_batches()
+                return
             for b in self.val_sampler.evaluation_batches():
                 lp = self.segment_log_prob(b)
                 idx = winners(b.pairs, b.label) if self.bc_data == "preferred" else th.arange(lp.shape[0])
