@@ -56,17 +56,45 @@ PPO_DATA_FACTOR = 4
 METHODS["ppo_rlhf_kl2_x4"] = (PPORLHF, {"beta_kl": 2.0})
 # beyond the CPL paper: PPL (Cho et al., ICML 2025; needs behaviour_log_prob in the data) and IPL (Hejna & Sadigh,
 # NeurIPS 2023); their own options are --ppl-alpha, --kl-coef, --ppl-gamma, --ppl-lambda and --chi2-coef
-METHODS["ppl"] = (PPL, {})
+METHODS["ppl"] = (PPL, {"form": "paper"})  # the paper's form (PPL's default form is PPL-CG's configuration)
 METHODS["ipl"] = (IPL, {})
-METHODS["ppl_bcpre"] = (PPL, {})  # PPL after BC on all segments (BC_PRETRAIN_FRACTION of the steps), as cpl_bcpre
+# PPL (the paper form) after BC on all segments (BC_PRETRAIN_FRACTION of the steps), as cpl_bcpre
+METHODS["ppl_bcpre"] = (PPL, {"form": "paper"})
 # PPL with the two changes benchmark.md section 14.1 measured on drawer-open (seed 0): an actor that can fit actions on
 # the bounds (a Gaussian clipped to the box, the behaviours' own model) and CPL's conservative lambda 0.5, after BC
 # on all segments. Chosen on one task and one seed, then run unchanged on all six.
-METHODS["ppl_cg"] = (PPL, {"contrastive_bias": 0.5})
+METHODS["ppl_cg"] = (PPL, {"form": "clipped", "contrastive_bias": 0.5})  # PPL's defaults
 # its ablation without the contrastive KL term (beta = kl_coef = 0): CPL's loss with PPL-CG's actor, alpha, lambda, BC
-METHODS["ppl_cg_beta0"] = (PPL, {"contrastive_bias": 0.5, "kl_coef": 0.0})
+METHODS["ppl_cg_beta0"] = (PPL, {"form": "clipped", "contrastive_bias": 0.5, "kl_coef": 0.0})
+# filtered BC: BC on the best-ranked fraction of the segments, ranked by a score fitted to the labels alone
+# (sb3_cpl.data.scores); 0.2 is the table v3's pre-registered fraction, 0.1 and 0.5 its ablation
+METHODS["fbc"] = (SFT, {"bc_data": "top", "top_fraction": 0.2})
+METHODS["fbc10"] = (SFT, {"bc_data": "top", "top_fraction": 0.1})
+METHODS["fbc50"] = (SFT, {"bc_data": "top", "top_fraction": 0.5})
+# CPL as the package ships it: the settings of sb3_cpl/hyperparams/cpl.yml for the task (what train.py gives: BC
+# pretraining, the averaged policy, door-open's tuned values), at the run's --steps
+METHODS["cpl_zoo"] = (CPL, {})
+ZOO_METHODS = {"cpl_zoo": "cpl"}
+#: the yml keys a zoo method takes (the budget, the data and the network come from the run's own options)
+ZOO_KEYS = ("learning_rate", "batch_size", "alpha", "contrastive_bias", "bc_steps", "lr_warmup_steps", "ema_decay", "mode")
 # a variant's own action distribution (--distribution overrides it)
 DISTRIBUTIONS = {"ppl_cg": "clipped_gaussian", "ppl_cg_beta0": "clipped_gaussian"}
+
+
+def zoo_hyperparameters(algo: str, env_id: str) -> dict[str, Any]:
+    """The settings :data:`ZOO_KEYS` of ``env_id`` in the package's ``hyperparams/<algo>.yml`` (its ``default`` entry
+    for an env it does not list), as ``train.py --algo <algo> --env <env_id>`` reads them.
+
+    :param algo: the yml's name (``cpl``)
+    :param env_id: the gymnasium id
+    """
+    import yaml
+
+    from sb3_cpl.zoo import HYPERPARAMS_DIR
+
+    table = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
+    entry = table.get(env_id, table["default"])
+    return {k: entry[k] for k in ZOO_KEYS if k in entry}
 
 
 def dataset_state_actions(data: PreferenceDataset) -> int:
@@ -113,6 +141,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if arrays_digest(args.data) != digests[1]:
         raise SystemExit(f"{args.data}: the file changed while it was being loaded; run again when it is written")
     revision = code_revision()  # before training: the code this run starts with
+    if args.plan is not None and revision["dirty"] is not False:
+        state = "has uncommitted changes" if revision["dirty"] else "is not a git checkout"
+        raise SystemExit(f"--plan {args.plan}: the package's checkout {state}; a planned run must record a commit")
     env_id = data.metadata["env_id"]
     env_kwargs = data.metadata.get("env_kwargs") or {}
     algo_cls, extra = METHODS[args.algo]
@@ -126,6 +157,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         extra = ppl_args | extra  # a variant's own settings (ppl_cg's lambda) stay
     if algo_cls is IPL:
         extra.update(chi2_coef=args.chi2_coef, critic_net_arch=[args.width, args.width])
+    zoo = zoo_hyperparameters(ZOO_METHODS[args.algo], env_id) if args.algo in ZOO_METHODS else {}
     kwargs: dict[str, Any] = dict(learning_rate=args.lr, seed=args.seed, device=args.device, **extra)
     distribution = args.distribution if args.distribution is not None else DISTRIBUTIONS.get(args.algo)
     ppo_reward_steps = 2000 if args.reward_steps is None else args.reward_steps
@@ -154,6 +186,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         bc_steps = int(BC_PRETRAIN_FRACTION * args.steps) if args.algo in BC_PRETRAIN else args.bc_steps
         if algo_cls in (CPL, PPL):
             kwargs.update(bc_steps=bc_steps, lr_warmup_steps=args.warmup)
+        kwargs.update(zoo)  # a zoo method: the yml's settings replace the table's
         if algo_cls is SFT and args.algo != "bc":
             kwargs.update(bc_steps=bc_steps)
         if issubclass(algo_cls, PIQL):
@@ -232,6 +265,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "cpu": cpu_name(),
         "versions": {"sb3_cpl": sb3_cpl.__version__, "torch": th.__version__}
         | {"sb3_cpl_commit": revision["commit"], "sb3_cpl_dirty": revision["dirty"]},
+        "plan": None if args.plan is None else {"file": args.plan, "sha256": args.plan_sha256},
         "evaluation": {
             "episodes": args.eval_episodes,
             "every": eval_freq * args.ppo_envs if isinstance(model, PPORLHF) else eval_freq,
@@ -334,6 +368,13 @@ def main() -> None:
         help="CPL on two-behaviour data: record each pair kind's gradient weight (benchmarks/pair_weights.py)",
     )
     p.add_argument("--label", default=None, help="method name recorded in the result (default: --algo), e.g. cpl_sparse")
+    p.add_argument(
+        "--plan",
+        default=None,
+        help="the pre-registered plan file this run belongs to (recorded; the run is refused from a tree with "
+        "uncommitted changes)",
+    )
+    p.add_argument("--plan-sha256", default=None, help="with --plan: the digest of the plan file as the runner read it")
     p.add_argument("--out", required=True, help="result JSON (skipped when it exists)")
     args = p.parse_args()
     if Path(args.out).exists():

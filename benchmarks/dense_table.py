@@ -74,6 +74,10 @@ LABELS = {
     "ppl_cg_mixed": "PPL-CG (mixed data)",
     "cpl_bcpre_mixed": "CPL + BC pretrain (mixed data)",
     "cpl_kl_mixed": "CPL-KL (mixed data)",
+    "cpl_zoo": "CPL (package defaults)",
+    "fbc": "Filtered BC (top 20%)",
+    "fbc10": "Filtered BC (top 10%)",
+    "fbc50": "Filtered BC (top 50%)",
 }
 #: method name -> (compare.py --algo, data preset); the preset picks the task's dataset
 METHOD_SPECS: dict[str, tuple[str, str]] = {m: (m, "dense") for m in LABELS}
@@ -126,6 +130,95 @@ PLANS["algos"] = [
     Group(PPL_ABLATIONS, TWO_TASKS, SEEDS5),
 ]
 RESULTS = {"v2": HERE / "results" / "dense_v2", "algos": HERE / "results" / "algos_dense"}
+PLAN_DIR = HERE / "plans"
+
+
+class PlanFile(NamedTuple):
+    """A pre-registered plan (``benchmarks/plans/<name>.yml``): what its table runs, fixed before the first run."""
+
+    name: str
+    path: Path
+    sha256: str
+    groups: list[Group]
+    results: Path
+    data: str  # the main columns' data preset
+    seeded_data: bool  # the run with seed s trains on the dataset generated with seed s
+    compare_args: list[str]
+    raw: dict[str, Any]
+
+
+def plan_names() -> list[str]:
+    """The plans ``--plan`` accepts: the built-in ones and the files in ``benchmarks/plans``."""
+    return sorted({*PLANS, *(f.stem for f in PLAN_DIR.glob("*.yml"))})
+
+
+def load_plan(name: str, root: Path = HERE.parent) -> PlanFile:
+    """Read and check the plan file ``benchmarks/plans/<name>.yml`` (or a path): its groups' methods and tasks must
+    be known, its seeds integers, its data preset one the runner has. Raises naming the file and the field.
+
+    :param name: a plan's name or the path of its file
+    :param root: the folder a plan's ``results`` path is relative to (the repository)
+    """
+    import hashlib
+
+    import yaml
+
+    path = Path(name) if name.endswith((".yml", ".yaml")) else PLAN_DIR / f"{name}.yml"
+    if not path.is_file():
+        raise SystemExit(f"--plan {name}: no plan file {path} (plans: {', '.join(plan_names())})")
+    text = path.read_bytes()
+    raw = yaml.safe_load(text) or {}
+
+    def need(key: str, kind: type) -> Any:
+        if not isinstance(raw.get(key), kind):
+            raise SystemExit(f"{path}: field {key!r} must be a {kind.__name__}, got {raw.get(key)!r}")
+        return raw[key]
+
+    groups = []
+    for i, g in enumerate(need("groups", list)):
+        where = f"{path}: groups[{i}]"
+        if not isinstance(g, dict) or not all(isinstance(g.get(k), list) and g[k] for k in ("methods", "tasks", "seeds")):
+            raise SystemExit(f"{where}: needs non-empty lists 'methods', 'tasks' and 'seeds', got {g!r}")
+        bad = [m for m in g["methods"] if m not in METHOD_SPECS]
+        if bad:
+            raise SystemExit(f"{where}: unknown methods {bad}; known: {', '.join(METHOD_SPECS)}")
+        bad = [t for t in g["tasks"] if t not in PAPER_TASKS]
+        if bad:
+            raise SystemExit(f"{where}: unknown tasks {bad}; known: {', '.join(PAPER_TASKS)}")
+        if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in g["seeds"]):
+            raise SystemExit(f"{where}: seeds must be integers >= 0, got {g['seeds']!r}")
+        groups.append(Group(tuple(g["methods"]), tuple(g["tasks"]), tuple(g["seeds"])))
+    data = need("data", dict)
+    if data.get("preset") not in ("dense", "hard"):
+        raise SystemExit(f"{path}: data.preset must be 'dense' or 'hard', got {data.get('preset')!r}")
+    seeded = data.get("generation_seed", 0)
+    if seeded not in (0, "run seed"):
+        raise SystemExit(f"{path}: data.generation_seed must be 0 or 'run seed', got {seeded!r}")
+    return PlanFile(
+        name=str(raw.get("name") or path.stem),
+        path=path,
+        sha256=hashlib.sha256(text).hexdigest()[:16],
+        groups=groups,
+        results=root / need("results", str),
+        data=data["preset"],
+        seeded_data=seeded == "run seed",
+        compare_args=str(need("compare_args", str)).split(),
+        raw=raw,
+    )
+
+
+def dirty_files(root: Path = HERE.parent) -> list[str]:
+    """The tracked files of the package and the benchmarks that differ from the commit (``git status``), or
+    ``["(not a git checkout)"]`` where git cannot tell."""
+    out = subprocess.run(
+        ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", "sb3_cpl", "benchmarks"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if out.returncode != 0:
+        return ["(not a git checkout)"]
+    return [line[3:] for line in out.stdout.splitlines() if line.strip()]
 
 
 def default_results(plan: str | None, data: str = "dense") -> Path:
@@ -134,24 +227,25 @@ def default_results(plan: str | None, data: str = "dense") -> Path:
     return base if data == "dense" else base.with_name(f"{base.name}_{data}")
 
 
-def dataset_path(data_dir: Path, task: str, preset: str = "dense") -> Path:
-    return data_dir / f"{task}-{preset}-regret-s0.npz"
+def dataset_path(data_dir: Path, task: str, preset: str = "dense", seed: int = 0) -> Path:
+    return data_dir / f"{task}-{preset}-regret-s{seed}.npz"
 
 
-def expected_config(task: str, preset: str) -> Any:
-    """The :class:`~sb3_cpl.data.generate.config.CollectConfig` the plan's dataset of ``task`` is generated with."""
+def expected_config(task: str, preset: str, seed: int = 0) -> Any:
+    """The :class:`~sb3_cpl.data.generate.config.CollectConfig` the plan's dataset of ``task`` is generated with
+    (generation seed ``seed``: 0 for the tables v1-v2, the run's seed for a plan whose data varies with the seed)."""
     from sb3_cpl.data.generate.config import CollectConfig
 
-    return CollectConfig.from_preset(f"{task}-v3", preset, teacher="regret", seed=0)
+    return CollectConfig.from_preset(f"{task}-v3", preset, teacher="regret", seed=seed)
 
 
-def check_existing_dataset(path: Path, task: str, preset: str) -> None:
+def check_existing_dataset(path: Path, task: str, preset: str, seed: int = 0) -> None:
     """Refuse a dataset file that the preset's current recipe would not generate (its ``config_hash`` differs):
     a preset changed since the file was written, or another file took its name. Raises naming the file and the
     fields that differ, so a table never mixes runs on two different datasets under one name."""
     from sb3_cpl.data.dataset import PreferenceDataset
 
-    cfg = expected_config(task, preset)
+    cfg = expected_config(task, preset, seed)
     meta = PreferenceDataset.load(path).metadata
     if meta.get("config_hash") == cfg.key():
         return
@@ -166,16 +260,16 @@ def check_existing_dataset(path: Path, task: str, preset: str) -> None:
     )
 
 
-def ensure_dataset(data_dir: Path, task: str, workers: int, preset: str = "dense") -> Path:
+def ensure_dataset(data_dir: Path, task: str, workers: int, preset: str = "dense", seed: int = 0) -> Path:
     """The plan's dataset of ``task``: generated when missing, checked against the preset's recipe when present."""
-    path = dataset_path(data_dir, task, preset)
+    path = dataset_path(data_dir, task, preset, seed)
     if path.exists():
-        check_existing_dataset(path, task, preset)
+        check_existing_dataset(path, task, preset, seed)
         return path
     from sb3_cpl.data.collect import collect
 
     print(f"generating {path}", flush=True)
-    collect(expected_config(task, preset), workers=workers, progress=False, out=path)
+    collect(expected_config(task, preset, seed), workers=workers, progress=False, out=path)
     return path
 
 
@@ -199,11 +293,12 @@ def column_preset(method: str, data: str = "dense") -> str:
     return preset
 
 
-def plan_jobs(groups: list[Group], data_dir: Path, results: Path, data: str = "dense") -> list[Job]:
+def plan_jobs(groups: list[Group], data_dir: Path, results: Path, data: str = "dense", seeded_data: bool = False) -> list[Job]:
     """Every unit run of ``groups``, seed-major (all of seed 0 first), each once, unknown methods refused.
 
     :param data: the preset of the main columns' datasets: ``dense`` or ``hard`` ([fair]'s data where BC on all of it
         stays below BC on its best segments); the sparse and mixed columns take theirs (:func:`column_preset`)
+    :param seeded_data: the run with seed s trains on the dataset generated with seed s (else every seed on seed 0's)
     """
     jobs: list[Job] = []
     seen: set[tuple[str, str, int]] = set()
@@ -222,7 +317,8 @@ def plan_jobs(groups: list[Group], data_dir: Path, results: Path, data: str = "d
                     seen.add((task, method, seed))
                     preset = column_preset(method, data)
                     out = results / task / f"{method}_s{seed}.json"
-                    jobs.append(Job(task, method, seed, dataset_path(data_dir, task, preset), out))
+                    path = dataset_path(data_dir, task, preset, seed if seeded_data else 0)
+                    jobs.append(Job(task, method, seed, path, out))
     return jobs
 
 
@@ -347,6 +443,16 @@ def selected_groups(args: argparse.Namespace) -> list[Group]:
     unknown_tasks = sorted(set(tasks or ()) - set(PAPER_TASKS))
     if unknown_tasks:
         raise SystemExit(f"unknown task {','.join(unknown_tasks)!r}; known: {', '.join(PAPER_TASKS)}")
+    plan_file = getattr(args, "plan_file", None)
+    if plan_file is not None:  # a pre-registered plan: nothing outside it runs
+        planned = {m for g in plan_file.groups for m in g.methods}
+        planned_seeds = {str(x) for g in plan_file.groups for x in g.seeds}
+        for option, given, known in (("--methods", methods, planned), ("--seeds", seeds, planned_seeds)):
+            unplanned = sorted(set(given or ()) - known)
+            if unplanned:
+                raise SystemExit(
+                    f"{option} {','.join(unplanned)}: not in the plan {plan_file.path} ({', '.join(sorted(known))})"
+                )
     if args.plan is None:
         return [
             Group(
@@ -355,7 +461,7 @@ def selected_groups(args: argparse.Namespace) -> list[Group]:
                 tuple(int(x) for x in seeds) if seeds else SEEDS3,
             )
         ]
-    plan = PLANS[args.plan]
+    plan = plan_file.groups if plan_file is not None else PLANS[args.plan]
     known = {m for g in plan for m in g.methods}
     unknown_methods = sorted(set(methods or ()) - known)
     if unknown_methods:
@@ -381,13 +487,45 @@ def _partial_note(path: Path) -> str:
     return f" ({done} episodes kept in {partial.name}: it resumes there)" if done else ""
 
 
+def plan_file_options(args: argparse.Namespace) -> None:
+    """For ``--plan`` naming a plan file: load it into ``args.plan_file``, take its data preset and results folder,
+    and refuse what would make a run differ from the plan (``--extra``, ``--preset``, ``--data``, ``--results``
+    elsewhere, a tree with uncommitted changes)."""
+    args.plan_file = None
+    if args.plan is None or args.plan in PLANS:
+        return
+    plan = args.plan_file = load_plan(args.plan)
+    given = [f for f, v in (("--extra", args.extra), ("--preset", args.preset != "cpu")) if v]
+    if getattr(args, "data_given", False) and args.data != plan.data:
+        given.append("--data")
+    if given:
+        raise SystemExit(f"--plan {args.plan}: {', '.join(given)} would change what the plan {plan.path} fixes")
+    args.data = plan.data
+    if args.results and Path(args.results).resolve() != plan.results.resolve():
+        raise SystemExit(f"--plan {args.plan}: its runs go to {plan.results}, not --results {args.results}")
+    args.results = str(plan.results)
+    if not args.dry_run:
+        dirty = dirty_files()
+        if dirty:
+            raise SystemExit(
+                f"--plan {args.plan}: the checkout has uncommitted changes ({', '.join(dirty[:5])}); a planned run "
+                "records the commit it ran, so commit (or stash) them first"
+            )
+
+
 def cmd_run(args: argparse.Namespace) -> None:
+    plan_file_options(args)
+    plan_file: PlanFile | None = args.plan_file
     data_dir = Path(args.data_dir)
     results = Path(args.results) if args.results else default_results(args.plan, args.data)
-    jobs = plan_jobs(selected_groups(args), data_dir, results, args.data)
+    seeded = plan_file is not None and plan_file.seeded_data
+    jobs = plan_jobs(selected_groups(args), data_dir, results, args.data, seeded_data=seeded)
     todo = [j for j in jobs if not j.out.exists()]
     extra = [*PRESETS[args.preset], *(args.extra.split() if args.extra else [])]
+    if plan_file is not None:
+        extra = [*plan_file.compare_args, "--plan", str(plan_file.path), "--plan-sha256", plan_file.sha256]
     # (file, task, preset) from the jobs: a file name cannot be split back (``drawer-open-hard-sparse-...``)
+    seed_of = {j.data: (j.seed if seeded else 0) for j in todo}
     datasets = sorted({(j.data, j.task, column_preset(j.method, args.data)) for j in todo})
     if args.dry_run:
         print(f"{len(jobs)} runs in {results} (preset {args.preset}), {len(jobs) - len(todo)} exist, {len(todo)} to run")
@@ -403,8 +541,8 @@ def cmd_run(args: argparse.Namespace) -> None:
             state = "exists" if j.out.exists() else (f"running: {holder}" if holder else "to run")
             print(f"[{state}] {j.task} {j.method} seed {j.seed}: {' '.join(compare_command(j, extra)[1:])}")
         return
-    for _, task, preset in datasets:  # sequential: collection itself uses the workers
-        ensure_dataset(data_dir, task, args.workers, preset)
+    for path, task, preset in datasets:  # sequential: collection itself uses the workers
+        ensure_dataset(data_dir, task, args.workers, preset, seed_of[path])
     if args.ray_address:
         print(f"{len(jobs) - len(todo)} of {len(jobs)} runs exist; running {len(todo)} on Ray ({args.ray_address})")
         run_on_ray(todo, extra, args.ray_address)
@@ -839,7 +977,11 @@ def main() -> None:
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the missing unit runs")
     r.add_argument(
-        "--plan", choices=sorted(PLANS), default=None, help="a whole table (v2); --methods/--tasks/--seeds narrow it"
+        "--plan",
+        choices=plan_names(),
+        default=None,
+        help="a whole table (v2, or a pre-registered plan file benchmarks/plans/<name>.yml: v3); "
+        "--methods/--tasks/--seeds narrow it",
     )
     r.add_argument("--tasks", default="", help=f"comma-separated (default: all six, {','.join(PAPER_TASKS)})")
     r.add_argument("--methods", default="", help=f"comma-separated (default: the plan's, or {','.join(MAIN_METHODS)})")
@@ -853,7 +995,7 @@ def main() -> None:
     r.add_argument(
         "--data",
         choices=("dense", "hard"),
-        default="dense",
+        default=None,
         help="the main columns' data preset: dense (default) or hard ([fair]: a good and a systematically wrong behaviour)",
     )
     r.add_argument("--extra", default="", help="extra arguments for compare.py, e.g. '--steps 500000 --width 512'")
@@ -871,6 +1013,9 @@ def main() -> None:
     )
     rep.add_argument("--section", default="## 1. ", help="with --into: only the blocks under the heading that starts so")
     args = p.parse_args()
+    if args.command == "run":
+        args.data_given = args.data is not None
+        args.data = args.data or "dense"
     {"run": cmd_run, "report": cmd_report}[args.command](args)
 
 

@@ -97,3 +97,26 @@ def test_the_iql_reward_diagnosis_against_hand_derived_cases():
     model.max_weight = 1e-30  # every weight at the clip
     d = iql_reward_diagnosis(model, data, batches=2)
     assert d["weight_clipped"] == 1.0 and d["weight_ess"] == pytest.approx(1.0)
+
+
+def test_filtered_bc_and_the_package_defaults_run_as_the_v3_plan_names_them(tmp_path):
+    fbc = _run(tmp_path, "fbc")
+    assert fbc["hyperparameters"]["bc_data"] == "top" and fbc["hyperparameters"]["top_fraction"] == 0.2
+    # CPL with the package's defaults: the task's entry of hyperparams/cpl.yml (the toy's: no BC, no EMA, lr 1e-3)
+    zoo = _run(tmp_path, "cpl_zoo")["hyperparameters"]
+    assert (zoo["learning_rate"], zoo["bc_steps"], zoo["ema_decay"], zoo["mode"]) == (0.001, 0, 0.0, "comparison")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import compare
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    drawer = compare.zoo_hyperparameters("cpl", "drawer-open-v3")
+    assert (drawer["bc_steps"], drawer["ema_decay"], drawer["batch_size"]) == (2000, 0.99, 32)
+    assert compare.zoo_hyperparameters("cpl", "door-open-v3")["batch_size"] == 96  # the tuned entry
+    # a planned run records its plan, and refuses to start from a checkout with uncommitted changes
+    planned = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"], capture_output=True)
+    if planned.stdout.strip():
+        with pytest.raises(subprocess.CalledProcessError):
+            _run(tmp_path, "sft", "--plan", "benchmarks/plans/v3.yml", "--plan-sha256", "x")
+    else:
+        assert _run(tmp_path, "sft", "--plan", "p.yml", "--plan-sha256", "x")["plan"] == {"file": "p.yml", "sha256": "x"}

@@ -260,7 +260,7 @@ def test_an_existing_dataset_is_checked_against_the_presets_recipe(tmp_path, mon
 
     tail = {"on": False}
 
-    def tiny(task, preset):
+    def tiny(task, preset, seed=0):
         small = dict(n_segments=4, n_episodes=2, segment_length=6, episode_length=20, bootstrap_tail=tail["on"])
         return CollectConfig.from_preset(f"{task}-v3", preset, teacher="return", seed=0, **small)
 
@@ -363,7 +363,7 @@ def test_the_sparse_column_s_dataset_is_generated_with_its_own_preset_and_its_pr
     )
     made: list[tuple[str, str]] = []
 
-    def fake_ensure(data_dir, task, workers, preset="dense"):
+    def fake_ensure(data_dir, task, workers, preset="dense", seed=0):
         made.append((task, preset))
         raise SystemExit("stop after the dataset step")
 

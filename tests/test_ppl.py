@@ -15,7 +15,7 @@ from tests.conftest import success_rate
 
 # the toy's tanh-Gaussian log-probabilities are large (actions clipped to the bounds sit far in the tails),
 # so a smaller alpha than CPL's 0.1 (measured: see the [algos] note)
-KW = dict(batch_size=32, learning_rate=1e-3, alpha=0.02, policy_kwargs=dict(net_arch=[64, 64]), seed=0)
+KW = dict(batch_size=32, learning_rate=1e-3, alpha=0.02, form="paper", policy_kwargs=dict(net_arch=[64, 64]), seed=0)
 STEPS = 1000
 PPL_MIN_SUCCESS = 0.45
 
@@ -180,3 +180,25 @@ def test_behaviour_log_probs_move_to_the_policy_scale(point_data: PreferenceData
     unit_box = clipped_gaussian_log_prob(act / 2.0, mean / 2.0, 0.25, -1.0, 1.0)
     low, high = np.full(2, -2.0), np.full(2, 2.0)
     np.testing.assert_allclose(log_prob_in_unit_box(env_units, low, high, act), unit_box, rtol=1e-5, atol=1e-5)
+
+
+def test_ppl_defaults_are_the_form_that_learns_on_metaworld(point_data: PreferenceDataset, tmp_path) -> None:
+    """PPL() with no options is PPL-CG (clipped Gaussian, lambda 0.5, alpha 0.02, BC for 40% of the first learn());
+    form="paper" is the tanh-Gaussian, lambda 1, no BC; explicit arguments override a form."""
+    tiny = dict(batch_size=32, policy_kwargs=dict(net_arch=[16]), seed=0)
+    model = PPL("MlpPolicy", "PointGoal-v0", point_data, **tiny)
+    assert (model.alpha, model.contrastive_bias, model.policy.distribution) == (0.02, 0.5, "clipped_gaussian")
+    model.learn(50)
+    assert model.bc_steps == 20 and model._bc_done  # 40% of 50, then PPL for the other 30 steps
+    model.save(tmp_path / "ppl.zip")
+    loaded = PPL.load(tmp_path / "ppl.zip", pref_data=point_data)
+    loaded.learn(10, reset_num_timesteps=False)
+    assert loaded.bc_steps == 20  # fixed by the first learn(), not re-derived
+    paper = PPL("MlpPolicy", "PointGoal-v0", point_data, form="paper", **tiny)
+    assert (paper.contrastive_bias, paper.policy.distribution) == (1.0, "gaussian")
+    paper.learn(10)
+    assert paper.bc_steps == 0
+    mixed = PPL("MlpPolicy", "PointGoal-v0", point_data, form="paper", contrastive_bias=0.7, bc_steps=3, **tiny)
+    assert (mixed.contrastive_bias, mixed.bc_steps) == (0.7, 3)
+    with pytest.raises(ValueError, match="form must be one of"):
+        PPL("MlpPolicy", "PointGoal-v0", point_data, form="cg", **tiny)

@@ -1,8 +1,9 @@
 # rl-zoo3 hyperparameters of ppl (Policy-labeled Preference Learning): python train.py --algo ppl --env <id>.
-# The paper's hyperparameters (Cho et al., ICML 2025, appendix) were not available: CPL's cpl.yml budget, with
-# PPL's own terms at their derived values (kl_coef 1, lambda 1, gamma 0.99) and a Gaussian actor (the KL needs a
-# density). alpha 0.02 is what worked on the toy (tanh-Gaussian log-probs of saturated actions are large); not tuned on
-# Meta-World. The data must hold behaviour_log_prob: the "<task>-dense" datasets of GENERATOR_VERSION >= 3 do (older
+# PPL's default form (the class's `form="clipped"`, benchmark.md's PPL-CG): a Gaussian actor clipped to the action box,
+# lambda 0.5, alpha 0.02, BC on all segments for the first 40% of the steps, then PPL's loss (kl_coef 1, gamma 0.99).
+# The paper's form as we read it (tanh-Gaussian, lambda 1, no BC: 0% on all 30 Meta-World runs of the table) is
+# `-params form:"'paper'" contrastive_bias:1.0 bc_steps:0 policy_kwargs:"dict(net_arch=[256, 256], distribution='gaussian')"`.
+# The data must hold behaviour_log_prob: the "<task>-dense" datasets of GENERATOR_VERSION >= 3 do (older
 # cached files: `sb3-cpl estimate-behaviour-logp`, or estimate_behaviour: true for a BC estimate at start-up).
 default: &default
   n_timesteps: 10000
@@ -13,12 +14,12 @@ default: &default
   alpha: 0.02
   gamma: 0.99
   kl_coef: 1.0
-  contrastive_bias: 1.0
-  bc_steps: 0
-  lr_warmup_steps: 500  # after BC pretraining only: unused at bc_steps 0, read when a sampler or -params sets bc_steps > 0
+  contrastive_bias: 0.5
+  bc_steps: 4000  # 40% of n_timesteps
+  lr_warmup_steps: 500  # after BC pretraining
   mode: auto
   estimate_behaviour: false
-  policy_kwargs: "dict(net_arch=[256, 256], distribution='gaussian')"
+  policy_kwargs: "dict(net_arch=[256, 256], distribution='clipped_gaussian')"
 
 bin-picking-v3:
   <<: *default
@@ -72,6 +73,8 @@ PointGoal-v0:
   <<: *default
   n_timesteps: 1000
   pref_data: toy
+  contrastive_bias: 1.0  # the toy's measured setting: the paper's form (tanh-Gaussian, lambda 1, no BC)
+  bc_steps: 0
   learning_rate: 0.001
   mode: comparison
   policy_kwargs: "dict(net_arch=[64, 64], distribution='gaussian')"

@@ -14,15 +14,20 @@ loss ``-log sigmoid(S(sigma+) - lambda * S(sigma-))``, with
   ``log pi_beta(a_l|s_l) - log pi_theta(a_l|s_l)`` (unbiased, since ``a_l ~ pi_beta(.|s_l)``). Only the per-step
   log-probability of the stored action is needed (the dataset key ``behaviour_log_prob``), not pi_beta's parameters;
 - the expectation over pi_beta's future taken along the segment itself and truncated at its end;
-- ``alpha`` as in CPL (the figure shows none), ``beta = kl_coef = 1`` (the derived weight) and ``lambda = 1``
-  (plain Bradley-Terry, the DPO form) by default; no entropy term ``H(pi_beta)`` (the final figure drops it).
+- ``beta = kl_coef = 1`` (the derived weight); no entropy term ``H(pi_beta)`` (the final figure drops it).
+
+**Two forms** (``form``). The default, ``clipped``, is the configuration that learns on Meta-World (benchmark.md's
+PPL-CG): a Gaussian actor clipped to the action box (the behaviours' own model), CPL's conservative ``lambda = 0.5``,
+``alpha = 0.02`` and behaviour cloning on all segments for the first 40% of the first ``learn()``. ``form="paper"``
+is the paper's form as we read it: a tanh-squashed Gaussian, ``lambda = 1`` (plain Bradley-Terry, the DPO form), no
+BC; with the table's budget it reached 0% on all 30 Meta-World runs. An explicit argument overrides either form.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch as th
@@ -39,6 +44,15 @@ from sb3_cpl.data.behaviour_logp import log_prob_in_unit_box
 from sb3_cpl.data.dataset import DatasetError
 from sb3_cpl.data.named import resolve
 
+PPLForm = Literal["clipped", "paper"]
+#: the values each form gives the arguments left at None (``bc_fraction``: BC steps as a share of the first learn())
+FORMS: dict[str, dict[str, Any]] = {
+    "clipped": {"alpha": 0.02, "contrastive_bias": 0.5, "distribution": "clipped_gaussian", "bc_fraction": 0.4},
+    "paper": {"alpha": 0.02, "contrastive_bias": 1.0, "distribution": "gaussian", "bc_fraction": 0.0},
+}
+#: share of the first learn()'s steps that PPL's default form spends on BC (benchmark.md's PPL-CG)
+BC_FRACTION = FORMS["clipped"]["bc_fraction"]
+
 
 class PPL(CPL):
     """Policy-labeled Preference Learning: CPL's contrastive loss on scores measured relative to each segment's
@@ -48,10 +62,10 @@ class PPL(CPL):
     ``w_l = gamma + ... + gamma^l``; per pair ``softplus(-(S_win - lambda * S_lose))``
     (:func:`~sb3_cpl.common.losses.ppl_loss`). Shares CPL's loop, sampler, BC pretraining and chunked backward.
 
-    The policy should have a density: ``distribution`` defaults to ``gaussian`` (a tanh-squashed Gaussian), since
-    the KL compares ``log pi`` with the behaviour's log-density. ``clipped_gaussian`` (a Gaussian clipped to the
-    box: a density inside, a mass on the faces) is the same model as the package's behaviours (Gaussian noise,
-    then the env's clip), for data with many actions on the bounds (benchmark.md section 14.1). The behaviour's
+    The policy should have a density, since the KL compares ``log pi`` with the behaviour's log-density: the default
+    form's ``clipped_gaussian`` (a Gaussian clipped to the box: a density inside, a mass on the faces) is the same
+    model as the package's behaviours (Gaussian noise, then the env's clip), for data with many actions on the
+    bounds; ``form="paper"`` uses ``gaussian`` (tanh-squashed). The behaviour's
     log-probabilities (env action units) are shifted by ``sum log((high - low) / 2)`` to the policy's [-1, 1] scale.
 
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
@@ -59,20 +73,25 @@ class PPL(CPL):
     :param pref_data: the dataset, its path, a dataset name or ``auto`` (see :class:`~sb3_cpl.cpl.CPL`)
     :param learning_rate: learning rate or schedule
     :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``)
-    :param alpha: temperature of ``alpha * log pi`` (CPL's 0.1)
+    :param alpha: temperature of ``alpha * log pi`` (None: the form's, 0.02)
     :param gamma: discount of the KL terms over a segment's future (0.99)
     :param kl_coef: beta, the weight of the KL terms (1: the derived objective; 0: CPL with the same lambda)
-    :param contrastive_bias: lambda in (0, 1], weight of the losing segment (1: plain Bradley-Terry)
+    :param contrastive_bias: lambda in (0, 1], weight of the losing segment (None: the form's, ``clipped`` 0.5,
+        ``paper`` 1: plain Bradley-Terry)
+    :param form: ``clipped`` (default: the configuration that learns on Meta-World) or ``paper`` (the paper's form
+        as read here); it fills the arguments left at None (``alpha``, ``contrastive_bias``, ``bc_steps``, the
+        policy's ``distribution``)
     :param estimate_behaviour: data without ``behaviour_log_prob`` gets a BC estimate
         (:func:`sb3_cpl.data.behaviour_logp.estimate`) instead of an error
-    :param bc_steps: behaviour-cloning steps before the PPL loss
+    :param bc_steps: behaviour-cloning steps before the PPL loss (None: the form's, ``clipped`` 40% of the first
+        ``learn()``'s steps, ``paper`` 0)
     :param bc_coef: weight of a BC regularizer added to the PPL loss
     :param bc_data: segments BC uses, ``all`` or ``preferred``
     :param lr_warmup_steps: learning-rate warm-up after BC pretraining
     :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
     :param segment_length: random crops of this length (None: whole segments)
     :param val_fraction: fraction of segments held out for ``val/*`` metrics
-    :param policy_kwargs: policy keyword arguments (``distribution`` defaults to ``gaussian`` here)
+    :param policy_kwargs: policy keyword arguments (``distribution`` defaults to the form's)
     :param tensorboard_log: tensorboard folder
     :param verbose: verbosity
     :param device: ``cpu``, ``cuda`` or ``auto``
@@ -94,12 +113,13 @@ class PPL(CPL):
         pref_data: PrefData | None = None,
         learning_rate: float | Schedule = 1e-4,
         batch_size: int = 96,
-        alpha: float = 0.1,
+        alpha: float | None = None,
         gamma: float = 0.99,
         kl_coef: float = 1.0,
-        contrastive_bias: float = 1.0,
+        contrastive_bias: float | None = None,
+        form: PPLForm = "clipped",
         estimate_behaviour: bool = False,
-        bc_steps: int = 0,
+        bc_steps: int | None = None,
         bc_coef: float = 0.0,
         bc_data: BCData = "all",
         lr_warmup_steps: int = 1000,
@@ -120,11 +140,19 @@ class PPL(CPL):
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
         if not (kl_coef >= 0 and math.isfinite(kl_coef)):
             raise ValueError(f"kl_coef (beta) must be a finite number >= 0, got {kl_coef}")
+        if form not in FORMS:
+            raise ValueError(f"form must be one of {tuple(FORMS)}, got {form!r}")
+        defaults = FORMS[form]
+        alpha = defaults["alpha"] if alpha is None else alpha
+        contrastive_bias = defaults["contrastive_bias"] if contrastive_bias is None else contrastive_bias
+        # BC's length as a share of the first learn(), fixed to steps when it starts (saved as bc_steps)
+        self._bc_fraction: float | None = defaults["bc_fraction"] if bc_steps is None else None
+        self.form = form
         self.gamma = gamma
         self.kl_coef = kl_coef
         self.estimate_behaviour = estimate_behaviour
         policy_kwargs = dict(policy_kwargs or {})
-        policy_kwargs.setdefault("distribution", "gaussian")
+        policy_kwargs.setdefault("distribution", defaults["distribution"])
         if policy_kwargs["distribution"] == "deterministic":
             warnings.warn(
                 "PPL with a deterministic policy: its 'log pi' is -||mu(s) - a||^2, not a density, so the KL to the "
@@ -141,7 +169,7 @@ class PPL(CPL):
             batch_size=batch_size,
             alpha=alpha,
             contrastive_bias=contrastive_bias,
-            bc_steps=bc_steps,
+            bc_steps=0 if bc_steps is None else bc_steps,
             bc_coef=bc_coef,
             bc_data=bc_data,
             lr_warmup_steps=lr_warmup_steps,
@@ -159,6 +187,14 @@ class PPL(CPL):
             ema_decay=ema_decay,
             _init_setup_model=_init_setup_model,
         )
+
+    def _check_phases(self, total_timesteps: int) -> None:
+        fraction = getattr(self, "_bc_fraction", None)
+        if fraction is not None and self.num_timesteps == 0:  # the form's BC share of this first learn()
+            self.bc_steps = int(fraction * total_timesteps)
+            self._bc_done = self.bc_steps == 0
+            self._bc_fraction = None
+        super()._check_phases(total_timesteps)
 
     def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach the data (see :meth:`CPL.set_preference_data`); it must hold ``behaviour_log_prob`` unless
