@@ -339,8 +339,8 @@ def main() -> None:
     results_file = Path(args.out) if args.out else results_path(args.preset)
 
     from sb3_cpl.common.provenance import arrays_digest, file_digest
-    from sb3_cpl.data.collect import collect
     from sb3_cpl.data.dataset import PreferenceDataset
+    from sb3_cpl.data.generate.collect import collect
 
     tasks = [""] if args.file else args.tasks.split(",")
     for task in tasks:

@@ -266,7 +266,7 @@ def ensure_dataset(data_dir: Path, task: str, workers: int, preset: str = "dense
     if path.exists():
         check_existing_dataset(path, task, preset, seed)
         return path
-    from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate.collect import collect
 
     print(f"generating {path}", flush=True)
     collect(expected_config(task, preset, seed), workers=workers, progress=False, out=path)

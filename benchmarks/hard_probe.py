@@ -45,8 +45,8 @@ def main() -> None:
     p.add_argument("--out", default=str(HERE / "results" / "hard_data" / "probes.jsonl"))
     args = p.parse_args()
 
-    from sb3_cpl.data.collect import collect
     from sb3_cpl.data.generate.behaviour import hard_mix
+    from sb3_cpl.data.generate.collect import collect
     from sb3_cpl.envs.metaworld import CALIBRATED_STRENGTH
 
     env_id = f"{args.task}-v3"

@@ -44,8 +44,8 @@ import torch as th
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
 from sb3_cpl import CPL, PreferenceDataset
 from sb3_cpl.data import collect
-from sb3_cpl.data.teachers import label_pairs, random_pairs
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.generate.teachers import label_pairs, random_pairs
+from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.loop import IterativeCPL, PointToyBehaviour, evaluate_policy_success
 from sb3_cpl.loop.loop import TOY_CPL_KWARGS
 

@@ -56,7 +56,7 @@ TINY = dict(batch_size=4, policy_kwargs=dict(net_arch=[8]), seed=0)
 
 
 def _data():
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     return make_point_dataset(n_episodes=6, n_pairs=30, seed=0)
 

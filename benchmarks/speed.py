@@ -405,7 +405,7 @@ def section_data(args: argparse.Namespace) -> dict[str, Any]:
     of the two windows, so both see about the same load); the ratio of each round, median over rounds. The fixed cost
     of a call (env probe, worker start-up) is measured on its own (two episodes of 2 steps per worker) and is inside
     the collect rates, whose runs are ``--episodes-per-worker`` episodes (the dense preset's whole dataset is 500)."""
-    from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate.collect import collect
 
     def run(workers: int, n_ep: int, length: int = 250, teacher: str = "return") -> float:
         start = time.perf_counter()

@@ -38,7 +38,7 @@ from stable_baselines3.common.env_util import make_vec_env
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
 from sb3_cpl import CPL, SFT
 from sb3_cpl.common.evaluation import evaluate_success
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.piql import PIQL
 from sb3_cpl.rlhf import PPORLHF
 

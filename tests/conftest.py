@@ -5,7 +5,7 @@ import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 
 
 @pytest.fixture(autouse=True)

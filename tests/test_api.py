@@ -16,7 +16,7 @@ from sb3_cpl import CPL, PIQL, PPORLHF, SFT, PreferenceRewardModel
 from sb3_cpl.common.reward_model import REWARD_KWARGS, reward_model_options
 from sb3_cpl.common.sampler import make_samplers, resolve_mode
 from sb3_cpl.common.utils import check_pref_data, env_id_of, nanmean, scale_action
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.envs.point import PointGoalEnv
 
 ALGOS = [CPL, SFT, PIQL, PPORLHF]

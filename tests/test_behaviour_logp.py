@@ -14,6 +14,7 @@ from sb3_cpl.data import behaviour_logp as bl
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
 from sb3_cpl.data.generate.behaviour import PolicyBehaviour, RandomBehaviour
 from sb3_cpl.data.toy import make_point_dataset
+from sb3_cpl.distributions import clipped_gaussian_log_prob_np
 
 
 def _tiny(n: int = 3, length: int = 4, **kw: Any) -> PreferenceDataset:
@@ -29,24 +30,24 @@ def _tiny(n: int = 3, length: int = 4, **kw: Any) -> PreferenceDataset:
 
 def test_clipped_gaussian_log_prob_by_hand() -> None:
     # inside the bounds: the Gaussian density; on a bound: the mass beyond it
-    inside = bl.clipped_gaussian_log_prob(np.array([0.5]), np.array([0.0]), 1.0)
+    inside = clipped_gaussian_log_prob_np(np.array([0.5]), np.array([0.0]), 1.0)
     assert inside == pytest.approx(-0.125 - 0.5 * math.log(2 * math.pi))
-    upper = bl.clipped_gaussian_log_prob(np.array([1.0]), np.array([0.0]), 1.0)
+    upper = clipped_gaussian_log_prob_np(np.array([1.0]), np.array([0.0]), 1.0)
     assert upper == pytest.approx(math.log(norm.sf(1.0)))  # P(N(0,1) >= 1) = 0.1587
-    lower = bl.clipped_gaussian_log_prob(np.array([-1.0]), np.array([0.5]), 0.5)
+    lower = clipped_gaussian_log_prob_np(np.array([-1.0]), np.array([0.5]), 0.5)
     assert lower == pytest.approx(math.log(norm.cdf(-3.0)))  # P(N(0.5, 0.25) <= -1)
-    both = bl.clipped_gaussian_log_prob(np.array([[0.5, 1.0]]), np.array([[0.0, 0.0]]), 1.0)
+    both = clipped_gaussian_log_prob_np(np.array([[0.5, 1.0]]), np.array([[0.0, 0.0]]), 1.0)
     np.testing.assert_allclose(both, [inside + upper])
     with pytest.raises(ValueError, match="std must be > 0"):
-        bl.clipped_gaussian_log_prob(np.array([0.0]), np.array([0.0]), 0.0)
+        clipped_gaussian_log_prob_np(np.array([0.0]), np.array([0.0]), 0.0)
 
 
 def test_clipped_gaussian_is_a_probability_distribution() -> None:
     # density inside + the two atoms integrate to one
     mu, sigma = 0.7, 0.4
     grid = np.linspace(-1, 1, 200_001)[1:-1]
-    density = np.exp(bl.clipped_gaussian_log_prob(grid[:, None], np.full((grid.size, 1), mu), sigma))
-    atoms = np.exp(bl.clipped_gaussian_log_prob(np.array([[-1.0], [1.0]]), np.full((2, 1), mu), sigma))
+    density = np.exp(clipped_gaussian_log_prob_np(grid[:, None], np.full((grid.size, 1), mu), sigma))
+    atoms = np.exp(clipped_gaussian_log_prob_np(np.array([[-1.0], [1.0]]), np.full((2, 1), mu), sigma))
     assert np.trapezoid(density, grid) + atoms.sum() == pytest.approx(1.0, abs=1e-4)
 
 
@@ -79,7 +80,7 @@ def test_behaviours_state_the_likelihood_of_their_actions() -> None:
     beh.reset(np.random.default_rng(1))
     for _ in range(20):
         a = beh(np.zeros(2))
-        assert beh.last_log_prob == pytest.approx(float(bl.clipped_gaussian_log_prob(a, np.array([0.9, -0.2]), 0.3)))
+        assert beh.last_log_prob == pytest.approx(float(clipped_gaussian_log_prob_np(a, np.array([0.9, -0.2]), 0.3)))
     unknown = PolicyBehaviour(lambda obs: np.zeros(2, np.float32), action_noise=0.3)  # may sample: unknown
     unknown.reset(np.random.default_rng(1))
     unknown(np.zeros(2))
@@ -95,7 +96,7 @@ def test_behaviours_state_the_likelihood_of_their_actions() -> None:
 
 
 def test_collect_writes_the_behaviour_log_prob() -> None:
-    from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate.collect import collect
     from tests.test_collect import LineEnv  # noqa: F401  (registers TestLine-v0)
 
     class Half:
@@ -107,7 +108,7 @@ def test_collect_writes_the_behaviour_log_prob() -> None:
     kw: dict[str, Any] = dict(n_segments=4, n_episodes=2, segment_length=5, episode_length=12, progress=False, workers=1)
     data = collect("TestLine-v0", teacher="return", behaviour=Half(), behaviour_params={"action_noise": 0.4}, **kw)
     assert data.behaviour_log_prob is not None and data.behaviour_log_prob.shape == (4, 5)
-    expected = bl.clipped_gaussian_log_prob(data.action, np.full(data.action.shape, 0.5), 0.4)
+    expected = clipped_gaussian_log_prob_np(data.action, np.full(data.action.shape, 0.5), 0.4)
     np.testing.assert_allclose(data.behaviour_log_prob, expected, rtol=1e-5)
     plain = collect("TestLine-v0", teacher="return", behaviour=Half(), **kw)  # no noise: no density
     assert plain.behaviour_log_prob is None
@@ -115,8 +116,8 @@ def test_collect_writes_the_behaviour_log_prob() -> None:
 
 def test_perturbed_expert_log_prob_is_the_clipped_gaussian_around_the_misled_expert() -> None:
     pytest.importorskip("metaworld")
-    from sb3_cpl.data.collect import collect
     from sb3_cpl.data.generate.behaviour import PerturbedExpert
+    from sb3_cpl.data.generate.collect import collect
 
     kw: dict[str, Any] = dict(n_segments=4, n_episodes=2, segment_length=6, episode_length=20, progress=False, workers=1)
     data = collect("drawer-open-v3", "dense", "return", seed=3, **kw)
@@ -126,7 +127,7 @@ def test_perturbed_expert_log_prob_is_the_clipped_gaussian_around_the_misled_exp
     for i in range(len(data)):  # the episode's offsets come first from its own generator (see workers.EpisodeWorker)
         beh.reset(np.random.default_rng(np.random.SeedSequence([3, 0, int(episode[i])]).spawn(3)[1]))
         mean = np.stack([beh.expert(beh.perceived(o)) for o in data.obs[i]])
-        expected = bl.clipped_gaussian_log_prob(data.action[i], mean, 0.3)
+        expected = clipped_gaussian_log_prob_np(data.action[i], mean, 0.3)
         np.testing.assert_allclose(data.behaviour_log_prob[i], expected, rtol=1e-4, atol=1e-4)
 
 
@@ -161,9 +162,9 @@ def test_cli_estimates_and_refuses_to_overwrite(tmp_path: Path, capsys: pytest.C
 
 def test_mixed_preset_labels_each_segment_with_its_own_behaviour() -> None:
     pytest.importorskip("metaworld")
-    from sb3_cpl.data.collect import collect
     from sb3_cpl.data.generate.behaviour import PerturbedExpertMix, default_mix
     from sb3_cpl.data.generate.cache import NAMED_DATASETS, config_for
+    from sb3_cpl.data.generate.collect import collect
 
     kw: dict[str, Any] = dict(n_segments=6, n_episodes=6, segment_length=5, episode_length=15, progress=False, workers=1)
     data = collect("drawer-open-v3", "mixed", "return", seed=4, **kw)
@@ -181,7 +182,7 @@ def test_mixed_preset_labels_each_segment_with_its_own_behaviour() -> None:
         active = beh._active
         assert active is beh.components[int(components[episode[i]])]
         mean = np.stack([active.expert(active.perceived(o)) for o in data.obs[i]])
-        expected = bl.clipped_gaussian_log_prob(data.action[i], mean, active.action_noise)
+        expected = clipped_gaussian_log_prob_np(data.action[i], mean, active.action_noise)
         np.testing.assert_allclose(data.behaviour_log_prob[i], expected, rtol=1e-4, atol=1e-4)
     assert NAMED_DATASETS["drawer-open-mixed"]["preset"] == "mixed"
     assert config_for("drawer-open-mixed").behaviour == "perturbed-expert-mix"
@@ -195,8 +196,8 @@ def test_older_collect_files_get_the_same_values_rebuilt_from_their_metadata(
     tmp_path: Path, preset: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     pytest.importorskip("metaworld")
-    from sb3_cpl.data.collect import collect
     from sb3_cpl.data.generate import cache, upgrade
+    from sb3_cpl.data.generate.collect import collect
 
     kw: dict[str, Any] = dict(n_segments=4, n_episodes=3, segment_length=5, episode_length=15, progress=False, workers=1)
     data = collect("drawer-open-v3", preset, "return", seed=2, **kw)
@@ -240,7 +241,7 @@ def test_an_episode_s_log_probs_in_one_call_equal_the_per_step_values_exactly() 
     # a float step (a known density of another kind) stays as it is; another noise level goes step by step
     other = (np.array([0.1, 0.2]), np.array([0.0, 0.0]), 0.2, -1.0, 1.0)
     mixed = episode_log_probs([steps[0], -1.5, other])
-    assert mixed == [per_step[0], -1.5, float(bl.clipped_gaussian_log_prob(*other))]
+    assert mixed == [per_step[0], -1.5, float(clipped_gaussian_log_prob_np(*other))]
     assert episode_log_probs([steps[0], None]) is None  # one unknown step: unknown for the episode
     assert episode_log_probs([]) == []
 
@@ -288,8 +289,8 @@ def test_a_fixed_direction_gives_every_episode_the_same_offsets_and_is_recorded(
 def test_a_policy_and_random_actions_keep_the_env_s_bounds_and_the_metadata_says_so() -> None:
     # Pendulum's actions lie in [-2, 2]: a policy's 1.8 was stored as 1.0 (clipped to [-1, 1]), the random
     # behaviour's metadata said [-1, 1], and the values rebuilt from it were those of a [-1, 1]^4 box
-    from sb3_cpl.data.collect import collect
     from sb3_cpl.data.generate import upgrade
+    from sb3_cpl.data.generate.collect import collect
 
     kw: dict[str, Any] = dict(n_segments=4, n_pairs=2, n_episodes=2, segment_length=5, episode_length=20, workers=1)
     kw.update(progress=False)
@@ -318,9 +319,9 @@ def test_a_policy_and_random_actions_keep_the_env_s_bounds_and_the_metadata_says
 
 def test_a_behaviour_object_is_not_recorded_as_the_named_behaviour() -> None:
     pytest.importorskip("metaworld")
-    from sb3_cpl.data.collect import collect
     from sb3_cpl.data.generate import upgrade
     from sb3_cpl.data.generate.behaviour import PerturbedExpert
+    from sb3_cpl.data.generate.collect import collect
 
     kw: dict[str, Any] = dict(n_segments=2, n_episodes=2, segment_length=5, episode_length=15, progress=False, workers=1)
     beh = PerturbedExpert("drawer-open-v3", strength=(0.0, 0.0), action_noise=0.05)

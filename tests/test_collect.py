@@ -11,10 +11,18 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from sb3_cpl.data.collect import CollectConfig, collect
 from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.data.segments import sample_starts, segments_per_episode
-from sb3_cpl.data.teachers import expert_value, label_agreement, label_pairs, random_pairs, regret_scores, return_scores
+from sb3_cpl.data.generate.collect import collect
+from sb3_cpl.data.generate.config import CollectConfig
+from sb3_cpl.data.generate.segments import sample_starts, segments_per_episode
+from sb3_cpl.data.generate.teachers import (
+    expert_value,
+    label_agreement,
+    label_pairs,
+    random_pairs,
+    regret_scores,
+    return_scores,
+)
 
 
 # ---------------------------------------------------------------------- a tiny deterministic environment
@@ -280,7 +288,7 @@ def test_sb3_model_and_callable_behaviours_and_return_teacher() -> None:
 
 def test_cache_generates_once_and_keys_on_parameters(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("metaworld")
-    from sb3_cpl.data import cache
+    from sb3_cpl.data.generate import cache
 
     monkeypatch.setenv("SB3_CPL_CACHE", str(tmp_path))
     params: dict[str, Any] = dict(
@@ -341,7 +349,7 @@ def test_cli_collect_errors_name_the_flags(
 def test_regret_from_an_sb3_critic() -> None:
     from stable_baselines3 import SAC
 
-    from sb3_cpl.data.teachers import critic_value
+    from sb3_cpl.data.generate.teachers import critic_value
 
     model = SAC("MlpPolicy", gym.make("TestLine-v0"), learning_starts=0, seed=0, device="cpu")
     gamma = 0.9
@@ -360,8 +368,8 @@ def test_regret_from_an_sb3_critic() -> None:
 
 def test_cache_key_follows_the_calibration(monkeypatch):
     """Recalibrating a task's perturbation must not serve a dataset generated with the old one."""
-    import sb3_cpl.data.behaviour as behaviour
-    from sb3_cpl.data.collect import CollectConfig
+    import sb3_cpl.data.generate.behaviour as behaviour
+    from sb3_cpl.data.generate.config import CollectConfig
 
     cfg = CollectConfig.from_preset("drawer-open-v3", "dense")
     before = cfg.key()
@@ -412,7 +420,7 @@ def test_a_config_is_the_one_source_of_truth() -> None:
 def test_cache_passes_the_whole_config_value_source_included(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A critic's value source cannot be cached, and is no longer dropped (which generated expert data instead)."""
     pytest.importorskip("metaworld")
-    from sb3_cpl.data import cache
+    from sb3_cpl.data.generate import cache
 
     monkeypatch.setenv("SB3_CPL_CACHE", str(tmp_path))
     params: dict[str, Any] = dict(env_id="drawer-open-v3", n_segments=2, n_episodes=1, segment_length=10, episode_length=20)

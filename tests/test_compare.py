@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 

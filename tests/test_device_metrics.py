@@ -15,7 +15,7 @@ from stable_baselines3.common.utils import update_learning_rate
 from sb3_cpl import CPL, PIQL, SFT
 from sb3_cpl.common.checks import NonFiniteLossError, check_finite_loss
 from sb3_cpl.common.device_metrics import DeviceMetrics, masked_step
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 from tests.conftest import TINY_ALGO_KWARGS
 
 TINY = dict(batch_size=8, learning_rate=1e-3, policy_kwargs=dict(net_arch=[16]), seed=0)

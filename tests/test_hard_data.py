@@ -95,7 +95,7 @@ def test_the_hard_preset_scores_without_the_tail_bootstrap_and_the_cli_keeps_it(
 
 def test_collect_hard_records_both_components_and_their_offsets() -> None:
     pytest.importorskip("metaworld")
-    from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate.collect import collect
     from sb3_cpl.envs.metaworld import HARD_OFFSET
 
     kw: dict[str, Any] = dict(n_segments=6, n_episodes=6, segment_length=5, episode_length=15, progress=False, workers=1)
@@ -230,7 +230,7 @@ def test_file_mode_measures_an_existing_dataset_of_any_name(tmp_path: Path, monk
     """``data_presets.py --file PATH --out JSON``: the task, preset and seed come from the file's metadata, BC runs on
     all its segments and on its best fifth by score, and the results go to --out (the preset's file is untouched)."""
     pytest.importorskip("metaworld")
-    from sb3_cpl.data.collect import collect
+    from sb3_cpl.data.generate.collect import collect
 
     kw: dict[str, Any] = dict(n_segments=10, n_episodes=4, segment_length=5, episode_length=15, progress=False, workers=1)
     path = tmp_path / "my-own-name.npz"

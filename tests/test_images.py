@@ -272,7 +272,8 @@ def test_frames_rendered_from_saved_states_equal_the_live_frames(gl):
 
 
 def test_collect_renders_an_image_dataset(gl, tmp_path):
-    from sb3_cpl.data.collect import CollectConfig, collect
+    from sb3_cpl.data.generate.collect import collect
+    from sb3_cpl.data.generate.config import CollectConfig
 
     kw = dict(n_segments=3, n_episodes=2, segment_length=4, episode_length=12, workers=1, progress=False)
     data = collect("drawer-open-image-v3", "dense", "return", seed=0, env_kwargs={"frame_stack": 2}, **kw)

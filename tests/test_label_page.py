@@ -161,7 +161,7 @@ def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     data = tmp_path / "point.npz"
     make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(data)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.label.export import export_labels
 from sb3_cpl.label.render import ClipRenderer, render_clip
 from sb3_cpl.label.server import random_pairs, serve_in_thread

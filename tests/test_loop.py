@@ -156,7 +156,7 @@ def test_config_mismatch_and_bad_arguments(tmp_path):
 
 
 def test_behaviour_data_gives_round_zero(tmp_path):
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     data = make_point_dataset(n_episodes=20, episode_length=40, segment_length=10, n_pairs=50, seed=3)
     loop = _tiny_loop(tmp_path / "run", behaviour_data=data)

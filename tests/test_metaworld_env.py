@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import sb3_cpl  # noqa: F401  (registers the ids)
-from sb3_cpl.data.teachers import expert_value
+from sb3_cpl.data.generate.teachers import expert_value
 from sb3_cpl.envs import metaworld as mw_envs
 from sb3_cpl.envs.metaworld import METAWORLD_TASKS, PAPER_TASKS, MetaWorldEnv, get_expert, resolve_task
 
@@ -175,7 +175,7 @@ def test_the_task_table_feeds_the_calibration_and_the_named_datasets() -> None:
 
 def test_one_check_env_id() -> None:
     from sb3_cpl.common import checks
-    from sb3_cpl.data.collect import CollectConfig
+    from sb3_cpl.data.generate.config import CollectConfig
     from sb3_cpl.envs.registry import UnknownEnvIdError, check_env_id
 
     assert checks.check_env_id is check_env_id and checks.UnknownEnvIdError is UnknownEnvIdError

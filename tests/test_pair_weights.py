@@ -11,7 +11,8 @@ import pytest
 import torch as th
 
 from sb3_cpl import CPL
-from sb3_cpl.envs import PointGoalEnv, make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
+from sb3_cpl.envs import PointGoalEnv
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from pair_weights import (  # noqa: E402

@@ -50,8 +50,8 @@ def test_clipped_gaussian_log_prob_by_hand_and_equal_to_the_behaviours_likelihoo
 
     from scipy.stats import norm
 
-    from sb3_cpl.common.policies import clipped_gaussian_log_prob
-    from sb3_cpl.data.behaviour_logp import clipped_gaussian_log_prob as np_clipped
+    from sb3_cpl.distributions import clipped_gaussian_log_prob
+    from sb3_cpl.distributions import clipped_gaussian_log_prob_np as np_clipped
 
     mu = th.tensor([[0.0, 0.0], [0.5, 0.0]])
     log_std = th.log(th.tensor([[1.0, 1.0], [0.5, 1.0]]))
@@ -67,7 +67,7 @@ def test_clipped_gaussian_log_prob_by_hand_and_equal_to_the_behaviours_likelihoo
 
 
 def test_clipped_gaussian_policy_log_prob_predict_and_round_trip(tmp_path):
-    from sb3_cpl.common.policies import clipped_gaussian_log_prob
+    from sb3_cpl.distributions import clipped_gaussian_log_prob
 
     policy = PreferencePolicy(BOX_OBS, BOX_ACT, _lr, net_arch=[8], distribution="clipped_gaussian", log_std_bounds=(-2.0, 0.5))
     with th.no_grad():
@@ -154,9 +154,10 @@ def test_policy_aliases():
 
 def test_each_algorithm_folder_has_its_policies_module():
     """CPL, SFT and P-IQL train the same actor, each folder naming it in its own ``policies.py``; PPO-RLHF has
-    its bounded-std actor-critics; the reward model lives in ``common/`` (old path kept as an alias)."""
+    its bounded-std actor-critics; the reward model lives in ``common/`` (no alias at its old path)."""
+    import importlib.util
+
     import sb3_cpl.common.reward_model
-    import sb3_cpl.rlhf.reward_model
     from sb3_cpl import PIQL, PPORLHF, PreferenceRewardModel
     from sb3_cpl.cpl import policies as cpl_policies
     from sb3_cpl.piql import policies as piql_policies
@@ -167,7 +168,7 @@ def test_each_algorithm_folder_has_its_policies_module():
         for alias in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
             assert algo.policy_aliases[alias] is getattr(module, alias), (algo.__name__, alias)
     assert sft_policies.SFTPolicy is cpl_policies.CPLPolicy is PreferencePolicy
-    assert sb3_cpl.rlhf.reward_model.PreferenceRewardModel is sb3_cpl.common.reward_model.PreferenceRewardModel
+    assert importlib.util.find_spec("sb3_cpl.rlhf.reward_model") is None
     assert PreferenceRewardModel is sb3_cpl.common.reward_model.PreferenceRewardModel
 
 

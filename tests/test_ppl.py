@@ -159,7 +159,8 @@ def test_behaviour_log_probs_move_to_the_policy_scale(point_data: PreferenceData
         observation_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         action_space = spaces.Box(-2.0, 2.0, (2,), np.float32)
 
-    from sb3_cpl.data.behaviour_logp import clipped_gaussian_log_prob, log_prob_in_unit_box
+    from sb3_cpl.data.behaviour_logp import log_prob_in_unit_box
+    from sb3_cpl.distributions import clipped_gaussian_log_prob_np as clipped_gaussian_log_prob
 
     data = point_data.subset(np.arange(64))
     action = 2.0 * data.action

@@ -7,7 +7,7 @@ from sb3_cpl import CPL, DatasetError, PreferenceDataset
 from sb3_cpl.cli import main
 from sb3_cpl.data.formats import episode_ends
 from sb3_cpl.data.relabel import fit_segment_classifier, relabel, segment_features
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 from tests.conftest import success_rate
 from tests.test_formats import write_minari
 
@@ -95,7 +95,7 @@ def test_mlp_soft_labels_and_segment_input():
 def test_relabelled_segments_keep_their_fields_and_episodes(tmp_path):
     # relabel rebuilt the dataset from obs/action/reward/mask/next_obs: behaviour_log_prob (PPL), the states and
     # the episode of each segment (split's guard against overlapping windows on both sides) were lost
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     src = make_point_dataset(n_episodes=30, episode_length=20, segment_length=10, n_pairs=100, seed=0)
     assert src.behaviour_log_prob is not None and src.episodes() is not None

@@ -13,7 +13,7 @@ import pytest
 import torch as th
 
 from sb3_cpl import CPL
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 
 TOTAL, EVERY = 600, 100
 KW = dict(batch_size=16, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), bc_steps=150, lr_warmup_steps=50, seed=0)
@@ -24,7 +24,7 @@ SCRIPT = textwrap.dedent(
     torch.set_num_threads(1)
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
     from sb3_cpl import CPL
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     class Slow(BaseCallback):  # leave the parent time to kill the run mid-way
         def _on_step(self):

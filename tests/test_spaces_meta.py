@@ -9,7 +9,7 @@ from gymnasium import spaces
 
 from sb3_cpl import CPL, PIQL, PPORLHF, SFT, PreferenceDataset
 from sb3_cpl.data.spaces import parse_space, space_from_spec, space_to_spec, spaces_from_metadata
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 
 BOXES = [
     spaces.Box(-1.0, 1.0, (4,), np.float32),

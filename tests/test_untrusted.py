@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from sb3_cpl import CPL, DatasetError, PreferenceDataset
-from sb3_cpl.envs import make_point_dataset
+from sb3_cpl.data.toy import make_point_dataset
 from tests.conftest import edit_zip_json, zip_with_padding
 
 pytest.importorskip("rl_zoo3")

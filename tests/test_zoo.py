@@ -15,7 +15,7 @@ pytest.importorskip("rl_zoo3")
 
 from sb3_cpl import CPL, PreferenceDataset  # noqa: E402
 from sb3_cpl.data.named import known_names  # noqa: E402
-from sb3_cpl.envs import make_point_dataset  # noqa: E402
+from sb3_cpl.data.toy import make_point_dataset  # noqa: E402
 from sb3_cpl.zoo import HYPERPARAMS_DIR, algorithms, register  # noqa: E402
 from sb3_cpl.zoo.samplers import SAMPLERS  # noqa: E402
 

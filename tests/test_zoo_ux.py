@@ -19,7 +19,7 @@ from stable_baselines3.common.logger import Logger, make_output_format
 pytest.importorskip("rl_zoo3")
 
 from sb3_cpl import CPL  # noqa: E402
-from sb3_cpl.envs import make_point_dataset  # noqa: E402
+from sb3_cpl.data.toy import make_point_dataset  # noqa: E402
 from sb3_cpl.zoo import (  # noqa: E402
     algorithms,
     error_line,

@@ -1,4 +1,5 @@
-"""Checks that turn bad input and diverging training into clear errors: unknown env ids, non-finite losses."""
+"""Checks that turn diverging training into clear errors: non-finite losses (unknown env ids:
+:mod:`sb3_cpl.envs.registry`)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,7 @@ from collections.abc import Mapping
 
 import torch as th
 
-# the env-id check lives with the environments; re-exported here for the algorithms and rl-zoo3
-from sb3_cpl.envs.registry import UnknownEnvIdError, check_env_id, close_env_ids
-
-__all__ = ["NonFiniteLossError", "UnknownEnvIdError", "check_env_id", "check_finite_loss", "close_env_ids"]
+__all__ = ["NonFiniteLossError", "check_finite_loss"]
 
 
 class NonFiniteLossError(FloatingPointError):

@@ -10,7 +10,7 @@ import time
 import warnings
 from abc import abstractmethod
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
@@ -23,7 +23,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_cpl.common.checks import NonFiniteLossError, check_env_id, check_finite_loss
+from sb3_cpl.common.checks import NonFiniteLossError
 from sb3_cpl.common.device_metrics import DeviceMetrics
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
@@ -32,6 +32,7 @@ from sb3_cpl.common.torch_layers import shift_per_segment
 from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
 from sb3_cpl.data.named import resolve
 from sb3_cpl.data.spaces import spaces_from_metadata
+from sb3_cpl.envs.registry import check_env_id
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 Precision = Literal["auto", "fp32", "bf16"]
@@ -434,15 +435,6 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
                 ) from e
             raise
         return callback
-
-    def _check_finite(self, terms: Mapping[str, th.Tensor | float], applied: bool = False) -> dict[str, float]:
-        """The loss terms of the current step as floats; :class:`~sb3_cpl.common.checks.NonFiniteLossError`
-        (naming the step and the term) when one is NaN or inf. Call before ``optimizer.step()``.
-
-        :param terms: the loss terms by logger name
-        :param applied: the update was already made (said in the message)
-        """
-        return check_finite_loss(type(self).__name__, self.num_timesteps + 1, terms, applied)
 
     @property
     def device_metrics(self) -> DeviceMetrics:

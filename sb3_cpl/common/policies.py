@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
 import torch as th
@@ -20,45 +19,10 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_cpl.common.torch_layers import DrQEncoder, mlp_forward, mlp_forward_checked
+from sb3_cpl.distributions import clipped_gaussian_log_prob
 
 Distribution = Literal["deterministic", "gaussian", "clipped_gaussian"]
 DISTRIBUTIONS = ("deterministic", "gaussian", "clipped_gaussian")
-LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-def clipped_gaussian_log_prob(
-    actions: th.Tensor,
-    mean: th.Tensor,
-    log_std: th.Tensor,
-    low: float | th.Tensor | None = -1.0,
-    high: float | th.Tensor | None = 1.0,
-) -> th.Tensor:
-    """Log-likelihood of ``a = clip(mean + std * eps, low, high)``, ``eps ~ N(0, I)``, summed over the last axis:
-    the Gaussian log-density inside the bounds, the log of the Gaussian's mass beyond a bound on it::
-
-        log pi(a|s) = sum_d  log N(a_d; mu_d, sigma_d)          low < a_d < high
-                             log Phi((mu_d - high) / sigma_d)     a_d >= high   (P[mu + sigma eps >= high])
-                             log Phi((low - mu_d) / sigma_d)      a_d <= low
-
-    the torch twin of :func:`sb3_cpl.data.behaviour_logp.clipped_gaussian_log_prob` (the behaviours' own
-    likelihood), so a policy and its data's ``behaviour_log_prob`` are in the same units; also the likelihood that
-    :func:`sb3_cpl.data.behaviour_logp.estimate` fits.
-
-    :param actions: (B, D) actions
-    :param mean: (B, D) means before the clip
-    :param log_std: (B, D) log standard deviations
-    :param low: lower bound(s) of the clip (None: no clip on that side)
-    :param high: upper bound(s) of the clip (None: no clip on that side)
-    :return: (B,) log-likelihoods
-    """
-    a, mu = actions.float(), mean.float()
-    sigma = log_std.float().exp()
-    out = -0.5 * th.square((a - mu) / sigma) - th.log(sigma) - LOG_SQRT_2PI
-    if low is not None:
-        out = th.where(a <= low, th.special.log_ndtr((low - mu) / sigma), out)
-    if high is not None:
-        out = th.where(a >= high, th.special.log_ndtr((mu - high) / sigma), out)
-    return out.sum(dim=-1)
 
 
 def mlp_with_dropout(input_dim: int, net_arch: list[int], activation_fn: type[nn.Module], dropout: float) -> nn.Sequential:

@@ -11,10 +11,11 @@ bound, so its exact log-likelihood (with respect to Lebesgue measure plus atoms 
 - ``log Phi((low - mu) / sigma)`` where ``a == low`` (the Gaussian's mass below the bound),
 - ``log Phi((mu - high) / sigma)`` where ``a == high`` (its mass above the bound),
 
-summed over the action dimensions (:func:`clipped_gaussian_log_prob`). This is the likelihood of the data that is
-actually stored; the log-density of the pre-clip action is not recoverable from the file and would overstate the
-probability of a saturated action far from the mean. The values are in the env's action units (a policy that works
-in [-1, 1] adds ``log((high_d - low_d) / 2)`` for each dimension inside the box to compare: :func:`log_prob_in_unit_box`).
+summed over the action dimensions (:func:`~sb3_cpl.distributions.clipped_gaussian_log_prob_np`). This is the
+likelihood of the data that is actually stored; the log-density of the pre-clip action is not recoverable from the
+file and would overstate the probability of a saturated action far from the mean. The values are in the env's action
+units (a policy that works in [-1, 1] adds ``log((high_d - low_d) / 2)`` for each dimension inside the box to compare:
+:func:`log_prob_in_unit_box`).
 """
 
 from __future__ import annotations
@@ -23,54 +24,9 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.special import log_ndtr
 
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-
-LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-def clipped_gaussian_log_prob(
-    action: np.ndarray,
-    mean: np.ndarray,
-    std: float | np.ndarray,
-    low: float | np.ndarray | None = -1.0,
-    high: float | np.ndarray | None = 1.0,
-) -> np.ndarray:
-    """Log-likelihood of ``action = clip(mean + std * eps, low, high)``, ``eps ~ N(0, I)``, summed over the last axis.
-
-    Inside the bounds the Gaussian log-density, on a bound the log of the Gaussian's mass beyond it (see the module
-    docstring). ``low``/``high`` None: no clipping on that side.
-
-    :param action: (..., D) stored (clipped) actions
-    :param mean: (..., D) means of the Gaussian before clipping
-    :param std: its standard deviation(s), > 0
-    :param low: lower bound(s) of the clip
-    :param high: upper bound(s) of the clip
-    :return: (...) float64 log-likelihoods
-    """
-    a = np.asarray(action, dtype=np.float64)
-    mu = np.asarray(mean, dtype=np.float64)
-    sigma = np.broadcast_to(np.asarray(std, dtype=np.float64), a.shape)
-    if not (sigma > 0).all():
-        raise ValueError(f"std must be > 0, got {np.min(sigma)}")
-    z = (a - mu) / sigma
-    out = -0.5 * z**2 - np.log(sigma) - LOG_SQRT_2PI
-    if low is not None:
-        lo = np.broadcast_to(np.asarray(low, dtype=np.float64), a.shape)
-        at_low = a <= lo
-        out = np.where(at_low, log_ndtr((lo - mu) / sigma), out)
-    if high is not None:
-        hi = np.broadcast_to(np.asarray(high, dtype=np.float64), a.shape)
-        at_high = a >= hi
-        out = np.where(at_high, log_ndtr((mu - hi) / sigma), out)
-    return out.sum(axis=-1)
-
-
-def uniform_log_prob(low: float | np.ndarray, high: float | np.ndarray, action_dim: int) -> float:
-    """``log`` of the uniform density on the box ``[low, high]^D``."""
-    width = np.broadcast_to(np.asarray(high, dtype=np.float64) - np.asarray(low, dtype=np.float64), (action_dim,))
-    return float(-np.log(width).sum())
+from sb3_cpl.distributions import clipped_gaussian_log_prob
 
 
 def log_prob_in_unit_box(log_prob: np.ndarray, low: np.ndarray, high: np.ndarray, action: np.ndarray) -> np.ndarray:
@@ -106,13 +62,13 @@ def estimate(
 ) -> PreferenceDataset:
     """The dataset with ``behaviour_log_prob`` estimated by behaviour cloning (for data recorded without it).
 
-    Fits a Gaussian ``N(mu_phi(s), diag(sigma_phi(s))^2)`` (an MLP with a mean and a bounded log-std head) to all
-    the stored ``(s, a)`` steps by maximum likelihood, with the clipped-Gaussian likelihood of
-    :func:`clipped_gaussian_log_prob` (the stored actions are clipped to ``low``/``high``; default: the action
-    bounds in ``metadata`` where finite, else none), then writes the fitted model's log-likelihood of every stored
-    action. One model for the whole dataset: a mixture of behaviours is fitted by one state-conditioned Gaussian,
-    which cannot tell two policies apart in the same state (the estimate is then the mixture's, not each
-    segment's own policy's). Discrete actions are not supported.
+    Fits a Gaussian ``N(mu_phi(s), diag(sigma_phi(s))^2)`` (an MLP with a mean and a bounded log-std head) to all the
+    stored ``(s, a)`` steps by maximum likelihood, with the clipped-Gaussian likelihood of
+    :func:`~sb3_cpl.distributions.clipped_gaussian_log_prob` (the stored actions are clipped to ``low``/``high``;
+    default: the action bounds in ``metadata`` where finite, else none), then writes the fitted model's log-likelihood
+    of every stored action. One model for the whole dataset: a mixture of behaviours is fitted by one
+    state-conditioned Gaussian, which cannot tell two policies apart in the same state (the estimate is then the
+    mixture's, not each segment's own policy's). Discrete actions are not supported.
 
     :param data: the dataset (continuous actions)
     :param steps: gradient steps of the fit
@@ -127,8 +83,6 @@ def estimate(
     """
     import torch as th
     from torch import nn
-
-    from sb3_cpl.common.policies import clipped_gaussian_log_prob as clipped_gaussian_log_prob_t
 
     for name, value in (("steps", steps), ("batch_size", batch_size)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -163,7 +117,7 @@ def estimate(
 
     def log_lik(o: th.Tensor, a: th.Tensor) -> th.Tensor:
         mu, log_std = head(body(o)).chunk(2, dim=-1)
-        return clipped_gaussian_log_prob_t(a, mu, log_std.clamp(-5.0, 2.0), lo_t, hi_t)
+        return clipped_gaussian_log_prob(a, mu, log_std.clamp(-5.0, 2.0), lo_t, hi_t)
 
     real_idx = th.nonzero(real).squeeze(1)
     loss = th.zeros(())

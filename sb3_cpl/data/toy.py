@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_cpl.data.behaviour_logp import clipped_gaussian_log_prob
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.spaces import space_from_spec, spaces_to_metadata
+from sb3_cpl.distributions import clipped_gaussian_log_prob_np
 from sb3_cpl.envs.point import PointGoalEnv
 from sb3_cpl.envs.point_image import TOY_IMAGE_SIZE, render_point_obs
 
@@ -36,7 +36,7 @@ def make_point_dataset(
     ``segment_length``; each segment's score is its return (progress made towards the goal), and
     ``n_pairs`` random pairs get hard labels from the scores. With ``action_noise > 0`` every step's
     ``behaviour_log_prob`` is the clipped-Gaussian log-likelihood of its action around the episode's heading
-    (:func:`~sb3_cpl.data.behaviour_logp.clipped_gaussian_log_prob`, actions clipped to [-1, 1]).
+    (:func:`~sb3_cpl.distributions.clipped_gaussian_log_prob_np`, actions clipped to [-1, 1]).
 
     :param n_episodes: behaviour episodes
     :param episode_length: steps per episode (episodes do not stop at the goal)
@@ -77,7 +77,7 @@ def make_point_dataset(
     seg_next = next_all[:, segment_length - 1 :: segment_length].reshape(n_episodes * k, 4)
     blp = None
     if action_noise > 0:
-        blp = clipped_gaussian_log_prob(act_all, mean_all, action_noise, -1.0, 1.0)
+        blp = clipped_gaussian_log_prob_np(act_all, mean_all, action_noise, -1.0, 1.0)
         blp = blp.reshape(n_episodes * k, segment_length).astype(np.float32)
     score = seg_rew.sum(axis=1)
     n = seg_obs.shape[0]

@@ -35,15 +35,8 @@ from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
 from sb3_cpl.common.utils import PrefData
-from sb3_cpl.ipl.policies import (
-    IQL_CRITIC_STATE_DICTS,
-    CnnPolicy,
-    MlpPolicy,
-    MultiInputPolicy,
-    TwinQNetwork,
-    ValueNetwork,
-    iql_critics,
-)
+from sb3_cpl.ipl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_cpl.piql.policies import IQL_CRITIC_STATE_DICTS, TwinQNetwork, ValueNetwork, iql_critics
 
 
 def _masked_expectile(diff: th.Tensor, mask: th.Tensor, expectile: float) -> th.Tensor:

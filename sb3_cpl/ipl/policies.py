@@ -1,21 +1,11 @@
-"""Networks of IPL: the shared preference actor and P-IQL's twin Q critics and state-value network."""
+"""Policies of IPL: the shared preference actor of :mod:`sb3_cpl.common.policies`; its critics are P-IQL's twin Q
+and state-value networks (:mod:`sb3_cpl.piql.policies`)."""
 
-from sb3_cpl.piql.policies import (
-    IQL_CRITIC_STATE_DICTS,
-    CnnPolicy,
-    MlpPolicy,
-    MultiInputPolicy,
-    TwinQNetwork,
-    ValueNetwork,
-    iql_critics,
-)
+from sb3_cpl.common.policies import CnnPreferencePolicy, MultiInputPreferencePolicy, PreferencePolicy
 
-__all__ = [
-    "IQL_CRITIC_STATE_DICTS",
-    "CnnPolicy",
-    "MlpPolicy",
-    "MultiInputPolicy",
-    "TwinQNetwork",
-    "ValueNetwork",
-    "iql_critics",
-]
+IPLPolicy = PreferencePolicy
+MlpPolicy = PreferencePolicy
+CnnPolicy = CnnPreferencePolicy
+MultiInputPolicy = MultiInputPreferencePolicy
+
+__all__ = ["IPLPolicy", "MlpPolicy", "CnnPolicy", "MultiInputPolicy"]

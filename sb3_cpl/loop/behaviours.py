@@ -10,7 +10,7 @@ from sb3_cpl.data.generate.behaviour import BehaviourPolicy
 
 
 class PointToyBehaviour(BehaviourPolicy):
-    """The behaviour of :func:`sb3_cpl.envs.make_point_dataset` as a per-episode policy for ``collect``.
+    """The behaviour of :func:`sb3_cpl.data.toy.make_point_dataset` as a per-episode policy for ``collect``.
 
     Each episode heads for the goal (the expert) with probability ``expert_fraction`` and otherwise for a
     random decoy point in [-1, 1]^2; Gaussian noise of std ``action_noise`` is added to every action. The

@@ -1,5 +1,11 @@
-"""PPL's policies: CPL's actors (:class:`~sb3_cpl.common.policies.PreferencePolicy`), the same classes."""
+"""Policies of PPL: the shared preference actor of :mod:`sb3_cpl.common.policies` (PPL's default form picks its
+``clipped_gaussian`` distribution)."""
 
-from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_cpl.common.policies import CnnPreferencePolicy, MultiInputPreferencePolicy, PreferencePolicy
 
-__all__ = ["CnnPolicy", "MlpPolicy", "MultiInputPolicy"]
+PPLPolicy = PreferencePolicy
+MlpPolicy = PreferencePolicy
+CnnPolicy = CnnPreferencePolicy
+MultiInputPolicy = MultiInputPreferencePolicy
+
+__all__ = ["PPLPolicy", "MlpPolicy", "CnnPolicy", "MultiInputPolicy"]

@@ -109,7 +109,7 @@ def _check_env_option(argv: Sequence[str]) -> None:
     """
     env_id = _option(argv, "--env")
     if env_id is not None and not any(a.startswith("--gym") for a in argv):
-        from sb3_cpl.common.checks import check_env_id
+        from sb3_cpl.envs.registry import check_env_id
 
         check_env_id(env_id)
 

@@ -16,7 +16,7 @@ policy maps an observation to an action.
   with optional Gaussian action noise.
 
 Where the distribution of the action is known, a behaviour sets ``last_log_prob`` after each call: the
-log-likelihood of the action it returned (:func:`sb3_cpl.data.behaviour_logp.clipped_gaussian_log_prob` for
+log-likelihood of the action it returned (:func:`sb3_cpl.distributions.clipped_gaussian_log_prob_np` for
 Gaussian noise clipped to the bounds, the uniform density for ``random``); ``collect`` stores it as the
 dataset's ``behaviour_log_prob``. It stays None where the distribution is unknown (no noise on a deterministic
 policy: a point mass; an SB3 model sampling its own actions).
@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cpl.data.behaviour_logp import clipped_gaussian_log_prob, uniform_log_prob
+from sb3_cpl.distributions import clipped_gaussian_log_prob_np as clipped_gaussian_log_prob
+from sb3_cpl.distributions import uniform_log_prob
 
 # the calibration is a column of the Meta-World task table; CALIBRATED_STRENGTH is that one dict (re-exported)
 from sb3_cpl.envs.metaworld import (
@@ -587,7 +588,7 @@ def episode_log_probs(steps: list[Any]) -> list[float] | None:
     where set, else ``last_log_prob``); None when one of them is unknown.
 
     The clipped-Gaussian steps of one noise level and bounds (the usual case: one behaviour for the whole episode)
-    go through :func:`~sb3_cpl.data.behaviour_logp.clipped_gaussian_log_prob` in one call on the stacked arrays;
+    go through :func:`~sb3_cpl.distributions.clipped_gaussian_log_prob_np` in one call on the stacked arrays;
     it is elementwise before its sum over the action dimensions, so each value equals the per-step call's.
 
     :param steps: per step, a ``(action, mean, std, low, high)`` tuple or a float (or None: unknown)

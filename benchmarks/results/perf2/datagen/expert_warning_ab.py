@@ -25,7 +25,7 @@ import numpy as np
 
 import sb3_cpl.envs.metaworld as mw
 from sb3_cpl.common.provenance import arrays_digest
-from sb3_cpl.data.collect import collect
+from sb3_cpl.data.generate.collect import collect
 
 NEW_CALL = mw.ScriptedExpert.__call__
 
