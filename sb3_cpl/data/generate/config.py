@@ -46,7 +46,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "n_episodes": 500,
         "behaviour": "perturbed-expert-mix",
         # as ``hard``: with the tail bootstrap 11.6% of drawer-open's best fifth by regret came from the poor half
-        # (0.2% by return; session 14, benchmark.md section 14.3)
+        # (0.2% by return; the benchmark notebook's section 14.3, docs/notes/2026-12-notebook-toy-algos.md)
         "bootstrap_tail": False,
     },
     "hard": {

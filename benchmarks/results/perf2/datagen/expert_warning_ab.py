@@ -1,5 +1,5 @@
 """Same-process A/B of the scripted expert's call: a ``warnings.catch_warnings`` block per call (the code before
-session 19) against the one filter kept first in the list (``sb3_cpl.envs.metaworld.ignore_move_warning``).
+the change) against the one filter kept first in the list (``sb3_cpl.envs.metaworld.ignore_move_warning``).
 
 Two measurements, the variants alternated round by round so that both see the same load: the expert call alone on
 the observations of one expert episode of drawer-open-v3, and a regret-teacher ``collect`` (the ``hard`` preset,
