@@ -216,3 +216,57 @@ def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
         (ids[3], "right", "ada"),
     ]
     store.close()
+
+
+def _in_view(driver, element) -> bool:
+    """Whether a person sees the element: displayed, and its whole box inside the window without scrolling."""
+    box = driver.execute_script(
+        "const r = arguments[0].getBoundingClientRect();"
+        "return [r.top, r.left, r.bottom, r.right, r.width, r.height, window.innerHeight, window.innerWidth];",
+        element,
+    )
+    top, left, bottom, right, width, height, view_h, view_w = box
+    inside = top >= 0 and left >= 0 and bottom <= view_h and right <= view_w
+    return element.is_displayed() and width > 0 and height > 0 and inside
+
+
+def test_the_done_screen_shows_the_message_and_no_pair(tmp_path):
+    """At 1280x800, once the last pair is labelled and on a fresh page with nothing to label, a person sees
+    "Nothing left to label" without scrolling, and neither the last pair's clips nor the choice buttons (the
+    stylesheet's ``display: flex`` overrode the ``hidden`` attribute: the last pair stayed with live buttons)."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    from sb3_cpl.envs import make_point_dataset
+
+    data = tmp_path / "point.npz"
+    make_point_dataset(n_episodes=4, episode_length=10, segment_length=5, n_pairs=2, seed=0).save(data)
+    store = LabelStore(tmp_path / "labels.db")
+    (qid,) = store.add_queries(data, [[0, 1]], batch="b")
+    driver = make_driver(1280, 800)
+
+    def check_done() -> None:
+        wait_for(driver, "window.sb3cpl.state === 'done'")
+        title = driver.find_element(By.ID, "done-title")
+        assert title.text == "Nothing left to label"
+        assert _in_view(driver, title) and _in_view(driver, driver.find_element(By.ID, "done-text"))
+        for selector in (".clip", "#choices button", "#pair .caption"):
+            seen = [e for e in driver.find_elements(By.CSS_SELECTOR, selector) if e.is_displayed()]
+            assert not seen, f"{selector} still shown on the done screen"
+        assert driver.execute_script("return getComputedStyle(document.getElementById('pair')).display") == "none"
+
+    try:
+        with serve_in_thread(store, batch="b", clip_size=64, fps=10) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            clip = driver.find_element(By.CSS_SELECTOR, '.clip[data-side="left"]')
+            button = driver.find_element(By.CSS_SELECTOR, 'button[data-choice="left"]')
+            assert _in_view(driver, clip) and _in_view(driver, button)
+            press(driver, Keys.ARROW_LEFT)
+            check_done()
+            driver.get(h.url + "/?labeler=ada")  # a fresh page with nothing to label: no empty grey boxes either
+            check_done()
+    finally:
+        driver.quit()
+    assert [(r["query_id"], r["choice"]) for r in store.labels(batch="b")] == [(qid, "left")]
+    store.close()
