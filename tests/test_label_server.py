@@ -648,3 +648,16 @@ def test_one_file_with_an_open_pair_past_its_end_does_not_stop_the_others(tmp_pa
     assert [priority[q["query_id"]] for q in open_b] == [6.0]  # scored: second segment 5, plus 1
     assert priority[bad] == 0.0  # not scored
     store.close()
+
+
+def test_accepted_connections_send_without_delay(tmp_path, point_file, renderer):
+    """Every accepted connection has TCP_NODELAY (asyncio sets it only on a socket made with IPPROTO_TCP; without
+    it, Nagle's algorithm and the client's delayed ACK add about 40 ms to each keep-alive request)."""
+    with serve_in_thread(tmp_path / "l.db", data=[point_file], n_pairs=2, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60)  # keep-alive: the connection stays open
+        assert c.get("/api/progress").status_code == 200
+        connections = list(h.server.server_state.connections)
+        assert len(connections) == 1
+        sock = connections[0].transport.get_extra_info("socket")
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+        c.close()
