@@ -661,3 +661,25 @@ def test_accepted_connections_send_without_delay(tmp_path, point_file, renderer)
         sock = connections[0].transport.get_extra_info("socket")
         assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
         c.close()
+
+
+def test_other_pages_cannot_lease_pairs(tmp_path, point_file, renderer):
+    """``GET /api/next`` leases a pair: another site's no-cors fetches (a browser marks them ``Sec-Fetch-Site:
+    cross-site``, with an ``Origin`` or not) get 403 and lease nothing, so they cannot lock the labelers out."""
+    store = LabelStore(tmp_path / "labels.db")
+    with serve_in_thread(store, data=[point_file], n_pairs=2, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60)
+        for headers in (
+            {"sec-fetch-site": "cross-site", "sec-fetch-mode": "no-cors"},
+            {"sec-fetch-site": "same-site"},
+            {"origin": "http://evil.example"},
+        ):
+            for _ in range(3):
+                r = c.get("/api/next", params={"labeler": "alice"}, headers=headers)
+                assert r.status_code == 403 and "lease" in r.json()["detail"], headers
+        first = c.get("/api/next", params={"labeler": "alice"}, headers={"sec-fetch-site": "same-origin"})
+        second = c.get("/api/next", params={"labeler": "bob"}, headers={"sec-fetch-site": "none"})  # typed in the bar
+        assert first.status_code == 200 and second.status_code == 200
+        assert first.json()["query_id"] != second.json()["query_id"]  # both pairs were free
+        c.close()
+    store.close()

@@ -13,8 +13,9 @@ The labeler's name comes from ``?labeler=NAME`` (then a cookie), the JSON body's
 the cookie set by one visit to ``/?token=T``, or ``?token=T`` itself; anything else gets 401.
 
 Other web pages the labeler has open cannot act for them: a ``POST`` must send ``Content-Type: application/json``
-(which a cross-site page cannot send without the browser asking first, 415 otherwise), and one that a browser marks
-as coming from another origin (``Sec-Fetch-Site``, ``Origin``) gets 403. On a loopback bind, a request whose
+(which a cross-site page cannot send without the browser asking first, 415 otherwise), and a ``POST`` or a
+``GET /api/next`` (it leases a pair) that a browser marks as coming from another origin (``Sec-Fetch-Site``,
+``Origin``) gets 403. On a loopback bind, a request whose
 ``Host`` is not this machine's (DNS rebinding) gets 421.
 """
 
@@ -53,6 +54,7 @@ TOKEN_COOKIE = "sb3cpl_token"
 LABELER_COOKIE = "sb3cpl_labeler"
 QUERY_STRATEGIES = ("random", "disagreement")
 MAX_BODY_BYTES = 64 * 1024  # a label's JSON is ~100 bytes
+LEASING_PATHS = frozenset({"/api/next"})  # GETs that change the store: checked for their origin like a POST
 logger = logging.getLogger("sb3_cpl.label")
 
 
@@ -385,13 +387,16 @@ class LabelApp:
                     given = request.cookies.get(TOKEN_COOKIE)
                 if given is None or not hmac.compare_digest(given.encode(), token.encode()):
                     return _error(401, "missing or wrong token: send 'Authorization: Bearer <token>' or open /?token=<token>")
-            if request.method not in ("GET", "HEAD", "OPTIONS"):
+            posting = request.method not in ("GET", "HEAD", "OPTIONS")
+            if posting or request.url.path in LEASING_PATHS:
                 site = request.headers.get("sec-fetch-site")
                 origin = request.headers.get("origin")
                 # the host only: behind a TLS proxy the browser's origin is https, the request uvicorn sees http
                 foreign = origin is not None and urlsplit(origin).netloc.lower() != request.headers.get("host", "").lower()
                 if (site is not None and site not in ("same-origin", "none")) or foreign:
-                    return _error(403, f"a request from another page ({origin or site}) cannot change the labels")
+                    what = "change the labels" if posting else "lease pairs"
+                    return _error(403, f"a request from another page ({origin or site}) cannot {what}")
+            if posting:
                 media = request.headers.get("content-type", "").split(";")[0].strip().lower()
                 if media != "application/json":
                     return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
