@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -683,3 +684,46 @@ def test_other_pages_cannot_lease_pairs(tmp_path, point_file, renderer):
         assert first.json()["query_id"] != second.json()["query_id"]  # both pairs were free
         c.close()
     store.close()
+
+
+def _descendants(pid: int) -> set[int]:
+    """The processes under ``pid`` (Linux ``/proc``)."""
+    found, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            with open(task / "children") as f:
+                kids = {int(c) for c in f.read().split()}
+            todo += sorted(kids - found)
+            found |= kids
+    return found
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has exited already
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads the process tree from Linux's /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_the_render_worker_ends_with_the_server(tmp_path, point_file, sig):
+    """The server process alone gets the signal (not its process group): its render worker (hundreds of MB with
+    MuJoCo loaded) does not outlive it, also when the server had no chance to stop it (SIGKILL)."""
+    port = _free_port()
+    proc = _start_server(tmp_path / "labels.db", point_file, port)
+    try:
+        workers = _descendants(proc.pid)
+        assert workers, "the server started no render worker"
+        os.kill(proc.pid, sig)
+        assert proc.wait(timeout=60) in (-sig, 128 + sig)
+        deadline = time.time() + 60
+        while any(_running(p) for p in workers) and time.time() < deadline:
+            time.sleep(0.1)
+        assert not [p for p in workers if _running(p)], "a render worker outlived the server"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)

@@ -9,7 +9,8 @@ are encoded from their own frames. Anything else becomes a PNG plot of the segme
 (matplotlib is not needed: the plot is drawn with Pillow).
 
 Rendering runs in a separate process (spawned, so its ``MUJOCO_GL`` is set before MuJoCo is imported and a crash
-of the OpenGL driver cannot take the server down).
+of the OpenGL driver cannot take the server down). The worker exits by itself when the server process is gone,
+however it ended (a ``SIGKILL`` included).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import hashlib
 import json
 import os
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -82,7 +84,22 @@ _ENVS: dict[str, Any] = {}
 _RENDERERS: dict[str, Any] = {}
 
 
-def _init_worker(gl_backend: str) -> None:
+WATCH_PARENT_S = 0.5  # how often a worker checks that the server that started it still runs
+
+
+def _exit_without(parent: int) -> None:
+    """End this worker once its parent process is gone (the worker is then re-parented).
+
+    :param parent: the pid of the server process that started the worker
+    """
+    while os.getppid() == parent:
+        time.sleep(WATCH_PARENT_S)
+    os._exit(0)  # a render on its way is dropped: nobody is left to read it
+
+
+def _init_worker(gl_backend: str, parent: int | None = None) -> None:
+    if parent is not None:  # not only on a clean shutdown: a killed server cannot tell its worker to stop
+        threading.Thread(target=_exit_without, args=(parent,), name="sb3-cpl-parent-watch", daemon=True).start()
     os.environ["MUJOCO_GL"] = gl_backend
     if gl_backend in ("osmesa", "egl"):
         os.environ["PYOPENGL_PLATFORM"] = gl_backend
@@ -325,7 +342,10 @@ class ClipRenderer:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=self._mp, initializer=_init_worker, initargs=(self.gl_backend,)
+            max_workers=self.workers,
+            mp_context=self._mp,
+            initializer=_init_worker,
+            initargs=(self.gl_backend, os.getpid()),
         )
 
     def _submit(self, data_path: str, index: int) -> tuple[str, Future | None]:

@@ -28,6 +28,7 @@ import ipaddress
 import json
 import logging
 import os
+import signal
 import socket
 import tempfile
 import threading
@@ -644,7 +645,19 @@ def serve(
     shown = f"[{host}]" if ":" in host else host
     suffix = f"?token={token}" if token else ""
     print(f"sb3-cpl label: http://{shown}:{actual}/{suffix}  (store {label_app.store.url}; Ctrl-C stops)", flush=True)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        # uvicorn raises the SIGTERM it caught again once it has stopped serving; by default that ends the process
+        # before the render worker is stopped below, so here it unwinds to ``finally`` instead
+        previous = signal.signal(signal.SIGTERM, _exit_on_signal)
     try:
         uvicorn.Server(uvicorn.Config(label_app.app, log_level="warning", lifespan="off")).run(sockets=[sock])
     finally:
         label_app.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _exit_on_signal(signum: int, _frame: Any) -> None:
+    """A signal handler that exits through the stack (``finally`` blocks run) with the shell's status 128 + N."""
+    raise SystemExit(128 + signum)
