@@ -309,3 +309,67 @@ def test_postgresql_first_open_from_several_processes(postgres_url):
     for p in procs:
         p.join(timeout=60)
     assert got == [("ok", 2)] * 4
+
+
+class _NoRenderer:
+    """Stands in for the clip renderer: the servers below are only started, no clip is asked for."""
+
+    def prefetch(self, data_path: str, index: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _start_two_servers_at_once(url: str, data: str, monkeypatch) -> None:
+    """Two label servers given the same data file start at once on a fresh store; each one draws its random pairs
+    after it looked for the file's queries and before it adds its own (so each saw none)."""
+    import contextlib
+    import threading
+
+    from sb3_cpl.label import server
+
+    barrier, real = threading.Barrier(2), server.random_pairs
+
+    def met(*args, **kwargs):
+        with contextlib.suppress(threading.BrokenBarrierError):
+            barrier.wait(timeout=30)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(server, "random_pairs", met)
+    errors: list[BaseException] = []
+
+    def start() -> None:
+        try:
+            server.LabelApp(url, data=[data], batch="b", n_pairs=5, renderer=_NoRenderer()).close()  # type: ignore[arg-type]
+        except BaseException as e:  # reported to the test
+            errors.append(e)
+
+    threads = [threading.Thread(target=start) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert not errors, errors
+    store = LabelStore(url)
+    pairs = [(q["first"], q["second"]) for q in store.queries("b")]
+    store.close()
+    assert len(pairs) == 5 and len(set(pairs)) == 5, f"the file's queries were added more than once: {pairs}"
+
+
+@pytest.fixture(scope="module")
+def point_data(tmp_path_factory) -> str:
+    from sb3_cpl.envs import make_point_dataset
+
+    path = tmp_path_factory.mktemp("point") / "point.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    return str(path)
+
+
+def test_two_servers_started_at_once_add_the_queries_once_sqlite(tmp_path, point_data, monkeypatch):
+    _start_two_servers_at_once(store_url(tmp_path / "l.db"), point_data, monkeypatch)
+
+
+def test_two_servers_started_at_once_add_the_queries_once_postgresql(postgres_url, point_data, monkeypatch):
+    _reset(postgres_url)
+    _start_two_servers_at_once(postgres_url, point_data, monkeypatch)

@@ -224,7 +224,8 @@ class LabelApp:
                     pairs = random_pairs(info.n_segments, n, seed, exclude=asked)
                 if pairs.size and (pairs.min() < 0 or pairs.max() >= info.n_segments):
                     raise ValueError(f"pairs index segments outside [0, {info.n_segments - 1}] of {info.path}")
-                self.store.add_queries(info.path, pairs, batch=batch)
+                # checked again where they are inserted: another server may have added them since
+                self.store.add_queries(info.path, pairs, batch=batch, if_new=True)
         self.own_renderer = renderer is None
         if renderer is None:
             if cache_dir is None:

@@ -19,6 +19,7 @@ a skip fills a slot too (the query is not shown again) but is not exported.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from collections.abc import Iterable, Sequence
@@ -81,6 +82,12 @@ settings_table = sa.Table(
 
 _MAX_INT = 2**63 - 1  # the largest id / index an SQL INTEGER holds
 _SCHEMA_LOCK = 0x5B3C_9E1A  # the PostgreSQL advisory lock taken while the tables are created
+
+
+def _lock_key(*parts: str) -> int:
+    """A PostgreSQL advisory lock id (a signed 64-bit number) for a name."""
+    digest = hashlib.sha1("\0".join(parts).encode()).digest()
+    return int.from_bytes(digest[:8], "big", signed=True)
 
 
 def _overlap_sql() -> Any:
@@ -231,6 +238,7 @@ class LabelStore:
         pairs: np.ndarray | Sequence[Sequence[int]],
         batch: str | None = None,
         priority: Iterable[float] | None = None,
+        if_new: bool = False,
     ) -> list[int]:
         """Add pairs of segments of a data file to compare.
 
@@ -238,7 +246,10 @@ class LabelStore:
         :param pairs: (M, 2) segment indices; the first is shown on the left, the second on the right
         :param batch: a name grouping the queries (e.g. a round of the loop); None: the empty name
         :param priority: optional (M,) numbers, higher served first (default 0; ties in insertion order)
-        :return: the M query ids, in the order of ``pairs``
+        :param if_new: add nothing when the data file has queries already (in ``batch``; in any batch when ``batch``
+            is None), checked in the transaction that inserts: of two servers started at once on a fresh store, one
+            adds the file's queries
+        :return: the M query ids, in the order of ``pairs`` (none when ``if_new`` found queries)
         """
         arr = np.asarray(pairs)
         if arr.size == 0:
@@ -272,6 +283,12 @@ class LabelStore:
                 ).scalar_one()
                 if known != digest:
                     raise ValueError(_changed(key, known, digest))
+            if if_new:  # SQLite: BEGIN IMMEDIATE holds the write lock already; PostgreSQL: a lock per data file
+                if self.dialect == "postgresql":
+                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _lock_key("queries", key)})
+                cond = [queries_table.c.data_path == key] + ([] if batch is None else [queries_table.c.batch == name])
+                if conn.execute(sa.select(queries_table.c.id).where(*cond).limit(1)).first() is not None:
+                    return []
             for chunk in range(0, len(rows), 1000):
                 result = conn.execute(
                     queries_table.insert().returning(queries_table.c.id, sort_by_parameter_order=True),
