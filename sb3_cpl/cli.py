@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -462,6 +463,12 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--serve", action="store_true", help="human teacher: serve the labeling page and print its address")
     p.add_argument("--host", default=None, help="human teacher: the page's host (default: 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="human teacher: the page's port (default: any free one)")
+    p.add_argument(
+        "--token-file",
+        default=None,
+        help="human teacher with --serve: a file holding the page's token (default: $SB3_CPL_LABEL_TOKEN if set; "
+        "a --host other than loopback needs one)",
+    )
     p.add_argument("--timeout", type=float, default=None, help="human teacher: stop waiting after this many seconds")
     p.add_argument("--poll-interval", type=float, default=None, help="human teacher: seconds between checks (default: 2)")
     p.add_argument("--batch-prefix", default=None, help="human teacher: prefix of the store's batch names round-<k>")
@@ -504,6 +511,7 @@ def _iterate(args: argparse.Namespace) -> int:
         return error(f"--rounds must be >= 1, got {args.rounds}")
     human = {"--store": args.store, "--serve": args.serve, "--timeout": args.timeout, "--host": args.host}
     human |= {"--port": args.port, "--poll-interval": args.poll_interval, "--batch-prefix": args.batch_prefix}
+    human |= {"--token-file": args.token_file}
     ppo = {"--ppo-steps": args.ppo_steps, "--n-envs": args.n_envs, "--beta-kl": args.beta_kl}
     if args.teacher != "human" and (given := [flag for flag, on in human.items() if on not in (None, False)]):
         return error(f"{', '.join(given)} apply to --teacher human only")
@@ -511,6 +519,14 @@ def _iterate(args: argparse.Namespace) -> int:
         return error(f"{', '.join(given)} apply to --learner ppo_rlhf only")
     if args.port is not None and not 0 <= args.port <= 65535:
         return error(f"--port must lie in 0..65535 (0: any free one), got {args.port}")
+    if args.token_file is not None and not args.serve:
+        return error("--token-file applies with --serve only (the page it serves needs the token)")
+    token = None
+    if args.serve:
+        try:
+            token = _label_token(None, args.token_file)
+        except (ValueError, ImportError) as e:
+            return error(str(e))
     if args.poll_interval is not None and not args.poll_interval > 0:
         return error(f"--poll-interval must be > 0 seconds, got {args.poll_interval}")
     for flag, value in (("--ppo-steps", args.ppo_steps), ("--n-envs", args.n_envs)):
@@ -524,6 +540,7 @@ def _iterate(args: argparse.Namespace) -> int:
         loop_class = IterativeRLHF
         learner = {"ppo_steps": args.ppo_steps, "n_envs": args.n_envs, "beta_kl": args.beta_kl}
     learner |= {"host": args.host, "port": args.port, "poll_interval": args.poll_interval, "batch_prefix": args.batch_prefix}
+    learner |= {"token": token}
     learner = {key: value for key, value in learner.items() if value is not None}  # the others: the loop's defaults
     try:
         loop = loop_class(
@@ -600,9 +617,15 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--store", required=True, help="SQLite file (created when missing) or SQLAlchemy URL (required)")
     s.add_argument("--data", action="append", default=[], help="segments .npz to label (repeatable)")
-    s.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; others need --token)")
+    s.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; others need a token)")
     s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one)")
-    s.add_argument("--token", default=None, help="secret every request must carry (Bearer header or ?token= once)")
+    s.add_argument(
+        "--token",
+        default=None,
+        help="secret every request must carry (Bearer header or ?token= once); --token-file or $SB3_CPL_LABEL_TOKEN "
+        "keep it out of the process list",
+    )
+    s.add_argument("--token-file", default=None, help="a file holding the token (its first line)")
     s.add_argument("--batch", default=None, help="serve and add queries of this batch only (default: all)")
     s.add_argument("--pairs", type=int, default=None, help="random pairs per data file (default: #segments, <= 1000)")
     s.add_argument("--pairs-from", default=None, help=".npy/.npz of (M, 2) pairs, or a dataset whose pairs to ask")
@@ -642,20 +665,50 @@ def _one_line(e: BaseException) -> str:
     return text[0] if text else type(e).__name__
 
 
+def _label_token(token: str | None, token_file: str | None) -> str | None:
+    """The labeling server's token: ``--token``, else the first line of ``--token-file``, else ``$SB3_CPL_LABEL_TOKEN``.
+
+    :param token: given on the command line (visible to every user of the machine in the process list)
+    :param token_file: a file holding it
+    :return: None when none is given
+    :raises ValueError: both given, a file that cannot be read, or an empty token
+    """
+    from sb3_cpl.label.server import TOKEN_ENV
+
+    if token is not None and token_file is not None:
+        raise ValueError("give the token once: --token or --token-file, not both")
+    if token_file is not None:
+        try:
+            with open(token_file, encoding="utf-8") as f:
+                token = f.readline().strip()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"cannot read the token file {token_file}: {getattr(e, 'strerror', None) or e}") from e
+        if not token:
+            raise ValueError(f"the token file {token_file} is empty: its first line is the token")
+        return token
+    if token is None:
+        token = os.environ.get(TOKEN_ENV) or None
+    if token is not None and not token.strip():
+        raise ValueError("the token is empty")
+    return token
+
+
 def _label_serve(args: argparse.Namespace) -> int:
     try:
-        from sb3_cpl.label.server import serve
+        from sb3_cpl.label.server import check_bind, serve
         from sb3_cpl.label.store import LabelStore
     except ImportError as e:
         print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
         return 2
     try:
+        token = _label_token(args.token, args.token_file)
+        check_bind(args.host, token)  # before the store is made
         store = LabelStore(args.store, overlap=args.overlap)
         serve(
             store,
             host=args.host,
             port=args.port,
-            token=args.token,
+            token=token,
             data=args.data,
             batch=args.batch,
             n_pairs=args.pairs,

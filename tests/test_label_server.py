@@ -727,3 +727,23 @@ def test_the_render_worker_ends_with_the_server(tmp_path, point_file, sig):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
+
+
+def test_the_serve_command_reads_its_token_from_a_file_or_the_environment(tmp_path, monkeypatch, capsys):
+    from sb3_cpl.cli import _label_token, main
+
+    (tmp_path / "token").write_text("from-file\nignored\n")
+    monkeypatch.setenv("SB3_CPL_LABEL_TOKEN", "from-env")
+    assert _label_token(None, None) == "from-env"
+    assert _label_token(None, str(tmp_path / "token")) == "from-file"
+    assert _label_token("given", None) == "given"
+    monkeypatch.delenv("SB3_CPL_LABEL_TOKEN")
+    assert _label_token(None, None) is None
+    db = tmp_path / "l.db"
+    assert main(["label", "serve", "--store", str(db), "--token", "a", "--token-file", str(tmp_path / "token")]) == 2
+    assert "--token or --token-file, not both" in capsys.readouterr().err
+    assert main(["label", "serve", "--store", str(db), "--token-file", str(tmp_path / "nope")]) == 2
+    assert f"cannot read the token file {tmp_path / 'nope'}" in capsys.readouterr().err
+    assert main(["label", "serve", "--store", str(db), "--host", "0.0.0.0", "--port", "0"]) == 2
+    assert "give a token (--token-file FILE or $SB3_CPL_LABEL_TOKEN" in capsys.readouterr().err
+    assert not db.exists()  # refused before the store is made

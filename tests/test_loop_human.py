@@ -324,3 +324,67 @@ def test_run_round_in_a_with_block_stops_the_page_it_served(tmp_path):
         stop.set()
         worker.join(10)
     _check_round(tmp_path / "run", 0)
+
+
+@pytest.mark.parametrize("given", ["env", "file"])
+def test_iterate_serves_off_loopback_with_a_token_from_the_environment_or_a_file(tmp_path, monkeypatch, capsys, given):
+    """``iterate --serve --host 0.0.0.0`` needs a token, and takes it without a command-line argument (one would show
+    in the process list): from ``$SB3_CPL_LABEL_TOKEN`` or ``--token-file``. The page it serves asks for it."""
+    import httpx
+
+    from sb3_cpl.cli import main
+    from sb3_cpl.label import server
+
+    db, secret = tmp_path / "labels.db", "s3cret-t0ken"
+    extra: list[str] = []
+    if given == "env":
+        monkeypatch.setenv("SB3_CPL_LABEL_TOKEN", secret)
+    else:
+        monkeypatch.delenv("SB3_CPL_LABEL_TOKEN", raising=False)
+        (tmp_path / "token").write_text(secret + "\n")
+        extra = ["--token-file", str(tmp_path / "token")]
+    real, answers = server.serve_in_thread, []
+
+    def serve_and_knock(*args, **kwargs):  # the page as a browser on this machine reaches it
+        handle = real(*args, **kwargs)
+        local = "http://127.0.0.1:" + handle.url.rsplit(":", 1)[1]
+        answers.append(httpx.get(local + "/api/progress", timeout=30).status_code)
+        answers.append(httpx.get(local + "/api/progress", headers={"Authorization": f"Bearer {secret}"}).status_code)
+        return handle
+
+    monkeypatch.setattr(server, "serve_in_thread", serve_and_knock)
+    stop = threading.Event()
+    worker = threading.Thread(target=_store_labeler, args=(str(db), stop), daemon=True)
+    worker.start()
+    try:
+        rc = main(
+            ["iterate", "--env", ENV, "--teacher", "human", "--store", str(db), "--serve", "--host", "0.0.0.0",
+             "--port", "0", "--rounds", "1", "--queries", "10", "--steps", "30", "--episodes", "20",
+             "--eval-episodes", "5", "--workers", "1", "--poll-interval", "0.05", "--timeout", "120",
+             "--no-progress", "--out", str(tmp_path / "run"), *extra]
+        )  # fmt: skip
+    finally:
+        stop.set()
+        worker.join(10)
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    assert answers == [401, 200]
+    assert "labeling page: http://0.0.0.0:" in out.out and secret not in out.out + out.err
+    assert "token" not in (tmp_path / "run" / "config.json").read_text()
+
+
+def test_iterate_refuses_a_bad_token_file_before_the_run_starts(tmp_path, monkeypatch, capsys):
+    from sb3_cpl.cli import main
+
+    monkeypatch.delenv("SB3_CPL_LABEL_TOKEN", raising=False)
+    (tmp_path / "empty").write_text("\n")
+    base = ["iterate", "--env", ENV, "--teacher", "human", "--store", str(tmp_path / "l.db"), "--out", str(tmp_path / "run")]
+    for extra, message in (
+        (["--serve", "--token-file", str(tmp_path / "missing")], f"cannot read the token file {tmp_path / 'missing'}"),
+        (["--serve", "--token-file", str(tmp_path / "empty")], f"the token file {tmp_path / 'empty'} is empty"),
+        (["--token-file", str(tmp_path / "empty")], "--token-file applies with --serve only"),
+        (["--serve", "--host", "0.0.0.0"], "give a token (--token-file FILE or $SB3_CPL_LABEL_TOKEN"),
+    ):
+        assert main(base + extra) == 2
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / "run" / "config.json").exists()

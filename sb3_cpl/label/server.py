@@ -53,6 +53,7 @@ from sb3_cpl.label.store import CHOICES, LabelConflict, LabelStore, sqlite_file
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_COOKIE = "sb3cpl_token"
 LABELER_COOKIE = "sb3cpl_labeler"
+TOKEN_ENV = "SB3_CPL_LABEL_TOKEN"  # where the command line reads the token from without --token / --token-file
 QUERY_STRATEGIES = ("random", "disagreement")
 MAX_BODY_BYTES = 64 * 1024  # a label's JSON is ~100 bytes
 LEASING_PATHS = frozenset({"/api/next"})  # GETs that change the store: checked for their origin like a POST
@@ -75,7 +76,10 @@ def check_bind(host: str, token: str | None) -> None:
     :raises ValueError: naming the host
     """
     if not is_loopback(host) and not token:
-        raise ValueError(f"binding {host} exposes the labels to the network: give a --token (or bind 127.0.0.1)")
+        raise ValueError(
+            f"binding {host} exposes the labels to the network: give a token (--token-file FILE or ${TOKEN_ENV}; "
+            "or bind 127.0.0.1)"
+        )
 
 
 @dataclass

@@ -264,6 +264,8 @@ class IterativeCPL:
     :param serve: ``human``: serve the labeling page in a thread and print its address
     :param host: ``human``: the page's host
     :param port: ``human``: the page's port (0: any free port)
+    :param token: ``human``: the secret every request to the page must carry (required off loopback; not saved in
+        ``config.json``)
     :param poll_interval: ``human``: seconds between progress checks
     :param timeout: ``human``: give up waiting for labels after this many seconds (None: never)
     :param batch_prefix: ``human``: prepended to the store's batch names ``round-<k>`` (runs sharing a store)
@@ -292,6 +294,7 @@ class IterativeCPL:
         serve: bool = False,
         host: str = "127.0.0.1",
         port: int = 0,
+        token: str | None = None,
         poll_interval: float = 2.0,
         timeout: float | None = None,
         batch_prefix: str = "",
@@ -332,6 +335,7 @@ class IterativeCPL:
                 serve=serve,
                 host=host,
                 port=port,
+                token=token,
                 poll_interval=poll_interval,
                 timeout=timeout,
                 print_fn=print_fn,

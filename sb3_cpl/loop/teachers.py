@@ -106,6 +106,10 @@ class HumanTeacher:
             raise ValueError(f"poll_interval must be > 0, got {poll_interval}")
         if timeout is not None and timeout <= 0:
             raise ValueError(f"timeout must be > 0 or None, got {timeout}")
+        if serve:  # refused now, not after a round was collected
+            from sb3_cpl.label.server import check_bind
+
+            check_bind(host, token)
         self._store_arg = store
         self._store: Any = None
         self.serve = serve
@@ -217,7 +221,10 @@ class HumanTeacher:
             from sb3_cpl.label.server import serve_in_thread
 
             self._server = serve_in_thread(self.store, host=self.host, port=self.port, token=self.token)
-            self.print_fn(f"labeling page: {self._server.url}")
+            shown = self._server.url
+            if self.token:  # not the token itself: the output may be logged or shared
+                shown += " (with its token: open /?token=<token> once, or send 'Authorization: Bearer <token>')"
+            self.print_fn(f"labeling page: {shown}")
         ids = set(info["query_ids"])
         start = time.monotonic()
         last = None
