@@ -642,13 +642,22 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
         "export",
         help="write the labels as a PreferenceDataset (.npz)",
         description="right (second segment) preferred -> label 1.0, left -> 0.0, equal -> 0.5, skips dropped; several "
-        "labels of one query are averaged (the metadata reports agreement). The data file's teacher score is dropped.",
+        "labels of one query are combined by --combine (the metadata reports agreement). The data file's teacher "
+        "score is dropped. --raw also writes every label as given (labeler, choice, time, response time) as CSV.",
     )
     e.add_argument("--store", required=True, help="the label store (required)")
     e.add_argument("--data", required=True, help="the segments .npz that was labelled (required)")
     e.add_argument("--out", required=True, help="output .npz, written atomically (required)")
     e.add_argument("--batch", default=None, help="only labels of this batch (default: all)")
-    e.add_argument("--force", action="store_true", help="overwrite --out when it exists")
+    e.add_argument(
+        "--combine",
+        default="mean",
+        choices=["mean", "majority", "unanimous"],
+        help="several labels of one query: their mean (one left + one right = 0.5), the majority's (a tie drops the "
+        "query), or only when all agree (default: mean)",
+    )
+    e.add_argument("--raw", default=None, help="also write each label as given to this .csv table")
+    e.add_argument("--force", action="store_true", help="overwrite --out (and --raw) when it exists")
     e.set_defaults(func=_label_export)
 
 
@@ -736,14 +745,18 @@ def _label_export(args: argparse.Namespace) -> int:
         print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
         return 2
     try:
-        data = export_labels(args.store, args.data, args.out, force=args.force, batch=args.batch)
+        data = export_labels(
+            args.store, args.data, args.out, force=args.force, batch=args.batch, combine=args.combine, raw=args.raw
+        )
     except (ValueError, OSError, _sql_error()) as e:
         print(f"sb3-cpl label export: error: {_one_line(e)}", file=sys.stderr)
         return 2
     counts = data.metadata["labels"]["counts"]
     print(data)
     print(f"labels: {counts}; labelers: {', '.join(data.metadata['labels']['labelers'])}")
-    print(f"written: {data.source}")
+    if data.metadata["labels"]["dropped_queries"]:
+        print(f"dropped by --combine {args.combine}: {data.metadata['labels']['dropped_queries']} queries")
+    print(f"written: {data.source}" + (f", {args.raw}" if args.raw else ""))
     return 0
 
 

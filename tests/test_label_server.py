@@ -747,3 +747,63 @@ def test_the_serve_command_reads_its_token_from_a_file_or_the_environment(tmp_pa
     assert main(["label", "serve", "--store", str(db), "--host", "0.0.0.0", "--port", "0"]) == 2
     assert "give a token (--token-file FILE or $SB3_CPL_LABEL_TOKEN" in capsys.readouterr().err
     assert not db.exists()  # refused before the store is made
+
+
+def test_export_combines_overlapping_labels_as_asked_and_writes_the_raw_labels(tmp_path, point_file, capsys):
+    """``--combine``: mean (one left + one right reads as 0.5, like an equal), majority (a tie drops the query) or
+    unanimous (a disagreement drops it); ``--raw`` writes each person's labels as given."""
+    import csv
+
+    from sb3_cpl.cli import main
+
+    db = tmp_path / "labels.db"
+    store = LabelStore(db, overlap=3)
+    ids = store.add_queries(point_file, [[0, 1], [2, 3], [4, 5], [1, 2], [3, 4]])
+    votes = {
+        ids[0]: [("a", "left"), ("b", "left"), ("c", "right")],
+        ids[1]: [("a", "left"), ("b", "right")],  # a tie
+        ids[2]: [("a", "right"), ("b", "right"), ("c", "right")],
+        ids[3]: [("c", "equal")],
+        ids[4]: [("a", "skip")],
+    }
+    for qid, given in votes.items():
+        for labeler, choice in given:
+            store.add_label(qid, choice, labeler, response_ms=250.0 if labeler == "a" else None)
+    store.close()
+    expected = {
+        "mean": ([[0, 1], [2, 3], [4, 5], [1, 2]], [1 / 3, 0.5, 1.0, 0.5], 0),
+        "majority": ([[0, 1], [4, 5], [1, 2]], [0.0, 1.0, 0.5], 1),
+        "unanimous": ([[4, 5], [1, 2]], [1.0, 0.5], 2),
+    }
+    for combine, (pairs, label, dropped) in expected.items():
+        out = tmp_path / f"{combine}.npz"
+        args = ["label", "export", "--store", str(db), "--data", point_file, "--out", str(out), "--combine", combine]
+        assert main(args) == 0, capsys.readouterr().err
+        back = PreferenceDataset.load(out)
+        np.testing.assert_array_equal(back.pairs, pairs)
+        np.testing.assert_allclose(back.label, label, rtol=1e-6)
+        meta = back.metadata["labels"]
+        assert (meta["combine"], meta["dropped_queries"]) == (combine, dropped)
+        assert meta["agreement"]["queries"] == 3  # over every query with several labels, the dropped ones too
+    assert "dropped by --combine unanimous: 2 queries" in capsys.readouterr().out
+
+    raw = tmp_path / "labels.csv"
+    args = ["label", "export", "--store", str(db), "--data", point_file, "--out", str(tmp_path / "p.npz"), "--raw", str(raw)]
+    assert main(args) == 0
+    with open(raw, newline="") as f:
+        rows = list(csv.DictReader(f))
+    given = [(qid, labeler, choice) for qid, v in votes.items() for labeler, choice in v]
+    assert [(int(r["query_id"]), r["labeler"], r["choice"]) for r in rows] == given  # oldest first, skips too
+    assert [r["label"] for r in rows if r["labeler"] == "c"] == ["1.0", "1.0", "0.5"]
+    assert rows[-1]["label"] == "" and rows[-1]["choice"] == "skip"
+    assert {r["response_ms"] for r in rows if r["labeler"] == "a"} == {"250.0"}
+    assert {r["response_ms"] for r in rows if r["labeler"] != "a"} == {""}
+    assert all(r["created_utc"].endswith("Z") and float(r["created"]) > 0 for r in rows)
+    assert (rows[0]["first"], rows[0]["second"], rows[0]["data_path"]) == ("0", "1", str(Path(point_file).resolve()))
+    assert main(args) == 2 and "exists; pass --force" in capsys.readouterr().err  # --raw is not overwritten either
+    bad = ["label", "export", "--store", str(db), "--data", point_file, "--out", str(tmp_path / "q.npz")]
+    assert main([*bad, "--raw", str(tmp_path / "labels.xlsx")]) == 2
+    assert "name it *.csv, not labels.xlsx" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*bad, "--combine", "median"])
+    assert "invalid choice: 'median'" in capsys.readouterr().err
