@@ -7,6 +7,7 @@ import json
 import os
 import re
 import sys
+from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -659,6 +660,59 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--raw", default=None, help="also write each label as given to this .csv table")
     e.add_argument("--force", action="store_true", help="overwrite --out (and --raw) when it exists")
     e.set_defaults(func=_label_export)
+    _add_label_users_parser(lsub)
+
+
+def _add_label_users_parser(lsub: argparse._SubParsersAction) -> None:
+    u = lsub.add_parser(
+        "users",
+        help="labelers' accounts: one token each, labels filed under the account",
+        description="Each account has its own token: its link (/?token=...) opens the page as that labeler, whatever "
+        "name the URL gives. Once a store has accounts, its page needs a token from everyone.",
+    )
+    usub = u.add_subparsers(dest="users_command", required=True)
+    add = usub.add_parser("add", help="make an account and print that person's link (shown once)")
+    add.add_argument("name", help="the labeler's name (their labels are filed under it)")
+    add.add_argument("--store", required=True, help="the label store (required)")
+    add.add_argument("--url", default="http://127.0.0.1:8000", help="the page's address (default: http://127.0.0.1:8000)")
+    rm = usub.add_parser("remove", help="delete an account: its link stops working (its labels stay)")
+    rm.add_argument("name", help="the account")
+    rm.add_argument("--store", required=True, help="the label store (required)")
+    ls = usub.add_parser("list", help="the accounts and how many labels each gave")
+    ls.add_argument("--store", required=True, help="the label store (required)")
+    u.set_defaults(func=_label_users)
+
+
+def _label_users(args: argparse.Namespace) -> int:
+    from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
+
+    where = f"sb3-cpl label users {args.users_command}"
+    file = sqlite_file(store_url(args.store))
+    if args.users_command != "add" and file is not None and not file.is_file():
+        print(f"{where}: error: no label store {file}", file=sys.stderr)
+        return 2
+    try:
+        with LabelStore(args.store) as store:
+            if args.users_command == "add":
+                url = args.url.rstrip("/")
+                if not url.startswith(("http://", "https://")):
+                    raise ValueError(f"--url must start with http:// or https://, got {args.url!r}")
+                token = store.add_account(args.name)
+                print(f"{args.name}: {url}/?token={token}")
+                print("give this link to that person only; it is not shown again (remove and add the account anew)")
+            elif args.users_command == "remove":
+                if not store.remove_account(args.name):
+                    names = ", ".join(a["name"] for a in store.accounts()) or "none"
+                    raise ValueError(f"no account {args.name!r} (accounts: {names})")
+                print(f"removed: {args.name} (the labels stay)")
+            else:
+                counts = Counter(r["labeler"] for r in store.labels() if r["choice"] != "skip")
+                for a in store.accounts():
+                    print(f"{a['name']}\t{counts.get(a['name'], 0)} labels")
+    except (ValueError, OSError, _sql_error()) as e:
+        print(f"{where}: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _sql_error() -> type[Exception]:
@@ -704,14 +758,20 @@ def _label_token(token: str | None, token_file: str | None) -> str | None:
 
 def _label_serve(args: argparse.Namespace) -> int:
     try:
-        from sb3_cpl.label.server import check_bind, serve
-        from sb3_cpl.label.store import LabelStore
+        from sb3_cpl.label.server import check_bind, is_loopback, serve
+        from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
     except ImportError as e:
         print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
         return 2
     try:
         token = _label_token(args.token, args.token_file)
-        check_bind(args.host, token)  # before the store is made
+        if not token and not is_loopback(args.host):  # before the store is made; labelers' accounts are tokens too
+            file = sqlite_file(store_url(args.store))
+            accounts = False
+            if file is None or file.is_file():
+                with LabelStore(args.store) as existing:
+                    accounts = existing.has_accounts()
+            check_bind(args.host, token, accounts=accounts)
         store = LabelStore(args.store, overlap=args.overlap)
         serve(
             store,

@@ -807,3 +807,48 @@ def test_export_combines_overlapping_labels_as_asked_and_writes_the_raw_labels(t
     with pytest.raises(SystemExit):
         main([*bad, "--combine", "median"])
     assert "invalid choice: 'median'" in capsys.readouterr().err
+
+
+def test_accounts_file_labels_under_the_account(tmp_path, point_file, renderer, capsys):
+    """``label users add NAME`` prints that person's link; its token names them (a URL's or body's name is ignored),
+    and once the store has accounts every request needs a token."""
+    from sb3_cpl.cli import main
+    from sb3_cpl.label.server import check_bind
+
+    db = tmp_path / "labels.db"
+    assert main(["label", "users", "add", "ada", "--store", str(db), "--url", "http://labels.example:8000/"]) == 0
+    link = capsys.readouterr().out.splitlines()[0]
+    assert link.startswith("ada: http://labels.example:8000/?token=")
+    ada = link.split("?token=", 1)[1]
+    assert main(["label", "users", "add", "ada", "--store", str(db)]) == 2
+    assert "an account 'ada' exists already" in capsys.readouterr().err
+    assert main(["label", "users", "add", "bob", "--store", str(db)]) == 0
+    bob = capsys.readouterr().out.splitlines()[0].split("?token=", 1)[1]
+    store = LabelStore(db)
+    with serve_in_thread(store, data=[point_file], n_pairs=3, renderer=renderer) as h:
+        assert httpx.get(h.url + "/api/progress").status_code == 401  # no token, though the server has none itself
+        assert httpx.get(h.url + "/api/next", params={"token": "guess"}).status_code == 401
+        with httpx.Client(base_url=h.url, timeout=60) as browser:
+            assert browser.get("/", params={"token": ada, "labeler": "mallory"}).status_code == 200  # the link
+            r = browser.get("/api/next", params={"labeler": "mallory"})  # the cookie from now on
+            assert r.status_code == 200 and r.json()["labeler"] == "ada"
+            r = browser.post("/api/label", json={"query_id": r.json()["query_id"], "choice": "left", "labeler": "eve"})
+            assert r.status_code == 200 and r.json()["labeler"] == "ada"
+        auth = {"Authorization": f"Bearer {bob}", "X-Labeler": "ada"}
+        r = httpx.get(h.url + "/api/next", headers=auth, timeout=60)
+        assert r.status_code == 200 and r.json()["labeler"] == "bob"
+        assert httpx.post(h.url + "/api/label", headers=auth, json={"query_id": r.json()["query_id"], "choice": "right"})
+        assert main(["label", "users", "remove", "bob", "--store", str(db)]) == 0
+        assert httpx.get(h.url + "/api/progress", headers=auth).status_code == 401  # its link stops working
+    assert [(r["labeler"], r["choice"]) for r in store.labels()] == [("ada", "left"), ("bob", "right")]
+    store.close()
+    capsys.readouterr()
+    assert main(["label", "users", "list", "--store", str(db)]) == 0
+    assert capsys.readouterr().out.splitlines() == ["ada\t1 labels"]
+    assert main(["label", "users", "remove", "carol", "--store", str(db)]) == 2
+    assert "no account 'carol' (accounts: ada)" in capsys.readouterr().err
+    assert main(["label", "users", "list", "--store", str(tmp_path / "typo.db")]) == 2
+    assert not (tmp_path / "typo.db").exists()
+    check_bind("0.0.0.0", None, accounts=True)  # accounts are tokens: another machine may reach the page
+    with pytest.raises(ValueError, match="sb3-cpl label users add NAME"):
+        check_bind("0.0.0.0", None)

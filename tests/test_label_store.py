@@ -373,3 +373,24 @@ def test_two_servers_started_at_once_add_the_queries_once_sqlite(tmp_path, point
 def test_two_servers_started_at_once_add_the_queries_once_postgresql(postgres_url, point_data, monkeypatch):
     _reset(postgres_url)
     _start_two_servers_at_once(postgres_url, point_data, monkeypatch)
+
+
+def test_accounts(tmp_path):
+    store = LabelStore(tmp_path / "l.db")
+    assert not store.has_accounts() and store.accounts() == []
+    ada, bob = store.add_account("ada"), store.add_account("Bob Ng")
+    assert len({ada, bob}) == 2 and len(ada) >= 32
+    assert (store.account_for(ada), store.account_for(bob), store.account_for(ada + "x")) == ("ada", "Bob Ng", None)
+    assert [a["name"] for a in store.accounts()] == ["Bob Ng", "ada"] and store.has_accounts()
+    with pytest.raises(ValueError, match="an account 'ada' exists already"):
+        store.add_account("ada")
+    for bad in ("", "   ", "a\nb", "x" * 257):
+        with pytest.raises(ValueError, match="an account name must be 1-256 printable characters"):
+            store.add_account(bad)
+    import sqlite3
+
+    with sqlite3.connect(tmp_path / "l.db") as db:  # the token itself is not kept
+        assert not [r for r in db.execute("SELECT * FROM accounts") if ada in map(str, r)]
+    assert store.remove_account("ada") and not store.remove_account("ada")
+    assert store.account_for(ada) is None and store.account_for(bob) == "Bob Ng"
+    store.close()

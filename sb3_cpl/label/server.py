@@ -10,7 +10,9 @@ render) is logged, set aside for the server's life (``progress["unservable"]``) 
 
 The labeler's name comes from ``?labeler=NAME`` (then a cookie), the JSON body's ``labeler``, or the
 ``X-Labeler`` header; ``anonymous`` otherwise. With a token every request needs ``Authorization: Bearer T``,
-the cookie set by one visit to ``/?token=T``, or ``?token=T`` itself; anything else gets 401.
+the cookie set by one visit to ``/?token=T``, or ``?token=T`` itself; anything else gets 401. When the store has
+accounts (:meth:`LabelStore.add_account`), every request needs a token too, and one carrying an account's token is
+that labeler's (any name it gives is ignored); the server's own token, if any, still lets a request name itself.
 
 Other web pages the labeler has open cannot act for them: a ``POST`` must send ``Content-Type: application/json``
 (which a cross-site page cannot send without the browser asking first, 415 otherwise), and a ``POST`` or a
@@ -70,15 +72,18 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def check_bind(host: str, token: str | None) -> None:
+def check_bind(host: str, token: str | None, accounts: bool = False) -> None:
     """Refuse to bind a non-loopback address without a token.
 
+    :param host: the bind address
+    :param token: the server's token
+    :param accounts: whether the store has labelers' accounts (each with a token)
     :raises ValueError: naming the host
     """
-    if not is_loopback(host) and not token:
+    if not is_loopback(host) and not token and not accounts:
         raise ValueError(
             f"binding {host} exposes the labels to the network: give a token (--token-file FILE or ${TOKEN_ENV}; "
-            "or bind 127.0.0.1)"
+            "or add accounts: sb3-cpl label users add NAME; or bind 127.0.0.1)"
         )
 
 
@@ -216,6 +221,7 @@ class LabelApp:
         self._by_id: dict[str, _DataInfo] = {}
         self._lock = threading.Lock()
         self.unservable: dict[int, str] = {}  # query id -> why its clips cannot be made (set aside, logged)
+        self._accounts_checked = (-1e9, False)  # (when, whether the store had accounts then)
         for path in data:
             info = self._info(str(Path(path).resolve()))  # checks that the file is not regenerated under its queries
             if not any(q["data_path"] == info.path for q in self.store.queries(batch)):
@@ -357,6 +363,13 @@ class LabelApp:
             self._prefetch(labeler)
             return body
 
+    def _has_accounts(self) -> bool:
+        """Whether the store has accounts, asked at most once a second (a tokenless page asks on every request)."""
+        now = time.monotonic()
+        if now - self._accounts_checked[0] > 1.0:
+            self._accounts_checked = (now, self.store.has_accounts())
+        return self._accounts_checked[1]
+
     def progress(self, labeler: str | None = None) -> dict[str, Any]:
         out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
         out["target"] = out["total"] - len(self.unservable)  # pairs set aside cannot be labelled here
@@ -381,18 +394,21 @@ class LabelApp:
                 host_name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.rsplit(":", 1)[0]
                 if host_name.lower() not in allowed_hosts:
                     return _error(421, f"this server answers to {', '.join(sorted(allowed_hosts))}, not Host {host!r}")
-            set_cookie = False
-            if token is not None:
-                given = None
-                header = request.headers.get("authorization", "")
-                if header.lower().startswith("bearer "):
-                    given = header[7:].strip()
-                elif "token" in request.query_params:
-                    given, set_cookie = request.query_params["token"], True
-                else:
-                    given = request.cookies.get(TOKEN_COOKIE)
-                if given is None or not hmac.compare_digest(given.encode(), token.encode()):
-                    return _error(401, "missing or wrong token: send 'Authorization: Bearer <token>' or open /?token=<token>")
+            set_cookie, given = False, None
+            header = request.headers.get("authorization", "")
+            if header.lower().startswith("bearer "):
+                given = header[7:].strip()
+            elif "token" in request.query_params:
+                given, set_cookie = request.query_params["token"], True
+            else:
+                given = request.cookies.get(TOKEN_COOKIE)
+            # a labeler's own token names them; the server's token (scripts, or a team sharing one) lets the
+            # request name itself
+            account = await run_in_threadpool(self.store.account_for, given) if given else None
+            request.state.account = account
+            shared = token is not None and given is not None and hmac.compare_digest(given.encode(), token.encode())
+            if account is None and not shared and (token is not None or await run_in_threadpool(self._has_accounts)):
+                return _error(401, "missing or wrong token: send 'Authorization: Bearer <token>' or open /?token=<token>")
             posting = request.method not in ("GET", "HEAD", "OPTIONS")
             if posting or request.url.path in LEASING_PATHS:
                 site = request.headers.get("sec-fetch-site")
@@ -407,14 +423,17 @@ class LabelApp:
                 if media != "application/json":
                     return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
             response = await call_next(request)
-            if set_cookie and token is not None:
-                response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict")
-            name = request.query_params.get("labeler")
+            if set_cookie and given is not None and (account is not None or shared):
+                response.set_cookie(TOKEN_COOKIE, given, httponly=True, samesite="strict")
+            name = request.query_params.get("labeler") if account is None else None
             if name:  # percent-encoded: a cookie (an HTTP header) holds Latin-1 only, a name may be any text
                 response.set_cookie(LABELER_COOKIE, quote(name[:256], safe=""), samesite="strict", max_age=365 * 24 * 3600)
             return response
 
         def _labeler(request: Request, body: dict[str, Any] | None = None) -> str:
+            account = getattr(request.state, "account", None)
+            if account is not None:  # an account's token: never a name the request gives
+                return str(account)
             cookie = request.cookies.get(LABELER_COOKIE)
             name = (
                 request.query_params.get("labeler")
@@ -588,14 +607,32 @@ def _bound_app(
     store: LabelStore | str | os.PathLike, host: str, port: int, token: str | None, kwargs: dict[str, Any]
 ) -> tuple[socket.socket, LabelApp]:
     """The bound socket, then the app: a port in use fails before any query is added or worker started."""
-    check_bind(host, token)
-    sock = _bind(host, port)
+    opened = None
+    if not is_loopback(host) and not token:  # labelers' accounts are tokens too
+        if not isinstance(store, LabelStore):
+            store = opened = LabelStore(store)
+        try:
+            check_bind(host, token, accounts=store.has_accounts())
+        except BaseException:
+            if opened is not None:
+                opened.close()
+            raise
+    try:
+        sock = _bind(host, port)
+    except BaseException:
+        if opened is not None:
+            opened.close()
+        raise
     kwargs.setdefault("allowed_hosts", loopback_hosts(host))
     try:
-        return sock, LabelApp(store, token=token, **kwargs)
+        label_app = LabelApp(store, token=token, **kwargs)
     except BaseException:
         sock.close()
+        if opened is not None:
+            opened.close()
         raise
+    label_app.own_store = label_app.own_store or opened is not None
+    return sock, label_app
 
 
 def serve_in_thread(
@@ -649,6 +686,8 @@ def serve(
     actual = sock.getsockname()[1]
     shown = f"[{host}]" if ":" in host else host
     suffix = f"?token={token}" if token else ""
+    if label_app.store.has_accounts():
+        suffix += "  (labelers open the links of their accounts: sb3-cpl label users add NAME)"
     print(f"sb3-cpl label: http://{shown}:{actual}/{suffix}  (store {label_app.store.url}; Ctrl-C stops)", flush=True)
     previous = None
     if threading.current_thread() is threading.main_thread():

@@ -15,12 +15,16 @@ with ``SELECT ... FOR UPDATE SKIP LOCKED``). Several processes may share one sto
 
 A query is leased to one labeler at a time and gets ``overlap`` labels (default 1) from different labelers;
 a skip fills a slot too (the query is not shown again) but is not exported.
+
+Accounts: ``store.add_account("ada")`` returns a new secret token for ada; the server then files every request
+carrying it under ``ada`` (:meth:`LabelStore.account_for`), whatever name the request gives.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import secrets
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -77,6 +81,14 @@ settings_table = sa.Table(
     _meta,
     sa.Column("key", sa.String(64), primary_key=True),
     sa.Column("value", sa.String(1024), nullable=False),
+)
+
+accounts_table = sa.Table(  # one per labeler: their token (only its SHA-256 is kept) files their labels under the name
+    "accounts",
+    _meta,
+    sa.Column("name", sa.String(256), primary_key=True),
+    sa.Column("token_sha256", sa.String(64), nullable=False, unique=True),
+    sa.Column("created", sa.Float, nullable=False),
 )
 
 
@@ -608,3 +620,56 @@ class LabelStore:
         with self.engine.connect() as conn:
             rows = conn.execute(sa.select(queries_table.c.data_path).distinct().order_by(queries_table.c.data_path))
             return [str(r[0]) for r in rows]
+
+    # ------------------------------------------------------------------ accounts
+    def add_account(self, name: str) -> str:
+        """Make an account for a labeler and return its token (shown once: the store keeps its SHA-256 only).
+
+        :param name: the labeler's name, as their labels will be filed (1-256 characters, no control characters)
+        :raises ValueError: a bad name, or an account of that name exists already
+        """
+        if not isinstance(name, str) or not name.strip() or len(name) > 256 or any(ord(c) < 32 for c in name):
+            raise ValueError(f"an account name must be 1-256 printable characters, got {name!r}"[:300])
+        token = secrets.token_urlsafe(24)
+        row = {"name": name, "token_sha256": _token_sha256(token), "created": time.time()}
+        try:
+            with self.engine.begin() as conn:
+                conn.execute(accounts_table.insert().values(**row))
+        except sa.exc.IntegrityError:
+            raise ValueError(f"an account {name!r} exists already (remove it first to give {name} a new link)") from None
+        return token
+
+    def remove_account(self, name: str) -> bool:
+        """Delete an account: its token no longer opens the page (the labels stay).
+
+        :param name: the account
+        :return: whether there was such an account
+        """
+        with self.engine.begin() as conn:
+            return bool(conn.execute(accounts_table.delete().where(accounts_table.c.name == name)).rowcount)
+
+    def accounts(self) -> list[dict[str, Any]]:
+        """The accounts, by name: ``[{"name", "created"}]``."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(sa.select(accounts_table.c.name, accounts_table.c.created).order_by(accounts_table.c.name))
+            return [{"name": str(r.name), "created": float(r.created)} for r in rows]
+
+    def has_accounts(self) -> bool:
+        """Whether any account exists (the server then asks every request for a token)."""
+        with self.engine.connect() as conn:
+            return conn.execute(sa.select(accounts_table.c.name).limit(1)).first() is not None
+
+    def account_for(self, token: str) -> str | None:
+        """The name of the account a token belongs to (None: no account has it).
+
+        :param token: as the request carries it
+        """
+        with self.engine.connect() as conn:
+            name = conn.execute(
+                sa.select(accounts_table.c.name).where(accounts_table.c.token_sha256 == _token_sha256(token))
+            ).scalar_one_or_none()
+        return None if name is None else str(name)
+
+
+def _token_sha256(token: str) -> str:
+    return hashlib.sha256(token.encode("utf-8", "surrogatepass")).hexdigest()
