@@ -270,3 +270,23 @@ def test_the_done_screen_shows_the_message_and_no_pair(tmp_path):
         driver.quit()
     assert [(r["query_id"], r["choice"]) for r in store.labels(batch="b")] == [(qid, "left")]
     store.close()
+
+
+def test_the_done_page_shows_new_pairs_by_itself(tmp_path):
+    """Between two rounds of the loop the page says "Nothing left to label"; the next round's pairs, added to the
+    store, appear on it without a key press or a reload."""
+    from sb3_cpl.envs import make_point_dataset
+
+    data = tmp_path / "point.npz"
+    make_point_dataset(n_episodes=4, episode_length=10, segment_length=5, n_pairs=2, seed=0).save(data)
+    store = LabelStore(tmp_path / "labels.db")
+    driver = make_driver()
+    try:
+        with serve_in_thread(store, clip_size=64, fps=10) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'done'", timeout=120)
+            (qid,) = store.add_queries(data, [[0, 1]], batch="round-1")  # the loop's next round
+            wait_for(driver, f"window.sb3cpl.state === 'ready' && window.sb3cpl.queryId === {qid}", timeout=90)
+    finally:
+        driver.quit()
+    store.close()

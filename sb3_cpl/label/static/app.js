@@ -107,11 +107,13 @@
     $("done-text").textContent = waiting
       ? p.remaining + " pairs are still open: others are labelling them, or they wait for another labeler's view. " +
         "This page checks again every 20 seconds (or press an arrow key)."
-      : "Every pair has its labels. Thank you! Export them with sb3-cpl label export.";
+      : "Every pair has its labels. Thank you! New pairs (the loop's next round) show up here by themselves; " +
+        "export the labels with sb3-cpl label export.";
     if (t0 !== undefined) page.timings.push(performance.now() - t0);
     page.state = "done";
     clearTimeout(recheck);
-    if (waiting) recheck = setTimeout(() => { if (page.state === "done" && !busy) act("recheck"); }, 20000);
+    // asks again: a pair another labeler held may be free, or new pairs were added (the loop's next round)
+    recheck = setTimeout(() => { if (page.state === "done" && !busy) act("recheck"); }, waiting ? 20000 : 10000);
   }
 
   async function showPair(data, t0) {
