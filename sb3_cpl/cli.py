@@ -684,19 +684,23 @@ def _add_label_users_parser(lsub: argparse._SubParsersAction) -> None:
 
 
 def _label_users(args: argparse.Namespace) -> int:
-    from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
-
+    try:
+        from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
+    except ImportError as e:
+        print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
+        return 2
     where = f"sb3-cpl label users {args.users_command}"
     file = sqlite_file(store_url(args.store))
     if args.users_command != "add" and file is not None and not file.is_file():
         print(f"{where}: error: no label store {file}", file=sys.stderr)
         return 2
+    url = args.url.rstrip("/") if args.users_command == "add" else ""
+    if args.users_command == "add" and not url.startswith(("http://", "https://")):
+        print(f"{where}: error: --url must start with http:// or https://, got {args.url!r}", file=sys.stderr)
+        return 2
     try:
         with LabelStore(args.store) as store:
             if args.users_command == "add":
-                url = args.url.rstrip("/")
-                if not url.startswith(("http://", "https://")):
-                    raise ValueError(f"--url must start with http:// or https://, got {args.url!r}")
                 token = store.add_account(args.name)
                 print(f"{args.name}: {url}/?token={token}")
                 print("give this link to that person only; it is not shown again (remove and add the account anew)")

@@ -848,6 +848,8 @@ def test_accounts_file_labels_under_the_account(tmp_path, point_file, renderer, 
     assert main(["label", "users", "remove", "carol", "--store", str(db)]) == 2
     assert "no account 'carol' (accounts: ada)" in capsys.readouterr().err
     assert main(["label", "users", "list", "--store", str(tmp_path / "typo.db")]) == 2
+    assert main(["label", "users", "add", "eve", "--store", str(tmp_path / "typo.db"), "--url", "labels:8000"]) == 2
+    assert "--url must start with http:// or https://, got 'labels:8000'" in capsys.readouterr().err
     assert not (tmp_path / "typo.db").exists()
     check_bind("0.0.0.0", None, accounts=True)  # accounts are tokens: another machine may reach the page
     with pytest.raises(ValueError, match="sb3-cpl label users add NAME"):

@@ -17,8 +17,7 @@ that labeler's (any name it gives is ignored); the server's own token, if any, s
 Other web pages the labeler has open cannot act for them: a ``POST`` must send ``Content-Type: application/json``
 (which a cross-site page cannot send without the browser asking first, 415 otherwise), and a ``POST`` or a
 ``GET /api/next`` (it leases a pair) that a browser marks as coming from another origin (``Sec-Fetch-Site``,
-``Origin``) gets 403. On a loopback bind, a request whose
-``Host`` is not this machine's (DNS rebinding) gets 421.
+``Origin``) gets 403. On a loopback bind, a request whose ``Host`` is not this machine's (DNS rebinding) gets 421.
 """
 
 from __future__ import annotations
