@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -648,3 +649,208 @@ def test_one_file_with_an_open_pair_past_its_end_does_not_stop_the_others(tmp_pa
     assert [priority[q["query_id"]] for q in open_b] == [6.0]  # scored: second segment 5, plus 1
     assert priority[bad] == 0.0  # not scored
     store.close()
+
+
+def test_accepted_connections_send_without_delay(tmp_path, point_file, renderer):
+    """Every accepted connection has TCP_NODELAY (asyncio sets it only on a socket made with IPPROTO_TCP; without
+    it, Nagle's algorithm and the client's delayed ACK add about 40 ms to each keep-alive request)."""
+    with serve_in_thread(tmp_path / "l.db", data=[point_file], n_pairs=2, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60)  # keep-alive: the connection stays open
+        assert c.get("/api/progress").status_code == 200
+        connections = list(h.server.server_state.connections)
+        assert len(connections) == 1
+        sock = connections[0].transport.get_extra_info("socket")
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+        c.close()
+
+
+def test_other_pages_cannot_lease_pairs(tmp_path, point_file, renderer):
+    """``GET /api/next`` leases a pair: another site's no-cors fetches (a browser marks them ``Sec-Fetch-Site:
+    cross-site``, with an ``Origin`` or not) get 403 and lease nothing, so they cannot lock the labelers out."""
+    store = LabelStore(tmp_path / "labels.db")
+    with serve_in_thread(store, data=[point_file], n_pairs=2, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60)
+        for headers in (
+            {"sec-fetch-site": "cross-site", "sec-fetch-mode": "no-cors"},
+            {"sec-fetch-site": "same-site"},
+            {"origin": "http://evil.example"},
+        ):
+            for _ in range(3):
+                r = c.get("/api/next", params={"labeler": "alice"}, headers=headers)
+                assert r.status_code == 403 and "lease" in r.json()["detail"], headers
+        first = c.get("/api/next", params={"labeler": "alice"}, headers={"sec-fetch-site": "same-origin"})
+        second = c.get("/api/next", params={"labeler": "bob"}, headers={"sec-fetch-site": "none"})  # typed in the bar
+        assert first.status_code == 200 and second.status_code == 200
+        assert first.json()["query_id"] != second.json()["query_id"]  # both pairs were free
+        c.close()
+    store.close()
+
+
+def _descendants(pid: int) -> set[int]:
+    """The processes under ``pid`` (Linux ``/proc``)."""
+    found, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            with open(task / "children") as f:
+                kids = {int(c) for c in f.read().split()}
+            todo += sorted(kids - found)
+            found |= kids
+    return found
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has exited already
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads the process tree from Linux's /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_the_render_worker_ends_with_the_server(tmp_path, point_file, sig):
+    """The server process alone gets the signal (not its process group): its render worker (hundreds of MB with
+    MuJoCo loaded) does not outlive it, also when the server had no chance to stop it (SIGKILL)."""
+    port = _free_port()
+    proc = _start_server(tmp_path / "labels.db", point_file, port)
+    try:
+        workers = _descendants(proc.pid)
+        assert workers, "the server started no render worker"
+        os.kill(proc.pid, sig)
+        assert proc.wait(timeout=60) in (-sig, 128 + sig)
+        deadline = time.time() + 60
+        while any(_running(p) for p in workers) and time.time() < deadline:
+            time.sleep(0.1)
+        assert not [p for p in workers if _running(p)], "a render worker outlived the server"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+
+
+def test_the_serve_command_reads_its_token_from_a_file_or_the_environment(tmp_path, monkeypatch, capsys):
+    from sb3_cpl.cli import _label_token, main
+
+    (tmp_path / "token").write_text("from-file\nignored\n")
+    monkeypatch.setenv("SB3_CPL_LABEL_TOKEN", "from-env")
+    assert _label_token(None, None) == "from-env"
+    assert _label_token(None, str(tmp_path / "token")) == "from-file"
+    assert _label_token("given", None) == "given"
+    monkeypatch.delenv("SB3_CPL_LABEL_TOKEN")
+    assert _label_token(None, None) is None
+    db = tmp_path / "l.db"
+    assert main(["label", "serve", "--store", str(db), "--token", "a", "--token-file", str(tmp_path / "token")]) == 2
+    assert "--token or --token-file, not both" in capsys.readouterr().err
+    assert main(["label", "serve", "--store", str(db), "--token-file", str(tmp_path / "nope")]) == 2
+    assert f"cannot read the token file {tmp_path / 'nope'}" in capsys.readouterr().err
+    assert main(["label", "serve", "--store", str(db), "--host", "0.0.0.0", "--port", "0"]) == 2
+    assert "give a token (--token-file FILE or $SB3_CPL_LABEL_TOKEN" in capsys.readouterr().err
+    assert not db.exists()  # refused before the store is made
+
+
+def test_export_combines_overlapping_labels_as_asked_and_writes_the_raw_labels(tmp_path, point_file, capsys):
+    """``--combine``: mean (one left + one right reads as 0.5, like an equal), majority (a tie drops the query) or
+    unanimous (a disagreement drops it); ``--raw`` writes each person's labels as given."""
+    import csv
+
+    from sb3_cpl.cli import main
+
+    db = tmp_path / "labels.db"
+    store = LabelStore(db, overlap=3)
+    ids = store.add_queries(point_file, [[0, 1], [2, 3], [4, 5], [1, 2], [3, 4]])
+    votes = {
+        ids[0]: [("a", "left"), ("b", "left"), ("c", "right")],
+        ids[1]: [("a", "left"), ("b", "right")],  # a tie
+        ids[2]: [("a", "right"), ("b", "right"), ("c", "right")],
+        ids[3]: [("c", "equal")],
+        ids[4]: [("a", "skip")],
+    }
+    for qid, given in votes.items():
+        for labeler, choice in given:
+            store.add_label(qid, choice, labeler, response_ms=250.0 if labeler == "a" else None)
+    store.close()
+    expected = {
+        "mean": ([[0, 1], [2, 3], [4, 5], [1, 2]], [1 / 3, 0.5, 1.0, 0.5], 0),
+        "majority": ([[0, 1], [4, 5], [1, 2]], [0.0, 1.0, 0.5], 1),
+        "unanimous": ([[4, 5], [1, 2]], [1.0, 0.5], 2),
+    }
+    for combine, (pairs, label, dropped) in expected.items():
+        out = tmp_path / f"{combine}.npz"
+        args = ["label", "export", "--store", str(db), "--data", point_file, "--out", str(out), "--combine", combine]
+        assert main(args) == 0, capsys.readouterr().err
+        back = PreferenceDataset.load(out)
+        np.testing.assert_array_equal(back.pairs, pairs)
+        np.testing.assert_allclose(back.label, label, rtol=1e-6)
+        meta = back.metadata["labels"]
+        assert (meta["combine"], meta["dropped_queries"]) == (combine, dropped)
+        assert meta["agreement"]["queries"] == 3  # over every query with several labels, the dropped ones too
+    assert "dropped by --combine unanimous: 2 queries" in capsys.readouterr().out
+
+    raw = tmp_path / "labels.csv"
+    args = ["label", "export", "--store", str(db), "--data", point_file, "--out", str(tmp_path / "p.npz"), "--raw", str(raw)]
+    assert main(args) == 0
+    with open(raw, newline="") as f:
+        rows = list(csv.DictReader(f))
+    given = [(qid, labeler, choice) for qid, v in votes.items() for labeler, choice in v]
+    assert [(int(r["query_id"]), r["labeler"], r["choice"]) for r in rows] == given  # oldest first, skips too
+    assert [r["label"] for r in rows if r["labeler"] == "c"] == ["1.0", "1.0", "0.5"]
+    assert rows[-1]["label"] == "" and rows[-1]["choice"] == "skip"
+    assert {r["response_ms"] for r in rows if r["labeler"] == "a"} == {"250.0"}
+    assert {r["response_ms"] for r in rows if r["labeler"] != "a"} == {""}
+    assert all(r["created_utc"].endswith("Z") and float(r["created"]) > 0 for r in rows)
+    assert (rows[0]["first"], rows[0]["second"], rows[0]["data_path"]) == ("0", "1", str(Path(point_file).resolve()))
+    assert main(args) == 2 and "exists; pass --force" in capsys.readouterr().err  # --raw is not overwritten either
+    bad = ["label", "export", "--store", str(db), "--data", point_file, "--out", str(tmp_path / "q.npz")]
+    assert main([*bad, "--raw", str(tmp_path / "labels.xlsx")]) == 2
+    assert "name it *.csv, not labels.xlsx" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*bad, "--combine", "median"])
+    assert "invalid choice: 'median'" in capsys.readouterr().err
+
+
+def test_accounts_file_labels_under_the_account(tmp_path, point_file, renderer, capsys):
+    """``label users add NAME`` prints that person's link; its token names them (a URL's or body's name is ignored),
+    and once the store has accounts every request needs a token."""
+    from sb3_cpl.cli import main
+    from sb3_cpl.label.server import check_bind
+
+    db = tmp_path / "labels.db"
+    assert main(["label", "users", "add", "ada", "--store", str(db), "--url", "http://labels.example:8000/"]) == 0
+    link = capsys.readouterr().out.splitlines()[0]
+    assert link.startswith("ada: http://labels.example:8000/?token=")
+    ada = link.split("?token=", 1)[1]
+    assert main(["label", "users", "add", "ada", "--store", str(db)]) == 2
+    assert "an account 'ada' exists already" in capsys.readouterr().err
+    assert main(["label", "users", "add", "bob", "--store", str(db)]) == 0
+    bob = capsys.readouterr().out.splitlines()[0].split("?token=", 1)[1]
+    store = LabelStore(db)
+    with serve_in_thread(store, data=[point_file], n_pairs=3, renderer=renderer) as h:
+        assert httpx.get(h.url + "/api/progress").status_code == 401  # no token, though the server has none itself
+        assert httpx.get(h.url + "/api/next", params={"token": "guess"}).status_code == 401
+        with httpx.Client(base_url=h.url, timeout=60) as browser:
+            assert browser.get("/", params={"token": ada, "labeler": "mallory"}).status_code == 200  # the link
+            r = browser.get("/api/next", params={"labeler": "mallory"})  # the cookie from now on
+            assert r.status_code == 200 and r.json()["labeler"] == "ada"
+            r = browser.post("/api/label", json={"query_id": r.json()["query_id"], "choice": "left", "labeler": "eve"})
+            assert r.status_code == 200 and r.json()["labeler"] == "ada"
+        auth = {"Authorization": f"Bearer {bob}", "X-Labeler": "ada"}
+        r = httpx.get(h.url + "/api/next", headers=auth, timeout=60)
+        assert r.status_code == 200 and r.json()["labeler"] == "bob"
+        assert httpx.post(h.url + "/api/label", headers=auth, json={"query_id": r.json()["query_id"], "choice": "right"})
+        assert main(["label", "users", "remove", "bob", "--store", str(db)]) == 0
+        assert httpx.get(h.url + "/api/progress", headers=auth).status_code == 401  # its link stops working
+    assert [(r["labeler"], r["choice"]) for r in store.labels()] == [("ada", "left"), ("bob", "right")]
+    store.close()
+    capsys.readouterr()
+    assert main(["label", "users", "list", "--store", str(db)]) == 0
+    assert capsys.readouterr().out.splitlines() == ["ada\t1 labels"]
+    assert main(["label", "users", "remove", "carol", "--store", str(db)]) == 2
+    assert "no account 'carol' (accounts: ada)" in capsys.readouterr().err
+    assert main(["label", "users", "list", "--store", str(tmp_path / "typo.db")]) == 2
+    assert main(["label", "users", "add", "eve", "--store", str(tmp_path / "typo.db"), "--url", "labels:8000"]) == 2
+    assert "--url must start with http:// or https://, got 'labels:8000'" in capsys.readouterr().err
+    assert not (tmp_path / "typo.db").exists()
+    check_bind("0.0.0.0", None, accounts=True)  # accounts are tokens: another machine may reach the page
+    with pytest.raises(ValueError, match="sb3-cpl label users add NAME"):
+        check_bind("0.0.0.0", None)

@@ -15,11 +15,16 @@ with ``SELECT ... FOR UPDATE SKIP LOCKED``). Several processes may share one sto
 
 A query is leased to one labeler at a time and gets ``overlap`` labels (default 1) from different labelers;
 a skip fills a slot too (the query is not shown again) but is not exported.
+
+Accounts: ``store.add_account("ada")`` returns a new secret token for ada; the server then files every request
+carrying it under ``ada`` (:meth:`LabelStore.account_for`), whatever name the request gives.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import secrets
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -78,9 +83,23 @@ settings_table = sa.Table(
     sa.Column("value", sa.String(1024), nullable=False),
 )
 
+accounts_table = sa.Table(  # one per labeler: their token (only its SHA-256 is kept) files their labels under the name
+    "accounts",
+    _meta,
+    sa.Column("name", sa.String(256), primary_key=True),
+    sa.Column("token_sha256", sa.String(64), nullable=False, unique=True),
+    sa.Column("created", sa.Float, nullable=False),
+)
+
 
 _MAX_INT = 2**63 - 1  # the largest id / index an SQL INTEGER holds
 _SCHEMA_LOCK = 0x5B3C_9E1A  # the PostgreSQL advisory lock taken while the tables are created
+
+
+def _lock_key(*parts: str) -> int:
+    """A PostgreSQL advisory lock id (a signed 64-bit number) for a name."""
+    digest = hashlib.sha1("\0".join(parts).encode()).digest()
+    return int.from_bytes(digest[:8], "big", signed=True)
 
 
 def _overlap_sql() -> Any:
@@ -231,6 +250,7 @@ class LabelStore:
         pairs: np.ndarray | Sequence[Sequence[int]],
         batch: str | None = None,
         priority: Iterable[float] | None = None,
+        if_new: bool = False,
     ) -> list[int]:
         """Add pairs of segments of a data file to compare.
 
@@ -238,7 +258,10 @@ class LabelStore:
         :param pairs: (M, 2) segment indices; the first is shown on the left, the second on the right
         :param batch: a name grouping the queries (e.g. a round of the loop); None: the empty name
         :param priority: optional (M,) numbers, higher served first (default 0; ties in insertion order)
-        :return: the M query ids, in the order of ``pairs``
+        :param if_new: add nothing when the data file has queries already (in ``batch``; in any batch when ``batch``
+            is None), checked in the transaction that inserts: of two servers started at once on a fresh store, one
+            adds the file's queries
+        :return: the M query ids, in the order of ``pairs`` (none when ``if_new`` found queries)
         """
         arr = np.asarray(pairs)
         if arr.size == 0:
@@ -272,6 +295,12 @@ class LabelStore:
                 ).scalar_one()
                 if known != digest:
                     raise ValueError(_changed(key, known, digest))
+            if if_new:  # SQLite: BEGIN IMMEDIATE holds the write lock already; PostgreSQL: a lock per data file
+                if self.dialect == "postgresql":
+                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _lock_key("queries", key)})
+                cond = [queries_table.c.data_path == key] + ([] if batch is None else [queries_table.c.batch == name])
+                if conn.execute(sa.select(queries_table.c.id).where(*cond).limit(1)).first() is not None:
+                    return []
             for chunk in range(0, len(rows), 1000):
                 result = conn.execute(
                     queries_table.insert().returning(queries_table.c.id, sort_by_parameter_order=True),
@@ -591,3 +620,56 @@ class LabelStore:
         with self.engine.connect() as conn:
             rows = conn.execute(sa.select(queries_table.c.data_path).distinct().order_by(queries_table.c.data_path))
             return [str(r[0]) for r in rows]
+
+    # ------------------------------------------------------------------ accounts
+    def add_account(self, name: str) -> str:
+        """Make an account for a labeler and return its token (shown once: the store keeps its SHA-256 only).
+
+        :param name: the labeler's name, as their labels will be filed (1-256 characters, no control characters)
+        :raises ValueError: a bad name, or an account of that name exists already
+        """
+        if not isinstance(name, str) or not name.strip() or len(name) > 256 or any(ord(c) < 32 for c in name):
+            raise ValueError(f"an account name must be 1-256 printable characters, got {name!r}"[:300])
+        token = secrets.token_urlsafe(24)
+        row = {"name": name, "token_sha256": _token_sha256(token), "created": time.time()}
+        try:
+            with self.engine.begin() as conn:
+                conn.execute(accounts_table.insert().values(**row))
+        except sa.exc.IntegrityError:
+            raise ValueError(f"an account {name!r} exists already (remove it first to give {name} a new link)") from None
+        return token
+
+    def remove_account(self, name: str) -> bool:
+        """Delete an account: its token no longer opens the page (the labels stay).
+
+        :param name: the account
+        :return: whether there was such an account
+        """
+        with self.engine.begin() as conn:
+            return bool(conn.execute(accounts_table.delete().where(accounts_table.c.name == name)).rowcount)
+
+    def accounts(self) -> list[dict[str, Any]]:
+        """The accounts, by name: ``[{"name", "created"}]``."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(sa.select(accounts_table.c.name, accounts_table.c.created).order_by(accounts_table.c.name))
+            return [{"name": str(r.name), "created": float(r.created)} for r in rows]
+
+    def has_accounts(self) -> bool:
+        """Whether any account exists (the server then asks every request for a token)."""
+        with self.engine.connect() as conn:
+            return conn.execute(sa.select(accounts_table.c.name).limit(1)).first() is not None
+
+    def account_for(self, token: str) -> str | None:
+        """The name of the account a token belongs to (None: no account has it).
+
+        :param token: as the request carries it
+        """
+        with self.engine.connect() as conn:
+            name = conn.execute(
+                sa.select(accounts_table.c.name).where(accounts_table.c.token_sha256 == _token_sha256(token))
+            ).scalar_one_or_none()
+        return None if name is None else str(name)
+
+
+def _token_sha256(token: str) -> str:
+    return hashlib.sha256(token.encode("utf-8", "surrogatepass")).hexdigest()
