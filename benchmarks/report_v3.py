@@ -1,7 +1,8 @@
 """The table v3's report: every number of benchmark.md's first table and of the text around it, from the raw files.
 
-    python benchmarks/report_v3.py                      # prints the report, writes <results>/table.md and curves
-    python benchmarks/report_v3.py --into benchmark.md  # and replaces the blocks of benchmark.md's v3 section
+    python benchmarks/report_v3.py                      # prints the report (writes nothing)
+    python benchmarks/report_v3.py --into benchmark.md --table-md benchmarks/results/dense_v3/table.md
+                                                        # and replaces benchmark.md's v3 blocks, writes table.md
 
 It reads the plan (``benchmarks/plans/v3.yml``), every ``<results>/<task>/<method>_s<seed>.json`` and, for the costly
 methods the plan does not rerun on a task, the table v2's cells (``benchmarks/results/dense_v2_hard``, 6,000 steps),
@@ -254,14 +255,15 @@ def main() -> None:
     p.add_argument("--v2", default=str(V2_RESULTS), help="the table v2's results, for the cells v3 does not rerun")
     p.add_argument("--into", default=None, help="also replace the blocks of this markdown file (benchmark.md) by title")
     p.add_argument("--section", default="## 1. ", help="with --into: the heading of the section holding the blocks")
+    p.add_argument("--table-md", default=None, help="also write the whole report to this file (e.g. <results>/table.md)")
     args = p.parse_args()
     plan = dense_table.load_plan(args.plan)
     results = Path(args.results) if args.results else plan.results
     lines = report(plan, results, Path(args.v2))
     print("\n".join(lines))
-    if results.exists():
-        (results / "table.md").write_text("\n".join(lines) + "\n")
-        print(f"wrote {results / 'table.md'}")
+    if args.table_md:
+        Path(args.table_md).write_text("\n".join(lines) + "\n")
+        print(f"wrote {args.table_md}")
     if args.into:
         done = dense_table.update_markdown(Path(args.into), lines, args.section)
         print(f"updated {args.into} ({args.section!r}): {', '.join(done) or 'no block matched'}")
