@@ -18,6 +18,8 @@ from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, PreferenceBatch, winners
 from sb3_cpl.common.utils import PrefData
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_cpl.data.named import resolve
+from sb3_cpl.data.relabel import RELABEL_POOL_KEYS, relabel_pool
 
 
 def _has_random_shift(policy: th.nn.Module) -> bool:
@@ -77,6 +79,10 @@ class CPL(OfflinePreferenceAlgorithm):
     :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
         updated after every gradient step with this decay (0: off); see
         :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
+    :param relabel: few labels, many segments: the arguments of :func:`~sb3_cpl.data.relabel.relabel_pool`
+        (``n_pairs``, ``min_confidence``, ``kind``, ...; ``{}`` for its defaults) to relabel the whole pool of segments
+        with a classifier fitted on the labelled pairs before training (the CPL paper's recipe for 100-500 human
+        labels); None: train on the labelled pairs only
     :param _init_setup_model: build the networks at construction
     """
 
@@ -114,6 +120,7 @@ class CPL(OfflinePreferenceAlgorithm):
         precision: Precision = "auto",
         chunk_size: int | None = 32,
         ema_decay: float = 0.0,
+        relabel: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         if not (alpha > 0 and math.isfinite(alpha)):
@@ -135,6 +142,14 @@ class CPL(OfflinePreferenceAlgorithm):
         self.bc_data = bc_data
         self.lr_warmup_steps = lr_warmup_steps
         self.kl_reference = kl_reference
+        if relabel is not None:
+            if not isinstance(relabel, dict):
+                raise ValueError(f"relabel must be a dict of relabel_pool's arguments or None, got {relabel!r}")
+            unknown = sorted(set(relabel) - set(RELABEL_POOL_KEYS))
+            if unknown:
+                raise ValueError(f"relabel: unknown keys {unknown}; relabel_pool takes {', '.join(RELABEL_POOL_KEYS)}")
+        self.relabel = None if relabel is None else dict(relabel)
+        self.relabel_info: dict[str, Any] | None = None
         self.ref_policy: PreferencePolicy | None = None
         self._bc_done = bc_steps == 0
         self._cpl_steps: int | None = None  # CPL-phase steps since BC ended (the warm-up counts them)
@@ -157,6 +172,29 @@ class CPL(OfflinePreferenceAlgorithm):
             ema_decay=ema_decay,
             _init_setup_model=_init_setup_model,
         )
+
+    def set_preference_data(self, pref_data: PrefData) -> None:
+        """Attach the training data (see the base class). With ``relabel``, the few labelled pairs first teach a
+        segment classifier that labels the whole pool of segments (:func:`~sb3_cpl.data.relabel.relabel_pool`); CPL
+        then trains on the person's pairs and the relabelled ones it is confident of. ``relabel_info`` holds the
+        classifier's held-out agreement with the person and the counts (logged as ``relabel/*``).
+
+        :param pref_data: the dataset, its path or a name
+        """
+        if getattr(self, "relabel", None) is not None:
+            data, info = relabel_pool(resolve(pref_data, self.env), **self.relabel)
+            self.relabel_info = {k: v for k, v in info.items() if k != "classifier"}
+            pref_data = data
+        super().set_preference_data(pref_data)
+
+    def dump_logs(self) -> None:
+        """The base class's logs, and the relabeling's summary (``relabel/held_out_accuracy``, ``relabel/n_kept``)."""
+        info = getattr(self, "relabel_info", None)
+        if info:
+            for key in ("held_out_accuracy", "n_labelled", "n_kept"):
+                if info.get(key) is not None:
+                    self.logger.record(f"relabel/{key}", info[key])
+        super().dump_logs()
 
     def _setup_networks(self) -> None:
         if self.kl_reference:

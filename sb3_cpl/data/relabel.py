@@ -420,3 +420,68 @@ def relabel(
     meta.setdefault("teacher", f"relabel-{classifier.kind}")
     meta.setdefault("segment_length", int(seg_len))
     return PreferenceDataset(pairs=pairs, label=label.astype(np.float32), metadata=meta, **kw)
+
+
+#: the keyword arguments ``relabel_pool`` takes (``CPL(relabel={...})`` passes them on, checked by name)
+RELABEL_POOL_KEYS = ("n_pairs", "min_confidence", "kind", "val_fraction", "seed", "interactions", "steps")
+
+
+def relabel_pool(
+    data: PreferenceDataset,
+    n_pairs: int | None = None,
+    min_confidence: float = 0.6,
+    kind: str = "logistic",
+    val_fraction: float = 0.2,
+    seed: int = 0,
+    interactions: bool | str = True,
+    steps: int = 500,
+) -> tuple[PreferenceDataset, dict[str, Any]]:
+    """A few labelled pairs plus the whole pool of segments -> many labelled pairs (the CPL paper's recipe for few
+    human labels): fit a segment classifier on the dataset's labelled pairs (:func:`fit_segment_classifier`), draw
+    ``n_pairs`` random pairs among *all* its segments (labelled or not: the pool), label each by the classifier and
+    keep those it is sure of, ``max(p, 1 - p) >= min_confidence`` with ``p = P(second wins)``. The result holds the
+    person's pairs first, then the kept relabelled ones (hard labels), on the same segments.
+
+    :param data: segments (the pool) with a few labelled ``pairs``
+    :param n_pairs: relabelled pairs to draw (default: one per segment, at least 10 per labelled pair)
+    :param min_confidence: in [0.5, 1): the classifier's confidence a relabelled pair needs to be kept (0.5: all)
+    :param kind: the classifier, ``logistic`` or ``mlp``
+    :param val_fraction: labelled pairs held out (by segment) to measure the classifier's agreement with the person
+    :param seed: seed of the classifier and of the pairs drawn
+    :param interactions: the classifier's feature products (see :func:`segment_features`)
+    :param steps: the classifier's full-batch Adam steps
+    :return: the dataset and a summary (``held_out_accuracy``, ``n_labelled``, ``n_drawn``, ``n_kept``, ...)
+    """
+    if data.pairs is None or data.label is None or data.num_pairs < 2:
+        raise DatasetError(f"{data.source or 'dataset'}: field 'pairs': relabeling needs at least 2 labelled pairs")
+    if not (isinstance(min_confidence, (int, float)) and 0.5 <= min_confidence < 1.0):
+        raise ValueError(f"min_confidence must lie in [0.5, 1), got {min_confidence!r}")
+    n = len(data)
+    if n_pairs is None:
+        n_pairs = max(n, 10 * data.num_pairs)
+    if isinstance(n_pairs, bool) or not isinstance(n_pairs, (int, np.integer)) or n_pairs < 1:
+        raise ValueError(f"n_pairs must be an integer >= 1, got {n_pairs!r}")
+    clf = fit_segment_classifier(data, kind=kind, val_fraction=val_fraction, seed=seed, interactions=interactions, steps=steps)
+    rng = np.random.default_rng(seed)
+    first = rng.integers(n, size=int(n_pairs))
+    second = (first + rng.integers(1, n, size=int(n_pairs))) % n  # never a segment with itself
+    r = clf.segment_scores(data.obs, data.action, data.mask)
+    p = 1.0 / (1.0 + np.exp(-(r[second] - r[first])))
+    keep = np.maximum(p, 1.0 - p) >= min_confidence
+    new_pairs = np.stack([first[keep], second[keep]], axis=1).astype(np.int64)
+    new_label = (p[keep] > 0.5).astype(np.float32)
+    summary = {
+        "held_out_accuracy": clf.held_out_accuracy,
+        "n_labelled": int(data.num_pairs),
+        "n_drawn": int(n_pairs),
+        "n_kept": int(keep.sum()),
+        "min_confidence": float(min_confidence),
+        "classifier": clf.info,
+    }
+    metadata = {**data.metadata, "relabel_pool": summary}
+    out = data.replace(
+        pairs=np.concatenate([data.pairs, new_pairs]),
+        label=np.concatenate([np.asarray(data.label, np.float32), new_label]),
+        metadata=metadata,
+    )
+    return out, summary
