@@ -181,8 +181,9 @@ class CPL(OfflinePreferenceAlgorithm):
 
         :param pref_data: the dataset, its path or a name
         """
-        if getattr(self, "relabel", None) is not None:
-            data, info = relabel_pool(resolve(pref_data, self.env), **self.relabel)
+        options = getattr(self, "relabel", None)
+        if options is not None:
+            data, info = relabel_pool(resolve(pref_data, self.env), **options)
             self.relabel_info = {k: v for k, v in info.items() if k != "classifier"}
             pref_data = data
         super().set_preference_data(pref_data)
