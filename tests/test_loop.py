@@ -356,3 +356,23 @@ def test_candidate_pairs_find_the_last_pairs_left_in_a_large_pool():
     for seed in range(5):
         got = candidate_pairs(new, 1000, 5, np.random.default_rng(seed), exclude=exclude)
         assert sorted(got.ravel().tolist()) == sorted(left.tolist()) and got.shape == (1, 2)
+
+
+def test_relabeling_inside_the_loop_and_a_resumed_run_relabels_alike(tmp_path):
+    """cpl_kwargs relabel: each round's labels teach a classifier that relabels the round's pool before CPL trains;
+    the round records it, and a resumed run gives the same labels and the same relabeling as an uninterrupted one."""
+    kw = {"cpl_kwargs": {**TINY["cpl_kwargs"], "relabel": {"seed": 0, "steps": 50, "n_pairs": 400}}}
+    whole = _tiny_loop(tmp_path / "a", **kw)
+    history = whole.run(2)
+    for k, entry in enumerate(history):
+        r = entry["relabel"]
+        assert r["n_labelled"] == entry["labels"] == 10 * (k + 1) and r["n_drawn"] == 400 and 0 < r["n_kept"] <= 400
+    part = _tiny_loop(tmp_path / "b", **kw)
+    part.run_round()
+    del part
+    resumed = _tiny_loop(tmp_path / "b", **kw)
+    resumed.run(2)
+    assert [e["relabel"] for e in resumed.history] == [e["relabel"] for e in history]
+    for k in (0, 1):
+        a, b = tmp_path / "a" / f"round-{k:03d}", tmp_path / "b" / f"round-{k:03d}"
+        assert _files(a)["labels.npz"] == _files(b)["labels.npz"]

@@ -680,6 +680,12 @@ class IterativeCPL:
             **times,
             **self._round_extras(model),
         }
+        if getattr(model, "relabel_info", None):  # cpl_kwargs relabel: the pool relabelled from this round's labels
+            entry["relabel"] = dict(model.relabel_info)
+            self._log(
+                f"round {k}: relabelled the pool: {entry['relabel']['n_kept']} confident pairs of "
+                f"{entry['relabel']['n_drawn']}, held-out agreement {entry['relabel']['held_out_accuracy']}"
+            )
         _write_json(rdir / DONE, entry)
         self._history.append(entry)
         self._write_top_level()
