@@ -67,9 +67,19 @@ def masked_step(optimizer: th.optim.Optimizer, finite: th.Tensor) -> None:
 
 @dataclass
 class _Bad:
-    count: th.Tensor  # steps at which the term was not finite
-    first: th.Tensor  # the first such step, 1-based within the interval (0: none)
-    value: th.Tensor  # the term's value at that step
+    """The non-finite record of a set of loss terms (one entry per term, in the set's order)."""
+
+    count: th.Tensor  # (K,) steps at which each term was not finite
+    first: th.Tensor  # (K,) the first such step, 1-based within the interval (0: none)
+    value: th.Tensor  # (K,) float64, each term's value at that step
+
+
+@dataclass
+class _Sums:
+    """The running sums of a set of metrics recorded together (one entry per metric, in the set's order)."""
+
+    sums: th.Tensor  # (K,) float64
+    count: th.Tensor  # () int64, the steps that added to them
 
 
 @dataclass
@@ -92,35 +102,53 @@ class Flushed:
     bad_values: dict[str, float] = field(default_factory=dict)
 
 
+def _stacked(terms: Mapping[str, th.Tensor | float], device: th.device) -> th.Tensor:
+    """(K,) float64 tensor on ``device`` of the scalar terms, in their order: one ``stack`` and one cast for the
+    usual case (float32 tensors on ``device``), instead of a cast per term."""
+    tensors = [v.detach().reshape(()) for v in terms.values() if isinstance(v, th.Tensor)]
+    if len(tensors) == len(terms) and all(t.device == device and t.dtype == tensors[0].dtype for t in tensors):
+        return th.stack(tensors).to(th.float64)
+    return th.stack([th.as_tensor(v, dtype=th.float64, device=device).detach().reshape(()) for v in terms.values()])
+
+
 class DeviceMetrics:
     """Running sums of the training metrics on the device; read back by :meth:`flush`, once per log dump.
+
+    The terms that a call of :meth:`update` or :meth:`record` gets together are kept as one vector (a handful of
+    device ops per call, whatever their number).
 
     :param device: the training device
     """
 
     def __init__(self, device: th.device | str) -> None:
         self.device = th.device(device)
+        self._true = th.ones((), dtype=th.bool, device=self.device)  # never written in place
         self._reset()
 
     def _reset(self) -> None:
-        self.sums: dict[str, th.Tensor] = {}
-        self.counts: dict[str, th.Tensor] = {}
-        self.bad: dict[str, _Bad] = {}
+        self.sums: dict[tuple[str, ...], _Sums] = {}
+        self.bad: dict[tuple[str, ...], _Bad] = {}
         self.steps = 0
-        self._step = th.zeros((), dtype=th.int64, device=self.device)  # the step index, kept on the device
-        self._skipped = th.zeros((), dtype=th.int64, device=self.device)
-        self._step_skipped = th.zeros((), dtype=th.bool, device=self.device)
+        self._updated_steps = 0  # steps that made at least one update (a skipped step is one of them)
+        self._kept = th.zeros((), dtype=th.int64, device=self.device)  # ... and whose updates were all made
+        self._step_ok = self._true  # no update of the current step was skipped
+        self._step_updated = False
 
     @property
     def empty(self) -> bool:
         """Nothing was recorded since the last flush."""
         return self.steps == 0 and not self.sums and not self.bad
 
+    def _close_step(self) -> None:
+        if self._step_updated:
+            self._updated_steps += 1
+            self._kept += self._step_ok
+        self._step_ok, self._step_updated = self._true, False
+
     def start_step(self) -> None:
         """Count one more step of the interval (call once per training step, before the updates)."""
+        self._close_step()
         self.steps += 1
-        self._step += 1
-        self._step_skipped = th.zeros((), dtype=th.bool, device=self.device)
 
     def update(self, optimizer: th.optim.Optimizer, losses: Mapping[str, th.Tensor]) -> th.Tensor:
         """``optimizer.step()`` unless a term of ``losses`` is not finite (decided on the device); return the flag.
@@ -129,8 +157,10 @@ class DeviceMetrics:
         :param losses: the loss terms that made the gradients, by logger name (without ``train/``)
         :return: () bool tensor, True when the step was applied
         """
-        finite = all_finite(losses)
-        self.note_losses(losses, finite)
+        values = _stacked(losses, self.device)
+        finite_each = values.isfinite()
+        finite = finite_each.all()
+        self._note(tuple(losses), values, finite_each, finite)
         masked_step(optimizer, finite)
         return finite
 
@@ -140,54 +170,64 @@ class DeviceMetrics:
         :param losses: the loss terms by name
         :param finite: the flag of :func:`all_finite` for them
         """
-        for key, value in losses.items():
-            v = value.detach().reshape(()).to(th.float64)
-            bad = ~v.isfinite()
-            if key not in self.bad:
-                zero = th.zeros((), dtype=th.int64, device=self.device)
-                self.bad[key] = _Bad(zero.clone(), zero.clone(), th.zeros((), dtype=th.float64, device=self.device))
-            b = self.bad[key]
-            new = bad & (b.first == 0)
-            b.value = th.where(new, v, b.value)
-            b.first = th.where(new, self._step, b.first)
-            b.count += bad.long()
-        newly = ~finite & ~self._step_skipped
-        self._skipped += newly.long()
-        self._step_skipped = self._step_skipped | ~finite
+        values = _stacked(losses, self.device)
+        self._note(tuple(losses), values, values.isfinite(), finite)
+
+    def _note(self, keys: tuple[str, ...], values: th.Tensor, finite_each: th.Tensor, finite: th.Tensor) -> None:
+        b = self.bad.get(keys)
+        if b is None:
+            zeros = th.zeros(len(keys), dtype=th.int64, device=self.device)
+            b = self.bad[keys] = _Bad(zeros, zeros.clone(), th.zeros(len(keys), dtype=th.float64, device=self.device))
+        bad = ~finite_each
+        new = bad & (b.first == 0)
+        b.value = th.where(new, values, b.value)
+        b.first = th.where(new, self.steps, b.first)  # the step index, 1-based (a Python int: no device counter)
+        b.count += bad
+        self._step_ok = self._step_ok & finite
+        self._step_updated = True
 
     def record(self, terms: Mapping[str, th.Tensor | float]) -> None:
         """Add the step's metrics to the running sums, except when the step was skipped.
 
         :param terms: metrics by logger key (scalar tensors or floats)
         """
-        keep = ~self._step_skipped
-        for key, value in terms.items():
-            v = value.detach().reshape(()).to(self.device, th.float64) if isinstance(value, th.Tensor) else value
-            if key not in self.sums:
-                self.sums[key] = th.zeros((), dtype=th.float64, device=self.device)
-                self.counts[key] = th.zeros((), dtype=th.int64, device=self.device)
-            self.sums[key] += th.where(keep, v, 0.0)
-            self.counts[key] += keep.long()
+        if not terms:
+            return
+        keys = tuple(terms)
+        values = _stacked(terms, self.device)
+        s = self.sums.get(keys)
+        if s is None:
+            s = self.sums[keys] = _Sums(
+                th.zeros(len(keys), dtype=th.float64, device=self.device), th.zeros((), dtype=th.int64, device=self.device)
+            )
+        s.sums += th.where(self._step_ok, values, 0.0)
+        s.count += self._step_ok
 
     def flush(self) -> Flushed:
         """Read the interval back (one device-to-host copy) and start a new interval."""
-        keys, bad_keys = list(self.sums), list(self.bad)
-        parts = [self._skipped.double(), *(self.sums[k] for k in keys), *(self.counts[k].double() for k in keys)]
-        for k in bad_keys:
-            parts += [self.bad[k].first.double(), self.bad[k].value]
-        host = th.stack(parts).cpu().tolist() if parts else []
-        out = Flushed(steps=self.steps, skipped=int(host[0]))
-        n = len(keys)
-        for i, k in enumerate(keys):
-            count = int(host[1 + n + i])
-            out.counts[k] = count
-            if count:
-                out.means[k] = host[1 + i] / count
-        firsts = {}
-        for j, k in enumerate(bad_keys):
-            first, value = host[1 + 2 * n + 2 * j], host[2 + 2 * n + 2 * j]
-            if first > 0:
-                firsts[k] = (int(first), value)
+        self._close_step()
+        sums, bad = list(self.sums.items()), list(self.bad.items())
+        parts = [self._kept.double().reshape(1)]
+        parts += [t for _, s in sums for t in (s.sums, s.count.double().reshape(1))]
+        parts += [t for _, b in bad for t in (b.first.double(), b.value)]
+        host = th.cat(parts).cpu().tolist()
+        out = Flushed(steps=self.steps, skipped=self._updated_steps - int(host[0]))
+        i = 1
+        totals: dict[str, float] = {}
+        for keys, _ in sums:
+            count = int(host[i + len(keys)])
+            for k, value in zip(keys, host[i : i + len(keys)]):
+                totals[k] = totals.get(k, 0.0) + value
+                out.counts[k] = out.counts.get(k, 0) + count
+            i += len(keys) + 1
+        out.means = {k: totals[k] / n for k, n in out.counts.items() if n}
+        firsts: dict[str, tuple[int, float]] = {}
+        for keys, _ in bad:
+            n = len(keys)
+            for k, first, value in zip(keys, host[i : i + n], host[i + n : i + 2 * n]):
+                if first > 0 and (k not in firsts or first < firsts[k][0]):
+                    firsts[k] = (int(first), value)
+            i += 2 * n
         if firsts:
             out.first_skipped = min(f for f, _ in firsts.values())
             out.bad_values = {k: v for k, (f, v) in firsts.items() if f == out.first_skipped}

@@ -81,6 +81,10 @@ def bc_backward(log_prob_fn: LogProbFn, seg: SegmentBatch, chunk_size: int | Non
     :param bf16: run the forward passes under bf16 autocast
     """
     c = chunk_size or seg.mask.shape[0]
+    if c >= seg.mask.shape[0]:  # one piece: its weight is 1 (the same value, fewer ops)
+        loss = bc_loss(segment_log_prob(log_prob_fn, seg, bf16), seg.mask)
+        loss.backward()
+        return loss.detach()
     total_steps = seg.mask.sum().clamp_min(1.0)
     value = th.zeros((), device=seg.mask.device)
     for start in range(0, seg.mask.shape[0], c):

@@ -198,11 +198,12 @@ class CPL(OfflinePreferenceAlgorithm):
             "cpl_loss": cpl_loss(adv_first, adv_second, batch.label, self.contrastive_bias),
             "accuracy": preference_accuracy(adv_first, adv_second, batch.label),
         }
+        bc_log_prob = log_prob if self.bc_coef > 0 else log_prob.detach()  # a metric only: no graph for it
         if self.bc_data == "all":
-            terms["bc_loss"] = bc_loss(log_prob, batch.mask)
+            terms["bc_loss"] = bc_loss(bc_log_prob, batch.mask)
         else:
             win = winners(batch.pairs, batch.label)
-            terms["bc_loss"] = bc_loss(log_prob[win], batch.mask[win])
+            terms["bc_loss"] = bc_loss(bc_log_prob[win], batch.mask[win])
         return terms
 
     # ------------------------------------------------------------------ training
@@ -272,6 +273,13 @@ class CPL(OfflinePreferenceAlgorithm):
         the whole batch at once (:meth:`_cpl_terms`), up to float rounding.
         """
         pieces = self._pieces(batch)
+        if len(pieces) == 1:  # the whole batch at once: every weight is 1 (the same values, fewer ops)
+            terms = self._cpl_terms(batch)
+            loss = terms[self._pref_loss]
+            if self.bc_coef > 0:
+                loss = loss + self.bc_coef * terms["bc_loss"]
+            loss.backward()
+            return {key: value.detach() for key, value in terms.items()}
         n_pairs = batch.pairs.shape[0]
         bc_steps = self._bc_mask(batch).sum().clamp_min(1.0)
         decided = (batch.label != 0.5).sum()

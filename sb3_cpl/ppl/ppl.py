@@ -200,9 +200,10 @@ class PPL(CPL):
             "ppl_loss": cpl_loss(first, second, batch.label, self.contrastive_bias),
             "accuracy": preference_accuracy(first, second, batch.label),
         }
+        bc_log_prob = log_prob if self.bc_coef > 0 else log_prob.detach()  # a metric only: no graph for it
         if self.bc_data == "all":
-            terms["bc_loss"] = bc_loss(log_prob, batch.mask)
+            terms["bc_loss"] = bc_loss(bc_log_prob, batch.mask)
         else:
             win = winners(batch.pairs, batch.label)
-            terms["bc_loss"] = bc_loss(log_prob[win], batch.mask[win])
+            terms["bc_loss"] = bc_loss(bc_log_prob[win], batch.mask[win])
         return terms
