@@ -181,7 +181,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     log_dir = Path(args.out).with_suffix("")  # evaluations.npz lands here (EvalCallback keeps curves only with a log_path)
     # episode i of every evaluation is reset with EVAL_SEED + i: the same episodes for every method, seed and checkpoint
     cb = SeededEvalCallback(
-        eval_env, seed=EVAL_SEED, n_eval_episodes=args.eval_episodes, eval_freq=eval_freq, log_path=str(log_dir), verbose=0
+        eval_env,
+        seed=EVAL_SEED,
+        n_workers=args.eval_workers,  # > 1: the same episodes in forked processes, the same results bit for bit
+        n_eval_episodes=args.eval_episodes,
+        eval_freq=eval_freq,
+        log_path=str(log_dir),
+        verbose=0,
     )
     callbacks: list[Any] = [cb]
     if args.pair_weights:  # CPL's gradient weight by the behaviours of each pair (benchmarks/pair_weights.py)
@@ -237,7 +243,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "every": eval_freq * args.ppo_envs if isinstance(model, PPORLHF) else eval_freq,
             "every_unit": "online transitions" if isinstance(model, PPORLHF) else "gradient steps",
             "deterministic": True,
-        },
+        }
+        | ({"workers": args.eval_workers} if args.eval_workers > 1 else {}),
     }
     if args.pair_weights:
         result["pair_weights"] = callbacks[1].records
@@ -314,6 +321,13 @@ def main() -> None:
     )
     p.add_argument("--eval-freq", type=int, default=1000)
     p.add_argument("--eval-episodes", type=int, default=25)
+    p.add_argument(
+        "--eval-workers",
+        type=int,
+        default=1,
+        help="processes that run each evaluation's episodes (1: one after another in this process); the results "
+        "are the same bit for bit, the wall time shorter",
+    )
     p.add_argument("--ppo-transitions", type=int, default=100_000, help="PPO-RLHF: online environment transitions")
     p.add_argument("--ppo-bc-steps", type=int, default=2000, help="PPO-RLHF: BC steps of the reference policy")
     p.add_argument("--ppo-envs", type=int, default=4, help="PPO-RLHF: parallel environments (in-process)")

@@ -48,6 +48,22 @@ def test_ppl_variants_train_with_their_own_settings(tmp_path, algo, distribution
     assert r["data_arrays_sha256"] == arrays_digest(tmp_path / "toy.npz")
 
 
+def test_evaluation_workers_give_the_sequential_curve(tmp_path):
+    """--eval-workers 3: each evaluation's episodes in 3 processes, the same success and return curves exactly."""
+    import numpy as np
+
+    sequential = _run(tmp_path, "cpl", "--eval-episodes", "5")
+    (tmp_path / "cpl.json").rename(tmp_path / "sequential.json")
+    (tmp_path / "cpl").rename(tmp_path / "sequential")  # its evaluations.npz: every episode's return and length
+    parallel = _run(tmp_path, "cpl", "--eval-episodes", "5", "--eval-workers", "3")
+    assert parallel["evaluation"]["workers"] == 3 and "workers" not in sequential["evaluation"]
+    assert parallel["success"] == sequential["success"] and parallel["return"] == sequential["return"]
+    assert len(parallel["return"]) == 2
+    with np.load(tmp_path / "sequential" / "evaluations.npz") as a, np.load(tmp_path / "cpl" / "evaluations.npz") as b:
+        assert sorted(a.files) == sorted(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files)
+        assert a["results"].shape == (2, 5)
+
+
 def test_a_command_line_distribution_overrides_the_variants(tmp_path):
     r = _run(tmp_path, "ppl_cg", "--distribution", "gaussian", "--ppl-lambda", "0.9")
     assert r["hyperparameters"]["distribution"] == "gaussian"

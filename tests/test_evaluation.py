@@ -1,7 +1,9 @@
 """The benchmarks' success-rate evaluation, on scripted policies with known outcomes."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
 from sb3_cpl.common.evaluation import evaluate_success
@@ -74,3 +76,68 @@ def test_every_evaluation_runs_the_same_seeded_episodes():
     np.testing.assert_array_equal(env.reset()[0], b)
     with pytest.raises(TypeError, match="gymnasium env"):
         SeededEvalCallback(cb.eval_env)
+
+
+def _seeded_callbacks(path, env_id: str, n_episodes: int, eval_freq: int, workers: tuple[int, ...], **env_kwargs):
+    """One SeededEvalCallback per entry of ``workers`` (its ``n_workers``), on the same episodes."""
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_cpl.common.evaluation import SeededEvalCallback
+
+    env = Monitor(gym.make(env_id, **env_kwargs))
+    kw = dict(seed=11, n_eval_episodes=n_episodes, eval_freq=eval_freq, verbose=0)
+    return [SeededEvalCallback(env, n_workers=n, log_path=str(path / f"w{n}"), **kw) for n in workers]
+
+
+def _assert_same_evaluations(callbacks):
+    first = callbacks[0]
+    assert len(first.evaluations_results) >= 2 and len(first.evaluations_successes) == len(first.evaluations_results)
+    for cb in callbacks[1:]:
+        assert cb.evaluations_timesteps == first.evaluations_timesteps
+        assert cb.evaluations_results == first.evaluations_results  # the returns, float for float, in episode order
+        assert cb.evaluations_length == first.evaluations_length
+        assert cb.evaluations_successes == first.evaluations_successes
+
+
+def test_evaluation_in_workers_is_the_sequential_evaluation_bit_for_bit(tmp_path):
+    """SeededEvalCallback(n_workers=k): each episode's return, length and success are those of the sequential
+    evaluation, at every evaluation of a run (the same weights evaluated by both callbacks, side by side)."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from sb3_cpl import CPL
+    from sb3_cpl.data.toy import make_point_dataset
+
+    callbacks = _seeded_callbacks(tmp_path, "PointGoal-v0", n_episodes=7, eval_freq=10, workers=(1, 3, 8))
+    data = make_point_dataset(n_episodes=40, seed=0)
+    model = CPL("MlpPolicy", "PointGoal-v0", data, batch_size=8, policy_kwargs=dict(net_arch=[16]), seed=0)
+    model.learn(30, callback=CallbackList(callbacks))
+    _assert_same_evaluations(callbacks)
+    succ = [s for evaluation in callbacks[0].evaluations_successes for s in evaluation]
+    assert any(succ) and not all(succ)  # a half-trained policy: the episodes differ in outcome
+    returns = callbacks[0].evaluations_results[-1]
+    assert len(set(returns)) == len(returns)  # and in return: each episode is compared with itself
+    with pytest.raises(ValueError, match="n_workers"):
+        _seeded_callbacks(tmp_path, "PointGoal-v0", 2, 10, (0,))
+
+
+@pytest.mark.slow
+def test_evaluation_in_workers_is_the_sequential_evaluation_on_metaworld(tmp_path):
+    """The same on a Meta-World task (4 episodes of an untrained policy, 2 evaluations, 2 workers)."""
+    from sb3_cpl import CPL
+
+    callbacks = _seeded_callbacks(tmp_path, "drawer-open-v3", n_episodes=4, eval_freq=1, workers=(1, 2), episode_length=60)
+    from stable_baselines3.common.logger import Logger
+
+    model = CPL("MlpPolicy", "drawer-open-v3", None, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+    model.set_logger(Logger(None, []))
+    for cb in callbacks:
+        cb.init_callback(model)
+    for _ in range(2):
+        for cb in callbacks:
+            cb.on_step()
+        with th.no_grad():  # new weights for the second evaluation
+            for p in model.policy.parameters():
+                p.add_(0.1 * th.randn_like(p))
+    _assert_same_evaluations(callbacks)
+    assert callbacks[0].evaluations_length[0] == [60] * 4
+    assert len(set(callbacks[0].evaluations_results[0])) == 4

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing as mp
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common import callbacks as sb3_callbacks
 from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.evaluation import evaluate_policy
 
 
 def evaluate_success(
@@ -111,27 +116,113 @@ class FixedSeedResets(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
+#: the callback whose evaluation forked workers run (each worker has its own copy of its model and env)
+_FORK_EVAL: SeededEvalCallback | None = None
+
+
+def _init_eval_worker(threads: int) -> None:
+    import signal
+
+    import torch as th
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the pool
+    th.set_num_threads(threads)  # the parent's: the same matmul kernels, the same actions
+
+
+def _seeded_episode(index: int) -> tuple[float, int, list[Any]]:
+    """Episode ``index`` of the inherited callback's evaluation, run as its sequential evaluation runs it (SB3's
+    ``evaluate_policy`` on the same env wrappers, one observation per ``predict``): its return, its length and
+    the success flags that the callback's success logger read."""
+    cb = _FORK_EVAL
+    assert cb is not None, "evaluation worker not initialised"
+    cb.seeded_env.base_seed = cb.seed + index
+    cb.seeded_env.restart()
+    cb._is_success_buffer = []
+    rewards, lengths = evaluate_policy(
+        cb.model,
+        cb.eval_env,
+        n_eval_episodes=1,
+        deterministic=cb.deterministic,
+        return_episode_rewards=True,
+        warn=cb.warn,
+        callback=cb._log_success_callback,
+    )
+    assert isinstance(rewards, list) and isinstance(lengths, list)
+    return rewards[0], lengths[0], list(cb._is_success_buffer)
+
+
 class SeededEvalCallback(EvalCallback):
     """SB3's ``EvalCallback`` whose evaluations all run the same episodes: the evaluation env is wrapped in
     :class:`FixedSeedResets` and the seed sequence restarts before each evaluation, so episode ``i`` of every
     evaluation is reset with ``seed + i``. It also adds up the seconds spent evaluating (``eval_seconds``).
 
+    With ``n_workers > 1`` the episodes of an evaluation run in that many processes forked at each evaluation
+    (each with its own copy of the model and the env), episode ``i`` reset with ``seed + i`` and acted on one
+    observation at a time as in the sequential evaluation: the returns, lengths and successes are the sequential
+    ones, bit for bit, in episode order (a batched forward pass of several observations would not give the
+    1-row pass's actions exactly: CPU matmuls of different row counts round differently). This saves wall time,
+    not core time.
+
     :param eval_env: a gymnasium env (wrapped here; already a VecEnv is refused: its resets cannot be seeded per episode)
     :param seed: seed of each evaluation's first episode
+    :param n_workers: processes that run an evaluation's episodes (1: in this process, one after another; more
+        needs the ``fork`` start method, i.e. Linux or macOS)
     :param kwargs: the keyword arguments of ``EvalCallback``
     """
 
-    def __init__(self, eval_env: gym.Env, seed: int = 0, **kwargs: Any) -> None:
+    def __init__(self, eval_env: gym.Env, seed: int = 0, n_workers: int = 1, **kwargs: Any) -> None:
         if not isinstance(eval_env, gym.Env):
             raise TypeError(f"SeededEvalCallback needs a gymnasium env (it seeds each episode), got {type(eval_env).__name__}")
+        if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+            raise ValueError(f"n_workers must be an integer >= 1, got {n_workers!r}")
+        if n_workers > 1 and "fork" not in mp.get_all_start_methods():
+            raise ValueError(f"n_workers={n_workers} needs the fork start method, which this platform lacks: use 1")
+        if n_workers > 1 and kwargs.get("render"):
+            raise ValueError("render=True needs n_workers=1 (the workers cannot render to this process's window)")
         self.seeded_env = FixedSeedResets(eval_env, seed)
         super().__init__(self.seeded_env, **kwargs)
+        self.seed = int(seed)
+        self.n_workers = n_workers
         self.eval_seconds = 0.0
 
     def _on_step(self) -> bool:
         start = time.time()
         if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
             self.seeded_env.restart()
-        result = super()._on_step()
+        with self._parallel_evaluation() if self.n_workers > 1 else contextlib.nullcontext():
+            result = super()._on_step()
         self.eval_seconds += time.time() - start
         return result
+
+    @contextlib.contextmanager
+    def _parallel_evaluation(self) -> Iterator[None]:
+        """Within the block, ``EvalCallback`` evaluates with :meth:`_evaluate_in_workers` (all its bookkeeping,
+        logs and saved curves unchanged)."""
+        sequential = sb3_callbacks.evaluate_policy
+        sb3_callbacks.evaluate_policy = self._evaluate_in_workers  # type: ignore[assignment]
+        try:
+            yield
+        finally:
+            sb3_callbacks.evaluate_policy = sequential
+
+    def _evaluate_in_workers(
+        self, model: Any, env: Any, n_eval_episodes: int = 10, **kwargs: Any
+    ) -> tuple[list[float], list[int]]:
+        """``evaluate_policy``'s answer for :class:`EvalCallback` (``return_episode_rewards=True``), its episodes
+        run in ``n_workers`` forked processes; the success flags go to the callback's buffer in episode order."""
+        global _FORK_EVAL
+        import torch as th
+
+        if model is not self.model or env is not self.eval_env or not kwargs.get("return_episode_rewards"):
+            raise RuntimeError("SeededEvalCallback's parallel evaluation serves its own EvalCallback call only")
+        _FORK_EVAL = self
+        try:
+            ctx = mp.get_context("fork")
+            workers = min(self.n_workers, n_eval_episodes)
+            with ctx.Pool(workers, initializer=_init_eval_worker, initargs=(th.get_num_threads(),)) as pool:
+                episodes = pool.map(_seeded_episode, range(n_eval_episodes), chunksize=1)
+        finally:
+            _FORK_EVAL = None
+        for _, _, successes in episodes:
+            self._is_success_buffer.extend(successes)
+        return [r for r, _, _ in episodes], [n for _, n, _ in episodes]
