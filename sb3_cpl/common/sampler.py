@@ -127,8 +127,9 @@ class PreferenceSampler:
     def segments(self, idx: th.Tensor, crop: bool = True) -> SegmentBatch:
         """The segments ``idx``, each cropped to a random window of ``segment_length`` real steps when ``crop``."""
         blp = self.behaviour_log_prob
-        if not crop or self.segment_length == self.obs.shape[1]:
-            return SegmentBatch(self.obs[idx], self.action[idx], self.mask[idx], None if blp is None else blp[idx])
+        if not crop or self.segment_length == self.obs.shape[1]:  # index_select: whole rows copied (4x aten::index)
+            obs, action, mask = (t.index_select(0, idx) for t in (self.obs, self.action, self.mask))
+            return SegmentBatch(obs, action, mask, None if blp is None else blp.index_select(0, idx))
         max_start = (self.lengths[idx] - self.segment_length).clamp_min(0)
         u = th.rand(idx.shape[0], generator=self.generator, device=self.device)
         start = (u * (max_start + 1).float()).long().clamp_max(max_start)

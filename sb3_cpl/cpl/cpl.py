@@ -256,10 +256,9 @@ class CPL(OfflinePreferenceAlgorithm):
             seg = th.cat([rows[:, 0], rows[:, 1]])
             local = th.arange(rows.shape[0], device=seg.device)
             pairs = th.stack([local, local + rows.shape[0]], dim=1)
-            blp = None if batch.behaviour_log_prob is None else batch.behaviour_log_prob[seg]
-            pieces.append(
-                PreferenceBatch(batch.obs[seg], batch.action[seg], batch.mask[seg], pairs, batch.label[start : start + c], blp)
-            )
+            obs, action, mask = (t.index_select(0, seg) for t in (batch.obs, batch.action, batch.mask))  # row copies
+            blp = None if batch.behaviour_log_prob is None else batch.behaviour_log_prob.index_select(0, seg)
+            pieces.append(PreferenceBatch(obs, action, mask, pairs, batch.label[start : start + c], blp))
         return pieces
 
     def _bc_mask(self, batch: PreferenceBatch) -> th.Tensor:
