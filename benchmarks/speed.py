@@ -14,7 +14,9 @@ Sections:
 - ``data``: the rollout rate of ``collect()`` (return teacher: behaviour only) vs the raw Meta-World step rate of
   as many processes stepping at the same time, round by round; the fixed cost of a call; the regret teacher's cost
   per segment (regret minus return run).
-- ``eval``: evaluation episodes/s, sequential vs ``n_envs`` environments with batched policy calls.
+- ``eval``: one 25-episode evaluation as the table's runs make it (``SeededEvalCallback``), sequential vs in
+  ``--eval-workers`` processes (wall and core seconds, the results checked identical); evaluation episodes/s,
+  sequential vs ``n_envs`` environments with batched policy calls.
 
 Every figure is the median of ``--repeats`` timed windows of ``--seconds`` each. On a machine shared with
 other jobs the absolute numbers drop; the ratios (same process, interleaved) are what the targets use.
@@ -451,11 +453,76 @@ def section_data(args: argparse.Namespace) -> dict[str, Any]:
     return res
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished children (user + system)."""
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def seeded_evaluation(model: Any, env_id: str, episodes: int, workers: int, log_dir: str) -> dict[str, Any]:
+    """One evaluation as ``compare.py`` runs it (:class:`SeededEvalCallback`, episode ``i`` reset with
+    ``10_000 + i``) in ``workers`` processes: wall and CPU seconds (children included), returns and successes."""
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_cpl.common.evaluation import SeededEvalCallback
+
+    env = Monitor(gym_make(env_id))
+    cb = SeededEvalCallback(
+        env, seed=10_000, n_workers=workers, n_eval_episodes=episodes, eval_freq=1, log_path=log_dir, verbose=0
+    )
+    cb.init_callback(model)
+    cpu, start = _cpu_seconds(), time.perf_counter()
+    cb.on_step()
+    wall, cpu = time.perf_counter() - start, _cpu_seconds() - cpu
+    env.close()
+    return {"wall": wall, "cpu": cpu, "returns": cb.evaluations_results[-1], "successes": cb.evaluations_successes[-1]}
+
+
+def gym_make(env_id: str) -> Any:
+    import gymnasium as gym
+
+    import sb3_cpl.envs  # noqa: F401  (registers the Meta-World ids)
+
+    return gym.make(env_id)
+
+
+def batched_actions_identical(model: Any, rows: int = 25, seed: int = 0) -> bool:
+    """Whether one ``predict`` of ``rows`` observations gives, bit for bit, the actions of ``rows`` 1-row calls."""
+    obs = np.random.default_rng(seed).normal(size=(rows, OBS_DIM)).astype(np.float32)
+    batch = model.predict(obs, deterministic=True)[0]
+    return bool(np.array_equal(batch, np.stack([model.predict(o, deterministic=True)[0] for o in obs])))
+
+
 def section_eval(args: argparse.Namespace) -> dict[str, Any]:
+    """A 25-episode evaluation of ``drawer-open-v3`` as the table's runs make it, in this process vs in
+    ``--eval-workers`` processes, round by round (the same returns and successes, checked); and the batched
+    evaluation of ``evaluate_success`` (one ``predict`` for ``n_envs`` observations: not bit-identical)."""
+    import tempfile
+
+    from stable_baselines3.common.logger import Logger
+
     from sb3_cpl.common.evaluation import evaluate_success
 
     model = make_cpl(256, 32, synthetic_dataset(64))
-    res: dict[str, Any] = {}
+    model.set_logger(Logger(None, []))  # EvalCallback records its means in the model's logger
+    res: dict[str, Any] = {"env": "drawer-open-v3", "episodes": 25, "workers": args.eval_workers}
+    rounds: dict[str, list[float]] = {}
+    identical = True
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeats):
+            seq = seeded_evaluation(model, "drawer-open-v3", 25, 1, f"{tmp}/seq")
+            par = seeded_evaluation(model, "drawer-open-v3", 25, args.eval_workers, f"{tmp}/par")
+            identical &= seq["returns"] == par["returns"] and seq["successes"] == par["successes"]
+            for name, r in (("sequential", seq), (f"{args.eval_workers} workers", par)):
+                rounds.setdefault(f"{name}: wall s", []).append(r["wall"])
+                rounds.setdefault(f"{name}: core s (children included)", []).append(r["cpu"])
+            rounds.setdefault("wall speed-up", []).append(seq["wall"] / par["wall"])
+    res |= {k: statistics.median(v) for k, v in rounds.items()}
+    res["per round"] = rounds
+    res["parallel results identical to sequential (returns and successes, every round)"] = identical
+    res["one batched predict of 25 observations identical to 25 one-row predicts"] = batched_actions_identical(model)
     for n_envs in (1, 5, 25):
         start = time.perf_counter()
         evaluate_success(model, "drawer-open-v3", n_episodes=25, seed=0, n_envs=n_envs)
@@ -535,12 +602,23 @@ def markdown(results: dict[str, Any]) -> str:
             f"{r['regret labelling core-s per segment']:.3f} core-seconds per segment.",
         ]
     if "eval" in results:
+        r = results["eval"]
         lines += [
             "",
             "Evaluation (drawer-open-v3, 25 episodes): "
-            + ", ".join(f"{k} {v:.1f}" for k, v in results["eval"].items() if k.startswith("episodes"))
+            + ", ".join(f"{k} {v:.1f}" for k, v in r.items() if k.startswith("episodes"))
             + ".",
         ]
+        w = r.get("workers")
+        if w is not None and f"{w} workers: wall s" in r:
+            lines += [
+                "",
+                f"One seeded 25-episode evaluation (SeededEvalCallback): sequential {r['sequential: wall s']:.1f} s wall, "
+                f"{r['sequential: core s (children included)']:.1f} core-s; {w} workers {r[f'{w} workers: wall s']:.1f} s "
+                f"wall, {r[f'{w} workers: core s (children included)']:.1f} core-s (wall speed-up "
+                f"{r['wall speed-up']:.2f}x, results identical: "
+                f"{r['parallel results identical to sequential (returns and successes, every round)']}).",
+            ]
     return "\n".join(lines)
 
 
@@ -559,6 +637,7 @@ def main() -> None:
         default=None,
         help="data section: episodes per worker of the regret-labelling timing (default: --episodes-per-worker)",
     )
+    p.add_argument("--eval-workers", type=int, default=2, help="eval section: processes of the parallel evaluation")
     p.add_argument("--compile", action="store_true", help="also time torch.compile (slow first call)")
     p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     p.add_argument("--out", default=str(OUT))
