@@ -195,6 +195,29 @@ def test_device_metrics_by_hand():
     assert m.empty and m.flush().steps == 0
 
 
+def test_device_metrics_with_several_updates_per_step_and_changing_key_sets():
+    """Updates of several optimizers in a step (P-IQL, IPL): a step is skipped once however many of its updates
+    are; a key recorded in calls with different key sets (a phase change) gets one mean over all of them."""
+    m = DeviceMetrics("cpu")
+    ws = [th.nn.Parameter(th.tensor([1.0])) for _ in range(2)]
+    opts = [th.optim.Adam([w], lr=0.1, fused=True) for w in ws]
+    values = [(1.0, 2.0), (float("nan"), float("nan")), (3.0, float("-inf")), (5.0, 6.0)]
+    for step, (a, b) in enumerate(values, start=1):
+        m.start_step()
+        for w, opt in zip(ws, opts):
+            opt.zero_grad()
+            w.sum().backward()
+        m.update(opts[0], {"a": th.tensor(a)})
+        m.update(opts[1], {"b": th.tensor(b), "c": th.tensor(1.0)})
+        terms = {"train/a": th.tensor(a), "train/b": th.tensor(b)}
+        m.record(terms if step < 4 else {"train/a": th.tensor(a), "train/d": 7.0})  # the set changes at step 4
+    out = m.flush()
+    assert (out.steps, out.skipped, out.first_skipped) == (4, 2, 2)
+    assert math.isnan(out.bad_values["a"]) and math.isnan(out.bad_values["b"]) and "c" not in out.bad_values
+    assert out.means == {"train/a": 3.0, "train/b": 2.0, "train/d": 7.0}  # a: steps 1 and 4 (2 and 3 skipped)
+    assert out.counts == {"train/a": 2, "train/b": 1, "train/d": 1}
+
+
 def test_masked_step_with_a_false_flag_changes_nothing_for_state_made_by_the_step():
     w = th.nn.Parameter(th.tensor([1.0, -1.0]))
     opt = th.optim.Adam([w], lr=0.1)  # for-loop Adam: its state is created by the first step
