@@ -209,6 +209,12 @@ def section_train(args: argparse.Namespace) -> dict[str, Any]:
                 out[f"{name} torch.compile error"] = f"{type(e).__name__}: {str(e)[:200]}"
         sampler = make_cpl(width, pairs, data).sampler
         steps["batch sampling alone"] = sampler.sample
+        skip = [word for word in args.skip.split(",") if word]
+        steps = {
+            k: fn
+            for k, fn in steps.items()
+            if k in (REFERENCE, DEFAULT, "batch sampling alone") or not any(w in k for w in skip)
+        }
         rates = interleaved_rates(steps, args.seconds, args.repeats)
         res: dict[str, Any] = {"resolved default precision": resolved, "steps/s (median over rounds)": {}}
         for k, r in rates.items():
@@ -638,6 +644,12 @@ def main() -> None:
         help="data section: episodes per worker of the regret-labelling timing (default: --episodes-per-worker)",
     )
     p.add_argument("--eval-workers", type=int, default=2, help="eval section: processes of the parallel evaluation")
+    p.add_argument(
+        "--skip",
+        default="",
+        help="train section: leave out the variants whose name holds one of these comma-separated words (e.g. bf16, "
+        "emulated and slow on a CPU without native bf16); the reference and the default always run",
+    )
     p.add_argument("--compile", action="store_true", help="also time torch.compile (slow first call)")
     p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
     p.add_argument("--out", default=str(OUT))
