@@ -23,7 +23,9 @@ def evaluate_success(
 
     With ``n_envs > 1`` that many environments run side by side and the policy acts on a batch of
     observations (one forward pass per step for all of them). Episode ``i`` is always reset with
-    ``seed + i``, so the result does not depend on ``n_envs``.
+    ``seed + i``, so the episodes do not depend on ``n_envs``; the actions may, in their last bits (a CPU matmul
+    of several rows rounds differently from one of a single row), and with them an episode's outcome in rare
+    cases. :class:`SeededEvalCallback` with ``n_workers`` runs episodes in parallel with the sequential results.
 
     :param model: anything with SB3's ``predict`` (batched observations when ``n_envs > 1``)
     :param env_id: gymnasium id
