@@ -292,8 +292,49 @@ def section_piql(args: argparse.Namespace) -> dict[str, Any]:
         "cpl parameters": parameter_count(cpl),
         "piql parameters": parameter_count(piql),
     }
+    # profiles at the table's settings (compare.py's defaults): P-IQL's reward model and IQL together, IQL on the
+    # transitions of a pair batch's segments; IPL on a batch of 32 pairs; every network 256x256
+    from sb3_cpl import IPL
+
+    net, critics = dict(net_arch=[256, 256]), dict(critic_net_arch=[256, 256])
+    # the reward-model phase of a run (its first --reward-fraction): the reward model and IQL at every step
+    joint = PIQL("MlpPolicy", env, data, batch_size=32, reward_steps=10**9, policy_kwargs=net, reward_kwargs=net, **critics)
+    joint.learn(1)
+    ipl = IPL("MlpPolicy", env, data, batch_size=32, policy_kwargs=net, seed=0, **critics)
+    ipl.learn(1)
+    for name, model in (("cpl (default)", cpl), ("piql joint (reward model + iql)", joint), ("piql iql", piql), ("ipl", ipl)):
+        res[f"{name}: profile"] = step_profile(_learn_step(model), steps=3)
     print("piql", json.dumps(res, indent=1), flush=True)
     return res
+
+
+MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+
+
+def step_profile(fn: Callable[[], Any], steps: int) -> dict[str, float]:
+    """``torch.profiler`` over ``steps`` calls of ``fn``: matmuls per step (forward ``addmm``, backward ``mm``; a
+    Linear layer's forward pass is one, its backward one or two), their share of the step's CPU time, the FLOPs
+    they make (from their shapes), and the matmul FLOP/s while they run."""
+    from torch.profiler import ProfilerActivity, profile
+
+    fn()
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True, with_flops=True) as prof:
+        for _ in range(steps):
+            fn()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    mm = [e for e in events if e.key in MATMULS]
+    mm_time = sum(e.self_cpu_time_total for e in mm)  # microseconds
+    flops = sum(e.flops for e in mm)
+    return {
+        "ms per step (profiled)": total / steps / 1e3,
+        "matmuls per step": sum(e.count for e in mm) / steps,
+        "matmul share of the step": mm_time / total,
+        "matmul GFLOP per step": flops / steps / 1e9,
+        "matmul GFLOP/s (while in matmuls)": flops / max(mm_time, 1e-9) / 1e3,
+        "step GFLOP/s (matmul FLOPs over the whole step)": flops / max(total, 1e-9) / 1e3,
+        "aten ops per step": sum(e.count for e in events if e.key.startswith("aten::")) / steps,
+    }
 
 
 def _raw_env() -> tuple[Any, Callable[[], None]]:
