@@ -108,6 +108,8 @@ def iql_reward_diagnosis(model: PIQL, data: PreferenceDataset, batches: int = 8)
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     th.set_num_threads(args.threads)
+    if args.eval_workers > 1 and args.device != "cpu":
+        raise SystemExit(f"--eval-workers {args.eval_workers} needs --device cpu (the workers are forked processes)")
     digests = file_digest(args.data), arrays_digest(args.data)  # of the file as it is loaded, not as it is at the end
     data = PreferenceDataset.load(args.data)
     if arrays_digest(args.data) != digests[1]:

@@ -163,7 +163,8 @@ class SeededEvalCallback(EvalCallback):
     observation at a time as in the sequential evaluation: the returns, lengths and successes are the sequential
     ones, bit for bit, in episode order (a batched forward pass of several observations would not give the
     1-row pass's actions exactly: CPU matmuls of different row counts round differently). This saves wall time,
-    not core time.
+    not core time. The model must be on the CPU (a forked process cannot use the parent's CUDA context); a
+    ``Monitor`` that writes a file gets its episodes' lines from the workers, not in episode order.
 
     :param eval_env: a gymnasium env (wrapped here; already a VecEnv is refused: its resets cannot be seeded per episode)
     :param seed: seed of each evaluation's first episode
@@ -217,6 +218,9 @@ class SeededEvalCallback(EvalCallback):
 
         if model is not self.model or env is not self.eval_env or not kwargs.get("return_episode_rewards"):
             raise RuntimeError("SeededEvalCallback's parallel evaluation serves its own EvalCallback call only")
+        device = th.device(getattr(model, "device", "cpu"))
+        if device.type != "cpu":  # a forked child cannot use the parent's CUDA context
+            raise ValueError(f"n_workers={self.n_workers} evaluates a model on the CPU only, this one is on {device}")
         _FORK_EVAL = self
         try:
             ctx = mp.get_context("fork")
