@@ -131,26 +131,28 @@ def _init_eval_worker(threads: int) -> None:
     th.set_num_threads(threads)  # the parent's: the same matmul kernels, the same actions
 
 
-def _seeded_episode(index: int) -> tuple[float, int, list[Any]]:
-    """Episode ``index`` of the inherited callback's evaluation, run as its sequential evaluation runs it (SB3's
-    ``evaluate_policy`` on the same env wrappers, one observation per ``predict``): its return, its length and
-    the success flags that the callback's success logger read."""
+def _seeded_episodes(block: tuple[int, int]) -> tuple[list[float], list[int], list[Any]]:
+    """Episodes ``start`` to ``stop - 1`` of the inherited callback's evaluation, run as its sequential evaluation
+    runs them (SB3's ``evaluate_policy`` on the same env wrappers, one observation per ``predict``, episode ``i``
+    reset with ``seed + i``): their returns, their lengths and the success flags that the callback's success
+    logger read."""
     cb = _FORK_EVAL
     assert cb is not None, "evaluation worker not initialised"
-    cb.seeded_env.base_seed = cb.seed + index
+    start, stop = block
+    cb.seeded_env.base_seed = cb.seed + start
     cb.seeded_env.restart()
     cb._is_success_buffer = []
     rewards, lengths = evaluate_policy(
         cb.model,
         cb.eval_env,
-        n_eval_episodes=1,
+        n_eval_episodes=stop - start,
         deterministic=cb.deterministic,
         return_episode_rewards=True,
         warn=cb.warn,
         callback=cb._log_success_callback,
     )
     assert isinstance(rewards, list) and isinstance(lengths, list)
-    return rewards[0], lengths[0], list(cb._is_success_buffer)
+    return rewards, lengths, list(cb._is_success_buffer)
 
 
 class SeededEvalCallback(EvalCallback):
@@ -159,12 +161,13 @@ class SeededEvalCallback(EvalCallback):
     evaluation is reset with ``seed + i``. It also adds up the seconds spent evaluating (``eval_seconds``).
 
     With ``n_workers > 1`` the episodes of an evaluation run in that many processes forked at each evaluation
-    (each with its own copy of the model and the env), episode ``i`` reset with ``seed + i`` and acted on one
-    observation at a time as in the sequential evaluation: the returns, lengths and successes are the sequential
-    ones, bit for bit, in episode order (a batched forward pass of several observations would not give the
-    1-row pass's actions exactly: CPU matmuls of different row counts round differently). This saves wall time,
-    not core time. The model must be on the CPU (a forked process cannot use the parent's CUDA context); a
-    ``Monitor`` that writes a file gets its episodes' lines from the workers, not in episode order.
+    (each with its own copy of the model and the env, and a block of consecutive episodes), episode ``i`` reset
+    with ``seed + i`` and acted on one observation at a time as in the sequential evaluation: the returns,
+    lengths and successes are the sequential ones, bit for bit, in episode order (a batched forward pass of
+    several observations would not give the 1-row pass's actions exactly: CPU matmuls of different row counts
+    round differently). This saves wall time where cores are free, not core time (each worker's start adds
+    some). The model must be on the CPU (a forked process cannot use the parent's CUDA context); a ``Monitor``
+    that writes a file gets its episodes' lines from the workers, not in episode order.
 
     :param eval_env: a gymnasium env (wrapped here; already a VecEnv is refused: its resets cannot be seeded per episode)
     :param seed: seed of each evaluation's first episode
@@ -223,12 +226,14 @@ class SeededEvalCallback(EvalCallback):
             raise ValueError(f"n_workers={self.n_workers} evaluates a model on the CPU only, this one is on {device}")
         _FORK_EVAL = self
         try:
-            ctx = mp.get_context("fork")
             workers = min(self.n_workers, n_eval_episodes)
-            with ctx.Pool(workers, initializer=_init_eval_worker, initargs=(th.get_num_threads(),)) as pool:
-                episodes = pool.map(_seeded_episode, range(n_eval_episodes), chunksize=1)
+            # one block of consecutive episodes per worker (their lengths vary little: Meta-World's are fixed), so
+            # that each worker starts once and resets as the sequential evaluation does
+            bounds = [round(k * n_eval_episodes / workers) for k in range(workers + 1)]
+            with mp.get_context("fork").Pool(workers, _init_eval_worker, (th.get_num_threads(),)) as pool:
+                blocks = pool.map(_seeded_episodes, list(zip(bounds[:-1], bounds[1:])), chunksize=1)
         finally:
             _FORK_EVAL = None
-        for _, _, successes in episodes:
+        for _, _, successes in blocks:
             self._is_success_buffer.extend(successes)
-        return [r for r, _, _ in episodes], [n for _, n, _ in episodes]
+        return [r for rewards, _, _ in blocks for r in rewards], [n for _, lengths, _ in blocks for n in lengths]
