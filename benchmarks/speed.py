@@ -14,7 +14,9 @@ Sections:
 - ``data``: the rollout rate of ``collect()`` (return teacher: behaviour only) vs the raw Meta-World step rate of
   as many processes stepping at the same time, round by round; the fixed cost of a call; the regret teacher's cost
   per segment (regret minus return run).
-- ``eval``: evaluation episodes/s, sequential vs ``n_envs`` environments with batched policy calls.
+- ``eval``: one 25-episode evaluation as the table's runs make it (``SeededEvalCallback``), sequential vs in
+  ``--eval-workers`` processes (wall and core seconds, the results checked identical); evaluation episodes/s,
+  sequential vs ``n_envs`` environments with batched policy calls.
 
 Every figure is the median of ``--repeats`` timed windows of ``--seconds`` each. On a machine shared with
 other jobs the absolute numbers drop; the ratios (same process, interleaved) are what the targets use.
@@ -207,6 +209,12 @@ def section_train(args: argparse.Namespace) -> dict[str, Any]:
                 out[f"{name} torch.compile error"] = f"{type(e).__name__}: {str(e)[:200]}"
         sampler = make_cpl(width, pairs, data).sampler
         steps["batch sampling alone"] = sampler.sample
+        skip = [word for word in args.skip.split(",") if word]
+        steps = {
+            k: fn
+            for k, fn in steps.items()
+            if k in (REFERENCE, DEFAULT, "batch sampling alone") or not any(w in k for w in skip)
+        }
         rates = interleaved_rates(steps, args.seconds, args.repeats)
         res: dict[str, Any] = {"resolved default precision": resolved, "steps/s (median over rounds)": {}}
         for k, r in rates.items():
@@ -284,8 +292,49 @@ def section_piql(args: argparse.Namespace) -> dict[str, Any]:
         "cpl parameters": parameter_count(cpl),
         "piql parameters": parameter_count(piql),
     }
+    # profiles at the table's settings (compare.py's defaults): P-IQL's reward model and IQL together, IQL on the
+    # transitions of a pair batch's segments; IPL on a batch of 32 pairs; every network 256x256
+    from sb3_cpl import IPL
+
+    net, critics = dict(net_arch=[256, 256]), dict(critic_net_arch=[256, 256])
+    # the reward-model phase of a run (its first --reward-fraction): the reward model and IQL at every step
+    joint = PIQL("MlpPolicy", env, data, batch_size=32, reward_steps=10**9, policy_kwargs=net, reward_kwargs=net, **critics)
+    joint.learn(1)
+    ipl = IPL("MlpPolicy", env, data, batch_size=32, policy_kwargs=net, seed=0, **critics)
+    ipl.learn(1)
+    for name, model in (("cpl (default)", cpl), ("piql joint (reward model + iql)", joint), ("piql iql", piql), ("ipl", ipl)):
+        res[f"{name}: profile"] = step_profile(_learn_step(model), steps=3)
     print("piql", json.dumps(res, indent=1), flush=True)
     return res
+
+
+MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+
+
+def step_profile(fn: Callable[[], Any], steps: int) -> dict[str, float]:
+    """``torch.profiler`` over ``steps`` calls of ``fn``: matmuls per step (forward ``addmm``, backward ``mm``; a
+    Linear layer's forward pass is one, its backward one or two), their share of the step's CPU time, the FLOPs
+    they make (from their shapes), and the matmul FLOP/s while they run."""
+    from torch.profiler import ProfilerActivity, profile
+
+    fn()
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True, with_flops=True) as prof:
+        for _ in range(steps):
+            fn()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    mm = [e for e in events if e.key in MATMULS]
+    mm_time = sum(e.self_cpu_time_total for e in mm)  # microseconds
+    flops = sum(e.flops for e in mm)
+    return {
+        "ms per step (profiled)": total / steps / 1e3,
+        "matmuls per step": sum(e.count for e in mm) / steps,
+        "matmul share of the step": mm_time / total,
+        "matmul GFLOP per step": flops / steps / 1e9,
+        "matmul GFLOP/s (while in matmuls)": flops / max(mm_time, 1e-9) / 1e3,
+        "step GFLOP/s (matmul FLOPs over the whole step)": flops / max(total, 1e-9) / 1e3,
+        "aten ops per step": sum(e.count for e in events if e.key.startswith("aten::")) / steps,
+    }
 
 
 def _raw_env() -> tuple[Any, Callable[[], None]]:
@@ -451,11 +500,76 @@ def section_data(args: argparse.Namespace) -> dict[str, Any]:
     return res
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished children (user + system)."""
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def seeded_evaluation(model: Any, env_id: str, episodes: int, workers: int, log_dir: str) -> dict[str, Any]:
+    """One evaluation as ``compare.py`` runs it (:class:`SeededEvalCallback`, episode ``i`` reset with
+    ``10_000 + i``) in ``workers`` processes: wall and CPU seconds (children included), returns and successes."""
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_cpl.common.evaluation import SeededEvalCallback
+
+    env = Monitor(gym_make(env_id))
+    cb = SeededEvalCallback(
+        env, seed=10_000, n_workers=workers, n_eval_episodes=episodes, eval_freq=1, log_path=log_dir, verbose=0
+    )
+    cb.init_callback(model)
+    cpu, start = _cpu_seconds(), time.perf_counter()
+    cb.on_step()
+    wall, cpu = time.perf_counter() - start, _cpu_seconds() - cpu
+    env.close()
+    return {"wall": wall, "cpu": cpu, "returns": cb.evaluations_results[-1], "successes": cb.evaluations_successes[-1]}
+
+
+def gym_make(env_id: str) -> Any:
+    import gymnasium as gym
+
+    import sb3_cpl.envs  # noqa: F401  (registers the Meta-World ids)
+
+    return gym.make(env_id)
+
+
+def batched_actions_identical(model: Any, rows: int = 25, seed: int = 0) -> bool:
+    """Whether one ``predict`` of ``rows`` observations gives, bit for bit, the actions of ``rows`` 1-row calls."""
+    obs = np.random.default_rng(seed).normal(size=(rows, OBS_DIM)).astype(np.float32)
+    batch = model.predict(obs, deterministic=True)[0]
+    return bool(np.array_equal(batch, np.stack([model.predict(o, deterministic=True)[0] for o in obs])))
+
+
 def section_eval(args: argparse.Namespace) -> dict[str, Any]:
+    """A 25-episode evaluation of ``drawer-open-v3`` as the table's runs make it, in this process vs in
+    ``--eval-workers`` processes, round by round (the same returns and successes, checked); and the batched
+    evaluation of ``evaluate_success`` (one ``predict`` for ``n_envs`` observations: not bit-identical)."""
+    import tempfile
+
+    from stable_baselines3.common.logger import Logger
+
     from sb3_cpl.common.evaluation import evaluate_success
 
     model = make_cpl(256, 32, synthetic_dataset(64))
-    res: dict[str, Any] = {}
+    model.set_logger(Logger(None, []))  # EvalCallback records its means in the model's logger
+    res: dict[str, Any] = {"env": "drawer-open-v3", "episodes": 25, "workers": args.eval_workers}
+    rounds: dict[str, list[float]] = {}
+    identical = True
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeats):
+            seq = seeded_evaluation(model, "drawer-open-v3", 25, 1, f"{tmp}/seq")
+            par = seeded_evaluation(model, "drawer-open-v3", 25, args.eval_workers, f"{tmp}/par")
+            identical &= seq["returns"] == par["returns"] and seq["successes"] == par["successes"]
+            for name, r in (("sequential", seq), (f"{args.eval_workers} workers", par)):
+                rounds.setdefault(f"{name}: wall s", []).append(r["wall"])
+                rounds.setdefault(f"{name}: core s (children included)", []).append(r["cpu"])
+            rounds.setdefault("wall speed-up", []).append(seq["wall"] / par["wall"])
+    res |= {k: statistics.median(v) for k, v in rounds.items()}
+    res["per round"] = rounds
+    res["parallel results identical to sequential (returns and successes, every round)"] = identical
+    res["one batched predict of 25 observations identical to 25 one-row predicts"] = batched_actions_identical(model)
     for n_envs in (1, 5, 25):
         start = time.perf_counter()
         evaluate_success(model, "drawer-open-v3", n_episodes=25, seed=0, n_envs=n_envs)
@@ -535,12 +649,23 @@ def markdown(results: dict[str, Any]) -> str:
             f"{r['regret labelling core-s per segment']:.3f} core-seconds per segment.",
         ]
     if "eval" in results:
+        r = results["eval"]
         lines += [
             "",
             "Evaluation (drawer-open-v3, 25 episodes): "
-            + ", ".join(f"{k} {v:.1f}" for k, v in results["eval"].items() if k.startswith("episodes"))
+            + ", ".join(f"{k} {v:.1f}" for k, v in r.items() if k.startswith("episodes"))
             + ".",
         ]
+        w = r.get("workers")
+        if w is not None and f"{w} workers: wall s" in r:
+            lines += [
+                "",
+                f"One seeded 25-episode evaluation (SeededEvalCallback): sequential {r['sequential: wall s']:.1f} s wall, "
+                f"{r['sequential: core s (children included)']:.1f} core-s; {w} workers {r[f'{w} workers: wall s']:.1f} s "
+                f"wall, {r[f'{w} workers: core s (children included)']:.1f} core-s (wall speed-up "
+                f"{r['wall speed-up']:.2f}x, results identical: "
+                f"{r['parallel results identical to sequential (returns and successes, every round)']}).",
+            ]
     return "\n".join(lines)
 
 
@@ -558,6 +683,13 @@ def main() -> None:
         type=int,
         default=None,
         help="data section: episodes per worker of the regret-labelling timing (default: --episodes-per-worker)",
+    )
+    p.add_argument("--eval-workers", type=int, default=2, help="eval section: processes of the parallel evaluation")
+    p.add_argument(
+        "--skip",
+        default="",
+        help="train section: leave out the variants whose name holds one of these comma-separated words (e.g. bf16, "
+        "emulated and slow on a CPU without native bf16); the reference and the default always run",
     )
     p.add_argument("--compile", action="store_true", help="also time torch.compile (slow first call)")
     p.add_argument("--data-dir", default=os.environ.get("SB3_CPL_BENCH_DATA", "/tmp/sb3_cpl_bench"))
