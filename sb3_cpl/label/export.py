@@ -24,9 +24,8 @@ import numpy as np
 import sqlalchemy as sa
 
 from sb3_cpl.data.dataset import LABEL_METADATA_KEYS, DatasetError, PreferenceDataset
-from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
+from sb3_cpl.label.store import LabelStore, choice_label, sqlite_file, store_url
 
-CHOICE_LABEL = {"left": 0.0, "right": 1.0, "equal": 0.5}
 COMBINE = ("mean", "majority", "unanimous")
 RAW_COLUMNS = (
     "label_id", "query_id", "batch", "data_path", "first", "second", "labeler", "choice", "label", "created_utc",
@@ -117,9 +116,10 @@ def labels_to_dataset(
     counts: Counter[str] = Counter()
     for r in rows:
         counts[r["choice"]] += 1
-        if r["choice"] == "skip":
+        answer = choice_label(r["choice"])
+        if answer is None:
             continue
-        by_query[r["query_id"]].append(CHOICE_LABEL[r["choice"]])
+        by_query[r["query_id"]].append(answer)
         pair_of[r["query_id"]] = (r["first"], r["second"])
     if not by_query:
         where = store.url if batch is None else f"{store.url} (batch {batch!r})"
@@ -186,7 +186,7 @@ def write_raw_labels(
             writer.writeheader()
             for r in rows:
                 utc = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(r["created"])) + f".{int(r['created'] % 1 * 1000):03d}Z"
-                label = CHOICE_LABEL.get(r["choice"])
+                label = choice_label(r["choice"])
                 writer.writerow(
                     {
                         **{k: r[k] for k in ("label_id", "query_id", "batch", "data_path", "first", "second")},

@@ -37,6 +37,24 @@ from sqlalchemy.dialects.postgresql import insert as postgresql_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 
 CHOICES = ("left", "right", "equal", "skip")
+#: the label of each answer: P(the right, i.e. second, segment is preferred); ``skip`` has none
+CHOICE_LABEL = {"left": 0.0, "right": 1.0, "equal": 0.5}
+
+
+def choice_label(choice: str) -> float | None:
+    """The label a person's answer gives a pair: ``right`` (the second segment preferred) 1.0, ``left`` 0.0,
+    ``equal`` 0.5, ``skip`` None (the pair is not labelled). The one place an answer becomes a label (the export and
+    the loop's human teacher use it).
+
+    :param choice: one of :data:`CHOICES`
+    :raises ValueError: for anything else, naming the choices
+    """
+    if choice == "skip":
+        return None
+    if choice not in CHOICE_LABEL:
+        raise ValueError(f"unknown choice {choice!r} (expected one of {', '.join(CHOICES)})")
+    return CHOICE_LABEL[choice]
+
 
 _meta = sa.MetaData()
 queries_table = sa.Table(

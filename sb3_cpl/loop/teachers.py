@@ -20,8 +20,6 @@ from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 from sb3_cpl.data.generate.teachers import label_pairs
 
 LOOP_TEACHERS = ("return", "regret", "human")
-#: label of each answer of the label store (``skip`` answers are dropped)
-CHOICE_LABEL = {"right": 1.0, "left": 0.0, "equal": 0.5}
 
 
 def check_loop_teacher(teacher: str) -> str:
@@ -250,18 +248,18 @@ class HumanTeacher:
                     "run the same command again to go on waiting for them)"
                 )
             time.sleep(self.poll_interval)
+        from sb3_cpl.label.store import choice_label  # the label extra (SQLAlchemy), as the store itself
+
         answers: dict[int, list[float]] = {}
         for row in self.store.labels(batch=batch):
             if int(row["query_id"]) not in ids:
                 continue
-            choice = row["choice"]
-            if choice == "skip":
-                continue
-            if choice not in CHOICE_LABEL:
-                raise ValueError(
-                    f"label store row {row.get('query_id')}: unknown choice {choice!r} (expected left/right/equal/skip)"
-                )
-            answers.setdefault(int(row["query_id"]), []).append(CHOICE_LABEL[choice])
+            try:
+                label = choice_label(row["choice"])
+            except ValueError as e:
+                raise ValueError(f"label store row {row.get('query_id')}: {e}") from None
+            if label is not None:  # a skipped pair is not labelled
+                answers.setdefault(int(row["query_id"]), []).append(label)
         all_pairs = np.asarray(info["pairs"], dtype=np.int64).reshape(-1, 2)
         keep = [i for i, qid in enumerate(info["query_ids"]) if qid in answers]
         labels = np.array([np.mean(answers[info["query_ids"][i]]) for i in keep], dtype=np.float32)
