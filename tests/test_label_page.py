@@ -237,7 +237,7 @@ def test_the_done_screen_shows_the_message_and_no_pair(tmp_path):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     data = tmp_path / "point.npz"
     make_point_dataset(n_episodes=4, episode_length=10, segment_length=5, n_pairs=2, seed=0).save(data)
@@ -275,7 +275,7 @@ def test_the_done_screen_shows_the_message_and_no_pair(tmp_path):
 def test_the_done_page_shows_new_pairs_by_itself(tmp_path):
     """Between two rounds of the loop the page says "Nothing left to label"; the next round's pairs, added to the
     store, appear on it without a key press or a reload."""
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     data = tmp_path / "point.npz"
     make_point_dataset(n_episodes=4, episode_length=10, segment_length=5, n_pairs=2, seed=0).save(data)

@@ -359,7 +359,7 @@ def _start_two_servers_at_once(url: str, data: str, monkeypatch) -> None:
 
 @pytest.fixture(scope="module")
 def point_data(tmp_path_factory) -> str:
-    from sb3_cpl.envs import make_point_dataset
+    from sb3_cpl.data.toy import make_point_dataset
 
     path = tmp_path_factory.mktemp("point") / "point.npz"
     make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
