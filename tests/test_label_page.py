@@ -264,6 +264,8 @@ def test_the_done_screen_shows_the_message_and_no_pair(tmp_path):
             assert _in_view(driver, clip) and _in_view(driver, button)
             press(driver, Keys.ARROW_LEFT)
             check_done()
+            # SB3_CPL_SCREENSHOT_DONE=docs/label_done.png refreshes the docs' picture of the done screen
+            driver.save_screenshot(os.environ.get("SB3_CPL_SCREENSHOT_DONE") or str(tmp_path / "label_done.png"))
             driver.get(h.url + "/?labeler=ada")  # a fresh page with nothing to label: no empty grey boxes either
             check_done()
     finally:
