@@ -90,15 +90,17 @@ class PIQL(OfflinePreferenceAlgorithm):
     :param reward_fraction: share of the run's steps (of ``learn``'s ``total_timesteps``, counted from the first
         step of the model) that also train the reward model (paper: 0.1); used when ``reward_steps`` is None
     :param reward_steps: a fixed number of reward-model steps instead of ``reward_fraction`` (paper: 50k of 500k)
-    :param reward_schedule: ``joint`` (paper code: reward model and IQL updated together from the first step) or
-        ``sequential`` (the reward model alone first, then IQL on the frozen model's rewards)
+    :param reward_schedule: ``joint`` (P-IQL's default, the paper code: reward model and IQL updated together from
+        the first step) or ``sequential`` (the reward model alone first, then IQL on the frozen model's rewards);
+        None: the class's ``default_reward_schedule``
     :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from (its
         weights and optimizer state); its architecture replaces ``reward_kwargs`` and ``reward_steps`` may then be 0
     :param reward_kwargs: reward-model options, the same for P-IQL and PPO-RLHF (see
         :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch`` (default: the actor's),
         ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0);
         ``batch_size``, ``mode`` and ``segment_length`` are P-IQL's own (given here too, they must agree)
-    :param reward_normalization: ``none`` (paper), ``standardize`` (zero mean, unit std over the transitions) or
+    :param reward_normalization: None: the class's ``default_reward_normalization`` (P-IQL ``none``); ``none``
+        (paper), ``standardize`` (zero mean, unit std over the transitions) or
         ``length`` (each reward divided by its segment's number of real steps, or by ``segment_length`` when the
         reward model trained on shorter crops: for a reward model whose segment score is a weighted *mean* of its
         rewards, as PT's, the rewards then sum over a scored window to about its score, the units of P-IQL's summed
@@ -140,6 +142,9 @@ class PIQL(OfflinePreferenceAlgorithm):
     reward_model_class: ClassVar[type[PreferenceRewardModel]] = PreferenceRewardModel
     #: the algorithm's name in its warnings and messages (PT, which inherits them, says "PT")
     _display_name: ClassVar[str] = "P-IQL"
+    #: the defaults of ``reward_schedule`` and ``reward_normalization`` (a subclass with another recipe, PT, sets its own)
+    default_reward_schedule: ClassVar[RewardSchedule] = "joint"
+    default_reward_normalization: ClassVar[RewardNormalization] = "none"
     policy: PreferencePolicy
     critic: TwinQNetwork
     critic_target: TwinQNetwork
@@ -156,10 +161,10 @@ class PIQL(OfflinePreferenceAlgorithm):
         iql_batch_size: int | None = None,
         reward_fraction: float = 0.1,
         reward_steps: int | None = None,
-        reward_schedule: RewardSchedule = "joint",
+        reward_schedule: RewardSchedule | None = None,
         reward_model: PreferenceRewardModel | str | os.PathLike | None = None,
         reward_kwargs: dict[str, Any] | None = None,
-        reward_normalization: RewardNormalization = "none",
+        reward_normalization: RewardNormalization | None = None,
         gamma: float = 0.99,
         tau: float = 0.005,
         expectile: float = 0.7,
@@ -181,6 +186,8 @@ class PIQL(OfflinePreferenceAlgorithm):
         ema_decay: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
+        reward_schedule = self.default_reward_schedule if reward_schedule is None else reward_schedule
+        reward_normalization = self.default_reward_normalization if reward_normalization is None else reward_normalization
         if iql_batch_size is not None and iql_batch_size < 1:
             raise ValueError(f"iql_batch_size must be >= 1 or None (the batch's transitions), got {iql_batch_size}")
         if reward_steps is not None and reward_steps < 0:

@@ -22,20 +22,13 @@ puts the actor's weight on a few transitions (effective sample size 8% of a batc
 
 from __future__ import annotations
 
-import os
 from typing import Any, ClassVar
 
-import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_cpl.common.offline import Precision
-from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.preference_transformer import PT_REWARD_KWARGS, PreferenceTransformerRewardModel
 from sb3_cpl.common.reward_model import PreferenceRewardModel
-from sb3_cpl.common.sampler import ModeOrAuto
-from sb3_cpl.common.utils import PrefData
-from sb3_cpl.piql.piql import PIQL, ActorSchedule, RewardNormalization, RewardSchedule
+from sb3_cpl.piql.piql import PIQL, RewardNormalization, RewardSchedule
 from sb3_cpl.pt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 
 __all__ = ["PT", "PT_REWARD_KWARGS"]
@@ -44,7 +37,7 @@ __all__ = ["PT", "PT_REWARD_KWARGS"]
 class PT(PIQL):
     """Preference Transformer + IQL: P-IQL with the Preference Transformer as its reward model.
 
-    Every parameter is P-IQL's (see :class:`~sb3_cpl.piql.PIQL`) except these:
+    Every parameter is P-IQL's (see :class:`~sb3_cpl.piql.PIQL`, the same constructor); these differ:
 
     :param reward_schedule: ``sequential`` (default, PT's two stages: the reward model alone for ``reward_steps``
         or ``reward_fraction`` of the steps, then IQL on its frozen rewards) or ``joint`` (P-IQL's default)
@@ -63,77 +56,9 @@ class PT(PIQL):
     }
     reward_model_class: ClassVar[type[PreferenceRewardModel]] = PreferenceTransformerRewardModel
     _display_name: ClassVar[str] = "PT"
+    default_reward_schedule: ClassVar[RewardSchedule] = "sequential"  # PT's two stages
+    default_reward_normalization: ClassVar[RewardNormalization] = "length"  # IQL sees P-IQL's reward units
     reward_model: PreferenceTransformerRewardModel
-
-    def __init__(
-        self,
-        policy: str | type[PreferencePolicy],
-        env: GymEnv | str | None,
-        pref_data: PrefData | None = None,
-        learning_rate: float | Schedule = 3e-4,
-        batch_size: int = 96,
-        iql_batch_size: int | None = None,
-        reward_fraction: float = 0.1,
-        reward_steps: int | None = None,
-        reward_schedule: RewardSchedule = "sequential",
-        reward_model: PreferenceTransformerRewardModel | str | os.PathLike | None = None,
-        reward_kwargs: dict[str, Any] | None = None,
-        reward_normalization: RewardNormalization = "length",
-        gamma: float = 0.99,
-        tau: float = 0.005,
-        expectile: float = 0.7,
-        beta: float = 0.3333,
-        max_weight: float = 100.0,
-        actor_schedule: ActorSchedule = "cosine",
-        critic_net_arch: list[int] | None = None,
-        n_critics: int = 2,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        val_fraction: float = 0.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        device: th.device | str = "auto",
-        seed: int | None = None,
-        precision: Precision = "fp32",
-        chunk_size: int | None = None,
-        ema_decay: float = 0.0,
-        _init_setup_model: bool = True,
-    ) -> None:
-        super().__init__(
-            policy,
-            env,
-            pref_data,
-            learning_rate=learning_rate,
-            batch_size=batch_size,
-            iql_batch_size=iql_batch_size,
-            reward_fraction=reward_fraction,
-            reward_steps=reward_steps,
-            reward_schedule=reward_schedule,
-            reward_model=reward_model,
-            reward_kwargs=reward_kwargs,
-            reward_normalization=reward_normalization,
-            gamma=gamma,
-            tau=tau,
-            expectile=expectile,
-            beta=beta,
-            max_weight=max_weight,
-            actor_schedule=actor_schedule,
-            critic_net_arch=critic_net_arch,
-            n_critics=n_critics,
-            mode=mode,
-            segment_length=segment_length,
-            val_fraction=val_fraction,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            precision=precision,
-            chunk_size=chunk_size,
-            ema_decay=ema_decay,
-            _init_setup_model=_init_setup_model,
-        )
 
     def _reward_model_defaults(self) -> dict[str, Any]:
         return {}  # the transformer's own sizes (no MLP widths to take from the actor)
