@@ -231,7 +231,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if algo_cls is not CPL:
             raise SystemExit(f"--pair-weights needs a CPL method, got --algo {args.algo}")
         callbacks.append(PairWeightCallback(data, freq=eval_freq))
-    start = time.time()
+    start, start_cpu = time.time(), time.process_time()
     if algo_cls is PPORLHF:
         model.learn(total, callback=cb)
     else:
@@ -265,6 +265,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "final_success": float(succ[-3:].mean()) if succ.size else None,
         "best_success": float(succ.max()) if succ.size else None,
         "wall_clock_s": round(wall, 1),
+        "process_cpu_s": round(time.process_time() - start_cpu, 1),  # training and evaluation, this process's threads
         "eval_s": round(cb.eval_seconds, 1),
         "train_s": round(train_s, 1),
         "parameters": int(params),

@@ -229,6 +229,35 @@ def report(plan: Any, results: Path, v2: Path = V2_RESULTS) -> list[str]:
         lines += [f"- Still rising at the end (last-third slope above +{RISING:.0f}): {', '.join(rising)}."]
     lines += [""]
 
+    # the cost: core-hours of the runs made, and of the plan at the median cost of each method's runs so far
+    jobs = dense_table.plan_jobs(plan.groups, Path("."), results, plan.data, plan.seeded_data)
+    planned_by_method: dict[str, int] = {}
+    for j in jobs:
+        planned_by_method[j.method] = planned_by_method.get(j.method, 0) + 1
+    lines += [
+        "**Cost of the table v3** (core-seconds of a run: its process CPU time where recorded, else its wall-clock "
+        "time, an upper bound on a shared machine; the plan's estimate: each method's median run times its planned runs)",
+        "",
+        "| method | runs made / planned | median core-s per run | core-hours made | plan's core-hours (est.) |",
+        "|---|---|---|---|---|",
+    ]
+    total_made, total_plan, unknown = 0.0, 0.0, []
+    for m, n_planned in planned_by_method.items():
+        done = [r for t in table.values() for r in t.get(m, [])]
+        secs = [float(r.get("process_cpu_s") or r.get("wall_clock_s") or 0) for r in done]
+        made = sum(secs) / 3600
+        total_made += made
+        if secs:
+            med = float(np.median(secs))
+            est = med * n_planned / 3600
+            total_plan += est
+            lines += [f"| {LABELS[m]} | {len(done)} / {n_planned} | {med:.0f} | {made:.1f} | {est:.1f} |"]
+        else:
+            unknown.append(LABELS[m])
+            lines += [f"| {LABELS[m]} | 0 / {n_planned} | – | 0.0 | – |"]
+    tail = f" (without {', '.join(unknown)}: no run yet)" if unknown else ""
+    lines += [f"| **all** | {len(runs)} / {len(jobs)} | | {total_made:.1f} | {total_plan:.1f}{tail} |", ""]
+
     # the plan as the runs saw it
     digests = {(r.get("plan") or {}).get("sha256") for r in runs}
     changed = sorted(d for d in digests if d != plan.sha256)
