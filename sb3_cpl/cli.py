@@ -638,6 +638,9 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--fps", type=int, default=15, help="clip frames per second (default: 15)")
     s.add_argument("--frame-step", type=int, default=2, help="replayed clips show every N-th step (default: 2)")
     s.add_argument("--seed", type=int, default=0, help="seed of the random pairs (default: 0)")
+    s.add_argument(
+        "--instructions", default=None, metavar="FILE", help="a Markdown file of task instructions shown above the clips"
+    )
     s.set_defaults(func=_label_serve)
     e = lsub.add_parser(
         "export",
@@ -793,6 +796,7 @@ def _label_serve(args: argparse.Namespace) -> int:
             clip_size=args.clip_size,
             fps=args.fps,
             frame_step=args.frame_step,
+            instructions=args.instructions,
         )
     except (ValueError, OSError, _sql_error()) as e:
         print(f"sb3-cpl label serve: error: {_one_line(e)}", file=sys.stderr)

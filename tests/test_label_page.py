@@ -292,3 +292,62 @@ def test_the_done_page_shows_new_pairs_by_itself(tmp_path):
     finally:
         driver.quit()
     store.close()
+
+
+def test_instructions_above_the_clips_and_the_clip_controls_by_key(tmp_path, segments):
+    """--instructions FILE: the Markdown shows above the clips (raw HTML in it as text, never run); Space pauses both
+    clips, '.' and ',' step one frame on and back, ']' and '[' change the speed of both, and none of them labels."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    md = tmp_path / "task.md"
+    md.write_text("# Drawer task\n\nPrefer the arm that **opens** the drawer.\n\n<script>window.pwned = 1</script>\n")
+    driver = make_driver(1280, 900)
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_queries(segments, [[0, 1], [2, 3]], batch="b")
+
+    def keys(k: str) -> None:
+        ActionChains(driver).send_keys(k).perform()
+
+    def clips(expr: str) -> list:
+        return driver.execute_script(f"return Array.from(document.querySelectorAll('#pair video')).map((v) => {expr})")
+
+    try:
+        with serve_in_thread(store, batch="b", clip_size=64, fps=10, instructions=md) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            wait_for(driver, "document.querySelector('#instructions-body strong') !== null")
+            body = driver.find_element(By.ID, "instructions-body")
+            assert body.is_displayed() and _in_view(driver, body)
+            assert "Prefer the arm that opens the drawer." in body.text and "<script>" in body.text  # shown as text
+            assert driver.execute_script("return window.pwned") is None
+            assert driver.find_element(By.ID, "controls").is_displayed()
+            wait_for(driver, "document.querySelector('#pair video').currentTime > 0")
+            keys(" ")
+            wait_for(driver, "Array.from(document.querySelectorAll('#pair video')).every((v) => v.paused)")
+            before = clips("v.currentTime")
+            keys(".")
+            after = clips("v.currentTime")
+            assert all(abs(a - b - 0.1) < 0.02 or a == b for a, b in zip(after, before)), (before, after)  # 1/fps on
+            assert any(a > b for a, b in zip(after, before))
+            keys(",")
+            assert clips("v.currentTime") == pytest.approx(before, abs=0.02)
+            keys("]")
+            keys("]")
+            assert clips("v.playbackRate") == [2.0, 2.0] and driver.find_element(By.ID, "speed").text == "2x"
+            keys("[")
+            assert clips("v.playbackRate") == [1.5, 1.5]
+            assert store.labels(batch="b") == []  # the control keys label nothing
+            press(driver, Keys.ARROW_LEFT)
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[1]
+            assert clips("v.playbackRate") == [1.5, 1.5]  # the speed stays for the next pair
+            assert not any(clips("v.paused"))  # and it plays
+    finally:
+        driver.quit()
+    assert [(r["query_id"], r["choice"]) for r in store.labels(batch="b")] == [(ids[0], "left")]
+    store.close()
+    with pytest.raises(ValueError, match="no such file"):
+        from sb3_cpl.label.server import render_instructions
+
+        render_instructions(tmp_path / "missing.md")

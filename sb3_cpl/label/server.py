@@ -86,6 +86,32 @@ def check_bind(host: str, token: str | None, accounts: bool = False) -> None:
         )
 
 
+#: the largest instructions file accepted (a page of text is a few kB)
+MAX_INSTRUCTIONS_BYTES = 256 * 1024
+
+
+def render_instructions(path: str | os.PathLike) -> str:
+    """The HTML of a Markdown file of task instructions (CommonMark with tables, by markdown-it-py; raw HTML in the
+    file is escaped, so nothing in it runs on the labelers' page).
+
+    :param path: the ``.md`` file
+    :raises ValueError: naming the file when it is missing, too large or not UTF-8 text
+    """
+    from markdown_it import MarkdownIt
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"--instructions {p}: no such file")
+    size = p.stat().st_size
+    if size > MAX_INSTRUCTIONS_BYTES:
+        raise ValueError(f"--instructions {p}: {size} bytes; at most {MAX_INSTRUCTIONS_BYTES} are accepted")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"--instructions {p}: not UTF-8 text ({e})") from None
+    return MarkdownIt("commonmark", {"html": False}).enable("table").render(text)
+
+
 @dataclass
 class _DataInfo:
     path: str
@@ -185,6 +211,8 @@ class LabelApp:
         and ``cache_dir`` are then its own)
     :param allowed_hosts: the ``Host`` names requests may carry (None: any; :func:`serve` passes
         :func:`loopback_hosts` of its bind address)
+    :param instructions: a Markdown file of task instructions shown above the clips (CommonMark; raw HTML in it is
+        shown as text, never run), or None
     """
 
     def __init__(
@@ -205,7 +233,9 @@ class LabelApp:
         cache_dir: str | os.PathLike | None = None,
         renderer: ClipRenderer | None = None,
         allowed_hosts: Iterable[str] | None = None,
+        instructions: str | os.PathLike | None = None,
     ) -> None:
+        self.instructions_html = "" if instructions is None else render_instructions(instructions)
         if query not in QUERY_STRATEGIES:
             raise ValueError(f"query must be one of {', '.join(QUERY_STRATEGIES)}, got {query!r}")
         if isinstance(ahead, bool) or int(ahead) != ahead or ahead < 0:
@@ -297,6 +327,7 @@ class LabelApp:
             "steps": steps,
             "clip": f"/clips/{info.data_id}/{index}",
             "kind": kind,
+            "fps": self.renderer.fps,  # the page's frame step
         }
 
     def _prefetch(self, labeler: str) -> None:
@@ -467,6 +498,10 @@ class LabelApp:
             if "labeler" in body and not isinstance(body["labeler"], str):
                 return _error(422, f"'labeler' must be a string, found {body['labeler']!r}"[:300])
             return body
+
+        @app.get("/api/instructions")
+        def instructions() -> Any:
+            return {"html": self.instructions_html}
 
         @app.get("/")
         def index() -> Any:

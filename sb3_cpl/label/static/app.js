@@ -68,6 +68,48 @@
     }
   }
 
+  // clip controls: both clips together (pause/play, one frame back or on, scrub, 0.5x-2x)
+  const SPEEDS = [0.5, 0.75, 1, 1.5, 2];
+  let speed = 1;
+  function videos() { return Array.from(document.querySelectorAll("#pair video")); }
+  function setSpeed(s) {
+    speed = s;
+    for (const v of videos()) v.playbackRate = s;
+    $("speed").textContent = s + "x";
+  }
+  function control(what) {
+    const vs = videos();
+    if (!vs.length) return;
+    const step = 1 / ((current && current.left && current.left.fps) || 15);
+    if (what === "play") {
+      const paused = vs.every((v) => v.paused);
+      for (const v of vs) { if (paused) v.play().catch(() => {}); else v.pause(); }
+      $("play-button").innerHTML = (paused ? "<kbd>Space</kbd> Pause" : "<kbd>Space</kbd> Play");
+    } else if (what === "back" || what === "forward") {
+      for (const v of vs) {
+        v.pause();
+        v.currentTime = Math.min(Math.max(0, v.currentTime + (what === "back" ? -step : step)), v.duration || 0);
+      }
+      $("play-button").innerHTML = "<kbd>Space</kbd> Play";
+    } else if (what === "slower" || what === "faster") {
+      const i = SPEEDS.indexOf(speed) + (what === "faster" ? 1 : -1);
+      setSpeed(SPEEDS[Math.min(Math.max(i, 0), SPEEDS.length - 1)]);
+    }
+    page.clip = { paused: vs.map((v) => v.paused), time: vs.map((v) => v.currentTime), rate: vs.map((v) => v.playbackRate) };
+  }
+  $("scrub").addEventListener("input", () => {
+    const f = Number($("scrub").value) / 1000;
+    for (const v of videos()) { v.pause(); v.currentTime = f * (v.duration || 0); }
+    $("play-button").innerHTML = "<kbd>Space</kbd> Play";
+  });
+  setInterval(() => { // the slider follows the clips while they play
+    const v = videos()[0];
+    if (v && !v.paused && v.duration) $("scrub").value = String(Math.round((1000 * v.currentTime) / v.duration));
+  }, 100);
+  for (const b of document.querySelectorAll("button[data-control]")) {
+    b.addEventListener("click", () => { control(b.dataset.control); b.blur(); });
+  }
+
   async function show(data, t0) {
     const [left, right] = await Promise.all([media(data.left), media(data.right)]);
     $("clip-left").replaceChildren(left);
@@ -78,6 +120,10 @@
       $("steps-" + side).textContent = d.steps + " · #" + d.segment;
     }
     playInSync(left, right);
+    const hasVideo = [left, right].some((el) => el.tagName === "VIDEO");
+    $("controls").hidden = !hasVideo;
+    for (const v of videos()) v.playbackRate = speed;
+    $("play-button").innerHTML = "<kbd>Space</kbd> Pause";
     for (const url of data.upcoming || []) { // warm the browser's cache with the next pairs' clips
       if (!prefetched.has(url)) { prefetched.add(url); fetch(url, { credentials: "same-origin" }).catch(() => {}); }
     }
@@ -97,7 +143,7 @@
 
   async function showDone(t0) {
     current = null; page.queryId = null;
-    $("pair").hidden = true; $("choices").hidden = true; $("done").hidden = false;
+    $("pair").hidden = true; $("choices").hidden = true; $("controls").hidden = true; $("done").hidden = false;
     const p = await fetch("/api/progress" + qs).then((r) => r.json());
     setProgress(p);
     setLabeler(p.labeler);
@@ -174,8 +220,14 @@
   }
 
   const keys = { ArrowLeft: "left", ArrowRight: "right", ArrowDown: "equal", s: "skip", S: "skip", u: "undo", U: "undo" };
+  const controlKeys = { " ": "play", ",": "back", ".": "forward", "[": "slower", "]": "faster" };
   document.addEventListener("keydown", (ev) => {
     if (ev.altKey || ev.ctrlKey || ev.metaKey) return;
+    if (controlKeys[ev.key] && page.state === "ready") { // the clips, not a label (a held key repeats: frame by frame)
+      ev.preventDefault();
+      control(controlKeys[ev.key]);
+      return;
+    }
     if (ev.repeat) { if (keys[ev.key]) ev.preventDefault(); return; } // a held key labels one pair, not each one shown
     const choice = keys[ev.key];
     if (!choice) return;
@@ -186,6 +238,9 @@
     b.addEventListener("click", () => act(b.dataset.choice));
   }
   setLabeler(labeler);
+  fetch("/api/instructions" + qs, { credentials: "same-origin" }).then((r) => (r.ok ? r.json() : null)).then((out) => {
+    if (out && out.html) { $("instructions-body").innerHTML = out.html; $("instructions").hidden = false; }
+  }).catch(() => {});
   loadNext().catch((e) => {
     page.error = String(e.message || e);
     setStatus("error: " + page.error + " (press a key to try again)");
