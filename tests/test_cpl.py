@@ -294,7 +294,8 @@ def test_resume_from_checkpoint_repeats_the_uninterrupted_run(point_data, tmp_pa
     ckpt = CheckpointCallback(save_freq=40, save_path=str(tmp_path), name_prefix="run")
     # the same 80-step run, interrupted right after its checkpoint at step 40
     CPL("MlpPolicy", "PointGoal-v0", point_data, **kw).learn(80, callback=[ckpt, _StopAt(40)])
-    resumed = CPL.load(tmp_path / "run_40_steps.zip", env=gym.make("PointGoal-v0"))
+    # the lambda schedule exists only pickled: exact resumption of your own run needs trust_pickle=True
+    resumed = CPL.load(tmp_path / "run_40_steps.zip", env=gym.make("PointGoal-v0"), trust_pickle=True)
     resumed.set_preference_data(point_data)
     resumed.learn(40, reset_num_timesteps=False)
     assert resumed.num_timesteps == 80

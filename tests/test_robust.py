@@ -230,7 +230,7 @@ def test_load_safe_sft_and_piql(data, tmp_path, algo):
             assert th.equal(va, vb), f"{name}.{key}"
 
 
-def test_hostile_pickle_runs_under_load_but_not_under_load_safe(data, tmp_path):
+def test_hostile_pickle_runs_only_under_load_with_trust_pickle(data, tmp_path):
     model = _cpl_model(data)
     model.save(tmp_path / "cpl")
     marker = tmp_path / "code-ran"
@@ -241,14 +241,14 @@ def test_hostile_pickle_runs_under_load_but_not_under_load_safe(data, tmp_path):
             d[key][":serialized:"] = evil
 
     hostile = _rewrite_zip(tmp_path / "cpl.zip", tmp_path / "hostile.zip", edit_data=inject)
+    for load in (lambda: CPL.load_safe(hostile, "PointGoal-v0"), lambda: CPL.load(hostile)):
+        with pytest.warns(UserWarning, match="schedule"):
+            safe = load()
+        assert not marker.exists()
+        np.testing.assert_array_equal(safe.predict(OBS, deterministic=True)[0], model.predict(OBS, deterministic=True)[0])
     with contextlib.suppress(Exception):
-        CPL.load(hostile)  # SB3's own load unpickles: the payload runs
+        CPL.load(hostile, trust_pickle=True)  # SB3's own load unpickles: the payload runs
     assert marker.exists()
-    marker.rmdir()
-    with pytest.warns(UserWarning, match="schedule"):
-        safe = CPL.load_safe(hostile, "PointGoal-v0")
-    assert not marker.exists()
-    np.testing.assert_array_equal(safe.predict(OBS, deterministic=True)[0], model.predict(OBS, deterministic=True)[0])
 
 
 def test_load_safe_refuses_pickled_weights(data, tmp_path):

@@ -53,6 +53,7 @@ def test_enjoy_loads_with_load_safe_by_default_and_with_load_when_trusted(data, 
 
     def spy_load(cls, *args, **kwargs):
         calls.append("load")
+        assert kwargs.get("trust_pickle") is True  # --trust-files is the explicit opt-in
         raise RuntimeError("unpickling load called")
 
     def spy_safe(cls, *args, **kwargs):
@@ -641,3 +642,156 @@ def test_load_safe_names_the_file_for_a_missing_module_and_deep_json(data, tmp_p
             zout.writestr(item, b"[" * 100_000 + b"]" * 100_000 if item.filename == "data" else raw)
     with pytest.raises(UnsafeModelError, match=r"deep\.zip: 'data' is nested too deeply"):
         CPL.load_safe(tmp_path / "deep.zip", "PointGoal-v0")
+
+
+# ---------------------------------------------------------------------- load is safe by default
+class _Marker:
+    """A picklable object whose unpickling leaves a trace (what a hostile ``data`` entry could do instead)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (os.mkdir, (self.path,))
+
+
+def _with_pickled_entry(src: Path, dst: Path, key: str, obj) -> Path:
+    import base64
+    import pickle
+
+    def add(d):
+        d[key] = {":type:": "<class 'object'>", ":serialized:": base64.b64encode(pickle.dumps(obj)).decode()}
+
+    return _edit_zip(src, dst, add)
+
+
+def test_load_refuses_a_pickled_data_entry_unless_trusted(data, tmp_path):
+    from sb3_cpl.common.safe_load import UnsafeModelError
+
+    CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
+    marker = tmp_path / "code-ran"
+    bad = _with_pickled_entry(tmp_path / "m.zip", tmp_path / "extra.zip", "extra", _Marker(str(marker)))
+    with pytest.raises(
+        UnsafeModelError, match=r"extra\.zip: member 'data', field\(s\) 'extra' hold a pickle.*trust_pickle=True"
+    ):
+        CPL.load(bad)
+    assert not marker.exists()
+    with contextlib.suppress(Exception):
+        CPL.load(bad, trust_pickle=True)
+    assert marker.exists()  # the opt-in is SB3's load: it unpickles
+
+    harmless = _with_pickled_entry(tmp_path / "m.zip", tmp_path / "ok.zip", "extra", collections.OrderedDict(a=1))
+    with pytest.raises(UnsafeModelError, match="'extra' hold a pickle"):
+        CPL.load(harmless)
+    assert CPL.load(harmless, trust_pickle=True).extra == {"a": 1}
+
+
+def test_a_normal_saved_model_loads_by_default_without_unpickling_and_predicts_the_same(data, tmp_path, monkeypatch):
+    import pickle
+
+    import cloudpickle
+    import gymnasium as gym
+
+    model = CPL("MlpPolicy", "PointGoal-v0", data, **TINY).learn(4)
+    model.save(tmp_path / "m.zip")
+    obs = np.random.default_rng(0).uniform(-1, 1, (7, 4)).astype(np.float32)
+    expected = model.predict(obs, deterministic=True)[0]
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("load unpickled something")
+
+    for mod in (pickle, cloudpickle):
+        monkeypatch.setattr(mod, "loads", refuse)
+        monkeypatch.setattr(mod, "load", refuse)
+    for loaded in (
+        CPL.load(tmp_path / "m"),  # no env: the spaces are rebuilt from the file's plain description
+        CPL.load(tmp_path / "m.zip", env=gym.make("PointGoal-v0")),
+        CPL.load(open(tmp_path / "m.zip", "rb")),  # noqa: SIM115 -- a file object, as SB3 accepts
+    ):
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], expected)
+        assert loaded.observation_space == model.observation_space
+        assert loaded.action_space == model.action_space
+        assert loaded.num_timesteps == 4
+    monkeypatch.undo()
+    trusted = CPL.load(tmp_path / "m.zip", trust_pickle=True)
+    np.testing.assert_array_equal(trusted.predict(obs, deterministic=True)[0], expected)
+
+
+@pytest.mark.parametrize("algo", ["SFT", "PIQL", "PPL", "IPL", "PT"])
+def test_every_algorithm_loads_safely_by_default(data, tmp_path, algo):
+    import sb3_cpl
+
+    cls = getattr(sb3_cpl, algo)
+    model = cls("MlpPolicy", "PointGoal-v0", data, batch_size=8, seed=0)
+    model.save(tmp_path / "m.zip")
+    obs = np.zeros((3, 4), np.float32)
+    loaded = cls.load(tmp_path / "m.zip")
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_spaces_not_described_exactly_need_the_env_or_trust(data, tmp_path):
+    from sb3_cpl.common.safe_load import UnsafeModelError
+
+    CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
+
+    def rounded(d):
+        d["action_space"]["low"] = "[-0.12345678 -1.        ]"
+
+    bad = _edit_zip(tmp_path / "m.zip", tmp_path / "rounded.zip", rounded)
+    with pytest.raises(UnsafeModelError, match=r"rounded\.zip: field 'action_space' .* pass env=.*trust_pickle=True"):
+        CPL.load(bad)
+
+
+def test_loaded_weights_must_be_finite(data, tmp_path):
+    import io
+    import zipfile
+
+    import torch as th
+
+    from sb3_cpl.common.safe_load import UnsafeModelError
+
+    CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as z:
+        state = th.load(io.BytesIO(z.read("policy.pth")), weights_only=True)
+    key = next(iter(state))
+    state[key][0] = float("nan")
+    buf = io.BytesIO()
+    th.save(state, buf)
+    with zipfile.ZipFile(tmp_path / "m.zip") as zin, zipfile.ZipFile(tmp_path / "nan.zip", "w") as zout:
+        for item in zin.infolist():
+            zout.writestr(item.filename, buf.getvalue() if item.filename == "policy.pth" else zin.read(item.filename))
+    for kw in ({}, {"trust_pickle": True}):
+        with pytest.raises(UnsafeModelError, match=rf"nan\.zip: member 'policy\.pth', tensor '{re.escape(key)}' holds"):
+            CPL.load(tmp_path / "nan.zip", **kw)
+    with pytest.raises(UnsafeModelError, match="must be finite"):
+        CPL.load_safe(tmp_path / "nan.zip", "PointGoal-v0")
+
+
+def test_duplicate_and_inflating_model_members_are_refused(data, tmp_path):
+    import warnings
+    import zipfile
+
+    from sb3_cpl.common.save_util import MAX_MODEL_TEXT_BYTES
+
+    CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # zipfile warns on the duplicate name
+        with zipfile.ZipFile(tmp_path / "m.zip") as zin, zipfile.ZipFile(tmp_path / "dup.zip", "w") as zout:
+            policy = zin.read("policy.pth")
+            for item in zin.infolist():
+                zout.writestr(item.filename, zin.read(item.filename))
+            zout.writestr("policy.pth", policy)
+    for kw in ({}, {"trust_pickle": True}):
+        with pytest.raises(ValueError, match=r"dup\.zip: member 'policy\.pth' appears twice"):
+            CPL.load(tmp_path / "dup.zip", **kw)
+
+    with zipfile.ZipFile(tmp_path / "m.zip") as zin, zipfile.ZipFile(tmp_path / "bomb.zip", "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item.filename)
+            if item.filename == "data":
+                raw = raw + b" " * (MAX_MODEL_TEXT_BYTES + 1)  # valid JSON, padded with whitespace
+            zout.writestr(item.filename, raw, compress_type=zipfile.ZIP_DEFLATED)
+    assert (tmp_path / "bomb.zip").stat().st_size < 1_000_000
+    for kw in ({}, {"trust_pickle": True}):
+        with pytest.raises(ValueError, match=r"bomb\.zip: member 'data' inflates to 67,\d{3},\d{3} bytes.*before inflating"):
+            CPL.load(tmp_path / "bomb.zip", **kw)

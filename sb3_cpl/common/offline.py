@@ -163,6 +163,24 @@ class _StepProgressBar(ProgressBarCallback):
         return True
 
 
+def rng_state_tensor(state: Any, name: str) -> th.Tensor:
+    """A saved random stream's state (a list of bytes, or the array older files hold) as torch's ByteTensor.
+
+    :param state: the saved state
+    :param name: which stream (for the message)
+    :raises ValueError: when it is not a sequence of bytes
+    """
+    try:
+        values = np.asarray(state)
+        if values.ndim != 1 or values.dtype.kind not in "iu" or values.size == 0:
+            raise ValueError
+        if values.min() < 0 or values.max() > 255:
+            raise ValueError
+    except (ValueError, TypeError):
+        raise ValueError(f"the saved random stream '_rng_states[{name!r}]' is not a sequence of bytes") from None
+    return th.from_numpy(values.astype(np.uint8))
+
+
 class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     """Base class of the algorithms that learn from a :class:`PreferenceDataset` without acting.
 
@@ -320,11 +338,12 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self._restore_rng_states()
 
     # The random streams a resumed run needs to repeat an uninterrupted one exactly: the batch sampler's
-    # generator and torch's global generator (dropout). Saved with the model, restored by set_preference_data.
+    # generator and torch's global generator (dropout). Saved with the model (as plain lists of bytes: the file's
+    # ``data`` stays JSON), restored by set_preference_data.
     def _capture_rng_states(self) -> None:
         self._rng_states: dict[str, Any] | None = {
-            "torch": th.get_rng_state().numpy().copy(),
-            "sampler": None if self.sampler is None else self.sampler.generator.get_state().numpy().copy(),
+            "torch": th.get_rng_state().tolist(),
+            "sampler": None if self.sampler is None else self.sampler.generator.get_state().tolist(),
             "sampler_device": None if self.sampler is None else self.sampler.device.type,
         }
 
@@ -340,8 +359,8 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         if self.sampler is None:
             return
         if states is not None:
-            self.sampler.generator.set_state(th.from_numpy(states["sampler"]))
-            th.set_rng_state(th.from_numpy(states["torch"]))
+            self.sampler.generator.set_state(rng_state_tensor(states["sampler"], "sampler"))
+            th.set_rng_state(rng_state_tensor(states["torch"], "torch"))
         self._rng_states = None  # used once: a later set_preference_data starts fresh streams
 
     def _excluded_save_params(self) -> list[str]:

@@ -48,15 +48,22 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import get_device
 
-from sb3_cpl.common.save_util import atomic_save, check_saved_by, existing_zip, saved_by_mismatch
-from sb3_cpl.data.dataset import check_inflated_size
+from sb3_cpl.common.save_util import (
+    atomic_save,
+    check_model_archive,
+    check_saved_by,
+    existing_zip,
+    saved_by_mismatch,
+)
 
 SelfAlgo = TypeVar("SelfAlgo")
 SelfModel = TypeVar("SelfModel", bound="ModelFileMixin")
 
 #: ``data`` entries that are rebuilt (or not needed) rather than read: never decoded
 _REBUILT = ("policy_class", "observation_space", "action_space", "lr_schedule", "learning_rate", "policy_kwargs")
-_DROPPED = ("ep_info_buffer", "ep_success_buffer", "_rng_states", "env", "_last_obs", "_last_original_obs")
+_DROPPED = ("ep_info_buffer", "ep_success_buffer", "env", "_last_obs", "_last_original_obs")
+#: restored when stored as plain JSON (files written since), skipped when pickled (older files)
+_DROPPED_IF_PICKLED = ("_rng_states",)
 #: on-policy rollout state (PPO-RLHF): rebuilt by SB3's ``_setup_model`` (the buffer class from the spaces) and ``learn``
 _DROPPED_ON_POLICY = ("rollout_buffer_class", "_last_episode_starts")
 #: classes ``policy_kwargs`` may name, and the modules they may come from
@@ -78,15 +85,23 @@ def _is_serialized(value: Any) -> bool:
     return isinstance(value, dict) and ":serialized:" in value
 
 
-def _read_zip(path: pathlib.Path, device: th.device) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any] | None]:
-    """``data`` as plain JSON, the state dicts and the PyTorch variables, each ``.pth`` with ``weights_only=True``."""
+def _read_zip(
+    path: pathlib.Path | str, device: th.device, source: Any = None
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any] | None]:
+    """``data`` as plain JSON, the state dicts and the PyTorch variables, each ``.pth`` with ``weights_only=True``.
+
+    :param path: the file's name (for the messages)
+    :param device: where the tensors go
+    :param source: a file object to read instead of opening ``path``
+    """
+    name = "(directory)"
     try:
-        with zipfile.ZipFile(path) as archive:
+        with zipfile.ZipFile(source if source is not None else path) as archive:
+            check_model_archive(path, archive, UnsafeModelError)
             names = archive.namelist()
             if "data" not in names:
                 raise UnsafeModelError(f"{path}: not an SB3 model file (no 'data' member)")
             name = "data"
-            check_inflated_size(path, archive, UnsafeModelError)
             data = json.loads(archive.read("data").decode())
             params: dict[str, Any] = {}
             variables = None
@@ -95,19 +110,50 @@ def _read_zip(path: pathlib.Path, device: th.device) -> tuple[dict[str, Any], di
                     continue
                 with archive.open(name) as f:
                     obj = th.load(io.BytesIO(f.read()), map_location=device, weights_only=True)
+                check_finite(path, name, obj)
                 if name in ("pytorch_variables.pth", "tensors.pth"):
                     variables = obj
                 else:
                     params[os.path.splitext(name)[0]] = obj
-    except (zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UnsafeModelError(f"{path}: not an SB3 model file ({e})") from e
+    except UnsafeModelError:
+        raise
+    except zipfile.BadZipFile as e:
+        raise UnsafeModelError(f"{path}: not an SB3 model file, or a damaged one (member {name!r}: {e})") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UnsafeModelError(f"{path}: member 'data' is not valid JSON ({e})") from e
     except RecursionError as e:  # before RuntimeError, its base class
         raise UnsafeModelError(f"{path}: 'data' is nested too deeply to be a model's parameters") from e
     except (RuntimeError, pickle.UnpicklingError) as e:  # weights_only refuses anything but tensors and plain containers
         raise UnsafeModelError(f"{path}: member '{name}' holds more than tensors and plain values: refused ({e})") from e
+    except ValueError as e:  # e.g. a 5000-digit integer in 'data'
+        raise UnsafeModelError(f"{path}: member '{name}' cannot be read: {e}") from e
     if not isinstance(data, dict):
         raise UnsafeModelError(f"{path}: 'data' is not a JSON object")
     return data, params, variables
+
+
+def check_finite(path: Any, member: str, obj: Any, where: str = "") -> None:
+    """Every floating-point tensor inside ``obj`` (nested dicts and lists) must be finite.
+
+    :param path: the file (for the message)
+    :param member: the zip member the tensors come from
+    :param obj: a state dict, or anything holding tensors
+    :param where: the key path so far
+    :raises UnsafeModelError: naming the file, the member and the tensor
+    """
+    if isinstance(obj, th.Tensor):
+        if obj.is_floating_point() and not bool(th.isfinite(obj).all()):
+            n_bad = int((~th.isfinite(obj)).sum())
+            raise UnsafeModelError(
+                f"{path}: member '{member}', tensor '{where or '(root)'}' holds {n_bad} non-finite value(s) (NaN or "
+                "inf): weights must be finite"
+            )
+    elif isinstance(obj, dict):
+        for key, value in obj.items():
+            check_finite(path, member, value, f"{where}.{key}" if where else str(key))
+    elif isinstance(obj, (list, tuple)):
+        for i, value in enumerate(obj):
+            check_finite(path, member, value, f"{where}[{i}]")
 
 
 def _parse_array(text: Any) -> np.ndarray | None:
@@ -143,6 +189,83 @@ def _check_space(path: pathlib.Path, key: str, saved: Any, space: spaces.Space) 
         for attr in ("n", "start"):
             if attr in saved and str(saved[attr]) != str(getattr(space, attr)):
                 raise UnsafeModelError(f"{path}: field '{key}': the model has {attr}={saved[attr]}, {found}")
+
+
+_NUMBER = re.compile(r"^[-+]?(?:\d+\.?(\d*)|\.(\d+))(?:e[-+]?\d+)?$|^[-+]?inf$|^nan$")
+
+
+def _exact_numbers(text: Any, size: int) -> np.ndarray | None:
+    """The ``size`` numbers of a numpy ``str(array)`` when they are exact (None otherwise).
+
+    numpy prints at most 8 fractional digits, so a number printed with 8 may have been rounded: not exact. An array
+    abbreviated with ``...`` is taken only when every number shown is the same (an image space's 0 and 255).
+    """
+    if not isinstance(text, str):
+        return None
+    tokens = text.replace("[", " ").replace("]", " ").split()
+    abbreviated = "..." in tokens
+    tokens = [t for t in tokens if t != "..."]
+    values = []
+    for token in tokens:
+        match = _NUMBER.match(token.lower())
+        if match is None or len(match.group(1) or match.group(2) or "") >= 8:
+            return None
+        values.append(float(token))
+    if abbreviated:
+        return np.full(size, values[0]) if values and len(set(values)) == 1 else None
+    return np.array(values) if len(values) == size else None
+
+
+def _int_field(saved: dict[str, Any], key: str) -> int | None:
+    try:
+        return int(str(saved[key]))
+    except (KeyError, ValueError):
+        return None
+
+
+def space_from_file(path: Any, key: str, saved: Any) -> spaces.Space:
+    """A Box / Discrete / MultiDiscrete / MultiBinary space rebuilt from the plain description SB3 stores beside the
+    pickled one (nothing is unpickled).
+
+    :param path: the file (for the message)
+    :param key: ``observation_space`` or ``action_space``
+    :param saved: the ``data`` entry
+    :raises UnsafeModelError: when the description does not give the space exactly (pass the env instead)
+    """
+    if not _is_serialized(saved):
+        raise UnsafeModelError(f"{path}: field '{key}' is missing from the file")
+    kind = str(saved.get(":type:", ""))
+    unclear = UnsafeModelError(
+        f"{path}: field '{key}' ({kind}) exists exactly only pickled: pass env=... (the environment it was trained "
+        "for), or trust_pickle=True to unpickle it (only for a file you trust)"
+    )
+    try:
+        shape = tuple(int(d) for d in saved.get("_shape") or ())
+        dtype = np.dtype(str(saved.get("dtype")))
+    except (TypeError, ValueError):
+        raise unclear from None
+    if any(d < 0 for d in shape) or int(np.prod(shape, dtype=np.float64)) > 2**31:
+        raise UnsafeModelError(f"{path}: field '{key}' declares the shape {shape}: not a space a model can have")
+    if kind == "<class 'gymnasium.spaces.box.Box'>":
+        size = int(np.prod(shape))
+        low, high = _exact_numbers(saved.get("low"), size), _exact_numbers(saved.get("high"), size)
+        if low is None or high is None:
+            raise unclear
+        return spaces.Box(low.reshape(shape).astype(dtype), high.reshape(shape).astype(dtype), shape, dtype)
+    if kind == "<class 'gymnasium.spaces.discrete.Discrete'>":
+        n, start = _int_field(saved, "n"), _int_field(saved, "start")
+        if n is None or n < 1:
+            raise unclear
+        return spaces.Discrete(n, start=start or 0)
+    if kind == "<class 'gymnasium.spaces.multi_discrete.MultiDiscrete'>":
+        nvec = _exact_numbers(saved.get("nvec"), int(np.prod(shape)))
+        starts = _exact_numbers(saved.get("start", str(np.zeros(shape, int))), int(np.prod(shape)))
+        if nvec is None or starts is None or (nvec < 1).any():
+            raise unclear
+        return spaces.MultiDiscrete(nvec.reshape(shape).astype(dtype), dtype=dtype, start=starts.reshape(shape).astype(dtype))
+    if kind == "<class 'gymnasium.spaces.multi_binary.MultiBinary'>":
+        return spaces.MultiBinary(list(shape) if len(shape) != 1 else shape[0])
+    raise unclear
 
 
 def _class_description(klass: type) -> dict[str, Any]:
@@ -459,17 +582,54 @@ def load_safe(
         raise UnsafeModelError(
             f"{algo_cls.__name__}.load_safe needs the env (or its id): the saved spaces exist only pickled in the file"
         )
-    zip_path = existing_zip(path)
+    return load_plain(algo_cls, path, env, device, custom_objects, policy)
+
+
+def load_plain(
+    algo_cls: type[SelfAlgo],
+    path: str | os.PathLike | io.BufferedIOBase,
+    env: GymEnv | str | None,
+    device: th.device | str = "auto",
+    custom_objects: dict[str, Any] | None = None,
+    policy: str | type[BasePolicy] | None = None,
+    refuse_pickles: bool = False,
+    print_system_info: bool = False,
+) -> SelfAlgo:
+    """:func:`load_safe`, with the spaces rebuilt from the file's plain description when ``env`` is None.
+
+    :param algo_cls: the algorithm class the file was saved by
+    :param path: the ``.zip`` file (``.zip`` may be left out), or a file object
+    :param env: the environment (or its id); None: the spaces are rebuilt from the file (Box, Discrete,
+        MultiDiscrete, MultiBinary described exactly in plain JSON)
+    :param device: device to load the networks on
+    :param custom_objects: values to use for ``data`` entries
+    :param policy: the policy class or alias, when it cannot be recognised from the file
+    :param refuse_pickles: refuse a pickled ``data`` entry that is not rebuilt (else it is skipped with a warning)
+    :param print_system_info: print the system info the file records
+    :raises UnsafeModelError: as :func:`load_safe`, and for an entry that exists only pickled when ``refuse_pickles``
+    """
+    file_obj = path if isinstance(path, io.BufferedIOBase) else None
+    zip_path: Any = getattr(path, "name", "<file object>") if file_obj is not None else existing_zip(path)  # type: ignore[arg-type]
     dev = get_device(device)
-    data, params, variables = _read_zip(zip_path, dev)
+    data, params, variables = _read_zip(zip_path, dev, file_obj)
+    if print_system_info:
+        with zipfile.ZipFile(file_obj if file_obj is not None else zip_path) as archive:
+            if "system_info.txt" in archive.namelist():
+                print(f"== Saved system info ({zip_path}) ==\n{archive.read('system_info.txt').decode(errors='replace')}")
     custom = dict(custom_objects or {})
     given = set(custom)
     other = saved_by_mismatch(data, algo_cls.__name__, getattr(algo_cls, "_legacy_key", None))
     if other is not None:
         raise UnsafeModelError(f"{zip_path}: saved by {other}, not by {algo_cls.__name__}")
+    file_spaces = {}
+    if env is None:
+        for key in ("observation_space", "action_space"):
+            file_spaces[key] = custom.pop(key, None) or space_from_file(zip_path, key, data.get(key))
 
     policy_class = _policy_class(zip_path, algo_cls, custom.pop("policy_class", data.get("policy_class")), policy)
     model: Any = algo_cls(policy=policy_class, env=env, device=device, _init_setup_model=False)  # type: ignore[call-arg]
+    if env is None:
+        model.__dict__.update(file_spaces)
     for key in ("observation_space", "action_space"):
         _check_space(zip_path, key, data.get(key), getattr(model, key))
 
@@ -495,6 +655,8 @@ def load_safe(
     for key, value in data.items():
         if key in _REBUILT or key in _DROPPED or key in _DROPPED_ON_POLICY or key in custom:
             continue
+        if key in _DROPPED_IF_PICKLED and _is_serialized(value):
+            continue
         if _is_serialized(value):
             constant = _constant_schedule(value)
             if constant is None:
@@ -502,6 +664,12 @@ def load_safe(
                 continue
             value = constant  # e.g. PPO's clip_range: the constant it was built from (SB3 rebuilds the schedule)
         plain[key] = value
+    if skipped and refuse_pickles:
+        raise UnsafeModelError(
+            f"{zip_path}: member 'data', field(s) {', '.join(repr(k) for k in sorted(skipped))} hold a pickle, which "
+            "loading would unpickle (running code from the file): refused; pass trust_pickle=True (--trust-files) "
+            "only for a file you trust"
+        )
     if skipped:
         warnings.warn(
             f"{zip_path}: not restored (they exist only pickled): {', '.join(sorted(skipped))}", UserWarning, stacklevel=2
@@ -515,6 +683,8 @@ def load_safe(
     model.env = env_obj
     if env_obj is not None:
         model.n_envs = env_obj.num_envs
+    else:
+        model.n_envs = int(plain.get("n_envs", 1))
     model._last_obs = None
     check_layer_sizes(
         zip_path,
@@ -552,22 +722,54 @@ class ModelFileMixin:
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         force_reset: bool = True,
+        trust_pickle: bool = False,
         **kwargs: Any,
     ) -> SelfModel:
-        """SB3's ``load``, after checking that the file was saved by this algorithm (clear error otherwise).
+        """Load a saved model; nothing in the file is unpickled unless ``trust_pickle=True``.
+
+        By default the file is read as :meth:`load_safe` reads it (``data`` as plain JSON, the weights with
+        ``weights_only=True``); without ``env`` the spaces are rebuilt from their plain description in the file.
+        A file whose content exists only pickled (a pickled entry in ``data`` other than those rebuilt, a policy
+        class or ``policy_kwargs`` class outside torch / SB3 / sb3_cpl, spaces not described exactly) is refused
+        with an error naming the file and the entry. ``trust_pickle=True`` is SB3's ``load`` (cloudpickle: it runs
+        code from the file, so only for a file you trust), after checking that this algorithm saved it.
 
         :param path: the ``.zip`` file (``.zip`` may be left out) or a file object
         :param env: environment for evaluation or further training (optional)
         :param device: device to load the networks on
-        :param custom_objects: objects to use instead of unpickling them (see SB3)
-        :param print_system_info: print the saved and current system info
+        :param custom_objects: objects to use instead of the file's entries (see SB3)
+        :param print_system_info: print the saved system info
         :param force_reset: as in SB3
+        :param trust_pickle: unpickle the file's pickled entries (SB3's ``load``): runs code from the file
         :param kwargs: attributes to change on load
         """
+        if not trust_pickle:
+            if "policy_kwargs" in kwargs:
+                raise ValueError(
+                    f"{path}: policy_kwargs cannot be changed on load (the networks are rebuilt from the file's); "
+                    "pass custom_objects={'policy_kwargs': ...} to replace the file's"
+                )
+            try:
+                return load_plain(
+                    cls,
+                    path,  # type: ignore[arg-type]
+                    env,
+                    device=device,
+                    custom_objects={**(custom_objects or {}), **kwargs},
+                    refuse_pickles=True,
+                    print_system_info=print_system_info,
+                )
+            except UnsafeModelError as e:
+                if "trust_pickle" in str(e) or not any(w in str(e) for w in ("pickle", "policy=", "custom_objects=")):
+                    raise
+                raise UnsafeModelError(f"{e}; or pass trust_pickle=True to unpickle it (only for a file you trust)") from e
+        source: Any = path
         if not isinstance(path, io.BufferedIOBase):
-            path = check_saved_by(path, cls.__name__, cls._legacy_key)
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
-        check_hyperparameters(model, path, given={*(custom_objects or {}), *kwargs})
+            source = check_saved_by(path, cls.__name__, cls._legacy_key)
+        model = super().load(source, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
+        for name, module in model.get_parameters().items():
+            check_finite(source, f"{name}.pth", module)
+        check_hyperparameters(model, source, given={*(custom_objects or {}), *kwargs})
         return model
 
     @classmethod
@@ -613,4 +815,13 @@ class ModelFileMixin:
         atomic_save(path, lambda dest: base_save(dest, exclude=exclude, include=include))
 
 
-__all__ = ["ModelFileMixin", "UnsafeModelError", "check_hyperparameters", "check_layer_sizes", "load_safe"]
+__all__ = [
+    "ModelFileMixin",
+    "UnsafeModelError",
+    "check_finite",
+    "check_hyperparameters",
+    "check_layer_sizes",
+    "load_plain",
+    "load_safe",
+    "space_from_file",
+]

@@ -15,7 +15,12 @@ import zipfile
 from collections.abc import Callable
 from typing import Any
 
-from sb3_cpl.data.dataset import atomic_write
+from sb3_cpl.data.dataset import atomic_write, check_inflated_size
+
+#: the most a model zip's non-tensor member (``data``'s JSON, ``system_info.txt``, ...) may inflate to
+MAX_MODEL_TEXT_BYTES = 64 * 2**20
+#: deflate never inflates one compressed byte to more than about 1032 bytes
+_MAX_DEFLATE_RATIO = 1100
 
 
 def existing_zip(path: str | os.PathLike) -> pathlib.Path:
@@ -37,6 +42,37 @@ def existing_zip(path: str | os.PathLike) -> pathlib.Path:
     return p
 
 
+def check_model_archive(source: Any, archive: zipfile.ZipFile, error: type[Exception] = ValueError) -> None:
+    """Refuse a model zip before anything is inflated: duplicate members, sizes its directory declares that the file
+    cannot hold, a non-tensor member above :data:`MAX_MODEL_TEXT_BYTES`, or members above the memory budget in all.
+
+    :param source: the file's name, for the message
+    :param archive: the open zip
+    :param error: the exception class raised
+    """
+    seen: set[str] = set()
+    for info in archive.infolist():
+        if info.filename in seen:
+            raise error(f"{source}: member '{info.filename}' appears twice: refused (which copy is meant is ambiguous)")
+        seen.add(info.filename)
+        if info.compress_type == zipfile.ZIP_STORED and info.file_size != info.compress_size:
+            raise error(
+                f"{source}: member '{info.filename}' is stored uncompressed in {info.compress_size:,} bytes but declares "
+                f"{info.file_size:,}: the file is damaged or forged"
+            )
+        if info.file_size > _MAX_DEFLATE_RATIO * info.compress_size + 1024:
+            raise error(
+                f"{source}: member '{info.filename}' declares {info.file_size:,} bytes from {info.compress_size:,} "
+                "compressed, more than compression can give: the file is damaged or forged"
+            )
+        if os.path.splitext(info.filename)[1] != ".pth" and info.file_size > MAX_MODEL_TEXT_BYTES:
+            raise error(
+                f"{source}: member '{info.filename}' inflates to {info.file_size:,} bytes, above the {MAX_MODEL_TEXT_BYTES:,} "
+                "bytes a model's parameters and notes take: refused before inflating it"
+            )
+    check_inflated_size(source, archive, error)
+
+
 def saved_algorithm(path: pathlib.Path) -> str | None:
     """The ``algorithm_name`` recorded in an SB3 zip's ``data`` member (None when absent).
 
@@ -50,8 +86,11 @@ def saved_algorithm(path: pathlib.Path) -> str | None:
 def _read_data(path: pathlib.Path) -> dict[str, Any]:
     try:
         with zipfile.ZipFile(path) as archive:
+            check_model_archive(path, archive)
             data = json.loads(archive.read("data"))
-    except (KeyError, json.JSONDecodeError, zipfile.BadZipFile) as e:
+    except RecursionError as e:
+        raise ValueError(f"{path}: member 'data' is nested too deeply to be a model's parameters") from e
+    except (KeyError, json.JSONDecodeError, UnicodeDecodeError, zipfile.BadZipFile) as e:
         raise ValueError(f"{path}: not an SB3 model file ({e})") from e
     return data if isinstance(data, dict) else {}
 
@@ -101,4 +140,12 @@ def atomic_save(path: str | pathlib.Path | io.BufferedIOBase, save_fn: Callable[
     atomic_write(final, save_fn, suffix=suffix)
 
 
-__all__ = ["atomic_save", "check_saved_by", "existing_zip", "saved_algorithm", "saved_by_mismatch"]
+__all__ = [
+    "MAX_MODEL_TEXT_BYTES",
+    "atomic_save",
+    "check_model_archive",
+    "check_saved_by",
+    "existing_zip",
+    "saved_algorithm",
+    "saved_by_mismatch",
+]

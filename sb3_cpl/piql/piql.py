@@ -27,7 +27,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, rng_state_tensor
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.common.sampler import ModeOrAuto
@@ -234,7 +234,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         self.reward_stats = (0.0, 1.0)  # mean, std of the relabelled rewards (for reward_normalization)
         self._transitions: dict[str, th.Tensor] | None = None
         self._transition_generator: th.Generator | None = None
-        self._transition_state: np.ndarray | None = None  # a saved run's transition stream, set when it is rebuilt
+        self._transition_state: Any = None  # a saved run's transition stream, set when it is rebuilt
         super().__init__(
             policy,
             env,
@@ -294,7 +294,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         super()._capture_rng_states()
         gen = self._transition_generator
         if self._rng_states is not None:
-            self._rng_states["transitions"] = None if gen is None else gen.get_state().numpy().copy()
+            self._rng_states["transitions"] = None if gen is None else gen.get_state().tolist()
 
     def _restore_rng_states(self) -> None:
         states = self._restorable_rng_states()
@@ -380,7 +380,7 @@ class PIQL(OfflinePreferenceAlgorithm):
             self._transition_generator = th.Generator(device=dev)
             self._transition_generator.manual_seed(int(np.random.SeedSequence([self.seed or 0, 1]).generate_state(1)[0]))
             if self._transition_state is not None:  # a resumed run goes on with the saved stream
-                self._transition_generator.set_state(th.from_numpy(self._transition_state))
+                self._transition_generator.set_state(rng_state_tensor(self._transition_state, "transitions"))
                 self._transition_state = None
         if self.verbose >= 1:
             dropped = "" if data.next_obs is not None else " (no next_obs: each segment's last step dropped)"

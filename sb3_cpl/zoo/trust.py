@@ -26,6 +26,8 @@ from typing import Any
 
 import yaml
 
+from sb3_cpl.common.safe_load import ModelFileMixin
+
 TRUST_FLAG = "--trust-files"
 _TRUSTED_MODULES = ("gymnasium", "stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3_cpl")
 _YAML_LOAD = yaml.load  # the real one (yaml.load itself is patched within safe_files)
@@ -159,6 +161,22 @@ class _SafeAlgo:
         return self._cls.load_safe(path, env, device=device, custom_objects=kwargs or None)
 
 
+class _TrustedAlgo:
+    """An entry of rl-zoo3's ``ALGOS`` whose ``load`` unpickles (``trust_pickle=True``): ``--trust-files``."""
+
+    def __init__(self, cls: type) -> None:
+        self._cls = cls
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self._cls(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._cls, name)
+
+    def load(self, *args: Any, **kwargs: Any) -> Any:
+        return self._cls.load(*args, trust_pickle=True, **kwargs)
+
+
 def _refuse_pickle(path: Any, *args: Any, **kwargs: Any) -> Any:
     raise UntrustedFileError(f"{path}: a pickle (VecNormalize statistics): not unpickled; {_HINT}")
 
@@ -170,8 +188,19 @@ def safe_files(trust: bool = False, models: bool = True) -> Iterator[None]:
     :param trust: keep rl-zoo3's unsafe loaders (``--trust-files``)
     :param models: also load models with ``load_safe`` and refuse ``vecnormalize.pkl``
     """
-    if trust:
-        yield
+    import rl_zoo3.utils
+
+    if trust:  # this package's algorithms load safely unless told: told here, as rl-zoo3 expects
+        algos = rl_zoo3.utils.ALGOS
+        saved_algos = dict(algos)
+        try:
+            for key, cls in saved_algos.items():
+                if isinstance(cls, type) and issubclass(cls, ModelFileMixin):
+                    algos[key] = _TrustedAlgo(cls)  # type: ignore[assignment]
+            yield
+        finally:
+            algos.clear()
+            algos.update(saved_algos)
         return
     import rl_zoo3.enjoy
     import rl_zoo3.utils
