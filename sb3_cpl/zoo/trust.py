@@ -165,7 +165,7 @@ class _TrustedAlgo:
     """An entry of rl-zoo3's ``ALGOS`` whose ``load`` unpickles (``trust_pickle=True``): ``--trust-files``."""
 
     def __init__(self, cls: type) -> None:
-        self._cls = cls
+        self._cls: Any = cls
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         return self._cls(*args, **kwargs)
