@@ -540,7 +540,7 @@ def test_export_refuses_a_missing_store_a_swapped_argument_and_its_own_data_file
     before = Path(point_file).read_bytes()
     assert export(point_file, tmp_path / "labels.db", tmp_path / "p.npz") == 2  # --store and --data swapped
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "file is not a database" in err
+    assert err.count("\n") == 1 and "not an SQLite database" in err
     assert Path(point_file).read_bytes() == before  # the segments file is untouched
     store = LabelStore(tmp_path / "labels.db")
     (qid,) = store.add_queries(point_file, [[0, 1]])

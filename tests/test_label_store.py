@@ -17,6 +17,14 @@ import pytest
 from sb3_cpl.label.store import LabelConflict, LabelStore, store_url
 
 
+@pytest.fixture(autouse=True)
+def _data_files(tmp_path_factory, monkeypatch):
+    """The data files the queries below refer to, in the working directory: a query needs its file's digest."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("data"))
+    for name in ("d.npz", "segs.npz"):
+        np.savez(name, x=np.arange(3))
+
+
 def _pairs(m: int) -> np.ndarray:
     return np.stack([np.arange(m) * 2, np.arange(m) * 2 + 1], axis=1)
 

@@ -19,6 +19,7 @@ a skip fills a slot too (the query is not shown again) but is not exported.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Iterable, Sequence
@@ -142,6 +143,43 @@ def sqlite_file(url: str) -> Path | None:
     return Path(parsed.database)
 
 
+#: the settings row that marks a database as a label store
+SCHEMA_KEY, SCHEMA_VALUE = "schema", "sb3_cpl.label"
+
+
+def check_own_sqlite(file: Path) -> None:
+    """Refuse an existing SQLite file that is not a label store, before anything writes to it (no table created,
+    journal mode unchanged): read-only, it must hold no tables, only the store's, or the store's schema marker.
+
+    :param file: the database file (nothing to check when it does not exist or is empty)
+    :raises ValueError: naming the file and the tables that are not the store's
+    """
+    import sqlite3
+
+    if not file.is_file() or file.stat().st_size == 0:
+        return
+    with open(file, "rb") as f:
+        if f.read(16) != b"SQLite format 3\0":
+            raise ValueError(f"{file}: not an SQLite database, so not a label store: refused (nothing written)")
+    conn = sqlite3.connect(f"{file.resolve().as_uri()}?mode=ro", uri=True)
+    try:
+        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        marked = False
+        if "settings" in tables:
+            with contextlib.suppress(sqlite3.Error):
+                marked = conn.execute("SELECT value FROM settings WHERE key = ?", (SCHEMA_KEY,)).fetchone() == (SCHEMA_VALUE,)
+    except sqlite3.Error as e:
+        raise ValueError(f"{file}: not a readable SQLite database ({e}): refused (nothing written)") from e
+    finally:
+        conn.close()
+    foreign = sorted(t for t in tables if t not in _meta.tables and not t.startswith("sqlite_"))
+    if foreign and not marked:
+        raise ValueError(
+            f"{file}: an SQLite database of another application (tables {', '.join(foreign)}; no label-store "
+            "schema marker): refused, left untouched; give a new file or an existing label store"
+        )
+
+
 def _data_key(data_path: str | os.PathLike) -> str:
     return str(Path(os.fspath(data_path)).expanduser().resolve())
 
@@ -159,6 +197,9 @@ class LabelStore:
         self.url = store_url(store)
         self.lease_s = float(lease_s)
         self.dialect = sa.engine.make_url(self.url).get_backend_name()
+        file = sqlite_file(self.url)
+        if file is not None:
+            check_own_sqlite(file)
         if self.dialect == "sqlite":
             self.engine = sa.create_engine(self.url, connect_args={"timeout": 60.0, "check_same_thread": False})
 
@@ -182,6 +223,9 @@ class LabelStore:
             if self.dialect == "postgresql":  # two processes creating the tables at once would collide
                 conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _SCHEMA_LOCK})
             _meta.create_all(conn)
+            marker = sa.select(settings_table.c.value).where(settings_table.c.key == SCHEMA_KEY)
+            if conn.execute(marker).first() is None:
+                conn.execute(settings_table.insert().values(key=SCHEMA_KEY, value=SCHEMA_VALUE))
         if overlap is not None:
             if int(overlap) < 1:
                 raise ValueError(f"overlap must be >= 1, got {overlap}")
@@ -262,6 +306,8 @@ class LabelStore:
         ]
         ids: list[int] = []
         digest = _file_digest(key)
+        if digest is None:  # a query is bound to the segments by the file's digest, so the file must exist first
+            raise FileNotFoundError(f"{key}: no such data file: write the segments file before adding its queries")
         with self.engine.begin() as conn:
             if digest is not None:  # the first writer's digest stays (an insert that two first writers cannot race)
                 insert = sqlite_insert if self.dialect == "sqlite" else postgresql_insert
@@ -581,6 +627,12 @@ class LabelStore:
             known = conn.execute(
                 sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)
             ).scalar_one_or_none()
+            queried = conn.execute(sa.select(queries_table.c.id).where(queries_table.c.data_path == key).limit(1)).first()
+        if known is None and queried is not None:
+            raise ValueError(
+                f"{key}: the store records no arrays digest for it (its queries were added before the file existed), "
+                "so the segments cannot be shown to be the ones labelled: refused"
+            )
         if known is not None:
             now = _file_digest(key) if digest is None else digest
             if now is not None and now != known:
