@@ -574,3 +574,39 @@ def test_hdf5_arrays_are_size_checked_before_reading(tmp_path, monkeypatch):
         load_trajectories(tmp_path / "big.hdf5")
     monkeypatch.setenv("SB3_CPL_MAX_ARRAY_BYTES", "1000000")
     assert load_trajectories(tmp_path / "big.hdf5")[0]["observations"].shape == (1000, 50)
+
+
+def test_hdf5_sizes_a_small_file_cannot_hold_are_refused_before_reading(tmp_path, monkeypatch):
+    h5py = pytest.importorskip("h5py")
+    write_minari(tmp_path, "huge-v0")
+    path = tmp_path / "huge-v0/data/main_data.hdf5"
+    with h5py.File(path, "a") as f:
+        del f["episode_1"]["actions"]  # declared (2.4e8, 4) float32, 3.8 GB, nothing stored: a few kB on disk
+        f["episode_1"].create_dataset("actions", shape=(240_000_000, 4), dtype="f4", chunks=(4096, 4), compression="gzip")
+    assert path.stat().st_size < 100_000
+    read = []
+    real = np.asarray
+    monkeypatch.setattr(np, "asarray", lambda a, *args, **kw: read.append(getattr(a, "shape", None)) or real(a, *args, **kw))
+    with pytest.raises(
+        DatasetError, match=r"main_data\.hdf5.*'episode_1/actions'.*\(240000000, 4\).*cannot hold"
+    ):
+        load_minari(tmp_path / "huge-v0")
+    monkeypatch.undo()
+    assert (240_000_000, 4) not in read
+
+    with h5py.File(tmp_path / "flat.hdf5", "w") as f:  # D4RL layout, uncompressed, declared but never written
+        f.create_dataset("observations", shape=(10**8, 17), dtype="f8")
+        f.create_dataset("actions", data=np.zeros((3, 1)))
+    with pytest.raises(DatasetError, match=r"flat\.hdf5.*'observations'.*13,600,000,000 bytes.*stores 0 bytes"):
+        load_trajectories(tmp_path / "flat.hdf5")
+
+
+def test_a_truncated_hdf5_file_is_named(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(tmp_path / "t.hdf5", "w") as f:
+        f.create_dataset("observations", data=np.ones((20000, 8), np.float32))
+        f.create_dataset("actions", data=np.ones((20000, 2), np.float32))
+    raw = (tmp_path / "t.hdf5").read_bytes()
+    (tmp_path / "t.hdf5").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(DatasetError, match=r"t\.hdf5"):
+        load_trajectories(tmp_path / "t.hdf5")

@@ -25,6 +25,55 @@ def _import_h5py(path: str | os.PathLike) -> Any:
     return h5py
 
 
+#: the most a deflate-style filter inflates one stored byte to (gzip's limit is about 1032)
+_MAX_FILTER_RATIO = 1100
+
+
+class _Budget:
+    """What the arrays read from one HDF5 file may take: :func:`max_array_bytes` in all, and no array more than
+    its stored bytes can hold (the bytes themselves when unfiltered, a compression filter's limit otherwise)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = str(path)
+        self.limit = max_array_bytes()
+        self.total = 0
+
+    def read(self, node: Any, name: str) -> np.ndarray:
+        """The array of an h5py dataset, after checking the size its header declares (nothing read before).
+
+        :param node: the dataset
+        :param name: its name in the file (for the message)
+        :raises DatasetError: naming the file, the field, the declared shape and what the file can hold
+        """
+        declared = int(node.size) * int(node.dtype.itemsize)
+        try:
+            stored = int(node.id.get_storage_size())
+        except (AttributeError, OSError, RuntimeError):
+            stored = 0
+        filtered = bool(getattr(node, "compression", None)) or bool(node.id.get_create_plist().get_nfilters())
+        can_hold = stored * (_MAX_FILTER_RATIO if filtered else 1) + 65536
+        if declared > can_hold:
+            raise format_error(
+                self.path,
+                name,
+                f"declares shape {node.shape} of {node.dtype} ({declared:,} bytes), but the file stores {stored:,} "
+                f"bytes for it ({'compressed' if filtered else 'uncompressed'}): it cannot hold that; a damaged or "
+                "forged header, refused before reading",
+            )
+        self.total += declared
+        if self.total > self.limit:
+            raise format_error(
+                self.path,
+                name,
+                f"declares shape {node.shape} of {node.dtype} ({declared:,} bytes, {self.total:,} with the fields "
+                f"before it), above the limit of {self.limit:,} bytes; set ${MAX_ARRAY_BYTES_ENV} to read it anyway",
+            )
+        try:
+            return np.asarray(node[()])
+        except OSError as e:  # h5py's message names no file
+            raise format_error(self.path, name, f"cannot be read (a truncated or damaged file? {e})") from e
+
+
 def _read_hdf5(path: str | os.PathLike, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     """The top-level datasets ``keys`` (those present) of a D4RL-style HDF5 file; needs h5py.
 
@@ -36,7 +85,7 @@ def _read_hdf5(path: str | os.PathLike, keys: tuple[str, ...]) -> dict[str, np.n
         f = h5py.File(path, "r")
     except OSError as e:  # h5py's message names no file
         raise DatasetError(f"{path}: not a readable HDF5 file ({e})") from e
-    limit, total = max_array_bytes(), 0
+    budget = _Budget(path)
     with f:
         if "observations" not in f and any(_MINARI_EPISODE.fullmatch(k) for k in f):
             minari = True
@@ -47,16 +96,7 @@ def _read_hdf5(path: str | os.PathLike, keys: tuple[str, ...]) -> dict[str, np.n
                     node = f[key]
                     if not isinstance(node, h5py.Dataset):
                         raise format_error(str(path), key, f"expected an array, found an HDF5 {type(node).__name__}")
-                    total += int(node.nbytes)  # declared, before anything is read (a compressed array can be any size)
-                    if total > limit:
-                        raise format_error(
-                            str(path),
-                            key,
-                            f"declares shape {node.shape} of {node.dtype} ({int(node.nbytes):,} bytes, "
-                            f"{total:,} with the fields before it), above the limit of {limit:,} bytes; set "
-                            f"${MAX_ARRAY_BYTES_ENV} to read it anyway",
-                        )
-                    out[key] = np.asarray(node[()])
+                    out[key] = budget.read(node, key)  # its declared size checked before anything is read
     if minari:
         return _read_minari_file(Path(path))
     return out
@@ -129,16 +169,16 @@ def _space_order(key: str) -> tuple[int, int, str]:
     return (0, int(m.group(1)), "") if m else (1, 0, key)
 
 
-def _minari_leaves(node: Any, name: str, where: str) -> list[tuple[str, np.ndarray]]:
+def _minari_leaves(node: Any, name: str, where: str, budget: _Budget) -> list[tuple[str, np.ndarray]]:
     """(name, array) of every array under an HDF5 dataset or group (nested Dict/Tuple spaces), in a fixed order."""
     if hasattr(node, "keys"):  # an h5py group
         if not len(node.keys()):
             raise format_error(where, name, "an empty group (expected an array, or groups of arrays for Dict/Tuple spaces)")
         out: list[tuple[str, np.ndarray]] = []
         for key in sorted(node.keys(), key=_space_order):
-            out.extend(_minari_leaves(node[key], f"{name}/{key}", where))
+            out.extend(_minari_leaves(node[key], f"{name}/{key}", where, budget))
         return out
-    arr = np.asarray(node[()])
+    arr = budget.read(node, name)
     if arr.ndim == 0 or arr.dtype.kind not in "fiub":
         raise format_error(
             where, name, f"expected a numeric array with one row per step, found shape {arr.shape} dtype {arr.dtype}"
@@ -146,10 +186,10 @@ def _minari_leaves(node: Any, name: str, where: str) -> list[tuple[str, np.ndarr
     return [(name, arr)]
 
 
-def _minari_space(node: Any, name: str, where: str) -> tuple[np.ndarray, list[str]]:
+def _minari_space(node: Any, name: str, where: str, budget: _Budget) -> tuple[np.ndarray, list[str]]:
     """The per-step array of observations/actions (a Dict/Tuple space flattened and concatenated, float32), and
     the names of its parts below ``name`` (``[""]`` for a plain array)."""
-    leaves = _minari_leaves(node, name, where)
+    leaves = _minari_leaves(node, name, where, budget)
     if len(leaves) == 1 and not hasattr(node, "keys"):
         return leaves[0][1], [""]
     n = leaves[0][1].shape[0]
@@ -166,7 +206,12 @@ def _read_minari_file(path: Path) -> dict[str, np.ndarray]:
     where = str(path)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in TRAJ_KEYS}
     obs_parts: list[str] | None = None
-    with h5py.File(path, "r") as f:
+    budget = _Budget(path)
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:  # h5py's message names no file
+        raise DatasetError(f"{path}: not a readable HDF5 file ({e})") from e
+    with f:
         episodes = sorted(((int(m.group(1)), k) for k in f if (m := _MINARI_EPISODE.fullmatch(k))), key=lambda e: e[0])
         if not episodes:
             found = ", ".join(sorted(f.keys())[:10]) or "nothing"
@@ -180,8 +225,8 @@ def _read_minari_file(path: Path) -> dict[str, np.ndarray]:
                     raise format_error(
                         where, f"{key}/{req}", f"required array is missing (found: {', '.join(sorted(ep.keys()))})"
                     )
-            act, _ = _minari_space(ep["actions"], f"{key}/actions", where)
-            obs, names = _minari_space(ep["observations"], f"{key}/observations", where)
+            act, _ = _minari_space(ep["actions"], f"{key}/actions", where, budget)
+            obs, names = _minari_space(ep["observations"], f"{key}/observations", where, budget)
             t = act.shape[0]
             if obs.shape[0] != t + 1:
                 raise format_error(
@@ -201,7 +246,7 @@ def _read_minari_file(path: Path) -> dict[str, np.ndarray]:
             n_before = len(parts["observations"])
             for src, dst in _MINARI_PER_STEP:
                 if src in ep:
-                    arr = np.asarray(ep[src][()])
+                    arr = budget.read(ep[src], f"{key}/{src}")
                     if arr.shape[:1] != (t,) or arr.size != t:
                         raise format_error(where, f"{key}/{src}", f"expected shape ({t},) (one per action), found {arr.shape}")
                     if len(parts[dst]) != n_before:
