@@ -587,9 +587,7 @@ def test_hdf5_sizes_a_small_file_cannot_hold_are_refused_before_reading(tmp_path
     read = []
     real = np.asarray
     monkeypatch.setattr(np, "asarray", lambda a, *args, **kw: read.append(getattr(a, "shape", None)) or real(a, *args, **kw))
-    with pytest.raises(
-        DatasetError, match=r"main_data\.hdf5.*'episode_1/actions'.*\(240000000, 4\).*cannot hold"
-    ):
+    with pytest.raises(DatasetError, match=r"main_data\.hdf5.*'episode_1/actions'.*\(240000000, 4\).*cannot hold"):
         load_minari(tmp_path / "huge-v0")
     monkeypatch.undo()
     assert (240_000_000, 4) not in read
