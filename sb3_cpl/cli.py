@@ -4,10 +4,59 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 from collections.abc import Sequence
 from typing import Any
+
+
+def _integer(low: int, high: int | None = None) -> Any:
+    """An argparse type: a whole number in [low, high] (argparse names the option in its error).
+
+    :param low: the smallest value allowed
+    :param high: the largest value allowed (None: no limit)
+    """
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            where = f">= {low}" if high is None else f"in [{low}, {high}]"
+            raise argparse.ArgumentTypeError(f"expected a whole number {where}, got {value}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def _real(low: float, high: float | None = None, low_open: bool = False, high_open: bool = False) -> Any:
+    """An argparse type: a finite number between ``low`` and ``high`` (argparse names the option in its error).
+
+    :param low: the lower bound
+    :param high: the upper bound (None: no limit)
+    :param low_open: ``low`` itself is refused
+    :param high_open: ``high`` itself is refused
+    """
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        ok = math.isfinite(value) and (value > low if low_open else value >= low)
+        if high is not None:
+            ok = ok and (value < high if high_open else value <= high)
+        if not ok:
+            lo = f"{'(' if low_open else '['}{low}"
+            hi = "inf)" if high is None else f"{high}{')' if high_open else ']'}"
+            raise argparse.ArgumentTypeError(f"expected a finite number in {lo}, {hi}, got {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
 
 
 def _floats(text: str) -> tuple[float, float]:
@@ -94,9 +143,11 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--teacher", default="regret", help="regret or return (default: regret)")
-    p.add_argument("--seed", type=int, default=0, help="seed of everything; the same seed gives the same arrays (default: 0)")
+    p.add_argument(
+        "--seed", type=_integer(0), default=0, help="seed of everything; the same seed gives the same arrays (default: 0)"
+    )
     p.add_argument("--out", required=True, help="output .npz file, written atomically (required)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: the number of cores)")
+    p.add_argument("--workers", type=_integer(1), default=None, help="worker processes (default: the number of cores)")
     p.add_argument(
         "--ray-address",
         default=None,
@@ -107,13 +158,13 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="do not keep finished episodes in <out>.partial (by default a stopped run resumes from them)",
     )
-    p.add_argument("--segments", type=int, default=None, help="number of segments (default: the preset's)")
-    p.add_argument("--episodes", type=int, default=None, help="number of behaviour episodes (default: the preset's)")
+    p.add_argument("--segments", type=_integer(1), default=None, help="number of segments (default: the preset's)")
+    p.add_argument("--episodes", type=_integer(1), default=None, help="number of behaviour episodes (default: the preset's)")
     p.add_argument(
-        "--pairs", type=int, default=None, help="number of labelled pairs, 0 for scores only (default: the preset's)"
+        "--pairs", type=_integer(0), default=None, help="number of labelled pairs, 0 for scores only (default: the preset's)"
     )
-    p.add_argument("--segment-length", type=int, default=64, help="steps per segment (default: 64)")
-    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: 250 for Meta-World)")
+    p.add_argument("--segment-length", type=_integer(1), default=64, help="steps per segment (default: 64)")
+    p.add_argument("--episode-length", type=_integer(1), default=None, help="steps per episode (default: 250 for Meta-World)")
     p.add_argument(
         "--reward", default=None, help="Meta-World reward: dense (reward / 10) or sparse (success only); default dense"
     )
@@ -131,7 +182,9 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         help="perturbed-expert: LOW,HIGH range of the per-episode offset (metres) of the object/goal positions the "
         "expert sees (default: calibrated per task)",
     )
-    p.add_argument("--action-noise", type=float, default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)")
+    p.add_argument(
+        "--action-noise", type=_real(0), default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)"
+    )
     p.add_argument(
         "--behaviour-params",
         type=_json_object,
@@ -140,8 +193,8 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         "over these), e.g. for perturbed-expert-mix: "
         '\'{"components": [{"strength": [0, 0.05], "action_noise": 0.1}, {"strength": [0.1, 0.2], "action_noise": 0.1}]}\'',
     )
-    p.add_argument("--gamma", type=float, default=0.99, help="discount of the teachers (default: 0.99)")
-    p.add_argument("--horizon", type=int, default=100, help="regret: expert rollout length for V* (default: 100)")
+    p.add_argument("--gamma", type=_real(0, 1), default=0.99, help="discount of the teachers (default: 0.99)")
+    p.add_argument("--horizon", type=_integer(1), default=100, help="regret: expert rollout length for V* (default: 100)")
     p.add_argument(
         "--bootstrap-tail",
         action=argparse.BooleanOptionalAction,
@@ -149,11 +202,11 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         help="regret: extend V* beyond the horizon by the last reward (default: the preset's; on, except for hard and mixed)",
     )
     p.add_argument(
-        "--temperature", type=float, default=0.0, help="Bradley-Terry label temperature, 0 for hard labels (default: 0)"
+        "--temperature", type=_real(0), default=0.0, help="Bradley-Terry label temperature, 0 for hard labels (default: 0)"
     )
-    p.add_argument("--mistake-rate", type=float, default=0.0, help="probability of flipping a label (default: 0)")
+    p.add_argument("--mistake-rate", type=_real(0, 1), default=0.0, help="probability of flipping a label (default: 0)")
     p.add_argument(
-        "--tie-tolerance", type=float, default=0.0, help="score differences up to this are ties, label 0.5 (default: 0)"
+        "--tie-tolerance", type=_real(0), default=0.0, help="score differences up to this are ties, label 0.5 (default: 0)"
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_collect)
@@ -226,8 +279,8 @@ def _add_behaviour_logp_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", required=True, help="the PreferenceDataset .npz (required)")
     p.add_argument("--out", required=True, help="the .npz to write (required)")
-    p.add_argument("--steps", type=int, default=2000, help="gradient steps of the fit (default: 2000)")
-    p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    p.add_argument("--steps", type=_integer(1), default=2000, help="gradient steps of the fit (default: 2000)")
+    p.add_argument("--seed", type=_integer(0), default=0, help="seed (default: 0)")
     p.add_argument("--force", action="store_true", help="replace a behaviour_log_prob the dataset already has")
     p.add_argument(
         "--from-behaviour",
@@ -276,7 +329,7 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
         help="segments .npz, flat trajectories .npz/.hdf5, or a local Minari dataset: minari:<dataset-id> (looked up "
         "under $MINARI_DATASETS_PATH, else ~/.minari/datasets) or the dataset's folder (required)",
     )
-    p.add_argument("--pairs", type=int, required=True, help="number of pairs to label (required)")
+    p.add_argument("--pairs", type=_integer(1), required=True, help="number of pairs to label (required)")
     p.add_argument("--out", required=True, help="output .npz, written atomically (required)")
     p.add_argument("--kind", default="logistic", choices=["logistic", "mlp"], help="classifier (default: logistic)")
     p.add_argument(
@@ -287,10 +340,15 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--soft", action="store_true", help="soft labels P(second wins) instead of hard 0/1")
     p.add_argument(
-        "--segment-length", type=int, default=None, help="window length for flat trajectories (default: the labels')"
+        "--segment-length", type=_integer(1), default=None, help="window length for flat trajectories (default: the labels')"
     )
-    p.add_argument("--val-fraction", type=float, default=0.2, help="fraction of labelled pairs held out (default: 0.2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the fit and of the sampling (default: 0)")
+    p.add_argument(
+        "--val-fraction",
+        type=_real(0, 1, high_open=True),
+        default=0.2,
+        help="fraction of labelled pairs held out (default: 0.2)",
+    )
+    p.add_argument("--seed", type=_integer(0), default=0, help="seed of the fit and of the sampling (default: 0)")
     p.add_argument("--force", action="store_true", help="replace an existing --out that holds labels")
     p.set_defaults(func=_relabel)
 
@@ -396,7 +454,7 @@ def _add_push_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--algo", required=True, help="algorithm, e.g. cpl (required)")
     p.add_argument("--env", required=True, help="env id (required)")
     p.add_argument("-f", "--folder", default="logs", help="rl-zoo3's log folder (default: logs)")
-    p.add_argument("--exp-id", type=int, default=0, help="run id (default: 0, the latest)")
+    p.add_argument("--exp-id", type=_integer(0), default=0, help="run id (default: 0, the latest)")
     p.add_argument("-orga", "--organization", required=True, help="Hub user or organisation (required)")
     p.add_argument("-name", "--repo-name", default=None, help="repository name (default: <algo>-<env>)")
     p.add_argument("--local-dir", default=None, help="where to write the folder (default: hub/<algo>-<env>)")
@@ -438,9 +496,9 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--teacher", default="return", help="return, regret (Meta-World) or human (needs --store) (default: return)"
     )
-    p.add_argument("--rounds", type=int, default=4, help="total number of rounds (default: 4)")
-    p.add_argument("--queries", type=int, default=50, help="pairs asked per round (default: 50)")
-    p.add_argument("--seed", type=int, default=0, help="seed of everything (default: 0)")
+    p.add_argument("--rounds", type=_integer(1), default=4, help="total number of rounds (default: 4)")
+    p.add_argument("--queries", type=_integer(1), default=50, help="pairs asked per round (default: 50)")
+    p.add_argument("--seed", type=_integer(0), default=0, help="seed of everything (default: 0)")
     p.add_argument("--out", required=True, help="the run folder; an existing one is resumed (required)")
     p.add_argument("--query", default="random", choices=["random", "disagreement"], help="query selection (default: random)")
     p.add_argument(
@@ -461,9 +519,18 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--store", default=None, help="human teacher: the label store, a path (SQLite) or a SQLAlchemy URL")
     p.add_argument("--serve", action="store_true", help="human teacher: serve the labeling page and print its address")
     p.add_argument("--host", default=None, help="human teacher: the page's host (default: 127.0.0.1)")
-    p.add_argument("--port", type=int, default=None, help="human teacher: the page's port (default: any free one)")
-    p.add_argument("--timeout", type=float, default=None, help="human teacher: stop waiting after this many seconds")
-    p.add_argument("--poll-interval", type=float, default=None, help="human teacher: seconds between checks (default: 2)")
+    p.add_argument(
+        "--port", type=_integer(0, 65535), default=None, help="human teacher: the page's port (default: any free one)"
+    )
+    p.add_argument(
+        "--timeout", type=_real(0, low_open=True), default=None, help="human teacher: stop waiting after this many seconds"
+    )
+    p.add_argument(
+        "--poll-interval",
+        type=_real(0, low_open=True),
+        default=None,
+        help="human teacher: seconds between checks (default: 2)",
+    )
     p.add_argument("--batch-prefix", default=None, help="human teacher: prefix of the store's batch names round-<k>")
     p.add_argument(
         "--learner",
@@ -472,22 +539,34 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
         help="cpl (iterative CPL) or ppo_rlhf (the online RLHF loop: reward model refit on all labels + PPO with a "
         "KL penalty to a BC reference, continued each round) (default: cpl)",
     )
-    p.add_argument("--ppo-steps", type=int, default=None, help="ppo_rlhf: PPO's online transitions per round (default: 20000)")
-    p.add_argument("--n-envs", type=int, default=None, help="ppo_rlhf: PPO's environments (default: 4)")
-    p.add_argument("--beta-kl", type=float, default=None, help="ppo_rlhf: KL coefficient to the BC reference (default: 2)")
     p.add_argument(
-        "--steps", type=int, default=2000, help="CPL (ppo_rlhf: reward-model) gradient steps per round (default: 2000)"
+        "--ppo-steps", type=_integer(1), default=None, help="ppo_rlhf: PPO's online transitions per round (default: 20000)"
     )
-    p.add_argument("--episodes", type=int, default=None, help="rollout episodes per round (default: 100 toy, 50 Meta-World)")
-    p.add_argument("--segments-per-episode", type=int, default=2, help="segments cut from each episode (default: 2)")
-    p.add_argument("--segment-length", type=int, default=None, help="steps per segment (default: 10 toy, 64 Meta-World)")
-    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: collect's)")
-    p.add_argument("--action-noise", type=float, default=0.3, help="std of the exploration noise (default: 0.3)")
-    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per round (default: 100 toy, 25)")
-    p.add_argument("--temperature", type=float, default=0.0, help="Bradley-Terry temperature of synthetic labels (default: 0)")
-    p.add_argument("--mistake-rate", type=float, default=0.0, help="probability of a flipped synthetic label (default: 0)")
-    p.add_argument("--tie-tolerance", type=float, default=0.0, help="score differences counted as ties (default: 0)")
-    p.add_argument("--workers", type=int, default=None, help="rollout worker processes (default: the number of cores)")
+    p.add_argument("--n-envs", type=_integer(1), default=None, help="ppo_rlhf: PPO's environments (default: 4)")
+    p.add_argument("--beta-kl", type=_real(0), default=None, help="ppo_rlhf: KL coefficient to the BC reference (default: 2)")
+    p.add_argument(
+        "--steps", type=_integer(1), default=2000, help="CPL (ppo_rlhf: reward-model) gradient steps per round (default: 2000)"
+    )
+    p.add_argument(
+        "--episodes", type=_integer(1), default=None, help="rollout episodes per round (default: 100 toy, 50 Meta-World)"
+    )
+    p.add_argument("--segments-per-episode", type=_integer(1), default=2, help="segments cut from each episode (default: 2)")
+    p.add_argument(
+        "--segment-length", type=_integer(1), default=None, help="steps per segment (default: 10 toy, 64 Meta-World)"
+    )
+    p.add_argument("--episode-length", type=_integer(1), default=None, help="steps per episode (default: collect's)")
+    p.add_argument("--action-noise", type=_real(0), default=0.3, help="std of the exploration noise (default: 0.3)")
+    p.add_argument(
+        "--eval-episodes", type=_integer(1), default=None, help="evaluation episodes per round (default: 100 toy, 25)"
+    )
+    p.add_argument(
+        "--temperature", type=_real(0), default=0.0, help="Bradley-Terry temperature of synthetic labels (default: 0)"
+    )
+    p.add_argument(
+        "--mistake-rate", type=_real(0, 1), default=0.0, help="probability of a flipped synthetic label (default: 0)"
+    )
+    p.add_argument("--tie-tolerance", type=_real(0), default=0.0, help="score differences counted as ties (default: 0)")
+    p.add_argument("--workers", type=_integer(1), default=None, help="rollout worker processes (default: the number of cores)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=_iterate)
 
@@ -601,19 +680,21 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--store", required=True, help="SQLite file (created when missing) or SQLAlchemy URL (required)")
     s.add_argument("--data", action="append", default=[], help="segments .npz to label (repeatable)")
     s.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; others need --token)")
-    s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one)")
+    s.add_argument("--port", type=_integer(0, 65535), default=8000, help="TCP port (default: 8000; 0 picks a free one)")
     s.add_argument("--token", default=None, help="secret every request must carry (Bearer header or ?token= once)")
     s.add_argument("--batch", default=None, help="serve and add queries of this batch only (default: all)")
-    s.add_argument("--pairs", type=int, default=None, help="random pairs per data file (default: #segments, <= 1000)")
+    s.add_argument("--pairs", type=_integer(1), default=None, help="random pairs per data file (default: #segments, <= 1000)")
     s.add_argument("--pairs-from", default=None, help=".npy/.npz of (M, 2) pairs, or a dataset whose pairs to ask")
-    s.add_argument("--overlap", type=int, default=None, help="labels per query from different labelers (default: 1)")
+    s.add_argument("--overlap", type=_integer(1), default=None, help="labels per query from different labelers (default: 1)")
     s.add_argument("--query", default="random", choices=["random", "disagreement"], help="query order (default: random)")
-    s.add_argument("--refit-every", type=int, default=20, help="disagreement: refit after this many labels (default: 20)")
-    s.add_argument("--ahead", type=int, default=3, help="pairs rendered ahead of the labeler (default: 3)")
-    s.add_argument("--clip-size", type=int, default=128, help="clip width and height in pixels (default: 128)")
-    s.add_argument("--fps", type=int, default=15, help="clip frames per second (default: 15)")
-    s.add_argument("--frame-step", type=int, default=2, help="replayed clips show every N-th step (default: 2)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the random pairs (default: 0)")
+    s.add_argument(
+        "--refit-every", type=_integer(1), default=20, help="disagreement: refit after this many labels (default: 20)"
+    )
+    s.add_argument("--ahead", type=_integer(1), default=3, help="pairs rendered ahead of the labeler (default: 3)")
+    s.add_argument("--clip-size", type=_integer(16, 4096), default=128, help="clip width and height in pixels (default: 128)")
+    s.add_argument("--fps", type=_integer(1, 240), default=15, help="clip frames per second (default: 15)")
+    s.add_argument("--frame-step", type=_integer(1), default=2, help="replayed clips show every N-th step (default: 2)")
+    s.add_argument("--seed", type=_integer(0), default=0, help="seed of the random pairs (default: 0)")
     s.set_defaults(func=_label_serve)
     e = lsub.add_parser(
         "export",

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
+import numpy as np
 import torch as th
 
 # the env-id check lives with the environments; re-exported here for the algorithms and rl-zoo3
@@ -15,6 +17,46 @@ __all__ = ["NonFiniteLossError", "UnknownEnvIdError", "check_env_id", "check_fin
 
 class NonFiniteLossError(FloatingPointError):
     """A loss term became NaN or inf during training; the message names the algorithm, the step and the term."""
+
+
+#: the smallest advantage temperature of IPL / P-IQL's weights exp(A / beta): below it they are max_weight or 0
+MIN_BETA = 1e-3
+
+
+def check_number(name: str, value: Any, low: float | None = None, high: float | None = None, low_open: bool = False) -> float:
+    """A hyperparameter that must be a finite real number in [low, high] (``(low, high]`` when ``low_open``).
+
+    :param name: the argument's name (for the message)
+    :param value: the value given
+    :param low: the smallest value allowed (None: no bound)
+    :param high: the largest value allowed (None: no bound)
+    :param low_open: ``low`` itself is refused
+    :raises ValueError: naming the argument, the range and the value
+    """
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    ok = ok and math.isfinite(float(value))
+    if ok and low is not None:
+        ok = float(value) > low if low_open else float(value) >= low
+    if ok and high is not None:
+        ok = float(value) <= high
+    if not ok:
+        lo = "-inf" if low is None else f"{low:g}"
+        hi = "inf" if high is None else f"{high:g}"
+        raise ValueError(f"{name} must be a finite number in {'(' if low_open else '['}{lo}, {hi}], got {value!r}")
+    return float(value)
+
+
+def check_integer(name: str, value: Any, low: int = 0) -> int:
+    """A hyperparameter that must be a whole number >= ``low`` (``2.5``, ``True`` and ``"3"`` are refused).
+
+    :param name: the argument's name (for the message)
+    :param value: the value given
+    :param low: the smallest value allowed
+    :raises ValueError: naming the argument and the value
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
 
 
 def check_finite_loss(

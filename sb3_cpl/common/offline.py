@@ -23,7 +23,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_cpl.common.checks import NonFiniteLossError, check_env_id, check_finite_loss
+from sb3_cpl.common.checks import NonFiniteLossError, check_env_id, check_finite_loss, check_integer
 from sb3_cpl.common.device_metrics import DeviceMetrics
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
@@ -321,6 +321,14 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         """
         data = resolve(pref_data, self.env)
         data.check_spaces(self.observation_space, self.action_space)
+        if data.label is not None and len(data.label) and bool(np.all(data.label == 0.5)):
+            warnings.warn(
+                f"{data.source or 'dataset'}: field 'label': all {len(data.label)} labels are ties (0.5): the "
+                "preferences carry no signal (the loss only pulls the two segments together) and the accuracy is "
+                "undefined (NaN); label some pairs one way",
+                UserWarning,
+                stacklevel=2,
+            )
         self.pref_data = data
         if getattr(self, "_split_seed", None) is None:  # drawn once and saved: a reload holds out the same segments
             self._split_seed = self.seed if self.seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
@@ -547,6 +555,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         :param reset_num_timesteps: start counting steps (and schedules) from 0
         :param progress_bar: show a progress bar (tqdm + rich)
         """
+        check_integer("total_timesteps", total_timesteps, 0)
         if self.sampler is None:
             raise ValueError(
                 f"{type(self).__name__} has no preference data: pass pref_data=... or call set_preference_data() "

@@ -30,6 +30,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
+from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
 from sb3_cpl.common.losses import ipl_loss, preference_accuracy
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
 from sb3_cpl.common.policies import PreferencePolicy
@@ -129,18 +130,14 @@ class IPL(OfflinePreferenceAlgorithm):
     ) -> None:
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-        if not chi2_coef >= 0:
-            raise ValueError(f"chi2_coef (c) must be >= 0, got {chi2_coef}")
+        check_number("chi2_coef (c)", chi2_coef, 0.0)
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"tau (polyak coefficient) must lie in (0, 1], got {tau}")
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must lie in (0, 1), got {expectile}")
-        if not beta > 0:
-            raise ValueError(f"beta (advantage temperature) must be > 0, got {beta}")
-        if not max_weight > 0:
-            raise ValueError(f"max_weight must be > 0, got {max_weight}")
-        if n_critics < 1:
-            raise ValueError(f"n_critics must be >= 1, got {n_critics}")
+        check_number("beta (advantage temperature)", beta, MIN_BETA)  # below it exp(A / beta) only saturates
+        check_number("max_weight", max_weight, 0.0, low_open=True)
+        check_integer("n_critics", n_critics, 1)
         if segment_length is not None and segment_length < 2:
             raise ValueError(f"segment_length must be >= 2 (a transition needs s'), got {segment_length}")
         self.gamma = gamma

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -25,8 +26,8 @@ class PointToyBehaviour(BehaviourPolicy):
     def __init__(self, expert_fraction: float = 0.3, action_noise: float = 0.3) -> None:
         if not 0.0 <= expert_fraction <= 1.0:
             raise ValueError(f"expert_fraction must lie in [0, 1], got {expert_fraction}")
-        if action_noise < 0:
-            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        if not (math.isfinite(action_noise) and action_noise >= 0):
+            raise ValueError(f"action_noise must be a finite number >= 0, got {action_noise}")
         self.expert_fraction = float(expert_fraction)
         self.action_noise = float(action_noise)
         self._rng = np.random.default_rng(0)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 import time
@@ -157,8 +158,8 @@ class LoopConfig:
         for name in ("queries", "steps", "episodes", "segments_per_episode", "segment_length", "eval_episodes"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.action_noise < 0:
-            raise ValueError(f"action_noise must be >= 0, got {self.action_noise}")
+        if not (math.isfinite(self.action_noise) and self.action_noise >= 0):
+            raise ValueError(f"action_noise must be a finite number >= 0, got {self.action_noise}")
         if self.candidate_factor < 1:
             raise ValueError(f"candidate_factor must be >= 1, got {self.candidate_factor}")
         for name in ("ensemble_size", "ensemble_steps"):

@@ -27,6 +27,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
+from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, rng_state_tensor
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
@@ -201,16 +202,13 @@ class PIQL(OfflinePreferenceAlgorithm):
             raise ValueError(f"tau (polyak coefficient) must lie in (0, 1], got {tau}")
         if not 0.0 < expectile < 1.0:
             raise ValueError(f"expectile must lie in (0, 1), got {expectile}")
-        if not beta > 0:
-            raise ValueError(f"beta (advantage temperature) must be > 0, got {beta}")
-        if not max_weight > 0:
-            raise ValueError(f"max_weight must be > 0, got {max_weight}")
+        check_number("beta (advantage temperature)", beta, MIN_BETA)  # below it exp(A / beta) only saturates
+        check_number("max_weight", max_weight, 0.0, low_open=True)
         if actor_schedule not in ACTOR_SCHEDULES:
             raise ValueError(f"actor_schedule must be one of {ACTOR_SCHEDULES}, got {actor_schedule!r}")
         if reward_normalization not in REWARD_NORMALIZATIONS:
             raise ValueError(f"reward_normalization must be one of {REWARD_NORMALIZATIONS}, got {reward_normalization!r}")
-        if n_critics < 1:
-            raise ValueError(f"n_critics must be >= 1, got {n_critics}")
+        check_integer("n_critics", n_critics, 1)
         batching = dict(batch_size=batch_size, mode=mode, segment_length=segment_length)
         self.reward_kwargs, self._init_reward_model = reward_model_options(
             reward_kwargs, reward_model, batching, model_class=self.reward_model_class

@@ -39,6 +39,9 @@ from sb3_cpl.data.behaviour_logp import log_prob_in_unit_box
 from sb3_cpl.data.dataset import DatasetError
 from sb3_cpl.data.named import resolve
 
+#: the largest |log pi_beta(a|s)| per step taken as a log-probability (a Gaussian of std 1e-6 in 39 dimensions: ~500)
+MAX_ABS_LOG_PROB = 1e4
+
 
 class PPL(CPL):
     """Policy-labeled Preference Learning: CPL's contrastive loss on scores measured relative to each segment's
@@ -185,6 +188,16 @@ class PPL(CPL):
             assert data.behaviour_log_prob is not None
             # per step: a density gains log(half width) in each dimension inside the box, a mass on a bound nothing
             data = data.replace(behaviour_log_prob=log_prob_in_unit_box(data.behaviour_log_prob, low, high, data.action))
+        assert data.behaviour_log_prob is not None
+        blp = np.abs(data.behaviour_log_prob)
+        if blp.size and float(blp.max()) > MAX_ABS_LOG_PROB:
+            seg, step = np.unravel_index(int(np.argmax(blp)), blp.shape)
+            raise DatasetError(
+                f"{data.source or 'dataset'}: field 'behaviour_log_prob': expected log-probabilities of size at most "
+                f"{MAX_ABS_LOG_PROB:g} per step (a density's log over a few dozen action dimensions), found "
+                f"{float(data.behaviour_log_prob[seg, step]):.4g} at segment {int(seg)}, step {int(step)}: the KL "
+                "term would swamp the preference loss"
+            )
         super().set_preference_data(data)
 
     # ------------------------------------------------------------------ the math

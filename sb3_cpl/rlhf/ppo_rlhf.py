@@ -30,6 +30,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
+from sb3_cpl.common.checks import check_integer
 from sb3_cpl.common.offline import Precision, bc_backward, check_training_options, resolve_precision
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.common.safe_load import ModelFileMixin
@@ -398,6 +399,7 @@ class PPORLHF(ModelFileMixin, PPO):
         :param reset_num_timesteps: start counting timesteps from 0
         :param progress_bar: show a progress bar
         """
+        check_integer("total_timesteps", total_timesteps, 0)
         self.pretrain()
         self._connect_buffer()  # beta_kl may have been changed since setup
         callbacks: list[BaseCallback] = [_RLHFCallback(self)]
