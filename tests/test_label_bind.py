@@ -97,3 +97,15 @@ def test_a_label_store_is_marked_and_an_unmarked_one_of_our_tables_still_opens(t
     with pytest.raises(ValueError, match=r"text\.db: not an SQLite database, so not a label store"):
         LabelStore(tmp_path / "text.db")
     assert (tmp_path / "text.db").read_text() == "not a database"
+
+
+def test_a_database_whose_tables_only_share_our_names_is_refused(tmp_path):
+    db = tmp_path / "clash.db"
+    conn = sqlite3.connect(db)
+    conn.execute("CREATE TABLE queries (sql_text TEXT, ran_at REAL)")  # another app's "queries"
+    conn.commit()
+    conn.close()
+    before = db.read_bytes()
+    with pytest.raises(ValueError, match=r"clash\.db: an SQLite database of another application \(tables queries;"):
+        LabelStore(db)
+    assert db.read_bytes() == before

@@ -173,6 +173,15 @@ def check_own_sqlite(file: Path) -> None:
     finally:
         conn.close()
     foreign = sorted(t for t in tables if t not in _meta.tables and not t.startswith("sqlite_"))
+    if not marked:  # a table of ours by name must have our columns too
+        conn = sqlite3.connect(f"{file.resolve().as_uri()}?mode=ro", uri=True)
+        try:
+            for name in sorted(tables & set(_meta.tables)):
+                columns = {r[1] for r in conn.execute(f'PRAGMA table_info("{name}")')}
+                if not {c.name for c in _meta.tables[name].columns} <= columns:
+                    foreign.append(name)
+        finally:
+            conn.close()
     if foreign and not marked:
         raise ValueError(
             f"{file}: an SQLite database of another application (tables {', '.join(foreign)}; no label-store "
