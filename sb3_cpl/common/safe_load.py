@@ -1,4 +1,4 @@
-"""Load a saved CPL / SFT / P-IQL model without unpickling anything: for model files you do not trust.
+"""Load a saved model without unpickling anything: what every algorithm's ``load`` does unless ``trust_pickle=True``.
 
 An SB3 ``.zip`` holds
 
