@@ -357,8 +357,9 @@ def test_push_writes_the_repo_folder_and_uploads_it(tmp_path, monkeypatch):
             calls.append(("create", repo_id, private))
             return f"https://huggingface.co/{repo_id}"
 
-        def upload_folder(self, repo_id, folder_path, commit_message):
-            calls.append(("upload", repo_id, sorted(os.listdir(folder_path))))
+        def upload_folder(self, repo_id, folder_path, commit_message, allow_patterns):
+            assert sorted(allow_patterns) == sorted(os.listdir(folder_path))  # only the files the push wrote
+            calls.append(("upload", repo_id, sorted(allow_patterns)))
 
     import huggingface_hub
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import zipfile
 from pathlib import Path
@@ -22,6 +23,25 @@ import numpy as np
 
 #: the run files copied into the repository, from ``<run>/<env>/``
 RUN_FILES = ("config.yml", "args.yml", "env_kwargs.yml")
+#: the files of the folder besides the model ``<algo>-<env>.zip`` (what :func:`write_repo_folder` writes)
+FOLDER_FILES = (*RUN_FILES, "evaluations.npz", "train_eval_metrics.zip", "results.json", "README.md")
+#: a Hub user, organisation or repository name: letters, digits, '-', '_', '.'; no '--' or '..'; not starting or
+#: ending with '-' or '.'; at most 96 characters
+_HUB_NAME = re.compile(r"^(?![-.])(?!.*(--|\.\.))[A-Za-z0-9_.-]{1,96}(?<![-.])$")
+
+
+def check_hub_name(value: str | None, option: str) -> None:
+    """Refuse a Hub user / organisation / repository name the Hub would refuse (it goes into the model card too).
+
+    :param value: the name
+    :param option: the option that gave it (for the message)
+    :raises ValueError: naming the option, the rule and the value
+    """
+    if not isinstance(value, str) or not _HUB_NAME.match(value):
+        raise ValueError(
+            f"{option} must be a Hub name: 1-96 letters, digits, '-', '_' or '.', not starting or ending with '-' "
+            f"or '.', without '--' or '..'; got {value!r}"
+        )
 
 
 def _run_folder(log_folder: str, algo: str, env_id: str, exp_id: int) -> Path:
@@ -176,14 +196,33 @@ def write_repo_folder(
     :param repo_name: the repository's name when it is not ``<algo>-<env>`` (for the card's load command)
     :return: the folder
     """
+    from sb3_cpl.common.save_util import check_saved_by
+    from sb3_cpl.zoo import algorithms
+
+    check_hub_name(organization, "-orga/--organization")
+    if repo_name is not None:
+        check_hub_name(repo_name, "-name/--repo-name")
     run = _run_folder(log_folder, algo, env_id, exp_id)
     model = run / f"{env_id}.zip"
     if not model.is_file():
         raise FileNotFoundError(f"{model}: the run has no final model (was it interrupted?)")
+    cls = algorithms()[algo]
+    check_saved_by(model, cls.__name__, getattr(cls, "_legacy_key", None))  # a model of this algorithm, not any file
     results = last_evaluation(run)
     folder = Path(out)
+    here, there = folder.resolve(), run.resolve()
+    if here == there or there in here.parents or here in there.parents:
+        raise ValueError(f"--local-dir {folder}: it holds or lies inside the run folder {run}: give a folder of its own")
+    model_name = f"{algo}-{env_id}.zip"
+    if folder.is_dir():
+        foreign = sorted(p.name for p in folder.iterdir() if p.name not in (model_name, *FOLDER_FILES))
+        if foreign:
+            raise ValueError(
+                f"--local-dir {folder}: holds files the push does not write ({', '.join(foreign[:10])}): they would be "
+                "uploaded; give an empty folder or remove them"
+            )
     folder.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(model, folder / f"{algo}-{env_id}.zip")
+    shutil.copyfile(model, folder / model_name)
     shutil.copyfile(run / "evaluations.npz", folder / "evaluations.npz")
     for name in RUN_FILES:
         if (run / env_id / name).is_file():
@@ -202,8 +241,11 @@ def write_repo_folder(
 
 
 def repo_id(organization: str, algo: str, env_id: str, repo_name: str | None = None) -> str:
-    """``<organization>/<repo_name or algo-env>``, rl-zoo3's naming."""
-    return f"{organization}/{repo_name or f'{algo}-{env_id}'}"
+    """``<organization>/<repo_name or algo-env>``, rl-zoo3's naming (each part checked against the Hub's rules)."""
+    name = repo_name or f"{algo}-{env_id}"
+    check_hub_name(organization, "-orga/--organization")
+    check_hub_name(name, "-name/--repo-name" if repo_name else "the repository name <algo>-<env>")
+    return f"{organization}/{name}"
 
 
 def push(folder: str | os.PathLike, repo: str, commit_message: str = "Upload sb3_cpl model", private: bool = False) -> str:
@@ -219,7 +261,13 @@ def push(folder: str | os.PathLike, repo: str, commit_message: str = "Upload sb3
         from huggingface_hub import HfApi
     except ImportError as e:
         raise ImportError("sb3-cpl push needs huggingface_hub: pip install 'sb3_cpl[hub]'") from e
+    names = sorted(p.name for p in Path(folder).iterdir())
+    allowed = [n for n in names if n in FOLDER_FILES or n.endswith(".zip")]
+    if names != allowed or not any(n.endswith(".zip") and n != "train_eval_metrics.zip" for n in names):
+        raise ValueError(
+            f"{folder}: not a folder written by write_repo_folder (files {', '.join(names[:10]) or 'none'}): not uploaded"
+        )
     api = HfApi()
     url = api.create_repo(repo_id=repo, exist_ok=True, private=private)
-    api.upload_folder(repo_id=repo, folder_path=str(folder), commit_message=commit_message)
+    api.upload_folder(repo_id=repo, folder_path=str(folder), commit_message=commit_message, allow_patterns=allowed)
     return str(url)
