@@ -635,6 +635,12 @@ def _iterate(args: argparse.Namespace) -> int:
     except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError) as e:
         print(f"sb3-cpl iterate: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            f"sb3-cpl iterate: interrupted; the finished rounds are kept in {args.out} (the same command resumes)",
+            file=sys.stderr,
+        )
+        return 130
     print(f"written: {args.out}/history.json, {args.out}/policy.zip")
     return 0
 

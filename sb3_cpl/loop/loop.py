@@ -51,6 +51,7 @@ from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 from sb3_cpl.data.generate.teachers import check_label_noise, discounted_sum
 from sb3_cpl.loop.behaviours import default_behaviour
 from sb3_cpl.loop.queries import check_query_method, select_queries
+from sb3_cpl.loop.state import read_json
 from sb3_cpl.loop.teachers import HumanTeacher, SyntheticTeacher, check_loop_teacher
 
 DONE = "DONE"
@@ -350,7 +351,7 @@ class IterativeCPL:
         path = self.out / "config.json"
         mine = self.config.to_dict()
         if path.exists():
-            saved = json.loads(path.read_text())
+            saved = read_json(path)
             for key in sorted(set(saved) | set(mine)):
                 if saved.get(key) != mine.get(key):
                     raise ValueError(
@@ -370,7 +371,7 @@ class IterativeCPL:
         entries = []
         k = 0
         while (self.round_dir(k) / DONE).exists():
-            entries.append(json.loads((self.round_dir(k) / DONE).read_text()))
+            entries.append(read_json(self.round_dir(k) / DONE))
             k += 1
         return entries
 
@@ -532,7 +533,7 @@ class IterativeCPL:
         """Every pair asked in rounds before ``k``, answered or skipped (pool indices)."""
         asked = [np.zeros((0, 2), np.int64)]
         for j in range(k):
-            record = json.loads((self.round_dir(j) / "queries.json").read_text())
+            record = read_json(self.round_dir(j) / "queries.json")
             asked.append(np.asarray(record["pairs"], dtype=np.int64).reshape(-1, 2))
         return np.concatenate(asked)
 
@@ -557,7 +558,7 @@ class IterativeCPL:
         cfg = self.config
         path = self.round_dir(k) / "queries.json"
         if path.exists():
-            return np.asarray(json.loads(path.read_text())["pairs"], dtype=np.int64).reshape(-1, 2)
+            return np.asarray(read_json(path)["pairs"], dtype=np.int64).reshape(-1, 2)
         env = gym.make(cfg.env_id, disable_env_checker=True, **cfg.env_kwargs)
         obs_space, act_space = env.observation_space, env.action_space
         env.close()

@@ -18,6 +18,7 @@ import numpy as np
 
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 from sb3_cpl.data.generate.teachers import label_pairs
+from sb3_cpl.loop.state import read_json
 
 LOOP_TEACHERS = ("return", "regret", "human")
 #: label of each answer of the label store (``skip`` answers are dropped)
@@ -157,7 +158,7 @@ class HumanTeacher:
     def _queries(self, pool: PreferenceDataset, pairs: np.ndarray, round_index: int, round_dir: Path) -> dict[str, Any]:
         record = round_dir / "human_queries.json"
         if record.exists():
-            info = dict(json.loads(record.read_text()))
+            info = read_json(record)
             if info.get("query_ids") is not None:  # the queries were added: the store must still hold them
                 known = {q["query_id"] for q in self.store.queries(info["batch"])}
                 missing = [i for i in info["query_ids"] if i not in known]
