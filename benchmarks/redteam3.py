@@ -529,6 +529,136 @@ for _base, _opt, _value in CLI:
     case("cli", f"{' '.join(_base[:2])} {_opt} {_value}", rf"argument {re.escape(_opt)}: expected")(_cli)
 
 
+# ---------------------------------------------------------------------- files written, run folders, the hub push
+(TMP / "a-dir.zip").mkdir()
+(TMP / "a-file").write_text("keep")
+_A_FILE = TMP / "a-file"
+case("files", "model saved onto a directory", r"a-dir\.zip: is a directory", guard=(_A_FILE,))(
+    lambda: algo("CPL")("MlpPolicy", "PointGoal-v0", data(), batch_size=4).save(TMP / "a-dir.zip")
+)
+case("files", "model saved below a file", r"a-file is a file, not a folder", guard=(_A_FILE,))(
+    lambda: algo("CPL")("MlpPolicy", "PointGoal-v0", data(), batch_size=4).save(TMP / "a-file" / "m.zip")
+)
+case("files", "dataset saved below a file", r"a-file is a file, not a folder", guard=(_A_FILE,))(
+    lambda: data().save(TMP / "a-file" / "x" / "d.npz")
+)
+
+
+@case("values", "relabel(n_pairs=10**12)", r"n_pairs=1,000,000,000,000 needs")
+def _relabel_huge() -> Any:
+    from sb3_cpl.data.relabel import fit_segment_classifier, relabel
+
+    return relabel(fit_segment_classifier(data(), seed=0, interactions=False), data(), 10**12)
+
+
+for _i, _text in enumerate(["", "{not json", "[1, 2]", "[" * 100_000, '{"seed": ' + "9" * 5000 + "}"]):
+    _run_dir = TMP / f"iter-{_i}"
+    _run_dir.mkdir()
+    (_run_dir / "config.json").write_text(_text)
+
+    def _iterate(run: Path = _run_dir) -> Any:
+        from sb3_cpl.cli import main
+
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            code = main(["iterate", "--env", "PointGoal-v0", "--teacher", "return", "--out", str(run), "--no-progress"])
+        if code == 2:
+            raise ValueError(err.getvalue())
+        return code
+
+    case(
+        "iterate",
+        f"config.json holding {_text[:12]!r}",
+        r"config\.json: .*restore or remove it",
+        guard=(_run_dir / "config.json",),
+    )(_iterate)
+
+
+@case("iterate", "Ctrl-C during a round", r"^sb3-cpl iterate: interrupted; [^\n]*\n$")
+def _ctrl_c() -> Any:
+    from sb3_cpl.cli import main
+    from sb3_cpl.loop.loop import IterativeCPL
+
+    def interrupted(self: Any, rounds: int) -> Any:
+        raise KeyboardInterrupt
+
+    real = IterativeCPL.run
+    IterativeCPL.run = interrupted  # type: ignore[method-assign]
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            code = main(["iterate", "--env", "PointGoal-v0", "--teacher", "return", "--out", str(TMP / "iter-c")])
+    finally:
+        IterativeCPL.run = real  # type: ignore[method-assign]
+    if code == 130:
+        raise ValueError(err.getvalue())
+    return code
+
+
+def _zoo_run(name: str) -> Path:
+    import shutil
+
+    run = TMP / name / "logs" / "cpl" / "PointGoal-v0_1"
+    (run / "PointGoal-v0").mkdir(parents=True)
+    shutil.copyfile(model_file("CPL"), run / "PointGoal-v0.zip")
+    np.savez(run / "evaluations.npz", timesteps=[5], results=[[1.0]], ep_lengths=[[1]])
+    return run
+
+
+def _push(run: Path, *extra: str) -> Any:
+    from sb3_cpl.cli import main
+
+    err = io.StringIO()
+    logs = str(run.parents[1])
+    with contextlib.redirect_stderr(err):
+        code = main(["push", "--algo", "cpl", "--env", "PointGoal-v0", "-f", logs, "--no-upload", *extra])
+    if code == 2:
+        raise ValueError(err.getvalue())
+    return code
+
+
+for _j, (_opt, _value) in enumerate(
+    [
+        ("--organization", "me/you"),
+        ("--organization", ""),
+        ("--organization", "me; rm -rf ~"),
+        ("--organization", "me\nlibrary_name: x"),
+        ("--organization", "-me"),
+        ("--organization", "me`id`"),
+        ("--repo-name", "a--b"),
+        ("--repo-name", "x" * 97),
+        ("--repo-name", "name."),
+        ("--repo-name", "it's"),
+        ("--repo-name", "../up"),
+        ("--repo-name", "a b"),
+    ]
+):
+    _hub_run = _zoo_run(f"hub-{_j}")
+    _extra = [f"{_opt}={_value}", *(["-orga", "me"] if _opt == "--repo-name" else [])]
+    case(
+        "hub", f"push {_opt} {_value[:20]!r}", rf"{re.escape(_opt)} must be a Hub name", guard=(_hub_run / "PointGoal-v0.zip",)
+    )(lambda run=_hub_run, extra=_extra: _push(run, "--local-dir", str(run.parents[3] / "out"), *extra))
+
+_hub_foreign = _zoo_run("hub-foreign")
+(TMP / "hub-foreign" / "out").mkdir()
+(TMP / "hub-foreign" / "out" / "secrets.txt").write_text("token")
+case(
+    "hub",
+    "push --local-dir holding other files",
+    r"holds files the push does not write \(secrets\.txt\)",
+    guard=(TMP / "hub-foreign" / "out" / "secrets.txt",),
+)(lambda: _push(_hub_foreign, "-orga", "me", "--local-dir", str(TMP / "hub-foreign" / "out")))
+_hub_same = _zoo_run("hub-same")
+case("hub", "push --local-dir = the run folder", r"lies inside the run folder", guard=(_hub_same / "PointGoal-v0.zip",))(
+    lambda: _push(_hub_same, "-orga", "me", "--local-dir", str(_hub_same))
+)
+_hub_text = _zoo_run("hub-text")
+(_hub_text / "PointGoal-v0.zip").write_text("not a model")
+case("hub", "push a text file as the model", r"PointGoal-v0\.zip: not an SB3 model")(
+    lambda: _push(_hub_text, "-orga", "me", "--local-dir", str(TMP / "hub-text" / "out"))
+)
+
+
 # ---------------------------------------------------------------------- the run
 def _digest(path: Path) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None

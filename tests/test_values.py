@@ -93,3 +93,26 @@ def test_the_loop_config_refuses_a_nan_action_noise(tmp_path):
     with pytest.raises(ValueError, match="action_noise must be a finite number >= 0, got nan"):
         IterativeCPL("PointGoal-v0", tmp_path / "run", teacher="return", action_noise=float("nan"))
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("n_pairs", [10**12, 0, 2.5])
+def test_relabel_refuses_a_pair_count_it_cannot_hold_or_that_is_not_one(data, n_pairs):
+    from sb3_cpl.data.relabel import fit_segment_classifier, relabel
+
+    clf = fit_segment_classifier(data, seed=0, interactions=False)
+    with pytest.raises(ValueError, match=r"n_pairs"):
+        relabel(clf, data, n_pairs)
+
+
+def test_a_directory_or_a_file_below_a_file_as_a_save_path_is_named(data, tmp_path):
+    model = CPL("MlpPolicy", "PointGoal-v0", data, **TINY)
+    (tmp_path / "dir.zip").mkdir()
+    (tmp_path / "file").write_text("keep")
+    with pytest.raises(IsADirectoryError, match=r"dir\.zip: is a directory, not a file: nothing written"):
+        model.save(tmp_path / "dir.zip")
+    with pytest.raises(NotADirectoryError, match=r"file/m\.zip: .*file is a file, not a folder"):
+        model.save(tmp_path / "file" / "m.zip")
+    with pytest.raises(NotADirectoryError, match=r"file is a file, not a folder"):
+        data.save(tmp_path / "file" / "deeper" / "d.npz")
+    assert (tmp_path / "file").read_text() == "keep"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.zip", "file"]  # no temporary file left

@@ -109,6 +109,11 @@ def atomic_write(path: str | os.PathLike, write_fn: Any, suffix: str = "") -> Pa
     final = Path(path)
     if final.is_symlink():  # write the file the link points to, and keep the link
         final = Path(os.path.realpath(final))
+    if final.is_dir():
+        raise IsADirectoryError(f"{final}: is a directory, not a file: nothing written (give a file name)")
+    blocking = next((p for p in final.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise NotADirectoryError(f"{final}: {blocking} is a file, not a folder: nothing written")
     final.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temp_files(final)
     fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.{os.getpid()}.", suffix=f".tmp{suffix}", dir=final.parent)

@@ -19,7 +19,16 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from sb3_cpl.data.dataset import LABEL_METADATA_KEYS, SEGMENT_FIELDS, DatasetError, PreferenceDataset, npz_fields, read_npz
+from sb3_cpl.data.dataset import (
+    LABEL_METADATA_KEYS,
+    MAX_ARRAY_BYTES_ENV,
+    SEGMENT_FIELDS,
+    DatasetError,
+    PreferenceDataset,
+    max_array_bytes,
+    npz_fields,
+    read_npz,
+)
 from sb3_cpl.data.formats.hdf5 import MINARI_PREFIX
 from sb3_cpl.data.formats.trajectories import cut_windows, load_trajectories, valid_window_starts, window_provenance
 from sb3_cpl.data.named import resolve
@@ -361,8 +370,14 @@ def relabel(
     :param n_segments: segments to cut/use (default: ``min(available, 2 * n_pairs)``)
     :param metadata: extra metadata (e.g. ``env_id``) for the result
     """
-    if n_pairs < 1:
-        raise ValueError(f"n_pairs must be >= 1, got {n_pairs}")
+    if isinstance(n_pairs, bool) or not isinstance(n_pairs, (int, np.integer)) or n_pairs < 1:
+        raise ValueError(f"n_pairs must be an integer >= 1, got {n_pairs!r}")
+    need, limit = 40 * int(n_pairs), max_array_bytes()  # the pair indices, their draws and the labels
+    if need > limit:
+        raise ValueError(
+            f"n_pairs={n_pairs:,} needs about {need:,} bytes for the pairs and labels alone, above the limit of "
+            f"{limit:,} bytes (${MAX_ARRAY_BYTES_ENV})"
+        )
     rng = np.random.default_rng(seed)
     src = load_unlabeled(unlabeled)
     kw: dict[str, Any] = {}
