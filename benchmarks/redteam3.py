@@ -41,7 +41,13 @@ from typing import Any
 import numpy as np
 import torch as th
 
-CLEAR_KINDS: tuple[type[BaseException], ...] = (ValueError, TypeError, FileNotFoundError, IsADirectoryError)
+CLEAR_KINDS: tuple[type[BaseException], ...] = (
+    ValueError,
+    TypeError,
+    FileNotFoundError,
+    IsADirectoryError,
+    NotADirectoryError,
+)
 TMP = Path(tempfile.mkdtemp(prefix="sb3cpl-redteam3-"))
 MARKER = TMP / "code-ran"
 
@@ -489,7 +495,7 @@ def _loop_noise() -> Any:
 
 
 _ITERATE = ["iterate", "--env", "PointGoal-v0", "--out", str(TMP / "it")]
-_SERVE = ["label", "serve", "--data", str(TMP / "d.npz")]
+_SERVE = ["label", "serve", "--store", str(TMP / "serve.db"), "--data", str(TMP / "d.npz")]
 _COLLECT = ["collect", "--env", "PointGoal-v0", "--out", str(TMP / "c.npz")]
 CLI = [
     *[(_ITERATE, "--action-noise", v) for v in ("nan", "inf", "-1")],
@@ -519,14 +525,14 @@ for _base, _opt, _value in CLI:
         err = io.StringIO()
         with contextlib.redirect_stderr(err):
             try:
-                main([*base, opt, value])
-            except SystemExit as e:
-                if e.code == 2:
-                    raise ValueError(err.getvalue()) from None
-                raise
-        return None
+                code = main([*base, opt, value])  # an option its command checks itself
+            except SystemExit as e:  # an option its argparse type refuses
+                code = e.code
+        if code == 2:
+            raise ValueError(err.getvalue())
+        return code
 
-    case("cli", f"{' '.join(_base[:2])} {_opt} {_value}", rf"argument {re.escape(_opt)}: expected")(_cli)
+    case("cli", f"{' '.join(_base[:2])} {_opt} {_value}", rf"{re.escape(_opt)}\b.*(expected|must)")(_cli)
 
 
 # ---------------------------------------------------------------------- files written, run folders, the hub push

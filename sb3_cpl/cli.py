@@ -279,7 +279,7 @@ def _add_behaviour_logp_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", required=True, help="the PreferenceDataset .npz (required)")
     p.add_argument("--out", required=True, help="the .npz to write (required)")
-    p.add_argument("--steps", type=_integer(1), default=2000, help="gradient steps of the fit (default: 2000)")
+    p.add_argument("--steps", type=int, default=2000, help="gradient steps of the fit (default: 2000)")
     p.add_argument("--seed", type=_integer(0), default=0, help="seed (default: 0)")
     p.add_argument("--force", action="store_true", help="replace a behaviour_log_prob the dataset already has")
     p.add_argument(
@@ -344,7 +344,7 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--val-fraction",
-        type=_real(0, 1, high_open=True),
+        type=float,
         default=0.2,
         help="fraction of labelled pairs held out (default: 0.2)",
     )
@@ -496,7 +496,7 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--teacher", default="return", help="return, regret (Meta-World) or human (needs --store) (default: return)"
     )
-    p.add_argument("--rounds", type=_integer(1), default=4, help="total number of rounds (default: 4)")
+    p.add_argument("--rounds", type=int, default=4, help="total number of rounds (default: 4)")
     p.add_argument("--queries", type=_integer(1), default=50, help="pairs asked per round (default: 50)")
     p.add_argument("--seed", type=_integer(0), default=0, help="seed of everything (default: 0)")
     p.add_argument("--out", required=True, help="the run folder; an existing one is resumed (required)")
@@ -519,15 +519,13 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--store", default=None, help="human teacher: the label store, a path (SQLite) or a SQLAlchemy URL")
     p.add_argument("--serve", action="store_true", help="human teacher: serve the labeling page and print its address")
     p.add_argument("--host", default=None, help="human teacher: the page's host (default: 127.0.0.1)")
-    p.add_argument(
-        "--port", type=_integer(0, 65535), default=None, help="human teacher: the page's port (default: any free one)"
-    )
+    p.add_argument("--port", type=int, default=None, help="human teacher: the page's port (default: any free one)")
     p.add_argument(
         "--timeout", type=_real(0, low_open=True), default=None, help="human teacher: stop waiting after this many seconds"
     )
     p.add_argument(
         "--poll-interval",
-        type=_real(0, low_open=True),
+        type=float,
         default=None,
         help="human teacher: seconds between checks (default: 2)",
     )
@@ -539,10 +537,8 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
         help="cpl (iterative CPL) or ppo_rlhf (the online RLHF loop: reward model refit on all labels + PPO with a "
         "KL penalty to a BC reference, continued each round) (default: cpl)",
     )
-    p.add_argument(
-        "--ppo-steps", type=_integer(1), default=None, help="ppo_rlhf: PPO's online transitions per round (default: 20000)"
-    )
-    p.add_argument("--n-envs", type=_integer(1), default=None, help="ppo_rlhf: PPO's environments (default: 4)")
+    p.add_argument("--ppo-steps", type=int, default=None, help="ppo_rlhf: PPO's online transitions per round (default: 20000)")
+    p.add_argument("--n-envs", type=int, default=None, help="ppo_rlhf: PPO's environments (default: 4)")
     p.add_argument("--beta-kl", type=_real(0), default=None, help="ppo_rlhf: KL coefficient to the BC reference (default: 2)")
     p.add_argument(
         "--steps", type=_integer(1), default=2000, help="CPL (ppo_rlhf: reward-model) gradient steps per round (default: 2000)"
@@ -686,7 +682,7 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--store", required=True, help="SQLite file (created when missing) or SQLAlchemy URL (required)")
     s.add_argument("--data", action="append", default=[], help="segments .npz to label (repeatable)")
     s.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; others need --token)")
-    s.add_argument("--port", type=_integer(0, 65535), default=8000, help="TCP port (default: 8000; 0 picks a free one)")
+    s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one)")
     s.add_argument("--token", default=None, help="secret every request must carry (Bearer header or ?token= once)")
     s.add_argument("--batch", default=None, help="serve and add queries of this batch only (default: all)")
     s.add_argument("--pairs", type=_integer(1), default=None, help="random pairs per data file (default: #segments, <= 1000)")

@@ -138,6 +138,7 @@ def test_several_answers_to_one_query_are_averaged(tmp_path):
 
 def test_human_round_waits_for_its_own_queries_only(tmp_path):
     store = store_mod.LabelStore(tmp_path / "l.db")
+    np.savez(tmp_path / "elsewhere.npz", x=np.arange(2))  # a query needs its data file
     store.add_queries(tmp_path / "elsewhere.npz", [[0, 1]], batch="round-0")  # e.g. an earlier run on this store
     teacher = HumanTeacher(store, poll_interval=0.01, timeout=30, print_fn=lambda *_: None)
     stop = threading.Event()

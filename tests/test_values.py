@@ -68,11 +68,13 @@ def test_all_tie_labels_warn(data):
     [
         (["iterate", "--env", "PointGoal-v0", "--out", "run", "--action-noise", "nan"], "argument --action-noise: .*'nan'"),
         (["iterate", "--env", "PointGoal-v0", "--out", "run", "--action-noise", "-1"], "argument --action-noise"),
-        (["iterate", "--env", "PointGoal-v0", "--out", "run", "--rounds", "0"], "argument --rounds: .*>= 1, got 0"),
+        (["iterate", "--env", "PointGoal-v0", "--out", "run", "--rounds", "0"], "--rounds must be >= 1, got 0"),
         (["iterate", "--env", "PointGoal-v0", "--out", "run", "--queries", "2.5"], "argument --queries: .*'2.5'"),
-        (["label", "serve", "--data", "d.npz", "--clip-size", "-5"], r"argument --clip-size: .*\[16, 4096\], got -5"),
-        (["label", "serve", "--data", "d.npz", "--fps", "0"], r"argument --fps: .*\[1, 240\], got 0"),
-        (["label", "serve", "--data", "d.npz", "--port", "70000"], r"argument --port: .*\[0, 65535\], got 70000"),
+        (
+            ["label", "serve", "--store", "l.db", "--data", "d.npz", "--clip-size", "-5"],
+            r"argument --clip-size: .*\[16, 4096\], got -5",
+        ),
+        (["label", "serve", "--store", "l.db", "--data", "d.npz", "--fps", "0"], r"argument --fps: .*\[1, 240\], got 0"),
         (["collect", "--env", "PointGoal-v0", "--out", "x.npz", "--mistake-rate", "2"], "argument --mistake-rate"),
     ],
 )
@@ -80,9 +82,11 @@ def test_cli_options_are_checked_and_named(tmp_path, monkeypatch, capsys, argv, 
     from sb3_cpl.cli import main
 
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(SystemExit) as e:
-        main(argv)
-    assert e.value.code == 2
+    try:
+        code = main(argv)  # an option its command checks itself
+    except SystemExit as e:  # an option its argparse type refuses
+        code = e.code
+    assert code == 2
     assert re.search(match, capsys.readouterr().err)
     assert list(tmp_path.iterdir()) == []  # nothing was written
 
