@@ -143,11 +143,9 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--teacher", default="regret", help="regret or return (default: regret)")
-    p.add_argument(
-        "--seed", type=_integer(0), default=0, help="seed of everything; the same seed gives the same arrays (default: 0)"
-    )
+    p.add_argument("--seed", type=int, default=0, help="seed of everything; the same seed gives the same arrays (default: 0)")
     p.add_argument("--out", required=True, help="output .npz file, written atomically (required)")
-    p.add_argument("--workers", type=_integer(1), default=None, help="worker processes (default: the number of cores)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: the number of cores)")
     p.add_argument(
         "--ray-address",
         default=None,
@@ -158,13 +156,13 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="do not keep finished episodes in <out>.partial (by default a stopped run resumes from them)",
     )
-    p.add_argument("--segments", type=_integer(1), default=None, help="number of segments (default: the preset's)")
-    p.add_argument("--episodes", type=_integer(1), default=None, help="number of behaviour episodes (default: the preset's)")
+    p.add_argument("--segments", type=int, default=None, help="number of segments (default: the preset's)")
+    p.add_argument("--episodes", type=int, default=None, help="number of behaviour episodes (default: the preset's)")
     p.add_argument(
-        "--pairs", type=_integer(0), default=None, help="number of labelled pairs, 0 for scores only (default: the preset's)"
+        "--pairs", type=int, default=None, help="number of labelled pairs, 0 for scores only (default: the preset's)"
     )
-    p.add_argument("--segment-length", type=_integer(1), default=64, help="steps per segment (default: 64)")
-    p.add_argument("--episode-length", type=_integer(1), default=None, help="steps per episode (default: 250 for Meta-World)")
+    p.add_argument("--segment-length", type=int, default=64, help="steps per segment (default: 64)")
+    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: 250 for Meta-World)")
     p.add_argument(
         "--reward", default=None, help="Meta-World reward: dense (reward / 10) or sparse (success only); default dense"
     )
@@ -182,9 +180,7 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         help="perturbed-expert: LOW,HIGH range of the per-episode offset (metres) of the object/goal positions the "
         "expert sees (default: calibrated per task)",
     )
-    p.add_argument(
-        "--action-noise", type=_real(0), default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)"
-    )
+    p.add_argument("--action-noise", type=float, default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)")
     p.add_argument(
         "--behaviour-params",
         type=_json_object,
@@ -193,8 +189,8 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         "over these), e.g. for perturbed-expert-mix: "
         '\'{"components": [{"strength": [0, 0.05], "action_noise": 0.1}, {"strength": [0.1, 0.2], "action_noise": 0.1}]}\'',
     )
-    p.add_argument("--gamma", type=_real(0, 1), default=0.99, help="discount of the teachers (default: 0.99)")
-    p.add_argument("--horizon", type=_integer(1), default=100, help="regret: expert rollout length for V* (default: 100)")
+    p.add_argument("--gamma", type=float, default=0.99, help="discount of the teachers (default: 0.99)")
+    p.add_argument("--horizon", type=int, default=100, help="regret: expert rollout length for V* (default: 100)")
     p.add_argument(
         "--bootstrap-tail",
         action=argparse.BooleanOptionalAction,
@@ -202,11 +198,11 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         help="regret: extend V* beyond the horizon by the last reward (default: the preset's; on, except for hard and mixed)",
     )
     p.add_argument(
-        "--temperature", type=_real(0), default=0.0, help="Bradley-Terry label temperature, 0 for hard labels (default: 0)"
+        "--temperature", type=float, default=0.0, help="Bradley-Terry label temperature, 0 for hard labels (default: 0)"
     )
-    p.add_argument("--mistake-rate", type=_real(0, 1), default=0.0, help="probability of flipping a label (default: 0)")
+    p.add_argument("--mistake-rate", type=float, default=0.0, help="probability of flipping a label (default: 0)")
     p.add_argument(
-        "--tie-tolerance", type=_real(0), default=0.0, help="score differences up to this are ties, label 0.5 (default: 0)"
+        "--tie-tolerance", type=float, default=0.0, help="score differences up to this are ties, label 0.5 (default: 0)"
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_collect)
@@ -280,7 +276,7 @@ def _add_behaviour_logp_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="the PreferenceDataset .npz (required)")
     p.add_argument("--out", required=True, help="the .npz to write (required)")
     p.add_argument("--steps", type=int, default=2000, help="gradient steps of the fit (default: 2000)")
-    p.add_argument("--seed", type=_integer(0), default=0, help="seed (default: 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
     p.add_argument("--force", action="store_true", help="replace a behaviour_log_prob the dataset already has")
     p.add_argument(
         "--from-behaviour",
@@ -329,7 +325,7 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
         help="segments .npz, flat trajectories .npz/.hdf5, or a local Minari dataset: minari:<dataset-id> (looked up "
         "under $MINARI_DATASETS_PATH, else ~/.minari/datasets) or the dataset's folder (required)",
     )
-    p.add_argument("--pairs", type=_integer(1), required=True, help="number of pairs to label (required)")
+    p.add_argument("--pairs", type=int, required=True, help="number of pairs to label (required)")
     p.add_argument("--out", required=True, help="output .npz, written atomically (required)")
     p.add_argument("--kind", default="logistic", choices=["logistic", "mlp"], help="classifier (default: logistic)")
     p.add_argument(
@@ -340,15 +336,10 @@ def _add_relabel_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--soft", action="store_true", help="soft labels P(second wins) instead of hard 0/1")
     p.add_argument(
-        "--segment-length", type=_integer(1), default=None, help="window length for flat trajectories (default: the labels')"
+        "--segment-length", type=int, default=None, help="window length for flat trajectories (default: the labels')"
     )
-    p.add_argument(
-        "--val-fraction",
-        type=float,
-        default=0.2,
-        help="fraction of labelled pairs held out (default: 0.2)",
-    )
-    p.add_argument("--seed", type=_integer(0), default=0, help="seed of the fit and of the sampling (default: 0)")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="fraction of labelled pairs held out (default: 0.2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fit and of the sampling (default: 0)")
     p.add_argument("--force", action="store_true", help="replace an existing --out that holds labels")
     p.set_defaults(func=_relabel)
 
@@ -523,12 +514,7 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--timeout", type=_real(0, low_open=True), default=None, help="human teacher: stop waiting after this many seconds"
     )
-    p.add_argument(
-        "--poll-interval",
-        type=float,
-        default=None,
-        help="human teacher: seconds between checks (default: 2)",
-    )
+    p.add_argument("--poll-interval", type=float, default=None, help="human teacher: seconds between checks (default: 2)")
     p.add_argument("--batch-prefix", default=None, help="human teacher: prefix of the store's batch names round-<k>")
     p.add_argument(
         "--learner",
@@ -692,7 +678,7 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument(
         "--refit-every", type=_integer(1), default=20, help="disagreement: refit after this many labels (default: 20)"
     )
-    s.add_argument("--ahead", type=_integer(1), default=3, help="pairs rendered ahead of the labeler (default: 3)")
+    s.add_argument("--ahead", type=_integer(0), default=3, help="pairs rendered ahead of the labeler (default: 3)")
     s.add_argument("--clip-size", type=_integer(16, 4096), default=128, help="clip width and height in pixels (default: 128)")
     s.add_argument("--fps", type=_integer(1, 240), default=15, help="clip frames per second (default: 15)")
     s.add_argument("--frame-step", type=_integer(1), default=2, help="replayed clips show every N-th step (default: 2)")

@@ -744,11 +744,6 @@ class ModelFileMixin:
         :param kwargs: attributes to change on load
         """
         if not trust_pickle:
-            if "policy_kwargs" in kwargs:
-                raise ValueError(
-                    f"{path}: policy_kwargs cannot be changed on load (the networks are rebuilt from the file's); "
-                    "pass custom_objects={'policy_kwargs': ...} to replace the file's"
-                )
             try:
                 return load_plain(
                     cls,
