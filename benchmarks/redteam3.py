@@ -496,7 +496,7 @@ def _loop_noise() -> Any:
 
 _ITERATE = ["iterate", "--env", "PointGoal-v0", "--out", str(TMP / "it")]
 _SERVE = ["label", "serve", "--store", str(TMP / "serve.db"), "--data", str(TMP / "d.npz")]
-_COLLECT = ["collect", "--env", "PointGoal-v0", "--out", str(TMP / "c.npz")]
+_COLLECT = ["collect", "--env", "PointGoal-v0", "--teacher", "return", "--out", str(TMP / "c.npz")]
 CLI = [
     *[(_ITERATE, "--action-noise", v) for v in ("nan", "inf", "-1")],
     *[(_ITERATE, "--rounds", v) for v in ("0", "-1", "2.5")],
@@ -504,7 +504,7 @@ CLI = [
     *[(_ITERATE, opt, "nan") for opt in ("--temperature", "--tie-tolerance", "--mistake-rate", "--beta-kl", "--timeout")],
     (_ITERATE, "--mistake-rate", "2"),
     (_ITERATE, "--seed", "-1"),
-    (_ITERATE, "--port", "70000"),
+    (_ITERATE + ["--teacher", "human", "--store", str(TMP / "it.db")], "--port", "70000"),
     (_ITERATE, "--workers", "0"),
     (_ITERATE, "--poll-interval", "0"),
     *[(_SERVE, "--clip-size", v) for v in ("-5", "0", "99999")],
@@ -533,7 +533,7 @@ for _base, _opt, _value in CLI:
             raise ValueError(err.getvalue())
         return code
 
-    case("cli", f"{' '.join(_base[:2])} {_opt} {_value}", rf"{re.escape(_opt)}\b.*(expected|must)")(_cli)
+    case("cli", f"{' '.join(_base[:2])} {_opt} {_value}", rf"{re.escape(_opt)}\b.*(expected|must|invalid \w+ value)")(_cli)
 
 
 # ---------------------------------------------------------------------- files written, run folders, the hub push

@@ -180,7 +180,9 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         help="perturbed-expert: LOW,HIGH range of the per-episode offset (metres) of the object/goal positions the "
         "expert sees (default: calibrated per task)",
     )
-    p.add_argument("--action-noise", type=float, default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)")
+    p.add_argument(
+        "--action-noise", type=_real(0), default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)"
+    )
     p.add_argument(
         "--behaviour-params",
         type=_json_object,
@@ -717,6 +719,9 @@ def _label_serve(args: argparse.Namespace) -> int:
         from sb3_cpl.label.store import LabelStore
     except ImportError as e:
         print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
+        return 2
+    if not 0 <= args.port <= 65535:  # before the store is opened: a refused command creates nothing
+        print(f"sb3-cpl label serve: error: --port must lie in 0..65535 (0: any free one), got {args.port}", file=sys.stderr)
         return 2
     try:
         store = LabelStore(args.store, overlap=args.overlap)

@@ -75,7 +75,8 @@ def test_all_tie_labels_warn(data):
             r"argument --clip-size: .*\[16, 4096\], got -5",
         ),
         (["label", "serve", "--store", "l.db", "--data", "d.npz", "--fps", "0"], r"argument --fps: .*\[1, 240\], got 0"),
-        (["collect", "--env", "PointGoal-v0", "--out", "x.npz", "--mistake-rate", "2"], "argument --mistake-rate"),
+        (["collect", "--env", "PointGoal-v0", "--out", "x.npz", "--mistake-rate", "2"], "--mistake-rate must lie in"),
+        (["collect", "--env", "drawer-open-v3", "--out", "x.npz", "--action-noise", "nan"], "argument --action-noise"),
     ],
 )
 def test_cli_options_are_checked_and_named(tmp_path, monkeypatch, capsys, argv, match):
@@ -120,3 +121,11 @@ def test_a_directory_or_a_file_below_a_file_as_a_save_path_is_named(data, tmp_pa
         data.save(tmp_path / "file" / "deeper" / "d.npz")
     assert (tmp_path / "file").read_text() == "keep"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.zip", "file"]  # no temporary file left
+
+
+def test_the_perturbed_expert_refuses_a_nan_action_noise():
+    pytest.importorskip("metaworld")
+    from sb3_cpl.data.generate.behaviour import PerturbedExpert
+
+    with pytest.raises(ValueError, match="action_noise must be a finite number >= 0, got nan"):
+        PerturbedExpert("drawer-open-v3", action_noise=float("nan"))

@@ -24,6 +24,7 @@ policy: a point mass; an SB3 model sampling its own actions).
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -169,8 +170,8 @@ class PerturbedExpert(BehaviourPolicy):
         lo, hi = (float(x) for x in strength)
         if not 0.0 <= lo <= hi:
             raise ValueError(f"strength must be a range (low, high) with 0 <= low <= high, got {strength!r}")
-        if action_noise < 0:
-            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        if not (math.isfinite(action_noise) and action_noise >= 0):
+            raise ValueError(f"action_noise must be a finite number >= 0, got {action_noise}")
         self.strength = (lo, hi)
         self.action_noise = float(action_noise)
         self.perturb_goal = bool(perturb_goal)
