@@ -120,7 +120,7 @@ def _read_zip(
     except zipfile.BadZipFile as e:
         raise UnsafeModelError(f"{path}: not an SB3 model file, or a damaged one (member {name!r}: {e})") from e
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UnsafeModelError(f"{path}: member 'data' is not valid JSON ({e})") from e
+        raise UnsafeModelError(f"{path}: not an SB3 model file: member 'data' is not valid JSON ({e})") from e
     except RecursionError as e:  # before RuntimeError, its base class
         raise UnsafeModelError(f"{path}: 'data' is nested too deeply to be a model's parameters") from e
     except (RuntimeError, pickle.UnpicklingError) as e:  # weights_only refuses anything but tensors and plain containers
