@@ -4,12 +4,61 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import sys
 from collections import Counter
 from collections.abc import Sequence
 from typing import Any
+
+
+def _integer(low: int, high: int | None = None) -> Any:
+    """An argparse type: a whole number in [low, high] (argparse names the option in its error).
+
+    :param low: the smallest value allowed
+    :param high: the largest value allowed (None: no limit)
+    """
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            where = f">= {low}" if high is None else f"in [{low}, {high}]"
+            raise argparse.ArgumentTypeError(f"expected a whole number {where}, got {value}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def _real(low: float, high: float | None = None, low_open: bool = False, high_open: bool = False) -> Any:
+    """An argparse type: a finite number between ``low`` and ``high`` (argparse names the option in its error).
+
+    :param low: the lower bound
+    :param high: the upper bound (None: no limit)
+    :param low_open: ``low`` itself is refused
+    :param high_open: ``high`` itself is refused
+    """
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        ok = math.isfinite(value) and (value > low if low_open else value >= low)
+        if high is not None:
+            ok = ok and (value < high if high_open else value <= high)
+        if not ok:
+            lo = f"{'(' if low_open else '['}{low}"
+            hi = "inf)" if high is None else f"{high}{')' if high_open else ']'}"
+            raise argparse.ArgumentTypeError(f"expected a finite number in {lo}, {hi}, got {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
 
 
 def _floats(text: str) -> tuple[float, float]:
@@ -133,7 +182,9 @@ def _add_collect_parser(sub: argparse._SubParsersAction) -> None:
         help="perturbed-expert: LOW,HIGH range of the per-episode offset (metres) of the object/goal positions the "
         "expert sees (default: calibrated per task)",
     )
-    p.add_argument("--action-noise", type=float, default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)")
+    p.add_argument(
+        "--action-noise", type=_real(0), default=None, help="std of the Gaussian action noise (perturbed-expert: 0.3)"
+    )
     p.add_argument(
         "--behaviour-params",
         type=_json_object,
@@ -398,7 +449,7 @@ def _add_push_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--algo", required=True, help="algorithm, e.g. cpl (required)")
     p.add_argument("--env", required=True, help="env id (required)")
     p.add_argument("-f", "--folder", default="logs", help="rl-zoo3's log folder (default: logs)")
-    p.add_argument("--exp-id", type=int, default=0, help="run id (default: 0, the latest)")
+    p.add_argument("--exp-id", type=_integer(0), default=0, help="run id (default: 0, the latest)")
     p.add_argument("-orga", "--organization", required=True, help="Hub user or organisation (required)")
     p.add_argument("-name", "--repo-name", default=None, help="repository name (default: <algo>-<env>)")
     p.add_argument("--local-dir", default=None, help="where to write the folder (default: hub/<algo>-<env>)")
@@ -441,8 +492,8 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
         "--teacher", default="return", help="return, regret (Meta-World) or human (needs --store) (default: return)"
     )
     p.add_argument("--rounds", type=int, default=4, help="total number of rounds (default: 4)")
-    p.add_argument("--queries", type=int, default=50, help="pairs asked per round (default: 50)")
-    p.add_argument("--seed", type=int, default=0, help="seed of everything (default: 0)")
+    p.add_argument("--queries", type=_integer(1), default=50, help="pairs asked per round (default: 50)")
+    p.add_argument("--seed", type=_integer(0), default=0, help="seed of everything (default: 0)")
     p.add_argument("--out", required=True, help="the run folder; an existing one is resumed (required)")
     p.add_argument("--query", default="random", choices=["random", "disagreement"], help="query selection (default: random)")
     p.add_argument(
@@ -470,7 +521,9 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
         help="human teacher with --serve: a file holding the page's token (default: $SB3_CPL_LABEL_TOKEN if set; "
         "a --host other than loopback needs one)",
     )
-    p.add_argument("--timeout", type=float, default=None, help="human teacher: stop waiting after this many seconds")
+    p.add_argument(
+        "--timeout", type=_real(0, low_open=True), default=None, help="human teacher: stop waiting after this many seconds"
+    )
     p.add_argument("--poll-interval", type=float, default=None, help="human teacher: seconds between checks (default: 2)")
     p.add_argument("--batch-prefix", default=None, help="human teacher: prefix of the store's batch names round-<k>")
     p.add_argument(
@@ -482,20 +535,30 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--ppo-steps", type=int, default=None, help="ppo_rlhf: PPO's online transitions per round (default: 20000)")
     p.add_argument("--n-envs", type=int, default=None, help="ppo_rlhf: PPO's environments (default: 4)")
-    p.add_argument("--beta-kl", type=float, default=None, help="ppo_rlhf: KL coefficient to the BC reference (default: 2)")
+    p.add_argument("--beta-kl", type=_real(0), default=None, help="ppo_rlhf: KL coefficient to the BC reference (default: 2)")
     p.add_argument(
-        "--steps", type=int, default=2000, help="CPL (ppo_rlhf: reward-model) gradient steps per round (default: 2000)"
+        "--steps", type=_integer(1), default=2000, help="CPL (ppo_rlhf: reward-model) gradient steps per round (default: 2000)"
     )
-    p.add_argument("--episodes", type=int, default=None, help="rollout episodes per round (default: 100 toy, 50 Meta-World)")
-    p.add_argument("--segments-per-episode", type=int, default=2, help="segments cut from each episode (default: 2)")
-    p.add_argument("--segment-length", type=int, default=None, help="steps per segment (default: 10 toy, 64 Meta-World)")
-    p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: collect's)")
-    p.add_argument("--action-noise", type=float, default=0.3, help="std of the exploration noise (default: 0.3)")
-    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per round (default: 100 toy, 25)")
-    p.add_argument("--temperature", type=float, default=0.0, help="Bradley-Terry temperature of synthetic labels (default: 0)")
-    p.add_argument("--mistake-rate", type=float, default=0.0, help="probability of a flipped synthetic label (default: 0)")
-    p.add_argument("--tie-tolerance", type=float, default=0.0, help="score differences counted as ties (default: 0)")
-    p.add_argument("--workers", type=int, default=None, help="rollout worker processes (default: the number of cores)")
+    p.add_argument(
+        "--episodes", type=_integer(1), default=None, help="rollout episodes per round (default: 100 toy, 50 Meta-World)"
+    )
+    p.add_argument("--segments-per-episode", type=_integer(1), default=2, help="segments cut from each episode (default: 2)")
+    p.add_argument(
+        "--segment-length", type=_integer(1), default=None, help="steps per segment (default: 10 toy, 64 Meta-World)"
+    )
+    p.add_argument("--episode-length", type=_integer(1), default=None, help="steps per episode (default: collect's)")
+    p.add_argument("--action-noise", type=_real(0), default=0.3, help="std of the exploration noise (default: 0.3)")
+    p.add_argument(
+        "--eval-episodes", type=_integer(1), default=None, help="evaluation episodes per round (default: 100 toy, 25)"
+    )
+    p.add_argument(
+        "--temperature", type=_real(0), default=0.0, help="Bradley-Terry temperature of synthetic labels (default: 0)"
+    )
+    p.add_argument(
+        "--mistake-rate", type=_real(0, 1), default=0.0, help="probability of a flipped synthetic label (default: 0)"
+    )
+    p.add_argument("--tie-tolerance", type=_real(0), default=0.0, help="score differences counted as ties (default: 0)")
+    p.add_argument("--workers", type=_integer(1), default=None, help="rollout worker processes (default: the number of cores)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=_iterate)
 
@@ -574,6 +637,12 @@ def _iterate(args: argparse.Namespace) -> int:
     except (ValueError, TypeError, ImportError, FileNotFoundError, TimeoutError) as e:
         print(f"sb3-cpl iterate: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            f"sb3-cpl iterate: interrupted; the finished rounds are kept in {args.out} (the same command resumes)",
+            file=sys.stderr,
+        )
+        return 130
     print(f"written: {args.out}/history.json, {args.out}/policy.zip")
     return 0
 
@@ -628,16 +697,18 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--token-file", default=None, help="a file holding the token (its first line)")
     s.add_argument("--batch", default=None, help="serve and add queries of this batch only (default: all)")
-    s.add_argument("--pairs", type=int, default=None, help="random pairs per data file (default: #segments, <= 1000)")
+    s.add_argument("--pairs", type=_integer(1), default=None, help="random pairs per data file (default: #segments, <= 1000)")
     s.add_argument("--pairs-from", default=None, help=".npy/.npz of (M, 2) pairs, or a dataset whose pairs to ask")
-    s.add_argument("--overlap", type=int, default=None, help="labels per query from different labelers (default: 1)")
+    s.add_argument("--overlap", type=_integer(1), default=None, help="labels per query from different labelers (default: 1)")
     s.add_argument("--query", default="random", choices=["random", "disagreement"], help="query order (default: random)")
-    s.add_argument("--refit-every", type=int, default=20, help="disagreement: refit after this many labels (default: 20)")
-    s.add_argument("--ahead", type=int, default=3, help="pairs rendered ahead of the labeler (default: 3)")
-    s.add_argument("--clip-size", type=int, default=128, help="clip width and height in pixels (default: 128)")
-    s.add_argument("--fps", type=int, default=15, help="clip frames per second (default: 15)")
-    s.add_argument("--frame-step", type=int, default=2, help="replayed clips show every N-th step (default: 2)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the random pairs (default: 0)")
+    s.add_argument(
+        "--refit-every", type=_integer(1), default=20, help="disagreement: refit after this many labels (default: 20)"
+    )
+    s.add_argument("--ahead", type=_integer(0), default=3, help="pairs rendered ahead of the labeler (default: 3)")
+    s.add_argument("--clip-size", type=_integer(16, 4096), default=128, help="clip width and height in pixels (default: 128)")
+    s.add_argument("--fps", type=_integer(1, 240), default=15, help="clip frames per second (default: 15)")
+    s.add_argument("--frame-step", type=_integer(1), default=2, help="replayed clips show every N-th step (default: 2)")
+    s.add_argument("--seed", type=_integer(0), default=0, help="seed of the random pairs (default: 0)")
     s.add_argument(
         "--instructions", default=None, metavar="FILE", help="a Markdown file of task instructions shown above the clips"
     )
@@ -769,6 +840,9 @@ def _label_serve(args: argparse.Namespace) -> int:
         from sb3_cpl.label.store import LabelStore, sqlite_file, store_url
     except ImportError as e:
         print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
+        return 2
+    if not 0 <= args.port <= 65535:  # before the store is opened: a refused command creates nothing
+        print(f"sb3-cpl label serve: error: --port must lie in 0..65535 (0: any free one), got {args.port}", file=sys.stderr)
         return 2
     try:
         token = _label_token(args.token, args.token_file)

@@ -23,7 +23,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_cpl.common.checks import NonFiniteLossError
+from sb3_cpl.common.checks import NonFiniteLossError, check_integer
 from sb3_cpl.common.device_metrics import DeviceMetrics
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.safe_load import ModelFileMixin
@@ -168,6 +168,24 @@ class _StepProgressBar(ProgressBarCallback):
         return True
 
 
+def rng_state_tensor(state: Any, name: str) -> th.Tensor:
+    """A saved random stream's state (a list of bytes, or the array older files hold) as torch's ByteTensor.
+
+    :param state: the saved state
+    :param name: which stream (for the message)
+    :raises ValueError: when it is not a sequence of bytes
+    """
+    try:
+        values = np.asarray(state)
+        if values.ndim != 1 or values.dtype.kind not in "iu" or values.size == 0:
+            raise ValueError
+        if values.min() < 0 or values.max() > 255:
+            raise ValueError
+    except (ValueError, TypeError):
+        raise ValueError(f"the saved random stream '_rng_states[{name!r}]' is not a sequence of bytes") from None
+    return th.from_numpy(values.astype(np.uint8))
+
+
 class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     """Base class of the algorithms that learn from a :class:`PreferenceDataset` without acting.
 
@@ -308,6 +326,14 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         """
         data = resolve(pref_data, self.env)
         data.check_spaces(self.observation_space, self.action_space)
+        if data.label is not None and len(data.label) and bool(np.all(data.label == 0.5)):
+            warnings.warn(
+                f"{data.source or 'dataset'}: field 'label': all {len(data.label)} labels are ties (0.5): the "
+                "preferences carry no signal (the loss only pulls the two segments together) and the accuracy is "
+                "undefined (NaN); label some pairs one way",
+                UserWarning,
+                stacklevel=2,
+            )
         self.pref_data = data
         if getattr(self, "_split_seed", None) is None:  # drawn once and saved: a reload holds out the same segments
             self._split_seed = self.seed if self.seed is not None else int(np.random.SeedSequence().generate_state(1)[0])
@@ -325,11 +351,12 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self._restore_rng_states()
 
     # The random streams a resumed run needs to repeat an uninterrupted one exactly: the batch sampler's
-    # generator and torch's global generator (dropout). Saved with the model, restored by set_preference_data.
+    # generator and torch's global generator (dropout). Saved with the model (as plain lists of bytes: the file's
+    # ``data`` stays JSON), restored by set_preference_data.
     def _capture_rng_states(self) -> None:
         self._rng_states: dict[str, Any] | None = {
-            "torch": th.get_rng_state().numpy().copy(),
-            "sampler": None if self.sampler is None else self.sampler.generator.get_state().numpy().copy(),
+            "torch": th.get_rng_state().tolist(),
+            "sampler": None if self.sampler is None else self.sampler.generator.get_state().tolist(),
             "sampler_device": None if self.sampler is None else self.sampler.device.type,
         }
 
@@ -345,8 +372,8 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         if self.sampler is None:
             return
         if states is not None:
-            self.sampler.generator.set_state(th.from_numpy(states["sampler"]))
-            th.set_rng_state(th.from_numpy(states["torch"]))
+            self.sampler.generator.set_state(rng_state_tensor(states["sampler"], "sampler"))
+            th.set_rng_state(rng_state_tensor(states["torch"], "torch"))
         self._rng_states = None  # used once: a later set_preference_data starts fresh streams
 
     def _excluded_save_params(self) -> list[str]:
@@ -524,6 +551,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         :param reset_num_timesteps: start counting steps (and schedules) from 0
         :param progress_bar: show a progress bar (tqdm + rich)
         """
+        check_integer("total_timesteps", total_timesteps, 0)
         if self.sampler is None:
             raise ValueError(
                 f"{type(self).__name__} has no preference data: pass pref_data=... or call set_preference_data() "

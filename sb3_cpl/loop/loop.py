@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 import time
@@ -50,6 +51,7 @@ from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 from sb3_cpl.data.generate.teachers import check_label_noise, discounted_sum
 from sb3_cpl.loop.behaviours import default_behaviour
 from sb3_cpl.loop.queries import check_query_method, select_queries
+from sb3_cpl.loop.state import read_json
 from sb3_cpl.loop.teachers import HumanTeacher, SyntheticTeacher, check_loop_teacher
 
 DONE = "DONE"
@@ -157,8 +159,8 @@ class LoopConfig:
         for name in ("queries", "steps", "episodes", "segments_per_episode", "segment_length", "eval_episodes"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.action_noise < 0:
-            raise ValueError(f"action_noise must be >= 0, got {self.action_noise}")
+        if not (math.isfinite(self.action_noise) and self.action_noise >= 0):
+            raise ValueError(f"action_noise must be a finite number >= 0, got {self.action_noise}")
         if self.candidate_factor < 1:
             raise ValueError(f"candidate_factor must be >= 1, got {self.candidate_factor}")
         for name in ("ensemble_size", "ensemble_steps"):
@@ -353,7 +355,7 @@ class IterativeCPL:
         path = self.out / "config.json"
         mine = self.config.to_dict()
         if path.exists():
-            saved = json.loads(path.read_text())
+            saved = read_json(path)
             for key in sorted(set(saved) | set(mine)):
                 if saved.get(key) != mine.get(key):
                     raise ValueError(
@@ -373,7 +375,7 @@ class IterativeCPL:
         entries = []
         k = 0
         while (self.round_dir(k) / DONE).exists():
-            entries.append(json.loads((self.round_dir(k) / DONE).read_text()))
+            entries.append(read_json(self.round_dir(k) / DONE))
             k += 1
         return entries
 
@@ -535,7 +537,7 @@ class IterativeCPL:
         """Every pair asked in rounds before ``k``, answered or skipped (pool indices)."""
         asked = [np.zeros((0, 2), np.int64)]
         for j in range(k):
-            record = json.loads((self.round_dir(j) / "queries.json").read_text())
+            record = read_json(self.round_dir(j) / "queries.json")
             asked.append(np.asarray(record["pairs"], dtype=np.int64).reshape(-1, 2))
         return np.concatenate(asked)
 
@@ -560,7 +562,7 @@ class IterativeCPL:
         cfg = self.config
         path = self.round_dir(k) / "queries.json"
         if path.exists():
-            return np.asarray(json.loads(path.read_text())["pairs"], dtype=np.int64).reshape(-1, 2)
+            return np.asarray(read_json(path)["pairs"], dtype=np.int64).reshape(-1, 2)
         env = gym.make(cfg.env_id, disable_env_checker=True, **cfg.env_kwargs)
         obs_space, act_space = env.observation_space, env.action_space
         env.close()
