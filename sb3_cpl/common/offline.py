@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import inspect
 import math
 import sys
 import time
 import warnings
 from abc import abstractmethod
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
@@ -39,6 +40,19 @@ Precision = Literal["auto", "fp32", "bf16"]
 PRECISIONS = ("auto", "fp32", "bf16")
 #: ``(obs, actions) -> log pi(a|s)`` of a batch of steps
 LogProbFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
+
+
+def constructor_arguments(parent: type, values: Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
+    """The arguments of ``parent.__init__`` taken by name from a subclass constructor's ``locals()``: how an algorithm
+    passes the arguments it shares with its base class on (``super().__init__(**constructor_arguments(Base,
+    locals()))``) without a second copy of the list. A name the subclass does not have keeps the parent's default.
+
+    :param parent: the base class whose constructor is called
+    :param values: the subclass constructor's ``locals()`` (after it has resolved its own values)
+    :param overrides: arguments given explicitly instead
+    """
+    names = [n for n in inspect.signature(parent).parameters if n not in ("args", "kwargs")]
+    return {n: values[n] for n in names if n in values} | overrides
 
 
 def check_training_options(precision: str, chunk_size: int | None) -> None:

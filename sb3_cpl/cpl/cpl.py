@@ -13,7 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_cpl.common.losses import bc_loss, cpl_loss, preference_accuracy, segment_advantage
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, PreferenceBatch, winners
 from sb3_cpl.common.utils import PrefData
@@ -153,25 +153,7 @@ class CPL(OfflinePreferenceAlgorithm):
         self.ref_policy: PreferencePolicy | None = None
         self._bc_done = bc_steps == 0
         self._cpl_steps: int | None = None  # CPL-phase steps since BC ended (the warm-up counts them)
-        super().__init__(
-            policy,
-            env,
-            pref_data,
-            learning_rate,
-            batch_size=batch_size,
-            mode=mode,
-            segment_length=segment_length,
-            val_fraction=val_fraction,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            precision=precision,
-            chunk_size=chunk_size,
-            ema_decay=ema_decay,
-            _init_setup_model=_init_setup_model,
-        )
+        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
 
     def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach the training data (see the base class). With ``relabel``, the few labelled pairs first teach a

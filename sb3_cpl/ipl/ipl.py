@@ -32,7 +32,7 @@ from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
 from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
 from sb3_cpl.common.losses import ipl_loss, preference_accuracy
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
 from sb3_cpl.common.utils import PrefData
@@ -141,25 +141,7 @@ class IPL(OfflinePreferenceAlgorithm):
         self.max_weight = max_weight
         self.critic_net_arch = None if critic_net_arch is None else list(critic_net_arch)
         self.n_critics = n_critics
-        super().__init__(
-            policy,
-            env,
-            pref_data,
-            learning_rate,
-            batch_size=batch_size,
-            mode=mode,
-            segment_length=segment_length,
-            val_fraction=val_fraction,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            precision=precision,
-            chunk_size=chunk_size,
-            ema_decay=ema_decay,
-            _init_setup_model=_init_setup_model,
-        )
+        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
 
     # ------------------------------------------------------------------ setup
     def _setup_networks(self) -> None:

@@ -28,7 +28,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 
 from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, rng_state_tensor
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments, rng_state_tensor
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.common.sampler import ModeOrAuto
@@ -240,25 +240,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         self._transitions: dict[str, th.Tensor] | None = None
         self._transition_generator: th.Generator | None = None
         self._transition_state: Any = None  # a saved run's transition stream, set when it is rebuilt
-        super().__init__(
-            policy,
-            env,
-            pref_data,
-            learning_rate,
-            batch_size=batch_size,
-            mode=mode,
-            segment_length=segment_length,
-            val_fraction=val_fraction,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            precision=precision,
-            chunk_size=chunk_size,
-            ema_decay=ema_decay,
-            _init_setup_model=_init_setup_model,
-        )
+        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
 
     # ------------------------------------------------------------------ setup
     def _setup_networks(self) -> None:

@@ -35,7 +35,7 @@ from gymnasium import spaces
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_cpl.common.losses import bc_loss, cpl_loss, ppl_segment_score, preference_accuracy
-from sb3_cpl.common.offline import Precision
+from sb3_cpl.common.offline import Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import BCData, ModeOrAuto, PreferenceBatch, winners
 from sb3_cpl.common.utils import PrefData
@@ -164,32 +164,8 @@ class PPL(CPL):
                 UserWarning,
                 stacklevel=2,
             )
-        super().__init__(
-            policy,
-            env,
-            pref_data,
-            learning_rate,
-            batch_size=batch_size,
-            alpha=alpha,
-            contrastive_bias=contrastive_bias,
-            bc_steps=0 if bc_steps is None else bc_steps,
-            bc_coef=bc_coef,
-            bc_data=bc_data,
-            lr_warmup_steps=lr_warmup_steps,
-            kl_reference=False,
-            mode=mode,
-            segment_length=segment_length,
-            val_fraction=val_fraction,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            precision=precision,
-            chunk_size=chunk_size,
-            ema_decay=ema_decay,
-            _init_setup_model=_init_setup_model,
-        )
+        bc_steps = 0 if bc_steps is None else bc_steps  # the form's share is fixed at the first learn()
+        super().__init__(**constructor_arguments(CPL, locals(), kl_reference=False))
 
     def _check_phases(self, total_timesteps: int) -> None:
         fraction = getattr(self, "_bc_fraction", None)

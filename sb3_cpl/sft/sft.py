@@ -13,7 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_cpl.common.losses import bc_loss
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision
+from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import SFT_DATA, ModeOrAuto, SFTData, winners
 from sb3_cpl.common.utils import PrefData
@@ -99,25 +99,7 @@ class SFT(OfflinePreferenceAlgorithm):
         self.bc_data = bc_data
         self.top_fraction = float(top_fraction)
         self.bc_steps = bc_steps
-        super().__init__(
-            policy,
-            env,
-            pref_data,
-            learning_rate,
-            batch_size=batch_size,
-            mode=mode,
-            segment_length=segment_length,
-            val_fraction=val_fraction,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            precision=precision,
-            chunk_size=chunk_size,
-            ema_decay=ema_decay,
-            _init_setup_model=_init_setup_model,
-        )
+        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
 
     def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach the training data (see the base class); with ``bc_data="top"`` also rank the training segments
