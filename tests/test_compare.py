@@ -75,12 +75,9 @@ def test_the_reward_relabelling_is_recorded_as_run(tmp_path):
     pt = _run(tmp_path, "pt", "--reward-steps", "5", "--pt-embed-dim", "8")["hyperparameters"]
     result = _run(tmp_path, "piql", "--reward-steps", "5", "--reward-normalization", "standardize")
     piql = result["hyperparameters"]
-    import inspect
-
     from sb3_cpl import PT
 
-    default = inspect.signature(PT.__init__).parameters["reward_normalization"].default
-    assert pt["reward_schedule"] == "sequential" and pt["reward_normalization"] == default
+    assert pt["reward_schedule"] == "sequential" and pt["reward_normalization"] == PT.default_reward_normalization
     assert piql["reward_schedule"] == "joint" and piql["reward_normalization"] == "standardize"
     assert 0.0 <= result["reward_train_accuracy"] <= 1.0 and result["reward_stats"][1] > 0
 

@@ -178,7 +178,7 @@ def test_one_check_env_id() -> None:
     from sb3_cpl.data.generate.config import CollectConfig
     from sb3_cpl.envs.registry import UnknownEnvIdError, check_env_id
 
-    assert checks.check_env_id is check_env_id and checks.UnknownEnvIdError is UnknownEnvIdError
+    assert not hasattr(checks, "check_env_id")  # one home: sb3_cpl.envs.registry (no alias elsewhere)
     with pytest.raises(UnknownEnvIdError, match="unknown environment id 'drawer-opn-v3'; did you mean 'drawer-open-v3'"):
         CollectConfig.from_preset("drawer-opn-v3")
 

@@ -93,7 +93,7 @@ class SFT(OfflinePreferenceAlgorithm):
         if bc_data not in SFT_DATA:
             raise ValueError(f"bc_data must be one of {SFT_DATA}, got {bc_data!r}")
         if isinstance(bc_steps, bool) or not isinstance(bc_steps, (int, np.integer)) or bc_steps < 0:
-            raise ValueError(f"bc_steps must be an integer >= 0, got {bc_steps!r}")
+            raise ValueError(f"bc_steps must be >= 0 (an integer), got {bc_steps!r}")
         if isinstance(top_fraction, bool) or not (isinstance(top_fraction, (int, float)) and 0.0 < top_fraction <= 1.0):
             raise ValueError(f"top_fraction must be a number in (0, 1], got {top_fraction!r}")
         self.bc_data = bc_data
