@@ -176,7 +176,7 @@ def test_the_task_table_feeds_the_calibration_and_the_named_datasets() -> None:
 def test_one_check_env_id() -> None:
     from sb3_cpl.common import checks
     from sb3_cpl.data.generate.config import CollectConfig
-    from sb3_cpl.envs.registry import UnknownEnvIdError, check_env_id
+    from sb3_cpl.envs.registry import UnknownEnvIdError
 
     assert not hasattr(checks, "check_env_id")  # one home: sb3_cpl.envs.registry (no alias elsewhere)
     with pytest.raises(UnknownEnvIdError, match="unknown environment id 'drawer-opn-v3'; did you mean 'drawer-open-v3'"):
