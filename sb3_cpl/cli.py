@@ -508,6 +508,18 @@ def _add_iterate_parser(sub: argparse._SubParsersAction) -> None:
         choices=["reward", "cpl"],
         help="disagreement of an ensemble of reward models or of CPL policies (their advantages) (default: reward)",
     )
+    p.add_argument(
+        "--relabel",
+        action="store_true",
+        help="cpl learner: before each round's training, a segment classifier fitted on the labels so far relabels "
+        "random pairs of all the round's segments, keeping the confident ones (CPL(relabel=...))",
+    )
+    p.add_argument(
+        "--relabel-confidence",
+        type=_real(0.5, 1.0, high_open=True),
+        default=None,
+        help="with --relabel: the classifier's confidence a relabelled pair needs (default: 0.6)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--warm-start", dest="warm_start", action="store_true", default=False, help="train on from the last policy")
     g.add_argument("--from-scratch", dest="warm_start", action="store_false", help="train a new policy each round (default)")
@@ -597,10 +609,17 @@ def _iterate(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             return error(f"{flag} must be >= 1, got {value}")
     learner: dict[str, Any] = {"warm_start": args.warm_start}
+    if args.relabel_confidence is not None and not args.relabel:
+        return error("--relabel-confidence applies with --relabel only")
+    if args.relabel:
+        relabel: dict[str, Any] = {"seed": args.seed}
+        if args.relabel_confidence is not None:
+            relabel["min_confidence"] = args.relabel_confidence
+        learner["cpl_kwargs"] = {"relabel": relabel}
     loop_class: type[IterativeCPL] = IterativeCPL
     if args.learner == "ppo_rlhf":
-        if args.warm_start:
-            return error("--warm-start applies to --learner cpl only")
+        if args.warm_start or args.relabel:
+            return error("--warm-start and --relabel apply to --learner cpl only")
         loop_class = IterativeRLHF
         learner = {"ppo_steps": args.ppo_steps, "n_envs": args.n_envs, "beta_kl": args.beta_kl}
     learner |= {"host": args.host, "port": args.port, "poll_interval": args.poll_interval, "batch_prefix": args.batch_prefix}

@@ -376,3 +376,15 @@ def test_relabeling_inside_the_loop_and_a_resumed_run_relabels_alike(tmp_path):
     for k in (0, 1):
         a, b = tmp_path / "a" / f"round-{k:03d}", tmp_path / "b" / f"round-{k:03d}"
         assert _files(a)["labels.npz"] == _files(b)["labels.npz"]
+
+
+def test_iterate_relabel_flag_relabels_each_round(tmp_path):
+    from sb3_cpl.cli import main
+
+    out = tmp_path / "r"
+    args = ["iterate", "--env", ENV, "--teacher", "return", "--rounds", "1", "--queries", "10", "--seed", "1"]
+    args += ["--out", str(out), "--steps", "30", "--episodes", "20", "--eval-episodes", "2", "--workers", "1"]
+    assert main([*args, "--no-progress", "--relabel", "--relabel-confidence", "0.7"]) == 0
+    entry = json.loads((out / "round-000" / "DONE").read_text())
+    assert entry["relabel"]["n_labelled"] == 10 and entry["relabel"]["min_confidence"] == 0.7
+    assert main([*args[:-2], "--out", str(tmp_path / "s"), "--relabel-confidence", "0.7"]) == 2  # needs --relabel
