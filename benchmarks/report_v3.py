@@ -35,6 +35,8 @@ V2_RESULTS = HERE / "results" / "dense_v2_hard"
 COST_RANK = {"fbc": 0, "fbc10": 0, "fbc50": 0, "sft": 0, "sft_bcpre": 0, "cpl": 1, "cpl_zoo": 1, "piql": 2, "ipl": 2}
 #: a curve whose last third rises faster than this (success points per 10k steps) is called still rising
 RISING = 5.0
+#: the seeds a method needs on a task before the report picks between methods there
+PICK_SEEDS = 3
 
 
 def holm(pvalues: list[float]) -> list[float]:
@@ -158,8 +160,11 @@ def report(plan: Any, results: Path, v2: Path = V2_RESULTS) -> list[str]:
         "",
     ]
     others = [m for m in headline[1:] if any(get(t, ref, m) for t in tasks)]
-    lines += ["| task | " + " | ".join(f"− {LABELS[m]}" for m in others) + " |", "|---|" + "---|" * len(others)]
-    for t in tasks:
+    if not others:
+        lines += [f"- none yet: no method shares 2 or more seeds with {LABELS[ref]} on a task", ""]
+    else:
+        lines += ["| task | " + " | ".join(f"− {LABELS[m]}" for m in others) + " |", "|---|" + "---|" * len(others)]
+    for t in tasks if others else []:
         cells = []
         for m in others:
             got = get(t, ref, m)
@@ -198,8 +203,11 @@ def report(plan: Any, results: Path, v2: Path = V2_RESULTS) -> list[str]:
     # what to pick, per task: the text's numbers come from here
     picks = []
     for t in tasks:
-        means = {m: np.mean([r["final_success"] for r in table[t][m]]) for m in headline if table[t].get(m)}
+        means = {
+            m: np.mean([r["final_success"] for r in table[t][m]]) for m in headline if len(table[t].get(m, [])) >= PICK_SEEDS
+        }
         if not means:
+            picks.append(f"- **{t}**: not yet (no method has {PICK_SEEDS} seeds here)")
             continue
         order = sorted(means, key=lambda m: -means[m])
         best = order[0]
