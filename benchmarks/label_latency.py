@@ -30,7 +30,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
 
 def stats(ms: list[float]) -> dict[str, float]:
@@ -48,7 +47,8 @@ def stats(ms: list[float]) -> dict[str, float]:
 def run_page(driver, url: str, n_labels: int, think_s: float) -> list[float]:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.keys import Keys
-    from test_label_page import wait_for
+
+    from benchmarks.browser import wait_for
 
     keys = [Keys.ARROW_LEFT, Keys.ARROW_RIGHT, Keys.ARROW_DOWN]
     driver.get(url)
@@ -72,8 +72,7 @@ def main() -> None:
     parser.add_argument("--out", default=str(ROOT / "benchmarks/results/label_latency.json"))
     args = parser.parse_args()
 
-    from test_label_page import make_driver
-
+    from benchmarks.browser import make_driver
     from sb3_cpl.common.provenance import cpu_name
     from sb3_cpl.data.dataset import atomic_write
     from sb3_cpl.label.demo import metaworld_segments

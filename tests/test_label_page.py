@@ -6,45 +6,22 @@ Set ``SB3_CPL_SCREENSHOT=docs/label_page.png`` to refresh the README's screensho
 from __future__ import annotations
 
 import os
-import shutil
 import time
 
 import pytest
 
+from benchmarks import browser
+from benchmarks.browser import wait_for
 from sb3_cpl.label.server import serve_in_thread
 from sb3_cpl.label.store import LabelStore
-
-CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 
 
 def make_driver(width: int = 1040, height: int = 760):
     """A headless Chromium (skips the test when the binaries or selenium are missing)."""
-    webdriver = pytest.importorskip("selenium.webdriver")
-    from selenium.webdriver.chrome.options import Options
-    from selenium.webdriver.chrome.service import Service
-
-    chromium = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
-    driver = CHROMEDRIVER if os.path.exists(CHROMEDRIVER) else shutil.which("chromedriver")
-    if not chromium or not driver:
+    pytest.importorskip("selenium.webdriver")
+    if browser.find_browser() is None:
         pytest.skip("Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
-    opts = Options()
-    opts.binary_location = chromium
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--mute-audio"):
-        opts.add_argument(arg)
-    opts.add_argument(f"--window-size={width},{height}")
-    opts.add_argument("--autoplay-policy=no-user-gesture-required")
-    return webdriver.Chrome(service=Service(driver), options=opts)
-
-
-def wait_for(driver, script: str, timeout: float = 60.0):
-    """Poll a JavaScript expression until it is truthy; return its value."""
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        value = driver.execute_script("return " + script)
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {script!r}; page: {driver.execute_script('return window.sb3cpl')}")
+    return browser.make_driver(width, height)
 
 
 def press(driver, key: str) -> None:

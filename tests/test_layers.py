@@ -120,3 +120,18 @@ def test_no_module_only_re_exports_another():
         ):
             aliases.append(name)
     assert not aliases, aliases
+
+
+def test_benchmark_scripts_never_import_the_tests():
+    """The evidence does not depend on the test suite (helpers both need live in benchmarks/ or the package)."""
+    offenders = []
+    for path in (PKG.parent / "benchmarks").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            if any(n == "tests" or n.startswith(("tests.", "test_", "conftest")) for n in names):
+                offenders.append(f"{path.relative_to(PKG.parent)}:{node.lineno}")
+        if '"tests"' in path.read_text() and "sys.path" in path.read_text():
+            offenders.append(f"{path.relative_to(PKG.parent)}: puts tests/ on sys.path")
+    assert not offenders, offenders

@@ -9,6 +9,7 @@ import pytest
 import torch as th
 
 import sb3_cpl.ppl.ppl as ppl_module
+from benchmarks.ppl_kl_probe import MUTATIONS  # the broken losses (one copy for this test and the probe)
 from sb3_cpl import PPL, DatasetError, PreferenceDataset
 from sb3_cpl.common.losses import ppl_loss, ppl_segment_score, segment_advantage
 from tests.conftest import success_rate
@@ -85,13 +86,6 @@ def _train(data: PreferenceDataset, steps: int = STEPS, **kw: object) -> PPL:
 def test_ppl_learns_the_toy(point_data: PreferenceDataset) -> None:
     good = success_rate(_train(point_data), n_episodes=100)
     assert good >= PPL_MIN_SUCCESS, good  # measured 0.55 (seed 0); the same run with kl_coef=0 (CPL, lambda=1): 0.18
-
-
-MUTATIONS = {
-    "sign_flipped": lambda score: lambda *a, **k: -score(*a, **k),
-    # the KL term dropped: CPL's alpha * sum log pi with the same lambda = 1
-    "kl_dropped": lambda score: lambda lp, blp, mask, alpha, gamma, kl_coef=1.0: score(lp, blp, mask, alpha, gamma, 0.0),
-}
 
 
 @pytest.mark.parametrize("mutation", sorted(MUTATIONS))
