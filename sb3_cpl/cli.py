@@ -618,8 +618,9 @@ def _iterate(args: argparse.Namespace) -> int:
         learner["cpl_kwargs"] = {"relabel": relabel}
     loop_class: type[IterativeCPL] = IterativeCPL
     if args.learner == "ppo_rlhf":
-        if args.warm_start or args.relabel:
-            return error("--warm-start and --relabel apply to --learner cpl only")
+        for flag, given in (("--warm-start", args.warm_start), ("--relabel", args.relabel)):
+            if given:
+                return error(f"{flag} applies to --learner cpl only")
         loop_class = IterativeRLHF
         learner = {"ppo_steps": args.ppo_steps, "n_envs": args.n_envs, "beta_kl": args.beta_kl}
     learner |= {"host": args.host, "port": args.port, "poll_interval": args.poll_interval, "batch_prefix": args.batch_prefix}
