@@ -50,8 +50,6 @@ FORMS: dict[str, dict[str, Any]] = {
     "clipped": {"alpha": 0.02, "contrastive_bias": 0.5, "distribution": "clipped_gaussian", "bc_fraction": 0.4},
     "paper": {"alpha": 0.02, "contrastive_bias": 1.0, "distribution": "gaussian", "bc_fraction": 0.0},
 }
-#: share of the first learn()'s steps that PPL's default form spends on BC (benchmark.md's PPL-CG)
-BC_FRACTION = FORMS["clipped"]["bc_fraction"]
 
 #: the largest |log pi_beta(a|s)| per step taken as a log-probability (a Gaussian of std 1e-6 in 39 dimensions: ~500)
 MAX_ABS_LOG_PROB = 1e4
