@@ -402,3 +402,28 @@ def test_accounts(tmp_path):
     assert store.remove_account("ada") and not store.remove_account("ada")
     assert store.account_for(ada) is None and store.account_for(bob) == "Bob Ng"
     store.close()
+
+
+def test_stores_opened_at_once_on_a_fresh_file_all_open(tmp_path):
+    """Switching a fresh SQLite file to WAL takes its lock without the busy handler; the store waits for it (this
+    failed as "database is locked" in about one run in three before)."""
+    import threading
+
+    for trial in range(30):
+        path, errors = tmp_path / f"l{trial}.db", []
+        barrier = threading.Barrier(3)
+
+        def open_it() -> None:
+            try:
+                barrier.wait(timeout=30)
+                with LabelStore(path) as store:
+                    store.queries("b")
+            except Exception as e:  # reported to the test
+                errors.append(e)
+
+        threads = [threading.Thread(target=open_it) for _ in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+        assert not errors, (trial, errors)

@@ -25,7 +25,9 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import random
 import secrets
+import sqlite3
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -230,6 +232,22 @@ def _data_key(data_path: str | os.PathLike) -> str:
     return str(Path(os.fspath(data_path)).expanduser().resolve())
 
 
+def _use_wal(cur: Any, wait_s: float = 60.0) -> None:
+    """Put a SQLite file in WAL mode (a setting the file keeps). Switching the mode takes the file's exclusive lock
+    without SQLite's busy handler, so two processes opening a fresh store at once can see "database is locked"
+    here: wait and try again, as the busy timeout does for every other statement."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            if str(cur.execute("PRAGMA journal_mode").fetchone()[0]).lower() != "wal":
+                cur.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as e:
+            if "locked" not in str(e) and "busy" not in str(e) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.005 + 0.02 * random.random())
+
+
 class LabelStore:
     """Queries and labels in a SQL database (see the module docstring).
 
@@ -253,7 +271,7 @@ class LabelStore:
             def _on_connect(dbapi_conn: Any, _record: Any) -> None:
                 dbapi_conn.isolation_level = None  # let SQLAlchemy's "begin" event issue BEGIN IMMEDIATE itself
                 cur = dbapi_conn.cursor()
-                cur.execute("PRAGMA journal_mode=WAL")
+                _use_wal(cur)
                 cur.execute("PRAGMA synchronous=FULL")  # a committed label survives a crash of the process or the OS
                 cur.execute("PRAGMA foreign_keys=ON")
                 cur.execute("PRAGMA busy_timeout=60000")
