@@ -1,6 +1,8 @@
 """Success against the number of labels on the toy (PointGoal-v0): offline CPL on N labels, and the same N labels
 with the pool relabelled (``CPL(relabel=...)``: a segment classifier fitted on the N labels labels random pairs of
-all the segments, keeping those it is confident of).
+all the segments, keeping those it is confident of); filtered BC on the same N labels (``SFT(bc_data="top")``, the
+top 20% of the segments ranked by the Bradley-Terry fit of the N pairs, ``fbc``, or by a segment classifier fitted
+to them, ``fbc-classifier``; same network, batch, learning rate and steps).
 
 Every point trains the same CPL as ``benchmarks/loop_toy.py``'s ``offline-toydata`` (the toy's own dataset:
 ``make_point_dataset(n_episodes=300, expert_fraction=0.3, seed=<seed>)``, 600 segments of 20 steps; MLP 64x64,
@@ -8,6 +10,7 @@ batch 32, lr 1e-3, 2,000 gradient steps, one torch thread) and is evaluated on t
 10,000..10,099). The N labels are the dataset's first N return-teacher pairs. "All labels" is the dataset's 1,996.
 
     nice -n 10 python benchmarks/labels_vs_success.py --seeds 0,1,2,3,4          # resumable: one JSON per point
+    nice -n 10 python benchmarks/labels_vs_success.py --seeds 0,1,2,3,4 --methods fbc,fbc-classifier
     python benchmarks/labels_vs_success.py --report                             # the table (mean ± std over seeds)
 """
 
@@ -23,7 +26,7 @@ import numpy as np
 import torch as th
 
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
-from sb3_cpl import CPL
+from sb3_cpl import CPL, SFT
 from sb3_cpl.common.provenance import code_revision, cpu_name
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.data.toy import make_point_dataset
@@ -33,7 +36,13 @@ from sb3_cpl.loop.loop import TOY_CPL_KWARGS
 ENV_ID = "PointGoal-v0"
 RESULTS = Path(__file__).parent / "results" / "labels_vs_success"
 LABELS = (25, 50, 100, 200, 400, 1996)
-METHODS = {"offline": None, "offline-relabel": {"seed": 0}}
+# method -> (algorithm, its arguments beyond the toy's CPL settings)
+METHODS: dict[str, tuple[str, dict[str, Any]]] = {
+    "offline": ("cpl", {}),
+    "offline-relabel": ("cpl", {"relabel": {"seed": 0}}),
+    "fbc": ("sft", {"bc_data": "top", "top_fraction": 0.2}),
+    "fbc-classifier": ("sft", {"bc_data": "top", "top_fraction": 0.2, "rank_by": "classifier"}),
+}
 STEPS, EVAL_EPISODES, EVAL_SEED = 2000, 100, 10_000
 
 
@@ -47,8 +56,9 @@ def run_point(method: str, n_labels: int, seed: int) -> dict[str, Any]:
     few = data.replace(pairs=data.pairs[:n], label=data.label[:n], score=None)  # the labels only, no teacher scores
     kw = json.loads(json.dumps(TOY_CPL_KWARGS))
     kw["batch_size"] = min(kw["batch_size"], n)
-    relabel = METHODS[method]
-    model = CPL("MlpPolicy", ENV_ID, few, seed=seed, device="cpu", relabel=relabel, **kw)
+    algo, extra = METHODS[method]
+    cls = CPL if algo == "cpl" else SFT
+    model = cls("MlpPolicy", ENV_ID, few, seed=seed, device="cpu", **kw, **extra)
     model.learn(STEPS, log_interval=None)
     ev = evaluate_policy_success(model, ENV_ID, EVAL_EPISODES, EVAL_SEED)
     return {
@@ -57,7 +67,10 @@ def run_point(method: str, n_labels: int, seed: int) -> dict[str, Any]:
         "seed": seed,
         "success": ev["success_rate"],
         "mean_return": ev["mean_return"],
-        "relabel": model.relabel_info,
+        "algo": algo,
+        "arguments": extra,
+        "relabel": getattr(model, "relabel_info", None),
+        "rank": getattr(model, "rank_info", None),
         "training_pairs": int(model.sampler.dataset.num_pairs) if model.sampler is not None else None,
         "wall_s": round(time.perf_counter() - start, 1),
         "cpu_s": round(time.process_time() - cpu, 1),

@@ -157,12 +157,13 @@ def _fusion(fn: Callable[[], Any], enabled: bool) -> Callable[[], None]:
     return step
 
 
-def matmul_peak(rows: int, width: int, seconds: float, repeats: int) -> dict[str, float]:
-    """FLOP/s of bf16 matmuls of a hidden layer's shapes in this process: forward ``(rows, w) @ (w, w)``, input
-    gradient ``(rows, w) @ (w, w)^T`` and weight gradient ``(w, rows) @ (rows, w)``; the best is the peak."""
+def matmul_peak(rows: int, width: int, seconds: float, repeats: int, dtype: th.dtype = th.bfloat16) -> dict[str, float]:
+    """FLOP/s of matmuls of a hidden layer's shapes in this process (bf16 unless ``dtype``): forward
+    ``(rows, w) @ (w, w)``, input gradient ``(rows, w) @ (w, w)^T`` and weight gradient ``(w, rows) @ (rows, w)``; the
+    best is the peak."""
     g = th.Generator().manual_seed(0)
-    x = th.randn(rows, width, generator=g).bfloat16()
-    w = th.randn(width, width, generator=g).bfloat16()
+    x = th.randn(rows, width, generator=g).to(dtype)
+    w = th.randn(width, width, generator=g).to(dtype)
     shapes = {"forward": lambda: x @ w, "input grad": lambda: x @ w.t(), "weight grad": lambda: x.t() @ x}
     flops = 2.0 * rows * width * width
     return {k: rate(fn, seconds, repeats) * flops for k, fn in shapes.items()}
@@ -302,8 +303,11 @@ def section_piql(args: argparse.Namespace) -> dict[str, Any]:
     joint.learn(1)
     ipl = IPL("MlpPolicy", env, data, batch_size=32, policy_kwargs=net, seed=0, **critics)
     ipl.learn(1)
+    rows = 2 * 32 * data.segment_length  # the reward model's and IPL's batch of segment states, 256 wide
+    peak = max(matmul_peak(rows, 256, args.seconds / 3, args.repeats, dtype=th.float32).values())
     for name, model in (("cpl (default)", cpl), ("piql joint (reward model + iql)", joint), ("piql iql", piql), ("ipl", ipl)):
-        res[f"{name}: profile"] = step_profile(_learn_step(model), steps=3)
+        timing = dict(seconds=args.seconds, repeats=args.repeats, peak=peak)
+        res[f"{name}: profile"] = step_profile(_learn_step(model), steps=3, **timing)
     print("piql", json.dumps(res, indent=1), flush=True)
     return res
 
@@ -311,13 +315,23 @@ def section_piql(args: argparse.Namespace) -> dict[str, Any]:
 MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
 
 
-def step_profile(fn: Callable[[], Any], steps: int) -> dict[str, float]:
+def step_profile(
+    fn: Callable[[], Any], steps: int, seconds: float = 0.0, repeats: int = 3, peak: float | None = None
+) -> dict[str, float]:
     """``torch.profiler`` over ``steps`` calls of ``fn``: matmuls per step (forward ``addmm``, backward ``mm``; a
     Linear layer's forward pass is one, its backward one or two), their share of the step's CPU time, the FLOPs
-    they make (from their shapes), and the matmul FLOP/s while they run."""
+    they make (from their shapes), and the matmul FLOP/s while they run.
+
+    The profiler adds some microseconds to every operator, so the profiled share undercounts the matmuls of a step
+    of many small operators. With ``seconds`` the step is also timed without the profiler (the median of ``repeats``
+    windows) and set against its matmul time (as profiled: long operators, little inflated) and, with ``peak`` (fp32
+    matmul FLOP/s of the step's main shape in this process), against its FLOP limit: the time its matmul FLOPs take
+    at the peak.
+    """
     from torch.profiler import ProfilerActivity, profile
 
     fn()
+    plain = 1.0 / rate(fn, seconds, repeats) if seconds > 0 else None
     with profile(activities=[ProfilerActivity.CPU], record_shapes=True, with_flops=True) as prof:
         for _ in range(steps):
             fn()
@@ -326,7 +340,7 @@ def step_profile(fn: Callable[[], Any], steps: int) -> dict[str, float]:
     mm = [e for e in events if e.key in MATMULS]
     mm_time = sum(e.self_cpu_time_total for e in mm)  # microseconds
     flops = sum(e.flops for e in mm)
-    return {
+    res = {
         "ms per step (profiled)": total / steps / 1e3,
         "matmuls per step": sum(e.count for e in mm) / steps,
         "matmul share of the step": mm_time / total,
@@ -335,6 +349,13 @@ def step_profile(fn: Callable[[], Any], steps: int) -> dict[str, float]:
         "step GFLOP/s (matmul FLOPs over the whole step)": flops / max(total, 1e-9) / 1e3,
         "aten ops per step": sum(e.count for e in events if e.key.startswith("aten::")) / steps,
     }
+    if plain is not None:
+        res["ms per step (no profiler)"] = plain * 1e3
+        res["step over its matmul time (no profiler)"] = plain / (mm_time / steps / 1e6)
+        if peak:
+            res["fp32 matmul peak GFLOP/s (same process)"] = peak / 1e9
+            res["step over its FLOP limit at that peak"] = plain / (flops / steps / peak)
+    return res
 
 
 def _raw_env() -> tuple[Any, Callable[[], None]]:

@@ -97,3 +97,30 @@ def test_filtered_bc_from_pairs_beats_bc_on_all(point_data, tmp_path):
     fbc.save(tmp_path / "fbc.zip")
     loaded = SFT.load(tmp_path / "fbc.zip")
     assert loaded.bc_data == "top" and loaded.top_fraction == 0.2
+
+
+def test_classifier_ranks_the_segments_no_label_reaches(point_data, tmp_path):
+    """With 200 labels most of the 600 segments are in no pair: the Bradley-Terry fit leaves them at the prior's 0,
+    a segment classifier fitted to the 200 pairs scores them all, and BC on its top 20% learns what BC on the
+    Bradley-Terry top 20% does not (measured on seeds 0-2 of the toy: 0.74 against 0.63)."""
+    from sb3_cpl.data.relabel import fit_segment_classifier
+
+    d = _pairs_only(point_data)
+    few = d.replace(pairs=d.pairs[:200], label=d.label[:200])
+    in_pairs = set(few.pairs.ravel().tolist())
+    by_labels = SFT("MlpPolicy", "PointGoal-v0", few, bc_data="top", **KW)
+    by_clf = SFT("MlpPolicy", "PointGoal-v0", few, bc_data="top", rank_by="classifier", **KW)
+    clf = fit_segment_classifier(few, seed=0)
+    expected = top_segments(clf.segment_scores(few.obs, few.action, few.mask), 0.2)
+    assert by_clf.sampler.top_idx.tolist() == expected.tolist()
+    assert by_clf.rank_info["rank_by"] == "classifier" and 0.5 < by_clf.rank_info["held_out_accuracy"] <= 1.0
+    assert len(set(expected.tolist()) - in_pairs) > 0  # it reaches segments no label touches
+    assert set(by_labels.sampler.top_idx.tolist()) <= in_pairs  # the fit ranks only labelled segments above 0
+    s_clf = success_rate(by_clf.learn(2000), n_episodes=100)
+    s_bt = success_rate(by_labels.learn(2000), n_episodes=100)
+    print(f"toy task, 200 labels: filtered BC ranked by a classifier {s_clf:.2f}, by the Bradley-Terry fit {s_bt:.2f}")
+    assert s_clf > s_bt + 0.1
+    by_clf.save(tmp_path / "fbc.zip")
+    assert SFT.load(tmp_path / "fbc.zip").rank_by == "classifier"
+    with pytest.raises(ValueError, match="rank_by must be one of"):
+        SFT("MlpPolicy", "PointGoal-v0", few, bc_data="top", rank_by="teacher", **KW)

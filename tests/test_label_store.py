@@ -413,7 +413,7 @@ def test_stores_opened_at_once_on_a_fresh_file_all_open(tmp_path):
         path, errors = tmp_path / f"l{trial}.db", []
         barrier = threading.Barrier(3)
 
-        def open_it() -> None:
+        def open_it(path=path, barrier=barrier, errors=errors) -> None:
             try:
                 barrier.wait(timeout=30)
                 with LabelStore(path) as store:

@@ -124,16 +124,21 @@ class PreferenceSampler:
         self._offsets = th.arange(self.segment_length, device=self.device)
         self.top_idx: th.Tensor | None = None  # the segments ``sample_segments(n, "top")`` draws from
 
-    def set_top_segments(self, fraction: float, l2: float = 1e-2) -> int:
+    def set_top_segments(self, fraction: float, l2: float = 1e-2, scores: np.ndarray | None = None) -> int:
         """Rank this sampler's segments by what its labels say (:func:`~sb3_cpl.data.scores.segment_scores`: a
-        Bradley-Terry fit of the labelled pairs, or the per-segment scores of rank-mode data) and keep the best
-        ``fraction`` for ``sample_segments(n, "top")``.
+        Bradley-Terry fit of the labelled pairs, or the per-segment scores of rank-mode data), or by ``scores``
+        when given, and keep the best ``fraction`` for ``sample_segments(n, "top")``.
 
         :param fraction: share of the segments kept, in (0, 1]
         :param l2: the Bradley-Terry fit's prior weight
+        :param scores: (N,) a score per segment of this sampler's dataset (e.g. a segment classifier's)
         :return: the number of segments kept
         """
-        idx = top_segments(segment_scores(self.dataset, l2=l2), fraction)
+        if scores is None:
+            scores = segment_scores(self.dataset, l2=l2)
+        elif np.shape(scores) != (len(self.dataset),):
+            raise ValueError(f"scores must hold one number per segment, shape ({len(self.dataset)},), got {np.shape(scores)}")
+        idx = top_segments(scores, fraction)
         self.top_idx = th.as_tensor(idx, device=self.device)
         return int(idx.shape[0])
 

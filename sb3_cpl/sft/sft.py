@@ -4,7 +4,7 @@ fraction of the segments (filtered BC), or on all of them."""
 from __future__ import annotations
 
 import warnings
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
@@ -17,7 +17,11 @@ from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constr
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import SFT_DATA, ModeOrAuto, SFTData, winners
 from sb3_cpl.common.utils import PrefData
+from sb3_cpl.data.relabel import fit_segment_classifier
 from sb3_cpl.sft.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+
+RankBy = Literal["labels", "classifier"]
+RANK_BY: tuple[str, ...] = ("labels", "classifier")
 
 
 class SFT(OfflinePreferenceAlgorithm):
@@ -26,10 +30,12 @@ class SFT(OfflinePreferenceAlgorithm):
     ``bc_data="all"`` gives plain behaviour cloning on every segment. ``bc_data="top"`` is **filtered BC**: the
     segments are ranked by a score fitted to the labels alone (a Bradley-Terry fit of the labelled pairs; with
     rank-mode data, the order of its scores: :func:`~sb3_cpl.data.scores.segment_scores`), and BC trains on the best
-    ``top_fraction`` of them. It needs no teacher scores, so it works from pairwise human labels. Same policies,
-    loop, logging and
-    save/load as :class:`~sb3_cpl.CPL`; in ``rank``/``score`` data the preferred segment of a random
-    pair is the one with the higher score.
+    ``top_fraction`` of them. It needs no teacher scores, so it works from pairwise human labels. With few labels
+    most segments are in no labelled pair, and a Bradley-Terry fit cannot rank them: ``rank_by="classifier"`` fits a
+    segment classifier to the labelled pairs (:func:`~sb3_cpl.data.relabel.fit_segment_classifier`, the model the
+    CPL paper relabels its pool with) and ranks *every* segment by its score. Same policies, loop, logging and
+    save/load as :class:`~sb3_cpl.CPL`; in ``rank``/``score`` data the preferred segment of a random pair is the one
+    with the higher score.
 
     ``bc_steps > 0`` first trains that many steps on *all* segments (behaviour cloning), then on ``bc_data``: the
     pretraining of the paper's code (its SFT starts with BC on all the data). The optimizer carries on (no reset).
@@ -42,6 +48,11 @@ class SFT(OfflinePreferenceAlgorithm):
     :param batch_size: segments per gradient step
     :param bc_data: ``preferred`` (SFT), ``top`` (filtered BC) or ``all`` (BC)
     :param top_fraction: with ``bc_data="top"``: the share of the (training) segments BC trains on, in (0, 1]
+    :param rank_by: with ``bc_data="top"``: what ranks the segments, ``labels`` (the Bradley-Terry fit of the
+        labelled pairs, or rank-mode scores) or ``classifier`` (a segment classifier fitted to the labelled pairs
+        scores every segment, labelled or not; its held-out agreement is in ``rank_info``)
+    :param classifier_kwargs: with ``rank_by="classifier"``: arguments of
+        :func:`~sb3_cpl.data.relabel.fit_segment_classifier` (default: logistic, 20% of the pairs held out)
     :param bc_steps: steps of BC on all segments before training on ``bc_data`` (paper code's pretraining; 0: none)
     :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (which comparisons define "preferred")
     :param segment_length: random crops of this length (None: whole segments)
@@ -76,6 +87,8 @@ class SFT(OfflinePreferenceAlgorithm):
         batch_size: int = 96,
         bc_data: SFTData = "preferred",
         top_fraction: float = 0.2,
+        rank_by: RankBy = "labels",
+        classifier_kwargs: dict[str, Any] | None = None,
         bc_steps: int = 0,
         mode: ModeOrAuto = "auto",
         segment_length: int | None = None,
@@ -96,8 +109,15 @@ class SFT(OfflinePreferenceAlgorithm):
             raise ValueError(f"bc_steps must be >= 0 (an integer), got {bc_steps!r}")
         if isinstance(top_fraction, bool) or not (isinstance(top_fraction, (int, float)) and 0.0 < top_fraction <= 1.0):
             raise ValueError(f"top_fraction must be a number in (0, 1], got {top_fraction!r}")
+        if rank_by not in RANK_BY:
+            raise ValueError(f"rank_by must be one of {RANK_BY}, got {rank_by!r}")
+        if classifier_kwargs is not None and not isinstance(classifier_kwargs, dict):
+            raise TypeError(f"classifier_kwargs must be a dict, got {type(classifier_kwargs).__name__}")
         self.bc_data = bc_data
         self.top_fraction = float(top_fraction)
+        self.rank_by = rank_by
+        self.classifier_kwargs = dict(classifier_kwargs or {})
+        self.rank_info: dict[str, Any] = {}
         self.bc_steps = bc_steps
         super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
 
@@ -107,9 +127,21 @@ class SFT(OfflinePreferenceAlgorithm):
         super().set_preference_data(pref_data)
         if self.bc_data != "top":
             return
+        classifier = None
+        if self.rank_by == "classifier":
+            kwargs = {"seed": 0 if self.seed is None else int(self.seed), **self.classifier_kwargs}
+            assert self.sampler is not None
+            classifier = fit_segment_classifier(self.sampler.dataset, **kwargs)  # the training split's pairs only
+            self.rank_info = {"rank_by": "classifier", "held_out_accuracy": classifier.held_out_accuracy}
+        else:
+            self.rank_info = {"rank_by": "labels"}
         for sampler in (self.sampler, self.val_sampler):
             if sampler is not None:
-                sampler.set_top_segments(self.top_fraction)
+                ds = sampler.dataset
+                scores = None if classifier is None else classifier.segment_scores(ds.obs, ds.action, ds.mask)
+                sampler.set_top_segments(self.top_fraction, scores=scores)
+        if self.verbose and classifier is not None:
+            print(f"SFT: segments ranked by a classifier (held-out agreement {classifier.held_out_accuracy})")
 
     def phase_data(self, step: int | None = None) -> SFTData:
         """The segments step ``step`` (default: the next one) trains on: ``all`` during ``bc_steps``, then ``bc_data``."""
