@@ -11,7 +11,7 @@ batch 32, lr 1e-3, 2,000 gradient steps, one torch thread) and is evaluated on t
 
     nice -n 10 python benchmarks/labels_vs_success.py --seeds 0,1,2,3,4          # resumable: one JSON per point
     nice -n 10 python benchmarks/labels_vs_success.py --seeds 0,1,2,3,4 --methods fbc,fbc-classifier
-    python benchmarks/labels_vs_success.py --report                             # the table (mean ± std over seeds)
+    python benchmarks/labels_vs_success.py --report --plot docs/labels_vs_success.png   # table and figure
 """
 
 from __future__ import annotations
@@ -91,6 +91,39 @@ def report(results: Path = RESULTS) -> list[str]:
     return lines
 
 
+def plot(out: Path, results: Path = RESULTS) -> None:
+    """Success against labels (log scale), mean ± std over the seeds per method, with all 1,996 labels marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [json.loads(f.read_text()) for f in sorted(results.glob("*.json"))]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for m in METHODS:
+        ns = [n for n in LABELS if any(r["method"] == m and r["labels"] == n for r in runs)]
+        if not ns:
+            continue
+        vals = [[r["success"] for r in runs if r["method"] == m and r["labels"] == n] for n in ns]
+        mean, std = np.array([np.mean(v) for v in vals]), np.array([np.std(v, ddof=1) if len(v) > 1 else 0 for v in vals])
+        ax.plot(ns, mean, marker="o", label=f"{m} ({min(map(len, vals))}+ seeds)")
+        ax.fill_between(ns, mean - std, mean + std, alpha=0.15)
+    full = [r["success"] for r in runs if r["method"] == "offline" and r["labels"] == max(LABELS)]
+    if full:
+        ax.axhline(0.9 * np.mean(full), color="grey", ls="--", lw=1, label="90% of CPL on all labels")
+    ax.set_xscale("log")
+    ax.set_xticks(list(LABELS), [str(n) for n in LABELS])
+    ax.set_xlabel("labelled pairs (log scale)")
+    ax.set_ylabel("success rate (100 episodes)")
+    ax.set_title("PointGoal-v0: success against labels (mean ± std over seeds)")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    atomic_write(out, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", default="0")
@@ -98,10 +131,13 @@ def main() -> None:
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--results", default=str(RESULTS))
     p.add_argument("--report", action="store_true", help="print the table of the results and stop")
+    p.add_argument("--plot", default=None, help="with --report: also draw the figure into this PNG file")
     args = p.parse_args()
     results = Path(args.results)
     if args.report:
         print("\n".join(report(results)))
+        if args.plot:
+            plot(Path(args.plot), results)
         return
     results.mkdir(parents=True, exist_ok=True)
     for seed in map(int, args.seeds.split(",")):
