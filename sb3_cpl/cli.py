@@ -755,6 +755,7 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--force", action="store_true", help="overwrite --out (and --raw) when it exists")
     e.set_defaults(func=_label_export)
     _add_label_users_parser(lsub)
+    _add_label_team_options(s, e)
 
 
 def _add_label_users_parser(lsub: argparse._SubParsersAction) -> None:
@@ -775,6 +776,51 @@ def _add_label_users_parser(lsub: argparse._SubParsersAction) -> None:
     ls = usub.add_parser("list", help="the accounts and how many labels each gave")
     ls.add_argument("--store", required=True, help="the label store (required)")
     u.set_defaults(func=_label_users)
+
+
+# ---------------------------------------------------------------------- label: the admin page and ratings
+# (one block: ``label serve --admin-token-file``, ``label serve|export --feedback``; _label_serve and _label_export
+# read them through _label_team_kwargs)
+def _add_label_team_options(serve: argparse.ArgumentParser, export: argparse.ArgumentParser) -> None:
+    """The options of the admin page (``label serve``) and of the kind of feedback (``label serve`` and ``export``)."""
+    serve.add_argument(
+        "--admin-token-file",
+        default=None,
+        metavar="FILE",
+        help="turns on the admin page (/admin: progress per labeler, leases, agreement, downloads); FILE's first line "
+        "is its token (or $SB3_CPL_LABEL_ADMIN_TOKEN; never on the command line)",
+    )
+
+
+def _label_admin_token(token_file: str | None) -> str | None:
+    """The admin page's token: the first line of ``--admin-token-file``, else ``$SB3_CPL_LABEL_ADMIN_TOKEN``, else None.
+
+    :param token_file: a file holding it
+    :raises ValueError: a file that cannot be read, or an empty token
+    """
+    from sb3_cpl.label.server import ADMIN_TOKEN_ENV
+
+    if token_file is not None:
+        try:
+            with open(token_file, encoding="utf-8") as f:
+                token = f.readline().strip()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"cannot read the admin token file {token_file}: {getattr(e, 'strerror', None) or e}") from e
+        if not token:
+            raise ValueError(f"the admin token file {token_file} is empty: its first line is the token")
+        return token
+    token = os.environ.get(ADMIN_TOKEN_ENV)
+    if token is not None and not token.strip():
+        raise ValueError(f"${ADMIN_TOKEN_ENV} is empty")
+    return token or None
+
+
+def _label_team_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The LabelApp arguments of this block's options (``label serve``)."""
+    return {"admin_token": _label_admin_token(args.admin_token_file)}
+
+
+# ---------------------------------------------------------------------- end of the block
 
 
 def _label_users(args: argparse.Namespace) -> int:
@@ -866,6 +912,7 @@ def _label_serve(args: argparse.Namespace) -> int:
         return 2
     try:
         token = _label_token(args.token, args.token_file)
+        team = _label_team_kwargs(args)
         if not token and not is_loopback(args.host):  # before the store is made; labelers' accounts are tokens too
             file = sqlite_file(store_url(args.store))
             accounts = False
@@ -891,6 +938,7 @@ def _label_serve(args: argparse.Namespace) -> int:
             fps=args.fps,
             frame_step=args.frame_step,
             instructions=args.instructions,
+            **team,
         )
     except (ValueError, OSError, _sql_error()) as e:
         print(f"sb3-cpl label serve: error: {_one_line(e)}", file=sys.stderr)

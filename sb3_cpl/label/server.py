@@ -18,6 +18,12 @@ Other web pages the labeler has open cannot act for them: a ``POST`` must send `
 (which a cross-site page cannot send without the browser asking first, 415 otherwise), and a ``POST`` or a
 ``GET /api/next`` (it leases a pair) that a browser marks as coming from another origin (``Sec-Fetch-Site``,
 ``Origin``) gets 403. On a loopback bind, a request whose ``Host`` is not this machine's (DNS rebinding) gets 421.
+
+The admin page (``GET /admin``; JSON under ``/api/admin/``: ``summary``, ``POST release {"query_id"}``,
+``export/dataset?data=ID&combine=mean``, ``export/raw``) is on when the app has an ``admin_token``: every admin
+request needs it (``Authorization: Bearer T``, the cookie set by one visit to ``/admin?admin_token=T``, or
+``?admin_token=T``), 401 otherwise (a labeler's token is not one; 404 when the app has no admin token); its writes are
+checked for their origin and JSON body like the labelers'. What it shows: :mod:`sb3_cpl.label.admin`.
 """
 
 from __future__ import annotations
@@ -55,10 +61,17 @@ STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_COOKIE = "sb3cpl_token"
 LABELER_COOKIE = "sb3cpl_labeler"
 TOKEN_ENV = "SB3_CPL_LABEL_TOKEN"  # where the command line reads the token from without --token / --token-file
+ADMIN_TOKEN_ENV = "SB3_CPL_LABEL_ADMIN_TOKEN"  # the admin page's token, without --admin-token-file
+ADMIN_COOKIE = "sb3cpl_admin"
 QUERY_STRATEGIES = ("random", "disagreement")
 MAX_BODY_BYTES = 64 * 1024  # a label's JSON is ~100 bytes
 LEASING_PATHS = frozenset({"/api/next"})  # GETs that change the store: checked for their origin like a POST
 logger = logging.getLogger("sb3_cpl.label")
+
+
+def _is_admin_path(path: str) -> bool:
+    """Whether a request path is the admin page's (its token, not a labeler's, lets it through)."""
+    return path == "/admin" or path.startswith(("/admin/", "/api/admin/"))
 
 
 def is_loopback(host: str) -> bool:
@@ -213,6 +226,7 @@ class LabelApp:
         :func:`loopback_hosts` of its bind address)
     :param instructions: a Markdown file of task instructions shown above the clips (CommonMark; raw HTML in it is
         shown as text, never run), or None
+    :param admin_token: turns on the admin page (``/admin``) and is required from every admin request (None: off)
     """
 
     def __init__(
@@ -234,7 +248,11 @@ class LabelApp:
         renderer: ClipRenderer | None = None,
         allowed_hosts: Iterable[str] | None = None,
         instructions: str | os.PathLike | None = None,
+        admin_token: str | None = None,
     ) -> None:
+        if admin_token is not None and not admin_token.strip():
+            raise ValueError("the admin token is empty")
+        self.admin_token = admin_token or None
         self.instructions_html = "" if instructions is None else render_instructions(instructions)
         if query not in QUERY_STRATEGIES:
             raise ValueError(f"query must be one of {', '.join(QUERY_STRATEGIES)}, got {query!r}")
@@ -416,6 +434,47 @@ class LabelApp:
             return JSONResponse({"detail": detail}, status_code=status)
 
         allowed_hosts = self.allowed_hosts
+        admin_token = self.admin_token
+
+        def _cross_site(request: Request) -> JSONResponse | None:
+            """403 for a write (or a lease) another page sent, 415 for a write whose body is not JSON."""
+            posting = request.method not in ("GET", "HEAD", "OPTIONS")
+            if posting or request.url.path in LEASING_PATHS:
+                site = request.headers.get("sec-fetch-site")
+                origin = request.headers.get("origin")
+                # the host only: behind a TLS proxy the browser's origin is https, the request uvicorn sees http
+                foreign = origin is not None and urlsplit(origin).netloc.lower() != request.headers.get("host", "").lower()
+                if (site is not None and site not in ("same-origin", "none")) or foreign:
+                    what = "change the labels" if posting else "lease pairs"
+                    return _error(403, f"a request from another page ({origin or site}) cannot {what}")
+            if posting:
+                media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+                if media != "application/json":
+                    return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
+            return None
+
+        async def _admin_gate(request: Request, call_next: Any) -> Any:
+            """The admin paths: the admin token only (a labeler's token or account is not one)."""
+            if admin_token is None:
+                off = f"the admin page is off: start the server with --admin-token-file FILE or ${ADMIN_TOKEN_ENV}"
+                return _error(404, off)
+            header, from_query = request.headers.get("authorization", ""), False
+            if header.lower().startswith("bearer "):
+                given: str | None = header[7:].strip()
+            elif "admin_token" in request.query_params:
+                given, from_query = request.query_params["admin_token"], True
+            else:
+                given = request.cookies.get(ADMIN_COOKIE)
+            if given is None or not hmac.compare_digest(given.encode(), admin_token.encode()):
+                how = "send 'Authorization: Bearer <admin token>' or open /admin?admin_token=..."
+                return _error(401, f"missing or wrong admin token: {how}")
+            refused = _cross_site(request)
+            if refused is not None:
+                return refused
+            response = await call_next(request)
+            if from_query:
+                response.set_cookie(ADMIN_COOKIE, given, httponly=True, samesite="strict")
+            return response
 
         @app.middleware("http")
         async def _auth(request: Request, call_next: Any) -> Any:
@@ -424,6 +483,8 @@ class LabelApp:
                 host_name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.rsplit(":", 1)[0]
                 if host_name.lower() not in allowed_hosts:
                     return _error(421, f"this server answers to {', '.join(sorted(allowed_hosts))}, not Host {host!r}")
+            if _is_admin_path(request.url.path):
+                return await _admin_gate(request, call_next)
             set_cookie, given = False, None
             header = request.headers.get("authorization", "")
             if header.lower().startswith("bearer "):
@@ -439,19 +500,9 @@ class LabelApp:
             shared = token is not None and given is not None and hmac.compare_digest(given.encode(), token.encode())
             if account is None and not shared and (token is not None or await run_in_threadpool(self._has_accounts)):
                 return _error(401, "missing or wrong token: send 'Authorization: Bearer <token>' or open /?token=<token>")
-            posting = request.method not in ("GET", "HEAD", "OPTIONS")
-            if posting or request.url.path in LEASING_PATHS:
-                site = request.headers.get("sec-fetch-site")
-                origin = request.headers.get("origin")
-                # the host only: behind a TLS proxy the browser's origin is https, the request uvicorn sees http
-                foreign = origin is not None and urlsplit(origin).netloc.lower() != request.headers.get("host", "").lower()
-                if (site is not None and site not in ("same-origin", "none")) or foreign:
-                    what = "change the labels" if posting else "lease pairs"
-                    return _error(403, f"a request from another page ({origin or site}) cannot {what}")
-            if posting:
-                media = request.headers.get("content-type", "").split(";")[0].strip().lower()
-                if media != "application/json":
-                    return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
+            refused = _cross_site(request)
+            if refused is not None:
+                return refused
             response = await call_next(request)
             if set_cookie and given is not None and (account is not None or shared):
                 response.set_cookie(TOKEN_COOKIE, given, httponly=True, samesite="strict")
@@ -574,6 +625,8 @@ class LabelApp:
             name = _labeler(request)
             return {**self.progress(name), "labeler": name}
 
+        self._admin_routes(app, _error, _json_body)
+
         @app.get("/clips/{data_id}/{index}")
         def clip(data_id: str, index: int) -> Any:
             info = self._by_id.get(data_id)
@@ -588,6 +641,73 @@ class LabelApp:
             return FileResponse(c.path, media_type=c.media_type, headers={"Cache-Control": "private, max-age=86400"})
 
         return app
+
+    def _admin_routes(self, app: Any, _error: Any, _json_body: Any) -> None:
+        """The admin page and its JSON (the middleware lets only admin-token requests reach them)."""
+        from sb3_cpl.label.admin import admin_summary
+        from sb3_cpl.label.export import COMBINE, NoLabelsError, labels_to_dataset, write_raw_labels
+
+        def data_ids() -> dict[str, str]:
+            return {hashlib.sha1(p.encode()).hexdigest()[:12]: p for p in self.store.data_paths()}
+
+        @app.get("/admin")
+        def admin_page() -> Any:
+            return FileResponse(STATIC_DIR / "admin.html", media_type="text/html", headers={"Cache-Control": "no-store"})
+
+        app.mount("/admin/static", StaticFiles(directory=STATIC_DIR), name="admin-static")
+
+        @app.get("/api/admin/summary")
+        def summary(batch: str | None = None) -> Any:
+            out = admin_summary(self.store, batch=self.batch if batch is None else batch)
+            out["data"] = [{"id": i, "path": p, "name": Path(p).name} for i, p in data_ids().items()]
+            out["unservable"] = len(self.unservable)
+            return out
+
+        @app.post("/api/admin/release")
+        async def release(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            qid = body.get("query_id")
+            if isinstance(qid, bool) or not isinstance(qid, int):
+                return _error(422, f"'query_id' must be an integer, found {qid!r}"[:300])
+            try:
+                holder = await run_in_threadpool(self.store.release_lease, qid)
+            except KeyError as e:
+                return _error(404, str(e.args[0]) if e.args else f"no query with id {qid}")
+            return {"query_id": qid, "released": holder}
+
+        def attachment(content: bytes, name: str, media_type: str) -> Response:
+            headers = {"Content-Disposition": f'attachment; filename="{name}"', "Cache-Control": "no-store"}
+            return Response(content, media_type=media_type, headers=headers)
+
+        @app.get("/api/admin/export/dataset")
+        def export_dataset(data: str, combine: str = "mean", batch: str | None = None) -> Any:
+            ids = data_ids()
+            if data not in ids:
+                return _error(404, f"no data file with id {data!r} in the store (ids: {', '.join(ids) or 'none'})"[:500])
+            if combine not in COMBINE:
+                return _error(422, f"combine must be one of {', '.join(COMBINE)}, got {combine!r}"[:300])
+            try:
+                which = self.batch if batch is None else batch
+                dataset = labels_to_dataset(self.store, ids[data], batch=which, combine=combine)
+            except NoLabelsError as e:
+                return _error(404, str(e))
+            except ValueError as e:  # the data file changed or is gone
+                return _error(409, str(e))
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "labels.npz"
+                dataset.save(out)
+                content = out.read_bytes()
+            return attachment(content, f"{Path(ids[data]).stem}_labels.npz", "application/octet-stream")
+
+        @app.get("/api/admin/export/raw")
+        def export_raw(batch: str | None = None) -> Any:
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "labels.csv"
+                write_raw_labels(self.store, out, batch=self.batch if batch is None else batch)
+                content = out.read_bytes()
+            return attachment(content, "labels.csv", "text/csv; charset=utf-8")
 
     def close(self) -> None:
         """Stop the background workers (and close the store when this object opened it)."""
@@ -722,6 +842,8 @@ def serve(
     suffix = f"?token={token}" if token else ""
     if label_app.store.has_accounts():
         suffix += "  (labelers open the links of their accounts: sb3-cpl label users add NAME)"
+    if label_app.admin_token:
+        suffix += f"\n  admin page: http://{shown}:{actual}/admin?admin_token=<the admin token>"
     print(f"sb3-cpl label: http://{shown}:{actual}/{suffix}  (store {label_app.store.url}; Ctrl-C stops)", flush=True)
     previous = None
     if threading.current_thread() is threading.main_thread():

@@ -519,6 +519,90 @@ class LabelStore:
         with self.engine.begin() as conn:
             conn.execute(q.update().where(*cond).values(lease_holder=None, lease_expires=None))
 
+    def leases(self, batch: str | None = None) -> list[dict[str, Any]]:
+        """The live leases: queries served to a labeler and not labelled yet (the admin page lists them).
+
+        :param batch: only queries of this batch (None: any)
+        :return: ``[{"query_id", "batch", "data_path", "first", "second", "labeler", "expires"}]`` (``expires``: unix s),
+            the soonest to expire first
+        """
+        q = queries_table
+        cond = [q.c.lease_holder.is_not(None), q.c.lease_expires >= time.time()]
+        if batch is not None:
+            cond.append(q.c.batch == batch)
+        stmt = sa.select(q).where(*cond).order_by(q.c.lease_expires, q.c.id)
+        with self.engine.connect() as conn:
+            return [
+                {
+                    "query_id": int(r.id),
+                    "batch": r.batch,
+                    "data_path": r.data_path,
+                    "first": int(r.first),
+                    "second": int(r.second),
+                    "labeler": str(r.lease_holder),
+                    "expires": float(r.lease_expires),
+                }
+                for r in conn.execute(stmt)
+            ]
+
+    def release_lease(self, query_id: int) -> str | None:
+        """Drop the lease on one query, whoever holds it: the query is open to every labeler again.
+
+        :param query_id: the query
+        :return: who held a live lease on it (None: nobody did; nothing changed)
+        :raises KeyError: when there is no such query
+        """
+        if not 0 <= int(query_id) <= _MAX_INT:
+            raise KeyError(f"no query with id {query_id}")
+        q = queries_table
+        with self.engine.begin() as conn:
+            lock = sa.select(q.c.lease_holder, q.c.lease_expires).where(q.c.id == int(query_id))
+            if self.dialect == "postgresql":
+                lock = lock.with_for_update()
+            row = conn.execute(lock).first()
+            if row is None:
+                raise KeyError(f"no query with id {query_id}")
+            live = row.lease_holder is not None and (row.lease_expires or 0.0) >= time.time()
+            conn.execute(q.update().where(q.c.id == int(query_id)).values(lease_holder=None, lease_expires=None))
+        return str(row.lease_holder) if live else None
+
+    def labeler_counts(self, batch: str | None = None) -> list[dict[str, Any]]:
+        """Labels per labeler and batch, counted in the database (the admin page's progress per labeler).
+
+        :param batch: only this batch (None: all)
+        :return: ``[{"labeler", "batch", "labels", "skips", "first", "last"}]`` sorted by labeler then batch;
+            ``labels`` counts answers other than skips, ``first``/``last`` the unix times of their first and last label
+        """
+        q, lab = queries_table, labels_table
+        skip = sa.case((lab.c.choice == "skip", 1), else_=0)
+        stmt = (
+            sa.select(
+                lab.c.labeler,
+                q.c.batch,
+                sa.func.count().label("n"),
+                sa.func.sum(skip).label("skips"),
+                sa.func.min(lab.c.created).label("first"),
+                sa.func.max(lab.c.created).label("last"),
+            )
+            .select_from(lab.join(q, q.c.id == lab.c.query_id))
+            .group_by(lab.c.labeler, q.c.batch)
+            .order_by(lab.c.labeler, q.c.batch)
+        )
+        if batch is not None:
+            stmt = stmt.where(q.c.batch == batch)
+        with self.engine.connect() as conn:
+            return [
+                {
+                    "labeler": str(r.labeler),
+                    "batch": r.batch,
+                    "labels": int(r.n) - int(r.skips or 0),
+                    "skips": int(r.skips or 0),
+                    "first": float(r.first),
+                    "last": float(r.last),
+                }
+                for r in conn.execute(stmt)
+            ]
+
     # ------------------------------------------------------------------ labels
     def add_label(
         self, query_id: int, choice: str, labeler: str, response_ms: float | None = None, created: float | None = None
