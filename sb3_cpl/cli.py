@@ -790,6 +790,26 @@ def _add_label_team_options(serve: argparse.ArgumentParser, export: argparse.Arg
         help="turns on the admin page (/admin: progress per labeler, leases, agreement, downloads); FILE's first line "
         "is its token (or $SB3_CPL_LABEL_ADMIN_TOKEN; never on the command line)",
     )
+    serve.add_argument(
+        "--feedback",
+        default="comparison",
+        choices=["comparison", "rating"],
+        help="comparison: two clips, which is better (default); rating: one clip, a score 1 (bad) to 5 (good) by the "
+        "keys 1-5 (--pairs: how many segments to rate per data file)",
+    )
+    export.add_argument(
+        "--feedback",
+        default="comparison",
+        choices=["comparison", "rating"],
+        help="rating: turn the 1-5 scores into pairs: a segment's score is the mean of its ratings, every two rated "
+        "segments with different scores give a pair preferring the higher one, ties give none (default: comparison)",
+    )
+    export.add_argument(
+        "--min-gap",
+        type=float,
+        default=0.0,
+        help="with --feedback rating: only pairs whose scores differ by at least this (default: 0, any difference)",
+    )
 
 
 def _label_admin_token(token_file: str | None) -> str | None:
@@ -817,7 +837,12 @@ def _label_admin_token(token_file: str | None) -> str | None:
 
 def _label_team_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     """The LabelApp arguments of this block's options (``label serve``)."""
-    return {"admin_token": _label_admin_token(args.admin_token_file)}
+    return {"admin_token": _label_admin_token(args.admin_token_file), "feedback": args.feedback}
+
+
+def _label_export_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The export_labels arguments of this block's options (``label export``)."""
+    return {"feedback": args.feedback, "min_gap": args.min_gap}
 
 
 # ---------------------------------------------------------------------- end of the block
@@ -956,7 +981,14 @@ def _label_export(args: argparse.Namespace) -> int:
         return 2
     try:
         data = export_labels(
-            args.store, args.data, args.out, force=args.force, batch=args.batch, combine=args.combine, raw=args.raw
+            args.store,
+            args.data,
+            args.out,
+            force=args.force,
+            batch=args.batch,
+            combine=args.combine,
+            raw=args.raw,
+            **_label_export_kwargs(args),
         )
     except (ValueError, OSError, _sql_error()) as e:
         print(f"sb3-cpl label export: error: {_one_line(e)}", file=sys.stderr)
@@ -964,7 +996,7 @@ def _label_export(args: argparse.Namespace) -> int:
     counts = data.metadata["labels"]["counts"]
     print(data)
     print(f"labels: {counts}; labelers: {', '.join(data.metadata['labels']['labelers'])}")
-    if data.metadata["labels"]["dropped_queries"]:
+    if data.metadata["labels"].get("dropped_queries"):
         print(f"dropped by --combine {args.combine}: {data.metadata['labels']['dropped_queries']} queries")
     print(f"written: {data.source}" + (f", {args.raw}" if args.raw else ""))
     return 0

@@ -55,7 +55,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 
 from sb3_cpl.label.render import ClipRenderer
-from sb3_cpl.label.store import CHOICES, LabelConflict, LabelStore, sqlite_file
+from sb3_cpl.label.store import CHOICES, SCORES, LabelConflict, LabelStore, sqlite_file
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_COOKIE = "sb3cpl_token"
@@ -64,8 +64,9 @@ TOKEN_ENV = "SB3_CPL_LABEL_TOKEN"  # where the command line reads the token from
 ADMIN_TOKEN_ENV = "SB3_CPL_LABEL_ADMIN_TOKEN"  # the admin page's token, without --admin-token-file
 ADMIN_COOKIE = "sb3cpl_admin"
 QUERY_STRATEGIES = ("random", "disagreement")
+FEEDBACK_KINDS = ("comparison", "rating")  # what the page asks: which of two clips is better, or a 1-5 score of one
 MAX_BODY_BYTES = 64 * 1024  # a label's JSON is ~100 bytes
-LEASING_PATHS = frozenset({"/api/next"})  # GETs that change the store: checked for their origin like a POST
+LEASING_PATHS = frozenset({"/api/next", "/api/rate/next"})  # GETs that change the store: checked for their origin like a POST
 logger = logging.getLogger("sb3_cpl.label")
 
 
@@ -227,6 +228,9 @@ class LabelApp:
     :param instructions: a Markdown file of task instructions shown above the clips (CommonMark; raw HTML in it is
         shown as text, never run), or None
     :param admin_token: turns on the admin page (``/admin``) and is required from every admin request (None: off)
+    :param feedback: ``comparison`` (two clips, which is better) or ``rating`` (one clip, a score 1-5: the page's
+        keys 1-5, ``GET /api/rate/next``, ``POST /api/rate {"item_id", "score": 1-5 | null (a skip)}``,
+        ``POST /api/rate/undo``; data files with no rating items get one per segment, shuffled, at most ``n_pairs``)
     """
 
     def __init__(
@@ -249,7 +253,13 @@ class LabelApp:
         allowed_hosts: Iterable[str] | None = None,
         instructions: str | os.PathLike | None = None,
         admin_token: str | None = None,
+        feedback: str = "comparison",
     ) -> None:
+        if feedback not in FEEDBACK_KINDS:
+            raise ValueError(f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}")
+        if feedback == "rating" and (query != "random" or pairs_from is not None):
+            raise ValueError("--feedback rating rates single segments: --query disagreement and --pairs-from are for pairs")
+        self.feedback = feedback
         if admin_token is not None and not admin_token.strip():
             raise ValueError("the admin token is empty")
         self.admin_token = admin_token or None
@@ -269,8 +279,15 @@ class LabelApp:
         self._lock = threading.Lock()
         self.unservable: dict[int, str] = {}  # query id -> why its clips cannot be made (set aside, logged)
         self._accounts_checked = (-1e9, False)  # (when, whether the store had accounts then)
+        self.unservable_items: dict[int, str] = {}  # rating item id -> why its clip cannot be made
         for path in data:
             info = self._info(str(Path(path).resolve()))  # checks that the file is not regenerated under its queries
+            if feedback == "rating":
+                if not any(i["data_path"] == info.path for i in self.store.rating_items(batch)):
+                    n = n_pairs if n_pairs is not None else min(1000, info.n_segments)
+                    order = np.random.default_rng(seed).permutation(info.n_segments)[:n]
+                    self.store.add_rating_items(info.path, order, batch=batch, if_new=True)
+                continue
             if not any(q["data_path"] == info.path for q in self.store.queries(batch)):
                 if pairs_from is not None:
                     pairs = _pairs_from(pairs_from)
@@ -349,6 +366,12 @@ class LabelApp:
         }
 
     def _prefetch(self, labeler: str) -> None:
+        if self.feedback == "rating":
+            exclude = tuple(self.unservable_items)
+            for item in self.store.peek_rating_items(labeler, self.ahead, batch=self.batch, exclude=exclude):
+                with contextlib.suppress(Exception):
+                    self.renderer.prefetch(item["data_path"], item["segment"])
+            return
         for q in self.store.peek_queries(labeler, self.ahead, batch=self.batch, exclude=tuple(self.unservable)):
             with contextlib.suppress(Exception):
                 for index in (q["first"], q["second"]):
@@ -411,6 +434,43 @@ class LabelApp:
             self._prefetch(labeler)
             return body
 
+    def next_rating_payload(self, labeler: str) -> dict[str, Any] | None:
+        """Lease the labeler's next segment to rate and return its JSON (None when nothing is left), as
+        :meth:`next_payload` does for pairs: ``{"item_id", "labeler", "clip", "progress", "upcoming"}``."""
+        while True:
+            item = self.store.next_rating_item(labeler, batch=self.batch, exclude=tuple(self.unservable_items))
+            if item is None:
+                return None
+            try:
+                info = self._info(item["data_path"])
+                if not 0 <= item["segment"] < info.n_segments:
+                    raise KeyError(f"segment {item['segment']} outside [0, {info.n_segments - 1}] of {info.path}")
+                self.renderer.prefetch(info.path, item["segment"])
+                clip = self._side(info, item["segment"])
+            except (FutureTimeout, BrokenProcessPool):
+                self.store.release_rating_item(labeler, item["item_id"])
+                raise
+            except Exception as e:
+                reason = f"{type(e).__name__}: {e}"
+                self.unservable_items[item["item_id"]] = reason
+                self.store.release_rating_item(labeler, item["item_id"])
+                logger.warning("rating item %d set aside, its clip cannot be made: %s", item["item_id"], reason)
+                continue
+            upcoming = []
+            exclude = tuple(self.unservable_items)
+            for nxt in self.store.peek_rating_items(labeler, self.ahead + 1, batch=self.batch, exclude=exclude):
+                if nxt["item_id"] != item["item_id"] and nxt["data_path"] in self._data:
+                    upcoming.append(f"/clips/{self._data[nxt['data_path']].data_id}/{nxt['segment']}")
+            body = {
+                "item_id": item["item_id"],
+                "labeler": labeler,
+                "clip": clip,
+                "progress": self.progress(labeler),
+                "upcoming": upcoming[: self.ahead],
+            }
+            self._prefetch(labeler)
+            return body
+
     def _has_accounts(self) -> bool:
         """Whether the store has accounts, asked at most once a second (a tokenless page asks on every request)."""
         now = time.monotonic()
@@ -419,10 +479,17 @@ class LabelApp:
         return self._accounts_checked[1]
 
     def progress(self, labeler: str | None = None) -> dict[str, Any]:
-        out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
-        out["target"] = out["total"] - len(self.unservable)  # pairs set aside cannot be labelled here
+        """The counts the page shows: of pairs, or of segments to rate with ``feedback="rating"``."""
+        if self.feedback == "rating":
+            out: dict[str, Any] = dict(self.store.rating_progress(batch=self.batch, labeler=labeler))
+            aside = len(self.unservable_items)
+        else:
+            out = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
+            aside = len(self.unservable)
+        out["target"] = out["total"] - aside  # pairs (items) set aside cannot be labelled here
         out["overlap"] = self.store.overlap
-        out["unservable"] = len(self.unservable)
+        out["unservable"] = aside
+        out["feedback"] = self.feedback
         return out
 
     # ------------------------------------------------------------------ the app
@@ -556,7 +623,8 @@ class LabelApp:
 
         @app.get("/")
         def index() -> Any:
-            return FileResponse(STATIC_DIR / "index.html", media_type="text/html", headers={"Cache-Control": "no-store"})
+            page = "rate.html" if self.feedback == "rating" else "index.html"
+            return FileResponse(STATIC_DIR / page, media_type="text/html", headers={"Cache-Control": "no-store"})
 
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
@@ -626,6 +694,7 @@ class LabelApp:
             return {**self.progress(name), "labeler": name}
 
         self._admin_routes(app, _error, _json_body)
+        self._rating_routes(app, _error, _json_body, _labeler)
 
         @app.get("/clips/{data_id}/{index}")
         def clip(data_id: str, index: int) -> Any:
@@ -641,6 +710,62 @@ class LabelApp:
             return FileResponse(c.path, media_type=c.media_type, headers={"Cache-Control": "private, max-age=86400"})
 
         return app
+
+    def _rating_routes(self, app: Any, _error: Any, _json_body: Any, _labeler: Any) -> None:
+        """The JSON of the rating page (one clip, a score 1-5)."""
+
+        @app.get("/api/rate/next")
+        def next_item(request: Request) -> Any:
+            if self.feedback != "rating":
+                return _error(404, "this server asks for comparisons: start it with --feedback rating to rate clips")
+            try:
+                body = self.next_rating_payload(_labeler(request))
+            except Exception as e:
+                return _error(500, f"cannot serve the next clip: {e}")
+            return Response(status_code=204) if body is None else body
+
+        @app.post("/api/rate")
+        async def post_rating(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            item, score, rms = body.get("item_id"), body.get("score"), body.get("response_ms")
+            if isinstance(item, bool) or not isinstance(item, int):
+                return _error(422, f"'item_id' must be an integer, found {item!r}"[:300])
+            if score is not None and (isinstance(score, bool) or score not in SCORES):
+                return _error(422, f"'score' must be 1, 2, 3, 4 or 5 (null: a skip), found {score!r}"[:300])
+            if rms is not None and (isinstance(rms, bool) or not isinstance(rms, (int, float))):
+                return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300])
+            labeler = _labeler(request, body)
+            try:
+                rating_id = await run_in_threadpool(
+                    self.store.add_rating, item, score, labeler, None if rms is None else float(rms)
+                )
+            except KeyError as e:
+                return _error(404, str(e.args[0]) if e.args else f"no rating item with id {item}")
+            except LabelConflict as e:
+                return _error(409, str(e))
+            except (ValueError, OverflowError) as e:
+                return _error(422, str(e))
+            out: dict[str, Any] = {"rating_id": rating_id, "item_id": item, "score": score, "labeler": labeler}
+            if body.get("next"):
+                try:
+                    out["next"] = await run_in_threadpool(self.next_rating_payload, labeler)
+                except Exception as e:
+                    out["next_error"] = f"cannot serve the next clip: {e}"
+            out["progress"] = out["next"]["progress"] if out.get("next") else await run_in_threadpool(self.progress, labeler)
+            return out
+
+        @app.post("/api/rate/undo")
+        async def undo_rating(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            labeler = _labeler(request, body)
+            undone = await run_in_threadpool(self.store.undo_last_rating, labeler, self.batch)
+            if undone is None:
+                return _error(404, f"labeler {labeler!r} has no rating to undo")
+            return {"undone": undone, "progress": await run_in_threadpool(self.progress, labeler)}
 
     def _admin_routes(self, app: Any, _error: Any, _json_body: Any) -> None:
         """The admin page and its JSON (the middleware lets only admin-token requests reach them)."""

@@ -112,6 +112,39 @@ accounts_table = sa.Table(  # one per labeler: their token (only its SHA-256 is 
     sa.Column("created", sa.Float, nullable=False),
 )
 
+#: the scores of a rating (the second kind of feedback): 1 (bad) to 5 (good)
+SCORES = (1, 2, 3, 4, 5)
+# Ratings: one segment shown, a score 1-5 given (beside the comparisons; tables added to an existing store when it is
+# opened: nothing of the comparisons' tables changes). An item is one segment to rate, leased like a query.
+rating_items_table = sa.Table(
+    "rating_items",
+    _meta,
+    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("data_path", sa.String(1024), nullable=False),
+    sa.Column("segment", sa.Integer, nullable=False),
+    sa.Column("batch", sa.String(256), nullable=False, default=""),
+    sa.Column("priority", sa.Float, nullable=False, default=0.0),
+    sa.Column("n_ratings", sa.Integer, nullable=False, default=0),
+    sa.Column("lease_holder", sa.String(256), nullable=True),
+    sa.Column("lease_expires", sa.Float, nullable=True),
+    sa.Column("created", sa.Float, nullable=False),
+    sa.Index("ix_rating_items_batch", "batch"),
+    sqlite_autoincrement=True,
+)
+ratings_table = sa.Table(
+    "ratings",
+    _meta,
+    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("item_id", sa.Integer, sa.ForeignKey("rating_items.id"), nullable=False),
+    sa.Column("score", sa.Integer, nullable=True),  # None: skipped
+    sa.Column("labeler", sa.String(256), nullable=False),
+    sa.Column("created", sa.Float, nullable=False),
+    sa.Column("response_ms", sa.Float, nullable=True),
+    sa.UniqueConstraint("item_id", "labeler", name="uq_ratings_item_labeler"),
+    sa.Index("ix_ratings_labeler", "labeler"),
+    sqlite_autoincrement=True,
+)
+
 
 _MAX_INT = 2**63 - 1  # the largest id / index an SQL INTEGER holds
 _SCHEMA_LOCK = 0x5B3C_9E1A  # the PostgreSQL advisory lock taken while the tables are created
@@ -248,8 +281,277 @@ def _use_wal(cur: Any, wait_s: float = 60.0) -> None:
             time.sleep(0.005 + 0.02 * random.random())
 
 
-class LabelStore:
-    """Queries and labels in a SQL database (see the module docstring).
+class RatingsMixin:
+    """Ratings, the second kind of feedback: one segment shown, a score of 1 (bad) to 5 (good) given (or a skip).
+
+    Mixed into :class:`LabelStore`; items (segments to rate) are leased and get ``overlap`` ratings from different
+    labelers exactly as queries get labels, in their own tables (``rating_items``, ``ratings``).
+    """
+
+    engine: Any
+    dialect: str
+    lease_s: float
+
+    def add_rating_items(
+        self,
+        data_path: str | os.PathLike,
+        segments: Sequence[int] | np.ndarray,
+        batch: str | None = None,
+        if_new: bool = False,
+    ) -> list[int]:
+        """Add segments of a data file to rate.
+
+        :param data_path: the segments ``.npz`` (stored as an absolute path; its arrays digest is kept, as for queries)
+        :param segments: segment indices, served in this order
+        :param batch: a name grouping the items (None: the empty name)
+        :param if_new: add nothing when the file has rating items already (in ``batch``; in any when None)
+        :return: the item ids, in the order of ``segments``
+        """
+        arr = np.asarray(segments)
+        if arr.size == 0:
+            return []
+        if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer) or (arr < 0).any() or (arr > _MAX_INT).any():
+            raise ValueError(f"segments must be a 1-D array of indices >= 0, found shape {arr.shape} dtype {arr.dtype}")
+        key, name, now = _data_key(data_path), batch or "", time.time()
+        digest = _file_digest(key)
+        if digest is None:
+            raise FileNotFoundError(f"{key}: no such data file: write the segments file before adding its items")
+        rows = [{"data_path": key, "segment": int(i), "batch": name, "created": now} for i in arr.tolist()]
+        ids: list[int] = []
+        items = rating_items_table
+        with self.engine.begin() as conn:
+            self._record_digest(conn, key, digest, now)  # type: ignore[attr-defined]
+            if if_new:
+                if self.dialect == "postgresql":
+                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _lock_key("rating_items", key)})
+                cond = [items.c.data_path == key] + ([] if batch is None else [items.c.batch == name])
+                if conn.execute(sa.select(items.c.id).where(*cond).limit(1)).first() is not None:
+                    return []
+            for chunk in range(0, len(rows), 1000):
+                result = conn.execute(
+                    items.insert().returning(items.c.id, sort_by_parameter_order=True), rows[chunk : chunk + 1000]
+                )
+                ids.extend(int(r[0]) for r in result)
+        return ids
+
+    @staticmethod
+    def _item_dict(row: Any) -> dict[str, Any]:
+        return {
+            "item_id": int(row.id),
+            "data_path": row.data_path,
+            "segment": int(row.segment),
+            "batch": row.batch,
+            "n_ratings": int(row.n_ratings),
+        }
+
+    def rating_items(self, batch: str | None = None) -> list[dict[str, Any]]:
+        """All rating items (of one batch), in id order."""
+        items = rating_items_table
+        stmt = sa.select(items).order_by(items.c.id)
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        with self.engine.connect() as conn:
+            return [self._item_dict(r) for r in conn.execute(stmt)]
+
+    def _open_items(self, labeler: str, batch: str | None, now: float, exclude: Iterable[int] = ()) -> Any:
+        items, rat = rating_items_table, ratings_table
+        mine = sa.select(rat.c.item_id).where(rat.c.labeler == labeler)
+        cond = [
+            items.c.n_ratings < _overlap_sql(),
+            items.c.id.not_in(mine),
+            sa.or_(items.c.lease_holder.is_(None), items.c.lease_expires < now, items.c.lease_holder == labeler),
+        ]
+        if batch is not None:
+            cond.append(items.c.batch == batch)
+        skip = sorted({int(i) for i in exclude})
+        if skip:
+            cond.append(items.c.id.not_in(skip))
+        return sa.select(items).where(*cond)
+
+    def next_rating_item(self, labeler: str, batch: str | None = None, exclude: Iterable[int] = ()) -> dict[str, Any] | None:
+        """Lease the next segment to rate to a labeler (the one it holds, if any), as :meth:`LabelStore.next_query`.
+
+        :return: ``{"item_id", "data_path", "segment", "batch", "n_ratings"}`` or None when nothing is left
+        """
+        items = rating_items_table
+        now = time.time()
+        with self.engine.begin() as conn:
+            stmt = self._open_items(labeler, batch, now, exclude)
+            held = stmt.where(items.c.lease_holder == labeler, items.c.lease_expires >= now)
+            row = conn.execute(held.order_by(items.c.lease_expires.desc()).limit(1)).first()
+            if row is None:
+                pick = stmt.order_by(items.c.priority.desc(), items.c.id).limit(1)
+                if self.dialect == "postgresql":
+                    pick = pick.with_for_update(skip_locked=True, of=items)
+                row = conn.execute(pick).first()
+            if row is None:
+                return None
+            lease = {"lease_holder": labeler, "lease_expires": now + self.lease_s}
+            conn.execute(items.update().where(items.c.id == row.id).values(**lease))
+        return self._item_dict(row)
+
+    def peek_rating_items(
+        self, labeler: str, n: int, batch: str | None = None, exclude: Iterable[int] = ()
+    ) -> list[dict[str, Any]]:
+        """The next ``n`` items a labeler would get (nothing is leased)."""
+        if isinstance(n, bool) or int(n) != n or n < 0:
+            raise ValueError(f"n must be a whole number >= 0, got {n!r}")
+        items = rating_items_table
+        stmt = self._open_items(labeler, batch, time.time(), exclude).order_by(items.c.priority.desc(), items.c.id)
+        with self.engine.connect() as conn:
+            return [self._item_dict(r) for r in conn.execute(stmt.limit(int(n)))]
+
+    def release_rating_item(self, labeler: str, item_id: int | None = None) -> None:
+        """Drop the leases on rating items a labeler holds (only the one on ``item_id`` when given)."""
+        items = rating_items_table
+        cond = [items.c.lease_holder == labeler] + ([] if item_id is None else [items.c.id == int(item_id)])
+        with self.engine.begin() as conn:
+            conn.execute(items.update().where(*cond).values(lease_holder=None, lease_expires=None))
+
+    def add_rating(
+        self,
+        item_id: int,
+        score: int | None,
+        labeler: str,
+        response_ms: float | None = None,
+        created: float | None = None,
+    ) -> int:
+        """Record a rating; it is committed when this returns.
+
+        :param item_id: the item (a segment to rate)
+        :param score: 1 (bad) to 5 (good), or None for a skip (fills the slot, not exported)
+        :param labeler: who rates
+        :param response_ms: milliseconds from showing the clip to the answer
+        :param created: unix time (default: now)
+        :return: the rating's id
+        :raises ValueError: a score outside 1-5 or a bad response time
+        :raises KeyError: an unknown item
+        :raises LabelConflict: the item has all its ratings, someone else holds its lease, or this labeler rated it
+        """
+        if score is not None and (isinstance(score, bool) or not isinstance(score, (int, np.integer)) or score not in SCORES):
+            raise ValueError(f"score must be a whole number 1-5 (or None for a skip), got {score!r}")
+        if response_ms is not None and not (np.isfinite(response_ms) and response_ms >= 0):
+            raise ValueError(f"response_ms must be a finite number of milliseconds >= 0, got {response_ms!r}")
+        if not 0 <= int(item_id) <= _MAX_INT:
+            raise KeyError(f"no rating item with id {item_id}")
+        items, rat = rating_items_table, ratings_table
+        now = time.time() if created is None else float(created)
+        with self.engine.begin() as conn:
+            lock = sa.select(items).where(items.c.id == int(item_id))
+            if self.dialect == "postgresql":
+                lock = lock.with_for_update(of=items)
+            row = conn.execute(lock).first()
+            if row is None:
+                raise KeyError(f"no rating item with id {item_id}")
+            overlap = int(conn.execute(sa.select(_overlap_sql())).scalar_one())
+            if row.n_ratings >= overlap:
+                raise LabelConflict(f"rating item {item_id} already has {row.n_ratings} rating(s) (overlap {overlap})")
+            if row.lease_holder not in (None, labeler) and (row.lease_expires or 0.0) >= time.time():
+                raise LabelConflict(f"rating item {item_id} is leased to another labeler ({row.lease_holder!r})")
+            dup = conn.execute(sa.select(rat.c.id).where(rat.c.item_id == row.id, rat.c.labeler == labeler)).first()
+            if dup is not None:
+                raise LabelConflict(f"labeler {labeler!r} already rated item {item_id}")
+            values = dict(item_id=row.id, labeler=labeler, created=now, response_ms=response_ms)
+            values["score"] = None if score is None else int(score)
+            rating_id = int(conn.execute(rat.insert().values(**values).returning(rat.c.id)).scalar_one())
+            done = dict(n_ratings=items.c.n_ratings + 1, lease_holder=None, lease_expires=None)
+            conn.execute(items.update().where(items.c.id == row.id).values(**done))
+        return rating_id
+
+    def undo_last_rating(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
+        """Delete the labeler's most recent rating and lease its item back to them (as :meth:`LabelStore.undo_last`).
+
+        :return: the deleted rating (as in :meth:`ratings`) or None when the labeler has none
+        """
+        items, rat = rating_items_table, ratings_table
+        with self.engine.begin() as conn:
+            stmt = sa.select(rat, items.c.data_path, items.c.segment, items.c.batch).join(items, items.c.id == rat.c.item_id)
+            stmt = stmt.where(rat.c.labeler == labeler).order_by(rat.c.id.desc()).limit(1)
+            if batch is not None:
+                stmt = stmt.where(items.c.batch == batch)
+            row = conn.execute(stmt).first()
+            if row is None:
+                return None
+            if self.dialect == "postgresql":
+                conn.execute(sa.select(items.c.id).where(items.c.id == row.item_id).with_for_update())
+            if conn.execute(rat.delete().where(rat.c.id == row.id)).rowcount != 1:
+                return None
+            now = time.time()
+            conn.execute(items.update().where(items.c.id == row.item_id).values(n_ratings=items.c.n_ratings - 1))
+            free = sa.or_(items.c.lease_holder.is_(None), items.c.lease_holder == labeler, items.c.lease_expires < now)
+            lease = {"lease_holder": labeler, "lease_expires": now + self.lease_s}
+            conn.execute(items.update().where(items.c.id == row.item_id, free).values(**lease))
+        return self._rating_dict(row)
+
+    @staticmethod
+    def _rating_dict(row: Any) -> dict[str, Any]:
+        return {
+            "rating_id": int(row.id),
+            "item_id": int(row.item_id),
+            "data_path": row.data_path,
+            "segment": int(row.segment),
+            "score": None if row.score is None else int(row.score),
+            "labeler": row.labeler,
+            "created": float(row.created),
+            "response_ms": None if row.response_ms is None else float(row.response_ms),
+            "batch": row.batch,
+        }
+
+    def ratings(self, batch: str | None = None, data_path: str | os.PathLike | None = None) -> list[dict[str, Any]]:
+        """All ratings, oldest first.
+
+        :param batch: only ratings of this batch (None: any)
+        :param data_path: only ratings of segments of this data file (None: any)
+        :return: dicts with ``rating_id, item_id, data_path, segment, score`` (1-5, None for a skip), ``labeler,
+            created`` (unix s), ``response_ms, batch``
+        """
+        items, rat = rating_items_table, ratings_table
+        stmt = sa.select(rat, items.c.data_path, items.c.segment, items.c.batch).join(items, items.c.id == rat.c.item_id)
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        if data_path is not None:
+            stmt = stmt.where(items.c.data_path == _data_key(data_path))
+        with self.engine.connect() as conn:
+            return [self._rating_dict(r) for r in conn.execute(stmt.order_by(rat.c.id))]
+
+    def rating_progress(self, batch: str | None = None, labeler: str | None = None) -> dict[str, int]:
+        """Counts of rating items, as :meth:`LabelStore.progress` counts queries (``labelled``: done items with a
+        score, ``skipped``: done items with skips only; ``labels``: all ratings; ``mine``: this labeler's).
+
+        :param batch: only this batch (None: all)
+        :param labeler: also count ``mine``
+        """
+        items, rat = rating_items_table, ratings_table
+        scored = (
+            sa.select(sa.func.count())
+            .select_from(rat)
+            .where(rat.c.item_id == items.c.id, rat.c.score.is_not(None))
+            .scalar_subquery()
+        )
+        done = items.c.n_ratings >= _overlap_sql()
+        stmt = sa.select(
+            sa.func.count(),
+            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, scored > 0), 1), else_=0)), 0),
+            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, scored == 0), 1), else_=0)), 0),
+            sa.func.coalesce(sa.func.sum(items.c.n_ratings), 0),
+        ).select_from(items)
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        with self.engine.connect() as conn:
+            total, labelled, skipped, n = (int(x) for x in conn.execute(stmt).one())
+            out = {"labelled": labelled, "skipped": skipped, "total": total, "remaining": total - labelled - skipped}
+            out["labels"] = n
+            if labeler is not None:
+                mine = sa.select(sa.func.count()).select_from(rat.join(items, items.c.id == rat.c.item_id))
+                mine = mine.where(rat.c.labeler == labeler)
+                if batch is not None:
+                    mine = mine.where(items.c.batch == batch)
+                out["mine"] = int(conn.execute(mine).scalar_one())
+        return out
+
+
+class LabelStore(RatingsMixin):
+    """Queries and labels in a SQL database (see the module docstring); ratings too (:class:`RatingsMixin`).
 
     :param store: a path (an SQLite file, created when missing) or a SQLAlchemy URL
     :param overlap: labels wanted per query from different labelers (saved in the store; None: keep the stored
@@ -377,15 +679,7 @@ class LabelStore:
         if digest is None:  # a query is bound to the segments by the file's digest, so the file must exist first
             raise FileNotFoundError(f"{key}: no such data file: write the segments file before adding its queries")
         with self.engine.begin() as conn:
-            if digest is not None:  # the first writer's digest stays (an insert that two first writers cannot race)
-                insert = sqlite_insert if self.dialect == "sqlite" else postgresql_insert
-                row = dict(data_path=key, digest=digest, created=now)
-                conn.execute(insert(data_files_table).values(**row).on_conflict_do_nothing(index_elements=["data_path"]))
-                known = conn.execute(
-                    sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)
-                ).scalar_one()
-                if known != digest:
-                    raise ValueError(_changed(key, known, digest))
+            self._record_digest(conn, key, digest, now)
             if if_new:  # SQLite: BEGIN IMMEDIATE holds the write lock already; PostgreSQL: a lock per data file
                 if self.dialect == "postgresql":
                     conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _lock_key("queries", key)})
@@ -399,6 +693,16 @@ class LabelStore:
                 )
                 ids.extend(int(r[0]) for r in result)
         return ids
+
+    def _record_digest(self, conn: Any, key: str, digest: str, now: float) -> None:
+        """Keep a data file's arrays digest from its first queries or items (the first writer's stays: an insert two
+        first writers cannot race); refuse a file whose digest changed since."""
+        insert = sqlite_insert if self.dialect == "sqlite" else postgresql_insert
+        row = dict(data_path=key, digest=digest, created=now)
+        conn.execute(insert(data_files_table).values(**row).on_conflict_do_nothing(index_elements=["data_path"]))
+        known = conn.execute(sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)).scalar_one()
+        if known != digest:
+            raise ValueError(_changed(key, known, digest))
 
     def set_priority(self, query_ids: Sequence[int], priority: Sequence[float]) -> None:
         """Set the serving priority of queries (higher first), e.g. an ensemble's disagreement.
@@ -786,6 +1090,9 @@ class LabelStore:
                 sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)
             ).scalar_one_or_none()
             queried = conn.execute(sa.select(queries_table.c.id).where(queries_table.c.data_path == key).limit(1)).first()
+            if queried is None:
+                rated = rating_items_table.c.data_path == key
+                queried = conn.execute(sa.select(rating_items_table.c.id).where(rated).limit(1)).first()
         if known is None and queried is not None:
             raise ValueError(
                 f"{key}: the store records no arrays digest for it (its queries were added before the file existed), "
@@ -796,11 +1103,14 @@ class LabelStore:
             if now is not None and now != known:
                 raise ValueError(_changed(key, known, now))
 
-    def data_paths(self) -> list[str]:
-        """The data files the queries refer to, sorted."""
+    def data_paths(self, ratings: bool = False) -> list[str]:
+        """The data files the queries refer to, sorted.
+
+        :param ratings: the data files of the rating items instead
+        """
+        column = rating_items_table.c.data_path if ratings else queries_table.c.data_path
         with self.engine.connect() as conn:
-            rows = conn.execute(sa.select(queries_table.c.data_path).distinct().order_by(queries_table.c.data_path))
-            return [str(r[0]) for r in rows]
+            return [str(r[0]) for r in conn.execute(sa.select(column).distinct().order_by(column))]
 
     # ------------------------------------------------------------------ accounts
     def add_account(self, name: str) -> str:
