@@ -289,3 +289,27 @@ def test_the_rating_page_records_scores_by_key(tmp_path, point_file, renderer):
     ]
     assert all(r["response_ms"] is not None and r["response_ms"] >= 0 for r in rows)
     store.close()
+
+
+def test_the_plot_of_a_segment_has_labelled_axes_and_a_legend(tmp_path):
+    """A segment without a simulator state (the toy's) is shown as a plot: its axes carry ticks and names (text
+    below and left of the plot's box) and a legend right of the box shows a swatch of every line's colour."""
+    from PIL import Image
+
+    from sb3_cpl.label.render import _PALETTE, plot_segment
+
+    data = make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0)
+    img = np.asarray(Image.open(plot_segment(data, 2, tmp_path / "plot")).convert("RGB")).astype(int)
+    grey = np.all(img == (210, 210, 210), axis=2)  # the box's outline
+    cols = np.flatnonzero(grey.sum(axis=0) > 20)
+    left, right = cols.min(), cols.max()
+    rows = np.flatnonzero(grey[:, right])  # the right edge (lines drawn over it hide a few of its pixels)
+    top, bottom = rows.min(), rows.max()
+    text = (img.max(axis=2) - img.min(axis=2) < 15) & (img.sum(axis=2) < 3 * 150)  # grey ink (and the black reward)
+    assert text[bottom + 4 :, left:right].sum() > 30  # the x ticks and "step"
+    assert text[top:bottom, : left - 2].sum() > 30  # the y ticks and "scaled value"
+    legend = img[:, right + 2 :]
+    for d in range(data.obs.shape[-1]):
+        assert np.all(legend == _PALETTE[d], axis=2).sum() >= 10, f"no swatch of obs {d} in the legend"
+    assert np.all(legend == (0, 0, 0), axis=2).sum() >= 20  # the reward's
+    assert img.shape[1] - right > 40  # the legend's column has room for its names

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-RENDER_VERSION = 2
+RENDER_VERSION = 3
 MEDIA_TYPES = {".mp4": "video/mp4", ".gif": "image/gif", ".png": "image/png"}
 # Meta-World's corner cameras are mounted upside down; the paper's image experiments use corner2
 METAWORLD_CAMERA = "corner2"
@@ -251,9 +251,12 @@ _PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 
 _PALETTE += [(227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 
 
-def plot_segment(data: Any, index: int, out_base: Path, width: int = 256, height: int = 160) -> Path:
+def plot_segment(data: Any, index: int, out_base: Path, width: int = 360, height: int = 240) -> Path:
     """A PNG of the segment's observations over time (each dimension scaled by its range over the whole dataset,
     so the two sides of a pair are comparable; at most 10 dimensions), and its reward when the dataset has one.
+
+    The axes are labelled (x: the step in the segment, 0 to its length; y: each value scaled to its range over the
+    dataset, 0 to 1) and a legend names the lines (``obs 0``, ``obs 1``, ... and the thick black ``reward``).
 
     :param data: the dataset
     :param index: the segment
@@ -261,7 +264,7 @@ def plot_segment(data: Any, index: int, out_base: Path, width: int = 256, height
     :param width: image width
     :param height: image height
     """
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
     from sb3_cpl.data.dataset import atomic_write
 
@@ -271,9 +274,15 @@ def plot_segment(data: Any, index: int, out_base: Path, width: int = 256, height
     steps = data.segment_length if data.mask is None else int(data.mask[index].sum())
     img = Image.new("RGB", (width, height), (255, 255, 255))
     draw = ImageDraw.Draw(img)
-    pad = 8
-    box = (pad, pad, width - pad, height - pad)
-    draw.rectangle(box, outline=(210, 210, 210))
+    font = ImageFont.load_default()
+    ink, grey = (60, 60, 60), (210, 210, 210)
+    names = [(f"obs {d}", _PALETTE[d % len(_PALETTE)], 1) for d in range(scaled.shape[1])]
+    if data.reward is not None:
+        names.append(("reward", (0, 0, 0), 3))
+    legend_w = 8 + max(int(draw.textlength(n, font=font)) for n, _, _ in names) + 22
+    # the plot's box: room for the y ticks and label on the left, the x ticks and label below, the legend right
+    box = (30, 10, width - legend_w - 6, height - 34)
+    draw.rectangle(box, outline=grey)
     xs = np.linspace(box[0], box[2], max(steps, 2))
 
     def _line(values: np.ndarray, color: tuple[int, int, int], w: int) -> None:
@@ -286,6 +295,25 @@ def plot_segment(data: Any, index: int, out_base: Path, width: int = 256, height
         r = data.reward.astype(np.float64)
         rs = (r[index] - r.min()) / (r.max() - r.min() if r.max() > r.min() else 1.0)
         _line(rs, (0, 0, 0), 3)
+
+    # axes: ticks at 0 and 1 (y), 0 and the segment's length (x), and what each axis shows
+    for value, y in (("1", box[1]), ("0", box[3])):
+        draw.line([(box[0] - 4, y), (box[0], y)], fill=ink)
+        draw.text((box[0] - 7, y), value, fill=ink, font=font, anchor="rm")
+    for value, x in (("0", box[0]), (str(steps), box[2])):
+        draw.line([(x, box[3]), (x, box[3] + 4)], fill=ink)
+        draw.text((x, box[3] + 6), value, fill=ink, font=font, anchor="mt")
+    draw.text(((box[0] + box[2]) / 2, height - 4), "step", fill=ink, font=font, anchor="mb")
+    label = Image.new("RGB", (box[3] - box[1], 12), (255, 255, 255))  # the y label, drawn sideways
+    ImageDraw.Draw(label).text((label.width / 2, 6), "scaled value", fill=ink, font=font, anchor="mm")
+    img.paste(label.rotate(90, expand=True), (2, box[1]))
+
+    # the legend: a swatch of each line and its name
+    x0, y = box[2] + 10, box[1] + 2
+    for name, color, w in names:
+        draw.line([(x0, y + 6), (x0 + 14, y + 6)], fill=color, width=max(w, 2))
+        draw.text((x0 + 18, y + 6), name, fill=ink, font=font, anchor="lm")
+        y += 14
 
     def _png(tmp: str) -> None:
         img.save(tmp, format="PNG")

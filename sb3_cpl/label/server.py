@@ -489,7 +489,8 @@ class LabelApp:
         out["target"] = out["total"] - aside  # pairs (items) set aside cannot be labelled here
         out["overlap"] = self.store.overlap
         out["unservable"] = aside
-        out["feedback"] = self.feedback
+        if self.feedback == "rating":
+            out["feedback"] = "rating"
         return out
 
     # ------------------------------------------------------------------ the app

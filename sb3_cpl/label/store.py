@@ -16,6 +16,10 @@ with ``SELECT ... FOR UPDATE SKIP LOCKED``). Several processes may share one sto
 A query is leased to one labeler at a time and gets ``overlap`` labels (default 1) from different labelers;
 a skip fills a slot too (the query is not shown again) but is not exported.
 
+Ratings, the second kind of feedback (:class:`RatingsMixin`): ``store.add_rating_items("segments.npz", [3, 0, 5])``,
+``store.next_rating_item("alice")``, ``store.add_rating(item_id, 4, "alice")`` (a score 1-5, None for a skip),
+``store.ratings()``; in their own tables, created in an existing store when it is opened.
+
 Accounts: ``store.add_account("ada")`` returns a new secret token for ada; the server then files every request
 carrying it under ``ada`` (:meth:`LabelStore.account_for`), whatever name the request gives.
 """
