@@ -280,6 +280,7 @@ def test_admin_page_in_the_browser(tmp_path, point_file, renderer):
             ):
                 assert _in_view(driver, element), element.get_attribute("id") or element.text
                 assert _inside_its_card(driver, element), element.get_attribute("id") or element.text
+            assert not driver.find_element(By.ID, "ratings-card").is_displayed()  # no ratings in this store
             shot = os.environ.get("SB3_CPL_SCREENSHOT_ADMIN") or str(tmp_path / "label_admin.png")
             os.makedirs(os.path.dirname(os.path.abspath(shot)), exist_ok=True)
             assert driver.save_screenshot(shot)

@@ -81,6 +81,11 @@ def _exercise_ratings(store: LabelStore, data: str) -> None:
     assert store.ratings(batch="other") == [] and store.labels() == []  # beside the comparisons, not among them
     assert store.data_paths(ratings=True) == [os.path.abspath(data)] and store.data_paths() == []
 
+    held = store.next_rating_item("bob", batch="r1")  # nothing left for bob in r1 (ada rated the rest)
+    assert held is None and store.rating_leases() == []
+    counts = {(r["labeler"], r["batch"]): (r["ratings"], r["skips"]) for r in store.rater_counts()}
+    assert counts == {("ada", "r1"): (2, 0), ("bob", "r1"): (0, 1)}
+
     store.set_setting("overlap", "2")  # two ratings per segment from different labelers
     (two,) = store.add_rating_items(data, [7], batch="r2")
     store.next_rating_item("ada", batch="r2")
@@ -90,6 +95,16 @@ def _exercise_ratings(store: LabelStore, data: str) -> None:
     assert store.next_rating_item("ada", batch="r2") is None and store.next_rating_item("cy", batch="r2")["item_id"] == two
     store.add_rating(two, 3, "cy")
     assert store.rating_progress(batch="r2")["labelled"] == 1
+    (three,) = store.add_rating_items(data, [6], batch="r3")
+    assert store.next_rating_item("dan", batch="r3")["item_id"] == three
+    leases = store.rating_leases()
+    assert [(x["item_id"], x["segment"], x["labeler"]) for x in leases] == [(three, 6, "dan")]
+    assert store.rating_leases(batch="r1") == [] and store.leases() == []  # not among the pairs' leases
+    assert store.peek_rating_items("eve", 5, batch="r3") == []  # dan holds it
+    assert store.release_rating_lease(three) == "dan" and store.release_rating_lease(three) is None
+    assert [i["item_id"] for i in store.peek_rating_items("eve", 5, batch="r3")] == [three]  # servable again
+    with pytest.raises(KeyError, match="no rating item"):
+        store.release_rating_lease(10_000)
 
 
 def test_ratings_round_trip_sqlite(tmp_path, point_file):
@@ -313,3 +328,53 @@ def test_the_plot_of_a_segment_has_labelled_axes_and_a_legend(tmp_path):
         assert np.all(legend == _PALETTE[d], axis=2).sum() >= 10, f"no swatch of obs {d} in the legend"
     assert np.all(legend == (0, 0, 0), axis=2).sum() >= 20  # the reward's
     assert img.shape[1] - right > 40  # the legend's column has room for its names
+
+
+def test_the_admin_page_shows_ratings_releases_a_held_clip_and_downloads_them(tmp_path, point_file, renderer):
+    from selenium.webdriver.common.by import By
+
+    from benchmarks.browser import wait_for
+    from tests.test_label_admin import ADMIN, _in_view, _inside_its_card
+    from tests.test_label_page import make_driver
+
+    store = LabelStore(tmp_path / "labels.db")
+    items = store.add_rating_items(point_file, [0, 1, 2, 3], batch="b")
+    for item, who, score in ((items[0], "ada", 5), (items[1], "ada", 2), (items[2], "bob", None)):
+        store.add_rating(item, score, who)
+    assert store.next_rating_item("cy", batch="b")["item_id"] == items[3]
+    with serve_in_thread(store, batch="b", feedback="rating", renderer=renderer, admin_token=ADMIN) as h:
+        c = httpx.Client(base_url=h.url, timeout=60, headers={"Authorization": f"Bearer {ADMIN}"})
+        s = c.get("/api/admin/summary").json()["ratings"]
+        assert s["progress"]["labels"] == 3 and [x["item_id"] for x in s["leases"]] == [items[3]]
+        assert {x["labeler"]: (x["ratings"], x["skips"]) for x in s["labelers"]} == {"ada": (2, 0), "bob": (0, 1)}
+        data_id = s["data"][0]["id"]
+        r = c.get("/api/admin/export/dataset", params={"data": data_id, "feedback": "rating"})
+        assert r.status_code == 200 and "point_ratings.npz" in r.headers["content-disposition"]
+        (tmp_path / "dl.npz").write_bytes(r.content)
+        assert PreferenceDataset.load(tmp_path / "dl.npz").pairs.tolist() == [[0, 1]]  # 5 against 2: one pair
+        assert PreferenceDataset.load(tmp_path / "dl.npz").label.tolist() == [0.0]
+        r = c.get("/api/admin/export/raw", params={"feedback": "rating"})
+        assert r.status_code == 200 and r.text.splitlines()[0].startswith("rating_id,") and len(r.text.splitlines()) == 4
+        assert c.get("/api/admin/export/raw", params={"feedback": "stars"}).status_code == 422
+        c.close()
+        driver = make_driver(1400, 1000)
+        try:
+            driver.get(h.url + f"/admin?admin_token={ADMIN}")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=60)
+            card = driver.find_element(By.ID, "ratings-card")
+            assert card.is_displayed()
+            driver.execute_script("arguments[0].scrollIntoView()", card)
+            assert "2 / 4 segments rated" in driver.find_element(By.ID, "ratings-progress").text
+            cells = [td.text for td in driver.find_elements(By.CSS_SELECTOR, "#raters tbody td")]
+            assert cells[:4] == ["ada", "b", "2", "0"]
+            button = driver.find_element(By.CSS_SELECTOR, f'button[data-release-item="{items[3]}"]')
+            link = driver.find_element(By.CSS_SELECTOR, "#rating-downloads a.rating-dataset-link")
+            for element in (button, link, driver.find_element(By.ID, "raw-ratings-link")):
+                assert _in_view(driver, element) and _inside_its_card(driver, element), element.text
+            button.click()
+            wait_for(driver, "document.getElementById('rating-leases-empty').hidden === false")
+            assert "released clip" in driver.find_element(By.ID, "status").text
+            assert store.rating_leases() == []
+        finally:
+            driver.quit()
+    store.close()

@@ -92,7 +92,9 @@ def admin_summary(store: LabelStore, batch: str | None = None, now: float | None
     :param batch: only this batch (None: all)
     :param now: unix time (default: now)
     :return: ``{"progress", "labelers": [{"labeler", "batch", "labels", "skips", "first", "last"}], "leases",
-        "agreement", "rate", "data"}`` (``progress`` as :meth:`LabelStore.progress`; ``data``: the data files)
+        "agreement", "rate", "data", "ratings"}`` (``progress`` as :meth:`LabelStore.progress`; ``data``: the data
+        files; ``ratings``: the 1-5 ratings' ``progress``, ``labelers``, ``leases`` and ``data``; the agreement and
+        the labels per hour are the comparisons')
     """
     rows = store.labels(batch=batch)
     return {
@@ -105,4 +107,10 @@ def admin_summary(store: LabelStore, batch: str | None = None, now: float | None
         "agreement": pairwise_agreement(rows),
         "rate": labels_per_hour(rows, now=now),
         "data": store.data_paths(),
+        "ratings": {  # the second kind of feedback (label serve --feedback rating): counts and leases only
+            "progress": store.rating_progress(batch=batch),
+            "labelers": store.rater_counts(batch=batch),
+            "leases": store.rating_leases(batch=batch),
+            "data": store.data_paths(ratings=True),
+        },
     }

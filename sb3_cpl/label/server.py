@@ -20,7 +20,8 @@ Other web pages the labeler has open cannot act for them: a ``POST`` must send `
 ``Origin``) gets 403. On a loopback bind, a request whose ``Host`` is not this machine's (DNS rebinding) gets 421.
 
 The admin page (``GET /admin``; JSON under ``/api/admin/``: ``summary``, ``POST release {"query_id"}``,
-``export/dataset?data=ID&combine=mean``, ``export/raw``) is on when the app has an ``admin_token``: every admin
+``export/dataset?data=ID&combine=mean`` (``&feedback=rating``: the ratings'), ``export/raw``; ``release {"item_id"}``
+for a segment to rate) is on when the app has an ``admin_token``: every admin
 request needs it (``Authorization: Bearer T``, the cookie set by one visit to ``/admin?admin_token=T``, or
 ``?admin_token=T``), 401 otherwise (a labeler's token is not one; 404 when the app has no admin token); its writes are
 checked for their origin and JSON body like the labelers'. What it shows: :mod:`sb3_cpl.label.admin`.
@@ -771,10 +772,17 @@ class LabelApp:
     def _admin_routes(self, app: Any, _error: Any, _json_body: Any) -> None:
         """The admin page and its JSON (the middleware lets only admin-token requests reach them)."""
         from sb3_cpl.label.admin import admin_summary
-        from sb3_cpl.label.export import COMBINE, NoLabelsError, labels_to_dataset, write_raw_labels
+        from sb3_cpl.label.export import (
+            COMBINE,
+            NoLabelsError,
+            labels_to_dataset,
+            ratings_to_dataset,
+            write_raw_labels,
+            write_raw_ratings,
+        )
 
-        def data_ids() -> dict[str, str]:
-            return {hashlib.sha1(p.encode()).hexdigest()[:12]: p for p in self.store.data_paths()}
+        def data_ids(ratings: bool = False) -> dict[str, str]:
+            return {hashlib.sha1(p.encode()).hexdigest()[:12]: p for p in self.store.data_paths(ratings=ratings)}
 
         @app.get("/admin")
         def admin_page() -> Any:
@@ -786,6 +794,7 @@ class LabelApp:
         def summary(batch: str | None = None) -> Any:
             out = admin_summary(self.store, batch=self.batch if batch is None else batch)
             out["data"] = [{"id": i, "path": p, "name": Path(p).name} for i, p in data_ids().items()]
+            out["ratings"]["data"] = [{"id": i, "path": p, "name": Path(p).name} for i, p in data_ids(True).items()]
             out["unservable"] = len(self.unservable)
             return out
 
@@ -794,29 +803,38 @@ class LabelApp:
             body = await _json_body(request)
             if isinstance(body, JSONResponse):
                 return body
-            qid = body.get("query_id")
+            key = "item_id" if "item_id" in body else "query_id"  # a segment to rate, or a pair
+            qid = body.get(key)
             if isinstance(qid, bool) or not isinstance(qid, int):
-                return _error(422, f"'query_id' must be an integer, found {qid!r}"[:300])
+                return _error(422, f"'{key}' must be an integer, found {qid!r}"[:300])
+            release = self.store.release_rating_lease if key == "item_id" else self.store.release_lease
             try:
-                holder = await run_in_threadpool(self.store.release_lease, qid)
+                holder = await run_in_threadpool(release, qid)
             except KeyError as e:
-                return _error(404, str(e.args[0]) if e.args else f"no query with id {qid}")
-            return {"query_id": qid, "released": holder}
+                return _error(404, str(e.args[0]) if e.args else f"no {key} {qid}")
+            return {key: qid, "released": holder}
 
         def attachment(content: bytes, name: str, media_type: str) -> Response:
             headers = {"Content-Disposition": f'attachment; filename="{name}"', "Cache-Control": "no-store"}
             return Response(content, media_type=media_type, headers=headers)
 
         @app.get("/api/admin/export/dataset")
-        def export_dataset(data: str, combine: str = "mean", batch: str | None = None) -> Any:
-            ids = data_ids()
+        def export_dataset(
+            data: str, combine: str = "mean", batch: str | None = None, feedback: str = "comparison", min_gap: float = 0.0
+        ) -> Any:
+            if feedback not in FEEDBACK_KINDS:
+                return _error(422, f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}"[:300])
+            ids = data_ids(ratings=feedback == "rating")
             if data not in ids:
                 return _error(404, f"no data file with id {data!r} in the store (ids: {', '.join(ids) or 'none'})"[:500])
             if combine not in COMBINE:
                 return _error(422, f"combine must be one of {', '.join(COMBINE)}, got {combine!r}"[:300])
             try:
                 which = self.batch if batch is None else batch
-                dataset = labels_to_dataset(self.store, ids[data], batch=which, combine=combine)
+                if feedback == "rating":
+                    dataset = ratings_to_dataset(self.store, ids[data], batch=which, min_gap=min_gap)
+                else:
+                    dataset = labels_to_dataset(self.store, ids[data], batch=which, combine=combine)
             except NoLabelsError as e:
                 return _error(404, str(e))
             except ValueError as e:  # the data file changed or is gone
@@ -825,15 +843,20 @@ class LabelApp:
                 out = Path(tmp) / "labels.npz"
                 dataset.save(out)
                 content = out.read_bytes()
-            return attachment(content, f"{Path(ids[data]).stem}_labels.npz", "application/octet-stream")
+            suffix = "ratings" if feedback == "rating" else "labels"
+            return attachment(content, f"{Path(ids[data]).stem}_{suffix}.npz", "application/octet-stream")
 
         @app.get("/api/admin/export/raw")
-        def export_raw(batch: str | None = None) -> Any:
+        def export_raw(batch: str | None = None, feedback: str = "comparison") -> Any:
+            if feedback not in FEEDBACK_KINDS:
+                return _error(422, f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}"[:300])
+            name = "ratings.csv" if feedback == "rating" else "labels.csv"
+            write = write_raw_ratings if feedback == "rating" else write_raw_labels
             with tempfile.TemporaryDirectory() as tmp:
-                out = Path(tmp) / "labels.csv"
-                write_raw_labels(self.store, out, batch=self.batch if batch is None else batch)
+                out = Path(tmp) / name
+                write(self.store, out, batch=self.batch if batch is None else batch)
                 content = out.read_bytes()
-            return attachment(content, "labels.csv", "text/csv; charset=utf-8")
+            return attachment(content, name, "text/csv; charset=utf-8")
 
     def close(self) -> None:
         """Stop the background workers (and close the store when this object opened it)."""

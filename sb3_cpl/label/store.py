@@ -412,6 +412,86 @@ class RatingsMixin:
         with self.engine.begin() as conn:
             conn.execute(items.update().where(*cond).values(lease_holder=None, lease_expires=None))
 
+    def rating_leases(self, batch: str | None = None) -> list[dict[str, Any]]:
+        """The live leases on segments to rate (as :meth:`LabelStore.leases` for pairs).
+
+        :param batch: only items of this batch (None: any)
+        :return: ``[{"item_id", "batch", "data_path", "segment", "labeler", "expires"}]``, the soonest to expire first
+        """
+        items = rating_items_table
+        cond = [items.c.lease_holder.is_not(None), items.c.lease_expires >= time.time()]
+        if batch is not None:
+            cond.append(items.c.batch == batch)
+        stmt = sa.select(items).where(*cond).order_by(items.c.lease_expires, items.c.id)
+        with self.engine.connect() as conn:
+            return [
+                {
+                    "item_id": int(r.id),
+                    "batch": r.batch,
+                    "data_path": r.data_path,
+                    "segment": int(r.segment),
+                    "labeler": str(r.lease_holder),
+                    "expires": float(r.lease_expires),
+                }
+                for r in conn.execute(stmt)
+            ]
+
+    def release_rating_lease(self, item_id: int) -> str | None:
+        """Drop the lease on one segment to rate, whoever holds it (as :meth:`LabelStore.release_lease`).
+
+        :return: who held a live lease on it (None: nobody did)
+        :raises KeyError: when there is no such item
+        """
+        if not 0 <= int(item_id) <= _MAX_INT:
+            raise KeyError(f"no rating item with id {item_id}")
+        items = rating_items_table
+        with self.engine.begin() as conn:
+            lock = sa.select(items.c.lease_holder, items.c.lease_expires).where(items.c.id == int(item_id))
+            if self.dialect == "postgresql":
+                lock = lock.with_for_update()
+            row = conn.execute(lock).first()
+            if row is None:
+                raise KeyError(f"no rating item with id {item_id}")
+            live = row.lease_holder is not None and (row.lease_expires or 0.0) >= time.time()
+            conn.execute(items.update().where(items.c.id == int(item_id)).values(lease_holder=None, lease_expires=None))
+        return str(row.lease_holder) if live else None
+
+    def rater_counts(self, batch: str | None = None) -> list[dict[str, Any]]:
+        """Ratings per labeler and batch, counted in the database (as :meth:`LabelStore.labeler_counts`).
+
+        :return: ``[{"labeler", "batch", "ratings", "skips", "first", "last"}]`` sorted by labeler then batch
+            (``ratings``: scores given, skips not counted)
+        """
+        items, rat = rating_items_table, ratings_table
+        skip = sa.case((rat.c.score.is_(None), 1), else_=0)
+        stmt = (
+            sa.select(
+                rat.c.labeler,
+                items.c.batch,
+                sa.func.count().label("n"),
+                sa.func.sum(skip).label("skips"),
+                sa.func.min(rat.c.created).label("first"),
+                sa.func.max(rat.c.created).label("last"),
+            )
+            .select_from(rat.join(items, items.c.id == rat.c.item_id))
+            .group_by(rat.c.labeler, items.c.batch)
+            .order_by(rat.c.labeler, items.c.batch)
+        )
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        with self.engine.connect() as conn:
+            return [
+                {
+                    "labeler": str(r.labeler),
+                    "batch": r.batch,
+                    "ratings": int(r.n) - int(r.skips or 0),
+                    "skips": int(r.skips or 0),
+                    "first": float(r.first),
+                    "last": float(r.last),
+                }
+                for r in conn.execute(stmt)
+            ]
+
     def add_rating(
         self,
         item_id: int,

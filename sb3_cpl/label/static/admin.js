@@ -74,6 +74,7 @@
       return bar;
     }));
 
+    renderRatings(s);
     $("raw-link").href = "/api/admin/export/raw" + (bq ? "?" + bq : "");
     const combine = $("combine").value;
     const key = combine + " " + s.data.map((d) => d.id).join(" ");
@@ -86,6 +87,43 @@
       a.textContent = "Training dataset (.npz) for " + d.name;
       a.setAttribute("download", "");
       a.className = "dataset-link";
+      li.append(a);
+      return li;
+    }));
+  }
+
+  let shownRatingDownloads = null;
+  function renderRatings(s) {
+    const r = s.ratings;
+    $("ratings-card").hidden = !(r.progress.total > 0 || r.labelers.length > 0);
+    if ($("ratings-card").hidden) return;
+    $("ratings-progress").textContent = r.progress.labelled + " / " + r.progress.total + " segments rated · " + r.progress.labels + " ratings";
+    fillTable("raters", r.labelers.map((x) => {
+      const tr = document.createElement("tr");
+      tr.append(cell(x.labeler), cell(x.batch || "(unnamed)"), cell(String(x.ratings), "n"), cell(String(x.skips), "n"), cell(ago(x.last, s.now)));
+      return tr;
+    }));
+    fillTable("rating-leases", r.leases.map((l) => {
+      const tr = document.createElement("tr");
+      const button = document.createElement("button");
+      button.className = "secondary"; button.textContent = "Release"; button.dataset.releaseItem = String(l.item_id);
+      button.addEventListener("click", () => release(l.item_id, "item_id"));
+      const td = document.createElement("td"); td.append(button);
+      tr.append(cell(String(l.item_id), "n"), cell(l.labeler), cell(l.batch || "(unnamed)"), cell("#" + l.segment),
+        cell(Math.max(0, Math.round(l.expires - s.now)) + " s", "n"), td);
+      return tr;
+    }));
+    $("raw-ratings-link").href = "/api/admin/export/raw?feedback=rating" + (bq ? "&" + bq : "");
+    const key = r.data.map((d) => d.id).join(" ");
+    if (key === shownRatingDownloads) return;
+    shownRatingDownloads = key;
+    $("rating-downloads").replaceChildren(...r.data.map((d) => {
+      const li = document.createElement("li");
+      const a = document.createElement("a");
+      a.href = "/api/admin/export/dataset?feedback=rating&data=" + d.id + (bq ? "&" + bq : "");
+      a.textContent = "Training dataset of the ratings (.npz) for " + d.name;
+      a.setAttribute("download", "");
+      a.className = "rating-dataset-link";
       li.append(a);
       return li;
     }));
@@ -108,16 +146,16 @@
     }
   }
 
-  async function release(queryId) {
+  async function release(queryId, key) {
     const resp = await fetch("/api/admin/release", {
       method: "POST", credentials: "same-origin",
-      headers: { "Content-Type": "application/json" }, body: JSON.stringify({ query_id: queryId }),
+      headers: { "Content-Type": "application/json" }, body: JSON.stringify({ [key || "query_id"]: queryId }),
     });
     const out = await resp.json().catch(() => ({}));
     await refresh();
     page.released = resp.ok ? queryId : null;
     $("status").textContent = resp.ok
-      ? "released query " + queryId + (out.released ? " (held by " + out.released + ")" : "")
+      ? "released " + (key === "item_id" ? "clip " : "query ") + queryId + (out.released ? " (held by " + out.released + ")" : "")
       : "error: " + (out.detail || resp.statusText);
   }
 
