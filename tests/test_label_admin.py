@@ -292,3 +292,39 @@ def test_admin_page_in_the_browser(tmp_path, point_file, renderer):
     finally:
         driver.quit()
     store.close()
+
+
+def test_the_serve_command_starts_the_admin_page_and_the_rating_page(tmp_path, point_file):
+    """``sb3-cpl label serve --feedback rating --admin-token-file FILE``, end to end: the printed address names the
+    admin page (never its token), the page rates clips, and the admin JSON answers the file's token only."""
+    import signal
+    import subprocess
+    import sys
+
+    from tests.test_label_server import _free_port
+
+    (tmp_path / "admin.txt").write_text(ADMIN + "\n")
+    port = _free_port()
+    cmd = [sys.executable, "-m", "sb3_cpl.cli", "label", "serve", "--store", str(tmp_path / "l.db"), "--port", str(port)]
+    cmd += ["--data", point_file, "--pairs", "3", "--feedback", "rating", "--admin-token-file", str(tmp_path / "admin.txt")]
+    env = {k: v for k, v in os.environ.items() if k != "SB3_CPL_LABEL_ADMIN_TOKEN"}
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 90
+        while True:
+            try:
+                if httpx.get(url + "/api/progress", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+            assert proc.poll() is None and time.time() < deadline, "the server did not start"
+        r = httpx.get(url + "/api/rate/next", params={"labeler": "ada"}, timeout=60)
+        assert r.status_code == 200 and r.json()["progress"]["total"] == 3
+        assert httpx.get(url + "/api/admin/summary").status_code == 401
+        s = httpx.get(url + "/api/admin/summary", headers={"Authorization": f"Bearer {ADMIN}"}).json()
+        assert [x["labeler"] for x in s["ratings"]["leases"]] == ["ada"]
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        out = proc.communicate(timeout=60)[0].decode()
+    assert f"admin page: {url}/admin?admin_token=<the admin token>" in out and ADMIN not in out

@@ -5,6 +5,9 @@
 "next"?}`` records a label (committed before the answer returns; with ``"next": true`` the answer carries the next
 pair as ``"next"``, null when nothing is left); ``POST /api/undo`` deletes the labeler's last label and serves its
 pair again; ``GET /api/progress`` counts. Bad JSON, unknown ids and bad choices get 4xx with a ``detail``.
+With ``feedback="rating"`` (``sb3-cpl label serve --feedback rating``) the page shows one clip and asks for a score
+1-5: ``GET /api/rate/next`` leases the next segment to rate (``{"item_id", "clip", "progress"}`` or 204),
+``POST /api/rate {"item_id", "score": 1-5 | null, "response_ms"?, "next"?}`` records it, ``POST /api/rate/undo``.
 A query whose clips cannot be made (its data file is gone or shorter than its indices, or its segment fails to
 render) is logged, set aside for the server's life (``progress["unservable"]``) and the next query is served.
 
