@@ -780,7 +780,7 @@ def _add_label_users_parser(lsub: argparse._SubParsersAction) -> None:
 
 # ---------------------------------------------------------------------- label: the admin page and ratings
 # (one block: ``label serve --admin-token-file``, ``label serve|export --feedback``; _label_serve and _label_export
-# read them through _label_team_kwargs)
+# read them through _label_team_kwargs and _label_export_kwargs)
 def _add_label_team_options(serve: argparse.ArgumentParser, export: argparse.ArgumentParser) -> None:
     """The options of the admin page (``label serve``) and of the kind of feedback (``label serve`` and ``export``)."""
     serve.add_argument(
@@ -836,7 +836,9 @@ def _label_admin_token(token_file: str | None) -> str | None:
 
 
 def _label_team_kwargs(args: argparse.Namespace) -> dict[str, Any]:
-    """The LabelApp arguments of this block's options (``label serve``)."""
+    """The LabelApp arguments of this block's options (``label serve``), checked before the store is opened."""
+    if args.feedback == "rating" and (args.query != "random" or args.pairs_from is not None):
+        raise ValueError("--feedback rating rates single segments: --query disagreement and --pairs-from are for pairs")
     return {"admin_token": _label_admin_token(args.admin_token_file), "feedback": args.feedback}
 
 

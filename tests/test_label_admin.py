@@ -213,6 +213,8 @@ def test_the_serve_command_reads_the_admin_token_from_a_file_or_the_environment(
     # never the token itself on the command line: what follows the flag is a file's name (argparse's abbreviation)
     assert main(["label", "serve", "--store", str(db), "--admin-token", "s3cret"]) == 2
     assert "cannot read the admin token file s3cret" in capsys.readouterr().err
+    assert main(["label", "serve", "--store", str(db), "--feedback", "rating", "--query", "disagreement"]) == 2
+    assert "--feedback rating rates single segments" in capsys.readouterr().err
     assert not db.exists()
 
 
