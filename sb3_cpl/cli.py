@@ -810,6 +810,13 @@ def _add_label_team_options(serve: argparse.ArgumentParser, export: argparse.Arg
         default=0.0,
         help="with --feedback rating: only pairs whose scores differ by at least this (default: 0, any difference)",
     )
+    export.add_argument(
+        "--max-pairs",
+        type=_integer(1),
+        default=None,
+        help="with --feedback rating: keep this many of the pairs, drawn at random (default: all; N rated segments "
+        "give up to N(N-1)/2)",
+    )
 
 
 def _label_admin_token(token_file: str | None) -> str | None:
@@ -844,7 +851,9 @@ def _label_team_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
 def _label_export_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     """The export_labels arguments of this block's options (``label export``)."""
-    return {"feedback": args.feedback, "min_gap": args.min_gap}
+    if args.feedback != "rating" and (args.min_gap != 0.0 or args.max_pairs is not None):
+        raise ValueError("--min-gap and --max-pairs apply with --feedback rating only")
+    return {"feedback": args.feedback, "min_gap": args.min_gap, "max_pairs": args.max_pairs}
 
 
 # ---------------------------------------------------------------------- end of the block
@@ -982,6 +991,7 @@ def _label_export(args: argparse.Namespace) -> int:
         print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
         return 2
     try:
+        more = _label_export_kwargs(args)
         data = export_labels(
             args.store,
             args.data,
@@ -990,7 +1000,7 @@ def _label_export(args: argparse.Namespace) -> int:
             batch=args.batch,
             combine=args.combine,
             raw=args.raw,
-            **_label_export_kwargs(args),
+            **more,
         )
     except (ValueError, OSError, _sql_error()) as e:
         print(f"sb3-cpl label export: error: {_one_line(e)}", file=sys.stderr)

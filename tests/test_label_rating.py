@@ -208,6 +208,12 @@ def test_ratings_export_to_the_comparisons_dataset_format(tmp_path, point_file, 
     assert PreferenceDataset.load(tmp_path / "gap.npz").pairs.tolist() == [[0, 1], [1, 2], [1, 3]]
     assert main([*args, "--out", str(tmp_path / "none.npz"), "--min-gap", "9"]) == 2
     assert "give no pair" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "two.npz"), "--max-pairs", "2"]) == 0
+    two = PreferenceDataset.load(tmp_path / "two.npz")
+    assert len(two.pairs) == 2 and set(map(tuple, two.pairs.tolist())) <= set(map(tuple, data.pairs.tolist()))
+    compare = ["label", "export", "--store", str(db), "--data", point_file, "--out", str(tmp_path / "c.npz")]
+    assert main([*compare, "--min-gap", "1"]) == 2
+    assert "--min-gap and --max-pairs apply with --feedback rating only" in capsys.readouterr().err
     with LabelStore(tmp_path / "empty.db") as empty, pytest.raises(NoLabelsError, match="no ratings"):
         ratings_to_dataset(empty, point_file)
 

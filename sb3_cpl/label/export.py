@@ -384,6 +384,7 @@ def export_labels(
     raw: str | os.PathLike | None = None,
     feedback: str = "comparison",
     min_gap: float = 0.0,
+    max_pairs: int | None = None,
 ) -> PreferenceDataset:
     """Write the labels of a data file as a PreferenceDataset ``.npz`` (atomically).
 
@@ -397,6 +398,7 @@ def export_labels(
     :param feedback: ``comparison`` (the pairs' labels) or ``rating`` (the segments' 1-5 scores, turned into pairs by
         :data:`RATING_RULE`; ``combine`` does not apply, ``raw`` gets the ratings)
     :param min_gap: with ``rating``: only pairs whose scores differ by at least this
+    :param max_pairs: with ``rating``: keep this many of the pairs, drawn at random (None: all)
     :raises FileExistsError: when ``out`` or ``raw`` exists and ``force`` is False
     """
     if feedback not in FEEDBACK:
@@ -425,7 +427,7 @@ def export_labels(
     st = LabelStore(store) if not isinstance(store, LabelStore) else store
     try:
         if feedback == "rating":
-            dataset = ratings_to_dataset(st, data, batch=batch, min_gap=min_gap)
+            dataset = ratings_to_dataset(st, data, batch=batch, min_gap=min_gap, max_pairs=max_pairs)
         else:
             dataset = labels_to_dataset(st, data, batch=batch, combine=combine)
         dataset.save(final)
