@@ -755,6 +755,7 @@ def _add_label_parser(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--force", action="store_true", help="overwrite --out (and --raw) when it exists")
     e.set_defaults(func=_label_export)
     _add_label_users_parser(lsub)
+    _add_label_team_options(s, e)
 
 
 def _add_label_users_parser(lsub: argparse._SubParsersAction) -> None:
@@ -775,6 +776,87 @@ def _add_label_users_parser(lsub: argparse._SubParsersAction) -> None:
     ls = usub.add_parser("list", help="the accounts and how many labels each gave")
     ls.add_argument("--store", required=True, help="the label store (required)")
     u.set_defaults(func=_label_users)
+
+
+# ---------------------------------------------------------------------- label: the admin page and ratings
+# (one block: ``label serve --admin-token-file``, ``label serve|export --feedback``; _label_serve and _label_export
+# read them through _label_team_kwargs and _label_export_kwargs)
+def _add_label_team_options(serve: argparse.ArgumentParser, export: argparse.ArgumentParser) -> None:
+    """The options of the admin page (``label serve``) and of the kind of feedback (``label serve`` and ``export``)."""
+    serve.add_argument(
+        "--admin-token-file",
+        default=None,
+        metavar="FILE",
+        help="turns on the admin page (/admin: progress per labeler, leases, agreement, downloads); FILE's first line "
+        "is its token (or $SB3_CPL_LABEL_ADMIN_TOKEN; never on the command line)",
+    )
+    serve.add_argument(
+        "--feedback",
+        default="comparison",
+        choices=["comparison", "rating"],
+        help="comparison: two clips, which is better (default); rating: one clip, a score 1 (bad) to 5 (good) by the "
+        "keys 1-5 (--pairs: how many segments to rate per data file)",
+    )
+    export.add_argument(
+        "--feedback",
+        default="comparison",
+        choices=["comparison", "rating"],
+        help="rating: turn the 1-5 scores into pairs: a segment's score is the mean of its ratings, every two rated "
+        "segments with different scores give a pair preferring the higher one, ties give none (default: comparison)",
+    )
+    export.add_argument(
+        "--min-gap",
+        type=float,
+        default=0.0,
+        help="with --feedback rating: only pairs whose scores differ by at least this (default: 0, any difference)",
+    )
+    export.add_argument(
+        "--max-pairs",
+        type=_integer(1),
+        default=None,
+        help="with --feedback rating: keep this many of the pairs, drawn at random (default: all; N rated segments "
+        "give up to N(N-1)/2)",
+    )
+
+
+def _label_admin_token(token_file: str | None) -> str | None:
+    """The admin page's token: the first line of ``--admin-token-file``, else ``$SB3_CPL_LABEL_ADMIN_TOKEN``, else None.
+
+    :param token_file: a file holding it
+    :raises ValueError: a file that cannot be read, or an empty token
+    """
+    from sb3_cpl.label.server import ADMIN_TOKEN_ENV
+
+    if token_file is not None:
+        try:
+            with open(token_file, encoding="utf-8") as f:
+                token = f.readline().strip()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"cannot read the admin token file {token_file}: {getattr(e, 'strerror', None) or e}") from e
+        if not token:
+            raise ValueError(f"the admin token file {token_file} is empty: its first line is the token")
+        return token
+    token = os.environ.get(ADMIN_TOKEN_ENV)
+    if token is not None and not token.strip():
+        raise ValueError(f"${ADMIN_TOKEN_ENV} is empty")
+    return token or None
+
+
+def _label_team_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The LabelApp arguments of this block's options (``label serve``), checked before the store is opened."""
+    if args.feedback == "rating" and (args.query != "random" or args.pairs_from is not None):
+        raise ValueError("--feedback rating rates single segments: --query disagreement and --pairs-from are for pairs")
+    return {"admin_token": _label_admin_token(args.admin_token_file), "feedback": args.feedback}
+
+
+def _label_export_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The export_labels arguments of this block's options (``label export``)."""
+    if args.feedback != "rating" and (args.min_gap != 0.0 or args.max_pairs is not None):
+        raise ValueError("--min-gap and --max-pairs apply with --feedback rating only")
+    return {"feedback": args.feedback, "min_gap": args.min_gap, "max_pairs": args.max_pairs}
+
+
+# ---------------------------------------------------------------------- end of the block
 
 
 def _label_users(args: argparse.Namespace) -> int:
@@ -866,6 +948,7 @@ def _label_serve(args: argparse.Namespace) -> int:
         return 2
     try:
         token = _label_token(args.token, args.token_file)
+        team = _label_team_kwargs(args)
         if not token and not is_loopback(args.host):  # before the store is made; labelers' accounts are tokens too
             file = sqlite_file(store_url(args.store))
             accounts = False
@@ -891,6 +974,7 @@ def _label_serve(args: argparse.Namespace) -> int:
             fps=args.fps,
             frame_step=args.frame_step,
             instructions=args.instructions,
+            **team,
         )
     except (ValueError, OSError, _sql_error()) as e:
         print(f"sb3-cpl label serve: error: {_one_line(e)}", file=sys.stderr)
@@ -907,8 +991,16 @@ def _label_export(args: argparse.Namespace) -> int:
         print(f"sb3-cpl label: error: {e} (pip install 'sb3_cpl[label]')", file=sys.stderr)
         return 2
     try:
+        more = _label_export_kwargs(args)
         data = export_labels(
-            args.store, args.data, args.out, force=args.force, batch=args.batch, combine=args.combine, raw=args.raw
+            args.store,
+            args.data,
+            args.out,
+            force=args.force,
+            batch=args.batch,
+            combine=args.combine,
+            raw=args.raw,
+            **more,
         )
     except (ValueError, OSError, _sql_error()) as e:
         print(f"sb3-cpl label export: error: {_one_line(e)}", file=sys.stderr)
@@ -916,7 +1008,7 @@ def _label_export(args: argparse.Namespace) -> int:
     counts = data.metadata["labels"]["counts"]
     print(data)
     print(f"labels: {counts}; labelers: {', '.join(data.metadata['labels']['labelers'])}")
-    if data.metadata["labels"]["dropped_queries"]:
+    if data.metadata["labels"].get("dropped_queries"):
         print(f"dropped by --combine {args.combine}: {data.metadata['labels']['dropped_queries']} queries")
     print(f"written: {data.source}" + (f", {args.raw}" if args.raw else ""))
     return 0

@@ -5,6 +5,9 @@
 "next"?}`` records a label (committed before the answer returns; with ``"next": true`` the answer carries the next
 pair as ``"next"``, null when nothing is left); ``POST /api/undo`` deletes the labeler's last label and serves its
 pair again; ``GET /api/progress`` counts. Bad JSON, unknown ids and bad choices get 4xx with a ``detail``.
+With ``feedback="rating"`` (``sb3-cpl label serve --feedback rating``) the page shows one clip and asks for a score
+1-5: ``GET /api/rate/next`` leases the next segment to rate (``{"item_id", "clip", "progress"}`` or 204),
+``POST /api/rate {"item_id", "score": 1-5 | null, "response_ms"?, "next"?}`` records it, ``POST /api/rate/undo``.
 A query whose clips cannot be made (its data file is gone or shorter than its indices, or its segment fails to
 render) is logged, set aside for the server's life (``progress["unservable"]``) and the next query is served.
 
@@ -18,6 +21,13 @@ Other web pages the labeler has open cannot act for them: a ``POST`` must send `
 (which a cross-site page cannot send without the browser asking first, 415 otherwise), and a ``POST`` or a
 ``GET /api/next`` (it leases a pair) that a browser marks as coming from another origin (``Sec-Fetch-Site``,
 ``Origin``) gets 403. On a loopback bind, a request whose ``Host`` is not this machine's (DNS rebinding) gets 421.
+
+The admin page (``GET /admin``; JSON under ``/api/admin/``: ``summary``, ``POST release {"query_id"}``,
+``export/dataset?data=ID&combine=mean`` (``&feedback=rating``: the ratings'), ``export/raw``; ``release {"item_id"}``
+for a segment to rate) is on when the app has an ``admin_token``: every admin
+request needs it (``Authorization: Bearer T``, the cookie set by one visit to ``/admin?admin_token=T``, or
+``?admin_token=T``), 401 otherwise (a labeler's token is not one; 404 when the app has no admin token); its writes are
+checked for their origin and JSON body like the labelers'. What it shows: :mod:`sb3_cpl.label.admin`.
 """
 
 from __future__ import annotations
@@ -49,16 +59,24 @@ from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 
 from sb3_cpl.label.render import ClipRenderer
-from sb3_cpl.label.store import CHOICES, LabelConflict, LabelStore, sqlite_file
+from sb3_cpl.label.store import CHOICES, SCORES, LabelConflict, LabelStore, sqlite_file
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_COOKIE = "sb3cpl_token"
 LABELER_COOKIE = "sb3cpl_labeler"
 TOKEN_ENV = "SB3_CPL_LABEL_TOKEN"  # where the command line reads the token from without --token / --token-file
+ADMIN_TOKEN_ENV = "SB3_CPL_LABEL_ADMIN_TOKEN"  # the admin page's token, without --admin-token-file
+ADMIN_COOKIE = "sb3cpl_admin"
 QUERY_STRATEGIES = ("random", "disagreement")
+FEEDBACK_KINDS = ("comparison", "rating")  # what the page asks: which of two clips is better, or a 1-5 score of one
 MAX_BODY_BYTES = 64 * 1024  # a label's JSON is ~100 bytes
-LEASING_PATHS = frozenset({"/api/next"})  # GETs that change the store: checked for their origin like a POST
+LEASING_PATHS = frozenset({"/api/next", "/api/rate/next"})  # GETs that change the store: checked for their origin like a POST
 logger = logging.getLogger("sb3_cpl.label")
+
+
+def _is_admin_path(path: str) -> bool:
+    """Whether a request path is the admin page's (its token, not a labeler's, lets it through)."""
+    return path == "/admin" or path.startswith(("/admin/", "/api/admin/"))
 
 
 def is_loopback(host: str) -> bool:
@@ -213,6 +231,10 @@ class LabelApp:
         :func:`loopback_hosts` of its bind address)
     :param instructions: a Markdown file of task instructions shown above the clips (CommonMark; raw HTML in it is
         shown as text, never run), or None
+    :param admin_token: turns on the admin page (``/admin``) and is required from every admin request (None: off)
+    :param feedback: ``comparison`` (two clips, which is better) or ``rating`` (one clip, a score 1-5: the page's
+        keys 1-5, ``GET /api/rate/next``, ``POST /api/rate {"item_id", "score": 1-5 | null (a skip)}``,
+        ``POST /api/rate/undo``; data files with no rating items get one per segment, shuffled, at most ``n_pairs``)
     """
 
     def __init__(
@@ -234,7 +256,17 @@ class LabelApp:
         renderer: ClipRenderer | None = None,
         allowed_hosts: Iterable[str] | None = None,
         instructions: str | os.PathLike | None = None,
+        admin_token: str | None = None,
+        feedback: str = "comparison",
     ) -> None:
+        if feedback not in FEEDBACK_KINDS:
+            raise ValueError(f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}")
+        if feedback == "rating" and (query != "random" or pairs_from is not None):
+            raise ValueError("--feedback rating rates single segments: --query disagreement and --pairs-from are for pairs")
+        self.feedback = feedback
+        if admin_token is not None and not admin_token.strip():
+            raise ValueError("the admin token is empty")
+        self.admin_token = admin_token or None
         self.instructions_html = "" if instructions is None else render_instructions(instructions)
         if query not in QUERY_STRATEGIES:
             raise ValueError(f"query must be one of {', '.join(QUERY_STRATEGIES)}, got {query!r}")
@@ -251,8 +283,15 @@ class LabelApp:
         self._lock = threading.Lock()
         self.unservable: dict[int, str] = {}  # query id -> why its clips cannot be made (set aside, logged)
         self._accounts_checked = (-1e9, False)  # (when, whether the store had accounts then)
+        self.unservable_items: dict[int, str] = {}  # rating item id -> why its clip cannot be made
         for path in data:
             info = self._info(str(Path(path).resolve()))  # checks that the file is not regenerated under its queries
+            if feedback == "rating":
+                if not any(i["data_path"] == info.path for i in self.store.rating_items(batch)):
+                    n = n_pairs if n_pairs is not None else min(1000, info.n_segments)
+                    order = np.random.default_rng(seed).permutation(info.n_segments)[:n]
+                    self.store.add_rating_items(info.path, order, batch=batch, if_new=True)
+                continue
             if not any(q["data_path"] == info.path for q in self.store.queries(batch)):
                 if pairs_from is not None:
                     pairs = _pairs_from(pairs_from)
@@ -331,6 +370,12 @@ class LabelApp:
         }
 
     def _prefetch(self, labeler: str) -> None:
+        if self.feedback == "rating":
+            exclude = tuple(self.unservable_items)
+            for item in self.store.peek_rating_items(labeler, self.ahead, batch=self.batch, exclude=exclude):
+                with contextlib.suppress(Exception):
+                    self.renderer.prefetch(item["data_path"], item["segment"])
+            return
         for q in self.store.peek_queries(labeler, self.ahead, batch=self.batch, exclude=tuple(self.unservable)):
             with contextlib.suppress(Exception):
                 for index in (q["first"], q["second"]):
@@ -393,6 +438,43 @@ class LabelApp:
             self._prefetch(labeler)
             return body
 
+    def next_rating_payload(self, labeler: str) -> dict[str, Any] | None:
+        """Lease the labeler's next segment to rate and return its JSON (None when nothing is left), as
+        :meth:`next_payload` does for pairs: ``{"item_id", "labeler", "clip", "progress", "upcoming"}``."""
+        while True:
+            item = self.store.next_rating_item(labeler, batch=self.batch, exclude=tuple(self.unservable_items))
+            if item is None:
+                return None
+            try:
+                info = self._info(item["data_path"])
+                if not 0 <= item["segment"] < info.n_segments:
+                    raise KeyError(f"segment {item['segment']} outside [0, {info.n_segments - 1}] of {info.path}")
+                self.renderer.prefetch(info.path, item["segment"])
+                clip = self._side(info, item["segment"])
+            except (FutureTimeout, BrokenProcessPool):
+                self.store.release_rating_item(labeler, item["item_id"])
+                raise
+            except Exception as e:
+                reason = f"{type(e).__name__}: {e}"
+                self.unservable_items[item["item_id"]] = reason
+                self.store.release_rating_item(labeler, item["item_id"])
+                logger.warning("rating item %d set aside, its clip cannot be made: %s", item["item_id"], reason)
+                continue
+            upcoming = []
+            exclude = tuple(self.unservable_items)
+            for nxt in self.store.peek_rating_items(labeler, self.ahead + 1, batch=self.batch, exclude=exclude):
+                if nxt["item_id"] != item["item_id"] and nxt["data_path"] in self._data:
+                    upcoming.append(f"/clips/{self._data[nxt['data_path']].data_id}/{nxt['segment']}")
+            body = {
+                "item_id": item["item_id"],
+                "labeler": labeler,
+                "clip": clip,
+                "progress": self.progress(labeler),
+                "upcoming": upcoming[: self.ahead],
+            }
+            self._prefetch(labeler)
+            return body
+
     def _has_accounts(self) -> bool:
         """Whether the store has accounts, asked at most once a second (a tokenless page asks on every request)."""
         now = time.monotonic()
@@ -401,10 +483,18 @@ class LabelApp:
         return self._accounts_checked[1]
 
     def progress(self, labeler: str | None = None) -> dict[str, Any]:
-        out: dict[str, Any] = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
-        out["target"] = out["total"] - len(self.unservable)  # pairs set aside cannot be labelled here
+        """The counts the page shows: of pairs, or of segments to rate with ``feedback="rating"``."""
+        if self.feedback == "rating":
+            out: dict[str, Any] = dict(self.store.rating_progress(batch=self.batch, labeler=labeler))
+            aside = len(self.unservable_items)
+        else:
+            out = dict(self.store.progress(batch=self.batch, labeler=labeler, detail=True))
+            aside = len(self.unservable)
+        out["target"] = out["total"] - aside  # pairs (items) set aside cannot be labelled here
         out["overlap"] = self.store.overlap
-        out["unservable"] = len(self.unservable)
+        out["unservable"] = aside
+        if self.feedback == "rating":
+            out["feedback"] = "rating"
         return out
 
     # ------------------------------------------------------------------ the app
@@ -416,6 +506,47 @@ class LabelApp:
             return JSONResponse({"detail": detail}, status_code=status)
 
         allowed_hosts = self.allowed_hosts
+        admin_token = self.admin_token
+
+        def _cross_site(request: Request) -> JSONResponse | None:
+            """403 for a write (or a lease) another page sent, 415 for a write whose body is not JSON."""
+            posting = request.method not in ("GET", "HEAD", "OPTIONS")
+            if posting or request.url.path in LEASING_PATHS:
+                site = request.headers.get("sec-fetch-site")
+                origin = request.headers.get("origin")
+                # the host only: behind a TLS proxy the browser's origin is https, the request uvicorn sees http
+                foreign = origin is not None and urlsplit(origin).netloc.lower() != request.headers.get("host", "").lower()
+                if (site is not None and site not in ("same-origin", "none")) or foreign:
+                    what = "change the labels" if posting else "lease pairs"
+                    return _error(403, f"a request from another page ({origin or site}) cannot {what}")
+            if posting:
+                media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+                if media != "application/json":
+                    return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
+            return None
+
+        async def _admin_gate(request: Request, call_next: Any) -> Any:
+            """The admin paths: the admin token only (a labeler's token or account is not one)."""
+            if admin_token is None:
+                off = f"the admin page is off: start the server with --admin-token-file FILE or ${ADMIN_TOKEN_ENV}"
+                return _error(404, off)
+            header, from_query = request.headers.get("authorization", ""), False
+            if header.lower().startswith("bearer "):
+                given: str | None = header[7:].strip()
+            elif "admin_token" in request.query_params:
+                given, from_query = request.query_params["admin_token"], True
+            else:
+                given = request.cookies.get(ADMIN_COOKIE)
+            if given is None or not hmac.compare_digest(given.encode(), admin_token.encode()):
+                how = "send 'Authorization: Bearer <admin token>' or open /admin?admin_token=..."
+                return _error(401, f"missing or wrong admin token: {how}")
+            refused = _cross_site(request)
+            if refused is not None:
+                return refused
+            response = await call_next(request)
+            if from_query:
+                response.set_cookie(ADMIN_COOKIE, given, httponly=True, samesite="strict")
+            return response
 
         @app.middleware("http")
         async def _auth(request: Request, call_next: Any) -> Any:
@@ -424,6 +555,8 @@ class LabelApp:
                 host_name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.rsplit(":", 1)[0]
                 if host_name.lower() not in allowed_hosts:
                     return _error(421, f"this server answers to {', '.join(sorted(allowed_hosts))}, not Host {host!r}")
+            if _is_admin_path(request.url.path):
+                return await _admin_gate(request, call_next)
             set_cookie, given = False, None
             header = request.headers.get("authorization", "")
             if header.lower().startswith("bearer "):
@@ -439,19 +572,9 @@ class LabelApp:
             shared = token is not None and given is not None and hmac.compare_digest(given.encode(), token.encode())
             if account is None and not shared and (token is not None or await run_in_threadpool(self._has_accounts)):
                 return _error(401, "missing or wrong token: send 'Authorization: Bearer <token>' or open /?token=<token>")
-            posting = request.method not in ("GET", "HEAD", "OPTIONS")
-            if posting or request.url.path in LEASING_PATHS:
-                site = request.headers.get("sec-fetch-site")
-                origin = request.headers.get("origin")
-                # the host only: behind a TLS proxy the browser's origin is https, the request uvicorn sees http
-                foreign = origin is not None and urlsplit(origin).netloc.lower() != request.headers.get("host", "").lower()
-                if (site is not None and site not in ("same-origin", "none")) or foreign:
-                    what = "change the labels" if posting else "lease pairs"
-                    return _error(403, f"a request from another page ({origin or site}) cannot {what}")
-            if posting:
-                media = request.headers.get("content-type", "").split(";")[0].strip().lower()
-                if media != "application/json":
-                    return _error(415, f"send the body as JSON (Content-Type: application/json), not {media or 'none'!r}")
+            refused = _cross_site(request)
+            if refused is not None:
+                return refused
             response = await call_next(request)
             if set_cookie and given is not None and (account is not None or shared):
                 response.set_cookie(TOKEN_COOKIE, given, httponly=True, samesite="strict")
@@ -505,7 +628,8 @@ class LabelApp:
 
         @app.get("/")
         def index() -> Any:
-            return FileResponse(STATIC_DIR / "index.html", media_type="text/html", headers={"Cache-Control": "no-store"})
+            page = "rate.html" if self.feedback == "rating" else "index.html"
+            return FileResponse(STATIC_DIR / page, media_type="text/html", headers={"Cache-Control": "no-store"})
 
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
@@ -574,6 +698,9 @@ class LabelApp:
             name = _labeler(request)
             return {**self.progress(name), "labeler": name}
 
+        self._admin_routes(app, _error, _json_body)
+        self._rating_routes(app, _error, _json_body, _labeler)
+
         @app.get("/clips/{data_id}/{index}")
         def clip(data_id: str, index: int) -> Any:
             info = self._by_id.get(data_id)
@@ -588,6 +715,151 @@ class LabelApp:
             return FileResponse(c.path, media_type=c.media_type, headers={"Cache-Control": "private, max-age=86400"})
 
         return app
+
+    def _rating_routes(self, app: Any, _error: Any, _json_body: Any, _labeler: Any) -> None:
+        """The JSON of the rating page (one clip, a score 1-5)."""
+
+        @app.get("/api/rate/next")
+        def next_item(request: Request) -> Any:
+            if self.feedback != "rating":
+                return _error(404, "this server asks for comparisons: start it with --feedback rating to rate clips")
+            try:
+                body = self.next_rating_payload(_labeler(request))
+            except Exception as e:
+                return _error(500, f"cannot serve the next clip: {e}")
+            return Response(status_code=204) if body is None else body
+
+        @app.post("/api/rate")
+        async def post_rating(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            item, score, rms = body.get("item_id"), body.get("score"), body.get("response_ms")
+            if isinstance(item, bool) or not isinstance(item, int):
+                return _error(422, f"'item_id' must be an integer, found {item!r}"[:300])
+            if score is not None and (isinstance(score, bool) or score not in SCORES):
+                return _error(422, f"'score' must be 1, 2, 3, 4 or 5 (null: a skip), found {score!r}"[:300])
+            if rms is not None and (isinstance(rms, bool) or not isinstance(rms, (int, float))):
+                return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300])
+            labeler = _labeler(request, body)
+            try:
+                rating_id = await run_in_threadpool(
+                    self.store.add_rating, item, score, labeler, None if rms is None else float(rms)
+                )
+            except KeyError as e:
+                return _error(404, str(e.args[0]) if e.args else f"no rating item with id {item}")
+            except LabelConflict as e:
+                return _error(409, str(e))
+            except (ValueError, OverflowError) as e:
+                return _error(422, str(e))
+            out: dict[str, Any] = {"rating_id": rating_id, "item_id": item, "score": score, "labeler": labeler}
+            if body.get("next"):
+                try:
+                    out["next"] = await run_in_threadpool(self.next_rating_payload, labeler)
+                except Exception as e:
+                    out["next_error"] = f"cannot serve the next clip: {e}"
+            out["progress"] = out["next"]["progress"] if out.get("next") else await run_in_threadpool(self.progress, labeler)
+            return out
+
+        @app.post("/api/rate/undo")
+        async def undo_rating(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            labeler = _labeler(request, body)
+            undone = await run_in_threadpool(self.store.undo_last_rating, labeler, self.batch)
+            if undone is None:
+                return _error(404, f"labeler {labeler!r} has no rating to undo")
+            return {"undone": undone, "progress": await run_in_threadpool(self.progress, labeler)}
+
+    def _admin_routes(self, app: Any, _error: Any, _json_body: Any) -> None:
+        """The admin page and its JSON (the middleware lets only admin-token requests reach them)."""
+        from sb3_cpl.label.admin import admin_summary
+        from sb3_cpl.label.export import (
+            COMBINE,
+            NoLabelsError,
+            labels_to_dataset,
+            ratings_to_dataset,
+            write_raw_labels,
+            write_raw_ratings,
+        )
+
+        def data_ids(ratings: bool = False) -> dict[str, str]:
+            return {hashlib.sha1(p.encode()).hexdigest()[:12]: p for p in self.store.data_paths(ratings=ratings)}
+
+        @app.get("/admin")
+        def admin_page() -> Any:
+            return FileResponse(STATIC_DIR / "admin.html", media_type="text/html", headers={"Cache-Control": "no-store"})
+
+        app.mount("/admin/static", StaticFiles(directory=STATIC_DIR), name="admin-static")
+
+        @app.get("/api/admin/summary")
+        def summary(batch: str | None = None) -> Any:
+            out = admin_summary(self.store, batch=self.batch if batch is None else batch)
+            out["data"] = [{"id": i, "path": p, "name": Path(p).name} for i, p in data_ids().items()]
+            out["ratings"]["data"] = [{"id": i, "path": p, "name": Path(p).name} for i, p in data_ids(True).items()]
+            out["unservable"] = len(self.unservable)
+            return out
+
+        @app.post("/api/admin/release")
+        async def release(request: Request) -> Any:
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            key = "item_id" if "item_id" in body else "query_id"  # a segment to rate, or a pair
+            qid = body.get(key)
+            if isinstance(qid, bool) or not isinstance(qid, int):
+                return _error(422, f"'{key}' must be an integer, found {qid!r}"[:300])
+            release = self.store.release_rating_lease if key == "item_id" else self.store.release_lease
+            try:
+                holder = await run_in_threadpool(release, qid)
+            except KeyError as e:
+                return _error(404, str(e.args[0]) if e.args else f"no {key} {qid}")
+            return {key: qid, "released": holder}
+
+        def attachment(content: bytes, name: str, media_type: str) -> Response:
+            headers = {"Content-Disposition": f'attachment; filename="{name}"', "Cache-Control": "no-store"}
+            return Response(content, media_type=media_type, headers=headers)
+
+        @app.get("/api/admin/export/dataset")
+        def export_dataset(
+            data: str, combine: str = "mean", batch: str | None = None, feedback: str = "comparison", min_gap: float = 0.0
+        ) -> Any:
+            if feedback not in FEEDBACK_KINDS:
+                return _error(422, f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}"[:300])
+            ids = data_ids(ratings=feedback == "rating")
+            if data not in ids:
+                return _error(404, f"no data file with id {data!r} in the store (ids: {', '.join(ids) or 'none'})"[:500])
+            if combine not in COMBINE:
+                return _error(422, f"combine must be one of {', '.join(COMBINE)}, got {combine!r}"[:300])
+            try:
+                which = self.batch if batch is None else batch
+                if feedback == "rating":
+                    dataset = ratings_to_dataset(self.store, ids[data], batch=which, min_gap=min_gap)
+                else:
+                    dataset = labels_to_dataset(self.store, ids[data], batch=which, combine=combine)
+            except NoLabelsError as e:
+                return _error(404, str(e))
+            except ValueError as e:  # the data file changed or is gone
+                return _error(409, str(e))
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "labels.npz"
+                dataset.save(out)
+                content = out.read_bytes()
+            suffix = "ratings" if feedback == "rating" else "labels"
+            return attachment(content, f"{Path(ids[data]).stem}_{suffix}.npz", "application/octet-stream")
+
+        @app.get("/api/admin/export/raw")
+        def export_raw(batch: str | None = None, feedback: str = "comparison") -> Any:
+            if feedback not in FEEDBACK_KINDS:
+                return _error(422, f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}"[:300])
+            name = "ratings.csv" if feedback == "rating" else "labels.csv"
+            write = write_raw_ratings if feedback == "rating" else write_raw_labels
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / name
+                write(self.store, out, batch=self.batch if batch is None else batch)
+                content = out.read_bytes()
+            return attachment(content, name, "text/csv; charset=utf-8")
 
     def close(self) -> None:
         """Stop the background workers (and close the store when this object opened it)."""
@@ -722,6 +994,8 @@ def serve(
     suffix = f"?token={token}" if token else ""
     if label_app.store.has_accounts():
         suffix += "  (labelers open the links of their accounts: sb3-cpl label users add NAME)"
+    if label_app.admin_token:
+        suffix += f"\n  admin page: http://{shown}:{actual}/admin?admin_token=<the admin token>"
     print(f"sb3-cpl label: http://{shown}:{actual}/{suffix}  (store {label_app.store.url}; Ctrl-C stops)", flush=True)
     previous = None
     if threading.current_thread() is threading.main_thread():
