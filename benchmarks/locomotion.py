@@ -1028,11 +1028,22 @@ def cmd_plan(args: argparse.Namespace) -> None:
 
     th.set_num_threads(1)
     envs = _envs(args.env)
+    revision = code_revision()  # before measuring: the code the rates are of
     load_before = os.getloadavg()
     measured: dict[str, Any] = {"ppo_env_steps_per_s": {}, "gradient_steps_per_s": {}, "policy_steps_per_s": {}}
     details: dict[str, Any] = {}
+    earlier: dict[str, Any] | None = None
+    if args.measured is not None:  # the rates of an earlier plan file: only the cost is computed again
+        earlier = json.loads(args.measured.read_text())
+        measured, details = earlier["measured"], earlier.get("method_details", {})
+        missing = [e for e in envs if e not in measured["ppo_env_steps_per_s"]]
+        missing += [
+            f"{e} {m}" for e in envs for m in _methods(args.methods) if m not in measured["gradient_steps_per_s"].get(e, {})
+        ]
+        if missing:
+            raise SystemExit(f"--measured {args.measured}: no rate for {', '.join(missing)}; measure them (drop --measured)")
     with tempfile.TemporaryDirectory() as tmp:
-        for env_id in envs:
+        for env_id in envs if earlier is None else []:
             measured["ppo_env_steps_per_s"][env_id] = round(ppo_rate(env_id, args.rate_ppo_steps, args), 1)
             measured["policy_steps_per_s"][env_id] = round(policy_rate(env_id, args.rate_policy_steps, args.width), 1)
             print(
@@ -1065,24 +1076,34 @@ def cmd_plan(args: argparse.Namespace) -> None:
             "width": args.net_width,
         },
     }
-    out = {
-        "cpu": cpu_name(),
-        "cores": os.cpu_count(),
-        "code_revision": code_revision(),
-        "load_average_1_5_15": {"before": list(load_before), "after": list(os.getloadavg())},
-        "note": "rates measured on one thread per process while other jobs may load the same cores (see the load "
-        "average): a busy machine's rates, an upper bound of the cost on a free one",
-        "measurement": {
+    at_steps = {}
+    for steps in sorted({10_000, 20_000, 50_000, 100_000, args.steps}):
+        at_steps[str(steps)] = plan_cost(measured, plan | {"steps": steps})["core_hours_total"]["all"]
+    where = {"cpu": cpu_name(), "cores": os.cpu_count(), "code_revision": revision}
+    if earlier is not None:
+        where = {k: earlier[k] for k in ("cpu", "cores", "code_revision", "load_average_1_5_15", "measurement")}
+        where["rates_from"] = str(args.measured)
+    else:
+        where["load_average_1_5_15"] = {"before": list(load_before), "after": list(os.getloadavg())}
+        where["measurement"] = {
             "ppo_steps": args.rate_ppo_steps,
             "gradient_steps": args.rate_steps,
             "policy_steps": args.rate_policy_steps,
-        },
-        "measured": measured,
-        "method_details": details,
-        "plan": plan,
-    } | plan_cost(measured, plan)
+        }
+    out = (
+        where
+        | {
+            "note": "rates measured on one thread per process while other jobs may load the same cores (see the load "
+            "average): a busy machine's rates, an upper bound of the cost on a free one",
+            "measured": measured,
+            "method_details": details,
+            "plan": plan,
+        }
+        | plan_cost(measured, plan)
+    )
+    out["core_hours_all_at_steps"] = at_steps  # the same plan at other budgets, to choose one
     _write_json(args.out or args.root / "plan_cost.json", out)
-    print(json.dumps({k: out[k] for k in ("measured", "core_hours_total", "runs")}, indent=1))
+    print(json.dumps({k: out[k] for k in ("measured", "core_hours_total", "core_hours_all_at_steps", "runs")}, indent=1))
 
 
 def _ppo_options(p: argparse.ArgumentParser) -> None:
@@ -1157,6 +1178,7 @@ def main(argv: list[str] | None = None) -> None:
         c.add_argument("--rate-steps", type=int, default=200, help="gradient steps timed per method")
         c.add_argument("--rate-policy-steps", type=int, default=2000, help="evaluation steps timed per environment")
         c.add_argument("--out", type=Path, default=None, help="default: <root>/plan_cost.json")
+        c.add_argument("--measured", type=Path, default=None, help="take the rates of this earlier plan file")
         c.set_defaults(func=cmd_plan)
     t = sub.add_parser("report", help="the markdown table of normalised scores, paper numbers beside ours")
     t.add_argument("--results", type=Path, default=ROOT / "results")

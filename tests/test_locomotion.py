@@ -233,6 +233,24 @@ def test_plan_cost_by_hand():
     assert cost["core_hours_total"]["all"] == pytest.approx(12 + 24 + 0.02 + 370 / 3600 + 0.1, abs=0.02)
 
 
+def test_plan_from_earlier_rates_at_another_budget(tmp_path):
+    rates = {"ppo_env_steps_per_s": {"Hopper-v5": 1000.0}, "policy_steps_per_s": {"Hopper-v5": 2000.0}}
+    rates["gradient_steps_per_s"] = {"Hopper-v5": dict.fromkeys(loco.METHODS, 10.0)}
+    earlier = {"cpu": "a CPU", "cores": 2, "code_revision": {"commit": "abc", "dirty": False}, "measured": rates}
+    earlier |= {"load_average_1_5_15": {"before": [1, 1, 1], "after": [1, 1, 1]}, "measurement": {}}
+    (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+    args = ["--root", str(tmp_path), "plan", "--env", "Hopper-v5", "--measured", str(tmp_path / "earlier.json")]
+    loco.main([*args, "--steps", "36000", "--out", str(tmp_path / "plan.json")])
+    plan = json.loads((tmp_path / "plan.json").read_text())
+    # 4 methods x 2 datasets x 2 label counts x 3 seeds = 48 runs of 36k steps at 10/s: 48 h
+    assert plan["runs"] == 48 and plan["core_hours_total"]["runs"] == 48.0
+    assert plan["cpu"] == "a CPU" and plan["rates_from"].endswith("earlier.json")
+    assert plan["core_hours_all_at_steps"]["36000"] == plan["core_hours_total"]["all"]
+    assert plan["core_hours_all_at_steps"]["10000"] < plan["core_hours_all_at_steps"]["100000"]
+    with pytest.raises(SystemExit, match="no rate for Walker2d-v5"):
+        loco.main(["--root", str(tmp_path), "plan", "--measured", str(tmp_path / "earlier.json")])
+
+
 TINY_PPO = ["--expert-steps", "1024", "--checkpoint-freq", "256", "--ppo-n-steps", "256", "--ppo-batch-size", "64"]
 TINY_PPO += ["--ppo-epochs", "1", "--net-width", "16", "--eval-episodes", "2"]
 TINY_DATA = ["--rollout-steps", "600", "--segment-length", "10", "--queries", "8,16", "--relabel-pairs", "40"]
@@ -285,3 +303,25 @@ def test_pipeline_at_toy_size(tmp_path):
     table = loco.collect(results, root)
     text = loco.report_markdown(table, root)
     assert "| Hopper-v5 ppo-medium-expert | 8 |" in text and "10 steps, batch 4" in text
+
+
+@pytest.mark.slow
+def test_every_method_and_sac_at_toy_size(tmp_path):
+    """The four methods on both toy datasets (one label budget), and the SAC behaviours (``--algo sac``)."""
+    root = tmp_path / "loco"
+    loco.main(["--root", str(root), "agents", "--env", "Hopper-v5", *TINY_PPO])
+    loco.main(["--root", str(root), "data", "--env", "Hopper-v5", *TINY_DATA])
+    results = tmp_path / "res"
+    run = ["--root", str(root), "run", "--env", "Hopper-v5", "--queries", "8", "--seeds", "0", "--steps", "10"]
+    run += ["--eval-freq", "5", "--eval-episodes", "1", "--width", "16", "--batch-size", "4", "--iql-batch-size", "32"]
+    loco.main([*run, "--results", str(results), "--nice", "0"])
+    table = loco.collect(results, root)
+    for kind in ("ppo-medium-expert", "ppo-medium-replay"):
+        assert set(table[("Hopper-v5", kind, 8)]["scores"]) == set(loco.METHODS)
+    assert "IQL 32" in loco.report_markdown(table, root)
+    sac = ["--root", str(root), "agents", "--algo", "sac", "--env", "Hopper-v5", "--medium-steps", "300"]
+    loco.main([*sac, "--expert-steps", "400", "--learning-starts", "100", "--eval-episodes", "1"])
+    ref = json.loads((root / "agents" / "sac" / "Hopper-v5" / "returns.json").read_text())
+    assert ref["algo"] == "sac" and ref["medium_steps"] == 300
+    loco.main(["--root", str(root), "data", "--algo", "sac", "--env", "Hopper-v5", *TINY_DATA])
+    assert (root / "data" / "Hopper-v5" / "sac-medium-replay-q16-relabel.npz").exists()
