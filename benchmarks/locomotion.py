@@ -80,8 +80,8 @@ PAPER = {
     "piql": (99.9, 71.6, 88.6, 60.2),
     "pt": (110.2, 76.6, 86.7, 81.0),
 }
-PAPER_ORDER = (("Walker2d-v5", "medium-expert"), ("Walker2d-v5", "medium-replay"), ("Hopper-v5", "medium-expert"))
-PAPER_ORDER += (("Hopper-v5", "medium-replay"),)
+PAPER_ORDER: tuple[tuple[str, str], ...] = (("Walker2d-v5", "medium-expert"), ("Walker2d-v5", "medium-replay"))
+PAPER_ORDER += (("Hopper-v5", "medium-expert"), ("Hopper-v5", "medium-replay"))
 #: the noisy teacher's defaults: Bradley-Terry temperature in units of the std of the segment returns, flip rate
 DEFAULT_TEMPERATURE = 0.1
 DEFAULT_FLIP = 0.1
@@ -195,7 +195,7 @@ def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     from sb3_cpl.data.dataset import atomic_write
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(str(path), lambda tmp: np.savez_compressed(tmp, **arrays), suffix=".npz")
+    atomic_write(str(path), lambda tmp: np.savez_compressed(tmp, **arrays), suffix=".npz")  # type: ignore[arg-type]
 
 
 def _ppo_callbacks(folder: Path, checkpoint_freq: int) -> list[Any]:
@@ -352,7 +352,7 @@ def ppo_rollouts_until(folder: Path, step: int) -> dict[str, np.ndarray]:
     chunks = [c for c in chunks if int(c.stem.split("_")[1]) <= step]
     if not chunks:
         raise SystemExit(f"{folder}: no saved rollout before step {step}; run agents again")
-    parts = []
+    parts: list[dict[str, np.ndarray]] = []
     for chunk in chunks:
         with np.load(chunk) as f:
             part = {k: f[k] for k in f.files}
@@ -459,13 +459,14 @@ def rollouts(env_id: str, policy: Any, n_steps: int, seed: int) -> dict[str, np.
     import gymnasium as gym
 
     env = gym.make(env_id)
+    low, high = env.action_space.low, env.action_space.high  # type: ignore[attr-defined]  # Box: both environments
     cols: dict[str, list[Any]] = {k: [] for k in ("observations", "actions", "rewards", "terminals", "timeouts")}
     nxt: list[np.ndarray] = []
     obs, _ = env.reset(seed=seed)
     episode = 0
     for t in range(n_steps):
         action = policy.predict(obs, deterministic=False)[0]
-        action = np.clip(action, env.action_space.low, env.action_space.high)  # what the env applies (PPO's are unbounded)
+        action = np.clip(action, low, high)  # what the env applies (PPO's are unbounded)
         new_obs, reward, terminated, truncated, _ = env.step(action)
         cols["observations"].append(obs)
         cols["actions"].append(action)
@@ -692,7 +693,9 @@ def cmd_data(args: argparse.Namespace) -> None:
                     continue
                 labels = PreferenceDataset.load(qpaths["labels"])
                 clf = fit_segment_classifier(labels, kind="logistic", seed=args.seed)
-                meta = {k: labels.metadata[k] for k in ("env_id", "spaces", "space_specs") if k in labels.metadata}
+                meta: dict[str, Any] = {
+                    k: labels.metadata[k] for k in ("env_id", "spaces", "space_specs") if k in labels.metadata
+                }
                 meta |= {"dataset": kind, "relabelled_from": {"queries": q, "teacher": labels.metadata["teacher"]}}
                 relabelled = relabel(clf, traj, args.relabel_pairs, args.segment_length, seed=args.seed, metadata=meta)
                 relabelled.save(qpaths["relabel"])
@@ -910,6 +913,14 @@ def ppo_rate(env_id: str, steps: int, args: argparse.Namespace) -> float:
     return steps / _timed(lambda: model.learn(steps, reset_num_timesteps=False))
 
 
+def _dims(env: Any) -> tuple[int, int]:
+    """The observation and action sizes of a flat Box environment (both of ours)."""
+    obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
+    if obs_shape is None or act_shape is None or len(obs_shape) != 1 or len(act_shape) != 1:
+        raise ValueError(f"{env.spec.id if env.spec else env}: expected flat Box spaces, got {obs_shape} / {act_shape}")
+    return int(obs_shape[0]), int(act_shape[0])
+
+
 def policy_rate(env_id: str, steps: int, width: int) -> float:
     """Steps per second of an evaluation episode: an MLP actor ``width`` x ``width`` and the environment.
 
@@ -921,7 +932,7 @@ def policy_rate(env_id: str, steps: int, width: int) -> float:
     import torch as th
 
     env = gym.make(env_id)
-    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    obs_dim, act_dim = _dims(env)
     actor = th.nn.Sequential(th.nn.Linear(obs_dim, width), th.nn.ReLU(), th.nn.Linear(width, width), th.nn.ReLU())
     actor.append(th.nn.Linear(width, act_dim))
     obs, _ = env.reset(seed=0)
@@ -956,10 +967,11 @@ def method_rates(env_id: str, args: argparse.Namespace, folder: Path) -> dict[st
     rng = np.random.default_rng(0)
     timeouts = np.zeros(n, bool)
     timeouts[length - 1 :: length] = True
-    obs = rng.normal(size=(n, env.observation_space.shape[0])).astype(np.float32)
+    obs_dim, act_dim = _dims(env)
+    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
     traj = {
         "observations": obs,
-        "actions": rng.uniform(-1, 1, (n, env.action_space.shape[0])).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
         "rewards": rng.normal(size=n).astype(np.float32),
         "terminals": np.zeros(n, bool),
         "timeouts": timeouts,
@@ -1079,7 +1091,7 @@ def cmd_plan(args: argparse.Namespace) -> None:
     at_steps = {}
     for steps in sorted({10_000, 20_000, 50_000, 100_000, args.steps}):
         at_steps[str(steps)] = plan_cost(measured, plan | {"steps": steps})["core_hours_total"]["all"]
-    where = {"cpu": cpu_name(), "cores": os.cpu_count(), "code_revision": revision}
+    where: dict[str, Any] = {"cpu": cpu_name(), "cores": os.cpu_count(), "code_revision": revision}
     if earlier is not None:
         where = {k: earlier[k] for k in ("cpu", "cores", "code_revision", "load_average_1_5_15", "measurement")}
         where["rates_from"] = str(args.measured)
