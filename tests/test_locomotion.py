@@ -267,6 +267,10 @@ def test_pipeline_at_toy_size(tmp_path):
     assert len(list((agents / "rollouts").glob("*.npz"))) == 4
     replay = np.load(agents / "medium-replay.npz")
     assert len(replay["observations"]) == ref["medium_steps"]  # the rollouts collected before the medium checkpoint
+    # the recorder pairs each observation with the action taken in it: inside an episode, s'_t is s_{t+1}
+    inside = ~(replay["terminals"] | replay["timeouts"])[:-1]
+    np.testing.assert_array_equal(replay["next_observations"][:-1][inside], replay["observations"][1:][inside])
+    assert replay["terminals"].any() and np.abs(replay["actions"]).max() <= 1.0  # Hopper falls; actions clipped
     # resumable: an interrupted run (no expert, no last checkpoint) goes on from its last checkpoint
     for name in ("expert.zip", "returns.json", "checkpoints/step_000001024.zip", "rollouts/rollout_000001024.npz"):
         (agents / name).unlink()
