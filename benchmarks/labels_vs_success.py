@@ -43,6 +43,12 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "fbc": ("sft", {"bc_data": "top", "top_fraction": 0.2}),
     "fbc-classifier": ("sft", {"bc_data": "top", "top_fraction": 0.2, "rank_by": "classifier"}),
 }
+NAMES = {
+    "offline": "CPL",
+    "offline-relabel": "CPL, pool relabelled",
+    "fbc": "filtered BC, Bradley-Terry ranks",
+    "fbc-classifier": "filtered BC, classifier ranks",
+}
 STEPS, EVAL_EPISODES, EVAL_SEED = 2000, 100, 10_000
 
 
@@ -106,7 +112,9 @@ def plot(out: Path, results: Path = RESULTS) -> None:
             continue
         vals = [[r["success"] for r in runs if r["method"] == m and r["labels"] == n] for n in ns]
         mean, std = np.array([np.mean(v) for v in vals]), np.array([np.std(v, ddof=1) if len(v) > 1 else 0 for v in vals])
-        ax.plot(ns, mean, marker="o", label=f"{m} ({min(map(len, vals))}+ seeds)")
+        lo, hi = min(map(len, vals)), max(map(len, vals))
+        seeds = f"{lo} seeds" if lo == hi else f"{lo}-{hi} seeds"
+        ax.plot(ns, mean, marker="o", label=f"{NAMES.get(m, m)} ({seeds})")
         ax.fill_between(ns, mean - std, mean + std, alpha=0.15)
     full = [r["success"] for r in runs if r["method"] == "offline" and r["labels"] == max(LABELS)]
     if full:
