@@ -27,10 +27,10 @@ import numpy as np
 import torch as th
 
 from sb3_cpl import CPL, IPL, PPL
-from sb3_cpl.common.provenance import cpu_name
 from sb3_cpl.data.behaviour_logp import agreement, estimate
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.data.toy import make_point_dataset
+from sb3_cpl.io.provenance import cpu_name
 
 BASE = dict(learning_rate=1e-3, batch_size=32, mode="comparison", policy_kwargs=dict(net_arch=[64, 64]))
 PPL_CG = dict(alpha=0.02, contrastive_bias=0.5, policy_kwargs=dict(net_arch=[64, 64], distribution="clipped_gaussian"))

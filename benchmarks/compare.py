@@ -26,8 +26,8 @@ from stable_baselines3.common.monitor import Monitor
 import sb3_cpl
 from sb3_cpl import CPL, IPL, PIQL, PPL, PT, SFT, PreferenceDataset
 from sb3_cpl.common.evaluation import SeededEvalCallback, parameter_count
-from sb3_cpl.common.provenance import arrays_digest, code_revision, cpu_name, file_digest
 from sb3_cpl.data.dataset import atomic_write
+from sb3_cpl.io.provenance import arrays_digest, code_revision, cpu_name, file_digest
 from sb3_cpl.rlhf import PPORLHF
 
 METHODS: dict[str, tuple[type, dict[str, Any]]] = {

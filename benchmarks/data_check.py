@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cpl.common.provenance import arrays_digest, cpu_name, file_digest
 from sb3_cpl.data.dataset import atomic_write
+from sb3_cpl.io.provenance import arrays_digest, cpu_name, file_digest
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))

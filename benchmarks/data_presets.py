@@ -338,9 +338,9 @@ def main() -> None:
         parser.error("--file needs --out (the preset's results file keeps the preset's own datasets)")
     results_file = Path(args.out) if args.out else results_path(args.preset)
 
-    from sb3_cpl.common.provenance import arrays_digest, file_digest
     from sb3_cpl.data.dataset import PreferenceDataset
     from sb3_cpl.data.generate.collect import collect
+    from sb3_cpl.io.provenance import arrays_digest, file_digest
 
     tasks = [""] if args.file else args.tasks.split(",")
     for task in tasks:

@@ -73,8 +73,8 @@ def main() -> None:
     args = parser.parse_args()
 
     from benchmarks.browser import make_driver
-    from sb3_cpl.common.provenance import cpu_name
     from sb3_cpl.data.dataset import atomic_write
+    from sb3_cpl.io.provenance import cpu_name
     from sb3_cpl.label.demo import metaworld_segments
     from sb3_cpl.label.render import ClipRenderer
     from sb3_cpl.label.server import random_pairs, serve_in_thread

@@ -24,9 +24,9 @@ import torch as th
 
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
 from sb3_cpl import CPL
-from sb3_cpl.common.provenance import code_revision, cpu_name
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.data.toy import make_point_dataset
+from sb3_cpl.io.provenance import code_revision, cpu_name
 from sb3_cpl.loop import evaluate_policy_success
 from sb3_cpl.loop.loop import TOY_CPL_KWARGS
 

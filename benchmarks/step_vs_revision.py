@@ -85,7 +85,7 @@ def main() -> None:
     p.add_argument("--out", default=str(OUT))
     args = p.parse_args()
     th.set_num_threads(args.threads)
-    from sb3_cpl.common.provenance import code_revision, cpu_name
+    from sb3_cpl.io.provenance import code_revision, cpu_name
 
     rev_commit = subprocess.run(
         ["git", "-C", str(ROOT), "rev-parse", args.rev], check=True, capture_output=True, text=True

@@ -13,11 +13,11 @@ from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_cpl import CPL, PIQL, PPORLHF, SFT, PreferenceRewardModel
-from sb3_cpl.common.reward_model import REWARD_KWARGS, reward_model_options
 from sb3_cpl.common.sampler import make_samplers, resolve_mode
 from sb3_cpl.common.utils import check_pref_data, env_id_of, nanmean, scale_action
 from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.envs.point import PointGoalEnv
+from sb3_cpl.reward.model import REWARD_KWARGS, reward_model_options
 
 ALGOS = [CPL, SFT, PIQL, PPORLHF]
 OBS = np.random.default_rng(0).uniform(-1, 1, (32, 4)).astype(np.float32)

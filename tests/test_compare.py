@@ -43,7 +43,7 @@ def test_ppl_variants_train_with_their_own_settings(tmp_path, algo, distribution
     assert r["evaluation"] == {"episodes": 1, "every": 10, "every_unit": "gradient steps", "deterministic": True}
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     assert r["versions"]["sb3_cpl_commit"] == (commit or None) and r["versions"]["sb3_cpl_dirty"] in (True, False, None)
-    from sb3_cpl.common.provenance import arrays_digest
+    from sb3_cpl.io.provenance import arrays_digest
 
     assert r["data_arrays_sha256"] == arrays_digest(tmp_path / "toy.npz")
 

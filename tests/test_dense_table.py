@@ -183,7 +183,7 @@ def test_the_hard_data_swaps_the_main_columns_datasets_only(tmp_path):
 
 
 def test_provenance_counts_digests_cpus_and_precisions_per_dataset_and_warns_on_a_changed_file(tmp_path):
-    from sb3_cpl.common.provenance import file_digest
+    from sb3_cpl.io.provenance import file_digest
 
     f = tmp_path / "d.npz"
     f.write_bytes(b"abc")
@@ -228,8 +228,8 @@ def test_provenance_counts_digests_cpus_and_precisions_per_dataset_and_warns_on_
 
 
 def test_arrays_digest_ignores_the_metadata_and_sees_every_array(tmp_path):
-    from sb3_cpl.common.provenance import arrays_digest, file_digest
     from sb3_cpl.data.toy import make_point_dataset
+    from sb3_cpl.io.provenance import arrays_digest, file_digest
 
     data = make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=8, seed=0)
     a, b = data.save(tmp_path / "a.npz"), tmp_path / "b.npz"
@@ -272,7 +272,7 @@ def test_an_existing_dataset_is_checked_against_the_presets_recipe(tmp_path, mon
     assert dense_table.ensure_dataset(tmp_path, "drawer-open", 1, "mixed") == path
     assert (path.stat().st_mtime_ns, path.read_bytes()) == before  # reused, not rewritten
     # generated again elsewhere from the same recipe: other bytes (the metadata's creation time), the same arrays
-    from sb3_cpl.common.provenance import arrays_digest, file_digest
+    from sb3_cpl.io.provenance import arrays_digest, file_digest
 
     again = dense_table.ensure_dataset(tmp_path / "again", "drawer-open", 1, "mixed")
     assert file_digest(again) != file_digest(path) and arrays_digest(again) == arrays_digest(path)

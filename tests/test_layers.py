@@ -11,7 +11,9 @@ LAYERS = [
     ("sb3_cpl.version", "sb3_cpl.distributions"),
     ("sb3_cpl.envs",),
     ("sb3_cpl.data",),
+    ("sb3_cpl.io",),
     ("sb3_cpl.common",),
+    ("sb3_cpl.reward",),
     ("sb3_cpl.cpl", "sb3_cpl.sft", "sb3_cpl.piql", "sb3_cpl.pt", "sb3_cpl.ppl", "sb3_cpl.ipl", "sb3_cpl.rlhf"),
     ("sb3_cpl.label", "sb3_cpl.loop", "sb3_cpl.zoo", "sb3_cpl.cli"),
 ]

@@ -154,10 +154,10 @@ def test_policy_aliases():
 
 def test_each_algorithm_folder_has_its_policies_module():
     """CPL, SFT and P-IQL train the same actor, each folder naming it in its own ``policies.py``; PPO-RLHF has
-    its bounded-std actor-critics; the reward model lives in ``common/`` (no alias at its old path)."""
+    its bounded-std actor-critics; the reward model lives in ``reward/`` (no alias at its old paths)."""
     import importlib.util
 
-    import sb3_cpl.common.reward_model
+    import sb3_cpl.reward.model
     from sb3_cpl import PIQL, PPORLHF, PreferenceRewardModel
     from sb3_cpl.cpl import policies as cpl_policies
     from sb3_cpl.piql import policies as piql_policies
@@ -168,8 +168,9 @@ def test_each_algorithm_folder_has_its_policies_module():
         for alias in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
             assert algo.policy_aliases[alias] is getattr(module, alias), (algo.__name__, alias)
     assert sft_policies.SFTPolicy is cpl_policies.CPLPolicy is PreferencePolicy
-    assert importlib.util.find_spec("sb3_cpl.rlhf.reward_model") is None
-    assert PreferenceRewardModel is sb3_cpl.common.reward_model.PreferenceRewardModel
+    for old in ("sb3_cpl.rlhf.reward_model", "sb3_cpl.common.reward_model", "sb3_cpl.common.preference_transformer"):
+        assert importlib.util.find_spec(old) is None
+    assert PreferenceRewardModel is sb3_cpl.reward.model.PreferenceRewardModel
 
 
 def test_discrete_actions_that_do_not_start_at_zero_are_refused_by_name():

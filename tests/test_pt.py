@@ -6,7 +6,7 @@ import pytest
 import torch as th
 
 from sb3_cpl import PIQL, PT
-from sb3_cpl.common.preference_transformer import PreferenceTransformerRewardModel
+from sb3_cpl.reward.transformer import PreferenceTransformerRewardModel
 from tests.conftest import success_rate
 
 RM = dict(embed_dim=16, attn_dim=8, n_heads=2, dropout=0.1, learning_rate=1e-3)
@@ -165,7 +165,7 @@ def test_load_safe_refuses_more_blocks_than_the_file_holds(point_data, tmp_path,
     import json
     import zipfile
 
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
 
     PT("MlpPolicy", "PointGoal-v0", point_data, **SMALL).save(tmp_path / "pt.zip")
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_cpl.common.preference_transformer import PreferenceAttention, PreferenceTransformerRewardModel
-from sb3_cpl.common.reward_model import PreferenceRewardModel, reward_model_options
+from sb3_cpl.reward.model import PreferenceRewardModel, reward_model_options
+from sb3_cpl.reward.transformer import PreferenceAttention, PreferenceTransformerRewardModel
 
 SMALL = dict(embed_dim=16, attn_dim=8, n_heads=2, seed=0)
 

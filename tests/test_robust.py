@@ -25,10 +25,10 @@ from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_cpl import CPL, PIQL, SFT
 from sb3_cpl.common.checks import NonFiniteLossError
-from sb3_cpl.common.safe_load import UnsafeModelError
 from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.envs.point import PointGoalEnv
 from sb3_cpl.envs.registry import UnknownEnvIdError
+from sb3_cpl.io.safe_load import UnsafeModelError
 
 TINY = dict(batch_size=8, learning_rate=1e-3, policy_kwargs=dict(net_arch=[16]), seed=0)
 PIQL_TINY = dict(iql_batch_size=16, reward_steps=3, critic_net_arch=[16], reward_kwargs=dict(net_arch=[16]))

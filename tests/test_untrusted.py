@@ -141,7 +141,7 @@ def _edit_zip(src: Path, dst: Path, edit) -> Path:
 
 
 def test_load_safe_checks_layer_sizes_before_building_the_network(data, tmp_path, monkeypatch):
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
 
     CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
 
@@ -586,7 +586,7 @@ def test_a_corrupt_deflate_stream_is_a_dataset_error_naming_the_file(tmp_path):
 
 
 def test_load_safe_bounds_network_counts(data, tmp_path, monkeypatch):
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
     from sb3_cpl.piql import PIQL
 
     kw = dict(batch_size=8, reward_steps=2, iql_batch_size=16, policy_kwargs=dict(net_arch=[16]), critic_net_arch=[16])
@@ -608,7 +608,7 @@ def test_load_safe_bounds_network_counts(data, tmp_path, monkeypatch):
 
 
 def test_load_safe_refuses_members_that_inflate_past_the_limit(data, tmp_path, monkeypatch):
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
 
     CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
     zip_with_padding(tmp_path / "m.zip", tmp_path / "bomb.zip", "extra.pth", 3_000_000)
@@ -621,7 +621,7 @@ def test_load_safe_refuses_members_that_inflate_past_the_limit(data, tmp_path, m
 
 
 def test_load_safe_names_the_file_for_a_missing_module_and_deep_json(data, tmp_path):
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
 
     CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
 
@@ -666,7 +666,7 @@ def _with_pickled_entry(src: Path, dst: Path, key: str, obj) -> Path:
 
 
 def test_load_refuses_a_pickled_data_entry_unless_trusted(data, tmp_path):
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
 
     CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
     marker = tmp_path / "code-ran"
@@ -730,7 +730,7 @@ def test_every_algorithm_loads_safely_by_default(data, tmp_path, algo):
 
 
 def test_spaces_not_described_exactly_need_the_env_or_trust(data, tmp_path):
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
 
     CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
 
@@ -748,7 +748,7 @@ def test_loaded_weights_must_be_finite(data, tmp_path):
 
     import torch as th
 
-    from sb3_cpl.common.safe_load import UnsafeModelError
+    from sb3_cpl.io.safe_load import UnsafeModelError
 
     CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
     with zipfile.ZipFile(tmp_path / "m.zip") as z:
@@ -771,7 +771,7 @@ def test_duplicate_and_inflating_model_members_are_refused(data, tmp_path):
     import warnings
     import zipfile
 
-    from sb3_cpl.common.save_util import MAX_MODEL_TEXT_BYTES
+    from sb3_cpl.io.save_util import MAX_MODEL_TEXT_BYTES
 
     CPL("MlpPolicy", "PointGoal-v0", data, **TINY).save(tmp_path / "m.zip")
     with warnings.catch_warnings():

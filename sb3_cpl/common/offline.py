@@ -27,13 +27,13 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_cpl.common.checks import NonFiniteLossError, check_integer
 from sb3_cpl.common.device_metrics import DeviceMetrics
 from sb3_cpl.common.losses import bc_loss
-from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
 from sb3_cpl.common.torch_layers import shift_per_segment
 from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
 from sb3_cpl.data.named import resolve
 from sb3_cpl.data.spaces import spaces_from_metadata
 from sb3_cpl.envs.registry import check_env_id
+from sb3_cpl.io.safe_load import ModelFileMixin
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 Precision = Literal["auto", "fp32", "bf16"]

@@ -97,7 +97,7 @@ def labels_to_dataset(
         path, dataset = data.source, data
         store.check_data(path)
     else:
-        from sb3_cpl.common.provenance import arrays_digest
+        from sb3_cpl.io.provenance import arrays_digest
 
         # the digest is taken before and after the load, so that the segments exported are the ones it vouches for
         path = os.fspath(data)

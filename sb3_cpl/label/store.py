@@ -133,7 +133,7 @@ def _file_digest(path: str) -> str | None:
     """The arrays digest of a data file (None when there is no such file, e.g. a store used without files)."""
     if not os.path.isfile(path):
         return None
-    from sb3_cpl.common.provenance import arrays_digest
+    from sb3_cpl.io.provenance import arrays_digest
 
     return arrays_digest(path)
 

@@ -226,7 +226,7 @@ def select_queries(
         models = [make_cpl(labelled, seed + i) for i in range(ensemble_size)]
         score = cpl_disagreement(models, pool, cand)
         return _top(cand, score, n_pairs, "disagreement (cpl)")
-    from sb3_cpl.common.reward_model import PreferenceRewardModel
+    from sb3_cpl.reward.model import PreferenceRewardModel
 
     kw: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "batch_size": 32, "device": "cpu"}
     kw.update(ensemble_kwargs or {})

@@ -30,7 +30,6 @@ from stable_baselines3.common.utils import polyak_update, update_learning_rate
 from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments, rng_state_tensor
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.common.sampler import ModeOrAuto
 from sb3_cpl.common.utils import PrefData, scale_action
 from sb3_cpl.piql.policies import (
@@ -42,6 +41,7 @@ from sb3_cpl.piql.policies import (
     ValueNetwork,
     iql_critics,
 )
+from sb3_cpl.reward.model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 
 ActorSchedule = Literal["cosine", "constant"]
 RewardSchedule = Literal["joint", "sequential"]
@@ -97,7 +97,7 @@ class PIQL(OfflinePreferenceAlgorithm):
     :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from (its
         weights and optimizer state); its architecture replaces ``reward_kwargs`` and ``reward_steps`` may then be 0
     :param reward_kwargs: reward-model options, the same for P-IQL and PPO-RLHF (see
-        :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch`` (default: the actor's),
+        :func:`~sb3_cpl.reward.model.reward_model_options`): ``net_arch`` (default: the actor's),
         ``n_ensemble`` (1), ``activation_fn`` (``relu``), ``learning_rate`` (3e-4), ``weight_decay`` (0);
         ``batch_size``, ``mode`` and ``segment_length`` are P-IQL's own (given here too, they must agree)
     :param reward_normalization: None: the class's ``default_reward_normalization`` (P-IQL ``none``); ``none``

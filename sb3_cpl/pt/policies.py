@@ -1,6 +1,6 @@
 """Networks of PT: the same as P-IQL's (the shared preference actor, twin Q critics, a state-value network).
 
-PT and P-IQL differ only in the reward model (:mod:`sb3_cpl.common.preference_transformer`), so the policies
+PT and P-IQL differ only in the reward model (:mod:`sb3_cpl.reward.transformer`), so the policies
 are P-IQL's, re-exported under PT's names.
 """
 

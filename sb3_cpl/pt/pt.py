@@ -26,10 +26,10 @@ from typing import Any, ClassVar
 
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_cpl.common.preference_transformer import PT_REWARD_KWARGS, PreferenceTransformerRewardModel
-from sb3_cpl.common.reward_model import PreferenceRewardModel
 from sb3_cpl.piql.piql import PIQL, RewardNormalization, RewardSchedule
 from sb3_cpl.pt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_cpl.reward.model import PreferenceRewardModel
+from sb3_cpl.reward.transformer import PT_REWARD_KWARGS, PreferenceTransformerRewardModel
 
 __all__ = ["PT", "PT_REWARD_KWARGS"]
 

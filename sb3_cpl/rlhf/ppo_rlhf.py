@@ -32,12 +32,12 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_cpl.common.checks import check_integer
 from sb3_cpl.common.offline import Precision, bc_backward, check_training_options, resolve_precision
-from sb3_cpl.common.reward_model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
-from sb3_cpl.common.safe_load import ModelFileMixin
 from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceSampler, resolve_mode
 from sb3_cpl.common.utils import PrefData, check_pref_data
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import resolve
+from sb3_cpl.io.safe_load import ModelFileMixin
+from sb3_cpl.reward.model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.rlhf.buffers import KLPenaltyMixin, kl_penalty_buffer_class
 from sb3_cpl.rlhf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.rlhf.wrappers import REWARD_BOUNDS, LearnedRewardVecEnv, RewardBound
@@ -93,7 +93,7 @@ class PPORLHF(ModelFileMixin, PPO):
         weights and optimizer state (it is fit ``reward_steps`` more steps: pass 0 to use it as is); its options
         replace ``reward_kwargs``
     :param reward_kwargs: reward-model options, the same for P-IQL and PPO-RLHF (see
-        :func:`~sb3_cpl.common.reward_model.reward_model_options`): ``net_arch``, ``n_ensemble``, ``activation_fn``,
+        :func:`~sb3_cpl.reward.model.reward_model_options`): ``net_arch``, ``n_ensemble``, ``activation_fn``,
         ``learning_rate``, ``weight_decay``, and the batching of its fit: ``batch_size``, ``mode``, ``segment_length``
     :param reward_val_fraction: segments held out to report the reward model's ``val/reward_accuracy``
     :param reward_bound: ``tanh`` (default), ``clip`` or ``none``: how the learned reward is bounded

@@ -9,7 +9,7 @@ import torch as th
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from sb3_cpl.common.reward_model import PreferenceRewardModel
+from sb3_cpl.reward.model import PreferenceRewardModel
 
 RewardBound = Literal["tanh", "clip", "none"]
 REWARD_BOUNDS = ("tanh", "clip", "none")

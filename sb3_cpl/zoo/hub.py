@@ -196,7 +196,7 @@ def write_repo_folder(
     :param repo_name: the repository's name when it is not ``<algo>-<env>`` (for the card's load command)
     :return: the folder
     """
-    from sb3_cpl.common.save_util import check_saved_by
+    from sb3_cpl.io.save_util import check_saved_by
     from sb3_cpl.zoo import algorithms
 
     check_hub_name(organization, "-orga/--organization")

@@ -26,7 +26,7 @@ from typing import Any
 
 import yaml
 
-from sb3_cpl.common.safe_load import ModelFileMixin
+from sb3_cpl.io.safe_load import ModelFileMixin
 
 TRUST_FLAG = "--trust-files"
 _TRUSTED_MODULES = ("gymnasium", "stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3_cpl")

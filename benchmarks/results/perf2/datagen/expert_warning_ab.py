@@ -24,8 +24,8 @@ import gymnasium as gym
 import numpy as np
 
 import sb3_cpl.envs.metaworld as mw
-from sb3_cpl.common.provenance import arrays_digest
 from sb3_cpl.data.generate.collect import collect
+from sb3_cpl.io.provenance import arrays_digest
 
 NEW_CALL = mw.ScriptedExpert.__call__
 

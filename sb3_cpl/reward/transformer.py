@@ -39,10 +39,10 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim, preprocess_obs
 from torch import nn
 
-from sb3_cpl.common.reward_model import PreferenceRewardModel
 from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
 from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.reward.model import PreferenceRewardModel
 
 #: the ``reward_kwargs`` keys of PT: the :class:`PreferenceTransformerRewardModel` options
 PT_REWARD_KWARGS = (

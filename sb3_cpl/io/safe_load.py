@@ -48,7 +48,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import get_device
 
-from sb3_cpl.common.save_util import (
+from sb3_cpl.io.save_util import (
     atomic_save,
     check_model_archive,
     check_saved_by,
@@ -780,7 +780,7 @@ class ModelFileMixin:
 
         SB3's :meth:`load` unpickles (cloudpickle) the ``:serialized:`` entries of the zip's ``data``; this
         reads only its plain JSON, takes the spaces from ``env`` and loads the weights with ``weights_only=True``.
-        See :func:`sb3_cpl.common.safe_load.load_safe`.
+        See :func:`sb3_cpl.io.safe_load.load_safe`.
 
         :param path: the ``.zip`` file (``.zip`` may be left out)
         :param env: the environment (or its id) the model was trained for: it gives the spaces

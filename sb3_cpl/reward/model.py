@@ -515,8 +515,8 @@ class PreferenceRewardModel:
             raise FileNotFoundError(f"{source}: no such reward-model file")
         if not zipfile.is_zipfile(source):
             raise ValueError(f"{source}: not a reward-model file (not a zip archive)")
-        from sb3_cpl.common.safe_load import check_layer_sizes
         from sb3_cpl.data.dataset import check_inflated_size
+        from sb3_cpl.io.safe_load import check_layer_sizes
 
         with zipfile.ZipFile(source) as zf:
             names = set(zf.namelist())
