@@ -14,7 +14,8 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_cpl import CPL, PIQL, PPORLHF, SFT, PreferenceRewardModel
 from sb3_cpl.common.sampler import make_samplers, resolve_mode
-from sb3_cpl.common.utils import check_pref_data, env_id_of, nanmean, scale_action
+from sb3_cpl.common.utils import nanmean, scale_action
+from sb3_cpl.data.named import env_id_of, resolve
 from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.envs.point import PointGoalEnv
 from sb3_cpl.reward.model import REWARD_KWARGS, reward_model_options
@@ -42,20 +43,20 @@ def data():
 
 
 # ---------------------------------------------------------------------- the data argument
-def test_check_pref_data_accepts_the_same_things_for_every_kind_of_env():
+def test_resolve_checks_pref_data_the_same_way_for_every_kind_of_env():
+    """``resolve`` is the one check of ``pref_data``: ``auto`` needs an env made from a gymnasium id, of any kind."""
     assert env_id_of("PointGoal-v0") == "PointGoal-v0"
     assert env_id_of(gym.make("PointGoal-v0")) == "PointGoal-v0"
     assert env_id_of(make_vec_env("PointGoal-v0", n_envs=2)) == "PointGoal-v0"
     with pytest.raises(ValueError, match="needs an env created from a gymnasium id"):
         env_id_of(None)
-    for env in ("drawer-open-v3", gym.make("PointGoal-v0"), make_vec_env("PointGoal-v0", n_envs=1)):
-        check_pref_data("auto", env)
-    for value in ("toy", None, make_point_dataset(n_episodes=2, n_pairs=2, seed=0)):
-        check_pref_data(value, None)
+    data = make_point_dataset(n_episodes=2, n_pairs=2, seed=0)
+    assert resolve(data, None) is data
+    assert len(resolve("toy", None)) > 0
     with pytest.raises(ValueError, match="needs an env created from a gymnasium id"):
-        check_pref_data("auto", None)
+        resolve("auto", None)
     with pytest.raises(TypeError, match="pref_data must be a PreferenceDataset.*got int"):
-        check_pref_data(3, "PointGoal-v0")  # type: ignore[arg-type]
+        resolve(3, "PointGoal-v0")  # type: ignore[arg-type]
 
 
 def _outcome(fn):

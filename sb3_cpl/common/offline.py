@@ -29,8 +29,9 @@ from sb3_cpl.common.device_metrics import DeviceMetrics
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
 from sb3_cpl.common.torch_layers import shift_per_segment
-from sb3_cpl.common.utils import PrefData, check_pref_data, nanmean
-from sb3_cpl.data.named import resolve
+from sb3_cpl.common.utils import nanmean
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import PrefData, resolve
 from sb3_cpl.data.spaces import spaces_from_metadata
 from sb3_cpl.envs.registry import check_env_id
 from sb3_cpl.io.safe_load import ModelFileMixin
@@ -265,7 +266,6 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     ) -> None:
         if isinstance(env, str):
             check_env_id(env)  # an unknown id: a clear error with the closest registered ids
-        check_pref_data(pref_data, env)
         if not callable(learning_rate) and not (learning_rate > 0 and math.isfinite(learning_rate)):
             raise ValueError(f"learning_rate must be a finite number > 0 (or a schedule), got {learning_rate}")
         super().__init__(
@@ -296,6 +296,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self.mode = mode
         self.segment_length = segment_length
         self.val_fraction = val_fraction
+        # the one resolve of pref_data (it checks the argument before anything is loaded or generated)
         self.pref_data = None if pref_data is None else resolve(pref_data, self.env)
         if env is None and self.pref_data is not None:  # the spaces the data was recorded in (its metadata)
             source = str(self.pref_data.source or "the dataset")
@@ -328,7 +329,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             self.policy_ema.set_training_mode(False)
             self.policy_ema.requires_grad_(False)
         if self.pref_data is not None:
-            self.set_preference_data(self.pref_data)
+            self._attach_preference_data(self.pref_data)
 
     def _setup_networks(self) -> None:
         """Hook for algorithms with networks besides ``self.policy`` (reference policy, critics)."""
@@ -336,9 +337,16 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach (or replace) the training data: checked against the env's spaces, split for validation.
 
-        :param pref_data: the dataset or the path of its ``.npz`` file
+        :param pref_data: the dataset, the path of its ``.npz`` file or a name (:func:`~sb3_cpl.data.named.resolve`)
         """
-        data = resolve(pref_data, self.env)
+        self._attach_preference_data(resolve(pref_data, self.env))
+
+    def _attach_preference_data(self, data: PreferenceDataset) -> None:
+        """Attach a resolved dataset: the constructor's (resolved there) or :meth:`set_preference_data`'s. Algorithms
+        that prepare or check the data further (relabel, rank, estimate) extend this method.
+
+        :param data: the dataset
+        """
         data.check_spaces(self.observation_space, self.action_space)
         if data.label is not None and len(data.label) and bool(np.all(data.label == 0.5)):
             warnings.warn(

@@ -1,44 +1,12 @@
-"""Small pieces the four algorithms share: the data argument, action scaling and a NaN-skipping mean."""
+"""Small pieces the algorithms share: action scaling and a NaN-skipping mean."""
 
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Iterable
-from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-
-from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.data.named import AUTO, env_id_of
-
-#: what ``pref_data`` of CPL, SFT, P-IQL and PPO-RLHF accepts (besides None, only when loading)
-PrefData = PreferenceDataset | str | os.PathLike
-
-
-def check_pref_data(pref_data: PrefData | None, env: Any) -> None:
-    """The ``pref_data`` argument of the four algorithms, checked the same way for all of them (before any
-    dataset is loaded or generated).
-
-    A :class:`PreferenceDataset`, a path to its ``.npz`` file, a dataset name (``toy``, ``drawer-open-dense``,
-    ``<env id>:<preset>``) or ``auto``: the env's dense dataset, ``<env id>:dense`` (generated and cached on
-    first use). None only when loading a saved model (attach data later with ``set_preference_data``).
-
-    :param pref_data: the argument
-    :param env: the algorithm's env (id, gym env or VecEnv), for ``auto``
-    :raises TypeError: for another type
-    :raises ValueError: ``auto`` without an env made from a gymnasium id
-    """
-    if pref_data is None or isinstance(pref_data, (PreferenceDataset, os.PathLike)):
-        return
-    if not isinstance(pref_data, str):
-        raise TypeError(
-            "pref_data must be a PreferenceDataset, the path of its .npz file, a dataset name or 'auto', "
-            f"got {type(pref_data).__name__}"
-        )
-    if pref_data == AUTO:
-        env_id_of(env)  # raises without an env made from a gymnasium id
 
 
 def scale_action(action_space: spaces.Space | None, action: np.ndarray) -> np.ndarray:
@@ -66,4 +34,4 @@ def nanmean(values: Iterable[float], weights: Iterable[float] | None = None) -> 
     return sum(v * w for v, w in kept) / sum(w for _, w in kept) if kept else float("nan")
 
 
-__all__ = ["PrefData", "check_pref_data", "env_id_of", "nanmean", "scale_action"]
+__all__ = ["nanmean", "scale_action"]

@@ -16,9 +16,9 @@ from sb3_cpl.common.losses import bc_loss, cpl_loss, preference_accuracy, segmen
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, PreferenceBatch, winners
-from sb3_cpl.common.utils import PrefData
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_cpl.data.named import resolve
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import PrefData
 from sb3_cpl.data.relabel import RELABEL_POOL_KEYS, relabel_pool
 
 
@@ -50,7 +50,7 @@ class CPL(OfflinePreferenceAlgorithm):
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
-        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
+        (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
     :param learning_rate: learning rate or schedule (paper: 1e-4)
     :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) (paper: 96)
     :param alpha: temperature of the advantage ``alpha * log pi`` (paper: 0.1)
@@ -155,20 +155,19 @@ class CPL(OfflinePreferenceAlgorithm):
         self._cpl_steps: int | None = None  # CPL-phase steps since BC ended (the warm-up counts them)
         super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
 
-    def set_preference_data(self, pref_data: PrefData) -> None:
+    def _attach_preference_data(self, data: PreferenceDataset) -> None:
         """Attach the training data (see the base class). With ``relabel``, the few labelled pairs first teach a
         segment classifier that labels the whole pool of segments (:func:`~sb3_cpl.data.relabel.relabel_pool`); CPL
         then trains on the person's pairs and the relabelled ones it is confident of. ``relabel_info`` holds the
         classifier's held-out agreement with the person and the counts (logged as ``relabel/*``).
 
-        :param pref_data: the dataset, its path or a name
+        :param data: the dataset
         """
         options = getattr(self, "relabel", None)
         if options is not None:
-            data, info = relabel_pool(resolve(pref_data, self.env), **options)
+            data, info = relabel_pool(data, **options)
             self.relabel_info = {k: v for k, v in info.items() if k != "classifier"}
-            pref_data = data
-        super().set_preference_data(pref_data)
+        super()._attach_preference_data(data)
 
     def dump_logs(self) -> None:
         """The base class's logs, and the relabeling's summary (``relabel/held_out_accuracy``, ``relabel/n_kept``)."""

@@ -14,6 +14,8 @@ from typing import Any
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
 
 AUTO = "auto"
+#: what ``pref_data`` of the algorithms accepts (besides None, only when loading): what :func:`resolve` takes
+PrefData = PreferenceDataset | str | os.PathLike
 
 
 def known_names() -> list[str]:
@@ -54,8 +56,10 @@ def _toy_seed(spec: str) -> int:
         raise DatasetError(f"pref_data={spec!r}: the seed of {name}:<seed> must be an integer, found {text!r}") from None
 
 
-def resolve(pref_data: PreferenceDataset | str | os.PathLike, env: Any = None, progress: bool = True) -> PreferenceDataset:
-    """The dataset ``pref_data`` stands for, generated and cached on first use where it is a Meta-World name.
+def resolve(pref_data: PrefData, env: Any = None, progress: bool = True) -> PreferenceDataset:
+    """The dataset ``pref_data`` stands for, generated and cached on first use where it is a Meta-World name: the one
+    place the ``pref_data`` argument of every algorithm is checked and turned into a dataset (each constructor calls it
+    once; ``set_preference_data`` once per call).
 
     - a :class:`PreferenceDataset`: itself; a path (an existing file, or any name ending in ``.npz``): loaded;
     - ``auto``: the env's dense dataset, ``<env id>:dense`` (needs ``env``);
@@ -69,13 +73,15 @@ def resolve(pref_data: PreferenceDataset | str | os.PathLike, env: Any = None, p
     :param env: an env id, gymnasium env or VecEnv; used for ``auto`` only
     :param progress: show a progress bar while generating
     :raises DatasetError: for an unknown name, with the closest known names
-    :raises TypeError: for anything else than a dataset, a path or a name
+    :raises TypeError: for anything else than a dataset, a path or a name (before anything is loaded or generated)
+    :raises ValueError: ``auto`` without an env made from a gymnasium id
     """
     if isinstance(pref_data, PreferenceDataset):
         return pref_data
     if not isinstance(pref_data, (str, os.PathLike)):
         raise TypeError(
-            f"expected a PreferenceDataset, a path to an .npz file or a dataset name, got {type(pref_data).__name__}"
+            "pref_data must be a PreferenceDataset, the path of its .npz file, a dataset name or 'auto', "
+            f"got {type(pref_data).__name__}"
         )
     if os.path.exists(pref_data) or str(pref_data).endswith(".npz"):
         return PreferenceDataset.load(pref_data)

@@ -35,7 +35,8 @@ from sb3_cpl.common.losses import ipl_loss, preference_accuracy
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
-from sb3_cpl.common.utils import PrefData
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import PrefData
 from sb3_cpl.ipl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.piql.policies import IQL_CRITIC_STATE_DICTS, TwinQNetwork, ValueNetwork, iql_critics
 
@@ -151,12 +152,12 @@ class IPL(OfflinePreferenceAlgorithm):
             self.policy, self.lr_schedule, self.critic_net_arch, self.n_critics, self.device
         )
 
-    def set_preference_data(self, pref_data: PrefData) -> None:
+    def _attach_preference_data(self, data: PreferenceDataset) -> None:
         """Attach the data (see :meth:`OfflinePreferenceAlgorithm.set_preference_data`); segments need >= 2 steps.
 
-        :param pref_data: the dataset, its path or a name
+        :param data: the dataset
         """
-        super().set_preference_data(pref_data)
+        super()._attach_preference_data(data)
         assert self.sampler is not None
         if self.sampler.segment_length < 2:
             raise ValueError("IPL needs segments of at least 2 steps (a transition needs the next observation)")

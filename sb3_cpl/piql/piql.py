@@ -31,7 +31,9 @@ from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments, rng_state_tensor
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import ModeOrAuto
-from sb3_cpl.common.utils import PrefData, scale_action
+from sb3_cpl.common.utils import scale_action
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import PrefData
 from sb3_cpl.piql.policies import (
     IQL_CRITIC_STATE_DICTS,
     CnnPolicy,
@@ -83,7 +85,7 @@ class PIQL(OfflinePreferenceAlgorithm):
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
-        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
+        (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
     :param learning_rate: learning rate of actor, critics and value net, or a schedule (paper: 3e-4)
     :param batch_size: pairs (``comparison``/``rank``) or segments (``score``) per reward-model batch (paper: 96)
     :param iql_batch_size: transitions per IQL batch; None (default): all the transitions of ``2 * batch_size``
@@ -263,8 +265,8 @@ class PIQL(OfflinePreferenceAlgorithm):
         """Reward-model options that follow the actor unless ``reward_kwargs`` sets them (the paper: its widths)."""
         return {"net_arch": list(self.policy.net_arch)}
 
-    def set_preference_data(self, pref_data: PrefData) -> None:
-        super().set_preference_data(pref_data)
+    def _attach_preference_data(self, data: PreferenceDataset) -> None:
+        super()._attach_preference_data(data)
         self._transitions = None  # relabelled again from the new data when IQL needs them
 
     def _excluded_save_params(self) -> list[str]:

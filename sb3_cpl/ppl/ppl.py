@@ -38,11 +38,10 @@ from sb3_cpl.common.losses import bc_loss, cpl_loss, ppl_segment_score, preferen
 from sb3_cpl.common.offline import Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import BCData, ModeOrAuto, PreferenceBatch, winners
-from sb3_cpl.common.utils import PrefData
 from sb3_cpl.cpl.cpl import CPL
 from sb3_cpl.data.behaviour_logp import log_prob_in_unit_box
-from sb3_cpl.data.dataset import DatasetError
-from sb3_cpl.data.named import resolve
+from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
+from sb3_cpl.data.named import PrefData
 
 PPLForm = Literal["clipped", "paper"]
 #: the values each form gives the arguments left at None (``bc_fraction``: BC steps as a share of the first learn())
@@ -173,13 +172,12 @@ class PPL(CPL):
             self._bc_fraction = None
         super()._check_phases(total_timesteps)
 
-    def set_preference_data(self, pref_data: PrefData) -> None:
-        """Attach the data (see :meth:`CPL.set_preference_data`); it must hold ``behaviour_log_prob`` unless
+    def _attach_preference_data(self, data: PreferenceDataset) -> None:
+        """Attach the data (see :meth:`CPL._attach_preference_data`); it must hold ``behaviour_log_prob`` unless
         ``estimate_behaviour`` is set.
 
-        :param pref_data: the dataset, its path or a name
+        :param data: the dataset
         """
-        data = resolve(pref_data, self.env)
         if data.behaviour_log_prob is None:
             if not self.estimate_behaviour:
                 raise DatasetError(
@@ -208,7 +206,7 @@ class PPL(CPL):
                 f"{float(data.behaviour_log_prob[seg, step]):.4g} at segment {int(seg)}, step {int(step)}: the KL "
                 "term would swamp the preference loss"
             )
-        super().set_preference_data(data)
+        super()._attach_preference_data(data)
 
     # ------------------------------------------------------------------ the math
     def _cpl_terms(self, batch: PreferenceBatch) -> dict[str, th.Tensor]:
@@ -216,7 +214,7 @@ class PPL(CPL):
         if batch.behaviour_log_prob is None:
             raise DatasetError("PPL: the batch has no behaviour_log_prob (the data must hold it)")
         log_prob = self.segment_log_prob(batch)  # log pi_theta(a_t|s_t), (S, L)
-        behaviour = batch.behaviour_log_prob  # log pi_beta(a_t|s_t), in the policy's units (set_preference_data)
+        behaviour = batch.behaviour_log_prob  # log pi_beta(a_t|s_t), in the policy's units (_attach_preference_data)
         score = ppl_segment_score(log_prob, behaviour, batch.mask, self.alpha, self.gamma, self.kl_coef)
         first, second = score[batch.pairs[:, 0]], score[batch.pairs[:, 1]]
         terms = {

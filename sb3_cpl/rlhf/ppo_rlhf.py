@@ -33,9 +33,8 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 from sb3_cpl.common.checks import check_integer
 from sb3_cpl.common.offline import Precision, bc_backward, check_training_options, resolve_precision
 from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceSampler, resolve_mode
-from sb3_cpl.common.utils import PrefData, check_pref_data
 from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.data.named import resolve
+from sb3_cpl.data.named import PrefData, resolve
 from sb3_cpl.io.safe_load import ModelFileMixin
 from sb3_cpl.reward.model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
 from sb3_cpl.rlhf.buffers import KLPenaltyMixin, kl_penalty_buffer_class
@@ -86,7 +85,7 @@ class PPORLHF(ModelFileMixin, PPO):
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` (bounded-std actor-critics) or a class
     :param env: the environment (id, gym env or VecEnv) PPO interacts with
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
-        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
+        (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
     :param beta_kl: KL coefficient (CPL rebuttal: 1, 2 or 5; 2 was best)
     :param reward_steps: reward-model gradient steps (as P-IQL's: 50k)
     :param reward_model: an already fitted :class:`PreferenceRewardModel` (or its file) to start from, with its
@@ -207,10 +206,8 @@ class PPORLHF(ModelFileMixin, PPO):
         self._bc_fitted = False
         self.online_transitions = 0
         self.dataset_state_actions = 0
-        check_pref_data(pref_data, env)
-        self.pref_data: PreferenceDataset | None = None
-        if pref_data is not None:
-            self.pref_data = resolve(pref_data, env)
+        # the one resolve of pref_data (it checks the argument before anything is loaded or generated)
+        self.pref_data: PreferenceDataset | None = None if pref_data is None else resolve(pref_data, env)
         self.reward_model: PreferenceRewardModel
         self.ref_policy: BasePolicy
         super().__init__(
@@ -242,7 +239,7 @@ class PPORLHF(ModelFileMixin, PPO):
             self.reward_model.restore_from(self._init_reward_model)
             self._init_reward_model = None
         if self.pref_data is not None:
-            self.set_preference_data(self.pref_data)
+            self._attach_preference_data(self.pref_data)
         if self.env is not None:
             self.env = self._reward_wrapped(self.env)
 
@@ -274,9 +271,15 @@ class PPORLHF(ModelFileMixin, PPO):
     def set_preference_data(self, pref_data: PrefData) -> None:
         """Attach the dataset the reward model and the reference policy are fit on (checked against the env's spaces).
 
-        :param pref_data: the dataset or the path of its ``.npz`` file
+        :param pref_data: the dataset, the path of its ``.npz`` file or a name (:func:`~sb3_cpl.data.named.resolve`)
         """
-        data = resolve(pref_data, self.env)
+        self._attach_preference_data(resolve(pref_data, self.env))
+
+    def _attach_preference_data(self, data: PreferenceDataset) -> None:
+        """Attach a resolved dataset (the constructor's or :meth:`set_preference_data`'s).
+
+        :param data: the dataset
+        """
         data.check_spaces(self.observation_space, self.action_space)
         self.pref_data = data
         self.dataset_state_actions = int(data.mask.sum()) if data.mask is not None else len(data) * data.segment_length

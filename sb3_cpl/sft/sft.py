@@ -16,7 +16,8 @@ from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
 from sb3_cpl.common.sampler import SFT_DATA, ModeOrAuto, SFTData, winners
-from sb3_cpl.common.utils import PrefData
+from sb3_cpl.data.dataset import PreferenceDataset
+from sb3_cpl.data.named import PrefData
 from sb3_cpl.sft.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 
 
@@ -37,7 +38,7 @@ class SFT(OfflinePreferenceAlgorithm):
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
-        (see :func:`~sb3_cpl.common.utils.check_pref_data`); None only when loading
+        (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
     :param learning_rate: learning rate or schedule (paper: 1e-4)
     :param batch_size: segments per gradient step
     :param bc_data: ``preferred`` (SFT), ``top`` (filtered BC) or ``all`` (BC)
@@ -101,10 +102,13 @@ class SFT(OfflinePreferenceAlgorithm):
         self.bc_steps = bc_steps
         super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
 
-    def set_preference_data(self, pref_data: PrefData) -> None:
+    def _attach_preference_data(self, data: PreferenceDataset) -> None:
         """Attach the training data (see the base class); with ``bc_data="top"`` also rank the training segments
-        (the validation split's on their own) and keep the best ``top_fraction`` of each."""
-        super().set_preference_data(pref_data)
+        (the validation split's on their own) and keep the best ``top_fraction`` of each.
+
+        :param data: the dataset
+        """
+        super()._attach_preference_data(data)
         if self.bc_data != "top":
             return
         for sampler in (self.sampler, self.val_sampler):
