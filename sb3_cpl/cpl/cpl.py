@@ -213,10 +213,20 @@ class CPL(OfflinePreferenceAlgorithm):
                     ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
             log_ratio = log_prob - ref_log_prob
         adv = segment_advantage(log_ratio, batch.mask, self.alpha)  # A = alpha * sum_t log pi
-        adv_first, adv_second = adv[batch.pairs[:, 0]], adv[batch.pairs[:, 1]]
+        return self._pair_terms(batch, adv, log_prob)
+
+    def _pair_terms(self, batch: PreferenceBatch, score: th.Tensor, log_prob: th.Tensor) -> dict[str, th.Tensor]:
+        """The preference loss (``self._pref_loss``) and accuracy of the batch's pairs from the segments' scores, and
+        the BC loss of its segments (a regularizer with ``bc_coef > 0``, else a metric).
+
+        :param batch: the batch
+        :param score: (S,) the segments' scores (CPL: the advantage ``alpha * sum_t log pi``; PPL: its score)
+        :param log_prob: (S, L) the policy's per-step ``log pi(a|s)``
+        """
+        first, second = score[batch.pairs[:, 0]], score[batch.pairs[:, 1]]
         terms = {
-            "cpl_loss": cpl_loss(adv_first, adv_second, batch.label, self.contrastive_bias),
-            "accuracy": preference_accuracy(adv_first, adv_second, batch.label),
+            self._pref_loss: cpl_loss(first, second, batch.label, self.contrastive_bias),
+            "accuracy": preference_accuracy(first, second, batch.label),
         }
         bc_log_prob = log_prob if self.bc_coef > 0 else log_prob.detach()  # a metric only: no graph for it
         if self.bc_data == "all":

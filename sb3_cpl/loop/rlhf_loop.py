@@ -31,25 +31,22 @@ from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.loop.loop import IterativeCPL, LoopConfig, _is_metaworld, _is_toy, _seed
 from sb3_cpl.rlhf import PPORLHF
 
+
 #: PPO-RLHF settings of the loop (on top of the learner's own defaults): the toy's small network, and the
 #: Meta-World settings of benchmark.md section 1 (4 envs x 512 steps per rollout, minibatch 64, 10 epochs, 256x256)
 #: (no held-out labels: every label trains the reward model, as every label trains CPL)
-TOY_RLHF_KWARGS: dict[str, Any] = {
-    "n_steps": 256,
-    "batch_size": 64,
-    "n_epochs": 10,
-    "policy_kwargs": {"net_arch": [64, 64]},
-    "reward_kwargs": {"net_arch": [64, 64]},
-    "reward_val_fraction": 0.0,
-}
-DEFAULT_RLHF_KWARGS: dict[str, Any] = {
-    "n_steps": 512,
-    "batch_size": 64,
-    "n_epochs": 10,
-    "policy_kwargs": {"net_arch": [256, 256]},
-    "reward_kwargs": {"net_arch": [256, 256]},
-    "reward_val_fraction": 0.0,
-}
+def _rlhf_kwargs(n_steps: int, net_arch: list[int]) -> dict[str, Any]:
+    """The loop's PPO-RLHF settings at one size: rollouts of ``n_steps`` per env, ``net_arch`` for both networks.
+
+    :param n_steps: PPO's steps per env and rollout
+    :param net_arch: the policy's and the reward model's hidden layers
+    """
+    sizes = {"policy_kwargs": {"net_arch": list(net_arch)}, "reward_kwargs": {"net_arch": list(net_arch)}}
+    return {"n_steps": n_steps, "batch_size": 64, "n_epochs": 10, **sizes, "reward_val_fraction": 0.0}
+
+
+TOY_RLHF_KWARGS: dict[str, Any] = _rlhf_kwargs(256, [64, 64])
+DEFAULT_RLHF_KWARGS: dict[str, Any] = _rlhf_kwargs(512, [256, 256])
 
 
 @dataclasses.dataclass

@@ -34,10 +34,10 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_cpl.common.losses import bc_loss, cpl_loss, ppl_segment_score, preference_accuracy
+from sb3_cpl.common.losses import ppl_segment_score
 from sb3_cpl.common.offline import Precision, constructor_arguments
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BCData, ModeOrAuto, PreferenceBatch, winners
+from sb3_cpl.common.sampler import BCData, ModeOrAuto, PreferenceBatch
 from sb3_cpl.cpl.cpl import CPL
 from sb3_cpl.data.behaviour_logp import log_prob_in_unit_box
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
@@ -216,15 +216,4 @@ class PPL(CPL):
         log_prob = self.segment_log_prob(batch)  # log pi_theta(a_t|s_t), (S, L)
         behaviour = batch.behaviour_log_prob  # log pi_beta(a_t|s_t), in the policy's units (_attach_preference_data)
         score = ppl_segment_score(log_prob, behaviour, batch.mask, self.alpha, self.gamma, self.kl_coef)
-        first, second = score[batch.pairs[:, 0]], score[batch.pairs[:, 1]]
-        terms = {
-            "ppl_loss": cpl_loss(first, second, batch.label, self.contrastive_bias),
-            "accuracy": preference_accuracy(first, second, batch.label),
-        }
-        bc_log_prob = log_prob if self.bc_coef > 0 else log_prob.detach()  # a metric only: no graph for it
-        if self.bc_data == "all":
-            terms["bc_loss"] = bc_loss(bc_log_prob, batch.mask)
-        else:
-            win = winners(batch.pairs, batch.label)
-            terms["bc_loss"] = bc_loss(bc_log_prob[win], batch.mask[win])
-        return terms
+        return self._pair_terms(batch, score, log_prob)

@@ -24,10 +24,7 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-from stable_baselines3.common.policies import BasePolicy
-
 from sb3_cpl.piql.piql import PIQL, RewardNormalization, RewardSchedule
-from sb3_cpl.pt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.reward.model import PreferenceRewardModel
 from sb3_cpl.reward.transformer import PT_REWARD_KWARGS, PreferenceTransformerRewardModel
 
@@ -49,11 +46,7 @@ class PT(PIQL):
         ``learning_rate`` (3e-4), ``weight_decay`` (0); ``batch_size``, ``mode`` and ``segment_length`` are the algorithm's own
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    # policy_aliases: P-IQL's (pt/policies.py names the same classes)
     reward_model_class: ClassVar[type[PreferenceRewardModel]] = PreferenceTransformerRewardModel
     _display_name: ClassVar[str] = "PT"
     default_reward_schedule: ClassVar[RewardSchedule] = "sequential"  # PT's two stages
