@@ -413,7 +413,7 @@ def test_stores_opened_at_once_on_a_fresh_file_all_open(tmp_path):
         path, errors = tmp_path / f"l{trial}.db", []
         barrier = threading.Barrier(3)
 
-        def open_it() -> None:
+        def open_it(path: os.PathLike, barrier: threading.Barrier, errors: list) -> None:
             try:
                 barrier.wait(timeout=30)
                 with LabelStore(path) as store:
@@ -421,7 +421,7 @@ def test_stores_opened_at_once_on_a_fresh_file_all_open(tmp_path):
             except Exception as e:  # reported to the test
                 errors.append(e)
 
-        threads = [threading.Thread(target=open_it) for _ in range(3)]
+        threads = [threading.Thread(target=open_it, args=(path, barrier, errors)) for _ in range(3)]
         for t in threads:
             t.start()
         for t in threads:
