@@ -328,8 +328,8 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             self.policy_ema = copy.deepcopy(self.policy)
             self.policy_ema.set_training_mode(False)
             self.policy_ema.requires_grad_(False)
-        if self.pref_data is not None:
-            self._attach_preference_data(self.pref_data)
+        if self.pref_data is not None:  # the constructor's dataset passes resolve as it is; load(pref_data=...) a name
+            self.set_preference_data(self.pref_data)
 
     def _setup_networks(self) -> None:
         """Hook for algorithms with networks besides ``self.policy`` (reference policy, critics)."""
@@ -342,8 +342,8 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self._attach_preference_data(resolve(pref_data, self.env))
 
     def _attach_preference_data(self, data: PreferenceDataset) -> None:
-        """Attach a resolved dataset: the constructor's (resolved there) or :meth:`set_preference_data`'s. Algorithms
-        that prepare or check the data further (relabel, rank, estimate) extend this method.
+        """Attach a resolved dataset (:meth:`set_preference_data` resolves it, once). Algorithms that prepare or check
+        the data further (relabel, rank, estimate) extend this method.
 
         :param data: the dataset
         """

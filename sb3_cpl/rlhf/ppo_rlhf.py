@@ -238,8 +238,8 @@ class PPORLHF(ModelFileMixin, PPO):
         if self._init_reward_model is not None:
             self.reward_model.restore_from(self._init_reward_model)
             self._init_reward_model = None
-        if self.pref_data is not None:
-            self._attach_preference_data(self.pref_data)
+        if self.pref_data is not None:  # the constructor's dataset passes resolve as it is; load(pref_data=...) a name
+            self.set_preference_data(self.pref_data)
         if self.env is not None:
             self.env = self._reward_wrapped(self.env)
 
@@ -276,7 +276,7 @@ class PPORLHF(ModelFileMixin, PPO):
         self._attach_preference_data(resolve(pref_data, self.env))
 
     def _attach_preference_data(self, data: PreferenceDataset) -> None:
-        """Attach a resolved dataset (the constructor's or :meth:`set_preference_data`'s).
+        """Attach a resolved dataset (:meth:`set_preference_data` resolves it, once).
 
         :param data: the dataset
         """
