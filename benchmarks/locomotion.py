@@ -1036,7 +1036,7 @@ def cmd_plan(args: argparse.Namespace) -> None:
 
     import torch as th
 
-    from sb3_cpl.common.provenance import code_revision, cpu_name
+    from sb3_cpl.io.provenance import code_revision, cpu_name
 
     th.set_num_threads(1)
     envs = _envs(args.env)
