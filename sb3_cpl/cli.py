@@ -537,10 +537,10 @@ def _label_admin_token(token_file: str | None) -> str | None:
         if not token:
             raise ValueError(f"the admin token file {token_file} is empty: its first line is the token")
         return token
-    token = os.environ.get(ADMIN_TOKEN_ENV)
-    if token is not None and not token.strip():
+    from_env = os.environ.get(ADMIN_TOKEN_ENV)
+    if from_env is not None and not from_env.strip():
         raise ValueError(f"${ADMIN_TOKEN_ENV} is empty")
-    return token or None
+    return from_env or None
 
 
 def _label_team_kwargs(args: argparse.Namespace) -> dict[str, Any]:
