@@ -608,8 +608,12 @@ def machine() -> dict[str, Any]:
                 break
     import stable_baselines3
 
+    from sb3_cpl.io.provenance import code_revision, cpu_name
+
     return {
         "cpu": platform.processor() or platform.machine(),
+        "cpu_name": cpu_name(),
+        "revision": code_revision(),
         "cores": os.cpu_count(),
         "torch_threads": th.get_num_threads(),
         "cpu_capability": th.backends.cpu.get_cpu_capability(),
