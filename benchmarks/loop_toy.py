@@ -17,7 +17,7 @@ episodes (seeds 10,000..10,099) for every method.
 - ``offline-toydata``: CPL on 200 labels of the toy's own dataset (``make_point_dataset``: 300 episodes that
   do not stop at the goal, segments of 20 steps), the issue's reference setting.
 
-One JSON per run under ``benchmarks/results/loop/runs/`` (an existing one is kept, so an interrupted sweep
+One JSON per run under ``benchmarks/results/loop/per_run/`` (an existing one is kept, so an interrupted sweep
 resumes); ``--summarize`` writes ``loop_toy.json``, ``loop_toy.md`` (mean ± std over seeds) and ``loop_toy.png``.
 
 Usage::
@@ -46,6 +46,7 @@ from sb3_cpl import CPL, PreferenceDataset
 from sb3_cpl.data import collect
 from sb3_cpl.data.generate.teachers import label_pairs, random_pairs
 from sb3_cpl.data.toy import make_point_dataset
+from sb3_cpl.io.provenance import code_revision, cpu_name
 from sb3_cpl.loop import IterativeCPL, PointToyBehaviour, evaluate_policy_success
 from sb3_cpl.loop.loop import TOY_CPL_KWARGS
 
@@ -60,9 +61,17 @@ LOOP_METHODS = {
     "loop-disagreement-pool-scratch": {"query": "disagreement", "warm_start": False, "candidates": "pool"},
     "loop-random-scratch-e400": {"query": "random", "warm_start": False, "episodes": 400, "segments_per_episode": 1},
     "loop-disagreement-cpl-scratch": {"query": "disagreement", "warm_start": False, "ensemble": "cpl"},
+    # each round's labels teach a segment classifier that relabels the pool before CPL trains (CPL(relabel=...))
+    "loop-random-scratch-relabel": {"query": "random", "warm_start": False, "cpl_kwargs": {"relabel": {"seed": 0}}},
+    "loop-disagreement-scratch-relabel": {
+        "query": "disagreement",
+        "warm_start": False,
+        "cpl_kwargs": {"relabel": {"seed": 0}},
+    },
 }
 METHODS = ["offline", "offline-toydata", *LOOP_METHODS]
-DEFAULT_METHODS = METHODS[:-3]  # the pool-candidates, 400-episode and CPL-ensemble variants on request (--methods)
+DEFAULT_METHODS = METHODS[:-5]  # pool candidates, 400 episodes, the CPL ensemble and relabeling on request (--methods)
+RUNS = RESULTS / "per_run"  # one JSON per run (a folder named runs/ is ignored by git)
 
 
 def _cpl(data: PreferenceDataset, seed: int) -> CPL:
@@ -136,7 +145,7 @@ def run(method: str, seed: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------- summary
 def _load_runs() -> dict[str, dict[int, dict[str, Any]]]:
     runs: dict[str, dict[int, dict[str, Any]]] = {}
-    for path in sorted((RESULTS / "runs").glob("*.json")):
+    for path in sorted(RUNS.glob("*.json")):
         rec = json.loads(path.read_text())
         runs.setdefault(rec["method"], {})[int(rec["seed"])] = rec
     return runs
@@ -234,24 +243,26 @@ def main() -> None:
     parser.add_argument("--methods", default=",".join(DEFAULT_METHODS), help="comma-separated methods")
     parser.add_argument("--summarize", action="store_true", help="only rebuild the summary, table and plot")
     parser.add_argument("--redo", action="store_true", help="rerun runs that have a result already")
+    parser.add_argument("--no-summary", action="store_true", help="run only: keep the summary, table and plot as they are")
     args = parser.parse_args()
     th.set_num_threads(1)
     if not args.summarize:
-        (RESULTS / "runs").mkdir(parents=True, exist_ok=True)
+        RUNS.mkdir(parents=True, exist_ok=True)
         for method in args.methods.split(","):
             if method not in METHODS:
                 raise SystemExit(f"unknown method {method!r} (known: {', '.join(METHODS)})")
             for seed in (int(s) for s in args.seeds.split(",")):
-                path = RESULTS / "runs" / f"{method}-s{seed}.json"
+                path = RUNS / f"{method}-s{seed}.json"
                 if path.exists() and not args.redo:
                     continue
-                rec = {"method": method, "seed": seed, **run(method, seed)}
+                rec = {"method": method, "seed": seed, "commit": code_revision(), "cpu": cpu_name(), **run(method, seed)}
                 tmp = path.with_suffix(".tmp")
                 tmp.write_text(json.dumps(rec, indent=1))
                 shutil.move(tmp, path)
                 took = f"{rec['seconds']:.0f} s"
                 print(f"{method} seed {seed}: success {rec['success']} at labels {rec['labels']} ({took})", flush=True)
-    summarize()
+    if not args.no_summary:
+        summarize()
 
 
 if __name__ == "__main__":
