@@ -6,7 +6,7 @@ wheel="$(realpath "$1")"
 python - "$wheel" <<'PY'
 import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
-need = ["sb3_cpl/py.typed", "sb3_cpl/label/static/index.html", "sb3_cpl/label/static/app.js"]
+need = ["sb3_cpl/py.typed", "sb3_cpl/label/static/index.html", "sb3_cpl/label/static/app.js", "sb3_cpl/label/static/admin.html", "sb3_cpl/label/static/rate.html"]
 need += [f"sb3_cpl/hyperparams/{algo}.yml" for algo in ("cpl", "sft", "piql", "pt", "ppo_rlhf", "ppl", "ipl")]
 missing = [n for n in need if n not in names]
 if missing:
