@@ -27,6 +27,7 @@ carrying it under ``ada`` (:meth:`LabelStore.account_for`), whatever name the re
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import os
 import random
@@ -64,34 +65,47 @@ def choice_label(choice: str) -> float | None:
 
 
 _meta = sa.MetaData()
-queries_table = sa.Table(
-    "queries",
-    _meta,
-    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
-    sa.Column("data_path", sa.String(1024), nullable=False),
-    sa.Column("first", sa.Integer, nullable=False),
-    sa.Column("second", sa.Integer, nullable=False),
-    sa.Column("batch", sa.String(256), nullable=False, default=""),
-    sa.Column("priority", sa.Float, nullable=False, default=0.0),
-    sa.Column("n_labels", sa.Integer, nullable=False, default=0),
-    sa.Column("lease_holder", sa.String(256), nullable=True),
-    sa.Column("lease_expires", sa.Float, nullable=True),
-    sa.Column("created", sa.Float, nullable=False),
-    sa.Index("ix_queries_batch", "batch"),
-    sqlite_autoincrement=True,
-)
-labels_table = sa.Table(
-    "labels",
-    _meta,
-    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
-    sa.Column("query_id", sa.Integer, sa.ForeignKey("queries.id"), nullable=False),
-    sa.Column("choice", sa.String(8), nullable=False),
-    sa.Column("labeler", sa.String(256), nullable=False),
-    sa.Column("created", sa.Float, nullable=False),
-    sa.Column("response_ms", sa.Float, nullable=True),
-    sa.UniqueConstraint("query_id", "labeler", name="uq_labels_query_labeler"),
-    sa.Index("ix_labels_labeler", "labeler"),
-    sqlite_autoincrement=True,  # ids never reused: the last label is the one with the largest id
+
+
+def _items_table(name: str, segments: Sequence[str], count: str) -> sa.Table:
+    """A table of things to show (queries, rating items): ``segments`` of a data file, leased and counted."""
+    return sa.Table(
+        name,
+        _meta,
+        sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+        sa.Column("data_path", sa.String(1024), nullable=False),
+        *(sa.Column(c, sa.Integer, nullable=False) for c in segments),
+        sa.Column("batch", sa.String(256), nullable=False, default=""),
+        sa.Column("priority", sa.Float, nullable=False, default=0.0),
+        sa.Column(count, sa.Integer, nullable=False, default=0),
+        sa.Column("lease_holder", sa.String(256), nullable=True),
+        sa.Column("lease_expires", sa.Float, nullable=True),
+        sa.Column("created", sa.Float, nullable=False),
+        sa.Index(f"ix_{name}_batch", "batch"),
+        sqlite_autoincrement=True,
+    )
+
+
+def _answers_table(name: str, fk: str, items: str, answer: sa.Column, unique: str) -> sa.Table:
+    """A table of answers (labels, ratings): one a labeler and item (``fk`` into ``items``), ``answer`` its value."""
+    return sa.Table(
+        name,
+        _meta,
+        sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
+        sa.Column(fk, sa.Integer, sa.ForeignKey(f"{items}.id"), nullable=False),
+        answer,
+        sa.Column("labeler", sa.String(256), nullable=False),
+        sa.Column("created", sa.Float, nullable=False),
+        sa.Column("response_ms", sa.Float, nullable=True),
+        sa.UniqueConstraint(fk, "labeler", name=unique),
+        sa.Index(f"ix_{name}_labeler", "labeler"),
+        sqlite_autoincrement=True,  # ids never reused: the last answer is the one with the largest id
+    )
+
+
+queries_table = _items_table("queries", ("first", "second"), "n_labels")
+labels_table = _answers_table(
+    "labels", "query_id", "queries", sa.Column("choice", sa.String(8), nullable=False), "uq_labels_query_labeler"
 )
 data_files_table = sa.Table(  # what each data file held when its first queries were added
     "data_files",
@@ -120,34 +134,10 @@ accounts_table = sa.Table(  # one per labeler: their token (only its SHA-256 is 
 SCORES = (1, 2, 3, 4, 5)
 # Ratings: one segment shown, a score 1-5 given (beside the comparisons; tables added to an existing store when it is
 # opened: nothing of the comparisons' tables changes). An item is one segment to rate, leased like a query.
-rating_items_table = sa.Table(
-    "rating_items",
-    _meta,
-    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
-    sa.Column("data_path", sa.String(1024), nullable=False),
-    sa.Column("segment", sa.Integer, nullable=False),
-    sa.Column("batch", sa.String(256), nullable=False, default=""),
-    sa.Column("priority", sa.Float, nullable=False, default=0.0),
-    sa.Column("n_ratings", sa.Integer, nullable=False, default=0),
-    sa.Column("lease_holder", sa.String(256), nullable=True),
-    sa.Column("lease_expires", sa.Float, nullable=True),
-    sa.Column("created", sa.Float, nullable=False),
-    sa.Index("ix_rating_items_batch", "batch"),
-    sqlite_autoincrement=True,
-)
-ratings_table = sa.Table(
-    "ratings",
-    _meta,
-    sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
-    sa.Column("item_id", sa.Integer, sa.ForeignKey("rating_items.id"), nullable=False),
-    sa.Column("score", sa.Integer, nullable=True),  # None: skipped
-    sa.Column("labeler", sa.String(256), nullable=False),
-    sa.Column("created", sa.Float, nullable=False),
-    sa.Column("response_ms", sa.Float, nullable=True),
-    sa.UniqueConstraint("item_id", "labeler", name="uq_ratings_item_labeler"),
-    sa.Index("ix_ratings_labeler", "labeler"),
-    sqlite_autoincrement=True,
-)
+rating_items_table = _items_table("rating_items", ("segment",), "n_ratings")
+ratings_table = _answers_table(
+    "ratings", "item_id", "rating_items", sa.Column("score", sa.Integer, nullable=True), "uq_ratings_item_labeler"
+)  # score None: skipped
 
 
 _MAX_INT = 2**63 - 1  # the largest id / index an SQL INTEGER holds
@@ -285,16 +275,279 @@ def _use_wal(cur: Any, wait_s: float = 60.0) -> None:
             time.sleep(0.005 + 0.02 * random.random())
 
 
-class RatingsMixin:
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Kind:
+    """One kind of feedback: the table of things shown (leased, counted) and the table of the answers they get."""
+
+    items: sa.Table  # queries / rating_items
+    answers: sa.Table  # labels / ratings
+    fk: str  # the answers' column naming their item
+    count: str  # the items' column counting their answers
+    shown: tuple[str, ...]  # the item columns an answer is read with (beside the batch)
+    noun: str  # an item in a message: "query", "rating item"
+    answer: str  # an answer in a message: "label", "rating"
+    done_by: str  # "labeler {labeler!r} already <done_by> {item_id}"
+    skip: Any  # whether an answer is a skip, as an SQL condition
+
+
+_COMPARISONS = _Kind(
+    items=queries_table,
+    answers=labels_table,
+    fk="query_id",
+    count="n_labels",
+    shown=("data_path", "first", "second"),
+    noun="query",
+    answer="label",
+    done_by="labelled query",
+    skip=labels_table.c.choice == "skip",
+)
+_RATINGS = _Kind(
+    items=rating_items_table,
+    answers=ratings_table,
+    fk="item_id",
+    count="n_ratings",
+    shown=("data_path", "segment"),
+    noun="rating item",
+    answer="rating",
+    done_by="rated item",
+    skip=ratings_table.c.score.is_(None),
+)
+
+
+class _LeasedFeedback:
+    """The SQL a kind of feedback shares (:data:`_COMPARISONS`, :data:`_RATINGS`): items leased to one labeler at a
+    time until they have ``overlap`` answers from different labelers."""
+
+    engine: Any
+    dialect: str
+    lease_s: float
+
+    def _open(self, kind: _Kind, labeler: str, batch: str | None, now: float, exclude: Iterable[int] = ()) -> Any:
+        items, ans = kind.items, kind.answers
+        mine = sa.select(ans.c[kind.fk]).where(ans.c.labeler == labeler)
+        cond = [
+            items.c[kind.count] < _overlap_sql(),
+            items.c.id.not_in(mine),
+            sa.or_(items.c.lease_holder.is_(None), items.c.lease_expires < now, items.c.lease_holder == labeler),
+        ]
+        if batch is not None:
+            cond.append(items.c.batch == batch)
+        skip = sorted({int(i) for i in exclude})
+        if skip:
+            cond.append(items.c.id.not_in(skip))
+        return sa.select(items).where(*cond)
+
+    def _lease_next(self, kind: _Kind, labeler: str, batch: str | None, exclude: Iterable[int]) -> Any:
+        """Lease the item a labeler holds, else the next open one; its row (None: nothing is left)."""
+        items = kind.items
+        now = time.time()
+        with self.engine.begin() as conn:
+            stmt = self._open(kind, labeler, batch, now, exclude)
+            held = stmt.where(items.c.lease_holder == labeler, items.c.lease_expires >= now)
+            row = conn.execute(held.order_by(items.c.lease_expires.desc()).limit(1)).first()
+            if row is None:
+                pick = stmt.order_by(items.c.priority.desc(), items.c.id).limit(1)
+                if self.dialect == "postgresql":
+                    pick = pick.with_for_update(skip_locked=True, of=items)
+                row = conn.execute(pick).first()
+            if row is None:
+                return None
+            lease = {"lease_holder": labeler, "lease_expires": now + self.lease_s}
+            conn.execute(items.update().where(items.c.id == row.id).values(**lease))
+        return row
+
+    def _peek(self, kind: _Kind, labeler: str, n: int, batch: str | None, exclude: Iterable[int]) -> list[Any]:
+        if isinstance(n, bool) or int(n) != n or n < 0:
+            raise ValueError(f"n must be a whole number >= 0, got {n!r}")
+        items = kind.items
+        stmt = self._open(kind, labeler, batch, time.time(), exclude).order_by(items.c.priority.desc(), items.c.id)
+        with self.engine.connect() as conn:
+            return list(conn.execute(stmt.limit(int(n))))
+
+    def _all_items(self, kind: _Kind, batch: str | None) -> list[Any]:
+        items = kind.items
+        stmt = sa.select(items).order_by(items.c.id)
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        with self.engine.connect() as conn:
+            return list(conn.execute(stmt))
+
+    def _release(self, kind: _Kind, labeler: str, item_id: int | None) -> None:
+        items = kind.items
+        cond = [items.c.lease_holder == labeler] + ([] if item_id is None else [items.c.id == int(item_id)])
+        with self.engine.begin() as conn:
+            conn.execute(items.update().where(*cond).values(lease_holder=None, lease_expires=None))
+
+    def _live_leases(self, kind: _Kind, batch: str | None) -> list[Any]:
+        items = kind.items
+        cond = [items.c.lease_holder.is_not(None), items.c.lease_expires >= time.time()]
+        if batch is not None:
+            cond.append(items.c.batch == batch)
+        stmt = sa.select(items).where(*cond).order_by(items.c.lease_expires, items.c.id)
+        with self.engine.connect() as conn:
+            return list(conn.execute(stmt))
+
+    def _release_lease(self, kind: _Kind, item_id: int) -> str | None:
+        if not 0 <= int(item_id) <= _MAX_INT:
+            raise KeyError(f"no {kind.noun} with id {item_id}")
+        items = kind.items
+        with self.engine.begin() as conn:
+            lock = sa.select(items.c.lease_holder, items.c.lease_expires).where(items.c.id == int(item_id))
+            if self.dialect == "postgresql":
+                lock = lock.with_for_update()
+            row = conn.execute(lock).first()
+            if row is None:
+                raise KeyError(f"no {kind.noun} with id {item_id}")
+            live = row.lease_holder is not None and (row.lease_expires or 0.0) >= time.time()
+            conn.execute(items.update().where(items.c.id == int(item_id)).values(lease_holder=None, lease_expires=None))
+        return str(row.lease_holder) if live else None
+
+    def _counts(self, kind: _Kind, key: str, batch: str | None) -> list[dict[str, Any]]:
+        """Answers per labeler and batch: ``[{"labeler", "batch", key, "skips", "first", "last"}]`` (``key``: the
+        answers other than skips)."""
+        items, ans = kind.items, kind.answers
+        skip = sa.case((kind.skip, 1), else_=0)
+        stmt = (
+            sa.select(
+                ans.c.labeler,
+                items.c.batch,
+                sa.func.count().label("n"),
+                sa.func.sum(skip).label("skips"),
+                sa.func.min(ans.c.created).label("first"),
+                sa.func.max(ans.c.created).label("last"),
+            )
+            .select_from(ans.join(items, items.c.id == ans.c[kind.fk]))
+            .group_by(ans.c.labeler, items.c.batch)
+            .order_by(ans.c.labeler, items.c.batch)
+        )
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        with self.engine.connect() as conn:
+            return [
+                {
+                    "labeler": str(r.labeler),
+                    "batch": r.batch,
+                    key: int(r.n) - int(r.skips or 0),
+                    "skips": int(r.skips or 0),
+                    "first": float(r.first),
+                    "last": float(r.last),
+                }
+                for r in conn.execute(stmt)
+            ]
+
+    def _record(
+        self,
+        kind: _Kind,
+        item_id: int,
+        labeler: str,
+        answer: dict[str, Any],
+        response_ms: float | None,
+        created: float | None,
+    ) -> int:
+        """Insert an answer (``answer``: its own columns) to an item and count it; the answer's id."""
+        if response_ms is not None and not (np.isfinite(response_ms) and response_ms >= 0):
+            raise ValueError(f"response_ms must be a finite number of milliseconds >= 0, got {response_ms!r}")
+        if not 0 <= int(item_id) <= _MAX_INT:
+            raise KeyError(f"no {kind.noun} with id {item_id}")
+        items, ans, n = kind.items, kind.answers, kind.count
+        now = time.time() if created is None else float(created)
+        with self.engine.begin() as conn:
+            lock = sa.select(items).where(items.c.id == int(item_id))
+            if self.dialect == "postgresql":
+                lock = lock.with_for_update(of=items)
+            row = conn.execute(lock).first()
+            if row is None:
+                raise KeyError(f"no {kind.noun} with id {item_id}")
+            overlap = int(conn.execute(sa.select(_overlap_sql())).scalar_one())
+            have = getattr(row, n)
+            if have >= overlap:
+                raise LabelConflict(f"{kind.noun} {item_id} already has {have} {kind.answer}(s) (overlap {overlap})")
+            if row.lease_holder not in (None, labeler) and (row.lease_expires or 0.0) >= time.time():
+                raise LabelConflict(f"{kind.noun} {item_id} is leased to another labeler ({row.lease_holder!r})")
+            dup = conn.execute(sa.select(ans.c.id).where(ans.c[kind.fk] == row.id, ans.c.labeler == labeler)).first()
+            if dup is not None:
+                raise LabelConflict(f"labeler {labeler!r} already {kind.done_by} {item_id}")
+            values = {kind.fk: row.id, **answer, "labeler": labeler, "created": now, "response_ms": response_ms}
+            answer_id = int(conn.execute(ans.insert().values(**values).returning(ans.c.id)).scalar_one())
+            done = {n: items.c[n] + 1, "lease_holder": None, "lease_expires": None}
+            conn.execute(items.update().where(items.c.id == row.id).values(**done))
+        return answer_id
+
+    def _answers_stmt(self, kind: _Kind) -> Any:
+        """The answers, each with its item's shown columns and batch."""
+        items, ans = kind.items, kind.answers
+        shown = [items.c[c] for c in (*kind.shown, "batch")]
+        return sa.select(ans, *shown).join(items, items.c.id == ans.c[kind.fk])
+
+    def _undo_last(self, kind: _Kind, labeler: str, batch: str | None) -> Any:
+        """Delete the labeler's most recent answer and lease its item back to them; its row (None: they had none)."""
+        items, ans, fk, n = kind.items, kind.answers, kind.fk, kind.count
+        with self.engine.begin() as conn:
+            stmt = self._answers_stmt(kind).where(ans.c.labeler == labeler).order_by(ans.c.id.desc()).limit(1)
+            if batch is not None:
+                stmt = stmt.where(items.c.batch == batch)
+            row = conn.execute(stmt).first()
+            if row is None:
+                return None
+            item_id = getattr(row, fk)
+            if self.dialect == "postgresql":  # two undos at once (two tabs): the second waits, then finds no answer
+                conn.execute(sa.select(items.c.id).where(items.c.id == item_id).with_for_update())
+            now = time.time()
+            if conn.execute(ans.delete().where(ans.c.id == row.id)).rowcount != 1:
+                return None  # removed by a concurrent undo since it was read: count it once
+            conn.execute(items.update().where(items.c.id == item_id).values({n: items.c[n] - 1}))
+            free = sa.or_(items.c.lease_holder.is_(None), items.c.lease_holder == labeler, items.c.lease_expires < now)
+            lease = {"lease_holder": labeler, "lease_expires": now + self.lease_s}
+            conn.execute(items.update().where(items.c.id == item_id, free).values(**lease))
+        return row
+
+    def _answers(self, kind: _Kind, batch: str | None, data_path: str | os.PathLike | None) -> list[Any]:
+        items = kind.items
+        stmt = self._answers_stmt(kind)
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        if data_path is not None:
+            stmt = stmt.where(items.c.data_path == _data_key(data_path))
+        with self.engine.connect() as conn:
+            return list(conn.execute(stmt.order_by(kind.answers.c.id)))
+
+    def _progress(self, kind: _Kind, batch: str | None, labeler: str | None, detail: bool) -> dict[str, int]:
+        items, ans, n = kind.items, kind.answers, kind.count
+        real = (
+            sa.select(sa.func.count())
+            .select_from(ans)
+            .where(ans.c[kind.fk] == items.c.id, sa.not_(kind.skip))
+            .scalar_subquery()
+        )
+        done = items.c[n] >= _overlap_sql()
+        stmt = sa.select(
+            sa.func.count(),
+            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, real > 0), 1), else_=0)), 0),
+            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, real == 0), 1), else_=0)), 0),
+            sa.func.coalesce(sa.func.sum(items.c[n]), 0),
+        ).select_from(items)
+        if batch is not None:
+            stmt = stmt.where(items.c.batch == batch)
+        with self.engine.connect() as conn:
+            total, labelled, skipped, n_answers = (int(x) for x in conn.execute(stmt).one())
+            out = {"labelled": labelled, "skipped": skipped, "total": total, "remaining": total - labelled - skipped}
+            if detail:
+                out["labels"] = n_answers
+            if labeler is not None:
+                mine = sa.select(sa.func.count()).select_from(ans.join(items, items.c.id == ans.c[kind.fk]))
+                mine = mine.where(ans.c.labeler == labeler)
+                if batch is not None:
+                    mine = mine.where(items.c.batch == batch)
+                out["mine"] = int(conn.execute(mine).scalar_one())
+        return out
+
+
+class RatingsMixin(_LeasedFeedback):
     """Ratings, the second kind of feedback: one segment shown, a score of 1 (bad) to 5 (good) given (or a skip).
 
     Mixed into :class:`LabelStore`; items (segments to rate) are leased and get ``overlap`` ratings from different
     labelers exactly as queries get labels, in their own tables (``rating_items``, ``ratings``).
     """
-
-    engine: Any
-    dialect: str
-    lease_s: float
 
     def add_rating_items(
         self,
@@ -350,67 +603,25 @@ class RatingsMixin:
 
     def rating_items(self, batch: str | None = None) -> list[dict[str, Any]]:
         """All rating items (of one batch), in id order."""
-        items = rating_items_table
-        stmt = sa.select(items).order_by(items.c.id)
-        if batch is not None:
-            stmt = stmt.where(items.c.batch == batch)
-        with self.engine.connect() as conn:
-            return [self._item_dict(r) for r in conn.execute(stmt)]
-
-    def _open_items(self, labeler: str, batch: str | None, now: float, exclude: Iterable[int] = ()) -> Any:
-        items, rat = rating_items_table, ratings_table
-        mine = sa.select(rat.c.item_id).where(rat.c.labeler == labeler)
-        cond = [
-            items.c.n_ratings < _overlap_sql(),
-            items.c.id.not_in(mine),
-            sa.or_(items.c.lease_holder.is_(None), items.c.lease_expires < now, items.c.lease_holder == labeler),
-        ]
-        if batch is not None:
-            cond.append(items.c.batch == batch)
-        skip = sorted({int(i) for i in exclude})
-        if skip:
-            cond.append(items.c.id.not_in(skip))
-        return sa.select(items).where(*cond)
+        return [self._item_dict(r) for r in self._all_items(_RATINGS, batch)]
 
     def next_rating_item(self, labeler: str, batch: str | None = None, exclude: Iterable[int] = ()) -> dict[str, Any] | None:
         """Lease the next segment to rate to a labeler (the one it holds, if any), as :meth:`LabelStore.next_query`.
 
         :return: ``{"item_id", "data_path", "segment", "batch", "n_ratings"}`` or None when nothing is left
         """
-        items = rating_items_table
-        now = time.time()
-        with self.engine.begin() as conn:
-            stmt = self._open_items(labeler, batch, now, exclude)
-            held = stmt.where(items.c.lease_holder == labeler, items.c.lease_expires >= now)
-            row = conn.execute(held.order_by(items.c.lease_expires.desc()).limit(1)).first()
-            if row is None:
-                pick = stmt.order_by(items.c.priority.desc(), items.c.id).limit(1)
-                if self.dialect == "postgresql":
-                    pick = pick.with_for_update(skip_locked=True, of=items)
-                row = conn.execute(pick).first()
-            if row is None:
-                return None
-            lease = {"lease_holder": labeler, "lease_expires": now + self.lease_s}
-            conn.execute(items.update().where(items.c.id == row.id).values(**lease))
-        return self._item_dict(row)
+        row = self._lease_next(_RATINGS, labeler, batch, exclude)
+        return None if row is None else self._item_dict(row)
 
     def peek_rating_items(
         self, labeler: str, n: int, batch: str | None = None, exclude: Iterable[int] = ()
     ) -> list[dict[str, Any]]:
         """The next ``n`` items a labeler would get (nothing is leased)."""
-        if isinstance(n, bool) or int(n) != n or n < 0:
-            raise ValueError(f"n must be a whole number >= 0, got {n!r}")
-        items = rating_items_table
-        stmt = self._open_items(labeler, batch, time.time(), exclude).order_by(items.c.priority.desc(), items.c.id)
-        with self.engine.connect() as conn:
-            return [self._item_dict(r) for r in conn.execute(stmt.limit(int(n)))]
+        return [self._item_dict(r) for r in self._peek(_RATINGS, labeler, n, batch, exclude)]
 
     def release_rating_item(self, labeler: str, item_id: int | None = None) -> None:
         """Drop the leases on rating items a labeler holds (only the one on ``item_id`` when given)."""
-        items = rating_items_table
-        cond = [items.c.lease_holder == labeler] + ([] if item_id is None else [items.c.id == int(item_id)])
-        with self.engine.begin() as conn:
-            conn.execute(items.update().where(*cond).values(lease_holder=None, lease_expires=None))
+        self._release(_RATINGS, labeler, item_id)
 
     def rating_leases(self, batch: str | None = None) -> list[dict[str, Any]]:
         """The live leases on segments to rate (as :meth:`LabelStore.leases` for pairs).
@@ -418,23 +629,17 @@ class RatingsMixin:
         :param batch: only items of this batch (None: any)
         :return: ``[{"item_id", "batch", "data_path", "segment", "labeler", "expires"}]``, the soonest to expire first
         """
-        items = rating_items_table
-        cond = [items.c.lease_holder.is_not(None), items.c.lease_expires >= time.time()]
-        if batch is not None:
-            cond.append(items.c.batch == batch)
-        stmt = sa.select(items).where(*cond).order_by(items.c.lease_expires, items.c.id)
-        with self.engine.connect() as conn:
-            return [
-                {
-                    "item_id": int(r.id),
-                    "batch": r.batch,
-                    "data_path": r.data_path,
-                    "segment": int(r.segment),
-                    "labeler": str(r.lease_holder),
-                    "expires": float(r.lease_expires),
-                }
-                for r in conn.execute(stmt)
-            ]
+        return [
+            {
+                "item_id": int(r.id),
+                "batch": r.batch,
+                "data_path": r.data_path,
+                "segment": int(r.segment),
+                "labeler": str(r.lease_holder),
+                "expires": float(r.lease_expires),
+            }
+            for r in self._live_leases(_RATINGS, batch)
+        ]
 
     def release_rating_lease(self, item_id: int) -> str | None:
         """Drop the lease on one segment to rate, whoever holds it (as :meth:`LabelStore.release_lease`).
@@ -442,19 +647,7 @@ class RatingsMixin:
         :return: who held a live lease on it (None: nobody did)
         :raises KeyError: when there is no such item
         """
-        if not 0 <= int(item_id) <= _MAX_INT:
-            raise KeyError(f"no rating item with id {item_id}")
-        items = rating_items_table
-        with self.engine.begin() as conn:
-            lock = sa.select(items.c.lease_holder, items.c.lease_expires).where(items.c.id == int(item_id))
-            if self.dialect == "postgresql":
-                lock = lock.with_for_update()
-            row = conn.execute(lock).first()
-            if row is None:
-                raise KeyError(f"no rating item with id {item_id}")
-            live = row.lease_holder is not None and (row.lease_expires or 0.0) >= time.time()
-            conn.execute(items.update().where(items.c.id == int(item_id)).values(lease_holder=None, lease_expires=None))
-        return str(row.lease_holder) if live else None
+        return self._release_lease(_RATINGS, item_id)
 
     def rater_counts(self, batch: str | None = None) -> list[dict[str, Any]]:
         """Ratings per labeler and batch, counted in the database (as :meth:`LabelStore.labeler_counts`).
@@ -462,35 +655,7 @@ class RatingsMixin:
         :return: ``[{"labeler", "batch", "ratings", "skips", "first", "last"}]`` sorted by labeler then batch
             (``ratings``: scores given, skips not counted)
         """
-        items, rat = rating_items_table, ratings_table
-        skip = sa.case((rat.c.score.is_(None), 1), else_=0)
-        stmt = (
-            sa.select(
-                rat.c.labeler,
-                items.c.batch,
-                sa.func.count().label("n"),
-                sa.func.sum(skip).label("skips"),
-                sa.func.min(rat.c.created).label("first"),
-                sa.func.max(rat.c.created).label("last"),
-            )
-            .select_from(rat.join(items, items.c.id == rat.c.item_id))
-            .group_by(rat.c.labeler, items.c.batch)
-            .order_by(rat.c.labeler, items.c.batch)
-        )
-        if batch is not None:
-            stmt = stmt.where(items.c.batch == batch)
-        with self.engine.connect() as conn:
-            return [
-                {
-                    "labeler": str(r.labeler),
-                    "batch": r.batch,
-                    "ratings": int(r.n) - int(r.skips or 0),
-                    "skips": int(r.skips or 0),
-                    "first": float(r.first),
-                    "last": float(r.last),
-                }
-                for r in conn.execute(stmt)
-            ]
+        return self._counts(_RATINGS, "ratings", batch)
 
     def add_rating(
         self,
@@ -514,58 +679,16 @@ class RatingsMixin:
         """
         if score is not None and (isinstance(score, bool) or not isinstance(score, (int, np.integer)) or score not in SCORES):
             raise ValueError(f"score must be a whole number 1-5 (or None for a skip), got {score!r}")
-        if response_ms is not None and not (np.isfinite(response_ms) and response_ms >= 0):
-            raise ValueError(f"response_ms must be a finite number of milliseconds >= 0, got {response_ms!r}")
-        if not 0 <= int(item_id) <= _MAX_INT:
-            raise KeyError(f"no rating item with id {item_id}")
-        items, rat = rating_items_table, ratings_table
-        now = time.time() if created is None else float(created)
-        with self.engine.begin() as conn:
-            lock = sa.select(items).where(items.c.id == int(item_id))
-            if self.dialect == "postgresql":
-                lock = lock.with_for_update(of=items)
-            row = conn.execute(lock).first()
-            if row is None:
-                raise KeyError(f"no rating item with id {item_id}")
-            overlap = int(conn.execute(sa.select(_overlap_sql())).scalar_one())
-            if row.n_ratings >= overlap:
-                raise LabelConflict(f"rating item {item_id} already has {row.n_ratings} rating(s) (overlap {overlap})")
-            if row.lease_holder not in (None, labeler) and (row.lease_expires or 0.0) >= time.time():
-                raise LabelConflict(f"rating item {item_id} is leased to another labeler ({row.lease_holder!r})")
-            dup = conn.execute(sa.select(rat.c.id).where(rat.c.item_id == row.id, rat.c.labeler == labeler)).first()
-            if dup is not None:
-                raise LabelConflict(f"labeler {labeler!r} already rated item {item_id}")
-            values = dict(item_id=row.id, labeler=labeler, created=now, response_ms=response_ms)
-            values["score"] = None if score is None else int(score)
-            rating_id = int(conn.execute(rat.insert().values(**values).returning(rat.c.id)).scalar_one())
-            done = dict(n_ratings=items.c.n_ratings + 1, lease_holder=None, lease_expires=None)
-            conn.execute(items.update().where(items.c.id == row.id).values(**done))
-        return rating_id
+        answer = {"score": None if score is None else int(score)}
+        return self._record(_RATINGS, item_id, labeler, answer, response_ms, created)
 
     def undo_last_rating(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
         """Delete the labeler's most recent rating and lease its item back to them (as :meth:`LabelStore.undo_last`).
 
         :return: the deleted rating (as in :meth:`ratings`) or None when the labeler has none
         """
-        items, rat = rating_items_table, ratings_table
-        with self.engine.begin() as conn:
-            stmt = sa.select(rat, items.c.data_path, items.c.segment, items.c.batch).join(items, items.c.id == rat.c.item_id)
-            stmt = stmt.where(rat.c.labeler == labeler).order_by(rat.c.id.desc()).limit(1)
-            if batch is not None:
-                stmt = stmt.where(items.c.batch == batch)
-            row = conn.execute(stmt).first()
-            if row is None:
-                return None
-            if self.dialect == "postgresql":
-                conn.execute(sa.select(items.c.id).where(items.c.id == row.item_id).with_for_update())
-            if conn.execute(rat.delete().where(rat.c.id == row.id)).rowcount != 1:
-                return None
-            now = time.time()
-            conn.execute(items.update().where(items.c.id == row.item_id).values(n_ratings=items.c.n_ratings - 1))
-            free = sa.or_(items.c.lease_holder.is_(None), items.c.lease_holder == labeler, items.c.lease_expires < now)
-            lease = {"lease_holder": labeler, "lease_expires": now + self.lease_s}
-            conn.execute(items.update().where(items.c.id == row.item_id, free).values(**lease))
-        return self._rating_dict(row)
+        row = self._undo_last(_RATINGS, labeler, batch)
+        return None if row is None else self._rating_dict(row)
 
     @staticmethod
     def _rating_dict(row: Any) -> dict[str, Any]:
@@ -589,14 +712,7 @@ class RatingsMixin:
         :return: dicts with ``rating_id, item_id, data_path, segment, score`` (1-5, None for a skip), ``labeler,
             created`` (unix s), ``response_ms, batch``
         """
-        items, rat = rating_items_table, ratings_table
-        stmt = sa.select(rat, items.c.data_path, items.c.segment, items.c.batch).join(items, items.c.id == rat.c.item_id)
-        if batch is not None:
-            stmt = stmt.where(items.c.batch == batch)
-        if data_path is not None:
-            stmt = stmt.where(items.c.data_path == _data_key(data_path))
-        with self.engine.connect() as conn:
-            return [self._rating_dict(r) for r in conn.execute(stmt.order_by(rat.c.id))]
+        return [self._rating_dict(r) for r in self._answers(_RATINGS, batch, data_path)]
 
     def rating_progress(self, batch: str | None = None, labeler: str | None = None) -> dict[str, int]:
         """Counts of rating items, as :meth:`LabelStore.progress` counts queries (``labelled``: done items with a
@@ -605,33 +721,7 @@ class RatingsMixin:
         :param batch: only this batch (None: all)
         :param labeler: also count ``mine``
         """
-        items, rat = rating_items_table, ratings_table
-        scored = (
-            sa.select(sa.func.count())
-            .select_from(rat)
-            .where(rat.c.item_id == items.c.id, rat.c.score.is_not(None))
-            .scalar_subquery()
-        )
-        done = items.c.n_ratings >= _overlap_sql()
-        stmt = sa.select(
-            sa.func.count(),
-            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, scored > 0), 1), else_=0)), 0),
-            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, scored == 0), 1), else_=0)), 0),
-            sa.func.coalesce(sa.func.sum(items.c.n_ratings), 0),
-        ).select_from(items)
-        if batch is not None:
-            stmt = stmt.where(items.c.batch == batch)
-        with self.engine.connect() as conn:
-            total, labelled, skipped, n = (int(x) for x in conn.execute(stmt).one())
-            out = {"labelled": labelled, "skipped": skipped, "total": total, "remaining": total - labelled - skipped}
-            out["labels"] = n
-            if labeler is not None:
-                mine = sa.select(sa.func.count()).select_from(rat.join(items, items.c.id == rat.c.item_id))
-                mine = mine.where(rat.c.labeler == labeler)
-                if batch is not None:
-                    mine = mine.where(items.c.batch == batch)
-                out["mine"] = int(conn.execute(mine).scalar_one())
-        return out
+        return self._progress(_RATINGS, batch, labeler, detail=True)
 
 
 class LabelStore(RatingsMixin):
@@ -815,21 +905,6 @@ class LabelStore(RatingsMixin):
             "n_labels": int(row.n_labels),
         }
 
-    def _open_queries(self, labeler: str, batch: str | None, now: float, exclude: Iterable[int] = ()) -> Any:
-        q, lab = queries_table, labels_table
-        mine = sa.select(lab.c.query_id).where(lab.c.labeler == labeler)
-        cond = [
-            q.c.n_labels < _overlap_sql(),
-            q.c.id.not_in(mine),
-            sa.or_(q.c.lease_holder.is_(None), q.c.lease_expires < now, q.c.lease_holder == labeler),
-        ]
-        if batch is not None:
-            cond.append(q.c.batch == batch)
-        skip = sorted({int(i) for i in exclude})
-        if skip:
-            cond.append(q.c.id.not_in(skip))
-        return sa.select(q).where(*cond)
-
     def next_query(self, labeler: str, batch: str | None = None, exclude: Iterable[int] = ()) -> dict[str, Any] | None:
         """Lease the next query to a labeler (the one it already holds, if any) and return it.
 
@@ -842,21 +917,8 @@ class LabelStore(RatingsMixin):
         :return: ``{"query_id", "data_path", "first", "second", "batch", "priority", "n_labels"}`` or None when
             nothing is left for this labeler
         """
-        q = queries_table
-        now = time.time()
-        with self.engine.begin() as conn:
-            stmt = self._open_queries(labeler, batch, now, exclude)
-            held = stmt.where(q.c.lease_holder == labeler, q.c.lease_expires >= now).order_by(q.c.lease_expires.desc())
-            row = conn.execute(held.limit(1)).first()
-            if row is None:
-                pick = stmt.order_by(q.c.priority.desc(), q.c.id).limit(1)
-                if self.dialect == "postgresql":
-                    pick = pick.with_for_update(skip_locked=True, of=q)
-                row = conn.execute(pick).first()
-            if row is None:
-                return None
-            conn.execute(q.update().where(q.c.id == row.id).values(lease_holder=labeler, lease_expires=now + self.lease_s))
-        return self._query_dict(row)
+        row = self._lease_next(_COMPARISONS, labeler, batch, exclude)
+        return None if row is None else self._query_dict(row)
 
     def peek_queries(
         self, labeler: str, n: int, batch: str | None = None, exclude: Iterable[int] = ()
@@ -869,12 +931,7 @@ class LabelStore(RatingsMixin):
         :param exclude: query ids to leave out
         :raises ValueError: for ``n < 0`` (SQL reads ``LIMIT -1`` as no limit)
         """
-        if isinstance(n, bool) or int(n) != n or n < 0:
-            raise ValueError(f"n must be a whole number >= 0, got {n!r}")
-        q = queries_table
-        stmt = self._open_queries(labeler, batch, time.time(), exclude).order_by(q.c.priority.desc(), q.c.id).limit(int(n))
-        with self.engine.connect() as conn:
-            return [self._query_dict(r) for r in conn.execute(stmt)]
+        return [self._query_dict(r) for r in self._peek(_COMPARISONS, labeler, n, batch, exclude)]
 
     def get_query(self, query_id: int) -> dict[str, Any]:
         """One query by id.
@@ -889,12 +946,7 @@ class LabelStore(RatingsMixin):
 
     def queries(self, batch: str | None = None) -> list[dict[str, Any]]:
         """All queries (of one batch), in id order."""
-        q = queries_table
-        stmt = sa.select(q).order_by(q.c.id)
-        if batch is not None:
-            stmt = stmt.where(q.c.batch == batch)
-        with self.engine.connect() as conn:
-            return [self._query_dict(r) for r in conn.execute(stmt)]
+        return [self._query_dict(r) for r in self._all_items(_COMPARISONS, batch)]
 
     def release(self, labeler: str, query_id: int | None = None) -> None:
         """Drop the leases a labeler holds (e.g. when they leave).
@@ -902,10 +954,7 @@ class LabelStore(RatingsMixin):
         :param labeler: whose leases
         :param query_id: only the lease on this query (None: all of them)
         """
-        q = queries_table
-        cond = [q.c.lease_holder == labeler] + ([] if query_id is None else [q.c.id == int(query_id)])
-        with self.engine.begin() as conn:
-            conn.execute(q.update().where(*cond).values(lease_holder=None, lease_expires=None))
+        self._release(_COMPARISONS, labeler, query_id)
 
     def leases(self, batch: str | None = None) -> list[dict[str, Any]]:
         """The live leases: queries served to a labeler and not labelled yet (the admin page lists them).
@@ -914,24 +963,18 @@ class LabelStore(RatingsMixin):
         :return: ``[{"query_id", "batch", "data_path", "first", "second", "labeler", "expires"}]`` (``expires``: unix s),
             the soonest to expire first
         """
-        q = queries_table
-        cond = [q.c.lease_holder.is_not(None), q.c.lease_expires >= time.time()]
-        if batch is not None:
-            cond.append(q.c.batch == batch)
-        stmt = sa.select(q).where(*cond).order_by(q.c.lease_expires, q.c.id)
-        with self.engine.connect() as conn:
-            return [
-                {
-                    "query_id": int(r.id),
-                    "batch": r.batch,
-                    "data_path": r.data_path,
-                    "first": int(r.first),
-                    "second": int(r.second),
-                    "labeler": str(r.lease_holder),
-                    "expires": float(r.lease_expires),
-                }
-                for r in conn.execute(stmt)
-            ]
+        return [
+            {
+                "query_id": int(r.id),
+                "batch": r.batch,
+                "data_path": r.data_path,
+                "first": int(r.first),
+                "second": int(r.second),
+                "labeler": str(r.lease_holder),
+                "expires": float(r.lease_expires),
+            }
+            for r in self._live_leases(_COMPARISONS, batch)
+        ]
 
     def release_lease(self, query_id: int) -> str | None:
         """Drop the lease on one query, whoever holds it: the query is open to every labeler again.
@@ -940,19 +983,7 @@ class LabelStore(RatingsMixin):
         :return: who held a live lease on it (None: nobody did; nothing changed)
         :raises KeyError: when there is no such query
         """
-        if not 0 <= int(query_id) <= _MAX_INT:
-            raise KeyError(f"no query with id {query_id}")
-        q = queries_table
-        with self.engine.begin() as conn:
-            lock = sa.select(q.c.lease_holder, q.c.lease_expires).where(q.c.id == int(query_id))
-            if self.dialect == "postgresql":
-                lock = lock.with_for_update()
-            row = conn.execute(lock).first()
-            if row is None:
-                raise KeyError(f"no query with id {query_id}")
-            live = row.lease_holder is not None and (row.lease_expires or 0.0) >= time.time()
-            conn.execute(q.update().where(q.c.id == int(query_id)).values(lease_holder=None, lease_expires=None))
-        return str(row.lease_holder) if live else None
+        return self._release_lease(_COMPARISONS, query_id)
 
     def labeler_counts(self, batch: str | None = None) -> list[dict[str, Any]]:
         """Labels per labeler and batch, counted in the database (the admin page's progress per labeler).
@@ -961,35 +992,7 @@ class LabelStore(RatingsMixin):
         :return: ``[{"labeler", "batch", "labels", "skips", "first", "last"}]`` sorted by labeler then batch;
             ``labels`` counts answers other than skips, ``first``/``last`` the unix times of their first and last label
         """
-        q, lab = queries_table, labels_table
-        skip = sa.case((lab.c.choice == "skip", 1), else_=0)
-        stmt = (
-            sa.select(
-                lab.c.labeler,
-                q.c.batch,
-                sa.func.count().label("n"),
-                sa.func.sum(skip).label("skips"),
-                sa.func.min(lab.c.created).label("first"),
-                sa.func.max(lab.c.created).label("last"),
-            )
-            .select_from(lab.join(q, q.c.id == lab.c.query_id))
-            .group_by(lab.c.labeler, q.c.batch)
-            .order_by(lab.c.labeler, q.c.batch)
-        )
-        if batch is not None:
-            stmt = stmt.where(q.c.batch == batch)
-        with self.engine.connect() as conn:
-            return [
-                {
-                    "labeler": str(r.labeler),
-                    "batch": r.batch,
-                    "labels": int(r.n) - int(r.skips or 0),
-                    "skips": int(r.skips or 0),
-                    "first": float(r.first),
-                    "last": float(r.last),
-                }
-                for r in conn.execute(stmt)
-            ]
+        return self._counts(_COMPARISONS, "labels", batch)
 
     # ------------------------------------------------------------------ labels
     def add_label(
@@ -1009,37 +1012,7 @@ class LabelStore(RatingsMixin):
         """
         if choice not in CHOICES:
             raise ValueError(f"choice must be one of {', '.join(CHOICES)}, got {choice!r}")
-        if response_ms is not None and not (np.isfinite(response_ms) and response_ms >= 0):
-            raise ValueError(f"response_ms must be a finite number of milliseconds >= 0, got {response_ms!r}")
-        if not 0 <= int(query_id) <= _MAX_INT:
-            raise KeyError(f"no query with id {query_id}")
-        q, lab = queries_table, labels_table
-        now = time.time() if created is None else float(created)
-        with self.engine.begin() as conn:
-            lock = sa.select(q).where(q.c.id == int(query_id))
-            if self.dialect == "postgresql":
-                lock = lock.with_for_update(of=q)
-            row = conn.execute(lock).first()
-            if row is None:
-                raise KeyError(f"no query with id {query_id}")
-            overlap = int(conn.execute(sa.select(_overlap_sql())).scalar_one())
-            if row.n_labels >= overlap:
-                raise LabelConflict(f"query {query_id} already has {row.n_labels} label(s) (overlap {overlap})")
-            if row.lease_holder not in (None, labeler) and (row.lease_expires or 0.0) >= time.time():
-                raise LabelConflict(f"query {query_id} is leased to another labeler ({row.lease_holder!r})")
-            dup = conn.execute(sa.select(lab.c.id).where(lab.c.query_id == row.id, lab.c.labeler == labeler)).first()
-            if dup is not None:
-                raise LabelConflict(f"labeler {labeler!r} already labelled query {query_id}")
-            result = conn.execute(
-                lab.insert()
-                .values(query_id=row.id, choice=choice, labeler=labeler, created=now, response_ms=response_ms)
-                .returning(lab.c.id)
-            )
-            label_id = int(result.scalar_one())
-            conn.execute(
-                q.update().where(q.c.id == row.id).values(n_labels=q.c.n_labels + 1, lease_holder=None, lease_expires=None)
-            )
-        return label_id
+        return self._record(_COMPARISONS, query_id, labeler, {"choice": choice}, response_ms, created)
 
     def undo_last(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
         """Delete the labeler's most recent label and lease its query back to them (it is served next).
@@ -1051,32 +1024,8 @@ class LabelStore(RatingsMixin):
         :param batch: only a label of this batch (None: any)
         :return: the deleted label (as in :meth:`labels`) or None when the labeler has none
         """
-        q, lab = queries_table, labels_table
-        with self.engine.begin() as conn:
-            stmt = (
-                sa.select(lab, q.c.data_path, q.c.first, q.c.second, q.c.batch)
-                .join(q, q.c.id == lab.c.query_id)
-                .where(lab.c.labeler == labeler)
-                .order_by(lab.c.id.desc())
-                .limit(1)
-            )
-            if batch is not None:
-                stmt = stmt.where(q.c.batch == batch)
-            row = conn.execute(stmt).first()
-            if row is None:
-                return None
-            if self.dialect == "postgresql":  # two undos at once (two tabs): the second waits, then finds no label
-                conn.execute(sa.select(q.c.id).where(q.c.id == row.query_id).with_for_update())
-            now = time.time()
-            deleted = conn.execute(lab.delete().where(lab.c.id == row.id)).rowcount
-            if deleted != 1:  # removed by a concurrent undo since it was read: count it once
-                return None
-            conn.execute(q.update().where(q.c.id == row.query_id).values(n_labels=q.c.n_labels - 1))
-            free = sa.or_(q.c.lease_holder.is_(None), q.c.lease_holder == labeler, q.c.lease_expires < now)
-            conn.execute(
-                q.update().where(q.c.id == row.query_id, free).values(lease_holder=labeler, lease_expires=now + self.lease_s)
-            )
-        return self._label_dict(row)
+        row = self._undo_last(_COMPARISONS, labeler, batch)
+        return None if row is None else self._label_dict(row)
 
     @staticmethod
     def _label_dict(row: Any) -> dict[str, Any]:
@@ -1101,14 +1050,7 @@ class LabelStore(RatingsMixin):
         :return: dicts with ``label_id, query_id, data_path, first, second, choice`` (``left|right|equal|skip``),
             ``labeler, created`` (unix s), ``response_ms, batch``
         """
-        q, lab = queries_table, labels_table
-        stmt = sa.select(lab, q.c.data_path, q.c.first, q.c.second, q.c.batch).join(q, q.c.id == lab.c.query_id)
-        if batch is not None:
-            stmt = stmt.where(q.c.batch == batch)
-        if data_path is not None:
-            stmt = stmt.where(q.c.data_path == _data_key(data_path))
-        with self.engine.connect() as conn:
-            return [self._label_dict(r) for r in conn.execute(stmt.order_by(lab.c.id))]
+        return [self._label_dict(r) for r in self._answers(_COMPARISONS, batch, data_path)]
 
     def progress(self, batch: str | None = None, labeler: str | None = None, detail: bool = False) -> dict[str, int]:
         """Counts of queries (of one batch).
@@ -1121,39 +1063,7 @@ class LabelStore(RatingsMixin):
         :param detail: also count ``labels``, all labels (skips included)
         :return: ``{"labelled", "skipped", "total", "remaining"}`` (+ ``"labels"``, ``"mine"``)
         """
-        q, lab = queries_table, labels_table
-        real = (
-            sa.select(sa.func.count())
-            .select_from(lab)
-            .where(lab.c.query_id == q.c.id, lab.c.choice != "skip")
-            .scalar_subquery()
-        )
-        done = q.c.n_labels >= _overlap_sql()
-        stmt = sa.select(
-            sa.func.count(),
-            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, real > 0), 1), else_=0)), 0),
-            sa.func.coalesce(sa.func.sum(sa.case((sa.and_(done, real == 0), 1), else_=0)), 0),
-            sa.func.coalesce(sa.func.sum(q.c.n_labels), 0),
-        ).select_from(q)
-        if batch is not None:
-            stmt = stmt.where(q.c.batch == batch)
-        with self.engine.connect() as conn:
-            total, labelled, skipped, n_labels = (int(x) for x in conn.execute(stmt).one())
-            out = {
-                "labelled": labelled,
-                "skipped": skipped,
-                "total": total,
-                "remaining": total - labelled - skipped,
-            }
-            if detail:
-                out["labels"] = n_labels
-            if labeler is not None:
-                mine = sa.select(sa.func.count()).select_from(lab.join(q, q.c.id == lab.c.query_id))
-                mine = mine.where(lab.c.labeler == labeler)
-                if batch is not None:
-                    mine = mine.where(q.c.batch == batch)
-                out["mine"] = int(conn.execute(mine).scalar_one())
-        return out
+        return self._progress(_COMPARISONS, batch, labeler, detail)
 
     def labelers(self) -> list[str]:
         """Everyone who labelled something, sorted."""
