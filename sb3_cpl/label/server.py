@@ -44,7 +44,7 @@ import socket
 import tempfile
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -205,6 +205,48 @@ def random_pairs(n_segments: int, n_pairs: int, seed: int = 0, exclude: Iterable
     flip = rng.random(len(pairs)) < 0.5  # which segment is shown on the left is random too
     pairs[flip] = pairs[flip][:, ::-1]
     return pairs.astype(np.int64)
+
+
+def _label_fields(body: dict[str, Any]) -> tuple[int, Any, Any] | str:
+    """A label's ``query_id``, ``choice`` and ``response_ms`` from a request body, or what is wrong with them."""
+    qid, choice, rms = body.get("query_id"), body.get("choice"), body.get("response_ms")
+    if isinstance(qid, bool) or not isinstance(qid, int):
+        return f"'query_id' must be an integer, found {qid!r}"
+    if choice not in CHOICES:
+        return f"'choice' must be one of {', '.join(CHOICES)}, found {choice!r}"
+    if rms is not None:
+        try:
+            finite = not isinstance(rms, bool) and isinstance(rms, (int, float)) and np.isfinite(float(rms))
+        except OverflowError:  # an integer beyond a float's range
+            finite = False
+        if not finite:  # a negative time: the store refuses it (422 below)
+            return f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300]
+    return qid, choice, rms
+
+
+def _rating_fields(body: dict[str, Any]) -> tuple[int, Any, Any] | str:
+    """A rating's ``item_id``, ``score`` and ``response_ms`` from a request body, or what is wrong with them."""
+    item, score, rms = body.get("item_id"), body.get("score"), body.get("response_ms")
+    if isinstance(item, bool) or not isinstance(item, int):
+        return f"'item_id' must be an integer, found {item!r}"[:300]
+    if score is not None and (isinstance(score, bool) or score not in SCORES):
+        return f"'score' must be 1, 2, 3, 4 or 5 (null: a skip), found {score!r}"[:300]
+    if rms is not None and (isinstance(rms, bool) or not isinstance(rms, (int, float))):
+        return f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300]
+    return item, score, rms
+
+
+@dataclass(frozen=True)
+class _Answers:
+    """How the server takes one kind of answer (labels of pairs, ratings of clips)."""
+
+    fields: Callable[[dict[str, Any]], tuple[int, Any, Any] | str]  # the body's (item, value, response_ms) or an error
+    record: Callable[..., int]  # the store's: (item, value, labeler, response_ms) -> the answer's id
+    next_payload: Callable[[str], dict[str, Any] | None]  # the labeler's next thing to answer
+    keys: tuple[str, str, str]  # the reply's names of the answer's id, its item's id and its value
+    noun: str  # an item in a message
+    served: str  # what is served next, in a message
+    notify: bool  # tell the refitter of a new answer
 
 
 class LabelApp:
@@ -633,65 +675,75 @@ class LabelApp:
 
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
+        def _serve_next(request: Request, next_payload: Any, what: str) -> Any:
+            """The labeler's next thing to answer (``next_payload``: its JSON or None), 204 when nothing is left."""
+            try:
+                body = next_payload(_labeler(request))
+            except Exception as e:
+                return _error(500, f"cannot serve the next {what}: {e}")
+            return Response(status_code=204) if body is None else body
+
+        async def _post_answer(request: Request, kind: _Answers) -> Any:
+            """Record an answer (a label, a rating) and, when the body asks (``next``), serve the next thing to answer."""
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            fields = kind.fields(body)
+            if isinstance(fields, str):
+                return _error(422, fields)
+            item, value, rms = fields
+            labeler = _labeler(request, body)
+            try:
+                answer_id = await run_in_threadpool(kind.record, item, value, labeler, None if rms is None else float(rms))
+            except KeyError as e:
+                return _error(404, str(e.args[0]) if e.args else f"no {kind.noun} with id {item}")
+            except LabelConflict as e:
+                return _error(409, str(e))
+            except (ValueError, OverflowError) as e:
+                return _error(422, str(e))
+            if kind.notify and self.refitter is not None:
+                self.refitter.notify()
+            out: dict[str, Any] = {kind.keys[0]: answer_id, kind.keys[1]: item, kind.keys[2]: value, "labeler": labeler}
+            if body.get("next"):  # the page asks for its next one in the same round trip
+                try:
+                    out["next"] = await run_in_threadpool(kind.next_payload, labeler)
+                except Exception as e:
+                    out["next_error"] = f"cannot serve the next {kind.served}: {e}"
+            out["progress"] = out["next"]["progress"] if out.get("next") else await run_in_threadpool(self.progress, labeler)
+            return out
+
+        async def _undo(request: Request, undo_last: Any, answer: str) -> Any:
+            """Delete the labeler's last answer (``undo_last``: the store's undo of that kind)."""
+            body = await _json_body(request)
+            if isinstance(body, JSONResponse):
+                return body
+            labeler = _labeler(request, body)
+            undone = await run_in_threadpool(undo_last, labeler, self.batch)
+            if undone is None:
+                return _error(404, f"labeler {labeler!r} has no {answer} to undo")
+            return {"undone": undone, "progress": await run_in_threadpool(self.progress, labeler)}
+
+        labels = _Answers(
+            fields=_label_fields,
+            record=lambda qid, choice, labeler, rms: self.store.add_label(qid, str(choice), labeler, rms),
+            next_payload=self.next_payload,
+            keys=("label_id", "query_id", "choice"),
+            noun="query",
+            served="query",
+            notify=True,
+        )
+
         @app.get("/api/next")
         def next_pair(request: Request) -> Any:
-            try:
-                body = self.next_payload(_labeler(request))
-            except Exception as e:
-                return _error(500, f"cannot serve the next query: {e}")
-            return Response(status_code=204) if body is None else body
+            return _serve_next(request, self.next_payload, "query")
 
         @app.post("/api/label")
         async def post_label(request: Request) -> Any:
-            body = await _json_body(request)
-            if isinstance(body, JSONResponse):
-                return body
-            qid, choice, rms = body.get("query_id"), body.get("choice"), body.get("response_ms")
-            if isinstance(qid, bool) or not isinstance(qid, int):
-                return _error(422, f"'query_id' must be an integer, found {qid!r}")
-            if choice not in CHOICES:
-                return _error(422, f"'choice' must be one of {', '.join(CHOICES)}, found {choice!r}")
-            if rms is not None:
-                try:
-                    finite = not isinstance(rms, bool) and isinstance(rms, (int, float)) and np.isfinite(float(rms))
-                except OverflowError:  # an integer beyond a float's range
-                    finite = False
-                if not finite:  # a negative time: the store refuses it (422 below)
-                    return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300])
-            labeler = _labeler(request, body)
-            try:
-                label_id = await run_in_threadpool(
-                    self.store.add_label, qid, str(choice), labeler, None if rms is None else float(rms)
-                )
-            except KeyError as e:
-                return _error(404, str(e.args[0]) if e.args else f"no query with id {qid}")
-            except LabelConflict as e:
-                return _error(409, str(e))
-            except ValueError as e:
-                return _error(422, str(e))
-            if self.refitter is not None:
-                self.refitter.notify()
-            out: dict[str, Any] = {"label_id": label_id, "query_id": qid, "choice": choice, "labeler": labeler}
-            if body.get("next"):  # the page asks for its next pair in the same round trip
-                try:
-                    out["next"] = await run_in_threadpool(self.next_payload, labeler)
-                except Exception as e:
-                    out["next_error"] = f"cannot serve the next query: {e}"
-                out["progress"] = out["next"]["progress"] if out.get("next") else self.progress(labeler)
-            else:
-                out["progress"] = await run_in_threadpool(self.progress, labeler)
-            return out
+            return await _post_answer(request, labels)
 
         @app.post("/api/undo")
         async def undo(request: Request) -> Any:
-            body = await _json_body(request)
-            if isinstance(body, JSONResponse):
-                return body
-            labeler = _labeler(request, body)
-            undone = await run_in_threadpool(self.store.undo_last, labeler, self.batch)
-            if undone is None:
-                return _error(404, f"labeler {labeler!r} has no label to undo")
-            return {"undone": undone, "progress": await run_in_threadpool(self.progress, labeler)}
+            return await _undo(request, self.store.undo_last, "label")
 
         @app.get("/api/progress")
         def progress(request: Request) -> Any:
@@ -699,7 +751,7 @@ class LabelApp:
             return {**self.progress(name), "labeler": name}
 
         self._admin_routes(app, _error, _json_body)
-        self._rating_routes(app, _error, _json_body, _labeler)
+        self._rating_routes(app, _error, _serve_next, _post_answer, _undo)
 
         @app.get("/clips/{data_id}/{index}")
         def clip(data_id: str, index: int) -> Any:
@@ -716,61 +768,31 @@ class LabelApp:
 
         return app
 
-    def _rating_routes(self, app: Any, _error: Any, _json_body: Any, _labeler: Any) -> None:
+    def _rating_routes(self, app: Any, _error: Any, _serve_next: Any, _post_answer: Any, _undo: Any) -> None:
         """The JSON of the rating page (one clip, a score 1-5)."""
+        ratings = _Answers(
+            fields=_rating_fields,
+            record=self.store.add_rating,
+            next_payload=self.next_rating_payload,
+            keys=("rating_id", "item_id", "score"),
+            noun="rating item",
+            served="clip",
+            notify=False,
+        )
 
         @app.get("/api/rate/next")
         def next_item(request: Request) -> Any:
             if self.feedback != "rating":
                 return _error(404, "this server asks for comparisons: start it with --feedback rating to rate clips")
-            try:
-                body = self.next_rating_payload(_labeler(request))
-            except Exception as e:
-                return _error(500, f"cannot serve the next clip: {e}")
-            return Response(status_code=204) if body is None else body
+            return _serve_next(request, self.next_rating_payload, "clip")
 
         @app.post("/api/rate")
         async def post_rating(request: Request) -> Any:
-            body = await _json_body(request)
-            if isinstance(body, JSONResponse):
-                return body
-            item, score, rms = body.get("item_id"), body.get("score"), body.get("response_ms")
-            if isinstance(item, bool) or not isinstance(item, int):
-                return _error(422, f"'item_id' must be an integer, found {item!r}"[:300])
-            if score is not None and (isinstance(score, bool) or score not in SCORES):
-                return _error(422, f"'score' must be 1, 2, 3, 4 or 5 (null: a skip), found {score!r}"[:300])
-            if rms is not None and (isinstance(rms, bool) or not isinstance(rms, (int, float))):
-                return _error(422, f"'response_ms' must be a number of milliseconds, found {rms!r}"[:300])
-            labeler = _labeler(request, body)
-            try:
-                rating_id = await run_in_threadpool(
-                    self.store.add_rating, item, score, labeler, None if rms is None else float(rms)
-                )
-            except KeyError as e:
-                return _error(404, str(e.args[0]) if e.args else f"no rating item with id {item}")
-            except LabelConflict as e:
-                return _error(409, str(e))
-            except (ValueError, OverflowError) as e:
-                return _error(422, str(e))
-            out: dict[str, Any] = {"rating_id": rating_id, "item_id": item, "score": score, "labeler": labeler}
-            if body.get("next"):
-                try:
-                    out["next"] = await run_in_threadpool(self.next_rating_payload, labeler)
-                except Exception as e:
-                    out["next_error"] = f"cannot serve the next clip: {e}"
-            out["progress"] = out["next"]["progress"] if out.get("next") else await run_in_threadpool(self.progress, labeler)
-            return out
+            return await _post_answer(request, ratings)
 
         @app.post("/api/rate/undo")
         async def undo_rating(request: Request) -> Any:
-            body = await _json_body(request)
-            if isinstance(body, JSONResponse):
-                return body
-            labeler = _labeler(request, body)
-            undone = await run_in_threadpool(self.store.undo_last_rating, labeler, self.batch)
-            if undone is None:
-                return _error(404, f"labeler {labeler!r} has no rating to undo")
-            return {"undone": undone, "progress": await run_in_threadpool(self.progress, labeler)}
+            return await _undo(request, self.store.undo_last_rating, "rating")
 
     def _admin_routes(self, app: Any, _error: Any, _json_body: Any) -> None:
         """The admin page and its JSON (the middleware lets only admin-token requests reach them)."""
