@@ -1,55 +1,15 @@
 // The labeling page: fetch a pair, show both clips in sync, send the labeler's choice, repeat.
 "use strict";
 (function () {
-  const params = new URLSearchParams(window.location.search);
-  const labeler = params.get("labeler") || "";
-  const qs = labeler ? "?labeler=" + encodeURIComponent(labeler) : "";
-  const $ = (id) => document.getElementById(id);
+  const { $, setStatus, media, prefetch, ready, getNext, getProgress, post, actor, done, start } =
+    window.sb3cplCommon;
   // read by tests and the latency benchmark
   const page = (window.sb3cpl = { state: "loading", queryId: null, timings: [], labelsSent: 0, error: null });
   let current = null;
   let shownAt = 0;
-  let busy = false;
-  const prefetched = new Set();
 
-  function setStatus(text) { $("status").textContent = text || ""; }
-
-  function setProgress(p) {
-    if (!p) return;
-    const target = p.target || p.total || 0;
-    const done = p.labelled + p.skipped;
-    $("progress-fill").style.width = target ? (100 * done / target).toFixed(1) + "%" : "0";
-    $("progress-bar").setAttribute("aria-valuemax", String(target));
-    $("progress-bar").setAttribute("aria-valuenow", String(done));
-    let text = p.labelled + " / " + target + " labelled";
-    if (p.skipped) text += " · " + p.skipped + " skipped";
-    if (p.mine !== undefined) text += " · you: " + p.mine;
-    $("progress-text").textContent = text;
-  }
-
-  function setLabeler(name) { // the name the server files the labels under (the URL's, else the cookie's)
-    if (name) $("labeler").textContent = "labeling as " + name;
-  }
-
-  function media(side) {
-    // an element for one side, resolved once its first frame can be shown
-    return new Promise((resolve, reject) => {
-      let el;
-      if (side.kind === "video") {
-        el = document.createElement("video");
-        el.muted = true; el.playsInline = true; el.preload = "auto";
-        el.setAttribute("aria-label", "segment " + side.segment + " (" + side.steps + ")");
-        el.addEventListener("loadeddata", () => resolve(el), { once: true });
-      } else {
-        el = document.createElement("img");
-        el.alt = "segment " + side.segment;
-        if (side.kind === "image") el.className = "plot";
-        el.addEventListener("load", () => resolve(el), { once: true });
-      }
-      el.addEventListener("error", () => reject(new Error("cannot load " + side.clip)), { once: true });
-      el.src = side.clip;
-    });
-  }
+  const setProgress = (p) => window.sb3cplCommon.setProgress(p, "labelled");
+  const setLabeler = (name) => window.sb3cplCommon.setLabeler(name, "labeling");
 
   function playInSync(left, right) {
     const videos = [left, right].filter((el) => el.tagName === "VIDEO");
@@ -111,7 +71,7 @@
   }
 
   async function show(data, t0) {
-    const [left, right] = await Promise.all([media(data.left), media(data.right)]);
+    const [left, right] = await Promise.all([media(data.left, false), media(data.right, false)]);
     $("clip-left").replaceChildren(left);
     $("clip-right").replaceChildren(right);
     for (const side of ["left", "right"]) {
@@ -124,27 +84,17 @@
     $("controls").hidden = !hasVideo;
     for (const v of videos()) v.playbackRate = speed;
     $("play-button").innerHTML = "<kbd>Space</kbd> Pause";
-    for (const url of data.upcoming || []) { // warm the browser's cache with the next pairs' clips
-      if (!prefetched.has(url)) { prefetched.add(url); fetch(url, { credentials: "same-origin" }).catch(() => {}); }
-    }
-    current = data;
-    page.queryId = data.query_id;
+    prefetch(data.upcoming);
+    current = data; page.queryId = data.query_id;
     setProgress(data.progress);
     setLabeler(data.labeler);
-    // a clicked button keeps the focus, and Space or Enter would press it again on this new pair
-    if (document.activeElement && document.activeElement.tagName === "BUTTON") document.activeElement.blur();
-    await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))); // painted
-    shownAt = performance.now();
-    if (t0 !== undefined) page.timings.push(shownAt - t0);
-    page.state = "ready";
+    shownAt = await ready(page, t0);
   }
-
-  let recheck = null;
 
   async function showDone(t0) {
     current = null; page.queryId = null;
     $("pair").hidden = true; $("choices").hidden = true; $("controls").hidden = true; $("done").hidden = false;
-    const p = await fetch("/api/progress" + qs).then((r) => r.json());
+    const p = await getProgress();
     setProgress(p);
     setLabeler(p.labeler);
     // pairs left that another labeler holds (or that this one labelled, with overlap): free again later
@@ -155,11 +105,7 @@
         "This page checks again every 20 seconds (or press an arrow key)."
       : "Every pair has its labels. Thank you! New pairs (the loop's next round) show up here by themselves; " +
         "export the labels with sb3-cpl label export.";
-    if (t0 !== undefined) page.timings.push(performance.now() - t0);
-    page.state = "done";
-    clearTimeout(recheck);
-    // asks again: a pair another labeler held may be free, or new pairs were added (the loop's next round)
-    recheck = setTimeout(() => { if (page.state === "done" && !busy) act("recheck"); }, waiting ? 20000 : 10000);
+    done(page, t0, waiting, act);
   }
 
   async function showPair(data, t0) {
@@ -169,55 +115,37 @@
 
   async function loadNext(t0) {
     page.state = "loading";
-    const resp = await fetch("/api/next" + qs, { credentials: "same-origin" });
-    if (resp.status === 204) { await showDone(t0); return; }
-    if (!resp.ok) throw new Error((await resp.json()).detail || resp.statusText);
-    await showPair(await resp.json(), t0);
+    const data = await getNext("/api/next");
+    if (data === null) await showDone(t0);
+    else await showPair(data, t0);
   }
 
-  async function post(path, body) {
-    const resp = await fetch(path + qs, {
-      method: "POST", credentials: "same-origin",
-      headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
-    });
-    const out = await resp.json().catch(() => ({}));
-    if (!resp.ok) { const err = new Error(out.detail || resp.statusText); err.status = resp.status; throw err; }
-    return out;
-  }
-
-  async function act(choice) {
-    if (busy) return;
-    const t0 = performance.now();
-    busy = true;
-    try {
-      if (choice === "undo") {
-        const out = await post("/api/undo", {});
-        setStatus("undone: query " + out.undone.query_id + " (" + out.undone.choice + ")");
-      } else {
-        if (page.state === "done" && choice !== "skip") { await loadNext(t0); return; } // a pair may be free again
-        if (page.state !== "ready" || choice === "recheck") return;
-        if (!current) { await loadNext(t0); return; } // the last pair failed to load: any key tries again
-        // the time to the first answer: a retry after an error does not add the failed request's time
-        if (current.responseMs === undefined) current.responseMs = t0 - shownAt;
-        const rms = current.responseMs;
-        page.state = "loading";
-        const out = await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms, next: true });
-        current = null; page.queryId = null; // labelled: never sent again, even if the next pair fails to load
-        page.labelsSent += 1;
-        setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
-        if (out.next) { await showPair(out.next, t0); return; }
-        if (out.next === null) { await showDone(t0); return; }
-      }
-      await loadNext(t0);
-    } catch (e) {
-      if (e.status === 409) { current = null; page.queryId = null; } // labelled or taken already: move on
-      page.error = String(e.message || e);
-      setStatus("error: " + page.error + (current ? "" : " (press a key to load the next pair)"));
-      if (page.state !== "done") page.state = "ready";
-    } finally {
-      busy = false;
+  async function answer(choice, t0) {
+    if (choice === "undo") {
+      const out = await post("/api/undo", {});
+      setStatus("undone: query " + out.undone.query_id + " (" + out.undone.choice + ")");
+    } else {
+      if (page.state === "done" && choice !== "skip") { await loadNext(t0); return; } // a pair may be free again
+      if (page.state !== "ready" || choice === "recheck") return;
+      if (!current) { await loadNext(t0); return; } // the last pair failed to load: any key tries again
+      // the time to the first answer: a retry after an error does not add the failed request's time
+      if (current.responseMs === undefined) current.responseMs = t0 - shownAt;
+      const rms = current.responseMs;
+      page.state = "loading";
+      const out = await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms, next: true });
+      current = null; page.queryId = null; // labelled: never sent again, even if the next pair fails to load
+      page.labelsSent += 1;
+      setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
+      if (out.next) { await showPair(out.next, t0); return; }
+      if (out.next === null) { await showDone(t0); return; }
     }
+    await loadNext(t0);
   }
+  const act = actor(
+    page, "pair", answer,
+    () => { current = null; page.queryId = null; }, // labelled or taken already: move on
+    () => current !== null,
+  );
 
   const keys = { ArrowLeft: "left", ArrowRight: "right", ArrowDown: "equal", s: "skip", S: "skip", u: "undo", U: "undo" };
   const controlKeys = { " ": "play", ",": "back", ".": "forward", "[": "slower", "]": "faster" };
@@ -237,13 +165,5 @@
   for (const b of document.querySelectorAll("button[data-choice]")) {
     b.addEventListener("click", () => act(b.dataset.choice));
   }
-  setLabeler(labeler);
-  fetch("/api/instructions" + qs, { credentials: "same-origin" }).then((r) => (r.ok ? r.json() : null)).then((out) => {
-    if (out && out.html) { $("instructions-body").innerHTML = out.html; $("instructions").hidden = false; }
-  }).catch(() => {});
-  loadNext().catch((e) => {
-    page.error = String(e.message || e);
-    setStatus("error: " + page.error + " (press a key to try again)");
-    page.state = "ready"; // with no pair shown, a key press loads one
-  });
+  start(page, loadNext, "labeling");
 })();
