@@ -461,61 +461,82 @@ class LabelApp:
         A query whose clips cannot be made is released, set aside in :attr:`unservable` (logged with the reason) and
         the next one is served; a render that timed out or a render worker that died is an error of this call only.
         """
+        store = self.store
+        why = "query %d set aside, its clips cannot be made: %s"
+        served = self._lease_servable(labeler, store.next_query, store.release, "query_id", self.unservable, self._sides, why)
+        if served is None:
+            return None
+        q, (left, right) = served
+        body = self._payload(q, labeler, left, right)
+        self._prefetch(labeler)
+        return body
+
+    def _lease_servable(
+        self,
+        labeler: str,
+        lease: Callable[..., dict[str, Any] | None],
+        release: Callable[[str, int], None],
+        key: str,
+        aside: dict[int, str],
+        render: Callable[[dict[str, Any]], Any],
+        set_aside: str,
+    ) -> tuple[dict[str, Any], Any] | None:
+        """Lease the labeler's next item (``lease``: the store's, ``key`` its id) whose clips ``render`` makes; None
+        when nothing is left. An item whose clips cannot be made is released, set aside in ``aside`` (logged with the
+        reason: ``set_aside`` % (its id, the reason)) and the next one leased; a render that timed out or a dead render
+        worker is an error of this call only.
+
+        :return: the item and what ``render`` made of it
+        """
         while True:
-            q = self.store.next_query(labeler, batch=self.batch, exclude=tuple(self.unservable))
-            if q is None:
+            item = lease(labeler, batch=self.batch, exclude=tuple(aside))
+            if item is None:
                 return None
             try:
-                left, right = self._sides(q)
+                return item, render(item)
             except (FutureTimeout, BrokenProcessPool):
-                self.store.release(labeler, q["query_id"])
+                release(labeler, item[key])
                 raise
             except Exception as e:
                 reason = f"{type(e).__name__}: {e}"
-                self.unservable[q["query_id"]] = reason
-                self.store.release(labeler, q["query_id"])
-                logger.warning("query %d set aside, its clips cannot be made: %s", q["query_id"], reason)
-                continue
-            body = self._payload(q, labeler, left, right)
-            self._prefetch(labeler)
-            return body
+                aside[item[key]] = reason
+                release(labeler, item[key])
+                logger.warning(set_aside, item[key], reason)
 
     def next_rating_payload(self, labeler: str) -> dict[str, Any] | None:
         """Lease the labeler's next segment to rate and return its JSON (None when nothing is left), as
         :meth:`next_payload` does for pairs: ``{"item_id", "labeler", "clip", "progress", "upcoming"}``."""
-        while True:
-            item = self.store.next_rating_item(labeler, batch=self.batch, exclude=tuple(self.unservable_items))
-            if item is None:
-                return None
-            try:
-                info = self._info(item["data_path"])
-                if not 0 <= item["segment"] < info.n_segments:
-                    raise KeyError(f"segment {item['segment']} outside [0, {info.n_segments - 1}] of {info.path}")
-                self.renderer.prefetch(info.path, item["segment"])
-                clip = self._side(info, item["segment"])
-            except (FutureTimeout, BrokenProcessPool):
-                self.store.release_rating_item(labeler, item["item_id"])
-                raise
-            except Exception as e:
-                reason = f"{type(e).__name__}: {e}"
-                self.unservable_items[item["item_id"]] = reason
-                self.store.release_rating_item(labeler, item["item_id"])
-                logger.warning("rating item %d set aside, its clip cannot be made: %s", item["item_id"], reason)
-                continue
-            upcoming = []
-            exclude = tuple(self.unservable_items)
-            for nxt in self.store.peek_rating_items(labeler, self.ahead + 1, batch=self.batch, exclude=exclude):
-                if nxt["item_id"] != item["item_id"] and nxt["data_path"] in self._data:
-                    upcoming.append(f"/clips/{self._data[nxt['data_path']].data_id}/{nxt['segment']}")
-            body = {
-                "item_id": item["item_id"],
-                "labeler": labeler,
-                "clip": clip,
-                "progress": self.progress(labeler),
-                "upcoming": upcoming[: self.ahead],
-            }
-            self._prefetch(labeler)
-            return body
+        store, aside = self.store, self.unservable_items
+        why = "rating item %d set aside, its clip cannot be made: %s"
+        lease, release = store.next_rating_item, store.release_rating_item
+        served = self._lease_servable(labeler, lease, release, "item_id", aside, self._clip, why)
+        if served is None:
+            return None
+        item, clip = served
+        upcoming = []
+        for nxt in self.store.peek_rating_items(labeler, self.ahead + 1, batch=self.batch, exclude=tuple(aside)):
+            if nxt["item_id"] != item["item_id"] and nxt["data_path"] in self._data:
+                upcoming.append(f"/clips/{self._data[nxt['data_path']].data_id}/{nxt['segment']}")
+        body = {
+            "item_id": item["item_id"],
+            "labeler": labeler,
+            "clip": clip,
+            "progress": self.progress(labeler),
+            "upcoming": upcoming[: self.ahead],
+        }
+        self._prefetch(labeler)
+        return body
+
+    def _clip(self, item: dict[str, Any]) -> dict[str, Any]:
+        """The clip of a rating item, rendered (or cached).
+
+        :raises KeyError: a segment outside the data file; what loading the file or rendering the clip raises
+        """
+        info = self._info(item["data_path"])
+        if not 0 <= item["segment"] < info.n_segments:
+            raise KeyError(f"segment {item['segment']} outside [0, {info.n_segments - 1}] of {info.path}")
+        self.renderer.prefetch(info.path, item["segment"])
+        return self._side(info, item["segment"])
 
     def _has_accounts(self) -> bool:
         """Whether the store has accounts, asked at most once a second (a tokenless page asks on every request)."""
