@@ -449,6 +449,21 @@ def _iterate(args: argparse.Namespace) -> int:
 # --- label ---------------------------------------------------------------------------------------------------------
 
 
+def _read_token_file(token_file: str, what: str) -> str:
+    """The token in the first line of a file (``what``: "token", "admin token", as the messages name it).
+
+    :raises ValueError: a file that cannot be read, or an empty first line
+    """
+    try:
+        with open(token_file, encoding="utf-8") as f:
+            token = f.readline().strip()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"cannot read the {what} file {token_file}: {getattr(e, 'strerror', None) or e}") from e
+    if not token:
+        raise ValueError(f"the {what} file {token_file} is empty: its first line is the token")
+    return token
+
+
 def _label_token(token: str | None, token_file: str | None) -> str | None:
     """The labeling server's token: ``--token``, else the first line of ``--token-file``, else ``$SB3_CPL_LABEL_TOKEN``.
 
@@ -462,14 +477,7 @@ def _label_token(token: str | None, token_file: str | None) -> str | None:
     if token is not None and token_file is not None:
         raise ValueError("give the token once: --token or --token-file, not both")
     if token_file is not None:
-        try:
-            with open(token_file, encoding="utf-8") as f:
-                token = f.readline().strip()
-        except (OSError, UnicodeDecodeError) as e:
-            raise ValueError(f"cannot read the token file {token_file}: {getattr(e, 'strerror', None) or e}") from e
-        if not token:
-            raise ValueError(f"the token file {token_file} is empty: its first line is the token")
-        return token
+        return _read_token_file(token_file, "token")
     if token is None:
         token = os.environ.get(TOKEN_ENV) or None
     if token is not None and not token.strip():
@@ -529,14 +537,7 @@ def _label_admin_token(token_file: str | None) -> str | None:
     from sb3_cpl.label.server import ADMIN_TOKEN_ENV
 
     if token_file is not None:
-        try:
-            with open(token_file, encoding="utf-8") as f:
-                token = f.readline().strip()
-        except (OSError, UnicodeDecodeError) as e:
-            raise ValueError(f"cannot read the admin token file {token_file}: {getattr(e, 'strerror', None) or e}") from e
-        if not token:
-            raise ValueError(f"the admin token file {token_file} is empty: its first line is the token")
-        return token
+        return _read_token_file(token_file, "admin token")
     from_env = os.environ.get(ADMIN_TOKEN_ENV)
     if from_env is not None and not from_env.strip():
         raise ValueError(f"${ADMIN_TOKEN_ENV} is empty")
