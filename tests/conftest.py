@@ -80,3 +80,22 @@ def zip_with_padding(src, dst, member: str, n_bytes: int):
             zout.writestr(item, zin.read(item.filename))
         zout.writestr(zipfile.ZipInfo(member), b"\0" * n_bytes, compress_type=zipfile.ZIP_DEFLATED)
     return dst
+
+
+# the labeling tool's tests (test_label_*.py): a data file to label and a render worker, one of each a module
+@pytest.fixture(scope="module")
+def point_file(tmp_path_factory) -> str:
+    """A tiny PointGoal dataset (8 segments; no simulator states: its clips are plots, quick to make)."""
+    path = tmp_path_factory.mktemp("point") / "point.npz"
+    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def renderer(tmp_path_factory):
+    """One render worker shared by the servers of a module (starting one costs seconds)."""
+    from sb3_cpl.label.render import ClipRenderer
+
+    r = ClipRenderer(tmp_path_factory.mktemp("clips"), size=64, fps=10)
+    yield r
+    r.close()

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.label.admin import admin_summary, labels_per_hour, pairwise_agreement
 from sb3_cpl.label.export import labels_to_dataset
 from sb3_cpl.label.server import serve_in_thread
@@ -21,23 +20,6 @@ from sb3_cpl.label.store import LabelStore, store_url
 from tests.test_label_store import postgres_url  # noqa: F401  (the fixture: a throwaway PostgreSQL server)
 
 ADMIN = "adm1n-s3cret"
-
-
-@pytest.fixture(scope="module")
-def point_file(tmp_path_factory) -> str:
-    """A tiny PointGoal dataset (no simulator states: its clips are plots, quick to make)."""
-    path = tmp_path_factory.mktemp("point") / "point.npz"
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
-    return str(path)
-
-
-@pytest.fixture(scope="module")
-def renderer(tmp_path_factory):
-    from sb3_cpl.label.render import ClipRenderer
-
-    r = ClipRenderer(tmp_path_factory.mktemp("clips"), size=64, fps=10)
-    yield r
-    r.close()
 
 
 def _team_labels(store: LabelStore, data: str) -> list[int]:

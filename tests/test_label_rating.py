@@ -18,23 +18,6 @@ from sb3_cpl.label.store import LabelConflict, LabelStore, store_url
 from tests.test_label_store import postgres_url  # noqa: F401  (the fixture: a throwaway PostgreSQL server)
 
 
-@pytest.fixture(scope="module")
-def point_file(tmp_path_factory) -> str:
-    """A tiny PointGoal dataset (8 segments; no simulator states: its clips are plots, quick to make)."""
-    path = tmp_path_factory.mktemp("point") / "point.npz"
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
-    return str(path)
-
-
-@pytest.fixture(scope="module")
-def renderer(tmp_path_factory):
-    from sb3_cpl.label.render import ClipRenderer
-
-    r = ClipRenderer(tmp_path_factory.mktemp("clips"), size=64, fps=10)
-    yield r
-    r.close()
-
-
 def _exercise_ratings(store: LabelStore, data: str) -> None:
     """The same behaviour on every backend."""
     ids = store.add_rating_items(data, [3, 0, 5], batch="r1")

@@ -26,14 +26,6 @@ from sb3_cpl.label.store import LabelStore
 
 
 @pytest.fixture(scope="module")
-def point_file(tmp_path_factory) -> str:
-    """A tiny PointGoal dataset (no simulator states: its clips are plots)."""
-    path = tmp_path_factory.mktemp("point") / "point.npz"
-    make_point_dataset(n_episodes=6, episode_length=10, segment_length=5, n_pairs=4, seed=0).save(path)
-    return str(path)
-
-
-@pytest.fixture(scope="module")
 def metaworld_file(tmp_path_factory) -> str:
     """A tiny Meta-World segments file with simulator states (clips are replayed videos)."""
     from sb3_cpl.label.demo import metaworld_segments
@@ -43,14 +35,6 @@ def metaworld_file(tmp_path_factory) -> str:
     data.sim_state = None
     data.save(path.with_name("nostate.npz"))
     return str(path)
-
-
-@pytest.fixture(scope="module")
-def renderer(tmp_path_factory):
-    """One render worker shared by the servers of this module (starting one costs seconds)."""
-    r = ClipRenderer(tmp_path_factory.mktemp("clips"), size=64, fps=10)
-    yield r
-    r.close()
 
 
 def _label_all(url: str, name: str, choice: str, acked: list, headers=None) -> None:
@@ -73,6 +57,7 @@ def test_api(tmp_path, point_file, renderer):
         c = httpx.Client(base_url=h.url, timeout=60)
         assert 'data-side="left"' in c.get("/").text and 'data-side="right"' in c.get("/").text
         assert c.get("/static/app.js").status_code == 200
+        assert c.get("/static/common.js").status_code == 200  # the code app.js and rate.js share
         r = c.get("/api/next", params={"labeler": "ann"})
         assert r.status_code == 200 and r.cookies.get("sb3cpl_labeler") == "ann"
         body = r.json()
