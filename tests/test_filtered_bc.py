@@ -124,3 +124,7 @@ def test_classifier_ranks_the_segments_no_label_reaches(point_data, tmp_path):
     assert SFT.load(tmp_path / "fbc.zip").rank_by == "classifier"
     with pytest.raises(ValueError, match="rank_by must be one of"):
         SFT("MlpPolicy", "PointGoal-v0", few, bc_data="top", rank_by="teacher", **KW)
+    with pytest.raises(ValueError, match="ranks the segments of bc_data='top', got bc_data='preferred'"):
+        SFT("MlpPolicy", "PointGoal-v0", few, rank_by="classifier", **KW)
+    with pytest.raises(ValueError, match="classifier_kwargs apply with rank_by='classifier' only"):
+        SFT("MlpPolicy", "PointGoal-v0", few, bc_data="top", classifier_kwargs={"kind": "mlp"}, **KW)

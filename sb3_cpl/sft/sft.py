@@ -114,6 +114,10 @@ class SFT(OfflinePreferenceAlgorithm):
             raise ValueError(f"rank_by must be one of {RANK_BY}, got {rank_by!r}")
         if classifier_kwargs is not None and not isinstance(classifier_kwargs, dict):
             raise TypeError(f"classifier_kwargs must be a dict, got {type(classifier_kwargs).__name__}")
+        if rank_by == "classifier" and bc_data != "top":
+            raise ValueError(f"rank_by='classifier' ranks the segments of bc_data='top', got bc_data={bc_data!r}")
+        if classifier_kwargs and rank_by != "classifier":
+            raise ValueError("classifier_kwargs apply with rank_by='classifier' only")
         self.bc_data = bc_data
         self.top_fraction = float(top_fraction)
         self.rank_by = rank_by
