@@ -300,17 +300,7 @@ def train_ppo(env_id: str, folder: Path, args: argparse.Namespace) -> None:
         print(f"{env_id}: PPO resumed from step {step}", flush=True)
     else:
         step = 0
-        width = [args.net_width, args.net_width]
-        model = PPO(
-            "MlpPolicy",
-            env,
-            n_steps=args.ppo_n_steps,
-            batch_size=args.ppo_batch_size,
-            n_epochs=args.ppo_epochs,
-            policy_kwargs=dict(net_arch=dict(pi=width, vf=width)),
-            seed=args.seed,
-            verbose=0,
-        )
+        model = make_ppo(env, args, seed=args.seed)
     model.learn(
         args.expert_steps - step,
         callback=CallbackList(_ppo_callbacks(folder, args.checkpoint_freq)),
@@ -889,6 +879,29 @@ def _timed(fn: Callable[[], Any]) -> float:
     return time.perf_counter() - start
 
 
+def make_ppo(env: Any, args: argparse.Namespace, seed: int) -> Any:
+    """The PPO that ``agents`` trains and ``plan`` times: SB3's MlpPolicy, actor and critic ``--net-width`` x
+    ``--net-width``, the ``--ppo-*`` settings.
+
+    :param env: the environment (or its id)
+    :param args: the command's options
+    :param seed: PPO's seed
+    """
+    from stable_baselines3 import PPO
+
+    width = [args.net_width, args.net_width]
+    return PPO(
+        "MlpPolicy",
+        env,
+        n_steps=args.ppo_n_steps,
+        batch_size=args.ppo_batch_size,
+        n_epochs=args.ppo_epochs,
+        policy_kwargs=dict(net_arch=dict(pi=width, vf=width)),
+        seed=seed,
+        verbose=0,
+    )
+
+
 def ppo_rate(env_id: str, steps: int, args: argparse.Namespace) -> float:
     """PPO's environment steps per second (collection and updates) at the ``agents`` defaults, one thread.
 
@@ -896,19 +909,7 @@ def ppo_rate(env_id: str, steps: int, args: argparse.Namespace) -> float:
     :param steps: environment steps to time (after one untimed rollout)
     :param args: the plan's options (PPO's settings)
     """
-    from stable_baselines3 import PPO
-
-    width = [args.net_width, args.net_width]
-    model = PPO(
-        "MlpPolicy",
-        env_id,
-        n_steps=args.ppo_n_steps,
-        batch_size=args.ppo_batch_size,
-        n_epochs=args.ppo_epochs,
-        policy_kwargs=dict(net_arch=dict(pi=width, vf=width)),
-        seed=0,
-        verbose=0,
-    )
+    model = make_ppo(env_id, args, seed=0)
     model.learn(args.ppo_n_steps)  # warm-up (imports, first allocations)
     return steps / _timed(lambda: model.learn(steps, reset_num_timesteps=False))
 
