@@ -68,9 +68,16 @@ LOOP_METHODS = {
         "warm_start": False,
         "cpl_kwargs": {"relabel": {"seed": 0}},
     },
+    # queries where an ensemble of segment classifiers (the relabeling's model, bootstrap resamples) disagrees most
+    "loop-classifier-scratch-relabel": {
+        "query": "disagreement",
+        "warm_start": False,
+        "ensemble": "classifier",
+        "cpl_kwargs": {"relabel": {"seed": 0}},
+    },
 }
 METHODS = ["offline", "offline-toydata", *LOOP_METHODS]
-DEFAULT_METHODS = METHODS[:-5]  # pool candidates, 400 episodes, the CPL ensemble and relabeling on request (--methods)
+DEFAULT_METHODS = METHODS[:-6]  # pool candidates, 400 episodes, the CPL ensemble and relabeling on request (--methods)
 RUNS = RESULTS / "per_run"  # one JSON per run (a folder named runs/ is ignored by git)
 
 

@@ -741,8 +741,9 @@ _ITERATE_OPTIONS = (
     _opt(
         "--ensemble",
         default="reward",
-        choices=["reward", "cpl"],
-        help="disagreement of an ensemble of reward models or of CPL policies (their advantages) (default: reward)",
+        choices=["reward", "cpl", "classifier"],
+        help="disagreement of an ensemble of reward models, of CPL policies (their advantages) or of segment classifiers "
+        "on bootstrap resamples of the labels (default: reward)",
     ),
     _opt(
         "--relabel",

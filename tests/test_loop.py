@@ -21,6 +21,8 @@ from sb3_cpl.loop import (
     PointToyBehaviour,
     SyntheticTeacher,
     candidate_pairs,
+    classifier_disagreement,
+    classifier_ensemble,
     cpl_disagreement,
     ensemble_disagreement,
     evaluate_policy_success,
@@ -305,6 +307,56 @@ def test_two_rounds_with_a_cpl_ensemble(tmp_path):
     sel = json.loads((tmp_path / "run" / "round-001" / "queries.json").read_text())["selection"]
     assert sel["method"] == "disagreement (cpl)" and sel["candidates"] == 100
     assert sel["disagreement_chosen"] >= sel["disagreement_candidates"]
+
+
+class _FixedScores:
+    """A stand-in segment classifier whose score of segment i is ``scores[i]``."""
+
+    def __init__(self, scores):
+        self.scores = np.asarray(scores, dtype=np.float64)
+
+    def segment_scores(self, obs, action, mask=None):
+        return self.scores[obs[:, 0, 0].astype(int)]  # the tests put the segment index in obs[..., 0]
+
+
+def test_classifier_disagreement_matches_hand_computed_values():
+    n, length = 3, 4
+    obs = np.repeat(np.arange(n, dtype=np.float32)[:, None, None], length, axis=1).repeat(2, axis=2)
+    data = PreferenceDataset(obs, np.zeros((n, length, 1), np.float32), score=np.zeros(n))
+    members = [_FixedScores([0.0, 2.0, 0.0]), _FixedScores([0.0, 0.0, 0.0]), _FixedScores([0.0, -2.0, 1.0])]
+    d = classifier_disagreement(members, data, np.array([[0, 1], [0, 2], [2, 0]]))
+    s = 1 / (1 + np.exp(-2.0))
+    # pair (0, 1): P(second) = s, 1/2, 1 - s; pair (0, 2): 1/2, 1/2, sigmoid(1); pair (2, 0): the mirror of (0, 2)
+    expect = [np.std([s, 0.5, 1 - s]), np.std([0.5, 0.5, 1 / (1 + np.exp(-1.0))])]
+    np.testing.assert_allclose(d, [expect[0], expect[1], expect[1]], atol=1e-12)
+    with pytest.raises(ValueError, match=">= 2 classifiers"):
+        classifier_disagreement(members[:1], data, np.array([[0, 1]]))
+
+
+def test_classifier_ensemble_members_fit_bootstrap_resamples(point_data):
+    labelled = point_data.replace(pairs=np.array([[i, i + 1] for i in range(0, 40, 2)]), label=np.ones(20), score=None)
+    a = classifier_ensemble(labelled, 3, seed=5)
+    b = classifier_ensemble(labelled, 3, seed=5)
+    pairs = np.array([[0, 1], [2, 3], [4, 7]])
+    np.testing.assert_array_equal(classifier_disagreement(a, point_data, pairs), classifier_disagreement(b, point_data, pairs))
+    r = [m.segment_scores(point_data.obs[:10], point_data.action[:10]) for m in a]
+    assert not np.allclose(r[0], r[1])  # different resamples give different members
+    # member i is the classifier of resample i: refit by hand from the same draw
+    from sb3_cpl.data.relabel import fit_segment_classifier
+
+    take = np.random.default_rng(6).integers(0, 20, 20)
+    own = fit_segment_classifier(
+        labelled.replace(pairs=labelled.pairs[take], label=labelled.label[take]), seed=6, val_fraction=0.0, refit=False
+    )
+    np.testing.assert_allclose(own.segment_scores(point_data.obs[:10], point_data.action[:10]), r[1], rtol=1e-6)
+
+
+def test_two_rounds_with_a_classifier_ensemble(tmp_path):
+    loop = _tiny_loop(tmp_path / "run", query="disagreement", ensemble="classifier", ensemble_size=3)
+    loop.run(2)
+    sel = json.loads((tmp_path / "run" / "round-001" / "queries.json").read_text())["selection"]
+    assert sel["method"] == "disagreement (classifier)" and sel["candidates"] == 100
+    assert sel["disagreement_chosen"] >= sel["disagreement_candidates"] > 0
 
 
 def test_cli_rejects_bad_arguments(tmp_path, capsys):

@@ -50,7 +50,7 @@ from sb3_cpl.cpl import CPL
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 from sb3_cpl.data.generate.teachers import check_label_noise, discounted_sum
 from sb3_cpl.loop.behaviours import default_behaviour
-from sb3_cpl.loop.queries import check_query_method, select_queries
+from sb3_cpl.loop.queries import ENSEMBLES, check_query_method, select_queries
 from sb3_cpl.loop.state import read_json
 from sb3_cpl.loop.teachers import HumanTeacher, SyntheticTeacher, check_loop_teacher
 
@@ -100,8 +100,9 @@ class LoopConfig:
     :param cpl_kwargs: CPL arguments on top of the loop's defaults (:data:`TOY_CPL_KWARGS` / :data:`DEFAULT_CPL_KWARGS`)
     :param candidates: ``new``: each query holds a segment of the current round and one from any round;
         ``pool``: any two segments collected so far
-    :param ensemble: ``disagreement`` of ``reward`` models (PreferenceRewardModel) or of ``cpl`` policies (their
-        advantages), trained on the labels so far with ``ensemble_steps`` steps each
+    :param ensemble: ``disagreement`` of ``reward`` models (PreferenceRewardModel), of ``cpl`` policies (their
+        advantages), trained on the labels so far with ``ensemble_steps`` steps each, or of segment classifiers
+        (``classifier``: the relabeling's model) fit on bootstrap resamples of the labels
     :param candidate_factor: ``disagreement`` scores this many candidate pairs per query
     :param ensemble_size: reward models in the ``disagreement`` ensemble
     :param ensemble_steps: gradient steps of the ensemble per round
@@ -152,8 +153,8 @@ class LoopConfig:
         """Raise a ValueError naming the first bad parameter."""
         check_loop_teacher(self.teacher)
         check_query_method(self.query)
-        if self.ensemble not in ("reward", "cpl"):
-            raise ValueError(f"ensemble must be 'reward' or 'cpl', got {self.ensemble!r}")
+        if self.ensemble not in ENSEMBLES:
+            raise ValueError(f"ensemble must be one of {ENSEMBLES}, got {self.ensemble!r}")
         if self.candidates not in ("new", "pool"):
             raise ValueError(f"candidates must be 'new' or 'pool', got {self.candidates!r}")
         for name in ("queries", "steps", "episodes", "segments_per_episode", "segment_length", "eval_episodes"):

@@ -9,7 +9,9 @@ ensemble of :class:`~sb3_cpl.PreferenceRewardModel` members trained on the label
 disagreement sampling): the standard deviation over the members of ``P_i(second wins) =
 sigmoid(R_i(second) - R_i(first))``, with ``R_i`` the segment's summed reward under member ``i``; or
 (``ensemble="cpl"``) of CPL policies trained from different seeds, with ``R_i`` the CPL advantage
-``alpha * sum_t log pi_i(a_t | s_t)`` of the segment.
+``alpha * sum_t log pi_i(a_t | s_t)`` of the segment; or (``ensemble="classifier"``) of segment classifiers
+(:func:`~sb3_cpl.data.relabel.fit_segment_classifier`, the model that relabels the pool), each fit on a bootstrap
+resample of the labelled pairs, with ``R_i`` its segment score: the queries go where the relabeling is least sure.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from sb3_cpl.data.dataset import PreferenceDataset
 
 QUERY_METHODS = ("random", "disagreement")
 #: the models whose disagreement picks the queries
-ENSEMBLES = ("reward", "cpl")
+ENSEMBLES = ("reward", "cpl", "classifier")
 #: where the candidate pairs come from: one segment of the current round each (``new``), or anywhere (``pool``)
 CANDIDATES = ("new", "pool")
 
@@ -154,6 +156,50 @@ def cpl_disagreement(models: list[Any], data: PreferenceDataset, pairs: np.ndarr
     return p_second.std(axis=0)
 
 
+def classifier_ensemble(
+    labelled: PreferenceDataset, size: int, seed: int = 0, classifier_kwargs: dict[str, Any] | None = None
+) -> list[Any]:
+    """``size`` segment classifiers, member ``i`` fit on a bootstrap resample of the labelled pairs (seed ``seed + i``).
+
+    :param labelled: the labelled pairs so far
+    :param size: members (>= 2)
+    :param seed: seed of the resamples and of each member's initialisation
+    :param classifier_kwargs: more :func:`~sb3_cpl.data.relabel.fit_segment_classifier` arguments (``kind``, ...)
+    """
+    from sb3_cpl.data.relabel import fit_segment_classifier
+
+    if size < 2:
+        raise ValueError(f"disagreement needs an ensemble of >= 2 classifiers, got {size}")
+    assert labelled.pairs is not None and labelled.label is not None
+    kw: dict[str, Any] = {"val_fraction": 0.0, "refit": False, **(classifier_kwargs or {})}
+    members = []
+    for i in range(size):
+        take = np.random.default_rng(seed + i).integers(0, labelled.num_pairs, labelled.num_pairs)
+        sample = labelled.replace(pairs=labelled.pairs[take], label=labelled.label[take], score=None)
+        members.append(fit_segment_classifier(sample, seed=seed + i, **kw))
+    return members
+
+
+def classifier_disagreement(classifiers: list[Any], data: PreferenceDataset, pairs: np.ndarray) -> np.ndarray:
+    """Per pair, the std over segment classifiers of ``sigmoid(r_i(second) - r_i(first))``.
+
+    :param classifiers: two or more fitted :class:`~sb3_cpl.data.relabel.SegmentClassifier`
+    :param data: the segments the pairs index
+    :param pairs: (M, 2) indices into ``data``
+    :return: (M,) float64 disagreement in [0, 0.5]
+    """
+    if len(classifiers) < 2:
+        raise ValueError(f"disagreement needs an ensemble of >= 2 classifiers, got {len(classifiers)}")
+    used = np.unique(pairs)
+    mask = None if data.mask is None else data.mask[used]
+    scores = np.zeros((len(classifiers), len(data)), dtype=np.float64)
+    for i, clf in enumerate(classifiers):
+        scores[i, used] = clf.segment_scores(data.obs[used], data.action[used], mask)
+    diff = scores[:, pairs[:, 1]] - scores[:, pairs[:, 0]]
+    p_second = 0.5 * (1.0 + np.tanh(diff / 2.0))
+    return p_second.std(axis=0)
+
+
 def select_queries(
     method: str,
     pool: PreferenceDataset,
@@ -189,10 +235,12 @@ def select_queries(
     :param candidate_factor: ``disagreement`` scores this many candidates per query
     :param ensemble_size: members of the reward-model ensemble
     :param ensemble_steps: gradient steps of the ensemble
-    :param ensemble_kwargs: more :class:`~sb3_cpl.PreferenceRewardModel` arguments (``net_arch``, ``learning_rate``)
+    :param ensemble_kwargs: more :class:`~sb3_cpl.PreferenceRewardModel` arguments (``net_arch``, ``learning_rate``),
+        or with ``ensemble="classifier"`` more :func:`~sb3_cpl.data.relabel.fit_segment_classifier` arguments
     :param seed: seed of the ensemble's weights and batches
     :param candidates: ``new``: every pair holds a segment of this round; ``pool``: any two segments so far
-    :param ensemble: ``reward`` (reward models) or ``cpl`` (CPL policies from ``make_cpl``)
+    :param ensemble: ``reward`` (reward models), ``cpl`` (CPL policies from ``make_cpl``) or ``classifier``
+        (segment classifiers on bootstrap resamples of the labels)
     :param make_cpl: ``(labelled data, seed) -> trained CPL model``, for ``ensemble="cpl"``
     :return: (pairs (n, 2) int64, info: the method used and the chosen pairs' mean disagreement)
     """
@@ -226,6 +274,9 @@ def select_queries(
         models = [make_cpl(labelled, seed + i) for i in range(ensemble_size)]
         score = cpl_disagreement(models, pool, cand)
         return _top(cand, score, n_pairs, "disagreement (cpl)")
+    if ensemble == "classifier":
+        members = classifier_ensemble(labelled, ensemble_size, seed, ensemble_kwargs)
+        return _top(cand, classifier_disagreement(members, pool, cand), n_pairs, "disagreement (classifier)")
     from sb3_cpl.reward.model import PreferenceRewardModel
 
     kw: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "batch_size": 32, "device": "cpu"}
