@@ -2,7 +2,11 @@
 with the pool relabelled (``CPL(relabel=...)``: a segment classifier fitted on the N labels labels random pairs of
 all the segments, keeping those it is confident of); filtered BC on the same N labels (``SFT(bc_data="top")``, the
 top 20% of the segments ranked by the Bradley-Terry fit of the N pairs, ``fbc``, or by a segment classifier fitted
-to them, ``fbc-classifier``; same network, batch, learning rate and steps).
+to them, ``fbc-classifier``; same network, batch, learning rate and steps). Ratings instead of comparisons
+(``ratings``: CPL, ``ratings-fbc``: filtered BC): N answers are N segments (drawn at random) rated 1-5 by a synthetic
+rater, the quintile of the segment's return among the dataset's 600 segments, turned into pairs by the labeling
+export's rule (``ratings_to_pairs``: every two rated segments with different ratings; ties give no pair); past 600
+answers every segment is rated. A rating shows one clip, a comparison two.
 
 Every point trains the same CPL as ``benchmarks/loop_toy.py``'s ``offline-toydata`` (the toy's own dataset:
 ``make_point_dataset(n_episodes=300, expert_fraction=0.3, seed=<seed>)``, 600 segments of 20 steps; MLP 64x64,
@@ -30,6 +34,7 @@ from sb3_cpl import CPL, SFT
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.io.provenance import code_revision, cpu_name
+from sb3_cpl.label.export import ratings_to_pairs
 from sb3_cpl.loop import evaluate_policy_success
 from sb3_cpl.loop.loop import TOY_CPL_KWARGS
 
@@ -42,14 +47,30 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "offline-relabel": ("cpl", {"relabel": {"seed": 0}}),
     "fbc": ("sft", {"bc_data": "top", "top_fraction": 0.2}),
     "fbc-classifier": ("sft", {"bc_data": "top", "top_fraction": 0.2, "rank_by": "classifier"}),
+    "ratings": ("cpl", {}),
+    "ratings-fbc": ("sft", {"bc_data": "top", "top_fraction": 0.2}),
 }
 NAMES = {
     "offline": "CPL",
     "offline-relabel": "CPL, pool relabelled",
     "fbc": "filtered BC, Bradley-Terry ranks",
     "fbc-classifier": "filtered BC, classifier ranks",
+    "ratings": "CPL, N ratings 1-5",
+    "ratings-fbc": "filtered BC, N ratings 1-5",
 }
 STEPS, EVAL_EPISODES, EVAL_SEED = 2000, 100, 10_000
+
+
+def synthetic_ratings(data: Any, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict[int, int]]:
+    """N random segments rated 1-5 (the quintile of their return among all segments) and the pairs they give.
+
+    :return: (pairs, label, the ratings by segment)
+    """
+    edges = np.quantile(data.score, [0.2, 0.4, 0.6, 0.8])
+    rated = np.random.default_rng(10_000 + seed).permutation(len(data))[:n]
+    ratings = {int(i): int(1 + np.searchsorted(edges, data.score[i], side="right")) for i in rated}
+    pairs, label, _ = ratings_to_pairs({i: float(r) for i, r in ratings.items()})
+    return pairs, label, ratings
 
 
 def run_point(method: str, n_labels: int, seed: int) -> dict[str, Any]:
@@ -58,8 +79,12 @@ def run_point(method: str, n_labels: int, seed: int) -> dict[str, Any]:
     start, cpu = time.perf_counter(), time.process_time()
     data = make_point_dataset(n_episodes=300, expert_fraction=0.3, seed=seed)
     assert data.pairs is not None and data.label is not None
-    n = min(n_labels, data.num_pairs)
-    few = data.replace(pairs=data.pairs[:n], label=data.label[:n], score=None)  # the labels only, no teacher scores
+    if method.startswith("ratings"):
+        n = min(n_labels, len(data))
+        few = data.replace(score=None, **dict(zip(("pairs", "label"), synthetic_ratings(data, n, seed)[:2], strict=True)))
+    else:
+        n = min(n_labels, data.num_pairs)
+        few = data.replace(pairs=data.pairs[:n], label=data.label[:n], score=None)  # the labels only, no teacher scores
     kw = json.loads(json.dumps(TOY_CPL_KWARGS))
     kw["batch_size"] = min(kw["batch_size"], n)
     algo, extra = METHODS[method]
