@@ -248,6 +248,16 @@ def test_admin_page_in_the_browser(tmp_path, point_file, renderer):
             assert "labels in the last hour" in driver.find_element(By.ID, "rate-last").text
             bars = driver.find_elements(By.CSS_SELECTOR, "#hours .h")
             assert len(bars) == 24 and sum(b.size["height"] > 2 for b in bars) >= 2
+            # the chart reads without hovering: clock labels under the bars (every 3rd hour, the last one the current
+            # hour), the count above each non-empty bar, the scale's top
+            ticks = [t.text for t in driver.find_elements(By.CSS_SELECTOR, "#hour-axis span")]
+            hour = time.strftime("%H:00", time.gmtime(now))
+            assert len(ticks) == 24 and ticks[-1] == hour and sum(bool(t) for t in ticks) == 8, ticks
+            counts = [driver.execute_script("return getComputedStyle(arguments[0], '::before').content", b) for b in bars]
+            shown = [c.strip('"') for c in counts if c not in ("none", "normal", "")]
+            assert sum(map(int, shown)) == sum(int(b.get_attribute("data-n") or 0) for b in bars) > 0
+            top = max(int(c) for c in shown)
+            assert driver.find_element(By.ID, "hours-top").text == f"{top} / h"
             button = driver.find_element(By.CSS_SELECTOR, f'button[data-release="{ids[1]}"]')
             row = driver.find_element(By.CSS_SELECTOR, "#leases tbody tr").text
             assert "dan" in row and "#2 vs #3" in row

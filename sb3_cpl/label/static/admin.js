@@ -67,12 +67,21 @@
 
     $("rate-last").textContent = s.rate.last_hour + " labels in the last hour";
     const top = Math.max(1, ...s.rate.hours.map((h) => h.labels));
+    const clock = (h) => new Date(h.hour * 1000).toISOString().slice(11, 16);
     $("hours").replaceChildren(...s.rate.hours.map((h) => {
       const bar = document.createElement("div");
       bar.className = "h"; bar.style.height = (100 * h.labels / top).toFixed(1) + "%";
-      bar.title = new Date(h.hour * 1000).toISOString().slice(11, 16) + " UTC: " + h.labels;
+      bar.title = clock(h) + " UTC: " + h.labels;
+      if (h.labels) bar.dataset.n = String(h.labels); // the count above the bar (CSS ::before)
       return bar;
     }));
+    const every = Math.max(1, Math.ceil(s.rate.hours.length / 8)); // about eight clock labels under the bars
+    $("hour-axis").replaceChildren(...s.rate.hours.map((h, i) => {
+      const tick = document.createElement("span");
+      tick.textContent = (s.rate.hours.length - 1 - i) % every === 0 ? clock(h) : "";
+      return tick;
+    }));
+    $("hours-top").textContent = top + " / h";
 
     renderRatings(s);
     $("raw-link").href = "/api/admin/export/raw" + (bq ? "?" + bq : "");
