@@ -110,13 +110,24 @@ def run_point(method: str, n_labels: int, seed: int) -> dict[str, Any]:
     }
 
 
+def _runs(results: Path) -> list[dict[str, Any]]:
+    """The points, each with ``asked``: the label count it was run for (the file's ``n``; ``labels`` is what it got,
+    fewer where the data has fewer: ratings of all 600 segments for 1,996)."""
+    runs = []
+    for f in sorted(results.glob("*.json")):
+        r = json.loads(f.read_text())
+        r["asked"] = int(f.stem.rsplit("_n", 1)[1].split("_s")[0])
+        runs.append(r)
+    return runs
+
+
 def report(results: Path = RESULTS) -> list[str]:
-    runs = [json.loads(f.read_text()) for f in sorted(results.glob("*.json"))]
+    runs = _runs(results)
     lines = ["| labels | " + " | ".join(METHODS) + " |", "|---|" + "---|" * len(METHODS)]
     for n in LABELS:
         cells = []
         for m in METHODS:
-            v = [r["success"] for r in runs if r["method"] == m and r["labels"] == n]
+            v = [r["success"] for r in runs if r["method"] == m and r["asked"] == n]
             cells.append(f"{np.mean(v):.2f} ± {np.std(v, ddof=1) if len(v) > 1 else 0:.2f} ({len(v)})" if v else "–")
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return lines
@@ -129,24 +140,24 @@ def plot(out: Path, results: Path = RESULTS) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = [json.loads(f.read_text()) for f in sorted(results.glob("*.json"))]
+    runs = _runs(results)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     for m in METHODS:
-        ns = [n for n in LABELS if any(r["method"] == m and r["labels"] == n for r in runs)]
+        ns = [n for n in LABELS if any(r["method"] == m and r["asked"] == n for r in runs)]
         if not ns:
             continue
-        vals = [[r["success"] for r in runs if r["method"] == m and r["labels"] == n] for n in ns]
+        vals = [[r["success"] for r in runs if r["method"] == m and r["asked"] == n] for n in ns]
         mean, std = np.array([np.mean(v) for v in vals]), np.array([np.std(v, ddof=1) if len(v) > 1 else 0 for v in vals])
         lo, hi = min(map(len, vals)), max(map(len, vals))
         seeds = f"{lo} seeds" if lo == hi else f"{lo}-{hi} seeds"
         ax.plot(ns, mean, marker="o", label=f"{NAMES.get(m, m)} ({seeds})")
         ax.fill_between(ns, mean - std, mean + std, alpha=0.15)
-    full = [r["success"] for r in runs if r["method"] == "offline" and r["labels"] == max(LABELS)]
+    full = [r["success"] for r in runs if r["method"] == "offline" and r["asked"] == max(LABELS)]
     if full:
         ax.axhline(0.9 * np.mean(full), color="grey", ls="--", lw=1, label="90% of CPL on all labels")
     ax.set_xscale("log")
     ax.set_xticks(list(LABELS), [str(n) for n in LABELS])
-    ax.set_xlabel("labelled pairs (log scale)")
+    ax.set_xlabel("answers: labelled pairs, or rated segments (log scale; ratings: all 600 at the right)")
     ax.set_ylabel("success rate (100 episodes)")
     ax.set_title("PointGoal-v0: success against labels (mean ± std over seeds)")
     ax.set_ylim(0, 1)
