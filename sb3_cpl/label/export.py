@@ -195,29 +195,17 @@ def write_raw_labels(
     :return: the number of rows
     """
     rows = store.labels(batch=batch, data_path=data_path)
-    final = Path(out)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", dir=final.parent or ".")
-    try:
-        with os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
-            writer = csv.DictWriter(f, fieldnames=RAW_COLUMNS)
-            writer.writeheader()
-            for r in rows:
-                utc = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(r["created"])) + f".{int(r['created'] % 1 * 1000):03d}Z"
-                label = choice_label(r["choice"])
-                writer.writerow(
-                    {
-                        **{k: r[k] for k in ("label_id", "query_id", "batch", "data_path", "first", "second")},
-                        **{"labeler": r["labeler"], "choice": r["choice"], "label": "" if label is None else label},
-                        "created_utc": utc,
-                        "created": f"{r['created']:.3f}",
-                        "response_ms": "" if r["response_ms"] is None else r["response_ms"],
-                    }
-                )
-        os.replace(tmp, final)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    table = []
+    for r in rows:
+        label = choice_label(r["choice"])
+        table.append(
+            {
+                **{k: r[k] for k in ("label_id", "query_id", "batch", "data_path", "first", "second")},
+                **{"labeler": r["labeler"], "choice": r["choice"], "label": "" if label is None else label},
+                **_when(r),
+            }
+        )
+    _write_csv(out, RAW_COLUMNS, table)
     return len(rows)
 
 
@@ -345,9 +333,7 @@ def write_raw_ratings(
         {
             **{k: r[k] for k in ("rating_id", "item_id", "batch", "data_path", "segment", "labeler")},
             "score": "" if r["score"] is None else r["score"],
-            "created_utc": _utc(r["created"]),
-            "created": f"{r['created']:.3f}",
-            "response_ms": "" if r["response_ms"] is None else r["response_ms"],
+            **_when(r),
         }
         for r in rows
     ]
@@ -357,6 +343,16 @@ def write_raw_ratings(
 
 def _utc(t: float) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(t)) + f".{int(t % 1 * 1000):03d}Z"
+
+
+def _when(row: dict[str, Any]) -> dict[str, Any]:
+    """The time columns of a raw table's row: ``created_utc`` (ISO 8601), ``created`` (unix seconds) and
+    ``response_ms`` (empty when the page sent none)."""
+    return {
+        "created_utc": _utc(row["created"]),
+        "created": f"{row['created']:.3f}",
+        "response_ms": "" if row["response_ms"] is None else row["response_ms"],
+    }
 
 
 def _write_csv(out: str | os.PathLike, columns: tuple[str, ...], rows: list[dict[str, Any]]) -> None:
