@@ -12,7 +12,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_cpl import CPL, PIQL, PPORLHF, SFT, PreferenceRewardModel
+from sb3_cpl import CPL, IPL, PIQL, PPL, PPORLHF, PT, SFT, PreferenceRewardModel
+from sb3_cpl.common.offline import OPTION_NAMES, OfflineOptions
 from sb3_cpl.common.sampler import make_samplers, resolve_mode
 from sb3_cpl.common.utils import nanmean, scale_action
 from sb3_cpl.data.named import env_id_of, resolve
@@ -40,6 +41,57 @@ def tiny(algo: type) -> dict:
 @pytest.fixture(scope="module")
 def data():
     return make_point_dataset(n_episodes=20, n_pairs=100, seed=0)
+
+
+# ---------------------------------------------------------------------- the shared options
+@pytest.mark.parametrize("algo", [CPL, SFT, IPL, PIQL, PPL, PT])
+def test_an_unknown_keyword_is_a_type_error_naming_it_and_the_algorithm(algo, data):
+    """The options every offline algorithm takes as ``**kwargs`` (:class:`OfflineOptions`) refuse a keyword that is
+    neither one of them nor the algorithm's own, as Python refuses an unexpected keyword argument."""
+    name = rf"^{algo.__name__}\.__init__\(\) got an unexpected keyword argument"
+    with pytest.raises(TypeError, match=rf"{name} 'batch_sise' \(did you mean 'batch_size'\?\)$"):
+        algo("MlpPolicy", "PointGoal-v0", data, batch_sise=8)
+    with pytest.raises(TypeError, match=rf"{name} 'bogus'$"):
+        algo("MlpPolicy", "PointGoal-v0", data, bogus=1, seed=0)
+    assert set(OPTION_NAMES) <= set(algo.constructor_names())
+
+
+def test_ppl_refuses_the_cpl_parameters_it_does_not_take(data):
+    """PPL passes its options on to CPL's constructor: CPL's own ``relabel`` and ``kl_reference`` stay refused."""
+    for key, value in (("relabel", {}), ("kl_reference", True)):
+        with pytest.raises(TypeError, match=f"PPL.__init__\\(\\) got an unexpected keyword argument '{key}'"):
+            PPL("MlpPolicy", "PointGoal-v0", data, **{key: value})
+
+
+class _SmallBatches(CPL):
+    default_options = OfflineOptions(batch_size=8, ema_decay=0.5)
+
+
+@pytest.mark.parametrize(
+    ("algo", "defaults"),
+    [
+        (CPL, dict(learning_rate=1e-4, batch_size=96, precision="auto", chunk_size=32)),
+        (IPL, dict(learning_rate=3e-4, batch_size=16, precision="fp32", chunk_size=None)),
+        (PIQL, dict(learning_rate=3e-4, batch_size=96, precision="fp32", chunk_size=None, reward_schedule="joint")),
+        (PT, dict(learning_rate=3e-4, batch_size=96, reward_schedule="sequential", reward_normalization="length")),
+        (_SmallBatches, dict(learning_rate=1e-4, batch_size=8, ema_decay=0.5, chunk_size=32)),
+    ],
+)
+def test_class_level_defaults_are_what_an_instance_gets_unless_given(algo, defaults, data):
+    """A class's ``default_options`` (over its bases') and PT's ``default_reward_*`` are an instance's values when the
+    caller gives none, and the caller's value wins when given."""
+    build = dict(_init_setup_model=False)
+    model = algo("MlpPolicy", "PointGoal-v0", data, **build)
+    assert {key: getattr(model, key) for key in defaults} == defaults
+    assert {k: v for k, v in algo.option_defaults().items() if k in defaults} == {
+        k: v for k, v in defaults.items() if k in OPTION_NAMES
+    }
+    given = dict(learning_rate=5e-4, batch_size=4, precision="bf16", chunk_size=2, ema_decay=0.25)
+    if algo in (PIQL, PT):
+        given.update(reward_schedule="joint" if algo is PT else "sequential", reward_normalization="standardize")
+    model = algo("MlpPolicy", "PointGoal-v0", data, **given, **build)
+    assert {key: getattr(model, key) for key in given} == given
+    assert CPL.option_defaults()["batch_size"] == 96  # a subclass's defaults leave its base's as they are
 
 
 # ---------------------------------------------------------------------- the data argument

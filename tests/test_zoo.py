@@ -16,6 +16,7 @@ pytest.importorskip("rl_zoo3")
 from sb3_cpl import CPL, PreferenceDataset  # noqa: E402
 from sb3_cpl.data.named import known_names  # noqa: E402
 from sb3_cpl.data.toy import make_point_dataset  # noqa: E402
+from sb3_cpl.io.safe_load import constructor_names  # noqa: E402
 from sb3_cpl.zoo import HYPERPARAMS_DIR, algorithms, register  # noqa: E402
 from sb3_cpl.zoo.samplers import SAMPLERS  # noqa: E402
 
@@ -190,7 +191,7 @@ def test_samplers_return_constructor_arguments():
         )  # fmt: skip
         params = sampler(trial, 2, 1, {"n_timesteps": 1000})
         ppo_args = {"n_steps", "ent_coef"} if name == "ppo_rlhf" else set()  # PPO's, through **ppo_kwargs
-        assert params and set(params) <= set(algorithms()[name].__init__.__code__.co_varnames) | ppo_args
+        assert params and set(params) <= set(constructor_names(algorithms()[name])) | ppo_args
 
 
 #: the per-task entries chosen by the tuning (benchmark.md section 17: a study's best trial whose 3-seed check has a
@@ -232,7 +233,7 @@ def test_tuned_entries_are_the_checked_candidates_and_build(algo, task):
         assert _zoo_params(check.split(" -params ")[1].split()) == params
     entries = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
     cls = algorithms()[algo]
-    class_defaults = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items()}
+    class_defaults = {k: p.default for k, p in inspect.signature(cls).parameters.items()} | cls.option_defaults()
     for env_id in (f"{task}-v2", f"{task}-v3"):
         entry = entries[env_id]
         assert {k: entry.get(k, class_defaults.get(k)) for k in params} == params

@@ -20,6 +20,7 @@ pytest.importorskip("rl_zoo3")
 
 from sb3_cpl import CPL  # noqa: E402
 from sb3_cpl.data.toy import make_point_dataset  # noqa: E402
+from sb3_cpl.io.safe_load import constructor_names  # noqa: E402
 from sb3_cpl.zoo import (  # noqa: E402
     algorithms,
     error_line,
@@ -220,7 +221,7 @@ def test_samplers_size_phases_from_the_budget(algo):
     trial = optuna.trial.FixedTrial(params)
     trial.set_user_attr("n_timesteps", 600)
     sampled = SAMPLERS[algo](trial, 2, 1, {})
-    assert set(sampled) <= set(algorithms()[algo].__init__.__code__.co_varnames) | {"n_steps", "ent_coef"}
+    assert set(sampled) <= set(constructor_names(algorithms()[algo])) | {"n_steps", "ent_coef"}
     if "bc_steps" in sampled:
         assert sampled["bc_steps"] == 120  # 20% of -n 600
     if "reward_steps" in sampled:

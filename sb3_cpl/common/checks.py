@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
+import difflib
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,23 @@ def check_number(name: str, value: Any, low: float | None = None, high: float | 
         hi = "inf" if high is None else f"{high:g}"
         raise ValueError(f"{name} must be a finite number in {'(' if low_open else '['}{lo}, {hi}], got {value!r}")
     return float(value)
+
+
+def check_keywords(owner: str, given: Iterable[str], allowed: Collection[str], known: Iterable[str] = ()) -> None:
+    """Refuse a keyword argument that a constructor taking options as ``**kwargs`` does not know, with Python's own
+    message for an unexpected keyword argument (and the closest known keyword).
+
+    :param owner: what was called, e.g. ``CPL.__init__``
+    :param given: the keywords given as options
+    :param allowed: the options' names
+    :param known: every keyword the call takes (for the suggestion; default: ``allowed``)
+    :raises TypeError: naming ``owner`` and the first unknown keyword
+    """
+    for name in given:
+        if name not in allowed:
+            close = difflib.get_close_matches(name, list(known) or list(allowed), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise TypeError(f"{owner}() got an unexpected keyword argument {name!r}{hint}")
 
 
 def check_integer(name: str, value: Any, low: int = 0) -> int:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import inspect
 import math
 import sys
 import time
@@ -12,7 +11,7 @@ import warnings
 from abc import abstractmethod
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypedDict, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -23,8 +22,9 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Conve
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
+from typing_extensions import Unpack
 
-from sb3_cpl.common.checks import NonFiniteLossError, check_integer
+from sb3_cpl.common.checks import NonFiniteLossError, check_integer, check_keywords
 from sb3_cpl.common.device_metrics import DeviceMetrics
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
@@ -34,26 +34,13 @@ from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData, resolve
 from sb3_cpl.data.spaces import spaces_from_metadata
 from sb3_cpl.envs.registry import check_env_id
-from sb3_cpl.io.safe_load import ModelFileMixin
+from sb3_cpl.io.safe_load import ModelFileMixin, signature_names
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 Precision = Literal["auto", "fp32", "bf16"]
 PRECISIONS = ("auto", "fp32", "bf16")
 #: ``(obs, actions) -> log pi(a|s)`` of a batch of steps
 LogProbFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
-
-
-def constructor_arguments(parent: type, values: Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
-    """The arguments of ``parent.__init__`` taken by name from a subclass constructor's ``locals()``: how an algorithm
-    passes the arguments it shares with its base class on (``super().__init__(**constructor_arguments(Base,
-    locals()))``) without a second copy of the list. A name the subclass does not have keeps the parent's default.
-
-    :param parent: the base class whose constructor is called
-    :param values: the subclass constructor's ``locals()`` (after it has resolved its own values)
-    :param overrides: arguments given explicitly instead
-    """
-    names = [n for n in inspect.signature(parent).parameters if n not in ("args", "kwargs")]
-    return {n: values[n] for n in names if n in values} | overrides
 
 
 def check_training_options(precision: str, chunk_size: int | None) -> None:
@@ -201,6 +188,59 @@ def rng_state_tensor(state: Any, name: str) -> th.Tensor:
     return th.from_numpy(values.astype(np.uint8))
 
 
+class OfflineOptions(TypedDict, total=False):
+    """The keyword options every offline algorithm takes, besides its own parameters:
+    ``CPL("MlpPolicy", env, data, alpha=0.1, batch_size=64, seed=0)``. Each algorithm's constructor takes them as
+    ``**kwargs``; one not given takes the algorithm's default (:meth:`OfflinePreferenceAlgorithm.option_defaults`:
+    the ``default_options`` of the class and of its bases, e.g. IPL's ``batch_size`` 16 and P-IQL's ``precision``
+    ``fp32``). A keyword that is neither raises ``TypeError`` naming it and the algorithm."""
+
+    #: learning rate, or a schedule of the remaining progress (1 to 0)
+    learning_rate: float | Schedule
+    #: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
+    batch_size: int
+    #: ``comparison``, ``rank`` or ``score`` (see :class:`~sb3_cpl.common.sampler.PreferenceSampler`); ``auto``
+    #: picks ``comparison`` when the data has pairs and ``rank`` otherwise
+    mode: ModeOrAuto
+    #: train on random crops of this many steps (None: whole segments)
+    segment_length: int | None
+    #: fraction of segments held out to log ``val/*`` metrics (0: none); they are computed with the trained weights
+    #: (not the EMA average), on whole segments (not cropped to ``segment_length``), over the held-out pairs' first
+    #: 4,096 (score-only data: a fixed random pairing of up to 4,096), each chunk weighted by its pairs
+    val_fraction: float
+    #: keyword arguments of the policy (``net_arch``, ``dropout``, ``distribution``, ...)
+    policy_kwargs: dict[str, Any] | None
+    #: tensorboard log folder (None: no tensorboard)
+    tensorboard_log: str | None
+    #: 0 silent, 1 training logs, 2 debug
+    verbose: int
+    #: ``cpu``, ``cuda`` or ``auto``
+    device: th.device | str
+    #: seed of the networks and the batch sampler
+    seed: int | None
+    #: ``fp32``, ``bf16`` (autocast of the policy's forward pass in training, and of the critics' where the algorithm
+    #: has them; losses, targets and optimizer states stay fp32) or ``auto``: bf16 where the hardware computes it
+    #: natively (CUDA GPUs with bf16, CPUs with AMX or AVX-512 bf16), fp32 elsewhere. See :func:`resolve_precision`;
+    #: ``fp32`` for exact work
+    precision: Precision
+    #: pairs (segments in BC steps, transitions in P-IQL's actor step) per forward/backward piece of a batch; the
+    #: gradients of the pieces add up to the whole batch's (pairs stay together), so it changes speed and memory,
+    #: not the math. None: the whole batch at once
+    chunk_size: int | None
+    #: keep an exponential moving (Polyak) average of the policy's weights,
+    #: ``ema <- ema_decay * ema + (1 - ema_decay) * policy`` after every gradient step, and act with it
+    #: (``predict``, hence evaluation callbacks and ``enjoy``); saved with the model. 0: off, act with the trained
+    #: weights. The average over the last ~``1 / (1 - ema_decay)`` steps smooths the step-to-step swings of the
+    #: policy's behaviour
+    ema_decay: float
+    #: build the networks at construction (``load`` builds them after reading the file)
+    _init_setup_model: bool
+
+
+#: the keys of :class:`OfflineOptions`
+OPTION_NAMES: tuple[str, ...] = tuple(OfflineOptions.__annotations__)
+
+
 class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     """Base class of the algorithms that learn from a :class:`PreferenceDataset` without acting.
 
@@ -213,57 +253,68 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
     :param env: environment (or its gymnasium id) for spaces and evaluation
     :param pref_data: the dataset, a path to its ``.npz`` file, a dataset name (:func:`sb3_cpl.data.named.resolve`),
         or ``auto`` for the env's dense dataset (``<env id>:dense``, generated and cached on first use)
-    :param learning_rate: learning rate, or a schedule of the remaining progress (1 to 0)
-    :param batch_size: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
-    :param mode: ``comparison``, ``rank`` or ``score`` (see :class:`PreferenceSampler`); ``auto`` picks
-        ``comparison`` when the data has pairs and ``rank`` otherwise
-    :param segment_length: train on random crops of this many steps (None: whole segments)
-    :param val_fraction: fraction of segments held out to log ``val/*`` metrics (0: none); they are computed with the
-        trained weights (not the EMA average), on whole segments (not cropped to ``segment_length``), over the
-        held-out pairs' first 4,096 (score-only data: a fixed random pairing of up to 4,096), each chunk weighted by
-        its pairs
-    :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``dropout``, ...)
-    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
-    :param verbose: 0 silent, 1 training logs, 2 debug
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed of the networks and the batch sampler
-    :param precision: ``fp32``, ``bf16`` (autocast of the policy's forward pass in training, on CPU or GPU) or
-        ``auto``: bf16 where the hardware computes it natively (CUDA GPUs with bf16, CPUs with AMX or
-        AVX-512 bf16), fp32 elsewhere. See :func:`resolve_precision`; ``fp32`` for exact work
-    :param chunk_size: pairs (segments in BC steps) per forward/backward piece of a batch; the gradients
-        of the pieces add up to the whole batch's (pairs stay together), so it changes speed and memory,
-        not the math. None: the whole batch at once
-    :param ema_decay: keep an exponential moving (Polyak) average of the policy's weights,
-        ``ema <- ema_decay * ema + (1 - ema_decay) * policy`` after every gradient step, and act with it
-        (``predict``, hence evaluation callbacks and ``enjoy``); saved with the model. 0: off, act with the
-        trained weights. The average over the last ~``1 / (1 - ema_decay)`` steps smooths the step-to-step swings
-        of the policy's behaviour
-    :param _init_setup_model: build the networks at construction
+    :param kwargs: the options every offline algorithm takes (:class:`OfflineOptions`); those not given take the
+        class's :meth:`option_defaults`. A keyword that is none of them raises ``TypeError`` naming it
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {}
     policy: Any
+
+    #: the defaults of the options (:class:`OfflineOptions`); a subclass lists only those it changes, over its bases'
+    #: (:meth:`option_defaults`). The learning rate and batch size are the CPL paper's
+    default_options: ClassVar[OfflineOptions] = OfflineOptions(
+        learning_rate=1e-4,
+        batch_size=96,
+        mode="auto",
+        segment_length=None,
+        val_fraction=0.0,
+        policy_kwargs=None,
+        tensorboard_log=None,
+        verbose=0,
+        device="auto",
+        seed=None,
+        precision="auto",
+        chunk_size=32,
+        ema_decay=0.0,
+        _init_setup_model=True,
+    )
+
+    @classmethod
+    def option_defaults(cls) -> OfflineOptions:
+        """The defaults of the options of this class: its ``default_options`` over those of its bases."""
+        merged: dict[str, Any] = {}
+        for klass in reversed(cls.__mro__):
+            merged.update(vars(klass).get("default_options", {}))
+        return cast(OfflineOptions, merged)
+
+    @classmethod
+    def resolve_options(cls, given: Mapping[str, Any]) -> OfflineOptions:
+        """The options of a constructor call: those given over the class's defaults (:meth:`option_defaults`).
+        A subclass calls it before its checks that read an option, or before it forwards ``**kwargs`` to a base with
+        parameters of its own (so that a keyword the subclass does not take is refused, not passed on).
+
+        :param given: the ``**kwargs`` of the constructor
+        :raises TypeError: as Python's for a call, naming the algorithm and a keyword that is no option (with the
+            closest of the constructor's keywords)
+        """
+        check_keywords(f"{cls.__name__}.__init__", given, OPTION_NAMES, cls.constructor_names())
+        return cast(OfflineOptions, {**cls.option_defaults(), **given})
+
+    @classmethod
+    def constructor_names(cls) -> list[str]:
+        """The keywords the constructor takes: its own parameters, then the options (:class:`OfflineOptions`)."""
+        own = signature_names(cls)
+        return [*own, *(name for name in OPTION_NAMES if name not in own)]
 
     def __init__(
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str | None,
         pref_data: PrefData | None,
-        learning_rate: float | Schedule,
-        batch_size: int = 96,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        val_fraction: float = 0.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        device: th.device | str = "auto",
-        seed: int | None = None,
-        precision: Precision = "auto",
-        chunk_size: int | None = 32,
-        ema_decay: float = 0.0,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[OfflineOptions],
     ) -> None:
+        options = self.resolve_options(kwargs)
+        learning_rate = options["learning_rate"]
         if isinstance(env, str):
             check_env_id(env)  # an unknown id: a clear error with the closest registered ids
         if not callable(learning_rate) and not (learning_rate > 0 and math.isfinite(learning_rate)):
@@ -272,13 +323,15 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             policy,
             env,
             learning_rate,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
+            policy_kwargs=options["policy_kwargs"],
+            tensorboard_log=options["tensorboard_log"],
+            verbose=options["verbose"],
+            device=options["device"],
+            seed=options["seed"],
             supported_action_spaces=(spaces.Box, spaces.Discrete),
         )
+        batch_size, mode, val_fraction = options["batch_size"], options["mode"], options["val_fraction"]
+        precision, chunk_size, ema_decay = options["precision"], options["chunk_size"], options["ema_decay"]
         if mode != "auto" and mode not in MODES:
             raise ValueError(f"mode must be 'auto' or one of {MODES}, got {mode!r}")
         if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
@@ -294,7 +347,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
             raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
         self.batch_size = batch_size
         self.mode = mode
-        self.segment_length = segment_length
+        self.segment_length = options["segment_length"]
         self.val_fraction = val_fraction
         # the one resolve of pref_data (it checks the argument before anything is loaded or generated)
         self.pref_data = None if pref_data is None else resolve(pref_data, self.env)
@@ -304,7 +357,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
         self.sampler: PreferenceSampler | None = None
         self.val_sampler: PreferenceSampler | None = None
         self.algorithm_name = type(self).__name__  # saved with the model; checked by load()
-        if _init_setup_model:
+        if options["_init_setup_model"]:
             self._setup_model()
 
     # ------------------------------------------------------------------ setup

@@ -9,13 +9,14 @@ from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import update_learning_rate
+from typing_extensions import Unpack
 
 from sb3_cpl.common.losses import bc_loss, cpl_loss, preference_accuracy, segment_advantage
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
+from sb3_cpl.common.offline import OfflineOptions, OfflinePreferenceAlgorithm
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BC_DATA, BCData, ModeOrAuto, PreferenceBatch, winners
+from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceBatch, winners
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData
@@ -51,8 +52,6 @@ class CPL(OfflinePreferenceAlgorithm):
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
         (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
-    :param learning_rate: learning rate or schedule (paper: 1e-4)
-    :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) (paper: 96)
     :param alpha: temperature of the advantage ``alpha * log pi`` (paper: 0.1)
     :param contrastive_bias: lambda in (0, 1], weight of the losing segment (paper: 0.5)
     :param bc_steps: behaviour-cloning steps before the CPL loss (paper: 200k of 500k)
@@ -62,28 +61,13 @@ class CPL(OfflinePreferenceAlgorithm):
         tenth of the paper's 10k: sized for runs of ~10k steps (the package's CPU scale), where 10k would spend the
         whole CPL phase warming up; ``cpl_gpu.yml`` sets the paper's 10,000 for its 500k-step runs
     :param kl_reference: CPL-KL: advantage relative to the frozen policy at the end of BC (needs ``bc_steps > 0``)
-    :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
-    :param segment_length: random crops of this length (None: whole segments)
-    :param val_fraction: fraction of segments held out for ``val/*`` metrics; they are computed with the
-        trained weights (not the EMA average), on whole segments (not cropped to ``segment_length``), over the
-        held-out pairs' first 4,096 (score-only data: a fixed random pairing of up to 4,096), each chunk weighted by
-        its pairs
-    :param policy_kwargs: policy keyword arguments, e.g. ``dict(net_arch=[256, 256], dropout=0.25)``
-    :param tensorboard_log: tensorboard folder
-    :param verbose: verbosity
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed
-    :param precision: ``auto`` (bf16 autocast where the hardware has native bf16, else fp32), ``fp32`` or ``bf16``
-    :param chunk_size: pairs (segments in BC steps) per forward/backward piece of a batch; same gradients,
-        better cache use on CPU (None: whole batches)
-    :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
-        updated after every gradient step with this decay (0: off); see
-        :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
     :param relabel: few labels, many segments: the arguments of :func:`~sb3_cpl.data.relabel.relabel_pool`
         (``n_pairs``, ``min_confidence``, ``kind``, ...; ``{}`` for its defaults) to relabel the whole pool of segments
         with a classifier fitted on the labelled pairs before training (the CPL paper's recipe for 100-500 human
         labels); None: train on the labelled pairs only
-    :param _init_setup_model: build the networks at construction
+    :param kwargs: the options of every offline algorithm (:class:`~sb3_cpl.common.offline.OfflineOptions`), with
+        the paper's ``learning_rate`` 1e-4 and ``batch_size`` 96 as defaults; ``chunk_size`` counts pairs (segments
+        in BC steps)
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -100,8 +84,7 @@ class CPL(OfflinePreferenceAlgorithm):
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
         pref_data: PrefData | None = None,
-        learning_rate: float | Schedule = 1e-4,
-        batch_size: int = 96,
+        *,
         alpha: float = 0.1,
         contrastive_bias: float = 0.5,
         bc_steps: int = 0,
@@ -109,20 +92,10 @@ class CPL(OfflinePreferenceAlgorithm):
         bc_data: BCData = "all",
         lr_warmup_steps: int = 1000,
         kl_reference: bool = False,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        val_fraction: float = 0.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        device: th.device | str = "auto",
-        seed: int | None = None,
-        precision: Precision = "auto",
-        chunk_size: int | None = 32,
-        ema_decay: float = 0.0,
         relabel: dict[str, Any] | None = None,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[OfflineOptions],
     ) -> None:
+        options = self.resolve_options(kwargs)  # an unknown keyword first, as Python's TypeError
         if not (alpha > 0 and math.isfinite(alpha)):
             raise ValueError(f"alpha must be a finite number > 0, got {alpha}")
         if not 0 < contrastive_bias <= 1:
@@ -153,7 +126,7 @@ class CPL(OfflinePreferenceAlgorithm):
         self.ref_policy: PreferencePolicy | None = None
         self._bc_done = bc_steps == 0
         self._cpl_steps: int | None = None  # CPL-phase steps since BC ended (the warm-up counts them)
-        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
+        super().__init__(policy, env, pref_data, **options)
 
     def _attach_preference_data(self, data: PreferenceDataset) -> None:
         """Attach the training data (see the base class). With ``relabel``, the few labelled pairs first teach a

@@ -393,6 +393,25 @@ class _SpacesOnly:
         self.env = _Env()
 
 
+def constructor_names(cls: type) -> list[str]:
+    """The keywords ``cls(...)`` takes: ``cls.constructor_names()`` where the class has it (an offline algorithm: its
+    parameters and the options it takes as ``**kwargs``), else the named parameters of ``cls.__init__``.
+
+    :param cls: the algorithm class
+    """
+    names = getattr(cls, "constructor_names", None)
+    return list(names()) if names is not None else signature_names(cls)
+
+
+def signature_names(cls: type) -> list[str]:
+    """The named parameters of the constructor of ``cls`` (not ``*args`` or ``**kwargs``).
+
+    :param cls: the class
+    """
+    kinds = (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)
+    return [n for n, p in inspect.signature(cls).parameters.items() if p.kind not in kinds]
+
+
 def check_hyperparameters(model: Any, source: Any, given: Iterable[str] = ()) -> None:
     """Re-run the constructor's checks on the hyperparameters of a model read back from a file.
 
@@ -412,7 +431,7 @@ def check_hyperparameters(model: Any, source: Any, given: Iterable[str] = ()) ->
     given_names = set(given)
     values = {
         name: getattr(model, name)
-        for name in inspect.signature(cls.__init__).parameters
+        for name in constructor_names(cls)
         if name not in _NOT_REVALIDATED and name in vars(model) and not callable(getattr(model, name))
     }
     env = _SpacesOnly(model.observation_space, model.action_space).env
@@ -816,7 +835,9 @@ __all__ = [
     "check_finite",
     "check_hyperparameters",
     "check_layer_sizes",
+    "constructor_names",
     "load_plain",
     "load_safe",
+    "signature_names",
     "space_from_file",
 ]

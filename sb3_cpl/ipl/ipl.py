@@ -27,18 +27,19 @@ from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
+from typing_extensions import Unpack
 
-from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
+from sb3_cpl.common.checks import check_number
 from sb3_cpl.common.losses import ipl_loss, preference_accuracy
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
+from sb3_cpl.common.offline import OfflineOptions, OfflinePreferenceAlgorithm
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
+from sb3_cpl.common.sampler import PreferenceBatch
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData
 from sb3_cpl.ipl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_cpl.piql.policies import IQL_CRITIC_STATE_DICTS, TwinQNetwork, ValueNetwork, iql_critics
+from sb3_cpl.piql.policies import IQL_CRITIC_STATE_DICTS, TwinQNetwork, ValueNetwork, check_iql_options, iql_critics
 
 
 def _masked_expectile(diff: th.Tensor, mask: th.Tensor, expectile: float) -> th.Tensor:
@@ -57,8 +58,6 @@ class IPL(OfflinePreferenceAlgorithm):
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class (the shared actor)
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the dataset, its path, a dataset name or ``auto``; None only when loading
-    :param learning_rate: learning rate of actor, critics and V (paper code: 3e-4)
-    :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) (Meta-World: 16)
     :param gamma: discount (0.99)
     :param chi2_coef: c, weight of the chi^2 regularizer on the implied reward (Meta-World: 3, D4RL: 0.5)
     :param tau: polyak coefficient of the target critics (0.005)
@@ -67,21 +66,10 @@ class IPL(OfflinePreferenceAlgorithm):
     :param max_weight: clip of the advantage weights (100)
     :param critic_net_arch: hidden layers of each Q-function and of V (default: the actor's ``net_arch``)
     :param n_critics: number of Q-functions (2)
-    :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
-    :param segment_length: random crops of this length (the paper code: 16 of 25-step Meta-World segments)
-    :param val_fraction: fraction of segments held out for ``val/*`` metrics
-    :param policy_kwargs: actor keyword arguments, e.g. ``dict(net_arch=[256, 256, 256])``
-    :param tensorboard_log: tensorboard folder
-    :param verbose: verbosity
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed
-    :param precision: ``fp32`` (default) or ``bf16``/``auto`` (autocast of the forward passes of the actor, the
-        Q-functions and V; losses, targets and optimizer states stay fp32)
-    :param chunk_size: unused (accepted for a uniform interface with the other algorithms)
-    :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
-        updated after every gradient step with this decay (0: off); see
-        :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
-    :param _init_setup_model: build the networks at construction
+    :param kwargs: the options of every offline algorithm (:class:`~sb3_cpl.common.offline.OfflineOptions`); here
+        ``learning_rate`` (of actor, critics and V) defaults to the paper code's 3e-4, ``batch_size`` to its Meta-World
+        16, ``precision`` to ``fp32`` (``bf16``/``auto`` autocast the actor, the Q-functions and V too), and
+        ``chunk_size`` is unused (None); ``segment_length`` must be >= 2 (the paper code: 16 of 25-step segments)
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -94,13 +82,16 @@ class IPL(OfflinePreferenceAlgorithm):
     critic_target: TwinQNetwork
     value_net: ValueNetwork
 
+    default_options: ClassVar[OfflineOptions] = OfflineOptions(
+        learning_rate=3e-4, batch_size=16, precision="fp32", chunk_size=None
+    )
+
     def __init__(
         self,
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
         pref_data: PrefData | None = None,
-        learning_rate: float | Schedule = 3e-4,
-        batch_size: int = 16,
+        *,
         gamma: float = 0.99,
         chi2_coef: float = 3.0,
         tau: float = 0.005,
@@ -109,29 +100,12 @@ class IPL(OfflinePreferenceAlgorithm):
         max_weight: float = 100.0,
         critic_net_arch: list[int] | None = None,
         n_critics: int = 2,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        val_fraction: float = 0.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        device: th.device | str = "auto",
-        seed: int | None = None,
-        precision: Precision = "fp32",
-        chunk_size: int | None = None,
-        ema_decay: float = 0.0,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[OfflineOptions],
     ) -> None:
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+        options = self.resolve_options(kwargs)  # an unknown keyword first, as Python's TypeError
+        check_iql_options(gamma, tau, expectile, beta, max_weight, n_critics)
         check_number("chi2_coef (c)", chi2_coef, 0.0)
-        if not 0.0 < tau <= 1.0:
-            raise ValueError(f"tau (polyak coefficient) must lie in (0, 1], got {tau}")
-        if not 0.0 < expectile < 1.0:
-            raise ValueError(f"expectile must lie in (0, 1), got {expectile}")
-        check_number("beta (advantage temperature)", beta, MIN_BETA)  # below it exp(A / beta) only saturates
-        check_number("max_weight", max_weight, 0.0, low_open=True)
-        check_integer("n_critics", n_critics, 1)
+        segment_length = options["segment_length"]
         if segment_length is not None and segment_length < 2:
             raise ValueError(f"segment_length must be >= 2 (a transition needs s'), got {segment_length}")
         self.gamma = gamma
@@ -142,7 +116,7 @@ class IPL(OfflinePreferenceAlgorithm):
         self.max_weight = max_weight
         self.critic_net_arch = None if critic_net_arch is None else list(critic_net_arch)
         self.n_critics = n_critics
-        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
+        super().__init__(policy, env, pref_data, **options)
 
     # ------------------------------------------------------------------ setup
     def _setup_networks(self) -> None:

@@ -24,13 +24,12 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
+from typing_extensions import Unpack
 
-from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments, rng_state_tensor
+from sb3_cpl.common.offline import OfflineOptions, OfflinePreferenceAlgorithm, rng_state_tensor
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import ModeOrAuto
 from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData
@@ -41,6 +40,7 @@ from sb3_cpl.piql.policies import (
     MultiInputPolicy,
     TwinQNetwork,
     ValueNetwork,
+    check_iql_options,
     iql_critics,
 )
 from sb3_cpl.reward.model import REWARD_KWARGS, PreferenceRewardModel, reward_model_options
@@ -86,8 +86,6 @@ class PIQL(OfflinePreferenceAlgorithm):
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
         (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
-    :param learning_rate: learning rate of actor, critics and value net, or a schedule (paper: 3e-4)
-    :param batch_size: pairs (``comparison``/``rank``) or segments (``score``) per reward-model batch (paper: 96)
     :param iql_batch_size: transitions per IQL batch; None (default): all the transitions of ``2 * batch_size``
         random segments (``batch_size`` in ``score`` mode), the paper code's IQL batch
     :param reward_fraction: share of the run's steps (of ``learn``'s ``total_timesteps``, counted from the first
@@ -117,23 +115,11 @@ class PIQL(OfflinePreferenceAlgorithm):
     :param actor_schedule: ``cosine`` (paper: the actor's learning rate decays to 0 over the IQL steps) or ``constant``
     :param critic_net_arch: hidden layers of each Q-function and of V (default: the actor's ``net_arch``)
     :param n_critics: number of Q-functions; the target is their minimum (paper: 2)
-    :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (how reward-model batches are drawn)
-    :param segment_length: random crops of this length for the reward model (None: whole segments)
-    :param val_fraction: fraction of segments held out from the reward model for ``val/reward_*``
-    :param policy_kwargs: actor keyword arguments, e.g. ``dict(net_arch=[256, 256], dropout=0.25)``
-    :param tensorboard_log: tensorboard folder
-    :param verbose: verbosity
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed
-    :param precision: ``fp32`` (default), ``bf16`` (autocast of the forward passes of the actor, the Q-functions and
-        V in the IQL step; losses, targets, weights and optimizer states stay fp32) or ``auto`` (bf16 where the
-        hardware computes it natively); the reward model trains in fp32
-    :param chunk_size: transitions per forward/backward piece of the actor's batch (the pieces' gradients add up
-        to the whole batch's); None: the whole batch at once
-    :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
-        updated after every gradient step with this decay (0: off); see
-        :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
-    :param _init_setup_model: build the networks at construction
+    :param kwargs: the options of every offline algorithm (:class:`~sb3_cpl.common.offline.OfflineOptions`); here
+        ``learning_rate`` (of actor, critics and value net) defaults to the paper's 3e-4, ``precision`` to ``fp32``
+        (``bf16``/``auto`` autocast the IQL step's actor, Q-functions and V; the reward model trains in fp32) and
+        ``chunk_size`` (transitions per piece of the actor's batch) to None; ``batch_size`` (paper: 96), ``mode``,
+        ``segment_length`` and ``val_fraction`` are the reward model's batches, crops and held-out segments
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -154,13 +140,14 @@ class PIQL(OfflinePreferenceAlgorithm):
     value_net: ValueNetwork
     reward_model: PreferenceRewardModel
 
+    default_options: ClassVar[OfflineOptions] = OfflineOptions(learning_rate=3e-4, precision="fp32", chunk_size=None)
+
     def __init__(
         self,
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
         pref_data: PrefData | None = None,
-        learning_rate: float | Schedule = 3e-4,
-        batch_size: int = 96,
+        *,
         iql_batch_size: int | None = None,
         reward_fraction: float = 0.1,
         reward_steps: int | None = None,
@@ -176,19 +163,9 @@ class PIQL(OfflinePreferenceAlgorithm):
         actor_schedule: ActorSchedule = "cosine",
         critic_net_arch: list[int] | None = None,
         n_critics: int = 2,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        val_fraction: float = 0.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        device: th.device | str = "auto",
-        seed: int | None = None,
-        precision: Precision = "fp32",
-        chunk_size: int | None = None,
-        ema_decay: float = 0.0,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[OfflineOptions],
     ) -> None:
+        options = self.resolve_options(kwargs)  # an unknown keyword first, as Python's TypeError
         reward_schedule = self.default_reward_schedule if reward_schedule is None else reward_schedule
         reward_normalization = self.default_reward_normalization if reward_normalization is None else reward_normalization
         if iql_batch_size is not None and iql_batch_size < 1:
@@ -198,27 +175,19 @@ class PIQL(OfflinePreferenceAlgorithm):
         if not 0.0 <= reward_fraction <= 1.0:
             raise ValueError(f"reward_fraction must lie in [0, 1], got {reward_fraction}")
         no_reward = reward_steps == 0 or (reward_steps is None and reward_fraction == 0)
-        if no_reward and reward_model is None and _init_setup_model:
+        if no_reward and reward_model is None and options["_init_setup_model"]:
             raise ValueError(
                 "reward_steps must be >= 1 (or reward_fraction > 0) unless a fitted reward_model is given: "
                 "IQL needs a learned reward"
             )
         if reward_schedule not in REWARD_SCHEDULES:
             raise ValueError(f"reward_schedule must be one of {REWARD_SCHEDULES}, got {reward_schedule!r}")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-        if not 0.0 < tau <= 1.0:
-            raise ValueError(f"tau (polyak coefficient) must lie in (0, 1], got {tau}")
-        if not 0.0 < expectile < 1.0:
-            raise ValueError(f"expectile must lie in (0, 1), got {expectile}")
-        check_number("beta (advantage temperature)", beta, MIN_BETA)  # below it exp(A / beta) only saturates
-        check_number("max_weight", max_weight, 0.0, low_open=True)
+        check_iql_options(gamma, tau, expectile, beta, max_weight, n_critics)
         if actor_schedule not in ACTOR_SCHEDULES:
             raise ValueError(f"actor_schedule must be one of {ACTOR_SCHEDULES}, got {actor_schedule!r}")
         if reward_normalization not in REWARD_NORMALIZATIONS:
             raise ValueError(f"reward_normalization must be one of {REWARD_NORMALIZATIONS}, got {reward_normalization!r}")
-        check_integer("n_critics", n_critics, 1)
-        batching = dict(batch_size=batch_size, mode=mode, segment_length=segment_length)
+        batching = dict(batch_size=options["batch_size"], mode=options["mode"], segment_length=options["segment_length"])
         self.reward_kwargs, self._init_reward_model = reward_model_options(
             reward_kwargs, reward_model, batching, model_class=self.reward_model_class
         )
@@ -242,7 +211,7 @@ class PIQL(OfflinePreferenceAlgorithm):
         self._transitions: dict[str, th.Tensor] | None = None
         self._transition_generator: th.Generator | None = None
         self._transition_state: Any = None  # a saved run's transition stream, set when it is rebuilt
-        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
+        super().__init__(policy, env, pref_data, **options)
 
     # ------------------------------------------------------------------ setup
     def _setup_networks(self) -> None:

@@ -13,6 +13,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
 from sb3_cpl.common.policies import CnnPreferencePolicy, MultiInputPreferencePolicy, PreferencePolicy
 
 PIQLPolicy = PreferencePolicy
@@ -126,6 +127,29 @@ class ValueNetwork(_CriticBase):
         """(B,) state values."""
         assert self.features_extractor is not None
         return self.v_network(self.extract_features(obs, self.features_extractor)).squeeze(1)
+
+
+def check_iql_options(gamma: float, tau: float, expectile: float, beta: float, max_weight: float, n_critics: int) -> None:
+    """The IQL hyperparameters of P-IQL, PT and IPL, checked in one place.
+
+    :param gamma: discount, in [0, 1]
+    :param tau: polyak coefficient of the target critics, in (0, 1]
+    :param expectile: expectile of the value regression, in (0, 1)
+    :param beta: temperature of the advantage weights ``exp(A / beta)``, at least :data:`MIN_BETA` (below it the
+        weights are only ``max_weight`` or 0)
+    :param max_weight: clip of the advantage weights, > 0
+    :param n_critics: number of Q-functions, an integer >= 1
+    :raises ValueError: naming the argument, the range and the value
+    """
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau (polyak coefficient) must lie in (0, 1], got {tau}")
+    if not 0.0 < expectile < 1.0:
+        raise ValueError(f"expectile must lie in (0, 1), got {expectile}")
+    check_number("beta (advantage temperature)", beta, MIN_BETA)
+    check_number("max_weight", max_weight, 0.0, low_open=True)
+    check_integer("n_critics", n_critics, 1)
 
 
 #: What :func:`iql_critics` builds, as the algorithms' ``_get_torch_save_params`` name it

@@ -32,12 +32,13 @@ from typing import Any, Literal
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
+from typing_extensions import Unpack
 
 from sb3_cpl.common.losses import ppl_segment_score
-from sb3_cpl.common.offline import Precision, constructor_arguments
+from sb3_cpl.common.offline import OfflineOptions
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BCData, ModeOrAuto, PreferenceBatch
+from sb3_cpl.common.sampler import BCData, PreferenceBatch
 from sb3_cpl.cpl.cpl import CPL
 from sb3_cpl.data.behaviour_logp import log_prob_in_unit_box
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
@@ -71,8 +72,6 @@ class PPL(CPL):
     :param policy: ``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy`` or a policy class
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the dataset, its path, a dataset name or ``auto`` (see :class:`~sb3_cpl.cpl.CPL`)
-    :param learning_rate: learning rate or schedule
-    :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``)
     :param alpha: temperature of ``alpha * log pi`` (None: the form's, 0.02)
     :param gamma: discount of the KL terms over a segment's future (0.99)
     :param kl_coef: beta, the weight of the KL terms (1: the derived objective; 0: CPL with the same lambda)
@@ -88,20 +87,8 @@ class PPL(CPL):
     :param bc_coef: weight of a BC regularizer added to the PPL loss
     :param bc_data: segments BC uses, ``all`` or ``preferred``
     :param lr_warmup_steps: learning-rate warm-up after BC pretraining
-    :param mode: ``auto``, ``comparison``, ``rank`` or ``score``
-    :param segment_length: random crops of this length (None: whole segments)
-    :param val_fraction: fraction of segments held out for ``val/*`` metrics
-    :param policy_kwargs: policy keyword arguments (``distribution`` defaults to the form's)
-    :param tensorboard_log: tensorboard folder
-    :param verbose: verbosity
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed
-    :param precision: ``auto``, ``fp32`` or ``bf16``
-    :param chunk_size: pairs per forward/backward piece of a batch (None: whole batches)
-    :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
-        updated after every gradient step with this decay (0: off); see
-        :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
-    :param _init_setup_model: build the networks at construction
+    :param kwargs: the options of every offline algorithm (:class:`~sb3_cpl.common.offline.OfflineOptions`), with
+        CPL's defaults; ``policy_kwargs["distribution"]`` defaults to the form's
     """
 
     _pref_loss = "ppl_loss"
@@ -111,8 +98,7 @@ class PPL(CPL):
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
         pref_data: PrefData | None = None,
-        learning_rate: float | Schedule = 1e-4,
-        batch_size: int = 96,
+        *,
         alpha: float | None = None,
         gamma: float = 0.99,
         kl_coef: float = 1.0,
@@ -123,19 +109,9 @@ class PPL(CPL):
         bc_coef: float = 0.0,
         bc_data: BCData = "all",
         lr_warmup_steps: int = 1000,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        val_fraction: float = 0.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        device: th.device | str = "auto",
-        seed: int | None = None,
-        precision: Precision = "auto",
-        chunk_size: int | None = 32,
-        ema_decay: float = 0.0,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[OfflineOptions],
     ) -> None:
+        options = self.resolve_options(kwargs)  # CPL's relabel and kl_reference are not PPL's: refused here
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
         if not (kl_coef >= 0 and math.isfinite(kl_coef)):
@@ -151,7 +127,7 @@ class PPL(CPL):
         self.gamma = gamma
         self.kl_coef = kl_coef
         self.estimate_behaviour = estimate_behaviour
-        policy_kwargs = dict(policy_kwargs or {})
+        policy_kwargs = options["policy_kwargs"] = dict(options["policy_kwargs"] or {})
         policy_kwargs.setdefault("distribution", defaults["distribution"])
         if policy_kwargs["distribution"] == "deterministic":
             warnings.warn(
@@ -162,7 +138,18 @@ class PPL(CPL):
                 stacklevel=2,
             )
         bc_steps = 0 if bc_steps is None else bc_steps  # the form's share is fixed at the first learn()
-        super().__init__(**constructor_arguments(CPL, locals(), kl_reference=False))
+        super().__init__(
+            policy,
+            env,
+            pref_data,
+            alpha=alpha,
+            contrastive_bias=contrastive_bias,
+            bc_steps=bc_steps,
+            bc_coef=bc_coef,
+            bc_data=bc_data,
+            lr_warmup_steps=lr_warmup_steps,
+            **options,
+        )
 
     def _check_phases(self, total_timesteps: int) -> None:
         fraction = getattr(self, "_bc_fraction", None)

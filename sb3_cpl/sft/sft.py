@@ -9,13 +9,14 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import update_learning_rate
+from typing_extensions import Unpack
 
 from sb3_cpl.common.losses import bc_loss
-from sb3_cpl.common.offline import OfflinePreferenceAlgorithm, Precision, constructor_arguments
+from sb3_cpl.common.offline import OfflineOptions, OfflinePreferenceAlgorithm
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import SFT_DATA, ModeOrAuto, SFTData, winners
+from sb3_cpl.common.sampler import SFT_DATA, SFTData, winners
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData
 from sb3_cpl.data.relabel import fit_segment_classifier
@@ -45,8 +46,6 @@ class SFT(OfflinePreferenceAlgorithm):
     :param env: environment (or gymnasium id) for spaces and evaluation
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
         (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
-    :param learning_rate: learning rate or schedule (paper: 1e-4)
-    :param batch_size: segments per gradient step
     :param bc_data: ``preferred`` (SFT), ``top`` (filtered BC) or ``all`` (BC)
     :param top_fraction: with ``bc_data="top"``: the share of the (training) segments BC trains on, in (0, 1]
     :param rank_by: with ``bc_data="top"``: what ranks the segments, ``labels`` (the Bradley-Terry fit of the
@@ -55,21 +54,9 @@ class SFT(OfflinePreferenceAlgorithm):
     :param classifier_kwargs: with ``rank_by="classifier"``: arguments of
         :func:`~sb3_cpl.data.relabel.fit_segment_classifier` (default: logistic, 20% of the pairs held out)
     :param bc_steps: steps of BC on all segments before training on ``bc_data`` (paper code's pretraining; 0: none)
-    :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (which comparisons define "preferred")
-    :param segment_length: random crops of this length (None: whole segments)
-    :param val_fraction: fraction of segments held out for ``val/bc_loss``
-    :param policy_kwargs: policy keyword arguments
-    :param tensorboard_log: tensorboard folder
-    :param verbose: verbosity
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed
-    :param precision: ``auto`` (bf16 autocast where the hardware has native bf16, else fp32), ``fp32`` or ``bf16``
-    :param chunk_size: pairs (segments in BC steps) per forward/backward piece of a batch; same gradients,
-        better cache use on CPU (None: whole batches)
-    :param ema_decay: act, evaluate and save with an exponential moving (Polyak) average of the policy's weights,
-        updated after every gradient step with this decay (0: off); see
-        :class:`~sb3_cpl.common.offline.OfflinePreferenceAlgorithm`
-    :param _init_setup_model: build the networks at construction
+    :param kwargs: the options of every offline algorithm (:class:`~sb3_cpl.common.offline.OfflineOptions`), with
+        the paper's ``learning_rate`` 1e-4 as default; ``batch_size`` and ``chunk_size`` count segments, ``mode``
+        says which comparisons define "preferred", and ``val_fraction`` holds segments out for ``val/bc_loss``
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -84,26 +71,15 @@ class SFT(OfflinePreferenceAlgorithm):
         policy: str | type[PreferencePolicy],
         env: GymEnv | str | None,
         pref_data: PrefData | None = None,
-        learning_rate: float | Schedule = 1e-4,
-        batch_size: int = 96,
+        *,
         bc_data: SFTData = "preferred",
         top_fraction: float = 0.2,
         rank_by: RankBy = "labels",
         classifier_kwargs: dict[str, Any] | None = None,
         bc_steps: int = 0,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        val_fraction: float = 0.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        device: th.device | str = "auto",
-        seed: int | None = None,
-        precision: Precision = "auto",
-        chunk_size: int | None = 32,
-        ema_decay: float = 0.0,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[OfflineOptions],
     ) -> None:
+        options = self.resolve_options(kwargs)  # an unknown keyword first, as Python's TypeError
         if bc_data not in SFT_DATA:
             raise ValueError(f"bc_data must be one of {SFT_DATA}, got {bc_data!r}")
         if isinstance(bc_steps, bool) or not isinstance(bc_steps, (int, np.integer)) or bc_steps < 0:
@@ -124,7 +100,7 @@ class SFT(OfflinePreferenceAlgorithm):
         self.classifier_kwargs = dict(classifier_kwargs or {})
         self.rank_info: dict[str, Any] = {}
         self.bc_steps = bc_steps
-        super().__init__(**constructor_arguments(OfflinePreferenceAlgorithm, locals()))
+        super().__init__(policy, env, pref_data, **options)
 
     def _attach_preference_data(self, data: PreferenceDataset) -> None:
         """Attach the training data (see the base class); with ``bc_data="top"`` also rank the training segments
