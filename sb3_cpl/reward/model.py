@@ -18,7 +18,7 @@ import json
 import os
 import pickle  # only for its exception class: nothing is unpickled
 import zipfile
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import torch as th
@@ -27,8 +27,9 @@ from stable_baselines3.common.preprocessing import get_action_dim, get_flattened
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.utils import get_device
 from torch import nn
+from typing_extensions import Unpack
 
-from sb3_cpl.common.checks import check_finite_loss
+from sb3_cpl.common.checks import check_finite_loss, check_keywords
 from sb3_cpl.common.losses import cpl_loss, preference_accuracy
 from sb3_cpl.common.sampler import MODES, Mode, ModeOrAuto, PreferenceBatch, PreferenceSampler, make_samplers, resolve_mode
 from sb3_cpl.common.utils import nanmean, scale_action
@@ -51,6 +52,34 @@ REWARD_KWARGS = (
 )
 #: the keys that say how batches are drawn (P-IQL draws its reward-model batches with its own options of these names)
 BATCH_KWARGS = ("batch_size", "mode", "segment_length")
+
+
+class RewardModelOptions(TypedDict, total=False):
+    """The options every reward model takes as ``**kwargs`` besides its network's (:class:`PreferenceRewardModel`,
+    :class:`~sb3_cpl.reward.transformer.PreferenceTransformerRewardModel`): the optimizer, the batching of
+    :meth:`PreferenceRewardModel.fit`, the device and the seed. Defaults: :data:`REWARD_MODEL_DEFAULTS`."""
+
+    #: Adam learning rate (P-IQL's paper: 3e-4; PT's: warm-up to 1e-3 then cosine, a constant rate here)
+    learning_rate: float
+    #: Adam weight decay
+    weight_decay: float
+    #: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) in :meth:`~PreferenceRewardModel.fit`
+    batch_size: int
+    #: ``auto``, ``comparison``, ``rank`` or ``score`` (see :class:`PreferenceSampler`) in
+    #: :meth:`~PreferenceRewardModel.fit`
+    mode: ModeOrAuto
+    #: random crops of this many steps in :meth:`~PreferenceRewardModel.fit` (None: whole segments)
+    segment_length: int | None
+    #: ``cpu``, ``cuda`` or ``auto``
+    device: th.device | str
+    #: seed of the initial weights (and of :meth:`~PreferenceRewardModel.fit`'s batches and split)
+    seed: int | None
+
+
+#: the defaults of :class:`RewardModelOptions`
+REWARD_MODEL_DEFAULTS = RewardModelOptions(
+    learning_rate=3e-4, weight_decay=0.0, batch_size=64, mode="auto", segment_length=None, device="auto", seed=None
+)
 
 
 # ---------------------------------------------------------------------- spaces <-> JSON
@@ -147,13 +176,8 @@ class PreferenceRewardModel:
     :param net_arch: hidden layer sizes of each member (paper's P-IQL: an MLP, 256x256 here)
     :param n_ensemble: number of members; the prediction is their mean
     :param activation_fn: ``relu``, ``tanh``, ``elu`` or ``gelu``
-    :param learning_rate: Adam learning rate (paper: 3e-4)
-    :param weight_decay: Adam weight decay
-    :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) in :meth:`fit`
-    :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` (see :class:`PreferenceSampler`) in :meth:`fit`
-    :param segment_length: random crops of this many steps in :meth:`fit` (None: whole segments)
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed of the initial weights (and of :meth:`fit`'s batches and split)
+    :param kwargs: the options of every reward model (:class:`RewardModelOptions`: ``learning_rate``,
+        ``weight_decay``, ``batch_size``, ``mode``, ``segment_length``, ``device``, ``seed``)
     """
 
     #: the options an algorithm's ``reward_kwargs`` may set (see :func:`reward_model_options`)
@@ -166,13 +190,7 @@ class PreferenceRewardModel:
         net_arch: list[int] | tuple[int, ...] = (256, 256),
         n_ensemble: int = 1,
         activation_fn: str = "relu",
-        learning_rate: float = 3e-4,
-        weight_decay: float = 0.0,
-        batch_size: int = 64,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        device: th.device | str = "auto",
-        seed: int | None = None,
+        **kwargs: Unpack[RewardModelOptions],
     ) -> None:
         if n_ensemble < 1:
             raise ValueError(f"n_ensemble must be >= 1, got {n_ensemble}")
@@ -183,25 +201,19 @@ class PreferenceRewardModel:
         self.net_arch = [int(h) for h in net_arch]
         self.n_ensemble = int(n_ensemble)
         self.activation_fn = activation_fn
-        self._init_common(
-            observation_space, action_space, learning_rate, weight_decay, batch_size, mode, segment_length, device, seed
-        )
+        self._init_common(observation_space, action_space, kwargs)
 
-    def _init_common(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        learning_rate: float,
-        weight_decay: float,
-        batch_size: int,
-        mode: ModeOrAuto,
-        segment_length: int | None,
-        device: th.device | str,
-        seed: int | None,
-    ) -> None:
-        """Check and keep the options every reward model shares, build :attr:`net` (:meth:`_build_net`, seeded
-        by ``seed``) and its Adam optimizer."""
+    def _init_common(self, observation_space: spaces.Space, action_space: spaces.Space, given: RewardModelOptions) -> None:
+        """Check and keep the options every reward model shares (``given`` over :data:`REWARD_MODEL_DEFAULTS`),
+        build :attr:`net` (:meth:`_build_net`, seeded by ``seed``) and its Adam optimizer.
+
+        :raises TypeError: for a keyword that is no option, as Python's for an unexpected keyword argument
+        """
         name = type(self).__name__
+        check_keywords(f"{name}.__init__", given, REWARD_MODEL_DEFAULTS)
+        options = RewardModelOptions(**{**REWARD_MODEL_DEFAULTS, **given})
+        learning_rate, weight_decay, batch_size = options["learning_rate"], options["weight_decay"], options["batch_size"]
+        mode, segment_length, seed = options["mode"], options["segment_length"], options["seed"]
         if not isinstance(observation_space, (spaces.Box, spaces.Discrete)):
             raise ValueError(f"{name} supports Box and Discrete observation spaces, got {observation_space}")
         if not isinstance(action_space, (spaces.Box, spaces.Discrete)):
@@ -222,7 +234,7 @@ class PreferenceRewardModel:
         self.mode = mode
         self.segment_length = segment_length
         self.seed = seed
-        self.device = get_device(device)
+        self.device = get_device(options["device"])
         self.n_updates = 0
         with th.random.fork_rng(devices=[]):  # seed the initial weights without touching the global generator
             if seed is not None:

@@ -38,11 +38,12 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim, preprocess_obs
 from torch import nn
+from typing_extensions import Unpack
 
-from sb3_cpl.common.sampler import ModeOrAuto, PreferenceBatch
+from sb3_cpl.common.sampler import PreferenceBatch
 from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data.dataset import PreferenceDataset
-from sb3_cpl.reward.model import PreferenceRewardModel
+from sb3_cpl.reward.model import PreferenceRewardModel, RewardModelOptions
 
 #: the ``reward_kwargs`` keys of PT: the :class:`PreferenceTransformerRewardModel` options
 PT_REWARD_KWARGS = (
@@ -243,13 +244,7 @@ class PreferenceTransformerRewardModel(PreferenceRewardModel):
     :param attn_dropout: dropout of its attention weights (PT: 0.1; the default 0 lets the fused attention kernel run,
         2-3x faster a step on a CPU)
     :param max_length: longest segment the timestep embedding covers (PT: 1000)
-    :param learning_rate: Adam learning rate (PT: warm-up to 1e-3 then cosine; a constant rate here)
-    :param weight_decay: Adam weight decay
-    :param batch_size: pairs per batch (``comparison``/``rank``) or segments per batch (``score``) in :meth:`fit`
-    :param mode: ``auto``, ``comparison``, ``rank`` or ``score`` in :meth:`fit`
-    :param segment_length: random crops of this many steps in :meth:`fit` (None: whole segments)
-    :param device: ``cpu``, ``cuda`` or ``auto``
-    :param seed: seed of the initial weights (and of :meth:`fit`'s batches and split)
+    :param kwargs: the options of every reward model (:class:`~sb3_cpl.reward.model.RewardModelOptions`)
     """
 
     reward_kwargs_keys = PT_REWARD_KWARGS
@@ -266,13 +261,7 @@ class PreferenceTransformerRewardModel(PreferenceRewardModel):
         dropout: float = 0.1,
         attn_dropout: float = 0.0,
         max_length: int = 1000,
-        learning_rate: float = 3e-4,
-        weight_decay: float = 0.0,
-        batch_size: int = 64,
-        mode: ModeOrAuto = "auto",
-        segment_length: int | None = None,
-        device: th.device | str = "auto",
-        seed: int | None = None,
+        **kwargs: Unpack[RewardModelOptions],
     ) -> None:
         for name, value in (("embed_dim", embed_dim), ("n_layers", n_layers), ("n_heads", n_heads)):
             if int(value) < 1:
@@ -288,9 +277,7 @@ class PreferenceTransformerRewardModel(PreferenceRewardModel):
         self.attn_dim, self.dropout, self.max_length = int(attn_dim), float(dropout), int(max_length)
         self.attn_dropout = float(attn_dropout)
         self.n_ensemble = 1
-        self._init_common(
-            observation_space, action_space, learning_rate, weight_decay, batch_size, mode, segment_length, device, seed
-        )
+        self._init_common(observation_space, action_space, kwargs)
 
     def _build_net(self) -> nn.Module:
         return PreferenceTransformer(
