@@ -6,6 +6,11 @@ step counts follow from them, so ``-n 600`` and ``-n 100000`` explore the same s
 read from ``trial.user_attrs["n_timesteps"]`` (set by :class:`sb3_cpl.zoo.experiment.ExperimentManager` before
 sampling) or ``additional_args["n_timesteps"]``. For PPO-RLHF ``-n`` counts online transitions and both phases
 run before them (gradient steps on the dataset), sized by the same fractions of ``-n``.
+
+Every sampler takes rl-zoo3's arguments ``(trial, n_actions, n_envs, additional_args)``: the optuna trial, the size
+of the action space and the number of envs (unused: the offline algorithms do not act, and PPO-RLHF's rollout is
+``n_steps * n_envs``), and rl-zoo3's extra arguments (``n_timesteps`` when given); it returns the constructor's
+keyword arguments.
 """
 
 from __future__ import annotations
@@ -52,14 +57,17 @@ def fraction_steps(fraction: float, n_timesteps: int, at_least: int = 0) -> int:
     return max(at_least, int(round(fraction * n_timesteps)))
 
 
-def sample_cpl_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """CPL: alpha, lambda (contrastive bias), learning rate, BC share of the budget (0-50%), batch size, EMA decay.
+def _iql_params(trial: Any) -> dict[str, Any]:
+    """IQL's learning rate, expectile and advantage temperature (P-IQL, PT, IPL)."""
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
+        "expectile": trial.suggest_float("expectile", 0.5, 0.95),
+        "beta": trial.suggest_float("beta", 0.1, 10.0, log=True),
+    }
 
-    :param trial: the optuna trial
-    :param n_actions: size of the action space (unused)
-    :param n_envs: number of envs (unused: training is offline)
-    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
-    """
+
+def sample_cpl_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """CPL: alpha, lambda (contrastive bias), learning rate, BC share of the budget (0-50%), batch size, EMA decay."""
     n = budget(trial, additional_args)
     return {
         "alpha": trial.suggest_float("alpha", 0.01, 1.0, log=True),
@@ -74,13 +82,7 @@ def sample_cpl_params(trial: Any, n_actions: int, n_envs: int, additional_args: 
 def sample_sft_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """SFT: learning rate, batch size, which segments it clones (the preferred ones or all), the share of the budget
     spent on BC of all segments first (0-50%, the paper code's pretraining), EMA decay: the same knobs as CPL's sampler
-    where SFT has them.
-
-    :param trial: the optuna trial
-    :param n_actions: size of the action space (unused)
-    :param n_envs: number of envs (unused)
-    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
-    """
+    where SFT has them."""
     n = budget(trial, additional_args)
     return {
         "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
@@ -92,40 +94,20 @@ def sample_sft_params(trial: Any, n_actions: int, n_envs: int, additional_args: 
 
 
 def sample_piql_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """P-IQL: reward-model share of the budget (5-50%), learning rate, expectile, inverse temperature, batch size.
-
-    :param trial: the optuna trial
-    :param n_actions: size of the action space (unused)
-    :param n_envs: number of envs (unused)
-    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
-    """
-    n = budget(trial, additional_args)
+    """P-IQL: reward-model share of the budget (5-50%), learning rate, expectile, inverse temperature, batch size."""
     return {
-        "reward_steps": phase_steps(trial, "reward", n, 0.05, 0.5, at_least=1),
-        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
-        "expectile": trial.suggest_float("expectile", 0.5, 0.95),
-        "beta": trial.suggest_float("beta", 0.1, 10.0, log=True),
+        "reward_steps": phase_steps(trial, "reward", budget(trial, additional_args), 0.05, 0.5, at_least=1),
+        **_iql_params(trial),
         "batch_size": trial.suggest_categorical("batch_size", [16, 32, 64, 96]),
     }
 
 
 def sample_pt_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """PT: reward-model share of the budget (5-50%), its size and learning rate, IQL's learning rate, expectile,
-    inverse temperature, batch size.
-
-    :param trial: the optuna trial
-    :param n_actions: size of the action space (unused)
-    :param n_envs: number of envs (unused)
-    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
-    """
-    n = budget(trial, additional_args)
+    inverse temperature, batch size."""
     embed_dim = trial.suggest_categorical("embed_dim", [32, 64, 128])
     return {
-        "reward_steps": phase_steps(trial, "reward", n, 0.05, 0.5, at_least=1),
-        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
-        "expectile": trial.suggest_float("expectile", 0.5, 0.95),
-        "beta": trial.suggest_float("beta", 0.1, 10.0, log=True),
-        "batch_size": trial.suggest_categorical("batch_size", [16, 32, 64, 96]),
+        **sample_piql_params(trial, n_actions, n_envs, additional_args),
         "reward_kwargs": {
             "embed_dim": embed_dim,
             "attn_dim": embed_dim,
@@ -137,13 +119,7 @@ def sample_pt_params(trial: Any, n_actions: int, n_envs: int, additional_args: d
 
 def sample_ppo_rlhf_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """PPO-RLHF: KL weight, reward-model and BC steps (each 0-20% of ``-n``; at least one reward step),
-    PPO's learning rate, rollout length, entropy bonus.
-
-    :param trial: the optuna trial
-    :param n_actions: size of the action space (unused)
-    :param n_envs: number of envs (``n_steps * n_envs`` is a rollout)
-    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
-    """
+    PPO's learning rate, rollout length, entropy bonus."""
     n = budget(trial, additional_args)
     return {
         "beta_kl": trial.suggest_float("beta_kl", 0.01, 5.0, log=True),
@@ -156,13 +132,7 @@ def sample_ppo_rlhf_params(trial: Any, n_actions: int, n_envs: int, additional_a
 
 
 def sample_ppl_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """PPL: alpha, the KL weight beta, lambda, the KL discount, learning rate, BC share of the budget (0-50%), batch.
-
-    :param trial: the optuna trial
-    :param n_actions: size of the action space (unused)
-    :param n_envs: number of envs (unused: training is offline)
-    :param additional_args: rl-zoo3's extra arguments (``n_timesteps`` when given)
-    """
+    """PPL: alpha, the KL weight beta, lambda, the KL discount, learning rate, BC share of the budget (0-50%), batch."""
     n = budget(trial, additional_args)
     return {
         "alpha": trial.suggest_float("alpha", 0.005, 0.5, log=True),
@@ -176,18 +146,10 @@ def sample_ppl_params(trial: Any, n_actions: int, n_envs: int, additional_args: 
 
 
 def sample_ipl_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """IPL: the chi^2 weight c, learning rate, expectile, advantage temperature, batch size.
-
-    :param trial: the optuna trial
-    :param n_actions: size of the action space (unused)
-    :param n_envs: number of envs (unused)
-    :param additional_args: rl-zoo3's extra arguments (unused)
-    """
+    """IPL: the chi^2 weight c, learning rate, expectile, advantage temperature, batch size."""
     return {
         "chi2_coef": trial.suggest_float("chi2_coef", 0.1, 10.0, log=True),
-        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
-        "expectile": trial.suggest_float("expectile", 0.5, 0.95),
-        "beta": trial.suggest_float("beta", 0.1, 10.0, log=True),
+        **_iql_params(trial),
         "batch_size": trial.suggest_categorical("batch_size", [8, 16, 32, 64]),
     }
 
