@@ -9,7 +9,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
@@ -23,7 +23,17 @@ MultiInputPolicy = MultiInputPreferencePolicy
 
 
 class _CriticBase(BaseModel):
-    """Own features extractor + MLP heads; the optimizer is built here, as in :class:`PreferencePolicy`."""
+    """Own features extractor + MLP heads; the optimizer is built here, as in :class:`PreferencePolicy`.
+
+    :param observation_space: observation space
+    :param action_space: action space
+    :param lr_schedule: learning-rate schedule (sets the optimizer's initial learning rate)
+    :param net_arch: hidden layer sizes
+    :param activation_fn: activation after each hidden layer
+    :param kwargs: SB3's :class:`~stable_baselines3.common.policies.BaseModel` options, with its defaults:
+        ``features_extractor_class``, ``features_extractor_kwargs``, ``normalize_images``, ``optimizer_class``,
+        ``optimizer_kwargs`` (:func:`iql_critics` gives the actor's)
+    """
 
     def __init__(
         self,
@@ -32,21 +42,9 @@ class _CriticBase(BaseModel):
         lr_schedule: Schedule,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
-        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
-        features_extractor_kwargs: dict[str, Any] | None = None,
-        normalize_images: bool = True,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            observation_space,
-            action_space,
-            features_extractor_class,
-            features_extractor_kwargs,
-            normalize_images=normalize_images,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
-        )
+        super().__init__(observation_space, action_space, **kwargs)
         self.net_arch = [256, 256] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
         self.features_extractor = self.make_features_extractor()
@@ -69,7 +67,7 @@ class TwinQNetwork(_CriticBase):
     Discrete actions: one output per action, the taken one gathered.
 
     :param n_critics: number of Q-functions (paper: 2, the minimum is the target)
-    (other parameters as :class:`ValueNetwork`)
+    (other parameters as :class:`_CriticBase`)
     """
 
     def __init__(self, *args: Any, n_critics: int = 2, **kwargs: Any) -> None:
@@ -104,19 +102,7 @@ class TwinQNetwork(_CriticBase):
 
 
 class ValueNetwork(_CriticBase):
-    """State value ``V(s)``: features extractor + MLP.
-
-    :param observation_space: observation space
-    :param action_space: action space
-    :param lr_schedule: learning-rate schedule (sets the optimizer's initial learning rate)
-    :param net_arch: hidden layer sizes
-    :param activation_fn: activation after each hidden layer
-    :param features_extractor_class: SB3 features extractor
-    :param features_extractor_kwargs: its keyword arguments
-    :param normalize_images: divide image observations by 255
-    :param optimizer_class: optimizer
-    :param optimizer_kwargs: its keyword arguments (besides the learning rate)
-    """
+    """State value ``V(s)``: features extractor + MLP (parameters as :class:`_CriticBase`)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
