@@ -29,7 +29,7 @@ from stable_baselines3.common.utils import get_device
 from torch import nn
 from typing_extensions import Unpack
 
-from sb3_cpl.common.checks import check_finite_loss, check_keywords
+from sb3_cpl.common.checks import check_finite_loss, check_integer, check_keywords, check_number
 from sb3_cpl.common.losses import cpl_loss, preference_accuracy
 from sb3_cpl.common.sampler import MODES, Mode, ModeOrAuto, PreferenceBatch, PreferenceSampler, make_samplers, resolve_mode
 from sb3_cpl.common.utils import nanmean, scale_action
@@ -218,12 +218,9 @@ class PreferenceRewardModel:
             raise ValueError(f"{name} supports Box and Discrete observation spaces, got {observation_space}")
         if not isinstance(action_space, (spaces.Box, spaces.Discrete)):
             raise ValueError(f"{name} supports Box and Discrete action spaces, got {action_space}")
-        if not learning_rate > 0:
-            raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
-        if weight_decay < 0:
-            raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        check_number("learning_rate", learning_rate, 0.0, low_open=True)
+        check_number("weight_decay", weight_decay, 0.0)
+        check_integer("batch_size", batch_size, 1)
         if mode != "auto" and mode not in MODES:
             raise ValueError(f"mode must be 'auto' or one of {MODES}, got {mode!r}")
         self.observation_space = observation_space
