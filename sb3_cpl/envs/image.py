@@ -35,11 +35,14 @@ import subprocess
 import sys
 import weakref
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypedDict
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from typing_extensions import Unpack
+
+from sb3_cpl.common.checks import check_keywords
 
 # the image ids are parsed with the other Meta-World ids in sb3_cpl.envs.metaworld (re-exported here)
 from sb3_cpl.envs.metaworld import (
@@ -61,6 +64,7 @@ __all__ = [
     "PAPER_CAMERA_FOVY",
     "PAPER_CAMERA_POS",
     "PAPER_IMAGE_SIZE",
+    "CameraOptions",
     "MetaWorldCamera",
     "MetaWorldImageEnv",
     "all_image_env_ids",
@@ -79,6 +83,28 @@ PAPER_CAMERA = "corner2"
 PAPER_CAMERA_POS: tuple[float, float, float] = (1.5, -0.35, 1.1)
 PAPER_CAMERA_FOVY = 20.0
 PAPER_IMAGE_SIZE = 64
+
+
+class CameraOptions(TypedDict, total=False):
+    """How :class:`MetaWorldCamera` renders (the image options but ``frame_stack``; defaults :data:`IMAGE_DEFAULTS`)."""
+
+    #: image width in pixels
+    width: int
+    #: image height in pixels
+    height: int
+    #: name of a camera of the model (Meta-World: ``corner``, ``corner2``, ..., ``topview``)
+    camera: str
+    #: new position of the camera (None: keep the model's)
+    camera_pos: Sequence[float] | None
+    #: new vertical field of view in degrees (None: keep the model's)
+    camera_fovy: float | None
+    #: make the goal sites (``goal`` and the task's target sites) transparent
+    hide_goal: bool
+    #: turn the image by 180 degrees (the corner cameras of Meta-World are mounted upside down)
+    upright: bool
+    #: no shadows, reflections or skybox (much faster software rendering; other pixels)
+    fast_render: bool
+
 
 #: The image options (keyword arguments of :class:`MetaWorldImageEnv` besides those of :class:`MetaWorldEnv`)
 #: and their defaults, the paper's. Image datasets record them; they are part of the dataset cache key.
@@ -181,37 +207,23 @@ class MetaWorldCamera:
     be built before worker processes fork).
 
     :param env: the Meta-World environment (its MuJoCo model is modified: camera and goal-site colours)
-    :param width: image width in pixels
-    :param height: image height in pixels
-    :param camera: name of a camera of the model (Meta-World: ``corner``, ``corner2``, ..., ``topview``)
-    :param camera_pos: new position of the camera (None: keep the model's)
-    :param camera_fovy: new vertical field of view in degrees (None: keep the model's)
-    :param hide_goal: make the goal sites (``goal`` and the task's target sites) transparent
-    :param upright: turn the image by 180 degrees (the corner cameras of Meta-World are mounted upside down)
-    :param fast_render: no shadows, reflections or skybox (much faster software rendering; other pixels)
+    :param options: how it renders (:class:`CameraOptions`; the paper's camera by default, :data:`IMAGE_DEFAULTS`)
     """
 
-    def __init__(
-        self,
-        env: MetaWorldEnv,
-        width: int = PAPER_IMAGE_SIZE,
-        height: int = PAPER_IMAGE_SIZE,
-        camera: str = PAPER_CAMERA,
-        camera_pos: Sequence[float] | None = PAPER_CAMERA_POS,
-        camera_fovy: float | None = PAPER_CAMERA_FOVY,
-        hide_goal: bool = True,
-        upright: bool = True,
-        fast_render: bool = False,
-    ) -> None:
+    def __init__(self, env: MetaWorldEnv, **options: Unpack[CameraOptions]) -> None:
         import mujoco
 
+        opts = {k: v for k, v in {**IMAGE_DEFAULTS, **options}.items() if k != "frame_stack"}
+        check_keywords("MetaWorldCamera.__init__", options, opts)
+        width, height, camera = opts["width"], opts["height"], opts["camera"]
+        camera_pos, camera_fovy = opts["camera_pos"], opts["camera_fovy"]
         if width < 1 or height < 1:
             raise ValueError(f"width and height must be >= 1, got {width}x{height}")
         self._mujoco = mujoco
         self.env = env
         self.width, self.height = int(width), int(height)
-        self.upright = bool(upright)
-        self.fast_render = bool(fast_render)
+        self.upright = bool(opts["upright"])
+        self.fast_render = bool(opts["fast_render"])
         mw = env.unwrapped_metaworld
         self.model, self.data = mw.model, mw.data
         self.camera_id = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera))
@@ -227,7 +239,7 @@ class MetaWorldCamera:
             if not 0 < camera_fovy < 180:
                 raise ValueError(f"camera_fovy must lie in (0, 180) degrees, got {camera_fovy}")
             self.model.cam_fovy[self.camera_id] = float(camera_fovy)
-        self.hide_goal = bool(hide_goal)
+        self.hide_goal = bool(opts["hide_goal"])
         self._goal_hidden = False
         self._renderer: Any = None
 
@@ -304,8 +316,7 @@ def image_options(**overrides: Any) -> dict[str, Any]:
 
 def camera_for(env: MetaWorldEnv, options: dict[str, Any]) -> MetaWorldCamera:
     """A :class:`MetaWorldCamera` on ``env`` from image options (:func:`image_options`; ``frame_stack`` is ignored)."""
-    kw = {k: v for k, v in options.items() if k != "frame_stack"}
-    return MetaWorldCamera(env, **kw)
+    return MetaWorldCamera(env, **{k: v for k, v in options.items() if k != "frame_stack"})
 
 
 # ---------------------------------------------------------------------- the environment
