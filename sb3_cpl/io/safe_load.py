@@ -12,7 +12,7 @@ An SB3 ``.zip`` holds
 - ``pytorch_variables.pth`` and one ``<name>.pth`` per state dict (``policy``, ``policy.optimizer``, ...),
   which SB3 already reads with ``torch.load(weights_only=True)``.
 
-:func:`load_safe` parses ``data`` as JSON and never decodes a ``:serialized:`` entry: the spaces come from the
+:meth:`ModelFileMixin.load_safe` parses ``data`` as JSON and never decodes a ``:serialized:`` entry: the spaces come from the
 env you pass (checked against the types, shapes, dtypes and bounds the file records in plain JSON), the policy
 class is recognised among the algorithm's ``policy_aliases`` from the plain description SB3 stores next to the
 pickle, the learning rate is the saved float (a schedule is replaced by the optimizer's last learning rate,
@@ -576,34 +576,6 @@ def _last_learning_rate(params: dict[str, Any]) -> float | None:
         return None
 
 
-def load_safe(
-    algo_cls: type[SelfAlgo],
-    path: str | os.PathLike,
-    env: GymEnv | str,
-    device: th.device | str = "auto",
-    custom_objects: dict[str, Any] | None = None,
-    policy: str | type[BasePolicy] | None = None,
-) -> SelfAlgo:
-    """Load a model saved by ``algo_cls`` (CPL, SFT, P-IQL, PPO-RLHF) without unpickling anything.
-
-    :param algo_cls: the algorithm class the file was saved by
-    :param path: the ``.zip`` file (``.zip`` may be left out)
-    :param env: the environment (or its gymnasium id) the model was trained for; it gives the spaces
-    :param device: device to load the networks on
-    :param custom_objects: values to use for ``data`` entries (never read from the file when given here), e.g.
-        ``{"learning_rate": schedule}`` to continue training on a schedule, or ``{"policy_kwargs": {...}}``
-    :param policy: the policy class or alias, when it cannot be recognised from the file
-    :return: the model, with the weights, optimizer states and hyperparameters of the file
-    :raises UnsafeModelError: without an env, when the env's spaces differ from the model's, when the file was
-        saved by another algorithm, or when something it needs exists only pickled
-    """
-    if env is None:
-        raise UnsafeModelError(
-            f"{algo_cls.__name__}.load_safe needs the env (or its id): the saved spaces exist only pickled in the file"
-        )
-    return load_plain(algo_cls, path, env, device, custom_objects, policy)
-
-
 def load_plain(
     algo_cls: type[SelfAlgo],
     path: str | os.PathLike | io.BufferedIOBase,
@@ -614,7 +586,8 @@ def load_plain(
     refuse_pickles: bool = False,
     print_system_info: bool = False,
 ) -> SelfAlgo:
-    """:func:`load_safe`, with the spaces rebuilt from the file's plain description when ``env`` is None.
+    """A model saved by ``algo_cls`` loaded without unpickling anything (:meth:`ModelFileMixin.load_safe`), with the
+    spaces rebuilt from the file's plain description when ``env`` is None.
 
     :param algo_cls: the algorithm class the file was saved by
     :param path: the ``.zip`` file (``.zip`` may be left out), or a file object
@@ -625,7 +598,8 @@ def load_plain(
     :param policy: the policy class or alias, when it cannot be recognised from the file
     :param refuse_pickles: refuse a pickled ``data`` entry that is not rebuilt (else it is skipped with a warning)
     :param print_system_info: print the system info the file records
-    :raises UnsafeModelError: as :func:`load_safe`, and for an entry that exists only pickled when ``refuse_pickles``
+    :raises UnsafeModelError: as :meth:`ModelFileMixin.load_safe`, and for an entry that exists only pickled when
+        ``refuse_pickles``
     """
     file_obj = path if isinstance(path, io.BufferedIOBase) else None
     zip_path: Any = getattr(path, "name", "<file object>") if file_obj is not None else existing_zip(path)  # type: ignore[arg-type]
@@ -798,16 +772,24 @@ class ModelFileMixin:
         """Load a saved model without unpickling anything (for files you do not trust).
 
         SB3's :meth:`load` unpickles (cloudpickle) the ``:serialized:`` entries of the zip's ``data``; this
-        reads only its plain JSON, takes the spaces from ``env`` and loads the weights with ``weights_only=True``.
-        See :func:`sb3_cpl.io.safe_load.load_safe`.
+        reads only its plain JSON, takes the spaces from ``env`` and loads the weights with ``weights_only=True``
+        (:func:`load_plain`).
 
         :param path: the ``.zip`` file (``.zip`` may be left out)
-        :param env: the environment (or its id) the model was trained for: it gives the spaces
+        :param env: the environment (or its gymnasium id) the model was trained for; it gives the spaces
         :param device: device to load the networks on
-        :param custom_objects: values for entries that only exist pickled (e.g. a learning-rate schedule)
+        :param custom_objects: values to use for ``data`` entries (never read from the file when given here), e.g.
+            ``{"learning_rate": schedule}`` to continue training on a schedule, or ``{"policy_kwargs": {...}}``
         :param policy: the policy class or alias, when it cannot be recognised from the file
+        :return: the model, with the weights, optimizer states and hyperparameters of the file
+        :raises UnsafeModelError: without an env, when the env's spaces differ from the model's, when the file was
+            saved by another algorithm, or when something it needs exists only pickled
         """
-        return load_safe(cls, path, env, device=device, custom_objects=custom_objects, policy=policy)
+        if env is None:
+            raise UnsafeModelError(
+                f"{cls.__name__}.load_safe needs the env (or its id): the saved spaces exist only pickled in the file"
+            )
+        return load_plain(cls, path, env, device, custom_objects, policy)
 
     def _before_save(self) -> None:
         """Hook: called by :meth:`save` before anything is written."""
@@ -837,7 +819,6 @@ __all__ = [
     "check_layer_sizes",
     "constructor_names",
     "load_plain",
-    "load_safe",
     "signature_names",
     "space_from_file",
 ]
