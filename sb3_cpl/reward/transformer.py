@@ -127,6 +127,10 @@ class CausalBlock(nn.Module):
         return x + self.resid_drop(self.mlp(self.ln_mlp(x)))
 
 
+#: the sizes of a :class:`CausalTransformer` besides its inputs' (what :class:`PreferenceTransformer` passes on)
+CAUSAL_TRANSFORMER_KEYS = ("embed_dim", "n_layers", "n_heads", "dropout", "max_length", "attn_dropout")
+
+
 class CausalTransformer(nn.Module):
     """Context vectors ``x_t`` of a segment's (s, a) tokens: embeddings + timestep embedding, GPT-2 style causal blocks.
 
@@ -175,30 +179,20 @@ class CausalTransformer(nn.Module):
 class PreferenceTransformer(nn.Module):
     """Causal transformer + preference attention over segments of a Box / Discrete observation and action space.
 
-    (parameters as :class:`CausalTransformer`, plus ``attn_dim`` of :class:`PreferenceAttention`)
+    :param observation_space: the observation space (Box or Discrete)
+    :param action_space: the action space (Box or Discrete)
+    :param attn_dim: query/key size of the :class:`PreferenceAttention` layer
+    :param transformer: the :class:`CausalTransformer`'s sizes but the input ones (:data:`CAUSAL_TRANSFORMER_KEYS`)
     """
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        embed_dim: int,
-        n_layers: int,
-        n_heads: int,
-        attn_dim: int,
-        dropout: float,
-        max_length: int,
-        attn_dropout: float = 0.0,
-    ) -> None:
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, attn_dim: int, **transformer: Any) -> None:
         super().__init__()
         self.observation_space = observation_space
         self.action_space = action_space
         self.n_actions = int(action_space.n) if isinstance(action_space, spaces.Discrete) else 0
         act_dim = self.n_actions or get_action_dim(action_space)
-        self.transformer = CausalTransformer(
-            get_flattened_obs_dim(observation_space), act_dim, embed_dim, n_layers, n_heads, dropout, max_length, attn_dropout
-        )
-        self.attention = PreferenceAttention(embed_dim, attn_dim)
+        self.transformer = CausalTransformer(get_flattened_obs_dim(observation_space), act_dim, **transformer)
+        self.attention = PreferenceAttention(transformer["embed_dim"], attn_dim)
 
     def inputs(self, obs: th.Tensor, action: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """(S, L, obs_dim) and (S, L, act_dim) float inputs from (S, L, \\*obs_shape) / (S, L, \\*act_shape) tensors."""
@@ -280,28 +274,11 @@ class PreferenceTransformerRewardModel(PreferenceRewardModel):
         self._init_common(observation_space, action_space, kwargs)
 
     def _build_net(self) -> nn.Module:
-        return PreferenceTransformer(
-            self.observation_space,
-            self.action_space,
-            self.embed_dim,
-            self.n_layers,
-            self.n_heads,
-            self.attn_dim,
-            self.dropout,
-            self.max_length,
-            self.attn_dropout,
-        )
+        sizes = {key: getattr(self, key) for key in CAUSAL_TRANSFORMER_KEYS}
+        return PreferenceTransformer(self.observation_space, self.action_space, self.attn_dim, **sizes)
 
     def config(self) -> dict[str, Any]:
-        return self._common_config() | {
-            "embed_dim": self.embed_dim,
-            "n_layers": self.n_layers,
-            "n_heads": self.n_heads,
-            "attn_dim": self.attn_dim,
-            "dropout": self.dropout,
-            "attn_dropout": self.attn_dropout,
-            "max_length": self.max_length,
-        }
+        return self._common_config() | {key: getattr(self, key) for key in (*CAUSAL_TRANSFORMER_KEYS, "attn_dim")}
 
     def __repr__(self) -> str:
         return (
