@@ -314,6 +314,16 @@ _RATINGS = _Kind(
 )
 
 
+def _answer_fields(row: Any) -> dict[str, Any]:
+    """The fields every answer (a label or a rating) has, from its row."""
+    return {
+        "labeler": row.labeler,
+        "created": float(row.created),
+        "response_ms": None if row.response_ms is None else float(row.response_ms),
+        "batch": row.batch,
+    }
+
+
 class _LeasedFeedback:
     """The SQL a kind of feedback shares (:data:`_COMPARISONS`, :data:`_RATINGS`): items leased to one labeler at a
     time until they have ``overlap`` answers from different labelers."""
@@ -698,10 +708,7 @@ class RatingsMixin(_LeasedFeedback):
             "data_path": row.data_path,
             "segment": int(row.segment),
             "score": None if row.score is None else int(row.score),
-            "labeler": row.labeler,
-            "created": float(row.created),
-            "response_ms": None if row.response_ms is None else float(row.response_ms),
-            "batch": row.batch,
+            **_answer_fields(row),
         }
 
     def ratings(self, batch: str | None = None, data_path: str | os.PathLike | None = None) -> list[dict[str, Any]]:
@@ -1036,10 +1043,7 @@ class LabelStore(RatingsMixin):
             "first": int(row.first),
             "second": int(row.second),
             "choice": row.choice,
-            "labeler": row.labeler,
-            "created": float(row.created),
-            "response_ms": None if row.response_ms is None else float(row.response_ms),
-            "batch": row.batch,
+            **_answer_fields(row),
         }
 
     def labels(self, batch: str | None = None, data_path: str | os.PathLike | None = None) -> list[dict[str, Any]]:
