@@ -34,7 +34,7 @@ import random
 import secrets
 import sqlite3
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -288,6 +288,7 @@ class _Kind:
     answer: str  # an answer in a message: "label", "rating"
     done_by: str  # "labeler {labeler!r} already <done_by> {item_id}"
     skip: Any  # whether an answer is a skip, as an SQL condition
+    fields: Callable[[Any], dict[str, Any]]  # the kind's own fields of an answer, from its row (see _answer_dict)
 
 
 _COMPARISONS = _Kind(
@@ -300,6 +301,7 @@ _COMPARISONS = _Kind(
     answer="label",
     done_by="labelled query",
     skip=labels_table.c.choice == "skip",
+    fields=lambda row: {"first": int(row.first), "second": int(row.second), "choice": row.choice},
 )
 _RATINGS = _Kind(
     items=rating_items_table,
@@ -311,12 +313,18 @@ _RATINGS = _Kind(
     answer="rating",
     done_by="rated item",
     skip=ratings_table.c.score.is_(None),
+    fields=lambda row: {"segment": int(row.segment), "score": None if row.score is None else int(row.score)},
 )
 
 
-def _answer_fields(row: Any) -> dict[str, Any]:
-    """The fields every answer (a label or a rating) has, from its row."""
+def _answer_dict(kind: _Kind, row: Any) -> dict[str, Any]:
+    """An answer (a label or a rating) as :meth:`LabelStore.labels` / :meth:`LabelStore.ratings` return it: its id,
+    its item's, the data file, the kind's own fields, then those every answer has."""
     return {
+        f"{kind.answer}_id": int(row.id),
+        kind.fk: int(getattr(row, kind.fk)),
+        "data_path": row.data_path,
+        **kind.fields(row),
         "labeler": row.labeler,
         "created": float(row.created),
         "response_ms": None if row.response_ms is None else float(row.response_ms),
@@ -331,6 +339,52 @@ class _LeasedFeedback:
     engine: Any
     dialect: str
     lease_s: float
+
+    def _add_items(
+        self, kind: _Kind, key: str, rows: list[dict[str, Any]], now: float, batch: str | None, if_new: bool, what: str
+    ) -> list[int]:
+        """Insert ``rows`` into the items of ``kind`` for the data file ``key`` (its digest recorded in the same
+        transaction); their ids, in order.
+
+        :param kind: which items
+        :param key: the data file (:func:`_data_key`)
+        :param rows: the items' columns
+        :param now: the time they are added at (unix s)
+        :param batch: with ``if_new``: the batch checked (None: any)
+        :param if_new: add nothing when the file has items of ``kind`` already, checked in the transaction that
+            inserts (SQLite: ``BEGIN IMMEDIATE`` holds the write lock already; PostgreSQL: a lock per data file)
+        :param what: the items in a message (``queries``, ``items``)
+        :raises FileNotFoundError: when the data file does not exist (an item is bound to its segments by its digest)
+        """
+        digest = _file_digest(key)
+        if digest is None:
+            raise FileNotFoundError(f"{key}: no such data file: write the segments file before adding its {what}")
+        items = kind.items
+        ids: list[int] = []
+        with self.engine.begin() as conn:
+            self._record_digest(conn, key, digest, now)
+            if if_new:
+                if self.dialect == "postgresql":
+                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _lock_key(items.name, key)})
+                cond = [items.c.data_path == key] + ([] if batch is None else [items.c.batch == batch])
+                if conn.execute(sa.select(items.c.id).where(*cond).limit(1)).first() is not None:
+                    return []
+            for chunk in range(0, len(rows), 1000):
+                result = conn.execute(
+                    items.insert().returning(items.c.id, sort_by_parameter_order=True), rows[chunk : chunk + 1000]
+                )
+                ids.extend(int(r[0]) for r in result)
+        return ids
+
+    def _record_digest(self, conn: Any, key: str, digest: str, now: float) -> None:
+        """Keep a data file's arrays digest from its first queries or items (the first writer's stays: an insert two
+        first writers cannot race); refuse a file whose digest changed since."""
+        insert = sqlite_insert if self.dialect == "sqlite" else postgresql_insert
+        row = dict(data_path=key, digest=digest, created=now)
+        conn.execute(insert(data_files_table).values(**row).on_conflict_do_nothing(index_elements=["data_path"]))
+        known = conn.execute(sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)).scalar_one()
+        if known != digest:
+            raise ValueError(_changed(key, known, digest))
 
     def _open(self, kind: _Kind, labeler: str, batch: str | None, now: float, exclude: Iterable[int] = ()) -> Any:
         items, ans = kind.items, kind.answers
@@ -489,8 +543,8 @@ class _LeasedFeedback:
         shown = [items.c[c] for c in (*kind.shown, "batch")]
         return sa.select(ans, *shown).join(items, items.c.id == ans.c[kind.fk])
 
-    def _undo_last(self, kind: _Kind, labeler: str, batch: str | None) -> Any:
-        """Delete the labeler's most recent answer and lease its item back to them; its row (None: they had none)."""
+    def _undo_last(self, kind: _Kind, labeler: str, batch: str | None) -> dict[str, Any] | None:
+        """Delete the labeler's most recent answer and lease its item back to them; the answer (None: they had none)."""
         items, ans, fk, n = kind.items, kind.answers, kind.fk, kind.count
         with self.engine.begin() as conn:
             stmt = self._answers_stmt(kind).where(ans.c.labeler == labeler).order_by(ans.c.id.desc()).limit(1)
@@ -509,9 +563,9 @@ class _LeasedFeedback:
             free = sa.or_(items.c.lease_holder.is_(None), items.c.lease_holder == labeler, items.c.lease_expires < now)
             lease = {"lease_holder": labeler, "lease_expires": now + self.lease_s}
             conn.execute(items.update().where(items.c.id == item_id, free).values(**lease))
-        return row
+        return _answer_dict(kind, row)
 
-    def _answers(self, kind: _Kind, batch: str | None, data_path: str | os.PathLike | None) -> list[Any]:
+    def _answers(self, kind: _Kind, batch: str | None, data_path: str | os.PathLike | None) -> list[dict[str, Any]]:
         items = kind.items
         stmt = self._answers_stmt(kind)
         if batch is not None:
@@ -519,7 +573,7 @@ class _LeasedFeedback:
         if data_path is not None:
             stmt = stmt.where(items.c.data_path == _data_key(data_path))
         with self.engine.connect() as conn:
-            return list(conn.execute(stmt.order_by(kind.answers.c.id)))
+            return [_answer_dict(kind, row) for row in conn.execute(stmt.order_by(kind.answers.c.id))]
 
     def _progress(self, kind: _Kind, batch: str | None, labeler: str | None, detail: bool) -> dict[str, int]:
         items, ans, n = kind.items, kind.answers, kind.count
@@ -580,26 +634,8 @@ class RatingsMixin(_LeasedFeedback):
         if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer) or (arr < 0).any() or (arr > _MAX_INT).any():
             raise ValueError(f"segments must be a 1-D array of indices >= 0, found shape {arr.shape} dtype {arr.dtype}")
         key, name, now = _data_key(data_path), batch or "", time.time()
-        digest = _file_digest(key)
-        if digest is None:
-            raise FileNotFoundError(f"{key}: no such data file: write the segments file before adding its items")
         rows = [{"data_path": key, "segment": int(i), "batch": name, "created": now} for i in arr.tolist()]
-        ids: list[int] = []
-        items = rating_items_table
-        with self.engine.begin() as conn:
-            self._record_digest(conn, key, digest, now)  # type: ignore[attr-defined]
-            if if_new:
-                if self.dialect == "postgresql":
-                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _lock_key("rating_items", key)})
-                cond = [items.c.data_path == key] + ([] if batch is None else [items.c.batch == name])
-                if conn.execute(sa.select(items.c.id).where(*cond).limit(1)).first() is not None:
-                    return []
-            for chunk in range(0, len(rows), 1000):
-                result = conn.execute(
-                    items.insert().returning(items.c.id, sort_by_parameter_order=True), rows[chunk : chunk + 1000]
-                )
-                ids.extend(int(r[0]) for r in result)
-        return ids
+        return self._add_items(_RATINGS, key, rows, now, batch, if_new, "items")
 
     @staticmethod
     def _item_dict(row: Any) -> dict[str, Any]:
@@ -697,19 +733,7 @@ class RatingsMixin(_LeasedFeedback):
 
         :return: the deleted rating (as in :meth:`ratings`) or None when the labeler has none
         """
-        row = self._undo_last(_RATINGS, labeler, batch)
-        return None if row is None else self._rating_dict(row)
-
-    @staticmethod
-    def _rating_dict(row: Any) -> dict[str, Any]:
-        return {
-            "rating_id": int(row.id),
-            "item_id": int(row.item_id),
-            "data_path": row.data_path,
-            "segment": int(row.segment),
-            "score": None if row.score is None else int(row.score),
-            **_answer_fields(row),
-        }
+        return self._undo_last(_RATINGS, labeler, batch)
 
     def ratings(self, batch: str | None = None, data_path: str | os.PathLike | None = None) -> list[dict[str, Any]]:
         """All ratings, oldest first.
@@ -719,7 +743,7 @@ class RatingsMixin(_LeasedFeedback):
         :return: dicts with ``rating_id, item_id, data_path, segment, score`` (1-5, None for a skip), ``labeler,
             created`` (unix s), ``response_ms, batch``
         """
-        return [self._rating_dict(r) for r in self._answers(_RATINGS, batch, data_path)]
+        return self._answers(_RATINGS, batch, data_path)
 
     def rating_progress(self, batch: str | None = None, labeler: str | None = None) -> dict[str, int]:
         """Counts of rating items, as :meth:`LabelStore.progress` counts queries (``labelled``: done items with a
@@ -855,35 +879,7 @@ class LabelStore(RatingsMixin):
             {"data_path": key, "first": int(a), "second": int(b), "batch": name, "priority": float(p), "created": now}
             for (a, b), p in zip(arr.tolist(), prio.tolist())
         ]
-        ids: list[int] = []
-        digest = _file_digest(key)
-        if digest is None:  # a query is bound to the segments by the file's digest, so the file must exist first
-            raise FileNotFoundError(f"{key}: no such data file: write the segments file before adding its queries")
-        with self.engine.begin() as conn:
-            self._record_digest(conn, key, digest, now)
-            if if_new:  # SQLite: BEGIN IMMEDIATE holds the write lock already; PostgreSQL: a lock per data file
-                if self.dialect == "postgresql":
-                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _lock_key("queries", key)})
-                cond = [queries_table.c.data_path == key] + ([] if batch is None else [queries_table.c.batch == name])
-                if conn.execute(sa.select(queries_table.c.id).where(*cond).limit(1)).first() is not None:
-                    return []
-            for chunk in range(0, len(rows), 1000):
-                result = conn.execute(
-                    queries_table.insert().returning(queries_table.c.id, sort_by_parameter_order=True),
-                    rows[chunk : chunk + 1000],
-                )
-                ids.extend(int(r[0]) for r in result)
-        return ids
-
-    def _record_digest(self, conn: Any, key: str, digest: str, now: float) -> None:
-        """Keep a data file's arrays digest from its first queries or items (the first writer's stays: an insert two
-        first writers cannot race); refuse a file whose digest changed since."""
-        insert = sqlite_insert if self.dialect == "sqlite" else postgresql_insert
-        row = dict(data_path=key, digest=digest, created=now)
-        conn.execute(insert(data_files_table).values(**row).on_conflict_do_nothing(index_elements=["data_path"]))
-        known = conn.execute(sa.select(data_files_table.c.digest).where(data_files_table.c.data_path == key)).scalar_one()
-        if known != digest:
-            raise ValueError(_changed(key, known, digest))
+        return self._add_items(_COMPARISONS, key, rows, now, batch, if_new, "queries")
 
     def set_priority(self, query_ids: Sequence[int], priority: Sequence[float]) -> None:
         """Set the serving priority of queries (higher first), e.g. an ensemble's disagreement.
@@ -1031,20 +1027,7 @@ class LabelStore(RatingsMixin):
         :param batch: only a label of this batch (None: any)
         :return: the deleted label (as in :meth:`labels`) or None when the labeler has none
         """
-        row = self._undo_last(_COMPARISONS, labeler, batch)
-        return None if row is None else self._label_dict(row)
-
-    @staticmethod
-    def _label_dict(row: Any) -> dict[str, Any]:
-        return {
-            "label_id": int(row.id),
-            "query_id": int(row.query_id),
-            "data_path": row.data_path,
-            "first": int(row.first),
-            "second": int(row.second),
-            "choice": row.choice,
-            **_answer_fields(row),
-        }
+        return self._undo_last(_COMPARISONS, labeler, batch)
 
     def labels(self, batch: str | None = None, data_path: str | os.PathLike | None = None) -> list[dict[str, Any]]:
         """All labels, oldest first.
@@ -1054,7 +1037,7 @@ class LabelStore(RatingsMixin):
         :return: dicts with ``label_id, query_id, data_path, first, second, choice`` (``left|right|equal|skip``),
             ``labeler, created`` (unix s), ``response_ms, batch``
         """
-        return [self._label_dict(r) for r in self._answers(_COMPARISONS, batch, data_path)]
+        return self._answers(_COMPARISONS, batch, data_path)
 
     def progress(self, batch: str | None = None, labeler: str | None = None, detail: bool = False) -> dict[str, int]:
         """Counts of queries (of one batch).
