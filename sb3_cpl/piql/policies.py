@@ -23,30 +23,26 @@ MultiInputPolicy = MultiInputPreferencePolicy
 
 
 class _CriticBase(BaseModel):
-    """Own features extractor + MLP heads; the optimizer is built here, as in :class:`PreferencePolicy`.
+    """Own features extractor + MLP heads with the actor's settings (spaces, activation, features extractor, image
+    normalisation, optimizer); the optimizer is built here, as in :class:`PreferencePolicy`.
 
-    :param observation_space: observation space
-    :param action_space: action space
+    :param actor: the policy whose spaces and settings the network takes
     :param lr_schedule: learning-rate schedule (sets the optimizer's initial learning rate)
-    :param net_arch: hidden layer sizes
-    :param activation_fn: activation after each hidden layer
-    :param kwargs: SB3's :class:`~stable_baselines3.common.policies.BaseModel` options, with its defaults:
-        ``features_extractor_class``, ``features_extractor_kwargs``, ``normalize_images``, ``optimizer_class``,
-        ``optimizer_kwargs`` (:func:`iql_critics` gives the actor's)
+    :param net_arch: hidden layer sizes (None: the actor's)
     """
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        lr_schedule: Schedule,
-        net_arch: list[int] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
-        **kwargs: Any,
-    ) -> None:
-        super().__init__(observation_space, action_space, **kwargs)
-        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
-        self.activation_fn = activation_fn
+    def __init__(self, actor: PreferencePolicy, lr_schedule: Schedule, net_arch: list[int] | None = None) -> None:
+        super().__init__(
+            actor.observation_space,
+            actor.action_space,
+            features_extractor_class=actor.features_extractor_class,
+            features_extractor_kwargs=actor.features_extractor_kwargs,
+            normalize_images=actor.normalize_images,
+            optimizer_class=actor.optimizer_class,
+            optimizer_kwargs=actor.optimizer_kwargs,
+        )
+        self.net_arch = list(actor.net_arch if net_arch is None else net_arch)
+        self.activation_fn = actor.activation_fn
         self.features_extractor = self.make_features_extractor()
         self.features_dim = self.features_extractor.features_dim
         self._lr_schedule = lr_schedule
@@ -155,21 +151,11 @@ def iql_critics(
     :param device: where the networks live
     :return: ``(critic, critic_target, value_net)``
     """
-    kwargs: dict[str, Any] = dict(
-        net_arch=net_arch,
-        activation_fn=policy.activation_fn,
-        features_extractor_class=policy.features_extractor_class,
-        features_extractor_kwargs=policy.features_extractor_kwargs,
-        normalize_images=policy.normalize_images,
-        optimizer_class=policy.optimizer_class,
-        optimizer_kwargs=policy.optimizer_kwargs,
-    )
-    args = (policy.observation_space, policy.action_space, lr_schedule)
-    critic = TwinQNetwork(*args, n_critics=n_critics, **kwargs).to(device)
+    critic = TwinQNetwork(policy, lr_schedule, net_arch, n_critics=n_critics).to(device)
     critic_target = copy.deepcopy(critic)
     critic_target.set_training_mode(False)
     critic_target.requires_grad_(False)
-    return critic, critic_target, ValueNetwork(*args, **kwargs).to(device)
+    return critic, critic_target, ValueNetwork(policy, lr_schedule, net_arch).to(device)
 
 
 __all__ = [
