@@ -42,8 +42,6 @@ import numpy as np
 from gymnasium import spaces
 from typing_extensions import Unpack
 
-from sb3_cpl.common.checks import check_keywords
-
 # the image ids are parsed with the other Meta-World ids in sb3_cpl.envs.metaworld (re-exported here)
 from sb3_cpl.envs.metaworld import (
     IMAGE_MARKER,
@@ -207,14 +205,14 @@ class MetaWorldCamera:
     be built before worker processes fork).
 
     :param env: the Meta-World environment (its MuJoCo model is modified: camera and goal-site colours)
-    :param options: how it renders (:class:`CameraOptions`; the paper's camera by default, :data:`IMAGE_DEFAULTS`)
+    :param options: how it renders (:class:`CameraOptions`; the paper's camera by default, :data:`IMAGE_DEFAULTS`;
+        checked by :func:`image_options`)
     """
 
     def __init__(self, env: MetaWorldEnv, **options: Unpack[CameraOptions]) -> None:
         import mujoco
 
-        opts = {k: v for k, v in {**IMAGE_DEFAULTS, **options}.items() if k != "frame_stack"}
-        check_keywords("MetaWorldCamera.__init__", options, opts)
+        opts = image_options(**options)  # the defaults, checked (an unknown option: a TypeError naming the known ones)
         width, height, camera = opts["width"], opts["height"], opts["camera"]
         camera_pos, camera_fovy = opts["camera_pos"], opts["camera_fovy"]
         if width < 1 or height < 1:
