@@ -19,7 +19,7 @@ html_theme = "sphinx_rtd_theme"
 html_title = f"sb3_cpl {version}"
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
-autodoc_default_options = {"members": False, "show-inheritance": True}
+autodoc_default_options = {"show-inheritance": True}
 myst_heading_anchors = 3
 myst_enable_extensions = ["colon_fence"]
 # links from the guides to the notebook (excluded above) and to files of the repository are plain links, not pages

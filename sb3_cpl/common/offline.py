@@ -230,7 +230,7 @@ class OfflineOptions(TypedDict, total=False):
     #: keep an exponential moving (Polyak) average of the policy's weights,
     #: ``ema <- ema_decay * ema + (1 - ema_decay) * policy`` after every gradient step, and act with it
     #: (``predict``, hence evaluation callbacks and ``enjoy``); saved with the model. 0: off, act with the trained
-    #: weights. The average over the last ~``1 / (1 - ema_decay)`` steps smooths the step-to-step swings of the
+    #: weights. The average over about the last ``1 / (1 - ema_decay)`` steps smooths the step-to-step swings of the
     #: policy's behaviour
     ema_decay: float
     #: build the networks at construction (``load`` builds them after reading the file)
