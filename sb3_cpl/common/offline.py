@@ -202,15 +202,15 @@ class OfflineOptions(TypedDict, total=False):
     #: ``comparison``, ``rank`` or ``score`` (see :class:`~sb3_cpl.common.sampler.PreferenceSampler`); ``auto``
     #: picks ``comparison`` when the data has pairs and ``rank`` otherwise
     mode: ModeOrAuto
-    #: train on random crops of this many steps (None: whole segments)
+    #: train on random crops of this many steps (None for whole segments)
     segment_length: int | None
-    #: fraction of segments held out to log ``val/*`` metrics (0: none); they are computed with the trained weights
+    #: fraction of segments held out to log ``val/*`` metrics (0 for none); they are computed with the trained weights
     #: (not the EMA average), on whole segments (not cropped to ``segment_length``), over the held-out pairs' first
     #: 4,096 (score-only data: a fixed random pairing of up to 4,096), each chunk weighted by its pairs
     val_fraction: float
     #: keyword arguments of the policy (``net_arch``, ``dropout``, ``distribution``, ...)
     policy_kwargs: dict[str, Any] | None
-    #: tensorboard log folder (None: no tensorboard)
+    #: tensorboard log folder (None for no tensorboard)
     tensorboard_log: str | None
     #: 0 silent, 1 training logs, 2 debug
     verbose: int
