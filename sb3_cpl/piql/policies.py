@@ -9,10 +9,11 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_cpl.common.checks import MIN_BETA, check_integer, check_number
 from sb3_cpl.common.policies import CnnPreferencePolicy, MultiInputPreferencePolicy, PreferencePolicy
 
 PIQLPolicy = PreferencePolicy
@@ -22,32 +23,26 @@ MultiInputPolicy = MultiInputPreferencePolicy
 
 
 class _CriticBase(BaseModel):
-    """Own features extractor + MLP heads; the optimizer is built here, as in :class:`PreferencePolicy`."""
+    """Own features extractor + MLP heads with the actor's settings (spaces, activation, features extractor, image
+    normalisation, optimizer); the optimizer is built here, as in :class:`PreferencePolicy`.
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        lr_schedule: Schedule,
-        net_arch: list[int] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
-        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
-        features_extractor_kwargs: dict[str, Any] | None = None,
-        normalize_images: bool = True,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-    ) -> None:
+    :param actor: the policy whose spaces and settings the network takes
+    :param lr_schedule: learning-rate schedule (sets the optimizer's initial learning rate)
+    :param net_arch: hidden layer sizes (None: the actor's)
+    """
+
+    def __init__(self, actor: PreferencePolicy, lr_schedule: Schedule, net_arch: list[int] | None = None) -> None:
         super().__init__(
-            observation_space,
-            action_space,
-            features_extractor_class,
-            features_extractor_kwargs,
-            normalize_images=normalize_images,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
+            actor.observation_space,
+            actor.action_space,
+            features_extractor_class=actor.features_extractor_class,
+            features_extractor_kwargs=actor.features_extractor_kwargs,
+            normalize_images=actor.normalize_images,
+            optimizer_class=actor.optimizer_class,
+            optimizer_kwargs=actor.optimizer_kwargs,
         )
-        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
-        self.activation_fn = activation_fn
+        self.net_arch = list(actor.net_arch if net_arch is None else net_arch)
+        self.activation_fn = actor.activation_fn
         self.features_extractor = self.make_features_extractor()
         self.features_dim = self.features_extractor.features_dim
         self._lr_schedule = lr_schedule
@@ -68,7 +63,7 @@ class TwinQNetwork(_CriticBase):
     Discrete actions: one output per action, the taken one gathered.
 
     :param n_critics: number of Q-functions (paper: 2, the minimum is the target)
-    (other parameters as :class:`ValueNetwork`)
+    (other parameters as :class:`_CriticBase`)
     """
 
     def __init__(self, *args: Any, n_critics: int = 2, **kwargs: Any) -> None:
@@ -103,19 +98,7 @@ class TwinQNetwork(_CriticBase):
 
 
 class ValueNetwork(_CriticBase):
-    """State value ``V(s)``: features extractor + MLP.
-
-    :param observation_space: observation space
-    :param action_space: action space
-    :param lr_schedule: learning-rate schedule (sets the optimizer's initial learning rate)
-    :param net_arch: hidden layer sizes
-    :param activation_fn: activation after each hidden layer
-    :param features_extractor_class: SB3 features extractor
-    :param features_extractor_kwargs: its keyword arguments
-    :param normalize_images: divide image observations by 255
-    :param optimizer_class: optimizer
-    :param optimizer_kwargs: its keyword arguments (besides the learning rate)
-    """
+    """State value ``V(s)``: features extractor + MLP (parameters as :class:`_CriticBase`)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -126,6 +109,29 @@ class ValueNetwork(_CriticBase):
         """(B,) state values."""
         assert self.features_extractor is not None
         return self.v_network(self.extract_features(obs, self.features_extractor)).squeeze(1)
+
+
+def check_iql_options(gamma: float, tau: float, expectile: float, beta: float, max_weight: float, n_critics: int) -> None:
+    """The IQL hyperparameters of P-IQL, PT and IPL, checked in one place.
+
+    :param gamma: discount, in [0, 1]
+    :param tau: polyak coefficient of the target critics, in (0, 1]
+    :param expectile: expectile of the value regression, in (0, 1)
+    :param beta: temperature of the advantage weights ``exp(A / beta)``, at least :data:`MIN_BETA` (below it the
+        weights are only ``max_weight`` or 0)
+    :param max_weight: clip of the advantage weights, > 0
+    :param n_critics: number of Q-functions, an integer >= 1
+    :raises ValueError: naming the argument, the range and the value
+    """
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau (polyak coefficient) must lie in (0, 1], got {tau}")
+    if not 0.0 < expectile < 1.0:
+        raise ValueError(f"expectile must lie in (0, 1), got {expectile}")
+    check_number("beta (advantage temperature)", beta, MIN_BETA)
+    check_number("max_weight", max_weight, 0.0, low_open=True)
+    check_integer("n_critics", n_critics, 1)
 
 
 #: What :func:`iql_critics` builds, as the algorithms' ``_get_torch_save_params`` name it
@@ -145,21 +151,11 @@ def iql_critics(
     :param device: where the networks live
     :return: ``(critic, critic_target, value_net)``
     """
-    kwargs: dict[str, Any] = dict(
-        net_arch=net_arch,
-        activation_fn=policy.activation_fn,
-        features_extractor_class=policy.features_extractor_class,
-        features_extractor_kwargs=policy.features_extractor_kwargs,
-        normalize_images=policy.normalize_images,
-        optimizer_class=policy.optimizer_class,
-        optimizer_kwargs=policy.optimizer_kwargs,
-    )
-    args = (policy.observation_space, policy.action_space, lr_schedule)
-    critic = TwinQNetwork(*args, n_critics=n_critics, **kwargs).to(device)
+    critic = TwinQNetwork(policy, lr_schedule, net_arch, n_critics=n_critics).to(device)
     critic_target = copy.deepcopy(critic)
     critic_target.set_training_mode(False)
     critic_target.requires_grad_(False)
-    return critic, critic_target, ValueNetwork(*args, **kwargs).to(device)
+    return critic, critic_target, ValueNetwork(policy, lr_schedule, net_arch).to(device)
 
 
 __all__ = [
