@@ -67,6 +67,7 @@ def test_page_keys_label_the_pairs(tmp_path, segments):
             press(driver, "u")  # ... undone: query 1 is shown again
             assert driver.execute_script("return window.sb3cpl.queryId") == ids[1]
             press(driver, Keys.ARROW_DOWN)  # query 1: equal
+            wait_for(driver, "window.sb3cpl.labelsSent === 3")  # the answer goes behind the next pair shown
             assert "2 / 4 labelled" in driver.find_element(By.ID, "progress-text").text
             bar = driver.find_element(By.ID, "progress-bar")  # the bar's value for screen readers too
             assert (bar.get_attribute("aria-valuenow"), bar.get_attribute("aria-valuemax")) == ("2", "4")
@@ -169,17 +170,21 @@ def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
             ActionChains(driver).send_keys(Keys.SPACE).perform()
             time.sleep(0.5)
             assert [r["choice"] for r in store.labels(batch="b")] == ["left", "right"]
-            assert store.next_query("bob", batch="b")["query_id"] == ids[3]  # ada's page holds ids[2], bob ids[3]
+            # ada's page holds ids[2] (on screen) and ids[3] (the next, ready): bob gets ids[4]
+            wait_for(driver, "window.sb3cpl.fromQueue >= 1")
+            assert {q["query_id"] for q in store.leases(batch="b")} == {ids[2], ids[3]}
+            assert store.next_query("bob", batch="b")["query_id"] == ids[4]
             driver.get(h.url + "/")  # no ?labeler=: the cookie's name, shown
             wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=60)
             assert driver.find_element(By.ID, "labeler").text == "labeling as ada"
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[3]  # the newest lease she holds
             press(driver, Keys.ARROW_DOWN)
-            press(driver, Keys.ARROW_DOWN)
+            press(driver, Keys.ARROW_DOWN)  # ids[2], the other one she held
             wait_for(driver, "window.sb3cpl.state === 'done'")
             assert driver.find_element(By.ID, "done-title").text == "Nothing for you right now"  # bob's pair is open
-            store.release("bob", ids[3])  # bob closes his tab (or his lease runs out)
+            store.release("bob", ids[4])  # bob closes his tab (or his lease runs out)
             press(driver, Keys.ARROW_RIGHT)  # asks again: bob's pair is served
-            assert driver.execute_script("return window.sb3cpl.queryId") == ids[3]
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[4]
             press(driver, Keys.ARROW_RIGHT)
             assert driver.find_element(By.ID, "done-title").text == "Nothing left to label"
     finally:
@@ -188,9 +193,9 @@ def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
     assert [(r["query_id"], r["choice"], r["labeler"]) for r in rows] == [
         (ids[0], "left", "ada"),
         (ids[1], "right", "ada"),
+        (ids[3], "equal", "ada"),
         (ids[2], "equal", "ada"),
-        (ids[4], "equal", "ada"),
-        (ids[3], "right", "ada"),
+        (ids[4], "right", "ada"),
     ]
     store.close()
 

@@ -8,9 +8,9 @@ browser plays) through imageio-ffmpeg, or as an animated GIF when ffmpeg is miss
 are encoded from their own frames. Anything else becomes a PNG plot of the segment's observations over time
 (matplotlib is not needed: the plot is drawn with Pillow).
 
-Rendering runs in a separate process (spawned, so its ``MUJOCO_GL`` is set before MuJoCo is imported and a crash
-of the OpenGL driver cannot take the server down). The worker exits by itself when the server process is gone,
-however it ended (a ``SIGKILL`` included).
+Rendering runs in worker processes (one per core, at most 2 by default; spawned, so their ``MUJOCO_GL`` is set
+before MuJoCo is imported and a crash of the OpenGL driver cannot take the server down). A worker exits by itself
+when the server process is gone, however it ended (a ``SIGKILL`` included).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import ctypes.util
 import hashlib
 import json
 import os
+import sys
 import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -29,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-RENDER_VERSION = 3
+RENDER_VERSION = 4  # 4: no multisampling (software OpenGL draws a frame 2.5x faster without it)
 MEDIA_TYPES = {".mp4": "video/mp4", ".gif": "image/gif", ".png": "image/png"}
 # Meta-World's corner cameras are mounted upside down; the paper's image experiments use corner2
 METAWORLD_CAMERA = "corner2"
@@ -78,6 +79,15 @@ def default_gl_backend() -> str:
     return "osmesa" if ctypes.util.find_library("OSMesa") else "egl"
 
 
+def default_workers() -> int:
+    """Render workers by default: one per core the process may use, at most 2."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(2, cores))
+
+
 # ---------------------------------------------------------------------- worker-process side
 _DATA: dict[str, Any] = {}
 _ENVS: dict[str, Any] = {}
@@ -97,18 +107,16 @@ def _exit_without(parent: int) -> None:
     os._exit(0)  # a render on its way is dropped: nobody is left to read it
 
 
-def _init_worker(gl_backend: str, parent: int | None = None) -> None:
+def _init_worker(gl_backend: str, parent: int | None = None, one_thread: bool = False) -> None:
     if parent is not None:  # not only on a clean shutdown: a killed server cannot tell its worker to stop
         threading.Thread(target=_exit_without, args=(parent,), name="sb3-cpl-parent-watch", daemon=True).start()
     os.environ["MUJOCO_GL"] = gl_backend
     if gl_backend in ("osmesa", "egl"):
         os.environ["PYOPENGL_PLATFORM"] = gl_backend
-    try:  # one thread: the server shares the machine with the labeler's browser
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
+    if one_thread:  # workers side by side: one rasterizer thread each (llvmpipe starts one per core otherwise)
+        os.environ.setdefault("LP_NUM_THREADS", "1")
+    if "torch" in sys.modules:  # pragma: no cover - the worker does not import it (sb3_cpl imports it lazily)
+        sys.modules["torch"].set_num_threads(1)
 
 
 def _load(data_path: str) -> Any:
@@ -145,6 +153,7 @@ def _frame_fn(env: Any, key: str, size: int) -> Any:
         if key not in _RENDERERS:
             vis = mw.model.vis.global_
             vis.offwidth, vis.offheight = max(int(vis.offwidth), size), max(int(vis.offheight), size)
+            mw.model.vis.quality.offsamples = 0  # no multisampling: 2.5x faster in software, a 128-pixel clip barely shows it
             renderer = mujoco.Renderer(mw.model, size, size)
             for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX"):
                 renderer.scene.flags[getattr(mujoco.mjtRndFlag, flag)] = False
@@ -348,11 +357,17 @@ class ClipRenderer:
     :param size: frame size of replayed clips (pixels)
     :param fps: frames per second of the videos
     :param frame_step: replayed clips show every this many steps
-    :param workers: worker processes
+    :param workers: worker processes rendering side by side (None: one per core, at most 2: the labeler's browser
+        and the server share the machine)
     """
 
     def __init__(
-        self, cache_dir: str | os.PathLike, size: int = 128, fps: int = 15, frame_step: int = 2, workers: int = 1
+        self,
+        cache_dir: str | os.PathLike,
+        size: int = 128,
+        fps: int = 15,
+        frame_step: int = 2,
+        workers: int | None = None,
     ) -> None:
         import multiprocessing as mp
 
@@ -360,7 +375,9 @@ class ClipRenderer:
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.size, self.fps, self.frame_step = int(size), int(fps), int(frame_step)
         self.gl_backend = default_gl_backend()
-        self.workers = int(workers)
+        self.workers = default_workers() if workers is None else int(workers)
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers!r}")
         self._mp = mp.get_context("spawn")
         self._pool = self._new_pool()
         self.restarts = 0  # times a dead worker pool was replaced
@@ -373,7 +390,7 @@ class ClipRenderer:
             max_workers=self.workers,
             mp_context=self._mp,
             initializer=_init_worker,
-            initargs=(self.gl_backend, os.getpid()),
+            initargs=(self.gl_backend, os.getpid(), self.workers > 1),
         )
 
     def _submit(self, data_path: str, index: int) -> tuple[str, Future | None]:

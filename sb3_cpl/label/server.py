@@ -5,6 +5,10 @@
 "next"?}`` records a label (committed before the answer returns; with ``"next": true`` the answer carries the next
 pair as ``"next"``, null when nothing is left); ``POST /api/undo`` deletes the labeler's last label and serves its
 pair again; ``GET /api/progress`` counts. Bad JSON, unknown ids and bad choices get 4xx with a ``detail``.
+The page holds the pair after the one on screen ready (leased, its clips loaded) so that a key shows it at once:
+``GET /api/next?exclude=ID,ID`` and a label's ``"exclude": [ID, ...]`` lease a pair other than those the page holds
+already, and a label's ``"shown": ID`` restarts the lease of the pair the page shows from then on (it was leased
+while the one before was on screen).
 With ``feedback="rating"`` (``sb3-cpl label serve --feedback rating``) the page shows one clip and asks for a score
 1-5: ``GET /api/rate/next`` leases the next segment to rate (``{"item_id", "clip", "progress"}`` or 204),
 ``POST /api/rate {"item_id", "score": 1-5 | null, "response_ms"?, "next"?}`` records it, ``POST /api/rate/undo``.
@@ -224,6 +228,26 @@ def _label_fields(body: dict[str, Any]) -> tuple[int, Any, Any] | str:
     return qid, choice, rms
 
 
+#: the most ids a request may name in ``exclude`` (the page sends one or two: the pairs it holds already)
+MAX_EXCLUDE = 32
+
+
+def _ids(value: Any, name: str) -> tuple[int, ...] | str:
+    """A list of item ids from a request (``exclude``: a JSON list, or ``ID,ID`` in a URL), or what is wrong with it."""
+    if value is None or value == "":
+        return ()
+    if isinstance(value, str):
+        parts = value.split(",")
+        if not all(p.strip().isdigit() for p in parts):
+            return f"'{name}' must be ids separated by commas, found {value!r}"[:300]
+        value = [int(p) for p in parts]
+    if not isinstance(value, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in value):
+        return f"'{name}' must be a list of integer ids, found {value!r}"[:300]
+    if len(value) > MAX_EXCLUDE:
+        return f"'{name}' names {len(value)} ids, at most {MAX_EXCLUDE} are accepted"
+    return tuple(int(i) for i in value)
+
+
 def _rating_fields(body: dict[str, Any]) -> tuple[int, Any, Any] | str:
     """A rating's ``item_id``, ``score`` and ``response_ms`` from a request body, or what is wrong with them."""
     item, score, rms = body.get("item_id"), body.get("score"), body.get("response_ms")
@@ -241,8 +265,8 @@ class _Answers:
     """How the server takes one kind of answer (labels of pairs, ratings of clips)."""
 
     fields: Callable[[dict[str, Any]], tuple[int, Any, Any] | str]  # the body's (item, value, response_ms) or an error
-    record: Callable[..., int]  # the store's: (item, value, labeler, response_ms) -> the answer's id
-    next_payload: Callable[[str], dict[str, Any] | None]  # the labeler's next thing to answer
+    record: Callable[..., int]  # the store's: (item, value, labeler, response_ms, renew=) -> the answer's id
+    next_payload: Callable[..., dict[str, Any] | None]  # (labeler, exclude=) -> the labeler's next thing to answer
     keys: tuple[str, str, str]  # the reply's names of the answer's id, its item's id and its value
     noun: str  # an item in a message
     served: str  # what is served next, in a message
@@ -411,14 +435,17 @@ class LabelApp:
             "fps": self.renderer.fps,  # the page's frame step
         }
 
-    def _prefetch(self, labeler: str) -> None:
+    def _prefetch(self, labeler: str, peeked: list[dict[str, Any]] | None = None) -> None:
+        """Render the labeler's next pairs (``peeked``: those :meth:`LabelStore.peek_queries` returned already)."""
         if self.feedback == "rating":
             exclude = tuple(self.unservable_items)
             for item in self.store.peek_rating_items(labeler, self.ahead, batch=self.batch, exclude=exclude):
                 with contextlib.suppress(Exception):
                     self.renderer.prefetch(item["data_path"], item["segment"])
             return
-        for q in self.store.peek_queries(labeler, self.ahead, batch=self.batch, exclude=tuple(self.unservable)):
+        if peeked is None:
+            peeked = self.store.peek_queries(labeler, self.ahead, batch=self.batch, exclude=tuple(self.unservable))
+        for q in peeked:
             with contextlib.suppress(Exception):
                 for index in (q["first"], q["second"]):
                     self.renderer.prefetch(q["data_path"], index)
@@ -440,9 +467,18 @@ class LabelApp:
         left, right = self._sides(q)
         return self._payload(q, labeler, left, right)
 
-    def _payload(self, q: dict[str, Any], labeler: str, left: dict[str, Any], right: dict[str, Any]) -> dict[str, Any]:
+    def _payload(
+        self,
+        q: dict[str, Any],
+        labeler: str,
+        left: dict[str, Any],
+        right: dict[str, Any],
+        peeked: list[dict[str, Any]] | None = None,
+    ) -> dict[str, Any]:
         upcoming = []  # clips of the pairs after this one: the page fetches them into the browser's cache
-        for nq in self.store.peek_queries(labeler, self.ahead + 1, batch=self.batch, exclude=tuple(self.unservable)):
+        if peeked is None:
+            peeked = self.store.peek_queries(labeler, self.ahead + 1, batch=self.batch, exclude=tuple(self.unservable))
+        for nq in peeked:
             if nq["query_id"] != q["query_id"] and nq["data_path"] in self._data:
                 data_id = self._data[nq["data_path"]].data_id
                 upcoming += [f"/clips/{data_id}/{nq['first']}", f"/clips/{data_id}/{nq['second']}"]
@@ -455,20 +491,27 @@ class LabelApp:
             "upcoming": upcoming[: 2 * self.ahead],
         }
 
-    def next_payload(self, labeler: str) -> dict[str, Any] | None:
+    def next_payload(self, labeler: str, exclude: Iterable[int] = ()) -> dict[str, Any] | None:
         """Lease the labeler's next query and return its JSON (None when nothing is left); render further ahead.
 
         A query whose clips cannot be made is released, set aside in :attr:`unservable` (logged with the reason) and
         the next one is served; a render that timed out or a render worker that died is an error of this call only.
+
+        :param exclude: queries not to serve (the page holds them already: the one on screen, the one after it)
         """
         store = self.store
         why = "query %d set aside, its clips cannot be made: %s"
-        served = self._lease_servable(labeler, store.next_query, store.release, "query_id", self.unservable, self._sides, why)
+        held = tuple(exclude)
+        served = self._lease_servable(
+            labeler, store.next_query, store.release, "query_id", self.unservable, self._sides, why, held
+        )
         if served is None:
             return None
         q, (left, right) = served
-        body = self._payload(q, labeler, left, right)
-        self._prefetch(labeler)
+        # one look ahead for both the page's list of clips to fetch and the clips to render next
+        peeked = store.peek_queries(labeler, self.ahead + 1, batch=self.batch, exclude=(*self.unservable, *held))
+        body = self._payload(q, labeler, left, right, peeked)
+        self._prefetch(labeler, [nq for nq in peeked if nq["query_id"] != q["query_id"]][: self.ahead])
         return body
 
     def _lease_servable(
@@ -480,6 +523,7 @@ class LabelApp:
         aside: dict[int, str],
         render: Callable[[dict[str, Any]], Any],
         set_aside: str,
+        exclude: tuple[int, ...] = (),
     ) -> tuple[dict[str, Any], Any] | None:
         """Lease the labeler's next item (``lease``: the store's, ``key`` its id) whose clips ``render`` makes; None
         when nothing is left. An item whose clips cannot be made is released, set aside in ``aside`` (logged with the
@@ -489,7 +533,7 @@ class LabelApp:
         :return: the item and what ``render`` made of it
         """
         while True:
-            item = lease(labeler, batch=self.batch, exclude=tuple(aside))
+            item = lease(labeler, batch=self.batch, exclude=(*aside, *exclude))
             if item is None:
                 return None
             try:
@@ -503,13 +547,13 @@ class LabelApp:
                 release(labeler, item[key])
                 logger.warning(set_aside, item[key], reason)
 
-    def next_rating_payload(self, labeler: str) -> dict[str, Any] | None:
+    def next_rating_payload(self, labeler: str, exclude: Iterable[int] = ()) -> dict[str, Any] | None:
         """Lease the labeler's next segment to rate and return its JSON (None when nothing is left), as
         :meth:`next_payload` does for pairs: ``{"item_id", "labeler", "clip", "progress", "upcoming"}``."""
         store, aside = self.store, self.unservable_items
         why = "rating item %d set aside, its clip cannot be made: %s"
         lease, release = store.next_rating_item, store.release_rating_item
-        served = self._lease_servable(labeler, lease, release, "item_id", aside, self._clip, why)
+        served = self._lease_servable(labeler, lease, release, "item_id", aside, self._clip, why, tuple(exclude))
         if served is None:
             return None
         item, clip = served
@@ -697,9 +741,13 @@ class LabelApp:
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
         def _serve_next(request: Request, next_payload: Any, what: str) -> Any:
-            """The labeler's next thing to answer (``next_payload``: its JSON or None), 204 when nothing is left."""
+            """The labeler's next thing to answer (``next_payload``: its JSON or None), 204 when nothing is left;
+            ``?exclude=ID,ID``: not one of these (the page holds them already)."""
+            exclude = _ids(request.query_params.get("exclude"), "exclude")
+            if isinstance(exclude, str):
+                return _error(422, exclude)
             try:
-                body = next_payload(_labeler(request))
+                body = next_payload(_labeler(request), exclude=exclude)
             except Exception as e:
                 return _error(500, f"cannot serve the next {what}: {e}")
             return Response(status_code=204) if body is None else body
@@ -713,9 +761,16 @@ class LabelApp:
             if isinstance(fields, str):
                 return _error(422, fields)
             item, value, rms = fields
+            exclude = _ids(body.get("exclude"), "exclude")
+            if isinstance(exclude, str):
+                return _error(422, exclude)
+            shown = body.get("shown")
+            if shown is not None and (isinstance(shown, bool) or not isinstance(shown, int)):
+                return _error(422, f"'shown' must be an integer id, found {shown!r}"[:300])
             labeler = _labeler(request, body)
+            ms = None if rms is None else float(rms)
             try:
-                answer_id = await run_in_threadpool(kind.record, item, value, labeler, None if rms is None else float(rms))
+                answer_id = await run_in_threadpool(kind.record, item, value, labeler, ms, renew=shown)
             except KeyError as e:
                 return _error(404, str(e.args[0]) if e.args else f"no {kind.noun} with id {item}")
             except LabelConflict as e:
@@ -727,7 +782,7 @@ class LabelApp:
             out: dict[str, Any] = {kind.keys[0]: answer_id, kind.keys[1]: item, kind.keys[2]: value, "labeler": labeler}
             if body.get("next"):  # the page asks for its next one in the same round trip
                 try:
-                    out["next"] = await run_in_threadpool(kind.next_payload, labeler)
+                    out["next"] = await run_in_threadpool(kind.next_payload, labeler, exclude=exclude)
                 except Exception as e:
                     out["next_error"] = f"cannot serve the next {kind.served}: {e}"
             out["progress"] = out["next"]["progress"] if out.get("next") else await run_in_threadpool(self.progress, labeler)
@@ -746,7 +801,7 @@ class LabelApp:
 
         labels = _Answers(
             fields=_label_fields,
-            record=lambda qid, choice, labeler, rms: self.store.add_label(qid, str(choice), labeler, rms),
+            record=lambda qid, choice, labeler, rms, renew=None: self.store.add_label(qid, str(choice), labeler, rms, renew),
             next_payload=self.next_payload,
             keys=("label_id", "query_id", "choice"),
             noun="query",

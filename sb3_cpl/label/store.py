@@ -443,8 +443,10 @@ class _LeasedFeedback:
         answer: dict[str, Any],
         response_ms: float | None,
         created: float | None,
+        renew: int | None = None,
     ) -> int:
-        """Insert an answer (``answer``: its own columns) to an item and count it; the answer's id."""
+        """Insert an answer (``answer``: its own columns) to an item and count it; the answer's id. ``renew``: an
+        item whose lease this labeler holds, restarted in the same transaction (the page shows it from now on)."""
         if response_ms is not None and not (np.isfinite(response_ms) and response_ms >= 0):
             raise ValueError(f"response_ms must be a finite number of milliseconds >= 0, got {response_ms!r}")
         if not 0 <= int(item_id) <= _MAX_INT:
@@ -471,6 +473,9 @@ class _LeasedFeedback:
             answer_id = int(conn.execute(ans.insert().values(**values).returning(ans.c.id)).scalar_one())
             done = {n: items.c[n] + 1, "lease_holder": None, "lease_expires": None}
             conn.execute(items.update().where(items.c.id == row.id).values(**done))
+            if renew is not None and int(renew) != row.id and 0 <= int(renew) <= _MAX_INT:
+                mine = items.update().where(items.c.id == int(renew), items.c.lease_holder == labeler)
+                conn.execute(mine.values(lease_expires=time.time() + self.lease_s))
         return answer_id
 
     def _answers_stmt(self, kind: _Kind) -> Any:
@@ -664,6 +669,7 @@ class RatingsMixin(_LeasedFeedback):
         labeler: str,
         response_ms: float | None = None,
         created: float | None = None,
+        renew: int | None = None,
     ) -> int:
         """Record a rating; it is committed when this returns.
 
@@ -672,6 +678,7 @@ class RatingsMixin(_LeasedFeedback):
         :param labeler: who rates
         :param response_ms: milliseconds from showing the clip to the answer
         :param created: unix time (default: now)
+        :param renew: an item whose lease this labeler holds: it is restarted (``lease_s`` from now) with the rating
         :return: the rating's id
         :raises ValueError: a score outside 1-5 or a bad response time
         :raises KeyError: an unknown item
@@ -680,7 +687,7 @@ class RatingsMixin(_LeasedFeedback):
         if score is not None and (isinstance(score, bool) or not isinstance(score, (int, np.integer)) or score not in SCORES):
             raise ValueError(f"score must be a whole number 1-5 (or None for a skip), got {score!r}")
         answer = {"score": None if score is None else int(score)}
-        return self._record(_RATINGS, item_id, labeler, answer, response_ms, created)
+        return self._record(_RATINGS, item_id, labeler, answer, response_ms, created, renew)
 
     def undo_last_rating(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
         """Delete the labeler's most recent rating and lease its item back to them (as :meth:`LabelStore.undo_last`).
@@ -996,7 +1003,13 @@ class LabelStore(RatingsMixin):
 
     # ------------------------------------------------------------------ labels
     def add_label(
-        self, query_id: int, choice: str, labeler: str, response_ms: float | None = None, created: float | None = None
+        self,
+        query_id: int,
+        choice: str,
+        labeler: str,
+        response_ms: float | None = None,
+        created: float | None = None,
+        renew: int | None = None,
     ) -> int:
         """Record a label; it is committed when this returns.
 
@@ -1005,6 +1018,8 @@ class LabelStore(RatingsMixin):
         :param labeler: who labels
         :param response_ms: milliseconds from showing the pair to the answer
         :param created: unix time (default: now)
+        :param renew: a query whose lease this labeler holds (the page's next pair, shown from now on): its lease is
+            restarted (``lease_s`` from now) in the label's transaction; a lease held by someone else is left alone
         :return: the label's id
         :raises ValueError: for an unknown choice
         :raises KeyError: for an unknown query
@@ -1012,7 +1027,7 @@ class LabelStore(RatingsMixin):
         """
         if choice not in CHOICES:
             raise ValueError(f"choice must be one of {', '.join(CHOICES)}, got {choice!r}")
-        return self._record(_COMPARISONS, query_id, labeler, {"choice": choice}, response_ms, created)
+        return self._record(_COMPARISONS, query_id, labeler, {"choice": choice}, response_ms, created, renew)
 
     def undo_last(self, labeler: str, batch: str | None = None) -> dict[str, Any] | None:
         """Delete the labeler's most recent label and lease its query back to them (it is served next).

@@ -1,11 +1,22 @@
-// The labeling page: fetch a pair, show both clips in sync, send the labeler's choice, repeat.
+// The labeling page: fetch a pair, show both clips in sync, send the labeler's choice, repeat. While a pair is on
+// screen the next one is leased and its clips loaded (the queue), so that a key shows it at once; the answer is
+// sent behind it, the answers one after the other. An answer the server did not take (not a 409: it was answered or
+// taken already) comes back after the pair on screen, to be answered again.
 "use strict";
 (function () {
   const { $, setStatus, media, prefetch, ready, getNext, getProgress, post, actor, done, start } =
     window.sb3cplCommon;
   // read by tests and the latency benchmark
-  const page = (window.sb3cpl = { state: "loading", queryId: null, timings: [], labelsSent: 0, error: null });
-  let current = null;
+  const page = (window.sb3cpl = {
+    state: "loading", queryId: null, timings: [], timingsRaf2: [], labelsSent: 0, error: null,
+    fromQueue: 0, // pairs shown from the queue (no request between the key and the paint)
+  });
+  let current = null; // the pair on screen: {data, left, right, responseMs}
+  let queue = []; // the pairs after it, leased to this labeler, their clips loaded
+  let preparing = 0; // pairs of the queue on their way (their clips loading)
+  let drained = false; // the server had nothing more after the queue (asked again when the queue runs out)
+  let chain = Promise.resolve(); // the answers and the queue's requests, one after the other (never rejects)
+  let chained = 0; // links of the chain not done yet
   let shownAt = 0;
 
   const setProgress = (p) => window.sb3cplCommon.setProgress(p, "labelled");
@@ -17,13 +28,13 @@
     let ended = 0;
     for (const v of videos) {
       v.currentTime = 0;
-      v.addEventListener("ended", () => {
+      v.onended = () => { // a pair shown again (after an undo) keeps one handler
         ended += 1;
         if (ended >= videos.length) { // both at their last frame: restart together
           ended = 0;
           for (const w of videos) { w.currentTime = 0; w.play().catch(() => {}); }
         }
-      });
+      };
       v.play().catch(() => {});
     }
   }
@@ -40,7 +51,7 @@
   function control(what) {
     const vs = videos();
     if (!vs.length) return;
-    const step = 1 / ((current && current.left && current.left.fps) || 15);
+    const step = 1 / ((current && current.data.left && current.data.left.fps) || 15);
     if (what === "play") {
       const paused = vs.every((v) => v.paused);
       for (const v of vs) { if (paused) v.play().catch(() => {}); else v.pause(); }
@@ -70,29 +81,95 @@
     b.addEventListener("click", () => { control(b.dataset.control); b.blur(); });
   }
 
-  async function show(data, t0) {
+  async function prepare(data) { // a pair with its two clip elements, resolved once both can show their first frame
     const [left, right] = await Promise.all([media(data.left, false), media(data.right, false)]);
-    $("clip-left").replaceChildren(left);
-    $("clip-right").replaceChildren(right);
+    return { data: data, left: left, right: right, responseMs: undefined };
+  }
+
+  function display(entry) { // put a prepared pair on screen (no request, no wait)
+    const data = entry.data;
+    $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
+    $("clip-left").replaceChildren(entry.left);
+    $("clip-right").replaceChildren(entry.right);
     for (const side of ["left", "right"]) {
       const d = data[side];
       $("env-" + side).textContent = d.env_id;
       $("steps-" + side).textContent = d.steps + " · #" + d.segment;
     }
-    playInSync(left, right);
-    const hasVideo = [left, right].some((el) => el.tagName === "VIDEO");
+    playInSync(entry.left, entry.right);
+    const hasVideo = [entry.left, entry.right].some((el) => el.tagName === "VIDEO");
     $("controls").hidden = !hasVideo;
     for (const v of videos()) v.playbackRate = speed;
     $("play-button").innerHTML = "<kbd>Space</kbd> Pause";
     prefetch(data.upcoming);
-    current = data; page.queryId = data.query_id;
-    setProgress(data.progress);
+    current = entry; page.queryId = data.query_id;
     setLabeler(data.labeler);
+  }
+
+  async function showPair(entry, t0, fresh) { // fresh: the server's data of just now (its progress is current)
+    display(entry);
+    if (fresh && entry.data.progress) setProgress(entry.data.progress);
     shownAt = await ready(page, t0);
+    fill();
+  }
+
+  function held() { return (current ? [current.data.query_id] : []).concat(queue.map((e) => e.data.query_id)); }
+
+  function link(run) { // run after the answers and requests before it; errors are run's own
+    chained += 1;
+    chain = chain.then(run).catch(() => {}).then(() => { chained -= 1; });
+    return chain;
+  }
+
+  async function settle() { // until no answer is on its way and the queue is not being filled
+    while (chained || preparing) {
+      await chain;
+      if (preparing) await new Promise((r) => setTimeout(r, 5));
+    }
+  }
+
+  function enqueue(data) { // lease taken: load its clips, then it joins the queue
+    preparing += 1;
+    prepare(data).then((entry) => {
+      if (!held().includes(data.query_id)) queue.push(entry);
+    }).catch(() => {}).finally(() => { preparing -= 1; }); // not loaded: the key press asks the server again
+  }
+
+  function fill() { // lease the pair after the one on screen while it is shown
+    link(async () => {
+      if (!current || queue.length || preparing || drained) return;
+      const data = await getNext("/api/next", held());
+      if (data === null) drained = true;
+      else if (!held().includes(data.query_id)) enqueue(data);
+    });
+  }
+
+  function send(entry, choice) { // the answer of a pair no longer on screen, behind the answers before it
+    link(async () => {
+      const wantNext = !queue.length && !preparing && !drained;
+      const body = { query_id: entry.data.query_id, choice: choice, response_ms: entry.responseMs, next: wantNext };
+      if (current) body.shown = current.data.query_id; // its lease restarts now that it is on screen
+      if (wantNext) body.exclude = held();
+      try {
+        const out = await post("/api/label", body);
+        page.labelsSent += 1;
+        setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
+        setProgress(out.progress);
+        if (wantNext) {
+          if (out.next === null) drained = true;
+          else if (out.next && !held().includes(out.next.query_id)) enqueue(out.next);
+        }
+      } catch (e) {
+        page.error = String(e.message || e);
+        if (e.status === 409) { setStatus("not saved: " + page.error); return; } // answered or taken already
+        setStatus("error: " + page.error + " (not saved: that pair comes back next)");
+        queue.unshift(entry); // shown again after the pair on screen
+      }
+    });
   }
 
   async function showDone(t0) {
-    current = null; page.queryId = null;
+    current = null; page.queryId = null; queue = []; drained = false;
     $("pair").hidden = true; $("choices").hidden = true; $("controls").hidden = true; $("done").hidden = false;
     const p = await getProgress();
     setProgress(p);
@@ -108,38 +185,58 @@
     done(page, t0, waiting, act);
   }
 
-  async function showPair(data, t0) {
-    $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
-    await show(data, t0);
+  async function showData(data, t0) { // the server's next pair (null: nothing left); its entry if queued already
+    if (data === null) { await showDone(t0); return; }
+    const i = queue.findIndex((e) => e.data.query_id === data.query_id);
+    const entry = i >= 0 ? queue.splice(i, 1)[0] : await prepare(data);
+    if (i >= 0) setProgress(data.progress);
+    await showPair(entry, t0, i < 0);
   }
 
   async function loadNext(t0) {
     page.state = "loading";
-    const data = await getNext("/api/next");
-    if (data === null) await showDone(t0);
-    else await showPair(data, t0);
+    await settle();
+    await showData(await getNext("/api/next"), t0);
   }
 
   async function answer(choice, t0) {
     if (choice === "undo") {
+      page.state = "loading";
+      await settle(); // the answers sent first: the last one is the one undone
       const out = await post("/api/undo", {});
       setStatus("undone: query " + out.undone.query_id + " (" + out.undone.choice + ")");
-    } else {
-      if (page.state === "done" && choice !== "skip") { await loadNext(t0); return; } // a pair may be free again
-      if (page.state !== "ready" || choice === "recheck") return;
-      if (!current) { await loadNext(t0); return; } // the last pair failed to load: any key tries again
-      // the time to the first answer: a retry after an error does not add the failed request's time
-      if (current.responseMs === undefined) current.responseMs = t0 - shownAt;
-      const rms = current.responseMs;
-      page.state = "loading";
-      const out = await post("/api/label", { query_id: current.query_id, choice: choice, response_ms: rms, next: true });
-      current = null; page.queryId = null; // labelled: never sent again, even if the next pair fails to load
-      page.labelsSent += 1;
-      setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
-      if (out.next) { await showPair(out.next, t0); return; }
-      if (out.next === null) { await showDone(t0); return; }
+      setProgress(out.progress);
+      if (current) { queue.unshift(current); current = null; page.queryId = null; } // shown again after the undone
+      drained = false;
+      await loadNext(t0); // the undone pair: leased back to this labeler, served first
+      return;
     }
-    await loadNext(t0);
+    if (page.state === "done" && choice !== "skip") { await loadNext(t0); return; } // a pair may be free again
+    if (page.state !== "ready" || choice === "recheck") return;
+    if (!current) { await loadNext(t0); return; } // the last pair failed to load: any key tries again
+    // the time to the first answer: a retry after an error does not add the failed request's time
+    if (current.responseMs === undefined) current.responseMs = t0 - shownAt;
+    const answered = current;
+    if (!queue.length && (preparing || chained)) { page.state = "loading"; await settle(); } // the next is on its way
+    const entry = queue.shift();
+    if (entry) { // the next pair is here: shown at once, the answer sent behind it
+      display(entry);
+      page.fromQueue += 1;
+      send(answered, choice);
+      shownAt = await ready(page, t0);
+      fill();
+      return;
+    }
+    page.state = "loading"; // nothing ready after it: answer and get the next pair in one round trip
+    const out = await post("/api/label", {
+      query_id: answered.data.query_id, choice: choice, response_ms: answered.responseMs, next: true,
+    });
+    current = null; page.queryId = null; drained = false; // labelled: never sent again, even if the next fails to load
+    page.labelsSent += 1;
+    setStatus(choice === "skip" ? "skipped" : "saved: " + choice + (choice === "equal" ? "" : " is better"));
+    setProgress(out.progress);
+    if (out.next !== undefined) { await showData(out.next, t0); return; }
+    await loadNext(t0); // the next pair could not be served with the answer: ask for it
   }
   const act = actor(
     page, "pair", answer,

@@ -54,18 +54,34 @@ window.sb3cplCommon = (function () {
     }
   }
 
+  function painted() { // resolves once the page as it is now has been painted: the task after the next frame's
+    // rendering (a second animation frame would wait one frame more, ~17 ms)
+    return new Promise((resolve) => requestAnimationFrame(() => {
+      const channel = new MessageChannel();
+      channel.port1.onmessage = () => resolve();
+      channel.port2.postMessage(null);
+    }));
+  }
+
   async function ready(page, t0) { // a new item is in the page: once it is painted, the time it is shown at
     // a clicked button keeps the focus, and Space or Enter would press it again on the new item
     if (document.activeElement && document.activeElement.tagName === "BUTTON") document.activeElement.blur();
-    await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))); // painted
+    await painted();
     const shownAt = performance.now();
-    if (t0 !== undefined) page.timings.push(shownAt - t0);
+    if (t0 !== undefined) {
+      page.timings.push(shownAt - t0);
+      if (page.timingsRaf2) { // the same time taken at the second animation frame (how it was measured before)
+        requestAnimationFrame(() => requestAnimationFrame(() => page.timingsRaf2.push(performance.now() - t0)));
+      }
+    }
     page.state = "ready";
     return shownAt;
   }
 
-  async function getNext(path) { // the next item's JSON, null when nothing is left
-    const resp = await fetch(path + qs, { credentials: "same-origin" });
+  async function getNext(path, exclude) { // the next item's JSON, null when nothing is left (exclude: ids not to get)
+    let url = path + qs;
+    if (exclude && exclude.length) url += (qs ? "&" : "?") + "exclude=" + exclude.join(",");
+    const resp = await fetch(url, { credentials: "same-origin" });
     if (resp.status === 204) return null;
     if (!resp.ok) throw new Error((await resp.json()).detail || resp.statusText);
     return resp.json();
@@ -75,7 +91,7 @@ window.sb3cplCommon = (function () {
 
   async function post(path, body) {
     const resp = await fetch(path + qs, {
-      method: "POST", credentials: "same-origin",
+      method: "POST", credentials: "same-origin", keepalive: true, // an answer on its way outlives a closed tab
       headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
     });
     const out = await resp.json().catch(() => ({}));
