@@ -1,18 +1,26 @@
-"""Latency of the labeling page: from a key press to the next pair on screen, in headless Chromium.
+"""Latency of the labeling page, the code of an earlier commit and this tree side by side, in headless Chromium.
 
-    python benchmarks/label_latency.py --labels 200 --out benchmarks/results/label_latency.json
+    python benchmarks/label_latency.py --before f32eda7 --out benchmarks/results/label_latency.json
 
-A bot presses ArrowLeft/ArrowRight/ArrowDown in the page as soon as a pair is on screen; the page records
-``performance.now()`` at the key press and again when both clips of the next pair have their first frame decoded
-and two animation frames have passed (painted). Two runs on Meta-World drawer-open-v3 clips (64-step segments
-replayed from their simulator states, 128x128 H.264):
+Each side's server runs as a subprocess of its own checkout (``PYTHONPATH`` set to it; the earlier commit is checked
+out with ``git worktree add --detach``), started as ``sb3-cpl label serve`` starts it; the sides take turns
+(before, after, before, after: the same machine and load for both). A bot presses ArrowLeft/ArrowRight/ArrowDown in
+the page as soon as a pair is on screen; the page records ``performance.now()`` at the key press and again when
+both clips of the next pair have their first frame decoded and are painted. Meta-World drawer-open-v3 clips
+(64-step segments replayed from their simulator states, 128x128 H.264). The runs of each turn:
 
-- ``warm``: the pairs' clips are in the cache (render-ahead kept up): the page + server + store path alone;
-- ``paced``: a cold cache, every pair made of two segments never rendered before, the bot "thinking" ``--think``
-  seconds per pair: whether rendering ahead in the background hides the rendering from a labeler of that speed.
+- ``cold``: a server started on a fresh clip cache and segments never rendered (two new ones per pair); ``first
+  pair`` is the time from spawning the server process to the first pair painted in the browser, then the bot labels
+  at full speed (no think time): rendering is the bound;
+- ``paced``: the same, the bot taking ``--think`` seconds per pair (a person watching the clips once): whether
+  rendering ahead keeps up with a person;
+- ``warm``: a server restarted on a clip cache that holds every clip (``first pair``: after a restart), the bot
+  taking ``--warm-think`` seconds per pair (a person as fast as one can be: every pair shown, no clip watched to its
+  end): the page + server + store path alone; ``warm-nothink``: the same at full speed (no think time, the bot
+  pressing as soon as a pair is painted: faster than any person, it waits for the page to fetch the pair after).
 
-Also written: the render time of one clip (the machine-side bound when every pair brings new segments) and a
-markdown section (``label_latency.md``) for benchmark.md.
+The earlier page marks "painted" at the second animation frame after the clips are in the page; this tree's at the
+task after the first frame (``timings``) and records the second-frame mark too (``timingsRaf2``), reported beside it.
 """
 
 from __future__ import annotations
@@ -21,19 +29,31 @@ import argparse
 import json
 import os
 import shutil
+import signal
+import subprocess
 import sys
 import tempfile
+import threading
 import time
+import urllib.request
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+#: how a side's server is started: ``serve()`` as ``sb3-cpl label serve`` calls it, on a store and clip cache given
+LAUNCHER = (
+    "import sys\nfrom sb3_cpl.label.server import serve\nserve(sys.argv[1], host='127.0.0.1', port=0, cache_dir=sys.argv[2])\n"
+)
+
 
 def stats(ms: list[float]) -> dict[str, float]:
     a = np.asarray(ms, dtype=np.float64)
+    if a.size == 0:
+        return {"n": 0}
     return {
         "n": int(a.size),
         "median_ms": round(float(np.median(a)), 1),
@@ -44,30 +64,161 @@ def stats(ms: list[float]) -> dict[str, float]:
     }
 
 
-def run_page(driver, url: str, n_labels: int, think_s: float) -> list[float]:
+class Server:
+    """A side's labeling server in a subprocess: ``url`` once it printed it; ``stop()`` sends SIGTERM."""
+
+    def __init__(self, root: Path, store: Path, cache: Path) -> None:
+        env = dict(os.environ, PYTHONPATH=str(root))
+        self.spawned = time.time()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", LAUNCHER, str(store), str(cache)],
+            cwd=str(root),
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        self.lines: list[str] = []
+        self._url = threading.Event()
+        self.url = ""
+        threading.Thread(target=self._read, daemon=True).start()
+        if not self._url.wait(180):
+            self.stop()
+            raise RuntimeError("the server printed no URL:\n" + "".join(self.lines[-30:]))
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            if line.startswith("sb3-cpl label: http://") and not self.url:
+                self.url = line.split()[2].rstrip("/")
+                self._url.set()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def first_paint(driver: Any, url: str) -> float:
+    """Open the page and return the unix time (s) at which its first pair is painted (a frame after 'ready')."""
+    from selenium.common.exceptions import WebDriverException
+
+    deadline = time.time() + 60
+    while True:
+        try:
+            driver.get(url)
+            break
+        except WebDriverException:  # pragma: no cover - the server printed its URL: it accepts connections
+            if time.time() > deadline:
+                raise
+            time.sleep(0.05)
+    driver.set_script_timeout(300)
+    return (
+        driver.execute_async_script(
+            "const done = arguments[arguments.length - 1];"
+            "(function poll() {"
+            "  if (window.sb3cpl && window.sb3cpl.state === 'ready') done(performance.timeOrigin + performance.now());"
+            "  else requestAnimationFrame(poll);"
+            "})();"
+        )
+        / 1000.0
+    )
+
+
+def run_bot(driver: Any, n_labels: int, think_s: float) -> dict[str, list[float]]:
+    """Press a key ``n_labels`` times on the open page, each once the pair is on screen (and ``think_s`` later)."""
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.keys import Keys
 
     from benchmarks.browser import wait_for
 
     keys = [Keys.ARROW_LEFT, Keys.ARROW_RIGHT, Keys.ARROW_DOWN]
-    driver.get(url)
-    wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=300)
     for i in range(n_labels):
         if think_s:
             time.sleep(think_s)
         n = driver.execute_script("return window.sb3cpl.timings.length")
         ActionChains(driver).send_keys(keys[i % 3]).perform()
         wait_for(driver, f"window.sb3cpl.timings.length > {n} && window.sb3cpl.state !== 'loading'", timeout=300)
-    return [float(x) for x in driver.execute_script("return window.sb3cpl.timings")]
+    wait_for(driver, f"window.sb3cpl.labelsSent >= {n_labels} || window.sb3cpl.state === 'done'", timeout=60)
+    time.sleep(0.1)  # the last second-frame mark
+    out = driver.execute_script("return {t: window.sb3cpl.timings, r: window.sb3cpl.timingsRaf2 || null}")
+    return {"timings": [float(x) for x in out["t"]], "raf2": [float(x) for x in (out["r"] or [])]}
+
+
+def one_run(driver: Any, root: Path, store: Path, cache: Path, n_labels: int, think_s: float, labeler: str) -> dict[str, Any]:
+    """Spawn a side's server, time its first pair on screen, let the bot label; the run's numbers."""
+    server = Server(root, store, cache)
+    try:
+        painted = first_paint(driver, server.url + f"/?labeler={labeler}")
+        first_s = painted - server.spawned
+        t0 = time.perf_counter()
+        ms = run_bot(driver, n_labels, think_s)
+        wall = time.perf_counter() - t0
+        driver.get("about:blank")
+    finally:
+        server.stop()
+    return {"first_pair_s": round(first_s, 3), **ms, "wall_s": round(wall, 1)}
+
+
+def prerender(root: Path, store: Path, cache: Path, n_segments: int, data: Path) -> list[float]:
+    """Render every segment of ``data`` into ``cache`` through a side's server, one request at a time: the seconds
+    each clip took (0 once cached)."""
+    import hashlib
+
+    server = Server(root, store, cache)
+    try:
+        data_id = hashlib.sha1(str(data.resolve()).encode()).hexdigest()[:12]
+        with urllib.request.urlopen(server.url + "/api/next?labeler=prerender", timeout=300) as r:
+            r.read()  # the server knows a data file once it served a pair of it
+        times = []
+        for i in range(n_segments):
+            t0 = time.perf_counter()
+            with urllib.request.urlopen(server.url + f"/clips/{data_id}/{i}", timeout=300) as r:
+                r.read()
+            times.append(time.perf_counter() - t0)
+        return times
+    finally:
+        server.stop()
+
+
+def git(root: Path, *args: str) -> str:
+    return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+
+
+def checkout(rev: str, where: Path) -> Path:
+    """The earlier commit checked out at ``where`` (a detached worktree; reused when it is there at that commit)."""
+    commit = git(ROOT, "rev-parse", rev)
+    if where.exists():
+        if git(where, "rev-parse", "HEAD") != commit:
+            raise SystemExit(f"{where} holds another commit than {rev}: remove it (git worktree remove {where})")
+        return where
+    git(ROOT, "worktree", "add", "--detach", str(where), commit)
+    return where
+
+
+def summarize(runs: list[dict[str, Any]], key: str = "timings") -> dict[str, Any]:
+    ms = [x for r in runs for x in r[key]]
+    return {**stats(ms), "first_pair_s": [r["first_pair_s"] for r in runs]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--labels", type=int, default=200, help="labels of the warm run (default: 200)")
-    parser.add_argument("--segments", type=int, default=24, help="segments of the warm run (default: 24)")
+    parser.add_argument("--before", default="f32eda7", help="the earlier commit (default: f32eda7)")
+    parser.add_argument("--before-dir", default="/tmp/lat-before", help="where it is checked out")
+    parser.add_argument("--sides", default="before,after", help="which sides to run (default: before,after)")
+    parser.add_argument("--reps", type=int, default=2, help="turns of each side (default: 2)")
+    parser.add_argument("--labels", type=int, default=80, help="labels of a warm run (default: 80)")
+    parser.add_argument("--warm-think", type=float, default=0.5, help="seconds per pair of the warm bot (default: 0.5)")
+    parser.add_argument("--nothink-labels", type=int, default=40, help="labels of a warm-nothink run (default: 40)")
+    parser.add_argument("--segments", type=int, default=24, help="segments of the warm runs (default: 24)")
     parser.add_argument("--segment-length", type=int, default=64, help="steps per segment (default: 64)")
-    parser.add_argument("--paced-labels", type=int, default=20, help="labels of the paced run (default: 20)")
+    parser.add_argument("--cold-labels", type=int, default=10, help="labels of a cold run (default: 10)")
+    parser.add_argument("--paced-labels", type=int, default=10, help="labels of a paced run (default: 10)")
     parser.add_argument("--think", type=float, default=2.5, help="seconds per pair of the paced bot (default: 2.5)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks/results/label_latency.json"))
     args = parser.parse_args()
@@ -76,76 +227,97 @@ def main() -> None:
     from sb3_cpl.data.dataset import atomic_write
     from sb3_cpl.io.provenance import cpu_name
     from sb3_cpl.label.demo import metaworld_segments
-    from sb3_cpl.label.render import ClipRenderer
-    from sb3_cpl.label.server import random_pairs, serve_in_thread
+    from sb3_cpl.label.server import random_pairs
     from sb3_cpl.label.store import LabelStore
 
-    load_start = os.getloadavg()[0]
+    sides = [s for s in args.sides.split(",") if s]
+    roots = {"after": ROOT}
+    if "before" in sides:
+        roots["before"] = checkout(args.before, Path(args.before_dir))
+    commits = {s: git(roots[s], "rev-parse", "HEAD") for s in sides}
+    dirty = {s: bool(git(roots[s], "status", "--porcelain", "--untracked-files=no")) for s in sides}
+    load_start = os.getloadavg()
+    started = time.time()
     work = Path(tempfile.mkdtemp(prefix="label_latency_"))
+    L = args.segment_length
     try:
-        L = args.segment_length
         warm_data = work / "warm.npz"
         metaworld_segments("drawer-open-v3", n_segments=args.segments, segment_length=L, seed=0, out=warm_data)
-        paced_data = work / "paced.npz"
-        metaworld_segments("drawer-open-v3", n_segments=2 * args.paced_labels + 2, segment_length=L, seed=1, out=paced_data)
+        n_cold = max(args.cold_labels, args.paced_labels) + 2
+        cold_data = work / "cold.npz"
+        metaworld_segments("drawer-open-v3", n_segments=2 * n_cold, segment_length=L, seed=1, out=cold_data)
 
-        renderer = ClipRenderer(work / "clips", size=128, fps=15, frame_step=2)  # the server's defaults
-        t0 = time.perf_counter()
-        renderer.get(str(warm_data), 0)  # worker start-up (spawn, imports, OpenGL context)
-        startup_s = time.perf_counter() - t0
-        render_s = []
-        for i in range(1, args.segments):
-            t0 = time.perf_counter()
-            renderer.get(str(warm_data), i)
-            render_s.append(time.perf_counter() - t0)
-        print(f"render: start-up {startup_s:.1f} s, one {L}-step clip {np.median(render_s):.2f} s (median)", flush=True)
+        def store(name: str, kind: str) -> Path:
+            path = work / f"{name}.db"
+            with LabelStore(path) as s:
+                if kind == "warm":
+                    s.add_queries(warm_data, random_pairs(args.segments, max(args.labels, args.nothink_labels) + 1, seed=0))
+                else:  # every pair: two segments never rendered before
+                    s.add_queries(cold_data, np.arange(2 * n_cold).reshape(n_cold, 2))
+            return path
+
+        render_s: dict[str, list[float]] = {}
+        for side in sides:  # the warm runs' clips, rendered once per side (its own renderer and cache names)
+            t = prerender(roots[side], store(f"pre-{side}", "warm"), work / f"clips-{side}", args.segments, warm_data)
+            render_s[side] = t
+            print(f"{side}: one clip {np.median(t):.2f} s (median of {len(t)}, one request at a time)", flush=True)
 
         driver = make_driver()
-        results: dict = {}
+        kinds = ("warm", "warm-nothink", "cold", "paced")
+        runs: dict[str, dict[str, list[dict[str, Any]]]] = {s: {k: [] for k in kinds} for s in sides}
         try:
-            store = LabelStore(work / "warm.db")
-            store.add_queries(warm_data, random_pairs(args.segments, args.labels + 1, seed=0))
-            with serve_in_thread(store, renderer=renderer) as h:
-                t0 = time.perf_counter()
-                ms = run_page(driver, h.url + "/?labeler=bot", args.labels, 0.0)
-                wall = time.perf_counter() - t0
-            n_stored = len(store.labels())
-            store.close()
-            results["warm"] = {**stats(ms), "labels_stored": n_stored, "wall_s": round(wall, 1)}
-            print("warm:", results["warm"], flush=True)
-
-            store = LabelStore(work / "paced.db")
-            n = args.paced_labels + 1
-            store.add_queries(paced_data, np.arange(2 * n).reshape(n, 2))  # every pair: two new segments
-            with serve_in_thread(store, renderer=renderer, ahead=3) as h:
-                ms = run_page(driver, h.url + "/?labeler=bot", args.paced_labels, args.think)
-            store.close()
-            results["paced"] = {**stats(ms), "think_s": args.think}
-            print("paced:", results["paced"], flush=True)
+            for rep in range(args.reps):
+                for side in sides:  # before, after, before, after
+                    root, tag = roots[side], f"{side}-{rep}"
+                    r = one_run(driver, root, store(f"cold-{tag}", "cold"), work / f"c-{tag}", args.cold_labels, 0.0, "bot")
+                    runs[side]["cold"].append(r)
+                    print(f"{tag} cold: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
+                    r = one_run(
+                        driver, root, store(f"paced-{tag}", "cold"), work / f"p-{tag}", args.paced_labels, args.think, "bot"
+                    )
+                    runs[side]["paced"].append(r)
+                    print(f"{tag} paced: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
+                    warm = work / f"clips-{side}"
+                    r = one_run(driver, root, store(f"warm-{tag}", "warm"), warm, args.labels, args.warm_think, "bot")
+                    runs[side]["warm"].append(r)
+                    print(f"{tag} warm: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
+                    r = one_run(driver, root, store(f"nothink-{tag}", "warm"), warm, args.nothink_labels, 0.0, "bot")
+                    runs[side]["warm-nothink"].append(r)
+                    print(f"{tag} warm-nothink: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
         finally:
             driver.quit()
-            renderer.close()
 
-        clip_s = float(np.median(render_s))
-        warm_med = results["warm"]["median_ms"] / 1000.0
+        results: dict[str, Any] = {}
+        for side in sides:
+            res: dict[str, Any] = {
+                "commit": commits[side],
+                "dirty": dirty[side],
+                "render_clip_median_s": round(float(np.median(render_s[side])), 3),
+                "render_clip_p90_s": round(float(np.percentile(render_s[side], 90)), 3),
+            }
+            for kind in kinds:
+                res[kind] = summarize(runs[side][kind])
+                if side == "after":
+                    res[kind + "_second_frame"] = summarize(runs[side][kind], "raf2")
+            res["runs"] = runs[side]
+            results[side] = res
         out = {
-            "what": "key press -> next pair on screen (both clips' first frame decoded, painted), headless Chromium",
+            "what": "key press -> next pair on screen (both clips' first frame decoded, painted), headless Chromium; "
+            "first_pair_s: server process spawned -> first pair painted",
             "command": "python benchmarks/label_latency.py " + " ".join(sys.argv[1:]),
             "cpu": cpu_name(),
             "cores": os.cpu_count(),
+            "load_average_start": [round(x, 2) for x in load_start],
+            "load_average_end": [round(x, 2) for x in os.getloadavg()],
             "env": "drawer-open-v3",
             "segment_length": L,
             "clip": f"128x128 H.264 yuv420p mp4, 15 fps, every 2nd of {L} steps replayed from sim_state",
-            "gl_backend": renderer.gl_backend,
-            "load_average_1min": {"start": round(load_start, 2), "end": round(os.getloadavg()[0], 2)},
-            "render_worker_startup_s": round(startup_s, 2),
-            "render_clip_median_s": round(clip_s, 3),
-            "render_clip_p90_s": round(float(np.percentile(render_s, 90)), 3),
+            "gl": os.environ.get("MUJOCO_GL", "osmesa (default)"),
+            "think_s": args.think,
+            "warm_think_s": args.warm_think,
+            "order": [f"{s}-{r}" for r in range(args.reps) for s in sides],
             **results,
-            "machine_bound_labels_per_min": {
-                "cached_clips": round(60.0 / warm_med, 0),
-                "two_new_clips_per_pair_one_worker": round(60.0 / (2 * clip_s), 1),
-            },
+            "wall_s": round(time.time() - started, 1),
             "created_unix": round(time.time(), 1),
         }
 
@@ -153,47 +325,41 @@ def main() -> None:
             Path(tmp).write_text(json.dumps(out, indent=2) + "\n")
 
         atomic_write(args.out, _write, suffix=".json")
-        md = Path(args.out).with_suffix(".md")
-        w, p = out["warm"], out["paced"]
-        if p["median_ms"] > 3 * w["median_ms"]:
-            verdict = (
-                f"At {p['think_s']} s per pair with two never-rendered segments per pair it does not keep up here (the "
-                "paced median is the rendering the labeler waits for): software rendering on these shared cores is the "
-                "bottleneck for fresh segments. Segments that recur across pairs (random pairs of a pool, as in the "
-                "dense preset) are rendered once; a GPU (`MUJOCO_GL=egl`) or `--clip-size`/`--frame-step` lower the cost."
-            )
-        else:
-            verdict = f"At {p['think_s']} s per pair with two never-rendered segments per pair rendering ahead keeps up."
-        paced_cells = " | ".join([str(p["n"])] + [f"{p[k]} ms" for k in ("median_ms", "p90_ms", "p99_ms", "max_ms")])
-        text = f"""## Labeling page latency (`sb3-cpl label`)
-
-Time from a key press to the next pair on screen (both clips' first frame decoded and painted), measured with
-`performance.now()` in the page, headless Chromium driven by selenium, on {out["cpu"]} ({out["cores"]} cores shared
-with other work), Meta-World drawer-open-v3, {L}-step segments replayed from `sim_state` (every 2nd step), 128x128
-H.264 clips at 15 fps.
-Command: `{out["command"]}` (1-minute load average {out["load_average_1min"]["start"]} at the start,
-{out["load_average_1min"]["end"]} at the end: other jobs shared the cores).
-
-| run | labels | median | p90 | p99 | max |
-|---|---|---|---|---|---|
-| warm (clips rendered ahead) | {w["n"]} | {w["median_ms"]} ms | {w["p90_ms"]} ms | {w["p99_ms"]} ms | {w["max_ms"]} ms |
-| paced cold ({p["think_s"]} s per pair, two new segments per pair) | {paced_cells} |
-
-Rendering one {L}-step clip takes {clip_s:.2f} s (median; software OpenGL, {out["gl_backend"]}), the render worker
-starts in {startup_s:.1f} s. All {w["labels_stored"]} labels of the warm run are in the store.
-
-Labels per minute: a person could not be measured here. The machine-side bound is about
-{out["machine_bound_labels_per_min"]["cached_clips"]:.0f} labels/min when the clips are cached (the warm median), and
-{out["machine_bound_labels_per_min"]["two_new_clips_per_pair_one_worker"]} labels/min when every pair brings two segments
-never rendered before (one render worker, {2 * clip_s:.1f} s per pair). A person watching a
-{(L // 2 + 1) / 15:.1f} s clip pair at least once and deciding needs several seconds per pair, so the person, not the
-page, sets the pace as long as rendering keeps up. {verdict}
-"""
-        md.write_text(text)
-        print(json.dumps(out, indent=2))
+        text = table(out, sides)
+        Path(args.out).with_suffix(".md").write_text(text)
         print(text)
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def table(out: dict[str, Any], sides: list[str]) -> str:
+    """The markdown table of a result: one row per side and run."""
+
+    def cell(d: dict[str, Any]) -> str:
+        return " | ".join(f"{d[k]:.0f}" for k in ("median_ms", "p90_ms", "p99_ms", "max_ms"))
+
+    rows = []
+    names = {
+        "warm": f"warm, {out['warm_think_s']} s per pair",
+        "warm-nothink": "warm, no think time",
+        "cold": "cold, no think time",
+        "paced": f"cold, {out['think_s']} s per pair",
+    }
+    for kind in names:
+        for side in sides:
+            d = out[side][kind]
+            first = "; ".join(f"{x:.2f}" for x in d["first_pair_s"])
+            rows.append(f"| {names[kind]} | {side} | {d['n']} | {cell(d)} | {first} |")
+            if side == "after":
+                rows.append(f"| {names[kind]} | after, 2nd frame | {d['n']} | {cell(out[side][kind + '_second_frame'])} | |")
+    renders = ", ".join(f"{s} {out[s]['render_clip_median_s']:.2f} s" for s in sides)
+    commits = ", ".join(f"{s} `{out[s]['commit'][:7]}`" for s in sides)
+    return (
+        "| run | side | labels | median ms | p90 ms | p99 ms | max ms | first pair s (per turn) |\n"
+        "|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+        f"One clip renders in {renders} (median). Commits: {commits}. CPU: {out['cpu']} ({out['cores']} cores), "
+        f"load average {out['load_average_start'][0]} at the start, {out['load_average_end'][0]} at the end.\n"
+    )
 
 
 if __name__ == "__main__":

@@ -10,7 +10,23 @@
 ``sb3_cpl.data.collect`` is the function :func:`sb3_cpl.data.generate.collect.collect`.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-from sb3_cpl.data.generate.collect import collect
+
+if TYPE_CHECKING:
+    from sb3_cpl.data.generate.collect import collect
+
+
+def __getattr__(name: str) -> Any:
+    if name == "collect":  # imported when first used: it imports torch, which reading a dataset does not need
+        from sb3_cpl.data.generate.collect import collect
+
+        globals()["collect"] = collect
+        return collect
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["DatasetError", "PreferenceDataset", "collect"]

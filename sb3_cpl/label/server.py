@@ -873,14 +873,6 @@ class LabelApp:
     def _admin_routes(self, app: Any, _error: Any, _json_body: Any) -> None:
         """The admin page and its JSON (the middleware lets only admin-token requests reach them)."""
         from sb3_cpl.label.admin import admin_summary
-        from sb3_cpl.label.export import (
-            COMBINE,
-            NoLabelsError,
-            labels_to_dataset,
-            ratings_to_dataset,
-            write_raw_labels,
-            write_raw_ratings,
-        )
 
         def data_ids(ratings: bool = False) -> dict[str, str]:
             return {hashlib.sha1(p.encode()).hexdigest()[:12]: p for p in self.store.data_paths(ratings=ratings)}
@@ -923,6 +915,8 @@ class LabelApp:
         def export_dataset(
             data: str, combine: str = "mean", batch: str | None = None, feedback: str = "comparison", min_gap: float = 0.0
         ) -> Any:
+            from sb3_cpl.label.export import COMBINE, NoLabelsError, labels_to_dataset, ratings_to_dataset
+
             if feedback not in FEEDBACK_KINDS:
                 return _error(422, f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}"[:300])
             ids = data_ids(ratings=feedback == "rating")
@@ -949,6 +943,8 @@ class LabelApp:
 
         @app.get("/api/admin/export/raw")
         def export_raw(batch: str | None = None, feedback: str = "comparison") -> Any:
+            from sb3_cpl.label.export import write_raw_labels, write_raw_ratings
+
             if feedback not in FEEDBACK_KINDS:
                 return _error(422, f"feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {feedback!r}"[:300])
             name = "ratings.csv" if feedback == "rating" else "labels.csv"

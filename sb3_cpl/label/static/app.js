@@ -27,7 +27,7 @@
     if (!videos.length) return;
     let ended = 0;
     for (const v of videos) {
-      v.currentTime = 0;
+      if (v.currentTime !== 0) v.currentTime = 0; // a seek costs: a new clip is at its first frame already
       v.onended = () => { // a pair shown again (after an undo) keeps one handler
         ended += 1;
         if (ended >= videos.length) { // both at their last frame: restart together
@@ -42,7 +42,7 @@
   // clip controls: both clips together (pause/play, one frame back or on, scrub, 0.5x-2x)
   const SPEEDS = [0.5, 0.75, 1, 1.5, 2];
   let speed = 1;
-  function videos() { return Array.from(document.querySelectorAll("#pair video")); }
+  function videos() { return Array.from(document.querySelectorAll("#pair video:not([hidden])")); }
   function setSpeed(s) {
     speed = s;
     for (const v of videos()) v.playbackRate = s;
@@ -86,30 +86,39 @@
     return { data: data, left: left, right: right, responseMs: undefined };
   }
 
-  function display(entry) { // put a prepared pair on screen (no request, no wait)
+  function display(entry) { // put a prepared pair on screen (no request, no wait); then() starts it playing
     const data = entry.data;
     $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
-    $("clip-left").replaceChildren(entry.left);
-    $("clip-right").replaceChildren(entry.right);
+    const old = [];
+    for (const [id, el] of [["clip-left", entry.left], ["clip-right", entry.right]]) {
+      const box = $(id);
+      for (const child of Array.from(box.children)) { if (child !== el) { child.hidden = true; old.push(child); } }
+      if (el.parentNode !== box) box.prepend(el);
+      el.hidden = false;
+    }
     for (const side of ["left", "right"]) {
       const d = data[side];
       $("env-" + side).textContent = d.env_id;
       $("steps-" + side).textContent = d.steps + " · #" + d.segment;
     }
-    playInSync(entry.left, entry.right);
     const hasVideo = [entry.left, entry.right].some((el) => el.tagName === "VIDEO");
     $("controls").hidden = !hasVideo;
-    for (const v of videos()) v.playbackRate = speed;
     $("play-button").innerHTML = "<kbd>Space</kbd> Pause";
-    prefetch(data.upcoming);
     current = entry; page.queryId = data.query_id;
     setLabeler(data.labeler);
+    return () => { // once painted: what the first frame on screen need not wait for
+      for (const el of old) { if (el.tagName === "VIDEO") el.pause(); el.remove(); }
+      for (const el of [entry.left, entry.right]) if (el.tagName === "VIDEO") el.playbackRate = speed;
+      playInSync(entry.left, entry.right);
+      prefetch(data.upcoming);
+    };
   }
 
   async function showPair(entry, t0, fresh) { // fresh: the server's data of just now (its progress is current)
-    display(entry);
+    const then = display(entry);
     if (fresh && entry.data.progress) setProgress(entry.data.progress);
     shownAt = await ready(page, t0);
+    then();
     fill();
   }
 
@@ -220,10 +229,11 @@
     if (!queue.length && (preparing || chained)) { page.state = "loading"; await settle(); } // the next is on its way
     const entry = queue.shift();
     if (entry) { // the next pair is here: shown at once, the answer sent behind it
-      display(entry);
+      const then = display(entry);
       page.fromQueue += 1;
       send(answered, choice);
       shownAt = await ready(page, t0);
+      then();
       fill();
       return;
     }

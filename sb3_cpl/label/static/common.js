@@ -66,14 +66,12 @@ window.sb3cplCommon = (function () {
   async function ready(page, t0) { // a new item is in the page: once it is painted, the time it is shown at
     // a clicked button keeps the focus, and Space or Enter would press it again on the new item
     if (document.activeElement && document.activeElement.tagName === "BUTTON") document.activeElement.blur();
+    if (t0 !== undefined && page.timingsRaf2) { // the same time taken at the second animation frame (as before)
+      requestAnimationFrame(() => requestAnimationFrame(() => page.timingsRaf2.push(performance.now() - t0)));
+    }
     await painted();
     const shownAt = performance.now();
-    if (t0 !== undefined) {
-      page.timings.push(shownAt - t0);
-      if (page.timingsRaf2) { // the same time taken at the second animation frame (how it was measured before)
-        requestAnimationFrame(() => requestAnimationFrame(() => page.timingsRaf2.push(performance.now() - t0)));
-      }
-    }
+    if (t0 !== undefined) page.timings.push(shownAt - t0);
     page.state = "ready";
     return shownAt;
   }
