@@ -221,6 +221,7 @@ def main() -> None:
     parser.add_argument("--paced-labels", type=int, default=10, help="labels of a paced run (default: 10)")
     parser.add_argument("--think", type=float, default=2.5, help="seconds per pair of the paced bot (default: 2.5)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks/results/label_latency.json"))
+    parser.add_argument("--note", default="", help="written into the result (e.g. what else ran on the machine)")
     args = parser.parse_args()
 
     from benchmarks.browser import make_driver
@@ -316,6 +317,7 @@ def main() -> None:
             "think_s": args.think,
             "warm_think_s": args.warm_think,
             "order": [f"{s}-{r}" for r in range(args.reps) for s in sides],
+            "note": args.note,
             **results,
             "wall_s": round(time.time() - started, 1),
             "created_unix": round(time.time(), 1),

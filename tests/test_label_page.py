@@ -130,6 +130,43 @@ def test_a_pair_that_fails_to_load_does_not_stick_the_page(tmp_path, segments):
     store.close()
 
 
+def test_the_next_pair_is_shown_without_a_request_and_each_answer_stored_once(tmp_path, point_file):
+    """While a pair is on screen the next one is leased and its clips loaded: with every request blocked, a key
+    shows it at once. The answer sent behind it fails (blocked): it is not stored, and its pair comes back after the
+    one on screen; answered again, each pair has exactly one label."""
+    from selenium.webdriver.common.keys import Keys
+
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_queries(point_file, [[0, 1], [2, 3], [4, 5]], batch="b")
+    driver = make_driver()
+    try:
+        with serve_in_thread(store, batch="b", clip_size=64, fps=10) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            wait_for(driver, f"window.sb3cpl.queued.length === 1 && window.sb3cpl.queued[0] === {ids[1]}")
+            assert {q["query_id"]: q["labeler"] for q in store.leases(batch="b")} == {ids[0]: "ada", ids[1]: "ada"}
+            driver.execute_cdp_cmd("Network.enable", {})
+            driver.execute_cdp_cmd("Network.setBlockedURLs", {"urls": ["*/api/*", "*/clips/*"]})
+            press(driver, Keys.ARROW_LEFT)  # nothing can be fetched: the pair shown was ready before the key
+            assert driver.execute_script("return [window.sb3cpl.queryId, window.sb3cpl.fromQueue]") == [ids[1], 1]
+            wait_for(driver, "window.sb3cpl.error !== null")  # the answer could not be sent
+            assert driver.execute_script("return window.sb3cpl.queued") == [ids[0]]  # it comes back next
+            assert store.labels(batch="b") == [] and driver.execute_script("return window.sb3cpl.labelsSent") == 0
+            driver.execute_cdp_cmd("Network.setBlockedURLs", {"urls": []})
+            press(driver, Keys.ARROW_RIGHT)  # ids[1]: right; ids[0] shown again
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[0]
+            press(driver, Keys.ARROW_DOWN)  # ids[0]: equal, this time sent
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[2]
+            press(driver, Keys.ARROW_LEFT)
+            wait_for(driver, "window.sb3cpl.state === 'done' && window.sb3cpl.labelsSent === 3")
+    finally:
+        driver.quit()
+    rows = store.labels(batch="b")
+    assert [(r["query_id"], r["choice"]) for r in rows] == [(ids[1], "right"), (ids[0], "equal"), (ids[2], "left")]
+    assert store.leases(batch="b") == []
+    store.close()
+
+
 def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
     """A held arrow key labels one pair (the keyboard's auto-repeat labelled every pair shown next: 15 in one
     second); Space after a mouse click does not press the clicked button again on the next pair; the page names the

@@ -116,6 +116,46 @@ def test_api(tmp_path, point_file, renderer):
     store.close()
 
 
+def test_the_pair_after_the_one_shown(tmp_path, point_file, renderer):
+    """The page leases the pair after the one on screen (``exclude``), and a label's ``shown`` restarts the lease of
+    the pair it shows from then on; a labeler who leaves holds both leases until they run out."""
+    store = LabelStore(tmp_path / "labels.db", lease_s=60.0)
+    ids = store.add_queries(point_file, [[0, 1], [2, 3], [4, 5]])
+    with serve_in_thread(store, renderer=renderer) as h:
+        c = httpx.Client(base_url=h.url, timeout=60, params={"labeler": "ann"})
+        first = c.get("/api/next").json()["query_id"]
+        second = c.get("/api/next", params={"labeler": "ann", "exclude": str(first)}).json()["query_id"]
+        assert (first, second) == (ids[0], ids[1])
+        assert {q["query_id"]: q["labeler"] for q in store.leases()} == {ids[0]: "ann", ids[1]: "ann"}
+        assert c.get("/api/next").json()["query_id"] == ids[1]  # a reloaded page: the newest lease it holds
+        assert c.get("/api/next", params={"labeler": "ann", "exclude": f"{ids[0]},{ids[1]}"}).json()["query_id"] == ids[2]
+        for bad in ("1,x", ",", "-1"):
+            r = c.get("/api/next", params={"labeler": "ann", "exclude": bad})
+            assert r.status_code == 422 and "exclude" in r.json()["detail"]
+        before = {q["query_id"]: q["expires"] for q in store.leases()}
+        time.sleep(0.05)
+        r = c.post(
+            "/api/label", json={"query_id": ids[0], "choice": "left", "shown": ids[1], "next": True, "exclude": [ids[1]]}
+        )
+        assert r.status_code == 200 and r.json()["next"]["query_id"] == ids[2]
+        after = {q["query_id"]: q["expires"] for q in store.leases()}
+        assert set(after) == {ids[1], ids[2]} and after[ids[1]] > before[ids[1]]  # restarted when shown
+        for body in ({"exclude": "x"}, {"exclude": [True]}, {"exclude": list(range(40))}, {"shown": "2"}):
+            r = c.post("/api/label", json={"query_id": ids[1], "choice": "left", **body})
+            assert r.status_code == 422, body
+        # another labeler's lease is not restarted by ann's label
+        bob = httpx.Client(base_url=h.url, timeout=60, params={"labeler": "bob"})
+        store.release("ann", ids[2])
+        assert bob.get("/api/next").json()["query_id"] == ids[2]
+        held = {q["query_id"]: q["expires"] for q in store.leases()}[ids[2]]
+        assert c.post("/api/label", json={"query_id": ids[1], "choice": "right", "shown": ids[2]}).status_code == 200
+        assert {q["query_id"]: q["expires"] for q in store.leases()} == {ids[2]: held}
+        c.close()
+        bob.close()
+    assert [(r["query_id"], r["choice"]) for r in store.labels()] == [(ids[0], "left"), (ids[1], "right")]
+    store.close()
+
+
 def test_token(tmp_path, point_file, renderer):
     with pytest.raises(ValueError, match="token"):
         serve_in_thread(tmp_path / "l.db", host="0.0.0.0", renderer=renderer)

@@ -799,9 +799,12 @@ class LabelApp:
                 return _error(404, f"labeler {labeler!r} has no {answer} to undo")
             return {"undone": undone, "progress": await run_in_threadpool(self.progress, labeler)}
 
+        def _add_label(qid: int, choice: Any, labeler: str, rms: float | None, renew: int | None = None) -> int:
+            return self.store.add_label(qid, str(choice), labeler, rms, renew=renew)
+
         labels = _Answers(
             fields=_label_fields,
-            record=lambda qid, choice, labeler, rms, renew=None: self.store.add_label(qid, str(choice), labeler, rms, renew),
+            record=_add_label,
             next_payload=self.next_payload,
             keys=("label_id", "query_id", "choice"),
             noun="query",

@@ -18,6 +18,7 @@
   let chain = Promise.resolve(); // the answers and the queue's requests, one after the other (never rejects)
   let chained = 0; // links of the chain not done yet
   let shownAt = 0;
+  Object.defineProperty(page, "queued", { get: () => queue.map((e) => e.data.query_id) }); // read by tests
 
   const setProgress = (p) => window.sb3cplCommon.setProgress(p, "labelled");
   const setLabeler = (name) => window.sb3cplCommon.setLabeler(name, "labeling");
