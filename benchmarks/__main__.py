@@ -60,8 +60,11 @@ SECTIONS: dict[str, Section] = {
     "labeling": Section(
         "9. the labeling page: latency from a key press to the next pair (needs Chromium)",
         report=[],
-        run=["label_latency.py --labels 200 --out {tmp}/label_latency.json"],
-        quick=["label_latency.py --labels 5 --out {tmp}/label_latency.json"],
+        run=["label_latency.py --out {tmp}/label_latency.json"],
+        quick=[
+            "label_latency.py --sides after --reps 1 --labels 3 --nothink-labels 2 --cold-labels 1 --paced-labels 1 "
+            "--think 0.1 --segments 4 --out {tmp}/label_latency.json"
+        ],
     ),
     "loop": Section(
         "10. iterative CPL on the toy against offline CPL at equal labels",

@@ -263,9 +263,55 @@ def main() -> None:
             render_s[side] = t
             print(f"{side}: one clip {np.median(t):.2f} s (median of {len(t)}, one request at a time)", flush=True)
 
-        driver = make_driver()
         kinds = ("warm", "warm-nothink", "cold", "paced")
         runs: dict[str, dict[str, list[dict[str, Any]]]] = {s: {k: [] for k in kinds} for s in sides}
+        done: list[str] = []
+
+        def write() -> None:  # after every run: a measurement cut short keeps what it measured
+            results: dict[str, Any] = {}
+            for side in sides:
+                res: dict[str, Any] = {
+                    "commit": commits[side],
+                    "dirty": dirty[side],
+                    "render_clip_median_s": round(float(np.median(render_s[side])), 3),
+                    "render_clip_p90_s": round(float(np.percentile(render_s[side], 90)), 3),
+                }
+                for kind in kinds:
+                    res[kind] = summarize(runs[side][kind])
+                    if side == "after":
+                        res[kind + "_second_frame"] = summarize(runs[side][kind], "raf2")
+                res["runs"] = runs[side]
+                results[side] = res
+            out = {
+                "what": "key press -> next pair on screen (both clips' first frame decoded, painted), headless "
+                "Chromium; first_pair_s: server process spawned -> first pair painted",
+                "command": "python benchmarks/label_latency.py " + " ".join(sys.argv[1:]),
+                "cpu": cpu_name(),
+                "cores": os.cpu_count(),
+                "load_average_start": [round(x, 2) for x in load_start],
+                "load_average_end": [round(x, 2) for x in os.getloadavg()],
+                "env": "drawer-open-v3",
+                "segment_length": L,
+                "clip": f"128x128 H.264 yuv420p mp4, 15 fps, every 2nd of {L} steps replayed from sim_state",
+                "gl": os.environ.get("MUJOCO_GL", "osmesa (default)"),
+                "think_s": args.think,
+                "warm_think_s": args.warm_think,
+                "order": [f"{s}-{r}" for r in range(args.reps) for s in sides],
+                "done": list(done),
+                "complete": len(done) == args.reps * len(sides),
+                "note": args.note,
+                **results,
+                "wall_s": round(time.time() - started, 1),
+                "created_unix": round(time.time(), 1),
+            }
+
+            def _write(tmp: str) -> None:
+                Path(tmp).write_text(json.dumps(out, indent=2) + "\n")
+
+            atomic_write(args.out, _write, suffix=".json")
+            Path(args.out).with_suffix(".md").write_text(table(out, sides))
+
+        driver = make_driver()
         try:
             for rep in range(args.reps):
                 for side in sides:  # before, after, before, after
@@ -285,51 +331,11 @@ def main() -> None:
                     r = one_run(driver, root, store(f"nothink-{tag}", "warm"), warm, args.nothink_labels, 0.0, "bot")
                     runs[side]["warm-nothink"].append(r)
                     print(f"{tag} warm-nothink: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
+                    done.append(tag)
+                    write()
         finally:
             driver.quit()
-
-        results: dict[str, Any] = {}
-        for side in sides:
-            res: dict[str, Any] = {
-                "commit": commits[side],
-                "dirty": dirty[side],
-                "render_clip_median_s": round(float(np.median(render_s[side])), 3),
-                "render_clip_p90_s": round(float(np.percentile(render_s[side], 90)), 3),
-            }
-            for kind in kinds:
-                res[kind] = summarize(runs[side][kind])
-                if side == "after":
-                    res[kind + "_second_frame"] = summarize(runs[side][kind], "raf2")
-            res["runs"] = runs[side]
-            results[side] = res
-        out = {
-            "what": "key press -> next pair on screen (both clips' first frame decoded, painted), headless Chromium; "
-            "first_pair_s: server process spawned -> first pair painted",
-            "command": "python benchmarks/label_latency.py " + " ".join(sys.argv[1:]),
-            "cpu": cpu_name(),
-            "cores": os.cpu_count(),
-            "load_average_start": [round(x, 2) for x in load_start],
-            "load_average_end": [round(x, 2) for x in os.getloadavg()],
-            "env": "drawer-open-v3",
-            "segment_length": L,
-            "clip": f"128x128 H.264 yuv420p mp4, 15 fps, every 2nd of {L} steps replayed from sim_state",
-            "gl": os.environ.get("MUJOCO_GL", "osmesa (default)"),
-            "think_s": args.think,
-            "warm_think_s": args.warm_think,
-            "order": [f"{s}-{r}" for r in range(args.reps) for s in sides],
-            "note": args.note,
-            **results,
-            "wall_s": round(time.time() - started, 1),
-            "created_unix": round(time.time(), 1),
-        }
-
-        def _write(tmp: str) -> None:
-            Path(tmp).write_text(json.dumps(out, indent=2) + "\n")
-
-        atomic_write(args.out, _write, suffix=".json")
-        text = table(out, sides)
-        Path(args.out).with_suffix(".md").write_text(text)
-        print(text)
+        print(Path(args.out).with_suffix(".md").read_text())
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -341,6 +347,7 @@ def table(out: dict[str, Any], sides: list[str]) -> str:
         return " | ".join(f"{d[k]:.0f}" for k in ("median_ms", "p90_ms", "p99_ms", "max_ms"))
 
     rows = []
+    sides = [s for s in sides if out[s]["warm"]["n"]]
     names = {
         "warm": f"warm, {out['warm_think_s']} s per pair",
         "warm-nothink": "warm, no think time",
@@ -360,7 +367,8 @@ def table(out: dict[str, Any], sides: list[str]) -> str:
         "| run | side | labels | median ms | p90 ms | p99 ms | max ms | first pair s (per turn) |\n"
         "|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
         f"One clip renders in {renders} (median). Commits: {commits}. CPU: {out['cpu']} ({out['cores']} cores), "
-        f"load average {out['load_average_start'][0]} at the start, {out['load_average_end'][0]} at the end.\n"
+        f"load average {out['load_average_start'][0]} at the start, {out['load_average_end'][0]} at the end. "
+        f"Turns: {', '.join(out['done'])}{'' if out['complete'] else ' (cut short)'}. {out['note']}\n"
     )
 
 
