@@ -67,6 +67,7 @@ def test_page_keys_label_the_pairs(tmp_path, segments):
             press(driver, "u")  # ... undone: query 1 is shown again
             assert driver.execute_script("return window.sb3cpl.queryId") == ids[1]
             press(driver, Keys.ARROW_DOWN)  # query 1: equal
+            wait_for(driver, "window.sb3cpl.labelsSent === 3")  # the answer goes behind the next pair shown
             assert "2 / 4 labelled" in driver.find_element(By.ID, "progress-text").text
             bar = driver.find_element(By.ID, "progress-bar")  # the bar's value for screen readers too
             assert (bar.get_attribute("aria-valuenow"), bar.get_attribute("aria-valuemax")) == ("2", "4")
@@ -129,6 +130,43 @@ def test_a_pair_that_fails_to_load_does_not_stick_the_page(tmp_path, segments):
     store.close()
 
 
+def test_the_next_pair_is_shown_without_a_request_and_each_answer_stored_once(tmp_path, point_file):
+    """While a pair is on screen the next one is leased and its clips loaded: with every request blocked, a key
+    shows it at once. The answer sent behind it fails (blocked): it is not stored, and its pair comes back after the
+    one on screen; answered again, each pair has exactly one label."""
+    from selenium.webdriver.common.keys import Keys
+
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_queries(point_file, [[0, 1], [2, 3], [4, 5]], batch="b")
+    driver = make_driver()
+    try:
+        with serve_in_thread(store, batch="b", clip_size=64, fps=10) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            wait_for(driver, f"window.sb3cpl.queued.length === 1 && window.sb3cpl.queued[0] === {ids[1]}")
+            assert {q["query_id"]: q["labeler"] for q in store.leases(batch="b")} == {ids[0]: "ada", ids[1]: "ada"}
+            driver.execute_cdp_cmd("Network.enable", {})
+            driver.execute_cdp_cmd("Network.setBlockedURLs", {"urls": ["*/api/*", "*/clips/*"]})
+            press(driver, Keys.ARROW_LEFT)  # nothing can be fetched: the pair shown was ready before the key
+            assert driver.execute_script("return [window.sb3cpl.queryId, window.sb3cpl.fromQueue]") == [ids[1], 1]
+            wait_for(driver, "window.sb3cpl.error !== null")  # the answer could not be sent
+            assert driver.execute_script("return window.sb3cpl.queued") == [ids[0]]  # it comes back next
+            assert store.labels(batch="b") == [] and driver.execute_script("return window.sb3cpl.labelsSent") == 0
+            driver.execute_cdp_cmd("Network.setBlockedURLs", {"urls": []})
+            press(driver, Keys.ARROW_RIGHT)  # ids[1]: right; ids[0] shown again
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[0]
+            press(driver, Keys.ARROW_DOWN)  # ids[0]: equal, this time sent
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[2]
+            press(driver, Keys.ARROW_LEFT)
+            wait_for(driver, "window.sb3cpl.state === 'done' && window.sb3cpl.labelsSent === 3")
+    finally:
+        driver.quit()
+    rows = store.labels(batch="b")
+    assert [(r["query_id"], r["choice"]) for r in rows] == [(ids[1], "right"), (ids[0], "equal"), (ids[2], "left")]
+    assert store.leases(batch="b") == []
+    store.close()
+
+
 def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
     """A held arrow key labels one pair (the keyboard's auto-repeat labelled every pair shown next: 15 in one
     second); Space after a mouse click does not press the clicked button again on the next pair; the page names the
@@ -169,17 +207,21 @@ def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
             ActionChains(driver).send_keys(Keys.SPACE).perform()
             time.sleep(0.5)
             assert [r["choice"] for r in store.labels(batch="b")] == ["left", "right"]
-            assert store.next_query("bob", batch="b")["query_id"] == ids[3]  # ada's page holds ids[2], bob ids[3]
+            # ada's page holds ids[2] (on screen) and ids[3] (the next, ready): bob gets ids[4]
+            wait_for(driver, "window.sb3cpl.fromQueue >= 1")
+            assert {q["query_id"] for q in store.leases(batch="b")} == {ids[2], ids[3]}
+            assert store.next_query("bob", batch="b")["query_id"] == ids[4]
             driver.get(h.url + "/")  # no ?labeler=: the cookie's name, shown
             wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=60)
             assert driver.find_element(By.ID, "labeler").text == "labeling as ada"
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[3]  # the newest lease she holds
             press(driver, Keys.ARROW_DOWN)
-            press(driver, Keys.ARROW_DOWN)
+            press(driver, Keys.ARROW_DOWN)  # ids[2], the other one she held
             wait_for(driver, "window.sb3cpl.state === 'done'")
             assert driver.find_element(By.ID, "done-title").text == "Nothing for you right now"  # bob's pair is open
-            store.release("bob", ids[3])  # bob closes his tab (or his lease runs out)
+            store.release("bob", ids[4])  # bob closes his tab (or his lease runs out)
             press(driver, Keys.ARROW_RIGHT)  # asks again: bob's pair is served
-            assert driver.execute_script("return window.sb3cpl.queryId") == ids[3]
+            assert driver.execute_script("return window.sb3cpl.queryId") == ids[4]
             press(driver, Keys.ARROW_RIGHT)
             assert driver.find_element(By.ID, "done-title").text == "Nothing left to label"
     finally:
@@ -188,9 +230,9 @@ def test_a_held_key_a_focused_button_and_a_pair_freed_later(tmp_path):
     assert [(r["query_id"], r["choice"], r["labeler"]) for r in rows] == [
         (ids[0], "left", "ada"),
         (ids[1], "right", "ada"),
+        (ids[3], "equal", "ada"),
         (ids[2], "equal", "ada"),
-        (ids[4], "equal", "ada"),
-        (ids[3], "right", "ada"),
+        (ids[4], "right", "ada"),
     ]
     store.close()
 
