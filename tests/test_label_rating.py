@@ -15,6 +15,7 @@ from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.label.export import NoLabelsError, labels_to_dataset, ratings_to_dataset, ratings_to_pairs
 from sb3_cpl.label.server import serve_in_thread
 from sb3_cpl.label.store import LabelConflict, LabelStore, store_url
+from tests.test_label_page import segments  # noqa: F401  (the fixture: Meta-World drawer-open segments, videos)
 from tests.test_label_store import postgres_url  # noqa: F401  (the fixture: a throwaway PostgreSQL server)
 
 
@@ -292,6 +293,66 @@ def test_the_rating_page_records_scores_by_key(tmp_path, point_file, renderer):
         (ids[2], 6, 5, "ada"),
     ]
     assert all(r["response_ms"] is not None and r["response_ms"] >= 0 for r in rows)
+    store.close()
+
+
+def test_the_rating_page_clip_controls_by_key(tmp_path, segments):  # noqa: F811
+    """The rating page's clip (a video) has the pair page's controls: Space pauses, '.' and ',' step one frame on and
+    back, ']' and '[' change the speed, the slider scrubs; none of them rates, and the speed stays for the next clip."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    from benchmarks.browser import wait_for
+    from tests.test_label_admin import _in_view
+    from tests.test_label_page import make_driver, press
+
+    store = LabelStore(tmp_path / "labels.db")
+    ids = store.add_rating_items(segments, [0, 1], batch="b")
+    driver = make_driver(1280, 800)
+
+    def keys(k: str) -> None:
+        ActionChains(driver).send_keys(k).perform()
+
+    def clip(expr: str):
+        return driver.execute_script(f"const v = document.querySelector('#clip-one video'); return {expr}")
+
+    try:
+        with serve_in_thread(store, batch="b", feedback="rating", clip_size=64, fps=10) as h:
+            driver.get(h.url + "/?labeler=ada")
+            wait_for(driver, "window.sb3cpl.state === 'ready'", timeout=120)
+            controls = driver.find_element(By.ID, "controls")
+            assert controls.is_displayed() and _in_view(driver, controls)
+            buttons = driver.find_elements(By.CSS_SELECTOR, "#choices button[data-score]")
+            assert len(buttons) == 7 and all(_in_view(driver, b) for b in buttons)  # the scores stay in view too
+            shot = os.environ.get("SB3_CPL_SCREENSHOT_RATE_VIDEO") or str(tmp_path / "label_rate_video.png")
+            assert driver.save_screenshot(shot)
+            wait_for(driver, "document.querySelector('#clip-one video').currentTime > 0")
+            keys(" ")
+            wait_for(driver, "document.querySelector('#clip-one video').paused")
+            assert "Play" in driver.find_element(By.ID, "play-button").text
+            before = clip("v.currentTime")
+            keys(".")
+            assert clip("v.currentTime") == pytest.approx(min(before + 0.1, clip("v.duration")), abs=0.02)  # 1/fps on
+            keys(",")
+            assert clip("v.currentTime") == pytest.approx(before, abs=0.02)
+            keys("]")
+            keys("]")
+            assert clip("v.playbackRate") == 2.0 and driver.find_element(By.ID, "speed").text == "2x"
+            keys("[")
+            assert clip("v.playbackRate") == 1.5
+            driver.execute_script(
+                "const s = document.getElementById('scrub'); s.value = '500'; s.dispatchEvent(new Event('input'))"
+            )
+            wait_for(driver, "!document.querySelector('#clip-one video').seeking")
+            # half-way, to the frame (a seek lands on a frame of the 10 fps clip)
+            assert clip("v.currentTime") == pytest.approx(0.5 * clip("v.duration"), abs=0.11) and clip("v.paused")
+            assert store.ratings(batch="b") == []  # the control keys rate nothing
+            press(driver, "3")
+            assert driver.execute_script("return window.sb3cpl.itemId") == ids[1]
+            assert clip("v.playbackRate") == 1.5 and not clip("v.paused")  # the speed stays, the next clip plays
+    finally:
+        driver.quit()
+    assert [(r["item_id"], r["score"]) for r in store.ratings(batch="b")] == [(ids[0], 3)]
     store.close()
 
 

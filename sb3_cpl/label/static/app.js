@@ -40,47 +40,10 @@
     }
   }
 
-  // clip controls: both clips together (pause/play, one frame back or on, scrub, 0.5x-2x)
-  const SPEEDS = [0.5, 0.75, 1, 1.5, 2];
-  let speed = 1;
-  function videos() { return Array.from(document.querySelectorAll("#pair video:not([hidden])")); }
-  function setSpeed(s) {
-    speed = s;
-    for (const v of videos()) v.playbackRate = s;
-    $("speed").textContent = s + "x";
-  }
-  function control(what) {
-    const vs = videos();
-    if (!vs.length) return;
-    const step = 1 / ((current && current.data.left && current.data.left.fps) || 15);
-    if (what === "play") {
-      const paused = vs.every((v) => v.paused);
-      for (const v of vs) { if (paused) v.play().catch(() => {}); else v.pause(); }
-      $("play-button").innerHTML = (paused ? "<kbd>Space</kbd> Pause" : "<kbd>Space</kbd> Play");
-    } else if (what === "back" || what === "forward") {
-      for (const v of vs) {
-        v.pause();
-        v.currentTime = Math.min(Math.max(0, v.currentTime + (what === "back" ? -step : step)), v.duration || 0);
-      }
-      $("play-button").innerHTML = "<kbd>Space</kbd> Play";
-    } else if (what === "slower" || what === "faster") {
-      const i = SPEEDS.indexOf(speed) + (what === "faster" ? 1 : -1);
-      setSpeed(SPEEDS[Math.min(Math.max(i, 0), SPEEDS.length - 1)]);
-    }
-    page.clip = { paused: vs.map((v) => v.paused), time: vs.map((v) => v.currentTime), rate: vs.map((v) => v.playbackRate) };
-  }
-  $("scrub").addEventListener("input", () => {
-    const f = Number($("scrub").value) / 1000;
-    for (const v of videos()) { v.pause(); v.currentTime = f * (v.duration || 0); }
-    $("play-button").innerHTML = "<kbd>Space</kbd> Play";
-  });
-  setInterval(() => { // the slider follows the clips while they play
-    const v = videos()[0];
-    if (v && !v.paused && v.duration) $("scrub").value = String(Math.round((1000 * v.currentTime) / v.duration));
-  }, 100);
-  for (const b of document.querySelectorAll("button[data-control]")) {
-    b.addEventListener("click", () => { control(b.dataset.control); b.blur(); });
-  }
+  // clip controls: both clips together (common.js)
+  const controls = window.sb3cplCommon.clipControls(
+    page, "#pair video:not([hidden])", () => current && current.data.left && current.data.left.fps,
+  );
 
   async function prepare(data) { // a pair with its two clip elements, resolved once both can show their first frame
     const [left, right] = await Promise.all([media(data.left, false), media(data.right, false)]);
@@ -104,12 +67,12 @@
     }
     const hasVideo = [entry.left, entry.right].some((el) => el.tagName === "VIDEO");
     $("controls").hidden = !hasVideo;
-    $("play-button").innerHTML = "<kbd>Space</kbd> Pause";
+    controls.playLabel(true);
     current = entry; page.queryId = data.query_id;
     setLabeler(data.labeler);
     return () => { // once painted: what the first frame on screen need not wait for
       for (const el of old) { if (el.tagName === "VIDEO") el.pause(); el.remove(); }
-      for (const el of [entry.left, entry.right]) if (el.tagName === "VIDEO") el.playbackRate = speed;
+      for (const el of [entry.left, entry.right]) if (el.tagName === "VIDEO") el.playbackRate = controls.speed();
       playInSync(entry.left, entry.right);
       prefetch(data.upcoming);
     };
@@ -256,12 +219,11 @@
   );
 
   const keys = { ArrowLeft: "left", ArrowRight: "right", ArrowDown: "equal", s: "skip", S: "skip", u: "undo", U: "undo" };
-  const controlKeys = { " ": "play", ",": "back", ".": "forward", "[": "slower", "]": "faster" };
   document.addEventListener("keydown", (ev) => {
     if (ev.altKey || ev.ctrlKey || ev.metaKey) return;
-    if (controlKeys[ev.key] && page.state === "ready") { // the clips, not a label (a held key repeats: frame by frame)
+    if (controls.key(ev.key) && page.state === "ready") { // the clips, not a label (a held key repeats: frame by frame)
       ev.preventDefault();
-      control(controlKeys[ev.key]);
+      controls.control(controls.key(ev.key));
       return;
     }
     if (ev.repeat) { if (keys[ev.key]) ev.preventDefault(); return; } // a held key labels one pair, not each one shown

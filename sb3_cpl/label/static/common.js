@@ -141,6 +141,54 @@ window.sb3cplCommon = (function () {
     });
   }
 
+  // the clip controls of a page (#controls): its videos together, pause/play, one frame back or on, scrub, 0.5x-2x;
+  // keys Space , . [ ] (key(ev.key) names the control of a key, or undefined). fps(): the frames per second shown
+  const SPEEDS = [0.5, 0.75, 1, 1.5, 2];
+  const CONTROL_KEYS = { " ": "play", ",": "back", ".": "forward", "[": "slower", "]": "faster" };
+  function clipControls(page, selector, fps) {
+    let speed = 1;
+    const videos = () => Array.from(document.querySelectorAll(selector));
+    const playLabel = (playing) => { $("play-button").innerHTML = "<kbd>Space</kbd> " + (playing ? "Pause" : "Play"); };
+    function setSpeed(s) {
+      speed = s;
+      for (const v of videos()) v.playbackRate = s;
+      $("speed").textContent = s + "x";
+    }
+    function control(what) {
+      const vs = videos();
+      if (!vs.length) return;
+      const step = 1 / (fps() || 15);
+      if (what === "play") {
+        const paused = vs.every((v) => v.paused);
+        for (const v of vs) { if (paused) v.play().catch(() => {}); else v.pause(); }
+        playLabel(paused);
+      } else if (what === "back" || what === "forward") {
+        for (const v of vs) {
+          v.pause();
+          v.currentTime = Math.min(Math.max(0, v.currentTime + (what === "back" ? -step : step)), v.duration || 0);
+        }
+        playLabel(false);
+      } else if (what === "slower" || what === "faster") {
+        const i = SPEEDS.indexOf(speed) + (what === "faster" ? 1 : -1);
+        setSpeed(SPEEDS[Math.min(Math.max(i, 0), SPEEDS.length - 1)]);
+      }
+      page.clip = { paused: vs.map((v) => v.paused), time: vs.map((v) => v.currentTime), rate: vs.map((v) => v.playbackRate) };
+    }
+    $("scrub").addEventListener("input", () => {
+      const f = Number($("scrub").value) / 1000;
+      for (const v of videos()) { v.pause(); v.currentTime = f * (v.duration || 0); }
+      playLabel(false);
+    });
+    setInterval(() => { // the slider follows the clips while they play
+      const v = videos()[0];
+      if (v && !v.paused && v.duration) $("scrub").value = String(Math.round((1000 * v.currentTime) / v.duration));
+    }, 100);
+    for (const b of document.querySelectorAll("button[data-control]")) {
+      b.addEventListener("click", () => { control(b.dataset.control); b.blur(); });
+    }
+    return { control, playLabel, speed: () => speed, key: (k) => CONTROL_KEYS[k] };
+  }
+
   return { labeler, $, setStatus, setProgress, setLabeler, media, prefetch, ready, getNext, getProgress, post, actor,
-    done, start };
+    done, start, clipControls };
 })();

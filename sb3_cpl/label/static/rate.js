@@ -8,6 +8,8 @@
   let current = null;
   let shownAt = 0;
 
+  // clip controls (common.js): pause/play, frame step, scrub, speed
+  const controls = window.sb3cplCommon.clipControls(page, "#clip-one video", () => current && current.clip.fps);
   const setProgress = (p) => window.sb3cplCommon.setProgress(p, "rated");
   const setLabeler = (name) => window.sb3cplCommon.setLabeler(name, "rating");
 
@@ -15,6 +17,9 @@
     const el = await media(data.clip, true);
     $("item").hidden = false; $("choices").hidden = false; $("done").hidden = true;
     $("clip-one").replaceChildren(el);
+    $("controls").hidden = el.tagName !== "VIDEO";
+    controls.playLabel(true);
+    if (el.tagName === "VIDEO") el.playbackRate = controls.speed();
     $("env-one").textContent = data.clip.env_id;
     $("steps-one").textContent = data.clip.steps + " · #" + data.clip.segment;
     if (el.tagName === "VIDEO") el.play().catch(() => {});
@@ -27,7 +32,7 @@
 
   async function showDone(t0) {
     current = null; page.itemId = null;
-    $("item").hidden = true; $("choices").hidden = true; $("done").hidden = false;
+    $("item").hidden = true; $("choices").hidden = true; $("controls").hidden = true; $("done").hidden = false;
     const p = await getProgress();
     setProgress(p);
     setLabeler(p.labeler);
@@ -70,6 +75,11 @@
   const keys = { 1: "1", 2: "2", 3: "3", 4: "4", 5: "5", s: "skip", S: "skip", u: "undo", U: "undo" };
   document.addEventListener("keydown", (ev) => {
     if (ev.altKey || ev.ctrlKey || ev.metaKey) return;
+    if (controls.key(ev.key) && page.state === "ready") { // the clip, not a score (a held key repeats)
+      ev.preventDefault();
+      controls.control(controls.key(ev.key));
+      return;
+    }
     const what = keys[ev.key];
     if (!what) return;
     ev.preventDefault();
