@@ -145,7 +145,16 @@ window.sb3cplCommon = (function () {
   // keys Space , . [ ] (key(ev.key) names the control of a key, or undefined). fps(): the frames per second shown
   const SPEEDS = [0.5, 0.75, 1, 1.5, 2];
   const CONTROL_KEYS = { " ": "play", ",": "back", ".": "forward", "[": "slower", "]": "faster" };
+  const CONTROLS_HTML = // the buttons of #controls, the same on both pages
+    '<button data-control="play" class="secondary" id="play-button"><kbd>Space</kbd> Pause</button>' +
+    '<button data-control="back" class="secondary" title="one frame back (paused)"><kbd>,</kbd> Frame</button>' +
+    '<button data-control="forward" class="secondary" title="one frame on (paused)">Frame <kbd>.</kbd></button>' +
+    '<input type="range" id="scrub" min="0" max="1000" value="0" aria-label="position in the clips">' +
+    '<button data-control="slower" class="secondary" title="slower"><kbd>[</kbd></button>' +
+    '<span id="speed" aria-label="playback speed">1x</span>' +
+    '<button data-control="faster" class="secondary" title="faster"><kbd>]</kbd></button>';
   function clipControls(page, selector, fps) {
+    $("controls").innerHTML = CONTROLS_HTML;
     let speed = 1;
     const videos = () => Array.from(document.querySelectorAll(selector));
     const playLabel = (playing) => { $("play-button").innerHTML = "<kbd>Space</kbd> " + (playing ? "Pause" : "Play"); };
