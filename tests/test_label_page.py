@@ -72,6 +72,12 @@ def test_page_keys_label_the_pairs(tmp_path, segments):
             bar = driver.find_element(By.ID, "progress-bar")  # the bar's value for screen readers too
             assert (bar.get_attribute("aria-valuenow"), bar.get_attribute("aria-valuemax")) == ("2", "4")
             assert driver.find_element(By.CSS_SELECTOR, '.clip[data-side="left"] video').get_attribute("aria-label")
+            from tests.test_label_admin import _in_view
+
+            # what a person sees at 1040x760: both clips, the clip controls and every choice button, none below the fold
+            for css in ('.clip[data-side="left"]', '.clip[data-side="right"]', "#controls", "#choices button"):
+                for element in driver.find_elements(By.CSS_SELECTOR, css):
+                    assert element.is_displayed() and _in_view(driver, element), css
             time.sleep(0.6)  # let the clips play a little for the screenshot
             shot = os.environ.get("SB3_CPL_SCREENSHOT") or str(tmp_path / "label_page.png")
             os.makedirs(os.path.dirname(os.path.abspath(shot)), exist_ok=True)
