@@ -330,11 +330,15 @@ def test_the_rating_page_clip_controls_by_key(tmp_path, segments):  # noqa: F811
             keys(" ")
             wait_for(driver, "document.querySelector('#clip-one video').paused")
             assert "Play" in driver.find_element(By.ID, "play-button").text
-            before = clip("v.currentTime")
+            settled = "!document.querySelector('#clip-one video').seeking"
+            driver.execute_script("document.querySelector('#clip-one video').currentTime = 0.3")  # on a frame (10 fps)
+            wait_for(driver, settled)
             keys(".")
-            assert clip("v.currentTime") == pytest.approx(min(before + 0.1, clip("v.duration")), abs=0.02)  # 1/fps on
+            wait_for(driver, settled)
+            assert clip("v.currentTime") == pytest.approx(0.4, abs=0.02)  # one frame (1/fps) on
             keys(",")
-            assert clip("v.currentTime") == pytest.approx(before, abs=0.02)
+            wait_for(driver, settled)
+            assert clip("v.currentTime") == pytest.approx(0.3, abs=0.02)  # and back
             keys("]")
             keys("]")
             assert clip("v.playbackRate") == 2.0 and driver.find_element(By.ID, "speed").text == "2x"
