@@ -351,13 +351,15 @@ def test_instructions_above_the_clips_and_the_clip_controls_by_key(tmp_path, seg
             wait_for(driver, "document.querySelector('#pair video').currentTime > 0")
             keys(" ")
             wait_for(driver, "Array.from(document.querySelectorAll('#pair video')).every((v) => v.paused)")
-            before = clips("v.currentTime")
+            settled = "Array.from(document.querySelectorAll('#pair video')).every((v) => !v.seeking)"
+            clips("(v.currentTime = 0.3)")  # both on a frame (10 fps): a seek lands on a frame
+            wait_for(driver, settled)
             keys(".")
-            after = clips("v.currentTime")
-            assert all(abs(a - b - 0.1) < 0.02 or a == b for a, b in zip(after, before)), (before, after)  # 1/fps on
-            assert any(a > b for a, b in zip(after, before))
+            wait_for(driver, settled)
+            assert clips("v.currentTime") == pytest.approx([0.4, 0.4], abs=0.02)  # one frame (1/fps) on, both
             keys(",")
-            assert clips("v.currentTime") == pytest.approx(before, abs=0.02)
+            wait_for(driver, settled)
+            assert clips("v.currentTime") == pytest.approx([0.3, 0.3], abs=0.02)  # and back
             keys("]")
             keys("]")
             assert clips("v.playbackRate") == [2.0, 2.0] and driver.find_element(By.ID, "speed").text == "2x"
