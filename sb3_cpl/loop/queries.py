@@ -93,6 +93,14 @@ def candidate_pairs(
 _MAX_ENUMERATED = 20_000_000
 
 
+def _pair_disagreement(scores: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Per pair, the std over the members (rows of ``scores``, (K, N) segment scores) of
+    ``P_i(second wins) = sigmoid(score_i(second) - score_i(first))``."""
+    diff = scores[:, pairs[:, 1]] - scores[:, pairs[:, 0]]
+    p_second = 0.5 * (1.0 + np.tanh(diff / 2.0))  # sigmoid, overflow-free
+    return p_second.std(axis=0)
+
+
 def ensemble_disagreement(
     reward_model: Any, data: PreferenceDataset, pairs: np.ndarray, batch_segments: int = 1024
 ) -> np.ndarray:
@@ -116,9 +124,7 @@ def ensemble_disagreement(
         act = data.action[idx].reshape(idx.size * length, *data.action.shape[2:])
         r = reward_model.predict(obs, act, reduce=False).astype(np.float64).reshape(-1, idx.size, length)
         returns[:, idx] = (r * mask[idx][None]).sum(axis=2)
-    diff = returns[:, pairs[:, 1]] - returns[:, pairs[:, 0]]
-    p_second = 0.5 * (1.0 + np.tanh(diff / 2.0))  # sigmoid, overflow-free
-    return p_second.std(axis=0)
+    return _pair_disagreement(returns, pairs)
 
 
 def cpl_disagreement(models: list[Any], data: PreferenceDataset, pairs: np.ndarray, batch_segments: int = 512) -> np.ndarray:
@@ -151,9 +157,7 @@ def cpl_disagreement(models: list[Any], data: PreferenceDataset, pairs: np.ndarr
                 log_prob = model.segment_log_prob(SegmentBatch(seg.obs.to(dev), seg.action.to(dev), seg.mask.to(dev)))
                 a = model.alpha * (log_prob * seg.mask.to(model.device)).sum(dim=1)
                 adv[i, used[start : start + local.numel()]] = a.cpu().numpy()
-    diff = adv[:, pairs[:, 1]] - adv[:, pairs[:, 0]]
-    p_second = 0.5 * (1.0 + np.tanh(diff / 2.0))
-    return p_second.std(axis=0)
+    return _pair_disagreement(adv, pairs)
 
 
 def classifier_ensemble(
@@ -195,9 +199,7 @@ def classifier_disagreement(classifiers: list[Any], data: PreferenceDataset, pai
     scores = np.zeros((len(classifiers), len(data)), dtype=np.float64)
     for i, clf in enumerate(classifiers):
         scores[i, used] = clf.segment_scores(data.obs[used], data.action[used], mask)
-    diff = scores[:, pairs[:, 1]] - scores[:, pairs[:, 0]]
-    p_second = 0.5 * (1.0 + np.tanh(diff / 2.0))
-    return p_second.std(axis=0)
+    return _pair_disagreement(scores, pairs)
 
 
 def select_queries(
