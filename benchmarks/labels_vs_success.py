@@ -81,7 +81,8 @@ def run_point(method: str, n_labels: int, seed: int) -> dict[str, Any]:
     assert data.pairs is not None and data.label is not None
     if method.startswith("ratings"):
         n = min(n_labels, len(data))
-        few = data.replace(score=None, **dict(zip(("pairs", "label"), synthetic_ratings(data, n, seed)[:2], strict=True)))
+        pairs, label, _ = synthetic_ratings(data, n, seed)
+        few = data.replace(pairs=pairs, label=label, score=None)
     else:
         n = min(n_labels, data.num_pairs)
         few = data.replace(pairs=data.pairs[:n], label=data.label[:n], score=None)  # the labels only, no teacher scores
