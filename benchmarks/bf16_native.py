@@ -18,7 +18,7 @@ import torch as th
 from speed import rate  # benchmarks/speed.py: calls per second over timed windows
 
 from sb3_cpl.common.offline import native_bf16, resolve_precision
-from sb3_cpl.common.torch_layers import _fused_linear_relu_available, mlp_forward
+from sb3_cpl.common.policies import _fused_linear_relu_available, mlp_forward
 from sb3_cpl.data.dataset import atomic_write
 from sb3_cpl.io.provenance import cpu_name
 

@@ -33,7 +33,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_cpl.common.losses import segment_advantage
-from sb3_cpl.common.sampler import SegmentBatch
+from sb3_cpl.common.step import SegmentBatch
 from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data import PreferenceDataset
 

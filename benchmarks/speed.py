@@ -145,7 +145,7 @@ def linear_flops(model: Any, rows: int, split: bool = False) -> Any:
 
 def _fusion(fn: Callable[[], Any], enabled: bool) -> Callable[[], None]:
     """``fn`` with the fused Linear + ReLU of CPU bf16 steps on or off ([perf2]; off: the layers as before)."""
-    import sb3_cpl.common.torch_layers as layers
+    import sb3_cpl.common.policies as layers
 
     def step() -> None:
         layers.FUSE_LINEAR_RELU = enabled

@@ -14,7 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_cpl import CPL, IPL, PIQL, PPL, PPORLHF, PT, SFT, PreferenceRewardModel
 from sb3_cpl.common.offline import OPTION_NAMES, OfflineOptions
-from sb3_cpl.common.sampler import make_samplers, resolve_mode
+from sb3_cpl.common.step import make_samplers, resolve_mode
 from sb3_cpl.common.utils import nanmean, scale_action
 from sb3_cpl.data.named import env_id_of, resolve
 from sb3_cpl.data.toy import make_point_dataset

@@ -14,7 +14,7 @@ from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_cpl import CPL, PIQL, SFT
 from sb3_cpl.common.checks import NonFiniteLossError, check_finite_loss
-from sb3_cpl.common.device_metrics import DeviceMetrics, masked_step
+from sb3_cpl.common.step import DeviceMetrics, masked_step
 from sb3_cpl.data.toy import make_point_dataset
 from tests.conftest import TINY_ALGO_KWARGS
 

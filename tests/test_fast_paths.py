@@ -10,7 +10,7 @@ import torch.nn.functional as F
 import sb3_cpl.common.offline as offline
 from sb3_cpl import CPL, SFT, PreferenceDataset
 from sb3_cpl.common.offline import resolve_precision
-from sb3_cpl.common.sampler import PreferenceBatch, winners
+from sb3_cpl.common.step import PreferenceBatch, winners
 
 ALPHA, LAM, BC_COEF = 0.1, 0.5, 0.3
 
@@ -176,7 +176,7 @@ def test_accuracy_without_boolean_indexing_equals_the_indexed_mean(seed):
 
 
 def _fused_available():
-    from sb3_cpl.common.torch_layers import _fused_linear_relu_available
+    from sb3_cpl.common.policies import _fused_linear_relu_available
 
     return _fused_linear_relu_available()
 
@@ -189,7 +189,7 @@ NO_FUSED = "oneDNN's bf16 Linear + ReLU does not run on this CPU or torch build 
 def test_fused_linear_relu_bf16_step_is_the_unfused_step_bit_for_bit(monkeypatch, dropout):
     """Under CPU bf16 autocast the hidden Linear + ReLU pairs run as one oneDNN op with a hand-written backward:
     the same weights after several steps (and the same losses) as autocast's unfused layers."""
-    import sb3_cpl.common.torch_layers as layers
+    import sb3_cpl.common.policies as layers
 
     kw = dict(precision="bf16", chunk_size=5)
     fused = _model(**kw)
@@ -230,7 +230,7 @@ def _eval_log_prob(model):
 def test_without_the_fused_op_bf16_autocast_runs_the_unfused_layers(monkeypatch):
     """Where oneDNN cannot run the bf16 op (an AVX2-only CPU refuses its primitive), mlp_forward falls back to the
     plain layers under autocast: no error, no NaN carrier, the unfused output exactly."""
-    import sb3_cpl.common.torch_layers as layers
+    import sb3_cpl.common.policies as layers
 
     monkeypatch.setattr(layers, "_fused_linear_relu_available", lambda: False)
     calls = []
@@ -246,7 +246,7 @@ def test_without_the_fused_op_bf16_autocast_runs_the_unfused_layers(monkeypatch)
 def test_the_fused_op_is_used_exactly_where_its_probe_runs():
     """The availability probe agrees with what oneDNN does on this CPU: where it says yes, the op runs and gives
     relu(x W^T + b); where it says no, calling the op raises (so the fallback is needed, not a guess)."""
-    from sb3_cpl.common.torch_layers import _fused_linear_relu_available
+    from sb3_cpl.common.policies import _fused_linear_relu_available
 
     if not (th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")):
         pytest.skip("no oneDNN _linear_pointwise in this torch build")
@@ -266,7 +266,7 @@ def test_the_fused_op_is_used_exactly_where_its_probe_runs():
 @pytest.mark.skipif(not _fused_available(), reason=NO_FUSED)
 def test_fused_linear_relu_keeps_a_nan_of_the_weights_in_the_output():
     """oneDNN's fused ReLU maps NaN to 0; mlp_forward puts the NaN back, so a poisoned policy still gives a NaN loss."""
-    from sb3_cpl.common.torch_layers import mlp_forward
+    from sb3_cpl.common.policies import mlp_forward
 
     mlp = th.nn.Sequential(th.nn.Linear(4, 8), th.nn.ReLU(), th.nn.Linear(8, 8), th.nn.ReLU())
     x = th.randn(16, 4)

@@ -316,9 +316,8 @@ def _offsets_of(out: th.Tensor, x: th.Tensor, pad: int) -> list[tuple[int, int]]
 
 def test_training_shifts_each_segment_by_one_offset_for_all_its_frames():
     """As the paper's code: one random shift per segment, the same for all its frames (not one per frame)."""
-    from sb3_cpl.common.offline import segment_log_prob
-    from sb3_cpl.common.sampler import SegmentBatch
-    from sb3_cpl.common.torch_layers import shift_per_segment
+    from sb3_cpl.common.policies import shift_per_segment
+    from sb3_cpl.common.step import SegmentBatch, segment_log_prob
 
     pad, n_seg, length = 2, 12, 5
     policy = CPL.policy_aliases["CnnPolicy"](IMG, ACT, _lr, net_arch=[16], features_extractor_kwargs=dict(pad=pad, **SMALL))

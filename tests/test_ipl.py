@@ -11,7 +11,7 @@ import torch as th
 import sb3_cpl.ipl.ipl as ipl_module
 from sb3_cpl import IPL, PreferenceDataset
 from sb3_cpl.common.losses import ipl_loss
-from sb3_cpl.common.sampler import PreferenceBatch
+from sb3_cpl.common.step import PreferenceBatch
 from tests.conftest import success_rate
 
 KW = dict(batch_size=32, learning_rate=1e-3, chi2_coef=0.5, policy_kwargs=dict(net_arch=[64, 64]), seed=0)

@@ -284,7 +284,7 @@ def test_evaluation_agrees_with_evaluate_success(point_data):
 def test_cpl_disagreement_matches_hand_computed_advantages(point_data):
     import torch as th
 
-    from sb3_cpl.common.sampler import PreferenceSampler
+    from sb3_cpl.common.step import PreferenceSampler
 
     models = [
         CPL("MlpPolicy", ENV, point_data, seed=s, policy_kwargs={"net_arch": [8]}, batch_size=8, device="cpu").learn(5)

@@ -86,7 +86,7 @@ def test_reward_model_fit_reports_validation_and_ensembles(point_data):
 
 
 def iter_eval_batch(rm, data):
-    from sb3_cpl.common.sampler import PreferenceSampler
+    from sb3_cpl.common.step import PreferenceSampler
 
     return PreferenceSampler(data, 4, action_space=rm.action_space).evaluation_batches(max_pairs=4)
 
@@ -453,7 +453,7 @@ def test_the_reported_reward_accuracy_is_the_fitted_models(point_data):
 
 def test_reward_model_accuracy_weighs_each_pair_the_same(point_data, monkeypatch):
     """300 pairs scored in chunks of 256 and 44 give the loss of all 300 at once (a chunk's mean is not a pair's)."""
-    from sb3_cpl.common.sampler import PreferenceSampler
+    from sb3_cpl.common.step import PreferenceSampler
 
     rm = PreferenceRewardModel(ENV.observation_space, ENV.action_space, net_arch=[8], seed=0)
     sampler = PreferenceSampler(point_data, 1, mode="comparison", action_space=rm.action_space)

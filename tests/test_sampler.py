@@ -6,7 +6,7 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_cpl import DatasetError, PreferenceDataset
-from sb3_cpl.common.sampler import PreferenceSampler, label_from_scores
+from sb3_cpl.common.step import PreferenceSampler, label_from_scores
 
 
 def _data(n=20, length=6, with_pairs=True):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
 import sys
@@ -10,7 +9,7 @@ import time
 import warnings
 from abc import abstractmethod
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar, Literal, TypedDict, TypeVar, cast
 
 import numpy as np
@@ -25,10 +24,17 @@ from stable_baselines3.common.utils import polyak_update
 from typing_extensions import Unpack
 
 from sb3_cpl.common.checks import NonFiniteLossError, check_integer, check_keywords
-from sb3_cpl.common.device_metrics import DeviceMetrics
-from sb3_cpl.common.losses import bc_loss
-from sb3_cpl.common.sampler import MODES, ModeOrAuto, PreferenceBatch, PreferenceSampler, SegmentBatch, make_samplers
-from sb3_cpl.common.torch_layers import shift_per_segment
+from sb3_cpl.common.step import (
+    MODES,
+    DeviceMetrics,
+    ModeOrAuto,
+    PreferenceBatch,
+    PreferenceSampler,
+    SegmentBatch,
+    bc_backward,
+    make_samplers,
+    segment_log_prob,
+)
 from sb3_cpl.common.utils import nanmean
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData, resolve
@@ -39,8 +45,6 @@ from sb3_cpl.io.safe_load import ModelFileMixin, signature_names
 SelfOffline = TypeVar("SelfOffline", bound="OfflinePreferenceAlgorithm")
 Precision = Literal["auto", "fp32", "bf16"]
 PRECISIONS = ("auto", "fp32", "bf16")
-#: ``(obs, actions) -> log pi(a|s)`` of a batch of steps
-LogProbFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
 
 
 def check_training_options(precision: str, chunk_size: int | None) -> None:
@@ -52,51 +56,6 @@ def check_training_options(precision: str, chunk_size: int | None) -> None:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     if chunk_size is not None and chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
-
-
-def segment_log_prob(log_prob_fn: LogProbFn, seg: SegmentBatch | PreferenceBatch, bf16: bool = False) -> th.Tensor:
-    """(S, L) per-step ``log pi(a|s)`` of a batch of segments, in fp32.
-
-    When ``log_prob_fn`` is a policy's bound method, its image augmentation (:class:`RandomShift`) shifts each
-    segment by one random offset, the same for all its frames (:func:`~sb3_cpl.common.torch_layers.shift_per_segment`).
-
-    :param log_prob_fn: the policy's log-probability of a flat batch of steps
-    :param seg: the segments
-    :param bf16: run the forward pass under bf16 autocast
-    """
-    s, length = seg.mask.shape
-    obs = seg.obs.reshape(s * length, *seg.obs.shape[2:])
-    act = seg.action.reshape(s * length, *seg.action.shape[2:])
-    owner = getattr(log_prob_fn, "__self__", None)  # the policy of a bound log_prob: image shifts per segment
-    shifts = shift_per_segment(owner, length) if isinstance(owner, th.nn.Module) else contextlib.nullcontext()
-    with shifts, th.autocast(seg.obs.device.type, dtype=th.bfloat16, enabled=bf16):
-        log_prob = log_prob_fn(obs, act)
-    return log_prob.float().view(s, length)
-
-
-def bc_backward(log_prob_fn: LogProbFn, seg: SegmentBatch, chunk_size: int | None = None, bf16: bool = False) -> th.Tensor:
-    """Backpropagate the BC loss (:func:`~sb3_cpl.common.losses.bc_loss`) of ``seg`` piece by piece
-    (``chunk_size`` segments: the pieces' gradients add up to the whole batch's); return its detached value.
-
-    :param log_prob_fn: the policy's log-probability of a flat batch of steps
-    :param seg: the segments
-    :param chunk_size: segments per forward/backward piece (None: all at once)
-    :param bf16: run the forward passes under bf16 autocast
-    """
-    c = chunk_size or seg.mask.shape[0]
-    if c >= seg.mask.shape[0]:  # one piece: its weight is 1 (the same value, fewer ops)
-        loss = bc_loss(segment_log_prob(log_prob_fn, seg, bf16), seg.mask)
-        loss.backward()
-        return loss.detach()
-    total_steps = seg.mask.sum().clamp_min(1.0)
-    value = th.zeros((), device=seg.mask.device)
-    for start in range(0, seg.mask.shape[0], c):
-        blp = None if seg.behaviour_log_prob is None else seg.behaviour_log_prob[start : start + c]
-        piece = SegmentBatch(seg.obs[start : start + c], seg.action[start : start + c], seg.mask[start : start + c], blp)
-        loss = bc_loss(segment_log_prob(log_prob_fn, piece, bf16), piece.mask) * (piece.mask.sum() / total_steps)
-        loss.backward()
-        value = value + loss.detach()
-    return value
 
 
 #: the torch.cpu probes of a CPU with native bf16 matmuls
@@ -199,7 +158,7 @@ class OfflineOptions(TypedDict, total=False):
     learning_rate: float | Schedule
     #: pairs per batch (``comparison``, ``rank``) or segments per batch (``score``)
     batch_size: int
-    #: ``comparison``, ``rank`` or ``score`` (see :class:`~sb3_cpl.common.sampler.PreferenceSampler`); ``auto``
+    #: ``comparison``, ``rank`` or ``score`` (see :class:`~sb3_cpl.common.step.PreferenceSampler`); ``auto``
     #: picks ``comparison`` when the data has pairs and ``rank`` otherwise
     mode: ModeOrAuto
     #: train on random crops of this many steps (None for whole segments)
@@ -544,7 +503,7 @@ class OfflinePreferenceAlgorithm(ModelFileMixin, BaseAlgorithm):
 
     @property
     def device_metrics(self) -> DeviceMetrics:
-        """The training metrics of the current log interval, kept on the device (:mod:`~sb3_cpl.common.device_metrics`).
+        """The training metrics of the current log interval, kept on the device (:class:`~sb3_cpl.common.step.DeviceMetrics`).
 
         ``train_step`` applies its updates with ``self.device_metrics.update(optimizer, losses)`` (no update when a
         loss is not finite, decided on the device) and records its metrics with ``self.device_metrics.record``.

@@ -8,10 +8,6 @@ encoder sees the images unchanged.
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Iterator
-from contextlib import contextmanager
-
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
@@ -23,7 +19,7 @@ from torch import nn
 class RandomShift(nn.Module):
     """DrQ's augmentation: pad by ``pad`` pixels (replicating the border), then crop back to the original size
     at a random integer offset, independently for every image of the batch, or for every group of
-    ``group_size`` consecutive images (the frames of one segment: see :func:`shift_per_segment`).
+    ``group_size`` consecutive images (the frames of one segment: see :func:`~sb3_cpl.common.policies.shift_per_segment`).
 
     Every output image is its input shifted by ``(dy, dx)`` with ``|dy|, |dx| <= pad``, the border pixels
     repeated where the shift uncovers the edge. ``pad = 0`` is the identity.
@@ -64,27 +60,6 @@ class RandomShift(nn.Module):
 
     def extra_repr(self) -> str:
         return f"pad={self.pad}"
-
-
-@contextmanager
-def shift_per_segment(module: nn.Module, frames: int) -> Iterator[None]:
-    """Within the block, every :class:`RandomShift` in ``module`` shifts each run of ``frames`` consecutive images
-    of a batch by one offset: a flat batch of segments (S * L images, segment by segment) gets one random shift per
-    segment, consistent over its frames, as the CPL paper's code augments. Batches whose size is not a multiple
-    of ``frames`` are shifted image by image as usual.
-
-    :param module: a policy (or any module holding image encoders)
-    :param frames: images per segment
-    """
-    shifts = [m for m in module.modules() if isinstance(m, RandomShift)]
-    before = [m.group_size for m in shifts]
-    for m in shifts:
-        m.group_size = max(int(frames), 1)
-    try:
-        yield
-    finally:
-        for m, g in zip(shifts, before):
-            m.group_size = g
 
 
 class DrQEncoder(BaseFeaturesExtractor):
@@ -150,96 +125,3 @@ class DrQEncoder(BaseFeaturesExtractor):
         if self.training and self.augment:
             x = self.shift(x)
         return self.trunk(self.convs(x - 0.5))
-
-
-# ---------------------------------------------------------------------- fused Linear + ReLU (bf16 on CPU)
-#: use the fused oneDNN Linear + ReLU under CPU bf16 autocast (set False to compare with the unfused layers)
-FUSE_LINEAR_RELU = True
-
-
-@functools.cache
-def _fused_linear_relu_available() -> bool:
-    """oneDNN's bf16 ``_linear_pointwise`` exists and runs on this CPU: oneDNN has bf16 kernels only where the
-    CPU has AVX-512 (an AVX2-only CPU, e.g. some AMD EPYC, refuses the primitive: "could not create a primitive
-    descriptor"), so the op is tried once on a tiny input; elsewhere the unfused layers run, under autocast as
-    before."""
-    mkldnn = th.ops.mkldnn
-    if not (th.backends.mkldnn.is_available() and hasattr(mkldnn, "_linear_pointwise")):
-        return False
-    if hasattr(mkldnn, "_is_mkldnn_bf16_supported") and not mkldnn._is_mkldnn_bf16_supported():
-        return False
-    try:
-        one = th.ones(1, 1, dtype=th.bfloat16)
-        return bool(mkldnn._linear_pointwise(one, one, one.view(1), "relu", [], "").item() == 2.0)  # relu(1*1 + 1)
-    except RuntimeError:
-        return False
-
-
-class _LinearReLU(th.autograd.Function):
-    """``relu(x @ W^T + b)`` in bf16 with oneDNN's fused ReLU post-op; the backward pass makes the same bf16 ops
-    as autograd makes for autocast's ``addmm`` + ``relu`` (ReLU's ``threshold_backward``, ``grad @ W``,
-    ``grad^T @ x``, ``grad.sum(0)``), so the gradients are the unfused layers' bit for bit."""
-
-    @staticmethod
-    def forward(ctx: th.autograd.function.FunctionCtx, x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
-        xb, wb, bb = x.to(th.bfloat16), weight.to(th.bfloat16), bias.to(th.bfloat16)
-        out = th.ops.mkldnn._linear_pointwise(xb, wb, bb, "relu", [], "")
-        ctx.save_for_backward(xb, wb, out)
-        ctx.dtypes = (x.dtype, weight.dtype, bias.dtype)  # type: ignore[attr-defined]
-        return out
-
-    @staticmethod
-    def backward(ctx: th.autograd.function.FunctionCtx, grad: th.Tensor) -> tuple[th.Tensor | None, ...]:
-        xb, wb, out = ctx.saved_tensors  # type: ignore[attr-defined]
-        x_dtype, w_dtype, b_dtype = ctx.dtypes  # type: ignore[attr-defined]
-        gz = th.ops.aten.threshold_backward(grad.to(th.bfloat16), out, 0)
-        needs = ctx.needs_input_grad  # type: ignore[attr-defined]
-        gx = gz.mm(wb).to(x_dtype) if needs[0] else None
-        gw = gz.t().mm(xb).to(w_dtype) if needs[1] else None
-        gb = gz.sum(0).to(b_dtype) if needs[2] else None
-        return gx, gw, gb
-
-
-def mlp_forward(mlp: nn.Sequential, x: th.Tensor) -> th.Tensor:
-    """``mlp(x)``, with the fused Linear + ReLU of :func:`mlp_forward_checked` under CPU bf16 autocast."""
-    out, nonfinite = mlp_forward_checked(mlp, x)
-    return out if nonfinite is None else out + nonfinite.to(out.dtype)
-
-
-def mlp_forward_checked(mlp: nn.Sequential, x: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
-    """``mlp(x)``, with each ``nn.Linear`` followed by ``nn.ReLU`` run as one fused oneDNN op when the step runs
-    under CPU bf16 autocast (the same values and gradients, fewer passes over memory); otherwise ``mlp(x)``.
-
-    oneDNN's ReLU post-op maps NaN to 0, where torch's relu keeps it; so the second value, when not None, is a
-    () tensor, 0 or NaN (the non-finite values a fused layer could hide: its input's and its parameters' sums),
-    that the caller adds to a result computed from the output (cheapest on the smallest one, the log-probability),
-    so that a NaN loss still skips the update (:mod:`~sb3_cpl.common.device_metrics`).
-
-    :param mlp: the hidden layers (``Linear``, activation, optional ``Dropout``, ...)
-    :param x: (B, in) features
-    :return: the output and the () NaN-carrier (None when nothing was fused)
-    """
-    fuse = (
-        FUSE_LINEAR_RELU
-        and x.device.type == "cpu"
-        and x.dim() == 2
-        and th.is_autocast_enabled("cpu")
-        and th.get_autocast_dtype("cpu") == th.bfloat16
-        and _fused_linear_relu_available()
-    )
-    if not fuse:
-        return mlp(x), None
-    modules = list(mlp)
-    seen: list[th.Tensor] = [x.detach().sum(dtype=th.float32)]
-    i = 0
-    while i < len(modules):
-        m = modules[i]
-        nxt = modules[i + 1] if i + 1 < len(modules) else None
-        if type(m) is nn.Linear and m.bias is not None and type(nxt) is nn.ReLU:
-            seen += [m.weight.detach().sum(), m.bias.detach().sum()]
-            x = _LinearReLU.apply(x, m.weight, m.bias)
-            i += 2
-        else:
-            x = m(x)
-            i += 1
-    return x, th.stack(seen).sum() * 0  # 0, or NaN when something was not finite

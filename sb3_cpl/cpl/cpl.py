@@ -16,7 +16,7 @@ from typing_extensions import Unpack
 from sb3_cpl.common.losses import bc_loss, cpl_loss, preference_accuracy, segment_advantage
 from sb3_cpl.common.offline import OfflineOptions, OfflinePreferenceAlgorithm
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceBatch, winners
+from sb3_cpl.common.step import BC_DATA, BCData, PreferenceBatch, bc_backward, segment_log_prob, winners
 from sb3_cpl.cpl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData
@@ -168,7 +168,7 @@ class CPL(OfflinePreferenceAlgorithm):
         """CPL loss, accuracy and BC regularizer of a batch (with gradients)."""
         shared = self.ref_policy is not None and self.policy.training and _has_random_shift(self.ref_policy)
         before = _rng_state(batch.obs.device) if shared else None
-        log_prob = self.segment_log_prob(batch)
+        log_prob = segment_log_prob(self.policy.log_prob, batch, self._bf16)
         log_ratio = log_prob
         if self.ref_policy is not None:  # CPL-KL: advantage relative to the frozen reference
             with th.no_grad():
@@ -178,12 +178,12 @@ class CPL(OfflinePreferenceAlgorithm):
                     encoder = self.ref_policy.features_extractor
                     encoder.train()  # the encoder only (the MLP's dropout stays off)
                     try:
-                        ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
+                        ref_log_prob = segment_log_prob(self.ref_policy.log_prob, batch, self._bf16)
                     finally:
                         encoder.eval()
                         _set_rng_state(batch.obs.device, after)
                 else:
-                    ref_log_prob = self.segment_log_prob(batch, self.ref_policy)
+                    ref_log_prob = segment_log_prob(self.ref_policy.log_prob, batch, self._bf16)
             log_ratio = log_prob - ref_log_prob
         adv = segment_advantage(log_ratio, batch.mask, self.alpha)  # A = alpha * sum_t log pi
         return self._pair_terms(batch, adv, log_prob)
@@ -314,7 +314,8 @@ class CPL(OfflinePreferenceAlgorithm):
         self.policy.optimizer.zero_grad(set_to_none=True)
         if not self._bc_done:
             seg = self.sampler.sample_segments(self.batch_size, self.bc_data)
-            terms, in_loss = {"bc_loss": self.bc_backward(seg)}, ["bc_loss"]
+            bc = bc_backward(self.policy.log_prob, seg, self.chunk_size, self._bf16)
+            terms, in_loss = {"bc_loss": bc}, ["bc_loss"]
         else:
             terms = self.cpl_backward(self.sampler.sample())
             in_loss = [self._pref_loss, "bc_loss"] if self.bc_coef > 0 else [self._pref_loss]

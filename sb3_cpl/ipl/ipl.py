@@ -35,7 +35,7 @@ from sb3_cpl.common.checks import check_number
 from sb3_cpl.common.losses import ipl_loss, preference_accuracy
 from sb3_cpl.common.offline import OfflineOptions, OfflinePreferenceAlgorithm
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import PreferenceBatch
+from sb3_cpl.common.step import PreferenceBatch
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData
 from sb3_cpl.ipl.policies import CnnPolicy, MlpPolicy, MultiInputPolicy

@@ -138,7 +138,7 @@ def cpl_disagreement(models: list[Any], data: PreferenceDataset, pairs: np.ndarr
     """
     import torch as th
 
-    from sb3_cpl.common.sampler import PreferenceSampler, SegmentBatch
+    from sb3_cpl.common.step import PreferenceSampler, SegmentBatch
 
     if len(models) < 2:
         raise ValueError(f"disagreement needs an ensemble of >= 2 CPL models, got {len(models)}")

@@ -38,7 +38,7 @@ from typing_extensions import Unpack
 from sb3_cpl.common.losses import ppl_segment_score
 from sb3_cpl.common.offline import OfflineOptions
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import BCData, PreferenceBatch
+from sb3_cpl.common.step import BCData, PreferenceBatch
 from sb3_cpl.cpl.cpl import CPL
 from sb3_cpl.data.behaviour_logp import log_prob_in_unit_box
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset

@@ -31,7 +31,7 @@ from typing_extensions import Unpack
 
 from sb3_cpl.common.checks import check_finite_loss, check_integer, check_keywords, check_number
 from sb3_cpl.common.losses import cpl_loss, preference_accuracy
-from sb3_cpl.common.sampler import MODES, Mode, ModeOrAuto, PreferenceBatch, PreferenceSampler, make_samplers, resolve_mode
+from sb3_cpl.common.step import MODES, Mode, ModeOrAuto, PreferenceBatch, PreferenceSampler, make_samplers, resolve_mode
 from sb3_cpl.common.utils import nanmean, scale_action
 from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
 from sb3_cpl.data.named import resolve

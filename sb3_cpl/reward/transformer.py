@@ -40,7 +40,7 @@ from stable_baselines3.common.preprocessing import get_action_dim, get_flattened
 from torch import nn
 from typing_extensions import Unpack
 
-from sb3_cpl.common.sampler import PreferenceBatch
+from sb3_cpl.common.step import PreferenceBatch
 from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.reward.model import PreferenceRewardModel, RewardModelOptions

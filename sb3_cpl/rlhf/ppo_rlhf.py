@@ -31,8 +31,8 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_cpl.common.checks import check_integer
-from sb3_cpl.common.offline import Precision, bc_backward, check_training_options, resolve_precision
-from sb3_cpl.common.sampler import BC_DATA, BCData, PreferenceSampler, resolve_mode
+from sb3_cpl.common.offline import Precision, check_training_options, resolve_precision
+from sb3_cpl.common.step import BC_DATA, BCData, PreferenceSampler, bc_backward, resolve_mode
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData, resolve
 from sb3_cpl.io.safe_load import ModelFileMixin

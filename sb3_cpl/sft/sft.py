@@ -16,7 +16,7 @@ from typing_extensions import Unpack
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.offline import OfflineOptions, OfflinePreferenceAlgorithm
 from sb3_cpl.common.policies import PreferencePolicy
-from sb3_cpl.common.sampler import SFT_DATA, SFTData, winners
+from sb3_cpl.common.step import SFT_DATA, SFTData, winners
 from sb3_cpl.data.dataset import PreferenceDataset
 from sb3_cpl.data.named import PrefData
 from sb3_cpl.data.relabel import fit_segment_classifier
