@@ -5,6 +5,8 @@ import ast
 from collections import defaultdict
 from pathlib import Path
 
+import pytest
+
 PKG = Path(__file__).resolve().parent.parent / "sb3_cpl"
 #: bottom to top; a module may import its own layer and the layers below it (imports inside functions count)
 LAYERS = [
@@ -137,3 +139,50 @@ def test_benchmark_scripts_never_import_the_tests():
         if '"tests"' in path.read_text() and "sys.path" in path.read_text():
             offenders.append(f"{path.relative_to(PKG.parent)}: puts tests/ on sys.path")
     assert not offenders, offenders
+
+
+#: the package files one CPL gradient step runs code of (docs/guides/layout.md: "Reading one CPL gradient step")
+STEP_FILES = {"cpl/cpl.py", "common/step.py", "common/policies.py", "common/losses.py"}
+#: the offline base class's two accessors a step reads (attribute-like properties: the precision flag, the metrics)
+STEP_ACCESSORS = {("common/offline.py", "_bf16"), ("common/offline.py", "device_metrics")}
+
+
+def _traced_step(model) -> set[tuple[str, str]]:
+    """(package file, function) of every package frame that runs in one ``model.train_step()``."""
+    import sys
+
+    seen: set[tuple[str, str]] = set()
+    root = str(PKG) + "/"
+
+    def tracer(frame, event, arg):
+        if frame.f_code.co_filename.startswith(root):
+            seen.add((frame.f_code.co_filename[len(root) :], frame.f_code.co_name))
+        return None
+
+    sys.settrace(tracer)
+    try:
+        model.train_step()
+    finally:
+        sys.settrace(None)
+    return seen
+
+
+@pytest.mark.filterwarnings("ignore:CPL. bc_steps")
+def test_one_cpl_gradient_step_runs_code_of_four_package_files():
+    """Both phases of a CPL step (BC pretraining, then the contrastive loss) run code of the four files the layout
+    guide names, plus only the base class's two accessors; a step that starts calling into another module fails."""
+    from sb3_cpl import CPL
+    from sb3_cpl.data.toy import make_point_dataset
+
+    data = make_point_dataset(n_episodes=10, seed=0)
+    model = CPL("MlpPolicy", "PointGoal-v0", data, batch_size=4, bc_steps=2, policy_kwargs={"net_arch": [8]}, seed=0)
+    model.learn(1, log_interval=None)  # the setup (samplers, metrics) and one BC step
+    phases = []
+    for _ in range(3):  # a BC step, the step that ends BC, a CPL step
+        phases.append(model._bc_done)
+        seen = _traced_step(model)
+        model.num_timesteps += 1
+        files = {f for f, _ in seen} - {f for f, _ in STEP_ACCESSORS}
+        assert files == STEP_FILES, sorted(seen)
+        assert {s for s in seen if s[0] == "common/offline.py"} <= STEP_ACCESSORS, sorted(seen)
+    assert phases == [False, False, True] and model._bc_done

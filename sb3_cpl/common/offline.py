@@ -26,6 +26,7 @@ from typing_extensions import Unpack
 from sb3_cpl.common.checks import NonFiniteLossError, check_integer, check_keywords
 from sb3_cpl.common.step import (
     MODES,
+    CheckedSchedule,
     DeviceMetrics,
     ModeOrAuto,
     PreferenceBatch,
@@ -97,28 +98,6 @@ def resolve_precision(precision: str, device: th.device, warn: bool = False) -> 
             stacklevel=3,
         )
     return precision
-
-
-class CheckedSchedule:
-    """A learning-rate schedule whose every value is checked before it is used (a NaN never reaches an optimizer).
-
-    :param schedule: the schedule of the remaining progress (1 to 0)
-    """
-
-    def __init__(self, schedule: Schedule) -> None:
-        self.schedule = schedule
-
-    def __call__(self, progress_remaining: float) -> float:
-        lr = float(self.schedule(progress_remaining))
-        if not (math.isfinite(lr) and lr >= 0):
-            raise ValueError(
-                f"the learning-rate schedule returned {lr} at progress_remaining={progress_remaining:.4g}: a learning "
-                "rate must be a finite number >= 0; refused before the update (the weights are unchanged)"
-            )
-        return lr
-
-    def __repr__(self) -> str:
-        return f"CheckedSchedule({self.schedule!r})"
 
 
 class _StepProgressBar(ProgressBarCallback):

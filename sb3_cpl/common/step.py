@@ -4,6 +4,7 @@ log-probabilities, and the update that closes it; all on the training device, wi
 - :class:`PreferenceSampler`: batches of segments and comparisons served from tensors on the training device;
 - :func:`segment_log_prob`, :func:`bc_backward`: a policy's ``log pi(a|s)`` of a batch of segments, and the BC
   loss backpropagated piece by piece;
+- :class:`CheckedSchedule`: the learning rate, checked before the update uses it;
 - :class:`DeviceMetrics`: the metrics kept on the device between log dumps, and the optimizer step skipped on
   the device when a loss is not finite.
 
@@ -25,6 +26,7 @@ and the non-finite values it had.
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple
@@ -32,6 +34,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.policies import shift_per_segment
@@ -169,7 +172,7 @@ class PreferenceSampler:
         return int(idx.shape[0])
 
     def __len__(self) -> int:
-        return len(self.dataset)
+        return self.obs.shape[0]  # the dataset's segments, on the device
 
     def _randint(self, high: int, size: int) -> th.Tensor:
         return th.randint(high, (size,), generator=self.generator, device=self.device)
@@ -377,6 +380,28 @@ def bc_backward(log_prob_fn: LogProbFn, seg: SegmentBatch, chunk_size: int | Non
 
 
 # ---------------------------------------------------------------------- the update and the metrics
+class CheckedSchedule:
+    """A learning-rate schedule whose every value is checked before it is used (a NaN never reaches an optimizer).
+
+    :param schedule: the schedule of the remaining progress (1 to 0)
+    """
+
+    def __init__(self, schedule: Schedule) -> None:
+        self.schedule = schedule
+
+    def __call__(self, progress_remaining: float) -> float:
+        lr = float(self.schedule(progress_remaining))
+        if not (math.isfinite(lr) and lr >= 0):
+            raise ValueError(
+                f"the learning-rate schedule returned {lr} at progress_remaining={progress_remaining:.4g}: a learning "
+                "rate must be a finite number >= 0; refused before the update (the weights are unchanged)"
+            )
+        return lr
+
+    def __repr__(self) -> str:
+        return f"CheckedSchedule({self.schedule!r})"
+
+
 def all_finite(terms: Mapping[str, th.Tensor]) -> th.Tensor:
     """A () bool tensor on the terms' device: True when every term is finite (no host synchronisation)."""
     values = [t.detach().float().reshape(()) for t in terms.values()]
