@@ -16,12 +16,23 @@ batch 32, lr 1e-3, 2,000 gradient steps, one torch thread) and is evaluated on t
     nice -n 10 python benchmarks/labels_vs_success.py --seeds 0,1,2,3,4          # resumable: one JSON per point
     nice -n 10 python benchmarks/labels_vs_success.py --seeds 0,1,2,3,4 --methods fbc,fbc-classifier
     python benchmarks/labels_vs_success.py --report --plot docs/labels_vs_success.png   # table and figure
+
+``--task drawer-open`` (any of the paper's six): the same methods on a Meta-World task, on the table v3's seed-0
+dataset of it (``<data-dir>/<task>-hard-regret-s0.npz``, 2,500 segments of 64 steps, generated when missing). The N
+labels are N random pairs of its segments labelled by its regret teacher (hard labels; the pairs and labels drawn with
+the point's seed, as ``loop_metaworld.py``'s offline CPL draws them); MLP 256x256, batch 32, lr 1e-3,
+``META_STEPS`` gradient steps, 25 evaluation episodes (reset seeds 10,000..10,024). Results under
+``results/labels_vs_success/<task>/``; ``--report --task T`` prints that task's table.
+
+    nice -n 10 python benchmarks/labels_vs_success.py --task drawer-open --labels 100,400 --seeds 0,1,2 \
+        --methods offline,offline-relabel,fbc,fbc-classifier --data-dir /work/bench_data
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -31,9 +42,10 @@ import torch as th
 
 import sb3_cpl  # noqa: F401  (registers PointGoal-v0)
 from sb3_cpl import CPL, SFT
-from sb3_cpl.data.dataset import atomic_write
+from sb3_cpl.data.dataset import PreferenceDataset, atomic_write
+from sb3_cpl.data.generate.teachers import label_pairs, random_pairs
 from sb3_cpl.data.toy import make_point_dataset
-from sb3_cpl.io.provenance import code_revision, cpu_name
+from sb3_cpl.io.provenance import arrays_digest, code_revision, cpu_name, file_digest
 from sb3_cpl.label.export import ratings_to_pairs
 from sb3_cpl.loop import evaluate_policy_success
 from sb3_cpl.loop.loop import TOY_CPL_KWARGS
@@ -59,6 +71,10 @@ NAMES = {
     "ratings-fbc": "filtered BC, N ratings 1-5",
 }
 STEPS, EVAL_EPISODES, EVAL_SEED = 2000, 100, 10_000
+#: a Meta-World point (``--task``): the budget, evaluation and network
+META_STEPS, META_EVAL_EPISODES = 4000, 25
+META_KWARGS: dict[str, Any] = {"batch_size": 32, "learning_rate": 1e-3, "policy_kwargs": {"net_arch": [256, 256]}}
+META_METHODS = ("offline", "offline-relabel", "fbc", "fbc-classifier")
 
 
 def synthetic_ratings(data: Any, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict[int, int]]:
@@ -73,34 +89,65 @@ def synthetic_ratings(data: Any, n: int, seed: int) -> tuple[np.ndarray, np.ndar
     return pairs, label, ratings
 
 
-def run_point(method: str, n_labels: int, seed: int) -> dict[str, Any]:
-    """One point: CPL on the first ``n_labels`` pairs of the seed's toy dataset (relabelled for ``offline-relabel``)."""
-    th.set_num_threads(1)
-    start, cpu = time.perf_counter(), time.process_time()
+def meta_dataset(task: str, data_dir: Path) -> Path:
+    """The table v3's seed-0 dataset file of ``task`` (generated when missing, as ``dense_table.py run`` does)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    import dense_table
+
+    return dense_table.ensure_dataset(data_dir, task, 1, "hard", 0)
+
+
+def _data_record(path: Path) -> dict[str, str]:
+    return {"path": str(path), "sha256": file_digest(path)[:16], "arrays_sha256": arrays_digest(path)[:16]}
+
+
+def _labelled(method: str, n_labels: int, seed: int, task: str | None, data_dir: Path) -> tuple[Any, int, str, dict]:
+    """The point's training data, the labels it got, its env id and its training settings."""
+    if task is not None:  # Meta-World: N random pairs of the dataset's segments, labelled by its regret teacher
+        if method not in META_METHODS:
+            raise SystemExit(f"--task: method {method!r} is toy-only (Meta-World: {', '.join(META_METHODS)})")
+        data = PreferenceDataset.load(meta_dataset(task, data_dir))
+        assert data.score is not None
+        rng = np.random.default_rng([seed, 7])
+        pairs = random_pairs(len(data), n_labels, rng)
+        few = data.replace(pairs=pairs, label=label_pairs(data.score, pairs, rng), score=None)
+        return few, n_labels, f"{task}-v3", json.loads(json.dumps(META_KWARGS))
     data = make_point_dataset(n_episodes=300, expert_fraction=0.3, seed=seed)
     assert data.pairs is not None and data.label is not None
     if method.startswith("ratings"):
         n = min(n_labels, len(data))
         pairs, label, _ = synthetic_ratings(data, n, seed)
-        few = data.replace(pairs=pairs, label=label, score=None)
-    else:
-        n = min(n_labels, data.num_pairs)
-        few = data.replace(pairs=data.pairs[:n], label=data.label[:n], score=None)  # the labels only, no teacher scores
-    kw = json.loads(json.dumps(TOY_CPL_KWARGS))
+        return data.replace(pairs=pairs, label=label, score=None), n, ENV_ID, json.loads(json.dumps(TOY_CPL_KWARGS))
+    n = min(n_labels, data.num_pairs)
+    few = data.replace(pairs=data.pairs[:n], label=data.label[:n], score=None)  # the labels only, no teacher scores
+    return few, n, ENV_ID, json.loads(json.dumps(TOY_CPL_KWARGS))
+
+
+def run_point(method: str, n_labels: int, seed: int, task: str | None = None, data_dir: Path = Path(".")) -> dict[str, Any]:
+    """One point: CPL on the first ``n_labels`` pairs of the seed's toy dataset (relabelled for ``offline-relabel``),
+    or, with ``task``, on ``n_labels`` labelled pairs of the Meta-World task's dataset."""
+    th.set_num_threads(1)
+    start, cpu = time.perf_counter(), time.process_time()
+    few, n, env_id, kw = _labelled(method, n_labels, seed, task, data_dir)
     kw["batch_size"] = min(kw["batch_size"], n)
     algo, extra = METHODS[method]
     cls = CPL if algo == "cpl" else SFT
-    model = cls("MlpPolicy", ENV_ID, few, seed=seed, device="cpu", **kw, **extra)
-    model.learn(STEPS, log_interval=None)
-    ev = evaluate_policy_success(model, ENV_ID, EVAL_EPISODES, EVAL_SEED)
+    model = cls("MlpPolicy", env_id, few, seed=seed, device="cpu", **kw, **extra)
+    model.learn(STEPS if task is None else META_STEPS, log_interval=None)
+    episodes = EVAL_EPISODES if task is None else META_EVAL_EPISODES
+    ev = evaluate_policy_success(model, env_id, episodes, EVAL_SEED)
     return {
         "method": method,
+        "task": task or ENV_ID,
         "labels": n,
         "seed": seed,
         "success": ev["success_rate"],
         "mean_return": ev["mean_return"],
         "algo": algo,
         "arguments": extra,
+        "steps": STEPS if task is None else META_STEPS,
+        "eval_episodes": episodes,
+        "data": None if task is None else _data_record(meta_dataset(task, data_dir)),
         "relabel": getattr(model, "relabel_info", None),
         "rank": getattr(model, "rank_info", None),
         "training_pairs": int(model.sampler.dataset.num_pairs) if model.sampler is not None else None,
@@ -124,10 +171,11 @@ def _runs(results: Path) -> list[dict[str, Any]]:
 
 def report(results: Path = RESULTS) -> list[str]:
     runs = _runs(results)
-    lines = ["| labels | " + " | ".join(METHODS) + " |", "|---|" + "---|" * len(METHODS)]
-    for n in LABELS:
+    methods = [m for m in METHODS if any(r["method"] == m for r in runs)]
+    lines = ["| labels | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for n in sorted({r["asked"] for r in runs}):
         cells = []
-        for m in METHODS:
+        for m in methods:
             v = [r["success"] for r in runs if r["method"] == m and r["asked"] == n]
             cells.append(f"{np.mean(v):.2f} ± {np.std(v, ddof=1) if len(v) > 1 else 0:.2f} ({len(v)})" if v else "–")
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
@@ -177,8 +225,10 @@ def main() -> None:
     p.add_argument("--results", default=str(RESULTS))
     p.add_argument("--report", action="store_true", help="print the table of the results and stop")
     p.add_argument("--plot", default=None, help="with --report: also draw the figure into this PNG file")
+    p.add_argument("--task", default=None, help="a Meta-World task of the paper's six (default: the toy)")
+    p.add_argument("--data-dir", default="benchmarks/data", help="--task: where the table v3's datasets are")
     args = p.parse_args()
-    results = Path(args.results)
+    results = Path(args.results) if args.task is None else Path(args.results) / args.task
     if args.report:
         print("\n".join(report(results)))
         if args.plot:
@@ -191,7 +241,7 @@ def main() -> None:
                 out = results / f"{method}_n{n}_s{seed}.json"
                 if out.exists():
                     continue
-                r = run_point(method, n, seed)
+                r = run_point(method, n, seed, args.task, Path(args.data_dir))
                 atomic_write(out, lambda tmp, r=r: Path(tmp).write_text(json.dumps(r, indent=1)))
                 print(f"{out.name}: success {r['success']:.2f} ({r['wall_s']:.0f} s)", flush=True)
     print("\n".join(report(results)))
