@@ -12,6 +12,10 @@ episodes (seeds 10,000..10,099) for every method.
   On request: ``loop-disagreement-pool-scratch`` (candidate pairs from any two segments so far) and
   ``loop-random-scratch-e400`` (400 episodes per round, 1 segment each: 4x the rollouts, more diverse segments),
   ``loop-disagreement-cpl-scratch`` (disagreement of 5 CPL policies' advantages instead of reward models).
+- ``rlhf-loop`` (on request): the online RLHF baseline at equal labels, ``IterativeRLHF`` with the same rounds,
+  queries (random), teacher and evaluation: each round refits a reward model on all labels so far (2,000 gradient
+  steps; round 0 also clones a BC reference on the labelled segments) and continues PPO (KL 2 to that reference,
+  the loop's toy PPO settings) for 8,192 online transitions; rounds 1-3 label rollouts of PPO's policy.
 - ``offline``: the same behaviour rolled out for 400 episodes (the loop's total), 200 random pairs labelled
   once; CPL trained from scratch on the first 50, 100, 150 and 200 of them (the curve).
 - ``offline-toydata``: CPL on 200 labels of the toy's own dataset (``make_point_dataset``: 300 episodes that
@@ -47,7 +51,7 @@ from sb3_cpl.data import collect
 from sb3_cpl.data.generate.teachers import label_pairs, random_pairs
 from sb3_cpl.data.toy import make_point_dataset
 from sb3_cpl.io.provenance import code_revision, cpu_name
-from sb3_cpl.loop import IterativeCPL, PointToyBehaviour, evaluate_policy_success
+from sb3_cpl.loop import IterativeCPL, IterativeRLHF, PointToyBehaviour, evaluate_policy_success
 from sb3_cpl.loop.loop import TOY_CPL_KWARGS
 
 ENV_ID = "PointGoal-v0"
@@ -76,8 +80,11 @@ LOOP_METHODS = {
         "cpl_kwargs": {"relabel": {"seed": 0}},
     },
 }
-METHODS = ["offline", "offline-toydata", *LOOP_METHODS]
-DEFAULT_METHODS = METHODS[:-6]  # pool candidates, 400 episodes, the CPL ensemble and relabeling on request (--methods)
+#: the online RLHF baseline at equal labels: IterativeRLHF's rounds (reward model refit on all labels, PPO continued
+#: for RLHF_PPO_STEPS transitions, random queries, the loop's toy PPO settings; its segments are PPO's rollouts)
+RLHF_PPO_STEPS = 8192
+METHODS = ["offline", "offline-toydata", *LOOP_METHODS, "rlhf-loop"]
+DEFAULT_METHODS = METHODS[:-7]  # pool candidates, 400 episodes, the CPL ensemble and relabeling on request (--methods)
 RUNS = RESULTS / "per_run"  # one JSON per run (a folder named runs/ is ignored by git)
 
 
@@ -89,11 +96,15 @@ def _cpl(data: PreferenceDataset, seed: int) -> CPL:
 
 def run_loop(method: str, seed: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
-        kw = {"episodes": EPISODES, **LOOP_METHODS[method]}
-        loop = IterativeCPL(
-            ENV_ID, Path(tmp) / "run", teacher="return", queries=QUERIES, seed=seed, steps=STEPS,
-            eval_episodes=EVAL_EPISODES, eval_seed=EVAL_SEED, workers=1, verbose=0, **kw,
+        common = dict(
+            teacher="return", queries=QUERIES, seed=seed, steps=STEPS, eval_episodes=EVAL_EPISODES,
+            eval_seed=EVAL_SEED, workers=1, verbose=0, episodes=EPISODES,
         )  # fmt: skip
+        loop: IterativeCPL
+        if method == "rlhf-loop":  # steps: the reward model's gradient steps per round (and the BC reference's)
+            loop = IterativeRLHF(ENV_ID, Path(tmp) / "run", query="random", ppo_steps=RLHF_PPO_STEPS, **common)
+        else:
+            loop = IterativeCPL(ENV_ID, Path(tmp) / "run", **{**common, **LOOP_METHODS[method]})
         history = loop.run(ROUNDS)
         config = loop.config.to_dict()
     return {
