@@ -221,6 +221,9 @@ def main() -> None:
     parser.add_argument("--paced-labels", type=int, default=10, help="labels of a paced run (default: 10)")
     parser.add_argument("--think", type=float, default=2.5, help="seconds per pair of the paced bot (default: 2.5)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks/results/label_latency.json"))
+    parser.add_argument(
+        "--runs", default="cold,paced,warm,warm-nothink", help="which runs of a turn (default: all four, in this order)"
+    )
     parser.add_argument("--note", default="", help="written into the result (e.g. what else ran on the machine)")
     args = parser.parse_args()
 
@@ -244,9 +247,14 @@ def main() -> None:
     try:
         warm_data = work / "warm.npz"
         metaworld_segments("drawer-open-v3", n_segments=args.segments, segment_length=L, seed=0, out=warm_data)
+        wanted = [r for r in args.runs.split(",") if r]
+        unknown = sorted(set(wanted) - {"cold", "paced", "warm", "warm-nothink"})
+        if unknown:
+            raise SystemExit(f"--runs: unknown {unknown} (known: cold, paced, warm, warm-nothink)")
         n_cold = max(args.cold_labels, args.paced_labels) + 2
         cold_data = work / "cold.npz"
-        metaworld_segments("drawer-open-v3", n_segments=2 * n_cold, segment_length=L, seed=1, out=cold_data)
+        if {"cold", "paced"} & set(wanted):
+            metaworld_segments("drawer-open-v3", n_segments=2 * n_cold, segment_length=L, seed=1, out=cold_data)
 
         def store(name: str, kind: str) -> Path:
             path = work / f"{name}.db"
@@ -316,21 +324,17 @@ def main() -> None:
             for rep in range(args.reps):
                 for side in sides:  # before, after, before, after
                     root, tag = roots[side], f"{side}-{rep}"
-                    r = one_run(driver, root, store(f"cold-{tag}", "cold"), work / f"c-{tag}", args.cold_labels, 0.0, "bot")
-                    runs[side]["cold"].append(r)
-                    print(f"{tag} cold: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
-                    r = one_run(
-                        driver, root, store(f"paced-{tag}", "cold"), work / f"p-{tag}", args.paced_labels, args.think, "bot"
-                    )
-                    runs[side]["paced"].append(r)
-                    print(f"{tag} paced: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
-                    warm = work / f"clips-{side}"
-                    r = one_run(driver, root, store(f"warm-{tag}", "warm"), warm, args.labels, args.warm_think, "bot")
-                    runs[side]["warm"].append(r)
-                    print(f"{tag} warm: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
-                    r = one_run(driver, root, store(f"nothink-{tag}", "warm"), warm, args.nothink_labels, 0.0, "bot")
-                    runs[side]["warm-nothink"].append(r)
-                    print(f"{tag} warm-nothink: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
+                    plan = {  # run kind -> (store kind, clip cache, labels, think seconds)
+                        "cold": ("cold", work / f"c-{tag}", args.cold_labels, 0.0),
+                        "paced": ("cold", work / f"p-{tag}", args.paced_labels, args.think),
+                        "warm": ("warm", work / f"clips-{side}", args.labels, args.warm_think),
+                        "warm-nothink": ("warm", work / f"clips-{side}", args.nothink_labels, 0.0),
+                    }
+                    for kind in wanted:
+                        data_kind, cache, n_labels, think = plan[kind]
+                        r = one_run(driver, root, store(f"{kind}-{tag}", data_kind), cache, n_labels, think, "bot")
+                        runs[side][kind].append(r)
+                        print(f"{tag} {kind}: first pair {r['first_pair_s']} s, {stats(r['timings'])}", flush=True)
                     done.append(tag)
                     write()
         finally:
@@ -357,6 +361,8 @@ def table(out: dict[str, Any], sides: list[str]) -> str:
     for kind in names:
         for side in sides:
             d = out[side][kind]
+            if not d.get("n"):  # a kind this measurement did not run (--runs)
+                continue
             first = "; ".join(f"{x:.2f}" for x in d["first_pair_s"])
             rows.append(f"| {names[kind]} | {side} | {d['n']} | {cell(d)} | {first} |")
             if side == "after":
