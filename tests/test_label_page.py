@@ -62,7 +62,15 @@ def test_page_keys_label_the_pairs(tmp_path, segments):
             assert "steps" in driver.find_element(By.ID, "steps-right").text
             assert driver.execute_script("return window.sb3cpl.queryId") == ids[0]
 
+            # the next pair's clips wait in the page, laid out behind the shown ones and not seen; the key shows them
+            wait_for(driver, "document.querySelectorAll('#clip-left video.standby').length === 1")
+            standby = driver.find_element(By.CSS_SELECTOR, "#clip-left video.standby")
+            assert driver.execute_script("return getComputedStyle(arguments[0]).visibility", standby) == "hidden"
+            assert not standby.is_displayed()
+            waiting_src = standby.get_attribute("src")
             press(driver, Keys.ARROW_RIGHT)  # query 0: right
+            shown = driver.find_element(By.CSS_SELECTOR, "#clip-left video:not(.standby):not([hidden])")
+            assert shown.get_attribute("src") == waiting_src and shown.is_displayed()
             press(driver, Keys.ARROW_LEFT)  # query 1: left ...
             press(driver, "u")  # ... undone: query 1 is shown again
             assert driver.execute_script("return window.sb3cpl.queryId") == ids[1]
@@ -336,7 +344,8 @@ def test_instructions_above_the_clips_and_the_clip_controls_by_key(tmp_path, seg
         ActionChains(driver).send_keys(k).perform()
 
     def clips(expr: str) -> list:
-        return driver.execute_script(f"return Array.from(document.querySelectorAll('#pair video')).map((v) => {expr})")
+        shown = "Array.from(document.querySelectorAll('#pair video:not(.standby)'))"
+        return driver.execute_script(f"return {shown}.map((v) => {expr})")
 
     try:
         with serve_in_thread(store, batch="b", clip_size=64, fps=10, instructions=md) as h:
@@ -348,10 +357,10 @@ def test_instructions_above_the_clips_and_the_clip_controls_by_key(tmp_path, seg
             assert "Prefer the arm that opens the drawer." in body.text and "<script>" in body.text  # shown as text
             assert driver.execute_script("return window.pwned") is None
             assert driver.find_element(By.ID, "controls").is_displayed()
-            wait_for(driver, "document.querySelector('#pair video').currentTime > 0")
+            wait_for(driver, "document.querySelector('#pair video:not(.standby)').currentTime > 0")
             keys(" ")
-            wait_for(driver, "Array.from(document.querySelectorAll('#pair video')).every((v) => v.paused)")
-            settled = "Array.from(document.querySelectorAll('#pair video')).every((v) => !v.seeking)"
+            wait_for(driver, "Array.from(document.querySelectorAll('#pair video:not(.standby)')).every((v) => v.paused)")
+            settled = "Array.from(document.querySelectorAll('#pair video:not(.standby)')).every((v) => !v.seeking)"
             clips("(v.currentTime = 0.3)")  # both on a frame (10 fps): a seek lands on a frame
             wait_for(driver, settled)
             keys(".")

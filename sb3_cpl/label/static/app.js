@@ -42,7 +42,7 @@
 
   // clip controls: both clips together (common.js)
   const controls = window.sb3cplCommon.clipControls(
-    page, "#pair video:not([hidden])", () => current && current.data.left && current.data.left.fps,
+    page, "#pair video:not([hidden]):not(.standby)", () => current && current.data.left && current.data.left.fps,
   );
 
   async function prepare(data) { // a pair with its two clip elements, resolved once both can show their first frame
@@ -54,11 +54,16 @@
     const data = entry.data;
     $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
     const old = [];
+    const waiting = new Set(queue.flatMap((e) => [e.left, e.right]));
     for (const [id, el] of [["clip-left", entry.left], ["clip-right", entry.right]]) {
       const box = $(id);
-      for (const child of Array.from(box.children)) { if (child !== el) { child.hidden = true; old.push(child); } }
+      for (const child of Array.from(box.children)) {
+        if (child === el) continue;
+        if (waiting.has(child)) child.classList.add("standby"); // a queued pair's clip: behind, not seen
+        else { child.hidden = true; old.push(child); } // removed once the new pair is painted
+      }
       if (el.parentNode !== box) box.prepend(el);
-      el.hidden = false;
+      el.classList.remove("standby"); el.hidden = false;
     }
     for (const side of ["left", "right"]) {
       const d = data[side];
@@ -104,7 +109,11 @@
   function enqueue(data) { // lease taken: load its clips, then it joins the queue
     preparing += 1;
     prepare(data).then((entry) => {
-      if (!held().includes(data.query_id)) queue.push(entry);
+      if (held().includes(data.query_id)) return;
+      for (const [id, el] of [["clip-left", entry.left], ["clip-right", entry.right]]) { // laid out, not seen
+        el.classList.add("standby"); $(id).appendChild(el);
+      }
+      queue.push(entry);
     }).catch(() => {}).finally(() => { preparing -= 1; }); // not loaded: the key press asks the server again
   }
 
