@@ -207,7 +207,12 @@ def report(plan: Any, results: Path, v2: Path = V2_RESULTS) -> list[str]:
             m: np.mean([r["final_success"] for r in table[t][m]]) for m in headline if len(table[t].get(m, [])) >= PICK_SEEDS
         }
         if not means:
-            picks.append(f"- **{t}**: not yet (no method has {PICK_SEEDS} seeds here)")
+            so_far = sorted(
+                ((np.mean([r["final_success"] for r in table[t][m]]), m) for m in headline if table[t].get(m)), reverse=True
+            )
+            seen = "; ".join(f"{LABELS[m]} {100 * v:.0f} ({len(table[t][m])})" for v, m in so_far)
+            tail = f"; so far, % (seeds): {seen}" if seen else ""
+            picks.append(f"- **{t}**: not yet (no method has {PICK_SEEDS} seeds here){tail}")
             continue
         order = sorted(means, key=lambda m: -means[m])
         best = order[0]
