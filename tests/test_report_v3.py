@@ -74,3 +74,17 @@ def test_the_report_picks_the_cheaper_of_two_level_methods_and_names_a_significa
     # 3 pairs on drawer-open + 1 on door-open = 4 tests, named; a run made under another plan version is named
     assert "Tests in the Holm family: 4" in text and "runs made under other versions of it: older" in text
     assert "25 of the plan's 182 runs done" in text
+
+
+def test_a_task_without_three_seeds_lists_the_means_so_far(tmp_path):
+    plan = report_v3.dense_table.load_plan("v3")
+    res = tmp_path / "res"
+    _write(res, "plate-slide", "cpl_zoo", 0, 0.61, plan.sha256)
+    _write(res, "plate-slide", "cpl_zoo", 1, 0.55, plan.sha256)
+    _write(res, "plate-slide", "fbc", 0, 0.28, plan.sha256)
+    lines = report_v3.report(plan, res, tmp_path / "no_v2")
+    picks = {line.split("**")[1]: line for line in lines if line.startswith("- **")}
+    assert picks["plate-slide"] == (
+        "- **plate-slide**: not yet (no method has 3 seeds here); so far, % (seeds): "
+        "CPL (package defaults) 58 (2); Filtered BC (top 20%) 28 (1)"
+    )
