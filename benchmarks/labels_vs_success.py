@@ -147,7 +147,6 @@ def run_point(method: str, n_labels: int, seed: int, task: str | None = None, da
         "arguments": extra,
         "steps": STEPS if task is None else META_STEPS,
         "eval_episodes": episodes,
-        "data": None if task is None else _data_record(meta_dataset(task, data_dir)),
         "relabel": getattr(model, "relabel_info", None),
         "rank": getattr(model, "rank_info", None),
         "training_pairs": int(model.sampler.dataset.num_pairs) if model.sampler is not None else None,
@@ -155,7 +154,7 @@ def run_point(method: str, n_labels: int, seed: int, task: str | None = None, da
         "cpu_s": round(time.process_time() - cpu, 1),
         "cpu": cpu_name(),
         "commit": code_revision(),
-    }
+    } | ({} if task is None else {"data": _data_record(meta_dataset(task, data_dir))})  # digests outside the timing
 
 
 def _runs(results: Path) -> list[dict[str, Any]]:
@@ -182,17 +181,19 @@ def report(results: Path = RESULTS) -> list[str]:
     return lines
 
 
-def plot(out: Path, results: Path = RESULTS) -> None:
-    """Success against labels (log scale), mean ± std over the seeds per method, with all 1,996 labels marked."""
+def plot(out: Path, results: Path = RESULTS, task: str | None = None) -> None:
+    """Success against labels (log scale), mean ± std over the seeds per method, with all 1,996 labels marked (the
+    toy), or the label counts run (``task``: a Meta-World task's results)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     runs = _runs(results)
+    counts = sorted({r["asked"] for r in runs}) if task is not None else list(LABELS)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     for m in METHODS:
-        ns = [n for n in LABELS if any(r["method"] == m and r["asked"] == n for r in runs)]
+        ns = [n for n in counts if any(r["method"] == m and r["asked"] == n for r in runs)]
         if not ns:
             continue
         vals = [[r["success"] for r in runs if r["method"] == m and r["asked"] == n] for n in ns]
@@ -202,13 +203,16 @@ def plot(out: Path, results: Path = RESULTS) -> None:
         ax.plot(ns, mean, marker="o", label=f"{NAMES.get(m, m)} ({seeds})")
         ax.fill_between(ns, mean - std, mean + std, alpha=0.15)
     full = [r["success"] for r in runs if r["method"] == "offline" and r["asked"] == max(LABELS)]
-    if full:
+    if full and task is None:
         ax.axhline(0.9 * np.mean(full), color="grey", ls="--", lw=1, label="90% of CPL on all labels")
     ax.set_xscale("log")
-    ax.set_xticks(list(LABELS), [str(n) for n in LABELS])
-    ax.set_xlabel("answers: labelled pairs, or rated segments (log scale; ratings: all 600 at the right)")
-    ax.set_ylabel("success rate (100 episodes)")
-    ax.set_title("PointGoal-v0: success against labels (mean ± std over seeds)")
+    ax.set_xticks(counts, [str(n) for n in counts])
+    if task is None:
+        ax.set_xlabel("answers: labelled pairs, or rated segments (log scale; ratings: all 600 at the right)")
+    else:
+        ax.set_xlabel("labelled pairs (log scale)")
+    ax.set_ylabel(f"success rate ({EVAL_EPISODES if task is None else META_EVAL_EPISODES} episodes)")
+    ax.set_title(f"{task or 'PointGoal-v0'}: success against labels (mean ± std over seeds)")
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
@@ -221,7 +225,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", default="0")
     p.add_argument("--labels", default=",".join(map(str, LABELS)))
-    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--methods", default=None, help="comma-separated (default: all; with --task, META_METHODS)")
     p.add_argument("--results", default=str(RESULTS))
     p.add_argument("--report", action="store_true", help="print the table of the results and stop")
     p.add_argument("--plot", default=None, help="with --report: also draw the figure into this PNG file")
@@ -232,12 +236,16 @@ def main() -> None:
     if args.report:
         print("\n".join(report(results)))
         if args.plot:
-            plot(Path(args.plot), results)
+            plot(Path(args.plot), results, args.task)
         return
+    methods = (args.methods or ",".join(METHODS if args.task is None else META_METHODS)).split(",")
+    for method in methods:  # all refused before the first point runs
+        if method not in METHODS or (args.task is not None and method not in META_METHODS):
+            raise SystemExit(f"unknown method {method!r} (known: {', '.join(METHODS if args.task is None else META_METHODS)})")
     results.mkdir(parents=True, exist_ok=True)
     for seed in map(int, args.seeds.split(",")):
         for n in map(int, args.labels.split(",")):
-            for method in args.methods.split(","):
+            for method in methods:
                 out = results / f"{method}_n{n}_s{seed}.json"
                 if out.exists():
                     continue

@@ -10,7 +10,7 @@ import torch.nn.functional as F
 import sb3_cpl.common.offline as offline
 from sb3_cpl import CPL, SFT, PreferenceDataset
 from sb3_cpl.common.offline import resolve_precision
-from sb3_cpl.common.step import PreferenceBatch, winners
+from sb3_cpl.common.step import PreferenceBatch, segment_log_prob, winners
 
 ALPHA, LAM, BC_COEF = 0.1, 0.5, 0.3
 
@@ -224,7 +224,7 @@ def _eval_log_prob(model):
     model.policy.set_training_mode(False)
     batch = model.sampler.sample()
     with th.no_grad():
-        return offline.segment_log_prob(model.policy.log_prob, batch, bf16=False)
+        return segment_log_prob(model.policy.log_prob, batch, bf16=False)
 
 
 def test_without_the_fused_op_bf16_autocast_runs_the_unfused_layers(monkeypatch):

@@ -59,6 +59,23 @@ def test_top_segments_picks_exactly_the_top_fraction():
     for bad in (0.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="top_fraction"):
             top_segments(scores, bad)
+    # among candidates only (the segments a score says something about): the fraction is of them
+    assert top_segments(scores, 0.5, candidates=[0, 4, 6, 8]).tolist() == [8, 0]  # scores 1.0, 0.1 of 0.1/-1/0/1
+    assert top_segments(scores, 0.25, candidates=np.array([9, 2, 2, 5])).tolist() == [2]  # 3 distinct: round(0.75)
+    for bad in ([], [10], [-1]):
+        with pytest.raises(ValueError, match="candidates"):
+            top_segments(scores, 0.5, candidates=bad)
+
+
+def test_filtered_bc_on_few_labels_ranks_only_the_labelled_segments():
+    """10 segments, 2 labelled pairs: the 6 segments in no pair keep the fit's 0, which says nothing of them; the
+    top half is the best half of the 4 labelled ones (the winners), not winners plus unlabelled ones by index."""
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, size=(10, 4, 4)).astype(np.float32)  # 10 segments of 4 steps, PointGoal-v0's spaces
+    action = rng.uniform(-1, 1, size=(10, 4, 2)).astype(np.float32)
+    data = PreferenceDataset(obs, action, pairs=np.array([[7, 3], [9, 5]]), label=np.array([1.0, 0.0]))
+    model = SFT("MlpPolicy", "PointGoal-v0", data, bc_data="top", top_fraction=0.5, batch_size=2, seed=0)
+    assert sorted(model.sampler.top_idx.tolist()) == [3, 9]  # 3 beat 7, 9 beat 5
 
 
 def _pairs_only(data: PreferenceDataset) -> PreferenceDataset:

@@ -40,7 +40,7 @@ from sb3_cpl.common.losses import bc_loss
 from sb3_cpl.common.policies import shift_per_segment
 from sb3_cpl.common.utils import scale_action
 from sb3_cpl.data.dataset import DatasetError, PreferenceDataset
-from sb3_cpl.data.scores import segment_scores, top_segments
+from sb3_cpl.data.scores import ranked_segments, segment_scores, top_segments
 
 Mode = Literal["comparison", "rank", "score"]
 MODES = ("comparison", "rank", "score")
@@ -155,19 +155,21 @@ class PreferenceSampler:
 
     def set_top_segments(self, fraction: float, l2: float = 1e-2, scores: np.ndarray | None = None) -> int:
         """Rank this sampler's segments by what its labels say (:func:`~sb3_cpl.data.scores.segment_scores`: a
-        Bradley-Terry fit of the labelled pairs, or the per-segment scores of rank-mode data), or by ``scores``
-        when given, and keep the best ``fraction`` for ``sample_segments(n, "top")``.
+        Bradley-Terry fit of the labelled pairs, among the segments in a pair; or the per-segment scores of
+        rank-mode data), or all of them by ``scores`` when given, and keep the best ``fraction`` of those ranked for
+        ``sample_segments(n, "top")``.
 
         :param fraction: share of the segments kept, in (0, 1]
         :param l2: the Bradley-Terry fit's prior weight
         :param scores: (N,) a score per segment of this sampler's dataset (e.g. a segment classifier's)
         :return: the number of segments kept
         """
-        if scores is None:
-            scores = segment_scores(self.dataset, l2=l2)
+        candidates = None
+        if scores is None:  # from the labels: only the segments in a labelled pair have a rank
+            scores, candidates = segment_scores(self.dataset, l2=l2), ranked_segments(self.dataset)
         elif np.shape(scores) != (len(self.dataset),):
             raise ValueError(f"scores must hold one number per segment, shape ({len(self.dataset)},), got {np.shape(scores)}")
-        idx = top_segments(scores, fraction)
+        idx = top_segments(scores, fraction, candidates)
         self.top_idx = th.as_tensor(idx, device=self.device)
         return int(idx.shape[0])
 
@@ -337,8 +339,9 @@ LogProbFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
 def segment_log_prob(log_prob_fn: LogProbFn, seg: SegmentBatch | PreferenceBatch, bf16: bool = False) -> th.Tensor:
     """(S, L) per-step ``log pi(a|s)`` of a batch of segments, in fp32.
 
-    When ``log_prob_fn`` is a policy's bound method, its image augmentation (:class:`RandomShift`) shifts each
-    segment by one random offset, the same for all its frames (:func:`~sb3_cpl.common.policies.shift_per_segment`).
+    When ``log_prob_fn`` is a policy's bound method, its image augmentation
+    (:class:`~sb3_cpl.common.torch_layers.RandomShift`) shifts each segment by one random offset, the same for all its
+    frames (:func:`~sb3_cpl.common.policies.shift_per_segment`).
 
     :param log_prob_fn: the policy's log-probability of a flat batch of steps
     :param seg: the segments

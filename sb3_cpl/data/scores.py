@@ -111,12 +111,14 @@ def segment_scores(data: Any, l2: float = 1e-2) -> np.ndarray:
     raise ValueError(f"{data.source or 'dataset'}: no labelled pairs and no 'score': nothing ranks its segments")
 
 
-def top_segments(scores: np.ndarray, fraction: float) -> np.ndarray:
+def top_segments(scores: np.ndarray, fraction: float, candidates: np.ndarray | None = None) -> np.ndarray:
     """The indices of the best-scored ``fraction`` of the segments: ``max(1, round(fraction * N))`` of them, highest
-    score first, ties broken by the lower index.
+    score first, ties broken by the lower index. With ``candidates``, only those segments are ranked, and the
+    fraction is of them (the segments a score says something about, e.g. those in a labelled pair).
 
     :param scores: (N,) scores
     :param fraction: in (0, 1]
+    :param candidates: indices of the segments to rank (None: all)
     :return: (n,) int64 indices
     """
     scores = np.asarray(scores, dtype=np.float64).reshape(-1)
@@ -126,6 +128,20 @@ def top_segments(scores: np.ndarray, fraction: float) -> np.ndarray:
         raise ValueError("no segments to rank")
     if not np.all(np.isfinite(scores)):
         raise ValueError("segment scores must be finite")
-    n = max(1, int(round(fraction * scores.size)))
-    order = np.lexsort((np.arange(scores.size), -scores))  # by score descending, then by index
+    pool = np.arange(scores.size) if candidates is None else np.unique(np.asarray(candidates, dtype=np.int64))
+    if pool.size == 0 or pool[0] < 0 or pool[-1] >= scores.size:
+        raise ValueError(f"candidates must be a non-empty set of segment indices in [0, {scores.size - 1}]")
+    n = max(1, int(round(fraction * pool.size)))
+    order = pool[np.lexsort((pool, -scores[pool]))]  # by score descending, then by index
     return order[:n].astype(np.int64)
+
+
+def ranked_segments(data: Any) -> np.ndarray | None:
+    """The segments :func:`segment_scores` ranks: those in a labelled pair when the scores come from pairs (a
+    segment in no pair keeps the prior's 0, which says nothing of it), None (all) for rank-mode data.
+
+    :param data: the dataset
+    """
+    if data.pairs is not None and data.num_pairs > 0:
+        return np.unique(np.asarray(data.pairs).ravel())
+    return None

@@ -337,7 +337,7 @@ class PPORLHF(ModelFileMixin, PPO):
     def fit_reference_policy(self) -> dict[str, float]:
         """Stage 2: behaviour cloning of the policy's mean on the dataset (``bc_steps``); ``pi_ref`` = a frozen copy.
 
-        The loss is :func:`~sb3_cpl.common.losses.bc_loss` (through :func:`~sb3_cpl.common.offline.bc_backward`, as
+        The loss is :func:`~sb3_cpl.common.losses.bc_loss` (through :func:`~sb3_cpl.common.step.bc_backward`, as
         CPL's and SFT's BC steps), on actions in the env's scale: SB3's PPO policy works in that scale.
         """
         assert self.pref_data is not None

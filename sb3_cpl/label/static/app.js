@@ -50,6 +50,17 @@
     return { data: data, left: left, right: right, responseMs: undefined };
   }
 
+  function standby(el) { // a clip waiting behind the shown ones: still, at its first frame, not seen
+    if (el.tagName === "VIDEO") { el.onended = null; el.pause(); if (el.currentTime) el.currentTime = 0; }
+    el.classList.add("standby");
+  }
+
+  function clearClips() { // no pair on screen (the done screen): the shown and the waiting clips leave the page
+    for (const id of ["clip-left", "clip-right"]) {
+      for (const el of Array.from($(id).children)) { if (el.tagName === "VIDEO") el.pause(); el.remove(); }
+    }
+  }
+
   function display(entry) { // put a prepared pair on screen (no request, no wait); then() starts it playing
     const data = entry.data;
     $("pair").hidden = false; $("choices").hidden = false; $("done").hidden = true;
@@ -59,7 +70,7 @@
       const box = $(id);
       for (const child of Array.from(box.children)) {
         if (child === el) continue;
-        if (waiting.has(child)) child.classList.add("standby"); // a queued pair's clip: behind, not seen
+        if (waiting.has(child)) standby(child); // a queued pair's clip (the undone pair's): behind, not seen
         else { child.hidden = true; old.push(child); } // removed once the new pair is painted
       }
       if (el.parentNode !== box) box.prepend(el);
@@ -109,9 +120,9 @@
   function enqueue(data) { // lease taken: load its clips, then it joins the queue
     preparing += 1;
     prepare(data).then((entry) => {
-      if (held().includes(data.query_id)) return;
+      if (held().includes(data.query_id) || page.state === "done") return; // the done screen: not wanted now
       for (const [id, el] of [["clip-left", entry.left], ["clip-right", entry.right]]) { // laid out, not seen
-        el.classList.add("standby"); $(id).appendChild(el);
+        standby(el); $(id).appendChild(el);
       }
       queue.push(entry);
     }).catch(() => {}).finally(() => { preparing -= 1; }); // not loaded: the key press asks the server again
@@ -152,6 +163,7 @@
 
   async function showDone(t0) {
     current = null; page.queryId = null; queue = []; drained = false;
+    clearClips();
     $("pair").hidden = true; $("choices").hidden = true; $("controls").hidden = true; $("done").hidden = false;
     const p = await getProgress();
     setProgress(p);
