@@ -33,7 +33,8 @@ class SFT(OfflinePreferenceAlgorithm):
     segments are ranked by a score fitted to the labels alone (a Bradley-Terry fit of the labelled pairs; with
     rank-mode data, the order of its scores: :func:`~sb3_cpl.data.scores.segment_scores`), and BC trains on the best
     ``top_fraction`` of them. It needs no teacher scores, so it works from pairwise human labels. With few labels
-    most segments are in no labelled pair, and a Bradley-Terry fit cannot rank them: ``rank_by="classifier"`` fits a
+    most segments are in no labelled pair, and a Bradley-Terry fit cannot rank them: it ranks the segments in a pair
+    (the fraction is of those), and ``rank_by="classifier"`` fits a
     segment classifier to the labelled pairs (:func:`~sb3_cpl.data.relabel.fit_segment_classifier`, the model the
     CPL paper relabels its pool with) and ranks *every* segment by its score. Same policies, loop, logging and
     save/load as :class:`~sb3_cpl.CPL`; in ``rank``/``score`` data the preferred segment of a random pair is the one
@@ -47,7 +48,8 @@ class SFT(OfflinePreferenceAlgorithm):
     :param pref_data: the :class:`PreferenceDataset`, the path of its ``.npz`` file, a dataset name or ``auto``
         (see :func:`~sb3_cpl.data.named.resolve`); None only when loading
     :param bc_data: ``preferred`` (SFT), ``top`` (filtered BC) or ``all`` (BC)
-    :param top_fraction: with ``bc_data="top"``: the share of the (training) segments BC trains on, in (0, 1]
+    :param top_fraction: with ``bc_data="top"``: the share of the (training) segments BC trains on, in (0, 1]; ranked
+        by the labels, the share of the segments in a labelled pair
     :param rank_by: with ``bc_data="top"``: what ranks the segments, ``labels`` (the Bradley-Terry fit of the
         labelled pairs, or rank-mode scores) or ``classifier`` (a segment classifier fitted to the labelled pairs
         scores every segment, labelled or not; its held-out agreement is in ``rank_info``)
