@@ -101,12 +101,14 @@ def _data_record(path: Path) -> dict[str, str]:
     return {"path": str(path), "sha256": file_digest(path)[:16], "arrays_sha256": arrays_digest(path)[:16]}
 
 
-def _labelled(method: str, n_labels: int, seed: int, task: str | None, data_dir: Path) -> tuple[Any, int, str, dict]:
-    """The point's training data, the labels it got, its env id and its training settings."""
+def _labelled(method: str, n_labels: int, seed: int, task: str | None, path: Path | None) -> tuple[Any, int, str, dict]:
+    """The point's training data, the labels it got, its env id and its training settings (``path``: the Meta-World
+    task's dataset file)."""
     if task is not None:  # Meta-World: N random pairs of the dataset's segments, labelled by its regret teacher
         if method not in META_METHODS:
             raise SystemExit(f"--task: method {method!r} is toy-only (Meta-World: {', '.join(META_METHODS)})")
-        data = PreferenceDataset.load(meta_dataset(task, data_dir))
+        assert path is not None
+        data = PreferenceDataset.load(path)
         assert data.score is not None
         rng = np.random.default_rng([seed, 7])
         pairs = random_pairs(len(data), n_labels, rng)
@@ -128,7 +130,8 @@ def run_point(method: str, n_labels: int, seed: int, task: str | None = None, da
     or, with ``task``, on ``n_labels`` labelled pairs of the Meta-World task's dataset."""
     th.set_num_threads(1)
     start, cpu = time.perf_counter(), time.process_time()
-    few, n, env_id, kw = _labelled(method, n_labels, seed, task, data_dir)
+    path = None if task is None else meta_dataset(task, data_dir)  # generated or checked once for the point
+    few, n, env_id, kw = _labelled(method, n_labels, seed, task, path)
     kw["batch_size"] = min(kw["batch_size"], n)
     algo, extra = METHODS[method]
     cls = CPL if algo == "cpl" else SFT
@@ -154,7 +157,7 @@ def run_point(method: str, n_labels: int, seed: int, task: str | None = None, da
         "cpu_s": round(time.process_time() - cpu, 1),
         "cpu": cpu_name(),
         "commit": code_revision(),
-    } | ({} if task is None else {"data": _data_record(meta_dataset(task, data_dir))})  # digests outside the timing
+    } | ({} if path is None else {"data": _data_record(path)})  # digests outside the timing
 
 
 def _runs(results: Path) -> list[dict[str, Any]]:
